@@ -1,0 +1,326 @@
+"""The ``stlc`` command line.
+
+Exit codes (stable, documented in README.md):
+  0  success (for ``check``: the specification is satisfied)
+  1  checked and violated (``check``), or not in canonical form (``fmt --check``)
+  2  error in the user's input: syntax, names, types, files, options
+  3  internal error of stlc (a bug: please report it)
+  130 interrupted (Ctrl-C)
+
+Commands import only what they need, so ``stlc fmt`` and ``stlc parse`` start without torch.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import sys
+import tempfile
+import traceback
+from dataclasses import fields
+from pathlib import Path
+from typing import Any, NoReturn
+
+import click
+
+from . import __version__
+from .parse import Document, StlError, ast, format_module, format_node, horizon, load, past_depth
+from .parse.analysis import signals_used
+from .parse.document import read_source
+from .parse.errors import Diagnostic
+from .parse.parser import parse_module
+
+EXIT_OK = 0
+EXIT_VIOLATED = 1
+EXIT_INPUT = 2
+EXIT_INTERNAL = 3
+EXIT_INTERRUPTED = 130
+
+
+class InputError(Exception):
+    """A problem with the user's input that is not in a spec file (an option, a missing file)."""
+
+
+def _fail(errors: list[Diagnostic], as_json: bool) -> NoReturn:
+    for d in errors:
+        click.echo(d.format(), err=True)
+    if as_json:
+        click.echo(json.dumps({"ok": False, "errors": [d.to_json() for d in errors]}))
+    sys.exit(EXIT_INPUT)
+
+
+class _Group(click.Group):
+    """A click group that turns every exception into a message and a documented exit code."""
+
+    def invoke(self, ctx: click.Context) -> Any:
+        try:
+            return super().invoke(ctx)
+        except StlError as exc:
+            _fail(exc.diagnostics, False)
+        except InputError as exc:
+            click.echo(f"stlc: error: {exc}", err=True)
+            sys.exit(EXIT_INPUT)
+        except (click.exceptions.Exit, click.ClickException, click.Abort, SystemExit):
+            raise
+        except KeyboardInterrupt:
+            click.echo("stlc: interrupted", err=True)
+            sys.exit(EXIT_INTERRUPTED)
+        except BrokenPipeError:
+            sys.stderr.close()
+            sys.exit(EXIT_OK)
+        except Exception as exc:  # a bug in stlc, never the user's fault
+            if os.environ.get("STLC_DEBUG"):
+                traceback.print_exc()
+            click.echo(
+                f"stlc: internal error: {type(exc).__name__}: {exc}\n"
+                "This is a bug in stlc; set STLC_DEBUG=1 to see the traceback.",
+                err=True,
+            )
+            sys.exit(EXIT_INTERNAL)
+
+
+@click.group(cls=_Group, context_settings={"help_option_names": ["-h", "--help"]})
+@click.version_option(__version__, prog_name="stlc")
+def main() -> None:
+    """stlc: Signal Temporal Logic specifications, robustness, monitoring and synthesis.
+
+    Exit codes: 0 ok, 1 checked and violated (or not formatted, for fmt --check),
+    2 error in the input, 3 internal error.
+    """
+
+
+# ----------------------------------------------------------------------------- fmt
+
+
+def _read_text(path: str) -> tuple[str, str]:
+    if path == "-":
+        data = sys.stdin.buffer.read()
+        try:
+            return data.decode("utf-8"), "<stdin>"
+        except UnicodeDecodeError as exc:
+            raise InputError(f"<stdin>: not valid UTF-8 (byte {exc.start})") from None
+    return read_source(path), path
+
+
+def _canonical(text: str, filename: str) -> str:
+    module = parse_module(text, filename)
+    result = format_module(module)
+    again = parse_module(result, filename)
+    if again != module or [c.text for c in again.comments] != [c.text for c in module.comments]:
+        raise RuntimeError(f"the formatter changed the meaning of {filename}; nothing was written")
+    return result
+
+
+def _write_atomically(path: str, text: str) -> None:
+    target = Path(path)
+    fd, tmp = tempfile.mkstemp(dir=target.parent, prefix=f".{target.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "w", encoding="utf-8", newline="") as f:
+            f.write(text)
+        os.chmod(tmp, target.stat().st_mode & 0o7777)
+        os.replace(tmp, target)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+@main.command("fmt")
+@click.argument("files", nargs=-1, required=True, metavar="FILE...")
+@click.option("--check", is_flag=True, help="Exit 1 if a file is not in canonical form; change nothing.")
+@click.option("--write", is_flag=True, help="Rewrite the files in place (atomically) when they change.")
+def fmt_command(files: tuple[str, ...], check: bool, write: bool) -> None:
+    """Print FILE in canonical form (comments kept); '-' reads standard input.
+
+    The result parses back to the same tree, and formatting twice changes nothing.
+    """
+    if check and write:
+        raise click.UsageError("--check and --write exclude each other")
+    if len(files) > 1 and not (check or write):
+        raise click.UsageError("several files need --check or --write")
+    if write and "-" in files:
+        raise click.UsageError("--write cannot rewrite standard input")
+    unformatted = []
+    errors: list[Diagnostic] = []
+    for path in files:
+        try:
+            text, name = _read_text(path)
+            result = _canonical(text, name)
+        except StlError as exc:
+            errors.extend(exc.diagnostics)
+            continue
+        if check:
+            if result != text:
+                unformatted.append(name)
+                click.echo(f"{name}: not in canonical form", err=True)
+        elif write:
+            if result != text:
+                _write_atomically(path, result)
+                click.echo(f"reformatted {name}", err=True)
+        else:
+            click.echo(result, nl=False)
+    if errors:
+        _fail(errors, False)
+    if unformatted:
+        sys.exit(EXIT_VIOLATED)
+
+
+# ----------------------------------------------------------------------------- parse
+
+
+def node_to_json(node: Any) -> Any:
+    """A node as JSON: its ``type``, its fields (children nested) and its ``span``."""
+    if isinstance(node, ast.Node):
+        out: dict[str, Any] = {"type": type(node).__name__}
+        for f in fields(node):
+            if f.name == "span":
+                continue
+            out[f.name] = node_to_json(getattr(node, f.name))
+        if isinstance(node, ast.Interval) and isinstance(node.start, ast.Number):
+            out["lo"], out["hi"] = node.lo, node.hi
+        if node.span is not None:
+            out["span"] = node.span.to_json()
+        return out
+    if isinstance(node, tuple):
+        return [node_to_json(v) for v in node]
+    if isinstance(node, float) and math.isinf(node):
+        return None
+    return node
+
+
+def _tree_lines(node: ast.Node, depth: int = 0) -> list[str]:
+    pad = "  " * depth
+    name = type(node).__name__
+    if isinstance(node, ast.Interval):
+        return []
+    if isinstance(node, (ast.Always, ast.Eventually, ast.Historically, ast.Once, ast.Until, ast.Since)):
+        iv = node.interval
+        label = f"{name} [{iv.lo}, {'inf' if iv.hi is None else iv.hi}]" if iv is not None else name
+    elif isinstance(node, ast.Predicate):
+        label = f"Predicate {format_node(node)}"
+    elif isinstance(node, ast.Ref):
+        label = f"Ref {format_node(node)}"
+    elif isinstance(node, ast.BoolConst):
+        label = f"BoolConst {format_node(node)}"
+    else:
+        label = name
+    lines = [pad + label]
+    if isinstance(node, ast.Predicate):
+        return lines
+    for child in ast.children(node):
+        lines.extend(_tree_lines(child, depth + 1))
+    return lines
+
+
+def _specs_of(doc: Document, spec: str | None) -> list[str]:
+    if spec is None:
+        return list(doc.specs)
+    doc.spec(spec)  # raises with the list of names when unknown
+    return [spec]
+
+
+@main.command("parse")
+@click.argument("file")
+@click.option("--spec", "spec", default=None, metavar="NAME", help="Show only this spec.")
+@click.option("--raw", is_flag=True, help="Show the tree as parsed, before names are resolved and checked.")
+@click.option("--json", "as_json", is_flag=True, help="Print JSON: node types, children and spans.")
+def parse_command(file: str, spec: str | None, raw: bool, as_json: bool) -> None:
+    """Parse and check FILE; print the checked syntax tree of its specs."""
+    if raw:
+        text, name = _read_text(file)
+        module = parse_module(text, name)
+        if as_json:
+            click.echo(json.dumps(node_to_json(module), indent=2))
+        else:
+            for stmt in module.statements:
+                click.echo("\n".join(_tree_lines(stmt)))
+        return
+    try:
+        doc = load(Path(file))
+        names = _specs_of(doc, spec)
+    except StlError as exc:
+        _fail(exc.diagnostics, as_json)
+    if as_json:
+        payload = {
+            "file": doc.filename,
+            "signals": doc.signals,
+            "specs": {
+                n: {"horizon": horizon(doc.specs[n].formula), "formula": node_to_json(doc.specs[n].formula)}
+                for n in names
+            },
+        }
+        click.echo(json.dumps(payload, indent=2))
+        return
+    for n in names:
+        s = doc.specs[n]
+        click.echo(f"spec {n} (line {s.span.line if s.span else '?'}, horizon {horizon(s.formula)})")
+        click.echo("\n".join(_tree_lines(s.formula, 1)))
+
+
+# ----------------------------------------------------------------------------- info
+
+
+def _num(v: float | None) -> str:
+    if v is None:
+        return "-"
+    return str(int(v)) if float(v).is_integer() else repr(v)
+
+
+def _depth(v: float) -> int | None:
+    return None if math.isinf(v) else int(v)
+
+
+@main.command("info")
+@click.argument("file")
+@click.option("--spec", "spec", default=None, metavar="NAME", help="Show only this spec.")
+@click.option("--json", "as_json", is_flag=True, help="Print one JSON object.")
+def info_command(file: str, spec: str | None, as_json: bool) -> None:
+    """Summarise FILE: signals and ranges, constants, definitions, specs and their horizons."""
+    try:
+        doc = load(Path(file))
+        names = _specs_of(doc, spec)
+    except StlError as exc:
+        _fail(exc.diagnostics, as_json)
+    specs = []
+    for n in names:
+        f = doc.specs[n].formula
+        pd = past_depth(f)
+        specs.append({"name": n, "horizon": horizon(f), "past_depth": _depth(pd),
+                      "signals": list(signals_used(f)), "formula": format_node(f),
+                      "line": doc.specs[n].span.line if doc.specs[n].span else None})
+    if as_json:
+        click.echo(json.dumps({
+            "file": doc.filename,
+            "signals": [{"name": s.name, "lower": s.lower, "upper": s.upper} for s in doc.signal_info.values()],
+            "constants": doc.constants,
+            "definitions": [{"name": d.name, "params": list(d.params), "kind": d.kind}
+                            for d in doc.definitions.values()],
+            "specs": specs,
+        }, indent=2))
+        return
+    out = [doc.filename]
+    out.append(f"signals ({len(doc.signals)}, in channel order):")
+    w = max((len(s) for s in doc.signals), default=0)
+    for s in doc.signal_info.values():
+        rng = f"[{_num(s.lower)}, {_num(s.upper)}]" if s.bounded else "unbounded"
+        out.append(f"  {s.name.ljust(w)}  {rng}")
+    if doc.constants:
+        out.append("constants:")
+        for k, v in doc.constants.items():
+            out.append(f"  {k} = {_num(v)}")
+    if doc.definitions:
+        out.append("definitions:")
+        heads = [d.name + (f"({', '.join(d.params)})" if d.params else "") for d in doc.definitions.values()]
+        w = max(len(h) for h in heads)
+        for head, d in zip(heads, doc.definitions.values()):
+            out.append(f"  {head.ljust(w)}  {d.kind}")
+    out.append("specs:")
+    for s in specs:
+        pd = "unbounded" if s["past_depth"] is None else s["past_depth"]
+        out.append(f"  {s['name']}: horizon {s['horizon']}, past depth {pd}, reads {', '.join(s['signals']) or '-'}")
+        out.append(f"    {s['formula']}")
+    click.echo("\n".join(out))
+
+
+if __name__ == "__main__":  # pragma: no cover
+    main()

@@ -1,0 +1,334 @@
+"""The typed abstract syntax of stlc specifications.
+
+Every construct is a frozen dataclass with its source ``span``. Equality is structural and
+ignores spans (and the literal text of numbers), so ``parse(fmt(tree)) == tree`` can be tested.
+
+The parser produces *raw* trees, where every identifier is a ``Name`` or a ``Call``. The checker
+produces *resolved* trees, where identifiers have become ``Signal``, ``Constant``, ``Builtin`` or
+``Ref`` (a definition, expanded in ``Ref.body`` but keeping its name for display), and every
+interval bound is an integer ``Number``. The compiler only ever sees resolved trees.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, fields
+from typing import Iterator, Union
+
+from .errors import Span
+
+__all__ = [
+    "Node", "Number", "Name", "Call", "Neg", "BinOp", "Signal", "Constant", "Builtin", "Ref",
+    "BoolConst", "Predicate", "Not", "And", "Or", "Implies", "Iff", "Interval",
+    "Always", "Eventually", "Next", "Historically", "Once", "Prev", "Until", "Since",
+    "SignalDecl", "ConstDecl", "DefDecl", "SpecDecl", "Comment", "Module",
+    "children", "walk", "is_formula", "Temporal", "UNARY_TEMPORAL", "BINARY_TEMPORAL",
+    "ARITH_OPS", "COMPARISONS", "BUILTINS",
+]
+
+#: Arithmetic operators of ``BinOp``.
+ARITH_OPS = ("+", "-", "*", "/", "^")
+#: Comparison operators of ``Predicate``.
+COMPARISONS = (">=", ">", "<=", "<")
+#: Built-in functions and their arities (``None``: one or more arguments).
+BUILTINS: dict[str, int | None] = {
+    "abs": 1, "sqrt": 1, "exp": 1, "log": 1, "sin": 1, "cos": 1,
+    "min": None, "max": None, "hypot": 2,
+}
+
+
+@dataclass(frozen=True)
+class Node:
+    """Base class: a construct and where it came from."""
+
+    span: Span | None = field(default=None, compare=False, repr=False, kw_only=True)
+
+
+# ----------------------------------------------------------------------------- expressions
+
+
+@dataclass(frozen=True)
+class Number(Node):
+    """A numeric literal; ``text`` keeps its spelling for the formatter."""
+
+    value: float
+    text: str | None = field(default=None, compare=False)
+
+
+@dataclass(frozen=True)
+class Name(Node):
+    """An identifier before resolution: a signal, constant, parameter or definition."""
+
+    name: str
+
+
+@dataclass(frozen=True)
+class Call(Node):
+    """``name(args)`` before resolution: a definition with parameters or a built-in function."""
+
+    name: str
+    args: tuple[Node, ...]
+
+
+@dataclass(frozen=True)
+class Neg(Node):
+    """Unary minus."""
+
+    operand: Node
+
+
+@dataclass(frozen=True)
+class BinOp(Node):
+    """``left op right`` with ``op`` one of ``+ - * / ^``."""
+
+    op: str
+    left: Node
+    right: Node
+
+
+@dataclass(frozen=True)
+class Signal(Node):
+    """A resolved reference to a declared signal."""
+
+    name: str
+
+
+@dataclass(frozen=True)
+class Constant(Node):
+    """A resolved reference to a named constant, with its value."""
+
+    name: str
+    value: float
+
+
+@dataclass(frozen=True)
+class Builtin(Node):
+    """A resolved call of a built-in function such as ``abs`` or ``hypot``."""
+
+    func: str
+    args: tuple[Node, ...]
+
+
+@dataclass(frozen=True)
+class Ref(Node):
+    """A resolved use of a definition: its name and arguments for display, its expansion in ``body``.
+
+    ``body`` is a formula or an arithmetic expression, whichever the definition is. ``Ref`` is one
+    node: ``A and B`` where ``A`` is itself a conjunction stays a two-operand ``And``.
+    """
+
+    name: str
+    args: tuple[Node, ...]
+    body: Node
+
+
+# ----------------------------------------------------------------------------- formulas
+
+
+@dataclass(frozen=True)
+class BoolConst(Node):
+    """``true`` or ``false``."""
+
+    value: bool
+
+
+@dataclass(frozen=True)
+class Predicate(Node):
+    """``left op right`` with ``op`` one of ``>= > <= <``."""
+
+    left: Node
+    op: str
+    right: Node
+
+
+@dataclass(frozen=True)
+class Not(Node):
+    operand: Node
+
+
+@dataclass(frozen=True)
+class And(Node):
+    """An n-ary conjunction: a chain ``a and b and c`` is one node of three operands."""
+
+    operands: tuple[Node, ...]
+
+
+@dataclass(frozen=True)
+class Or(Node):
+    """An n-ary disjunction."""
+
+    operands: tuple[Node, ...]
+
+
+@dataclass(frozen=True)
+class Implies(Node):
+    left: Node
+    right: Node
+
+
+@dataclass(frozen=True)
+class Iff(Node):
+    left: Node
+    right: Node
+
+
+@dataclass(frozen=True)
+class Interval(Node):
+    """``[start, end]`` in integer steps; ``end is None`` means unbounded (past operators only).
+
+    In raw trees the bounds are arithmetic expressions; after checking they are integer ``Number``s.
+    """
+
+    start: Node
+    end: Node | None
+
+    @property
+    def lo(self) -> int:
+        """The resolved lower bound."""
+        assert isinstance(self.start, Number), "interval is not resolved"
+        return int(self.start.value)
+
+    @property
+    def hi(self) -> int | None:
+        """The resolved upper bound, or ``None`` when unbounded."""
+        if self.end is None:
+            return None
+        assert isinstance(self.end, Number), "interval is not resolved"
+        return int(self.end.value)
+
+
+@dataclass(frozen=True)
+class Always(Node):
+    interval: Interval | None
+    operand: Node
+
+
+@dataclass(frozen=True)
+class Eventually(Node):
+    interval: Interval | None
+    operand: Node
+
+
+@dataclass(frozen=True)
+class Next(Node):
+    operand: Node
+
+
+@dataclass(frozen=True)
+class Historically(Node):
+    interval: Interval | None
+    operand: Node
+
+
+@dataclass(frozen=True)
+class Once(Node):
+    interval: Interval | None
+    operand: Node
+
+
+@dataclass(frozen=True)
+class Prev(Node):
+    operand: Node
+
+
+@dataclass(frozen=True)
+class Until(Node):
+    interval: Interval | None
+    left: Node
+    right: Node
+
+
+@dataclass(frozen=True)
+class Since(Node):
+    interval: Interval | None
+    left: Node
+    right: Node
+
+
+Temporal = Union[Always, Eventually, Historically, Once]
+UNARY_TEMPORAL = (Always, Eventually, Historically, Once)
+BINARY_TEMPORAL = (Until, Since)
+
+_FORMULA_TYPES = (
+    BoolConst, Predicate, Not, And, Or, Implies, Iff,
+    Always, Eventually, Next, Historically, Once, Prev, Until, Since,
+)
+
+
+def is_formula(node: Node) -> bool:
+    """True for formula nodes (a ``Ref`` is a formula when its body is)."""
+    if isinstance(node, Ref):
+        return is_formula(node.body)
+    return isinstance(node, _FORMULA_TYPES)
+
+
+# ----------------------------------------------------------------------------- statements
+
+
+@dataclass(frozen=True)
+class SignalDecl(Node):
+    """``signal x, y in [lo, hi]``; ``bounds`` is ``None`` when no range is given."""
+
+    names: tuple[str, ...]
+    bounds: tuple[Node, Node] | None = None
+
+
+@dataclass(frozen=True)
+class ConstDecl(Node):
+    name: str
+    value: Node
+
+
+@dataclass(frozen=True)
+class DefDecl(Node):
+    """``def name(params) = body``; the body is a formula or an arithmetic expression."""
+
+    name: str
+    params: tuple[str, ...]
+    body: Node
+
+
+@dataclass(frozen=True)
+class SpecDecl(Node):
+    name: str
+    formula: Node
+
+
+@dataclass(frozen=True)
+class Comment(Node):
+    """A ``# ...`` comment, kept by the formatter."""
+
+    text: str
+
+
+@dataclass(frozen=True)
+class Module(Node):
+    """A whole file: its statements in order, and its comments (not part of equality)."""
+
+    statements: tuple[Node, ...]
+    comments: tuple[Comment, ...] = field(default=(), compare=False)
+
+
+# ----------------------------------------------------------------------------- traversal
+
+
+def children(node: Node) -> Iterator[Node]:
+    """The direct sub-nodes of ``node``, in field order."""
+    for f in fields(node):
+        if f.name == "span":
+            continue
+        value = getattr(node, f.name)
+        if isinstance(value, Node):
+            yield value
+        elif isinstance(value, tuple):
+            for item in value:
+                if isinstance(item, Node):
+                    yield item
+
+
+def walk(node: Node) -> Iterator[Node]:
+    """``node`` and all its descendants, depth first, parents before children."""
+    stack = [node]
+    while stack:
+        current = stack.pop()
+        yield current
+        stack.extend(reversed(list(children(current))))

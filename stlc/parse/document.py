@@ -1,0 +1,122 @@
+"""Reading a specification file into a checked ``Document``: the public entry point of parsing."""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
+from . import ast
+from .analysis import horizon, past_depth
+from .check import CheckedModule, Definition, SignalInfo, Spec, check_module
+from .errors import Diagnostic, StlError, StlFileError
+from .parser import parse_module
+
+__all__ = ["Document", "load", "loads", "read_source"]
+
+
+def read_source(path: str | os.PathLike[str]) -> str:
+    """The text of a specification file, or ``StlFileError`` naming the file and the problem."""
+    name = os.fspath(path)
+    try:
+        data = Path(name).read_bytes()
+    except FileNotFoundError:
+        raise StlFileError(Diagnostic("file", "no such file", name, 1, 1)) from None
+    except IsADirectoryError:
+        raise StlFileError(Diagnostic("file", "is a directory, expected a .stl file", name, 1, 1)) from None
+    except OSError as exc:
+        raise StlFileError(Diagnostic("file", f"cannot read the file: {exc.strerror or exc}", name, 1, 1)) from None
+    try:
+        text = data.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        line = data.count(b"\n", 0, exc.start) + 1
+        column = exc.start - (data.rfind(b"\n", 0, exc.start) + 1) + 1
+        line_bytes = data.split(b"\n")[line - 1]
+        raise StlFileError(
+            Diagnostic("encoding", f"the file is not valid UTF-8: byte 0x{data[exc.start]:02x} cannot be decoded",
+                       name, line, column, line_bytes.decode("utf-8", errors="replace"))
+        ) from None
+    return text[1:] if text.startswith("\ufeff") else text
+
+
+@dataclass(frozen=True)
+class Document:
+    """A checked specification file: its signals, constants, definitions and specs."""
+
+    filename: str
+    text: str
+    module: ast.Module
+    checked: CheckedModule
+
+    @property
+    def signals(self) -> tuple[str, ...]:
+        """Signal names in declaration order: the channel order of a ``(batch, time, n)`` tensor."""
+        return tuple(self.checked.signals)
+
+    @property
+    def signal_info(self) -> dict[str, SignalInfo]:
+        return self.checked.signals
+
+    @property
+    def constants(self) -> dict[str, float]:
+        return self.checked.constants
+
+    @property
+    def definitions(self) -> dict[str, Definition]:
+        return self.checked.definitions
+
+    @property
+    def specs(self) -> dict[str, Spec]:
+        return self.checked.specs
+
+    def spec(self, name: str | None = None) -> Spec:
+        """The spec called ``name``; with no name, the only spec of the file.
+
+        Raises ``StlError`` when the name is unknown or, without a name, when the file has
+        several specs (the message lists them) or none.
+        """
+        if name is None:
+            if len(self.specs) == 1:
+                return next(iter(self.specs.values()))
+            if not self.specs:
+                raise StlError(Diagnostic("no-spec", "the file has no 'spec' statement", self.filename, 1, 1))
+            names = ", ".join(self.specs)
+            raise StlError(Diagnostic("spec-choice", f"the file has several specs ({names}); choose one by name",
+                                      self.filename, 1, 1))
+        if name not in self.specs:
+            names = ", ".join(self.specs) or "none"
+            raise StlError(Diagnostic("unknown-spec", f"no spec named '{name}' (the file has: {names})",
+                                      self.filename, 1, 1))
+        return self.specs[name]
+
+    def horizon(self, name: str | None = None) -> int:
+        return horizon(self.spec(name).formula)
+
+    def past_depth(self, name: str | None = None) -> float:
+        return past_depth(self.spec(name).formula)
+
+
+def loads(text: str, filename: str = "<string>") -> Document:
+    """Parse and check specification ``text``; raises ``StlError`` subclasses on bad input."""
+    module = parse_module(text, filename)
+    if not module.statements:
+        raise StlFileError(
+            Diagnostic("empty", "the file has no statements; expected 'signal', 'const', 'def' or 'spec'",
+                       filename, 1, 1)
+        )
+    checked = check_module(module, text, filename)
+    return Document(filename, text, module, checked)
+
+
+def load(source: str | os.PathLike[str]) -> Document:
+    """A ``Document`` from a path, or from specification text.
+
+    A ``pathlib.Path`` (or any path-like object) is always read as a file. A string is read as a
+    file when it names one or ends in ``.stl``; otherwise it is the specification text itself.
+    """
+    if isinstance(source, os.PathLike):
+        path = os.fspath(source)
+        return loads(read_source(path), path)
+    if "\n" not in source and (source.endswith(".stl") or os.path.isfile(source)):
+        return loads(read_source(source), source)
+    return loads(source)

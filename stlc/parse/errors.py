@@ -1,0 +1,140 @@
+"""One exception family for every problem in a user's specification text.
+
+Each error carries the file, the 1-based line and column, the offending source line and a
+short machine-readable code, so that the CLI can print ``file.stl:LINE:COL: error: MESSAGE``
+with a caret, and tools can read the same fields from the exception.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+__all__ = [
+    "Diagnostic",
+    "StlError",
+    "StlSyntaxError",
+    "StlCheckError",
+    "StlFileError",
+    "Span",
+]
+
+
+@dataclass(frozen=True)
+class Span:
+    """Where a construct stands in its source: 1-based lines and columns, 0-based offsets."""
+
+    file: str
+    line: int
+    column: int
+    end_line: int
+    end_column: int
+    start: int = 0
+    end: int = 0
+
+    def to_json(self) -> dict[str, object]:
+        return {
+            "file": self.file,
+            "line": self.line,
+            "column": self.column,
+            "end_line": self.end_line,
+            "end_column": self.end_column,
+        }
+
+
+@dataclass(frozen=True)
+class Diagnostic:
+    """One message about one place in the source."""
+
+    code: str
+    message: str
+    file: str
+    line: int
+    column: int
+    source_line: str = ""
+    end_column: int | None = None
+    notes: tuple[str, ...] = field(default=())
+
+    def format(self) -> str:
+        """``file:LINE:COL: error: MESSAGE``, the source line, and a caret under the column."""
+        head = f"{self.file}:{self.line}:{self.column}: error: {self.message}"
+        lines = [head]
+        if self.source_line:
+            text = self.source_line.rstrip("\n").expandtabs(1)
+            lines.append(f"  {text}")
+            width = 1
+            if self.end_column is not None and self.end_column > self.column:
+                width = min(self.end_column - self.column, max(1, len(text) - self.column + 1))
+            lines.append("  " + " " * (self.column - 1) + "^" * width)
+        lines.extend(f"  note: {n}" for n in self.notes)
+        return "\n".join(lines)
+
+    def to_json(self) -> dict[str, object]:
+        return {
+            "code": self.code,
+            "message": self.message,
+            "file": self.file,
+            "line": self.line,
+            "column": self.column,
+            "end_column": self.end_column,
+            "notes": list(self.notes),
+        }
+
+
+class StlError(Exception):
+    """Base of every error about user input; ``diagnostics`` holds one or more messages.
+
+    The attributes of the first diagnostic are mirrored on the exception (``file``, ``line``,
+    ``column``, ``message``, ``code``, ``source_line``) for convenience.
+    """
+
+    def __init__(self, diagnostics: list[Diagnostic] | Diagnostic):
+        if isinstance(diagnostics, Diagnostic):
+            diagnostics = [diagnostics]
+        if not diagnostics:
+            raise ValueError("an StlError needs at least one diagnostic")
+        self.diagnostics: list[Diagnostic] = list(diagnostics)
+        first = self.diagnostics[0]
+        self.file = first.file
+        self.line = first.line
+        self.column = first.column
+        self.message = first.message
+        self.code = first.code
+        self.source_line = first.source_line
+        super().__init__(first.format() if len(self.diagnostics) == 1 else self.format())
+
+    def format(self) -> str:
+        """All diagnostics, formatted for a terminal, separated by newlines."""
+        return "\n".join(d.format() for d in self.diagnostics)
+
+
+class StlSyntaxError(StlError):
+    """The text is not a sentence of the grammar."""
+
+
+class StlCheckError(StlError):
+    """The text parses but is ill-formed: names, types, arities, intervals, recursion."""
+
+
+class StlFileError(StlError):
+    """The file cannot be read: missing, unreadable, not UTF-8, empty."""
+
+
+def source_line_at(text: str, line: int) -> str:
+    """The 1-based ``line`` of ``text`` without its newline, or '' past the end."""
+    lines = text.splitlines()
+    return lines[line - 1] if 1 <= line <= len(lines) else ""
+
+
+def diagnostic_at(code: str, message: str, span: Span, text: str, notes: tuple[str, ...] = ()) -> Diagnostic:
+    """A diagnostic for ``span`` in source ``text``."""
+    end_column = span.end_column if span.end_line == span.line else None
+    return Diagnostic(
+        code=code,
+        message=message,
+        file=span.file,
+        line=span.line,
+        column=span.column,
+        source_line=source_line_at(text, span.line),
+        end_column=end_column,
+        notes=notes,
+    )
