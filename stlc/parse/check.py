@@ -292,7 +292,8 @@ class _Checker:
         if isinstance(stmt, ast.DefDecl):
             params = {p: _Param(p, span=stmt.span) for p in stmt.params}
             n_before = len(self.errors)
-            _, kind = self.expr(stmt.body, _Scope(params, expanding=(name,)))
+            chain = (scope.expanding if scope else ()) + (name,)
+            _, kind = self.expr(stmt.body, _Scope(params, expanding=chain))
             if len(self.errors) > n_before:
                 kind = BAD
         else:

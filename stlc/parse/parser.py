@@ -348,11 +348,19 @@ def _syntax_error(text: str, filename: str, err: UnexpectedInput) -> StlSyntaxEr
             if opened is not None:
                 oline, ocol = _line_col(text, opened[1])
                 notes.append(f"the '{opened[0]}' at line {oline}, column {ocol} is not closed")
-        if tok.type == "NAME" and tok.value in OPERATOR_LETTERS:
-            notes.append(
-                f"'{tok.value}' is read as a name here; as an operator it needs "
-                + ("an interval, e.g. " + tok.value + "[0, 5]" if tok.value in "GFHO" else "its operands")
-            )
+        previous = (err.token_history or [None])[-1]
+        if previous is not None and previous.type == "NAME" and previous.value in OPERATOR_LETTERS:
+            letter = previous.value
+            if letter in "GF":
+                hint = f"an interval, e.g. {letter}[0, 5]"
+            elif letter in "HO":
+                word = "historically" if letter == "H" else "once"
+                hint = f"an interval, e.g. {letter}[0, 5]; write '{word}' for the unbounded past"
+            elif letter in "XY":
+                hint = "a formula right after it"
+            else:
+                hint = "a formula on each side"
+            notes.append(f"'{letter}' is read as a name here; as an operator it needs {hint}")
         if tok.type == "CMP" and "AND" in expected:
             notes.append("comparisons do not chain: write 'a <= x and x <= b'")
         end_column = tok.end_column if tok.type != "$END" and tok.end_line == line else None
