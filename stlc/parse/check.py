@@ -219,7 +219,8 @@ class _Checker:
             if isinstance(stmt, ast.DefDecl) and self.decls.get(stmt.name) is stmt:
                 kind = self.definition_kind(stmt.name, stmt.span)
                 if kind != BAD:
-                    definitions[stmt.name] = Definition(stmt.name, stmt.params, kind, stmt.body, stmt.span)
+                    kind_name = "formula" if kind == FORMULA else "expression"
+                    definitions[stmt.name] = Definition(stmt.name, stmt.params, kind_name, stmt.body, stmt.span)
         specs: dict[str, Spec] = {}
         for stmt in self.module.statements:
             if isinstance(stmt, ast.SpecDecl) and self.decls.get(stmt.name) is stmt:
@@ -254,7 +255,8 @@ class _Checker:
             return None
         depends = _first_dependency(node)
         if depends is not None:
-            self.error("not-constant", f"{what} must be a constant, but it depends on {depends}", raw.span, scope)
+            self.error("not-constant", f"{what} must be a constant expression, but it depends on {depends}",
+                       raw.span, scope)
             return None
         value = const_value(node)
         if value is None or not math.isfinite(value):
@@ -262,7 +264,7 @@ class _Checker:
             return None
         return value
 
-    def constant(self, name: str) -> float | None:
+    def constant(self, name: str, chain: tuple[str, ...] = ()) -> float | None:
         state = self.const_state.get(name)
         if state == "done":
             return self.constants.get(name)
@@ -271,8 +273,8 @@ class _Checker:
         stmt = self.decls[name]
         assert isinstance(stmt, ast.ConstDecl)
         self.const_state[name] = "busy"
-        node, kind = self.expr(stmt.value, _Scope({}, expanding=(name,)))
-        value = self.require_constant(node, kind, stmt.value, f"constant '{name}'")
+        node, kind = self.expr(stmt.value, _Scope({}, expanding=chain + (name,)))
+        value = self.require_constant(node, kind, stmt.value, f"the value of constant '{name}'")
         self.const_state[name] = "done"
         if value is not None:
             self.constants[name] = value
@@ -373,7 +375,7 @@ class _Checker:
                 chain = " -> ".join(scope.expanding + (name,))
                 self.error("recursion", f"recursive constant: {chain}", node.span, scope)
                 return node, BAD
-            value = self.constant(name)
+            value = self.constant(name, scope.expanding)
             if value is None:
                 return node, BAD
             return ast.Constant(name, value, span=node.span), NUMBER

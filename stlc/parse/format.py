@@ -148,43 +148,62 @@ def format_module(module: ast.Module) -> str:
     """A whole file in canonical form, keeping every comment.
 
     Comments before a statement stay before it; a comment on a statement's last line stays at
-    its end; comments inside a statement move just above it. A run of blank lines between two
-    items becomes one blank line.
+    its end, and such trailing comments on consecutive lines are aligned one column apart from
+    the longest line; comments inside a statement move just above it. A run of blank lines
+    between two items becomes one blank line.
     """
     comments = sorted(module.comments, key=lambda c: c.span.start if c.span else 0)
-    out: list[str] = []
+    out: list[list[str | None]] = []  # [code, trailing comment or None]
     last_line = 0  # last source line already emitted
 
     def emit_gap(source_line: int) -> None:
         if out and source_line > last_line + 1:
-            out.append("")
+            out.append(["", None])
 
     ci = 0
     for stmt in module.statements:
-        assert stmt.span is not None
+        if stmt.span is None:  # a tree built in code: no comments or blank lines to place
+            out.extend([line, None] for line in format_statement(stmt))
+            continue
         start, end = stmt.span.start, stmt.span.end
         while ci < len(comments) and comments[ci].span.start < start:
             c = comments[ci]
             emit_gap(c.span.line)
-            out.append(c.text)
+            out.append([c.text, None])
             last_line = c.span.line
             ci += 1
         emit_gap(stmt.span.line)
-        inner = []
         while ci < len(comments) and comments[ci].span.start < end:
-            inner.append(comments[ci].text)
+            out.append([comments[ci].text, None])
             ci += 1
-        out.extend(inner)
-        lines = format_statement(stmt)
+        lines: list[list[str | None]] = [[line, None] for line in format_statement(stmt)]
         last_line = stmt.span.end_line
         if ci < len(comments) and comments[ci].span.line == stmt.span.end_line:
-            lines[-1] += "  " + comments[ci].text
+            lines[-1][1] = comments[ci].text
             ci += 1
         out.extend(lines)
     while ci < len(comments):
         c = comments[ci]
         emit_gap(c.span.line)
-        out.append(c.text)
+        out.append([c.text, None])
         last_line = c.span.line
         ci += 1
-    return "\n".join(out) + "\n" if out else ""
+    return "".join(line + "\n" for line in _align_trailing(out))
+
+
+def _align_trailing(rows: list[list[str | None]]) -> list[str]:
+    """Lines with trailing comments, aligned in runs of consecutive commented lines."""
+    result: list[str] = []
+    i = 0
+    while i < len(rows):
+        if rows[i][1] is None:
+            result.append(rows[i][0] or "")
+            i += 1
+            continue
+        j = i
+        while j < len(rows) and rows[j][1] is not None:
+            j += 1
+        width = max(len(rows[k][0] or "") for k in range(i, j))
+        result.extend(f"{(rows[k][0] or '').ljust(width)}  {rows[k][1]}" for k in range(i, j))
+        i = j
+    return result

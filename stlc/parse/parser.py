@@ -361,6 +361,8 @@ def _syntax_error(text: str, filename: str, err: UnexpectedInput) -> StlSyntaxEr
             else:
                 hint = "a formula on each side"
             notes.append(f"'{letter}' is read as a name here; as an operator it needs {hint}")
+        if tok.type in ("__ANON_0", "IFF"):
+            notes.append("'<->' does not chain: add parentheses, e.g. (a <-> b) <-> c")
         if tok.type == "CMP" and "AND" in expected:
             notes.append("comparisons do not chain: write 'a <= x and x <= b'")
         end_column = tok.end_column if tok.type != "$END" and tok.end_line == line else None

@@ -1,0 +1,144 @@
+"""The command line: outputs, exit codes, errors without tracebacks, safe rewriting."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+from click.testing import CliRunner
+
+from stlc.cli import EXIT_INPUT, EXIT_OK, EXIT_VIOLATED, main
+
+ROOT = Path(__file__).resolve().parents[1]
+CS1 = str(ROOT / "specs" / "cs1.stl")
+
+
+def run(*args: str, input: str | None = None):
+    return CliRunner().invoke(main, list(args), input=input, catch_exceptions=False)
+
+
+def test_info_shows_phi1_with_horizon_20() -> None:
+    r = run("info", CS1)
+    assert r.exit_code == EXIT_OK
+    assert "phi1: horizon 20, past depth 0, reads x, y" in r.output
+    assert "x      [0, 10]" in r.output and "theta  unbounded" in r.output
+
+
+def test_info_json() -> None:
+    r = run("info", CS1, "--json")
+    data = json.loads(r.output)
+    assert data["specs"] == [{
+        "name": "phi1", "horizon": 20, "past_depth": 0, "signals": ["x", "y"], "line": 24,
+        "formula": "eventually[1, 10] (A or B) and eventually[11, 20] C and always[0, 20] not Obs",
+    }]
+    assert [s["name"] for s in data["signals"]] == ["x", "y", "theta"]
+    assert data["signals"][2] == {"name": "theta", "lower": None, "upper": None}
+    assert {"name": "box", "params": ["a", "b", "c", "d"], "kind": "formula"} in data["definitions"]
+
+
+def test_info_unknown_spec_lists_the_names() -> None:
+    r = run("info", CS1, "--spec", "nope")
+    assert r.exit_code == EXIT_INPUT
+    assert "no spec named 'nope' (the file has: phi1)" in r.output
+
+
+def test_parse_json_has_types_children_and_spans() -> None:
+    r = run("parse", CS1, "--json")
+    data = json.loads(r.output)
+    f = data["specs"]["phi1"]["formula"]
+    assert f["type"] == "And" and len(f["operands"]) == 3
+    ev = f["operands"][0]
+    assert ev["type"] == "Eventually" and ev["interval"]["lo"] == 1 and ev["interval"]["hi"] == 10
+    assert ev["operand"]["type"] == "Or"
+    assert ev["operand"]["operands"][0]["type"] == "Ref" and ev["operand"]["operands"][0]["name"] == "A"
+    assert f["span"]["line"] == 24 and f["span"]["column"] == 13
+
+
+def test_parse_tree_and_raw() -> None:
+    r = run("parse", CS1)
+    assert r.exit_code == 0
+    assert r.output.splitlines()[:3] == ["spec phi1 (line 24, horizon 20)", "  And", "    Eventually [1, 10]"]
+    raw = run("parse", CS1, "--raw", "--json")
+    assert json.loads(raw.output)["type"] == "Module"
+
+
+def test_errors_exit_2_with_file_line_column_and_caret(tmp_path: Path) -> None:
+    bad = tmp_path / "bad.stl"
+    bad.write_text("signal x\nspec a = always[0,5] y > 0\n")
+    r = run("info", str(bad))
+    assert r.exit_code == EXIT_INPUT
+    assert r.output.splitlines() == [
+        f"{bad}:2:22: error: unknown name 'y'",
+        "  spec a = always[0,5] y > 0",
+        "                       ^",
+    ]
+
+
+def test_errors_as_json(tmp_path: Path) -> None:
+    bad = tmp_path / "bad.stl"
+    bad.write_text("signal x\nspec a = always[0,5] y > 0\n")
+    r = CliRunner().invoke(main, ["info", str(bad), "--json"])
+    payload = json.loads(r.stdout)
+    assert r.exit_code == EXIT_INPUT
+    assert payload["ok"] is False
+    assert payload["errors"][0]["code"] == "unknown-name"
+    assert (payload["errors"][0]["line"], payload["errors"][0]["column"]) == (2, 22)
+
+
+def test_missing_file_is_an_input_error(tmp_path: Path) -> None:
+    r = run("info", str(tmp_path / "missing.stl"))
+    assert r.exit_code == EXIT_INPUT
+    assert "missing.stl:1:1: error: no such file" in r.output
+
+
+def test_fmt_prints_checks_and_writes(tmp_path: Path) -> None:
+    f = tmp_path / "a.stl"
+    f.write_text("signal x   # pos\nspec a=G[0,5]x>0\n")
+    r = run("fmt", str(f))
+    assert r.exit_code == 0
+    assert r.output == "signal x  # pos\nspec a = always[0, 5] x > 0\n"
+    assert f.read_text() == "signal x   # pos\nspec a=G[0,5]x>0\n"  # printing never touches the file
+    r = run("fmt", "--check", str(f))
+    assert r.exit_code == EXIT_VIOLATED and "not in canonical form" in r.output
+    r = run("fmt", "--write", str(f))
+    assert r.exit_code == 0 and f.read_text() == "signal x  # pos\nspec a = always[0, 5] x > 0\n"
+    assert run("fmt", "--check", str(f)).exit_code == EXIT_OK
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["a.stl"]  # no temporary file left behind
+
+
+def test_fmt_does_not_write_a_file_with_errors(tmp_path: Path) -> None:
+    f = tmp_path / "a.stl"
+    f.write_text("spec a = (x > 0\n")
+    r = run("fmt", "--write", str(f))
+    assert r.exit_code == EXIT_INPUT
+    assert f.read_text() == "spec a = (x > 0\n"
+
+
+def test_fmt_reads_standard_input() -> None:
+    r = run("fmt", "-", input="spec a=x>0&y<1")
+    assert r.output == "spec a = x > 0 and y < 1\n"
+
+
+def test_fmt_option_errors_are_usage_errors(tmp_path: Path) -> None:
+    r = CliRunner().invoke(main, ["fmt", "--check", "--write", CS1])
+    assert r.exit_code == 2 and "exclude each other" in r.output
+
+
+@pytest.mark.parametrize("command", ["fmt", "parse", "info"])
+def test_every_command_has_help(command: str) -> None:
+    r = run(command, "--help")
+    assert r.exit_code == 0 and "Usage:" in r.output
+
+
+def test_console_script_never_prints_a_traceback(tmp_path: Path) -> None:
+    bad = tmp_path / "bad.stl"
+    bad.write_bytes(b"signal x\nspec a = x \xff> 0\n")
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    proc = subprocess.run([sys.executable, "-m", "stlc", "info", str(bad)], capture_output=True, text=True, env=env)
+    assert proc.returncode == EXIT_INPUT
+    assert "Traceback" not in proc.stderr
+    assert f"{bad}:2:12: error: the file is not valid UTF-8" in proc.stderr
