@@ -59,3 +59,103 @@ def signals_used(node: ast.Node) -> tuple[str, ...]:
         if isinstance(n, ast.Signal):
             seen.setdefault(n.name)
     return tuple(seen)
+
+
+Range = tuple[float, float]
+
+
+def _mul(a: Range, b: Range) -> Range:
+    products = []
+    for x in a:
+        for y in b:
+            p = x * y
+            products.append(0.0 if math.isnan(p) else p)  # inf * 0: the bound 0 is attained
+    return min(products), max(products)
+
+
+def value_range(node: ast.Node, ranges: dict[str, Range]) -> Range:
+    """Bounds of a resolved arithmetic expression over the signals' ``ranges`` (interval arithmetic).
+
+    Signals missing from ``ranges`` are unbounded. The bounds are sound, not always tight.
+    """
+    inf = math.inf
+    if isinstance(node, ast.Number):
+        return node.value, node.value
+    if isinstance(node, ast.Constant):
+        return node.value, node.value
+    if isinstance(node, ast.Signal):
+        return ranges.get(node.name, (-inf, inf))
+    if isinstance(node, ast.Ref):
+        return value_range(node.body, ranges)
+    if isinstance(node, ast.Neg):
+        lo, hi = value_range(node.operand, ranges)
+        return -hi, -lo
+    if isinstance(node, ast.BinOp):
+        a = value_range(node.left, ranges)
+        b = value_range(node.right, ranges)
+        if node.op == "+":
+            return a[0] + b[0], a[1] + b[1]
+        if node.op == "-":
+            return a[0] - b[1], a[1] - b[0]
+        if node.op == "*":
+            return _mul(a, b)
+        if node.op == "/":
+            if b[0] <= 0 <= b[1]:
+                return -inf, inf
+            return _mul(a, (1 / b[1], 1 / b[0]))
+        return _power_range(a, b)
+    if isinstance(node, ast.Builtin):
+        args = [value_range(x, ranges) for x in node.args]
+        lo, hi = args[0]
+        f = node.func
+        if f == "abs":
+            if lo >= 0:
+                return lo, hi
+            if hi <= 0:
+                return -hi, -lo
+            return 0.0, max(-lo, hi)
+        if f == "sqrt":
+            return math.sqrt(max(lo, 0.0)), math.sqrt(max(hi, 0.0))
+        if f == "exp":
+            return _safe(math.exp, lo), _safe(math.exp, hi)
+        if f == "log":
+            return (math.log(lo) if lo > 0 else -inf), (math.log(hi) if hi > 0 else -inf)
+        if f in ("sin", "cos"):
+            return -1.0, 1.0
+        if f == "min":
+            return min(r[0] for r in args), min(r[1] for r in args)
+        if f == "max":
+            return max(r[0] for r in args), max(r[1] for r in args)
+        if f == "hypot":
+            mags = [value_range(ast.Builtin("abs", (x,)), ranges) for x in node.args]
+            return math.hypot(mags[0][0], mags[1][0]), math.hypot(mags[0][1], mags[1][1])
+    return -inf, inf
+
+
+def _safe(f, v: float) -> float:
+    try:
+        return f(v)
+    except OverflowError:
+        return math.inf
+
+
+def _power_range(base: Range, exponent: Range) -> Range:
+    inf = math.inf
+    if exponent[0] != exponent[1]:
+        return -inf, inf
+    p = exponent[0]
+    lo, hi = base
+    if p == 0:
+        return 1.0, 1.0
+    if float(p).is_integer():
+        n = int(p)
+        if n > 0 and n % 2 == 0:
+            m_lo = 0.0 if lo <= 0 <= hi else min(abs(lo), abs(hi))
+            return _safe(lambda v: v ** n, m_lo), _safe(lambda v: v ** n, max(abs(lo), abs(hi)))
+        if n > 0:
+            return _safe(lambda v: v ** n, lo) if lo > -inf else -inf, _safe(lambda v: v ** n, hi)
+    if lo > 0 and p > 0:
+        return lo ** p, _safe(lambda v: v ** p, hi)
+    if lo > 0 and p < 0:
+        return (hi ** p if hi < inf else 0.0), lo ** p
+    return -inf, inf

@@ -50,11 +50,13 @@ class Definition:
 
 @dataclass(frozen=True)
 class Spec:
-    """A checked ``spec``: its resolved formula, ready for the compiler."""
+    """A checked ``spec``: its resolved formula and the file's signals, ready for the compiler."""
 
     name: str
     formula: ast.Node
     span: Span | None = field(default=None, compare=False)
+    signals: tuple[SignalInfo, ...] = field(default=(), compare=False)
+    filename: str = field(default="<string>", compare=False)
 
 
 @dataclass(frozen=True)
@@ -222,11 +224,12 @@ class _Checker:
                     kind_name = "formula" if kind == FORMULA else "expression"
                     definitions[stmt.name] = Definition(stmt.name, stmt.params, kind_name, stmt.body, stmt.span)
         specs: dict[str, Spec] = {}
+        signals = tuple(self.signals.values())
         for stmt in self.module.statements:
             if isinstance(stmt, ast.SpecDecl) and self.decls.get(stmt.name) is stmt:
                 node, kind = self.spec_formula(stmt.name)
                 if kind == FORMULA:
-                    specs[stmt.name] = Spec(stmt.name, node, stmt.span)
+                    specs[stmt.name] = Spec(stmt.name, node, stmt.span, signals, self.filename)
         return CheckedModule(dict(self.signals), dict(self.constants), definitions, specs)
 
     def signal_range(self, stmt: ast.SignalDecl) -> None:

@@ -1,0 +1,318 @@
+"""A checked spec as a batched, differentiable torch robustness function.
+
+``Robustness`` evaluates a resolved formula over traces ``(batch, time, n)`` (channels in the
+document's signal order) or a mapping ``name -> (batch, time)``. Each sub-formula yields a tensor
+``(batch, T - horizon(sub))``: its robustness at every time where its horizon fits, so that the
+robustness signal of the whole spec has ``T - horizon`` samples and ``forward`` (time 0) evaluates
+only the first ``horizon + 1`` samples.
+"""
+
+from __future__ import annotations
+
+import math
+import warnings
+from collections.abc import Mapping
+from typing import Any
+
+import numpy as np
+import torch
+
+from ..parse import ast
+from ..parse.analysis import horizon, past_depth, signals_used, value_range
+from ..parse.check import SignalInfo, Spec
+from ..parse.errors import Diagnostic, StlError
+from ..parse.format import format_node
+from .semantics import Agm, Semantics
+
+__all__ = ["Robustness", "StlTraceError", "StlWarning"]
+
+
+class StlTraceError(StlError):
+    """A trace that does not fit the spec: shape, missing signals, non-finite values, too short."""
+
+
+class StlWarning(UserWarning):
+    """A spec that compiles but may not mean what its author expects (e.g. AGM predicates off [-1, 1])."""
+
+
+def _trace_error(message: str, source: str = "<trace>", line: int = 1, column: int = 1) -> StlTraceError:
+    return StlTraceError(Diagnostic("trace", message, source, line, column))
+
+
+_BUILTINS = {
+    "abs": torch.abs, "sqrt": torch.sqrt, "exp": torch.exp, "log": torch.log,
+    "sin": torch.sin, "cos": torch.cos,
+}
+
+
+class Robustness(torch.nn.Module):
+    """The robustness of one spec under one semantics.
+
+    ``module(trace)`` is the robustness at time 0, shape ``(batch,)``; ``module.signal(trace)`` the
+    robustness at every time where the horizon fits, shape ``(batch, T - horizon)``;
+    ``module.at(trace, t)`` the robustness at time ``t``. An unbatched trace ``(T, n)`` gives
+    unbatched results.
+    """
+
+    def __init__(self, spec: Spec, semantics: Semantics, *, dtype: torch.dtype = torch.float64,
+                 device: torch.device | str | None = None, normalize: bool = False, check_finite: bool = True):
+        super().__init__()
+        if not isinstance(spec, Spec):
+            raise TypeError(f"expected a checked Spec (doc.spec(name)), got {type(spec).__name__}")
+        if dtype not in (torch.float64, torch.float32, torch.float16, torch.bfloat16):
+            raise TypeError(f"robustness needs a floating-point dtype, got {dtype}")
+        self.spec = spec
+        self.semantics = semantics
+        self.dtype = dtype
+        self.device = None if device is None else torch.device(device)
+        self.check_finite = check_finite
+        self.horizon = horizon(spec.formula)
+        self.past_depth = past_depth(spec.formula)
+        self.signal_names: tuple[str, ...] = tuple(s.name for s in spec.signals)
+        self.used: tuple[str, ...] = signals_used(spec.formula)
+        self._index = {s.name: s.index for s in spec.signals}
+        self._ranges = {s.name: (s.lower, s.upper) for s in spec.signals if s.bounded}
+        self.warnings: list[str] = []
+        self._scale: dict[int, float] = {}
+        if normalize:
+            self._normalise(spec.signals)
+        elif isinstance(semantics, Agm):
+            self._warn_off_unit_range()
+
+    # -- predicates and normalisation
+    def _predicates(self) -> list[ast.Predicate]:
+        seen: dict[int, ast.Predicate] = {}
+        for n in ast.walk(self.spec.formula):
+            if isinstance(n, ast.Predicate):
+                seen.setdefault(id(n), n)
+        return list(seen.values())
+
+    def _where(self, node: ast.Node) -> str:
+        span = node.span
+        place = f"{span.file}:{span.line}:{span.column}: " if span is not None else ""
+        return f"{place}predicate '{format_node(node)}'"
+
+    def _predicate_range(self, p: ast.Predicate) -> tuple[float, float]:
+        lo_l, hi_l = value_range(p.left, self._ranges)
+        lo_r, hi_r = value_range(p.right, self._ranges)
+        if p.op in (">=", ">"):
+            return lo_l - hi_r, hi_l - lo_r
+        return lo_r - hi_l, hi_r - lo_l
+
+    def _normalise(self, signals: tuple[SignalInfo, ...]) -> None:
+        for p in self._predicates():
+            lo, hi = self._predicate_range(p)
+            if not (math.isfinite(lo) and math.isfinite(hi)):
+                unbounded = [s for s in signals_used(p) if s not in self._ranges]
+                why = (f"signal '{unbounded[0]}' has no declared range" if unbounded
+                       else "its value is unbounded over the declared ranges")
+                raise StlError(Diagnostic(
+                    "normalise", f"cannot normalise {self._where(p)}: {why}",
+                    p.span.file if p.span else self.spec.filename, p.span.line if p.span else 1,
+                    p.span.column if p.span else 1))
+            scale = max(abs(lo), abs(hi))
+            if scale > 0:
+                self._scale[id(p)] = scale
+
+    def _warn_off_unit_range(self) -> None:
+        for p in self._predicates():
+            lo, hi = self._predicate_range(p)
+            if lo < -1 or hi > 1:
+                bounds = f"[{lo:g}, {hi:g}]"
+                msg = (f"{self._where(p)} ranges over {bounds} on the declared signal ranges; AGM expects "
+                       "predicates in [-1, 1]: scale it in the spec or compile with normalize=True")
+                self.warnings.append(msg)
+                warnings.warn(msg, StlWarning, stacklevel=3)
+
+    # -- inputs
+    def _as_tensor(self, trace: Any) -> tuple[torch.Tensor, bool]:
+        if isinstance(trace, Mapping):
+            missing = [s for s in self.used if s not in trace]
+            if missing:
+                have = ", ".join(map(str, trace)) or "none"
+                raise _trace_error(f"missing signal(s) {', '.join(missing)} (the trace has: {have})")
+            present = [s for s in self.signal_names if s in trace]
+            first = torch.as_tensor(trace[present[0]]) if present else None
+            shape = first.shape if first is not None else None
+            columns = []
+            for name in self.signal_names:
+                if name in trace:
+                    col = torch.as_tensor(trace[name])
+                    if shape is not None and col.shape != shape:
+                        raise _trace_error(f"signal '{name}' has shape {tuple(col.shape)}, others {tuple(shape)}")
+                    columns.append(col.to(self.dtype))
+                else:  # not read by this spec: any value will do
+                    columns.append(None)
+            if shape is None:
+                raise _trace_error(f"the trace has none of the signals {', '.join(self.signal_names)}")
+            device = self.device or first.device
+            columns = [torch.zeros(shape, dtype=self.dtype) if c is None else c for c in columns]
+            x = torch.stack([c.to(device) for c in columns], dim=-1)
+        else:
+            if isinstance(trace, np.ndarray):
+                trace = torch.from_numpy(trace)
+            if not isinstance(trace, torch.Tensor):
+                raise TypeError(f"a trace is a tensor (batch, time, n) or a mapping name -> (batch, time), "
+                                f"got {type(trace).__name__}")
+            x = trace
+            if x.dim() not in (2, 3):
+                raise _trace_error(f"a trace tensor has shape (batch, time, n) or (time, n), got {tuple(x.shape)}")
+            if x.shape[-1] != len(self.signal_names):
+                raise _trace_error(f"the trace has {x.shape[-1]} channels but the spec declares "
+                                   f"{len(self.signal_names)} signals ({', '.join(self.signal_names)})")
+            x = x.to(dtype=self.dtype, device=self.device or x.device)
+        unbatched = x.dim() == 2
+        if unbatched:
+            x = x.unsqueeze(0)
+        if self.check_finite:
+            used_idx = [self._index[s] for s in self.used]
+            if used_idx:
+                part = x[..., used_idx]
+                bad = ~torch.isfinite(part)
+                if bool(bad.any()):
+                    b, t, c = (int(v) for v in bad.nonzero()[0])
+                    raise _trace_error(f"signal '{self.used[c]}' is {part[b, t, c].item()} at sample {t}"
+                                       + (f" of trace {b}" if x.shape[0] > 1 else ""))
+        return x, unbatched
+
+    def _need(self, x: torch.Tensor, samples: int, what: str) -> None:
+        if x.shape[1] < samples:
+            raise _trace_error(f"{what} needs at least {samples} samples (horizon {self.horizon}), "
+                               f"the trace has {x.shape[1]}")
+
+    # -- public evaluation
+    def forward(self, trace: Any) -> torch.Tensor:
+        """Robustness at time 0: ``(batch,)``, or a scalar for an unbatched trace."""
+        x, unbatched = self._as_tensor(trace)
+        self._need(x, self.horizon + 1, "the robustness at time 0")
+        out = self._evaluate(x[:, : self.horizon + 1])[:, 0]
+        return out[0] if unbatched else out
+
+    def signal(self, trace: Any) -> torch.Tensor:
+        """Robustness at every time where the horizon fits: ``(batch, T - horizon)``."""
+        x, unbatched = self._as_tensor(trace)
+        self._need(x, self.horizon + 1, "the robustness signal")
+        out = self._evaluate(x)
+        return out[0] if unbatched else out
+
+    def at(self, trace: Any, t: int) -> torch.Tensor:
+        """Robustness at time ``t`` (past operators see samples 0..t)."""
+        if t < 0:
+            raise _trace_error(f"time {t} is negative")
+        x, unbatched = self._as_tensor(trace)
+        self._need(x, t + self.horizon + 1, f"the robustness at time {t}")
+        out = self._evaluate(x[:, : t + self.horizon + 1])[:, t]
+        return out[0] if unbatched else out
+
+    def _evaluate(self, x: torch.Tensor) -> torch.Tensor:
+        memo: dict[int, torch.Tensor] = {}
+        out = self._formula(self.spec.formula, x, memo)
+        return out.expand(x.shape[0], x.shape[1] - self.horizon)
+
+    # -- formulas: (batch, L) tensors, L = T - horizon(node)
+    def _formula(self, node: ast.Node, x: torch.Tensor, memo: dict[int, torch.Tensor]) -> torch.Tensor:
+        key = id(node)
+        if key in memo:
+            return memo[key]
+        out = self._formula_uncached(node, x, memo)
+        memo[key] = out
+        return out
+
+    def _formula_uncached(self, node: ast.Node, x: torch.Tensor, memo) -> torch.Tensor:
+        sem = self.semantics
+        f = lambda n: self._formula(n, x, memo)  # noqa: E731
+        if isinstance(node, ast.Ref):
+            return f(node.body)
+        if isinstance(node, ast.Predicate):
+            left, right = self._expr(node.left, x), self._expr(node.right, x)
+            value = left - right if node.op in (">=", ">") else right - left
+            scale = self._scale.get(id(node))
+            if scale is not None:
+                value = value / scale
+            return value.expand(x.shape[0], x.shape[1])
+        if isinstance(node, ast.BoolConst):
+            v = sem.top if node.value else sem.bottom
+            return torch.full((x.shape[0], x.shape[1]), v, dtype=x.dtype, device=x.device)
+        if isinstance(node, ast.Not):
+            return -f(node.operand)
+        if isinstance(node, (ast.And, ast.Or)):
+            parts = [f(o) for o in node.operands]
+            length = min(p.shape[-1] for p in parts)
+            stacked = torch.stack([p[..., :length] for p in parts])
+            return sem.conj(stacked, 0) if isinstance(node, ast.And) else sem.disj(stacked, 0)
+        if isinstance(node, ast.Implies):
+            left, right = _align(-f(node.left), f(node.right))
+            return sem.disj(torch.stack([left, right]), 0)
+        if isinstance(node, ast.Iff):
+            a, b = _align(f(node.left), f(node.right))
+            forward = sem.disj(torch.stack([-a, b]), 0)
+            backward = sem.disj(torch.stack([-b, a]), 0)
+            return sem.conj(torch.stack([forward, backward]), 0)
+        if isinstance(node, (ast.Always, ast.Eventually)):
+            child = f(node.operand)
+            lo, hi = node.interval.lo, node.interval.hi
+            shifted = child[..., lo:]
+            w = hi - lo + 1
+            return sem.window_conj(shifted, w) if isinstance(node, ast.Always) else sem.window_disj(shifted, w)
+        if isinstance(node, (ast.Historically, ast.Once)):
+            child = f(node.operand)
+            lo, hi = node.interval.lo, node.interval.hi
+            if isinstance(node, ast.Historically):
+                return sem.past_window_conj(child, lo, hi)
+            return sem.past_window_disj(child, lo, hi)
+        if isinstance(node, ast.Next):
+            return f(node.operand)[..., 1:]
+        if isinstance(node, ast.Prev):
+            child = f(node.operand)
+            head = torch.full_like(child[..., :1], sem.prev_fill())
+            return torch.cat([head, child[..., :-1]], dim=-1)
+        if isinstance(node, ast.Until):
+            left, right = _align(f(node.left), f(node.right))
+            return sem.until(left, right, node.interval.lo, node.interval.hi)
+        if isinstance(node, ast.Since):
+            left, right = _align(f(node.left), f(node.right))
+            return sem.since(left, right, node.interval.lo, node.interval.hi)
+        raise TypeError(f"not a resolved formula node: {type(node).__name__}")
+
+    # -- arithmetic: tensors broadcastable to (batch, T)
+    def _expr(self, node: ast.Node, x: torch.Tensor) -> torch.Tensor:
+        if isinstance(node, ast.Number) or isinstance(node, ast.Constant):
+            return torch.tensor(node.value, dtype=x.dtype, device=x.device)
+        if isinstance(node, ast.Signal):
+            return x[..., self._index[node.name]]
+        if isinstance(node, ast.Ref):
+            return self._expr(node.body, x)
+        if isinstance(node, ast.Neg):
+            return -self._expr(node.operand, x)
+        if isinstance(node, ast.BinOp):
+            a, b = self._expr(node.left, x), self._expr(node.right, x)
+            if node.op == "+":
+                return a + b
+            if node.op == "-":
+                return a - b
+            if node.op == "*":
+                return a * b
+            if node.op == "/":
+                return a / b
+            return torch.pow(a, b)
+        if isinstance(node, ast.Builtin):
+            args = [self._expr(a, x) for a in node.args]
+            if node.func in _BUILTINS:
+                return _BUILTINS[node.func](args[0])
+            if node.func == "hypot":
+                return torch.hypot(*torch.broadcast_tensors(args[0], args[1]))
+            reduce = torch.minimum if node.func == "min" else torch.maximum
+            out = args[0]
+            for a in args[1:]:
+                out = reduce(out, a)
+            return out
+        raise TypeError(f"not a resolved expression node: {type(node).__name__}")
+
+    def extra_repr(self) -> str:
+        return (f"spec={self.spec.name!r}, semantics={self.semantics.describe()!r}, horizon={self.horizon}, "
+                f"dtype={self.dtype}")
+
+
+def _align(a: torch.Tensor, b: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    n = min(a.shape[-1], b.shape[-1])
+    return a[..., :n], b[..., :n]

@@ -1,0 +1,146 @@
+"""An independent brute-force evaluator written from the definitions, for testing only.
+
+Plain Python floats and loops, one time point at a time: no windows, no scans, no torch. Each
+semantics is a pair of n-ary ``conj``/``disj`` functions and the values of ``true``/``false``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Callable, Sequence
+
+from stlc.parse import ast
+
+Values = Sequence[float]
+
+
+@dataclass(frozen=True)
+class RefSemantics:
+    conj: Callable[[Values], float]
+    top: float
+    bottom: float
+
+    def disj(self, values: Values) -> float:
+        return -self.conj([-v for v in values])
+
+
+def _agm_conj(values: Values, shifted: bool) -> float:
+    m = len(values)
+    if all(v > 0 for v in values):
+        if shifted:  # (prod (1 + r_i))^(1/m) - 1
+            return math.exp(math.fsum(math.log(1 + v) for v in values) / m) - 1
+        return math.exp(math.fsum(math.log(v) for v in values) / m)  # (prod r_i)^(1/m)
+    return math.fsum(min(v, 0.0) for v in values) / m
+
+
+def _soft_conj(values: Values, tau: float) -> float:
+    finite = [v for v in values if v != math.inf]
+    if not finite:
+        return math.inf
+    low = min(finite)
+    if low == -math.inf:
+        return -math.inf
+    return low - math.log(math.fsum(math.exp(-tau * (v - low)) for v in finite)) / tau
+
+
+STANDARD = RefSemantics(min, math.inf, -math.inf)
+AGM = RefSemantics(lambda v: _agm_conj(v, True), 1.0, -1.0)
+AGM_UNSHIFTED = RefSemantics(lambda v: _agm_conj(v, False), 1.0, -1.0)
+
+
+def smooth(tau: float) -> RefSemantics:
+    return RefSemantics(lambda v: _soft_conj(v, tau), math.inf, -math.inf)
+
+
+def reference(name: str, temperature: float = 10.0) -> RefSemantics:
+    return {"standard": STANDARD, "agm": AGM, "agm-unshifted": AGM_UNSHIFTED}.get(name) or smooth(temperature)
+
+
+def expr_value(node: ast.Node, trace: dict[str, Values], t: int) -> float:
+    if isinstance(node, (ast.Number, ast.Constant)):
+        return node.value
+    if isinstance(node, ast.Signal):
+        return trace[node.name][t]
+    if isinstance(node, ast.Ref):
+        return expr_value(node.body, trace, t)
+    if isinstance(node, ast.Neg):
+        return -expr_value(node.operand, trace, t)
+    if isinstance(node, ast.BinOp):
+        a, b = expr_value(node.left, trace, t), expr_value(node.right, trace, t)
+        if node.op == "+":
+            return a + b
+        if node.op == "-":
+            return a - b
+        if node.op == "*":
+            return a * b
+        if node.op == "/":
+            return a / b
+        return a ** b
+    if isinstance(node, ast.Builtin):
+        args = [expr_value(a, trace, t) for a in node.args]
+        if node.func == "min":
+            return min(args)
+        if node.func == "max":
+            return max(args)
+        if node.func == "hypot":
+            return math.hypot(*args)
+        return {"abs": abs, "sqrt": math.sqrt, "exp": math.exp, "log": math.log, "sin": math.sin,
+                "cos": math.cos}[node.func](args[0])
+    raise TypeError(type(node).__name__)
+
+
+def rho(node: ast.Node, trace: dict[str, Values], t: int, sem: RefSemantics, scale=None) -> float:
+    """Robustness of ``node`` at time ``t`` (``scale``: optional predicate -> divisor)."""
+    r = lambda n, u: rho(n, trace, u, sem, scale)  # noqa: E731
+    if isinstance(node, ast.Ref):
+        return r(node.body, t)
+    if isinstance(node, ast.BoolConst):
+        return sem.top if node.value else sem.bottom
+    if isinstance(node, ast.Predicate):
+        left, right = expr_value(node.left, trace, t), expr_value(node.right, trace, t)
+        value = left - right if node.op in (">", ">=") else right - left
+        return value / scale(node) if scale is not None else value
+    if isinstance(node, ast.Not):
+        return -r(node.operand, t)
+    if isinstance(node, ast.And):
+        return sem.conj([r(o, t) for o in node.operands])
+    if isinstance(node, ast.Or):
+        return sem.disj([r(o, t) for o in node.operands])
+    if isinstance(node, ast.Implies):
+        return sem.disj([-r(node.left, t), r(node.right, t)])
+    if isinstance(node, ast.Iff):
+        a, b = r(node.left, t), r(node.right, t)
+        return sem.conj([sem.disj([-a, b]), sem.disj([-b, a])])
+    if isinstance(node, ast.Always):
+        return sem.conj([r(node.operand, t + k) for k in range(node.interval.lo, node.interval.hi + 1)])
+    if isinstance(node, ast.Eventually):
+        return sem.disj([r(node.operand, t + k) for k in range(node.interval.lo, node.interval.hi + 1)])
+    if isinstance(node, (ast.Historically, ast.Once)):
+        hi = t if node.interval.hi is None else node.interval.hi
+        times = [t - k for k in range(node.interval.lo, hi + 1) if t - k >= 0]
+        if isinstance(node, ast.Historically):
+            return sem.conj([r(node.operand, u) for u in times]) if times else sem.top
+        return sem.disj([r(node.operand, u) for u in times]) if times else sem.bottom
+    if isinstance(node, ast.Next):
+        return r(node.operand, t + 1)
+    if isinstance(node, ast.Prev):
+        return sem.top if t == 0 else r(node.operand, t - 1)
+    if isinstance(node, ast.Until):
+        terms = []
+        for tp in range(t + node.interval.lo, t + node.interval.hi + 1):
+            right = r(node.right, tp)
+            lefts = [r(node.left, u) for u in range(t, tp)]
+            terms.append(sem.conj([right, sem.conj(lefts)]) if lefts else right)
+        return sem.disj(terms)
+    if isinstance(node, ast.Since):
+        hi = t if node.interval.hi is None else node.interval.hi
+        terms = []
+        for tp in range(t - hi, t - node.interval.lo + 1):
+            if tp < 0:
+                continue
+            right = r(node.right, tp)
+            lefts = [r(node.left, u) for u in range(tp + 1, t + 1)]
+            terms.append(sem.conj([right, sem.conj(lefts)]) if lefts else right)
+        return sem.disj(terms) if terms else sem.bottom
+    raise TypeError(type(node).__name__)
