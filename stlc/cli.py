@@ -322,5 +322,87 @@ def info_command(file: str, spec: str | None, as_json: bool) -> None:
     click.echo("\n".join(out))
 
 
+# ----------------------------------------------------------------------------- check
+
+SEMANTICS_NAMES = ("standard", "agm", "agm-unshifted", "smooth")
+
+
+def _json_number(v: float) -> float | str:
+    """JSON has no infinities: they travel as the strings "inf" and "-inf"."""
+    return v if math.isfinite(v) else ("inf" if v > 0 else "-inf")
+
+
+@main.command("check")
+@click.argument("spec_file", metavar="SPEC.stl")
+@click.argument("trace_file", metavar="TRACE")
+@click.option("--spec", "spec", default=None, metavar="NAME", help="The spec to check (default: the only one).")
+@click.option("--semantics", type=click.Choice(SEMANTICS_NAMES), default="standard", show_default=True,
+              help="Quantitative semantics of the robustness.")
+@click.option("--temperature", type=float, default=10.0, show_default=True,
+              help="Sharpness of the smooth semantics (larger: closer to standard).")
+@click.option("--normalize", is_flag=True, help="Scale every predicate into [-1, 1] by the declared signal ranges.")
+@click.option("--at", "at", type=click.IntRange(min=0), default=0, show_default=True,
+              help="The step at which to evaluate the robustness.")
+@click.option("--json", "as_json", is_flag=True, help="Print one JSON object.")
+def check_command(spec_file: str, trace_file: str, spec: str | None, semantics: str, temperature: float,
+                  normalize: bool, at: int, as_json: bool) -> None:
+    """Evaluate the robustness of a spec on a recorded trace (CSV: a header of signal names and an
+    optional t/time column, then one row per step).
+
+    Exit 0 when satisfied (robustness > 0), 1 when violated, 2 for an input error.
+    """
+    import warnings
+
+    from .compile import StlWarning, compile as compile_spec
+    from .traces import read_traces
+
+    try:
+        doc = load(Path(spec_file))
+        chosen = doc.spec(spec)
+        traces = read_traces(trace_file)
+    except StlError as exc:
+        _fail(exc.diagnostics, as_json)
+    trace = traces[0]
+    for note in trace.warnings:
+        click.echo(f"warning: {note}", err=True)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", StlWarning)
+        try:
+            robustness = compile_spec(chosen, semantics, normalize=normalize, temperature=temperature)
+        except StlError as exc:
+            _fail(exc.diagnostics, as_json)
+    for w in caught:
+        click.echo(f"warning: {w.message}", err=True)
+    used = robustness.used
+    missing = [s for s in used if s not in trace.names]
+    if missing:
+        raise InputError(f"{trace.source}: spec '{chosen.name}' reads signal(s) {', '.join(missing)} that the "
+                         f"trace lacks; the trace has: {', '.join(trace.names) or 'no signal columns'}")
+    for extra in (n for n in trace.names if n not in doc.signals):
+        click.echo(f"warning: {trace.source}: ignoring column '{extra}', which is not a signal of "
+                   f"{doc.filename}", err=True)
+    needed = at + robustness.horizon + 1
+    if trace.samples < needed:
+        where = f" at step {at}" if at else ""
+        raise InputError(f"{trace.source}: spec '{chosen.name}' has horizon {robustness.horizon}, so its "
+                         f"robustness{where} needs at least {needed} samples; the trace has {trace.samples}")
+    names = tuple(n for n in doc.signals if n in trace.names)
+    value = float(robustness.at(trace.mapping(names), at))
+    satisfied = value > 0
+    if as_json:
+        click.echo(json.dumps({
+            "spec": chosen.name, "file": doc.filename, "trace": trace.source, "semantics": semantics,
+            "robustness": _json_number(value), "satisfied": satisfied, "horizon": robustness.horizon,
+            "samples": trace.samples, "at": at,
+            **({"temperature": temperature} if semantics == "smooth" else {}),
+            **({"normalized": True} if normalize else {}),
+        }))
+    else:
+        verdict = "satisfied" if satisfied else "violated"
+        click.echo(f"{chosen.name}: {verdict}, robustness {value:.6g} at step {at} "
+                   f"({robustness.semantics.describe()}, horizon {robustness.horizon}, {trace.samples} samples)")
+    sys.exit(EXIT_OK if satisfied else EXIT_VIOLATED)
+
+
 if __name__ == "__main__":  # pragma: no cover
     main()

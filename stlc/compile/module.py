@@ -125,7 +125,8 @@ class Robustness(torch.nn.Module):
                 warnings.warn(msg, StlWarning, stacklevel=3)
 
     # -- inputs
-    def _as_tensor(self, trace: Any) -> tuple[torch.Tensor, bool]:
+    def _as_tensor(self, trace: Any, samples: int | None = None) -> tuple[torch.Tensor, bool]:
+        """``(batch, time, n)`` in this module's dtype and device; only the first ``samples``."""
         if isinstance(trace, Mapping):
             missing = [s for s in self.used if s not in trace]
             if missing:
@@ -140,13 +141,14 @@ class Robustness(torch.nn.Module):
                     col = torch.as_tensor(trace[name])
                     if shape is not None and col.shape != shape:
                         raise _trace_error(f"signal '{name}' has shape {tuple(col.shape)}, others {tuple(shape)}")
-                    columns.append(col.to(self.dtype))
+                    columns.append((col[..., :samples] if samples is not None else col).to(self.dtype))
                 else:  # not read by this spec: any value will do
                     columns.append(None)
             if shape is None:
                 raise _trace_error(f"the trace has none of the signals {', '.join(self.signal_names)}")
             device = self.device or first.device
-            columns = [torch.zeros(shape, dtype=self.dtype) if c is None else c for c in columns]
+            like = next(c for c in columns if c is not None)
+            columns = [torch.zeros_like(like) if c is None else c for c in columns]
             x = torch.stack([c.to(device) for c in columns], dim=-1)
         else:
             if isinstance(trace, np.ndarray):
@@ -160,19 +162,21 @@ class Robustness(torch.nn.Module):
             if x.shape[-1] != len(self.signal_names):
                 raise _trace_error(f"the trace has {x.shape[-1]} channels but the spec declares "
                                    f"{len(self.signal_names)} signals ({', '.join(self.signal_names)})")
+            x = x[..., :samples, :] if samples is not None else x
             x = x.to(dtype=self.dtype, device=self.device or x.device)
         unbatched = x.dim() == 2
         if unbatched:
             x = x.unsqueeze(0)
-        if self.check_finite:
+        if samples is not None:
+            x = x[:, :samples]
+        if self.check_finite and not bool(torch.isfinite(x).all()):
             used_idx = [self._index[s] for s in self.used]
-            if used_idx:
-                part = x[..., used_idx]
-                bad = ~torch.isfinite(part)
-                if bool(bad.any()):
-                    b, t, c = (int(v) for v in bad.nonzero()[0])
-                    raise _trace_error(f"signal '{self.used[c]}' is {part[b, t, c].item()} at sample {t}"
-                                       + (f" of trace {b}" if x.shape[0] > 1 else ""))
+            part = x[..., used_idx]
+            bad = ~torch.isfinite(part)
+            if bool(bad.any()):
+                b, t, c = (int(v) for v in bad.nonzero()[0])
+                raise _trace_error(f"signal '{self.used[c]}' is {part[b, t, c].item()} at sample {t}"
+                                   + (f" of trace {b}" if x.shape[0] > 1 else ""))
         return x, unbatched
 
     def _need(self, x: torch.Tensor, samples: int, what: str) -> None:
@@ -182,10 +186,13 @@ class Robustness(torch.nn.Module):
 
     # -- public evaluation
     def forward(self, trace: Any) -> torch.Tensor:
-        """Robustness at time 0: ``(batch,)``, or a scalar for an unbatched trace."""
-        x, unbatched = self._as_tensor(trace)
+        """Robustness at time 0: ``(batch,)``, or a scalar for an unbatched trace.
+
+        Only the first ``horizon + 1`` samples are read (and checked).
+        """
+        x, unbatched = self._as_tensor(trace, samples=self.horizon + 1)
         self._need(x, self.horizon + 1, "the robustness at time 0")
-        out = self._evaluate(x[:, : self.horizon + 1])[:, 0]
+        out = self._evaluate(x)[:, 0]
         return out[0] if unbatched else out
 
     def signal(self, trace: Any) -> torch.Tensor:
@@ -199,14 +206,25 @@ class Robustness(torch.nn.Module):
         """Robustness at time ``t`` (past operators see samples 0..t)."""
         if t < 0:
             raise _trace_error(f"time {t} is negative")
-        x, unbatched = self._as_tensor(trace)
+        x, unbatched = self._as_tensor(trace, samples=t + self.horizon + 1)
         self._need(x, t + self.horizon + 1, f"the robustness at time {t}")
-        out = self._evaluate(x[:, : t + self.horizon + 1])[:, t]
+        out = self._evaluate(x)[:, t]
         return out[0] if unbatched else out
 
+    #: Traces are evaluated in groups of about this many samples, so that intermediate results
+    #: stay in cache (measured: 3-10 times faster than one pass over a large batch).
+    chunk_samples = 1 << 20
+
     def _evaluate(self, x: torch.Tensor) -> torch.Tensor:
+        per_chunk = max(1, self.chunk_samples // max(1, x.shape[1]))
+        if x.shape[0] <= per_chunk:
+            return self._evaluate_chunk(x)
+        return torch.cat([self._evaluate_chunk(part) for part in x.split(per_chunk)], dim=0)
+
+    def _evaluate_chunk(self, x: torch.Tensor) -> torch.Tensor:
+        channels = x.transpose(1, 2).contiguous()  # (batch, n, T): each signal contiguous in time
         memo: dict[int, torch.Tensor] = {}
-        out = self._formula(self.spec.formula, x, memo)
+        out = self._formula(self.spec.formula, channels, memo)
         return out.expand(x.shape[0], x.shape[1] - self.horizon)
 
     # -- formulas: (batch, L) tensors, L = T - horizon(node)
@@ -219,6 +237,7 @@ class Robustness(torch.nn.Module):
         return out
 
     def _formula_uncached(self, node: ast.Node, x: torch.Tensor, memo) -> torch.Tensor:
+        """The robustness of ``node``: ``(batch, L)``; ``x`` is ``(batch, n, T)``."""
         sem = self.semantics
         f = lambda n: self._formula(n, x, memo)  # noqa: E731
         if isinstance(node, ast.Ref):
@@ -229,25 +248,23 @@ class Robustness(torch.nn.Module):
             scale = self._scale.get(id(node))
             if scale is not None:
                 value = value / scale
-            return value.expand(x.shape[0], x.shape[1])
+            return value.expand(x.shape[0], x.shape[2])
         if isinstance(node, ast.BoolConst):
             v = sem.top if node.value else sem.bottom
-            return torch.full((x.shape[0], x.shape[1]), v, dtype=x.dtype, device=x.device)
+            return torch.full((x.shape[0], x.shape[2]), v, dtype=x.dtype, device=x.device)
         if isinstance(node, ast.Not):
             return -f(node.operand)
         if isinstance(node, (ast.And, ast.Or)):
             parts = [f(o) for o in node.operands]
             length = min(p.shape[-1] for p in parts)
-            stacked = torch.stack([p[..., :length] for p in parts])
-            return sem.conj(stacked, 0) if isinstance(node, ast.And) else sem.disj(stacked, 0)
+            parts = [p[..., :length] for p in parts]
+            return sem.conj_many(parts) if isinstance(node, ast.And) else sem.disj_many(parts)
         if isinstance(node, ast.Implies):
             left, right = _align(-f(node.left), f(node.right))
-            return sem.disj(torch.stack([left, right]), 0)
+            return sem.disj_many([left, right])
         if isinstance(node, ast.Iff):
             a, b = _align(f(node.left), f(node.right))
-            forward = sem.disj(torch.stack([-a, b]), 0)
-            backward = sem.disj(torch.stack([-b, a]), 0)
-            return sem.conj(torch.stack([forward, backward]), 0)
+            return sem.conj_many([sem.disj_many([-a, b]), sem.disj_many([-b, a])])
         if isinstance(node, (ast.Always, ast.Eventually)):
             child = f(node.operand)
             lo, hi = node.interval.lo, node.interval.hi
@@ -274,12 +291,12 @@ class Robustness(torch.nn.Module):
             return sem.since(left, right, node.interval.lo, node.interval.hi)
         raise TypeError(f"not a resolved formula node: {type(node).__name__}")
 
-    # -- arithmetic: tensors broadcastable to (batch, T)
+    # -- arithmetic: tensors broadcastable to (batch, T); ``x`` is (batch, n, T)
     def _expr(self, node: ast.Node, x: torch.Tensor) -> torch.Tensor:
         if isinstance(node, ast.Number) or isinstance(node, ast.Constant):
             return torch.tensor(node.value, dtype=x.dtype, device=x.device)
         if isinstance(node, ast.Signal):
-            return x[..., self._index[node.name]]
+            return x[:, self._index[node.name]]
         if isinstance(node, ast.Ref):
             return self._expr(node.body, x)
         if isinstance(node, ast.Neg):

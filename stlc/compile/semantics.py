@@ -47,6 +47,13 @@ class Semantics(ABC):
     def disj(self, xs: torch.Tensor, dim: int) -> torch.Tensor:
         return -self.conj(-xs, dim)
 
+    def conj_many(self, parts: list[torch.Tensor]) -> torch.Tensor:
+        """The conjunction of equally shaped tensors (default: stack, then ``conj``)."""
+        return self.conj(torch.stack(parts), 0)
+
+    def disj_many(self, parts: list[torch.Tensor]) -> torch.Tensor:
+        return self.disj(torch.stack(parts), 0)
+
     # -- future windows: out[t] = conj(x[t : t + w])
     def window_conj(self, x: torch.Tensor, w: int) -> torch.Tensor:
         return self.conj(x.unfold(-1, w, 1), -1)
@@ -114,6 +121,18 @@ class Standard(Semantics):
 
     def disj(self, xs, dim):
         return xs.amax(dim)
+
+    def conj_many(self, parts):
+        out = parts[0]
+        for p in parts[1:]:
+            out = torch.minimum(out, p)
+        return out
+
+    def disj_many(self, parts):
+        out = parts[0]
+        for p in parts[1:]:
+            out = torch.maximum(out, p)
+        return out
 
     def window_conj(self, x, w):
         return sliding_min(x, w)

@@ -2,10 +2,12 @@
 
 Every kernel returns, for a window of ``w`` samples, the ``L - w + 1`` values
 ``out[..., t] = reduce(x[..., t : t + w])``. Short windows use ``unfold`` (fast for a handful of
-samples); long windows split time into blocks of ``w`` samples and combine a suffix scan of one
-block with a prefix scan of the next (van Herk / Gil-Werman for min and max, the same blocking for
-sums and log-sum-exp, which also keeps float64 sums accurate to about ``w`` roundings instead of
-``T``). All kernels are differentiable and run unchanged on CPU and CUDA.
+samples). Min and max up to ``DOUBLING_WINDOW`` samples use doubling (``log2 w`` elementwise passes,
+measured fastest on these CPUs); longer windows, and all sums and log-sum-exps, split time into
+blocks of ``w`` samples and combine a suffix scan of one block with a prefix scan of the next
+(van Herk / Gil-Werman), a constant number of passes whatever ``w``. The blocking also keeps float64
+sums accurate to about ``w`` roundings instead of ``T``. All kernels are differentiable and run
+unchanged on CPU and CUDA.
 """
 
 from __future__ import annotations
@@ -21,7 +23,12 @@ __all__ = [
 ]
 
 #: Windows up to this length use ``unfold`` directly.
-SMALL_WINDOW = 16
+SMALL_WINDOW = 8
+#: Min/max windows up to this length use doubling (ceil(log2 w) elementwise passes, the fastest
+#: here); longer ones the van Herk block scan (a constant number of passes, whatever ``w``).
+DOUBLING_WINDOW = 4096
+#: ``until`` over windows up to this length uses a running minimum (O(T w), few passes).
+DIRECT_UNTIL_WINDOW = 32
 
 
 def _blocks(x: torch.Tensor, w: int, fill: float) -> tuple[torch.Tensor, int]:
@@ -57,6 +64,17 @@ def _combine(x: torch.Tensor, w: int, fill: float, prefix, suffix, join, aligned
     return torch.where(aligned, head, join(head, tail))
 
 
+def _doubling(x: torch.Tensor, w: int, op) -> torch.Tensor:
+    """Sparse-table windows: after the loop ``m[i]`` reduces ``x[i : i + k]``, ``k`` the largest
+    power of two not above ``w``; two overlapping such windows cover ``x[i : i + w]``."""
+    n_out = x.shape[-1] - w + 1
+    m, k = x, 1
+    while 2 * k <= w:
+        m = op(m[..., :-k], m[..., k:])
+        k *= 2
+    return op(m[..., :n_out], m[..., w - k : w - k + n_out])
+
+
 def sliding_max(x: torch.Tensor, w: int) -> torch.Tensor:
     """``max(x[..., t : t + w])`` for every full window."""
     _check(x, w)
@@ -64,6 +82,8 @@ def sliding_max(x: torch.Tensor, w: int) -> torch.Tensor:
         return x
     if w <= SMALL_WINDOW:
         return x.unfold(-1, w, 1).amax(-1)
+    if w <= DOUBLING_WINDOW:
+        return _doubling(x, w, torch.maximum)
     return _combine(
         x, w, -math.inf,
         lambda b: b.cummax(-1).values,
@@ -79,6 +99,8 @@ def sliding_min(x: torch.Tensor, w: int) -> torch.Tensor:
         return x
     if w <= SMALL_WINDOW:
         return x.unfold(-1, w, 1).amin(-1)
+    if w <= DOUBLING_WINDOW:
+        return _doubling(x, w, torch.minimum)
     return _combine(
         x, w, math.inf,
         lambda b: b.cummin(-1).values,
@@ -140,7 +162,8 @@ def suffix_clamp_scan(lo: torch.Tensor, hi: torch.Tensor) -> tuple[torch.Tensor,
 def until_max_min(left: torch.Tensor, right: torch.Tensor, w: int) -> torch.Tensor:
     """``max over t' in [t, t+w] of min(right[t'], min(left[t .. t'-1]))`` for t in [0, L - w).
 
-    The max-min (standard) until with the interval ``[0, w]``, in O(T log w): time is cut into
+    The max-min (standard) until with the interval ``[0, w]``. Windows up to
+    ``DIRECT_UNTIL_WINDOW`` use a running minimum; longer ones cost O(T log w): time is cut into
     blocks of ``w + 1`` samples; the part of the window inside the block of ``t`` is a suffix
     composition of clamps ``v -> max(right, min(left, v))``, the part in the next block a prefix
     max of ``min(right, exclusive prefix min of left)``.
@@ -151,6 +174,14 @@ def until_max_min(left: torch.Tensor, right: torch.Tensor, w: int) -> torch.Tens
     n_out = length - w
     if n_out < 1:
         raise ValueError(f"until over [0, {w}] needs more than {w} samples, got {length}")
+    if w <= DIRECT_UNTIL_WINDOW:  # 2w + 1 elementwise passes: fastest for short windows
+        best = right[..., :n_out]
+        reach = left[..., :n_out]
+        for k in range(1, w + 1):
+            best = torch.maximum(best, torch.minimum(right[..., k : k + n_out], reach))
+            if k < w:
+                reach = torch.minimum(reach, left[..., k : k + n_out])
+        return best
     size = w + 1
     lb, nb = _blocks(left, size, math.inf)
     rb, _ = _blocks(right, size, -math.inf)

@@ -1,0 +1,228 @@
+"""Offline robustness signals: stlc against rtamt, PyTeLo and stlcg++ on the same traces.
+
+    python benchmarks/robustness.py            # full grid (T up to 10^6), about 10 minutes here
+    python benchmarks/robustness.py --quick    # T up to 10^5
+    bash benchmarks/setup_peers.sh             # once: a venv with PyTeLo and stlcg++ (antlr4 4.13)
+
+Each peer runs in its own subprocess (``peers.py``) on traces rebuilt from the same seed; every
+time is the median of several runs after a warm-up, for the whole robustness signal (every t
+where the horizon fits). The first values of each peer are compared with stlc's ("agree"):
+rtamt must match exactly; PyTeLo and stlcg++ put the left side of ``until`` on [t, t'] and are not
+compared on it; stlcg++ computes in float32. Peers are skipped where they would run for minutes
+(rtamt's and PyTeLo's cost grows with the window) or, for stlcg++, need O(T^2) memory.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import statistics
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+HERE = Path(__file__).resolve().parent
+ROOT = HERE.parent
+sys.path.insert(0, str(ROOT))
+
+import stlc  # noqa: E402
+from stlc.parse import ast, horizon  # noqa: E402
+from stlc.parse.check import const_value  # noqa: E402
+
+PEERS_PYTHON = HERE / ".peers" / "bin" / "python"
+
+FORMULAS = {
+    "G[0,10]": ("signal x, y\nspec s = always[0, 10] x >= 0.5", (-1, 1)),
+    "G[0,20](F[0,3]x & F[0,3]y)": (
+        "signal x, y\nspec s = always[0, 20] (eventually[0, 3] x >= 0.5 and eventually[0, 3] y >= 0.5)", (-1, 1)),
+    "x U[1,5] y": ("signal x, y\nspec s = x >= 0.5 until[1, 5] y >= 0.5", (-1, 1)),
+    "phi1 (case study 1)": ((ROOT / "specs" / "cs1.stl").read_text(), (0, 10)),
+    "G[0,10]F[0,10]": ("signal x, y\nspec s = always[0, 10] eventually[0, 10] x >= 0.5", (-1, 1)),
+    "G[0,100]F[0,100]": ("signal x, y\nspec s = always[0, 100] eventually[0, 100] x >= 0.5", (-1, 1)),
+    "G[0,1000]F[0,1000]": ("signal x, y\nspec s = always[0, 1000] eventually[0, 1000] x >= 0.5", (-1, 1)),
+}
+
+
+# ----------------------------------------------------------------------------- formula trees for peers
+
+
+def _value(node: ast.Node, point: dict[str, float]) -> float:
+    if isinstance(node, ast.Signal):
+        return point[node.name]
+    if isinstance(node, ast.Ref):
+        return _value(node.body, point)
+    if isinstance(node, ast.Neg):
+        return -_value(node.operand, point)
+    if isinstance(node, ast.BinOp):
+        a, b = _value(node.left, point), _value(node.right, point)
+        return {"+": a + b, "-": a - b, "*": a * b, "/": a / b if b else math.nan, "^": a ** b}[node.op]
+    v = const_value(node)
+    if v is None:
+        raise ValueError(f"not an affine predicate: {type(node).__name__}")
+    return v
+
+
+def _affine(pred: ast.Predicate, names: list[str]) -> dict:
+    def value(point):
+        left, right = _value(pred.left, point), _value(pred.right, point)
+        return left - right if pred.op in (">=", ">") else right - left
+
+    zero = {n: 0.0 for n in names}
+    const = value(zero)
+    coef = [value({**zero, n: 1.0}) - const for n in names]
+    probe = {n: 0.37 * (i + 1) for i, n in enumerate(names)}
+    if abs(value(probe) - (const + sum(c * probe[n] for c, n in zip(coef, names)))) > 1e-9:
+        raise ValueError("the benchmark's peers take affine predicates only")
+    return {"op": "pred", "coef": coef, "const": const}
+
+
+def tree(node: ast.Node, names: list[str]) -> dict:
+    if isinstance(node, ast.Ref):
+        return tree(node.body, names)
+    if isinstance(node, ast.Predicate):
+        return _affine(node, names)
+    if isinstance(node, ast.Not):
+        return {"op": "not", "child": tree(node.operand, names)}
+    if isinstance(node, (ast.And, ast.Or)):
+        return {"op": "and" if isinstance(node, ast.And) else "or",
+                "children": [tree(c, names) for c in node.operands]}
+    if isinstance(node, (ast.Always, ast.Eventually)):
+        return {"op": "always" if isinstance(node, ast.Always) else "eventually", "a": node.interval.lo,
+                "b": node.interval.hi, "child": tree(node.operand, names)}
+    if isinstance(node, ast.Until):
+        return {"op": "until", "a": node.interval.lo, "b": node.interval.hi,
+                "left": tree(node.left, names), "right": tree(node.right, names)}
+    raise ValueError(f"peers are given G, F, U, and, or, not only (got {type(node).__name__})")
+
+
+def _has_until(node: dict) -> bool:
+    return node["op"] == "until" or any(_has_until(c) for c in node.get("children", [])) or any(
+        _has_until(node[k]) for k in ("child", "left", "right") if k in node)
+
+
+def _window_cost(node: dict) -> int:
+    """Product of window lengths along the deepest path: the per-sample cost of naive peers."""
+    inner = [_window_cost(node[k]) for k in ("child", "left", "right") if k in node]
+    inner += [_window_cost(c) for c in node.get("children", [])]
+    own = node["b"] - node["a"] + 1 if "b" in node else 1
+    return own * max(inner, default=1)
+
+
+# ----------------------------------------------------------------------------- timing
+
+
+def traces(batch: int, length: int, channels: int, low: float, high: float, seed: int) -> np.ndarray:
+    return np.random.default_rng(seed).uniform(low, high, size=(batch, length, channels))
+
+
+def time_stlc(f, x: torch.Tensor, repeats: int) -> tuple[float, np.ndarray]:
+    out = f.signal(x)
+    times = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        f.signal(x)
+        times.append(time.perf_counter() - start)
+    return statistics.median(times), out[0, :8].numpy()
+
+
+def run_peer(tool: str, python: str, job: dict, timeout: float) -> dict:
+    try:
+        proc = subprocess.run([python, str(HERE / "peers.py"), tool, json.dumps(job)], capture_output=True,
+                              text=True, timeout=timeout, cwd=HERE)
+    except subprocess.TimeoutExpired:
+        return {"error": f"over {timeout:.0f} s"}
+    if proc.returncode != 0:
+        last = (proc.stderr.strip().splitlines() or ["failed"])[-1]
+        return {"error": "out of memory" if "memory" in last.lower() or proc.returncode < 0 else last[:60]}
+    return json.loads(proc.stdout.strip().splitlines()[-1])
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--quick", action="store_true", help="signals up to 10^5 samples")
+    parser.add_argument("--repeats", type=int, default=5)
+    parser.add_argument("--peers-python", default=str(PEERS_PYTHON),
+                        help="interpreter with PyTeLo and stlcg++ (see setup_peers.sh)")
+    parser.add_argument("--rtamt-python", default=sys.executable, help="interpreter with rtamt")
+    parser.add_argument("--timeout", type=float, default=120.0, help="seconds allowed to one peer run")
+    parser.add_argument("--out", type=Path, help="also write the tables (markdown) to this file")
+    args = parser.parse_args()
+    torch.set_num_threads(os.cpu_count() or 1)
+    lengths = [10**3, 10**4, 10**5] + ([] if args.quick else [10**6])
+    have_peers = Path(args.peers_python).exists()
+    lines = [f"# Robustness signal, median seconds ({os.cpu_count()} CPU threads, float64 for stlc)", ""]
+    lines.append("| formula | T | stlc | rtamt | PyTeLo | stlcg++ | x rtamt | x PyTeLo | x stlcg++ | agree |")
+    lines.append("|---|---|---|---|---|---|---|---|---|---|")
+    print("\n".join(lines), flush=True)
+    for label, (text, (low, high)) in FORMULAS.items():
+        doc = stlc.loads(text)
+        spec = doc.spec()
+        names = list(doc.signals)
+        h = horizon(spec.formula)
+        peer_tree = tree(spec.formula, names)
+        cost = _window_cost(peer_tree)
+        f = stlc.compile(spec, "standard")
+        for length in lengths:
+            if length <= h:
+                continue
+            x = torch.from_numpy(traces(1, length, len(names), low, high, 1))
+            reps = args.repeats if length <= 10**5 else 3
+            ours, head = time_stlc(f, x, reps)
+            job = {"tree": peer_tree, "signals": names, "batch": 1, "length": length, "low": low, "high": high,
+                   "seed": 1, "horizon": h, "repeats": reps if length <= 10**4 else 2}
+            cells, ratios, agree = [], [], []
+            for tool, python, feasible in (
+                ("rtamt", args.rtamt_python, length * cost <= 2 * 10**7),
+                ("pytelo", args.peers_python, have_peers and length * cost <= 10**9),
+                ("stlcgpp", args.peers_python, have_peers and length <= 10**4),
+            ):
+                if not feasible:
+                    why = "not installed" if tool != "rtamt" and not have_peers else (
+                        "O(T^2) memory" if tool == "stlcgpp" else "skipped (minutes)")
+                    cells.append(why)
+                    ratios.append("-")
+                    continue
+                result = run_peer(tool, python, job, args.timeout)
+                if "error" in result:
+                    cells.append(result["error"])
+                    ratios.append("-")
+                    continue
+                cells.append(f"{result['seconds']:.4g}")
+                ratios.append(f"{result['seconds'] / ours:.0f}x")
+                if tool == "rtamt" or not _has_until(peer_tree):
+                    tol = 1e-4 if tool == "stlcgpp" else 1e-12
+                    ok = np.allclose(np.asarray(result["head"], dtype=float), head[: len(result["head"])], atol=tol)
+                    agree.append(f"{tool}:{'yes' if ok else 'NO'}")
+            row = f"| {label} | {length:.0e} | {ours:.4g} | " + " | ".join(cells) + " | " + " | ".join(ratios)
+            row += f" | {' '.join(agree) or '-'} |"
+            lines.append(row)
+            print(row, flush=True)
+
+    batch_lines = ["", "# Batches of traces (stlc only), median seconds", "",
+                   "| formula | batch | T | whole signal | t = 0 only |", "|---|---|---|---|---|"]
+    print("\n".join(batch_lines), flush=True)
+    lines += batch_lines
+    doc = stlc.load(ROOT / "specs" / "cs1.stl")
+    f = stlc.compile(doc.spec("phi1"), "standard")
+    grid = [(1000, 10**4), (10**4, 10**3), (100, 10**5)] + ([] if args.quick else [(10, 10**6)])
+    for batch, length in grid:
+        x = torch.from_numpy(traces(batch, length, 3, 0, 10, 2))
+        whole, _ = time_stlc(f, x, 3)
+        start = time.perf_counter()
+        f(x)
+        first = time.perf_counter() - start
+        row = f"| phi1 | {batch} | {length:.0e} | {whole:.4g} | {first:.3g} |"
+        lines.append(row)
+        print(row, flush=True)
+    if args.out:
+        args.out.write_text("\n".join(lines) + "\n")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,146 @@
+"""``stlc check`` and the CSV trace reader: verdicts, exit codes and the errors for bad traces."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+from click.testing import CliRunner
+
+from stlc.cli import EXIT_INPUT, EXIT_OK, EXIT_VIOLATED, main
+from stlc.traces import StlTraceFileError, parse_csv, read_traces
+
+ROOT = Path(__file__).resolve().parents[1]
+CS1 = str(ROOT / "specs" / "cs1.stl")
+CS1_TRACE = str(ROOT / "examples" / "cs1_reference.csv")
+SPEC = "signal x, y in [-5, 5]\nspec s = always[0, 2] x > 0 and eventually[0, 2] y > 1\n"
+
+
+def run(*args: str):
+    return CliRunner().invoke(main, list(args), catch_exceptions=False)
+
+
+@pytest.fixture()
+def spec(tmp_path: Path) -> str:
+    path = tmp_path / "s.stl"
+    path.write_text(SPEC)
+    return str(path)
+
+
+def write(tmp_path: Path, text: str, name: str = "trace.csv") -> str:
+    path = tmp_path / name
+    path.write_text(text)
+    return str(path)
+
+
+def test_case_study_reference_trajectory_is_satisfied() -> None:
+    r = run("check", CS1, CS1_TRACE)
+    assert r.exit_code == EXIT_OK
+    assert r.output.startswith("phi1: satisfied, robustness 0.0885")
+
+
+def test_json_output_has_the_documented_keys() -> None:
+    r = run("check", CS1, CS1_TRACE, "--json", "--semantics", "agm-unshifted")
+    data = json.loads(r.output)
+    assert {"spec", "semantics", "robustness", "satisfied", "horizon", "samples"} <= set(data)
+    assert data["spec"] == "phi1" and data["semantics"] == "agm-unshifted" and data["horizon"] == 20
+    assert data["samples"] == 21 and data["satisfied"] is True and 0 < data["robustness"] < 0.1
+
+
+def test_violated_exits_1_and_at_moves_the_evaluation(spec: str, tmp_path: Path) -> None:
+    trace = write(tmp_path, "x,y\n1,0\n2,0\n-1,3\n1,0\n1,0\n")
+    r = run("check", spec, trace)
+    assert r.exit_code == EXIT_VIOLATED and "s: violated, robustness -1 at step 0" in r.output
+    r = run("check", spec, trace, "--at", "2", "--json")
+    assert json.loads(r.output)["robustness"] == -1.0
+    r = run("check", spec, trace, "--at", "3")
+    assert r.exit_code == EXIT_INPUT
+    assert "robustness at step 3 needs at least 6 samples; the trace has 5" in r.output
+
+
+def test_semantics_options_reach_the_cli(spec: str, tmp_path: Path) -> None:
+    trace = write(tmp_path, "x,y\n1,2\n2,0\n3,0\n")
+    sharp = json.loads(run("check", spec, trace, "--semantics", "smooth", "--temperature", "1000", "--json").output)
+    soft = json.loads(run("check", spec, trace, "--semantics", "smooth", "--temperature", "1", "--json").output)
+    exact = json.loads(run("check", spec, trace, "--json").output)
+    assert sharp["temperature"] == 1000 and sharp["robustness"] == pytest.approx(exact["robustness"], abs=1e-2)
+    assert soft["robustness"] < exact["robustness"]
+    normalized = json.loads(run("check", spec, trace, "--semantics", "agm", "--normalize", "--json").output)
+    assert normalized["normalized"] is True
+
+
+def test_agm_warning_for_unnormalised_predicates(spec: str, tmp_path: Path) -> None:
+    trace = write(tmp_path, "x,y\n1,2\n2,0\n3,0\n")
+    r = CliRunner().invoke(main, ["check", spec, trace, "--semantics", "agm"])
+    assert "warning:" in r.stderr and "AGM expects predicates in [-1, 1]" in r.stderr
+
+
+def test_time_column_and_extra_columns(spec: str, tmp_path: Path) -> None:
+    trace = write(tmp_path, "time,x,y,speed\n0.0,1,2,9\n0.1,2,0,9\n0.2,3,0,9\n")
+    r = CliRunner().invoke(main, ["check", spec, trace])
+    assert r.exit_code == EXIT_OK
+    assert "ignoring column 'speed'" in r.stderr
+
+
+@pytest.mark.parametrize(
+    "text, message",
+    [
+        ("", "the file is empty; expected a header row of signal names, then one row per step"),
+        ("x,y\n", "the file has a header but no samples"),
+        ("1,2\n3,4\n", "the first row holds numbers; expected a header row of signal names"),
+        ("x,y\n1,2\n3\n", "row has 1 cells, the header has 2 columns"),
+        ("x,y\n1,2\n3,abc\n", "column 'y': 'abc' is not a number"),
+        ("x,y\n1,2\n3,\n", "column 'y': an empty cell where a number was expected"),
+        ("x,y\n1,nan\n", "column 'y': nan is not a finite number"),
+        ("x,y\n1,inf\n", "column 'y': inf is not a finite number"),
+        ("x,x\n1,2\n", "column 'x' appears twice in the header (columns 1 and 2)"),
+        ("t,x,y\n0,1,2\n0,1,2\n", "column 't' must increase strictly, but 0 follows 0"),
+    ],
+)
+def test_bad_csv_errors(text: str, message: str) -> None:
+    with pytest.raises(StlTraceFileError) as info:
+        parse_csv(text, "trace.csv")
+    assert info.value.message == message
+
+
+def test_bad_cells_are_located_by_line_and_column(spec: str, tmp_path: Path) -> None:
+    trace = write(tmp_path, "x,y\n# a comment\n1,2\n\n3,abc\n")
+    r = run("check", spec, trace)
+    assert r.exit_code == EXIT_INPUT
+    lines = r.output.splitlines()
+    assert lines[0] == f"{trace}:5:2: error: column 'y': 'abc' is not a number"
+    assert lines[1] == "  3,abc"
+
+
+def test_missing_signals_are_listed(spec: str, tmp_path: Path) -> None:
+    trace = write(tmp_path, "x,z\n1,2\n2,0\n3,0\n")
+    r = run("check", spec, trace)
+    assert r.exit_code == EXIT_INPUT
+    assert "spec 's' reads signal(s) y that the trace lacks; the trace has: x, z" in r.output
+
+
+def test_too_few_samples_says_how_many_are_needed(spec: str, tmp_path: Path) -> None:
+    r = run("check", spec, write(tmp_path, "x,y\n1,2\n"))
+    assert r.exit_code == EXIT_INPUT
+    assert "has horizon 2, so its robustness needs at least 3 samples; the trace has 1" in r.output
+
+
+def test_unknown_trace_format_and_missing_file(spec: str, tmp_path: Path) -> None:
+    r = run("check", spec, str(tmp_path / "trace.parquet"))
+    assert r.exit_code == EXIT_INPUT and "unknown trace format '.parquet'; known formats: .csv" in r.output
+    r = run("check", spec, str(tmp_path / "missing.csv"))
+    assert r.exit_code == EXIT_INPUT and "missing.csv:1:1: error: no such file" in r.output
+
+
+def test_spec_errors_are_reported_before_reading_the_trace(tmp_path: Path) -> None:
+    bad = write(tmp_path, "signal x\nspec s = always x > 0\n", "bad.stl")
+    r = run("check", bad, str(tmp_path / "missing.csv"), "--json")
+    assert r.exit_code == EXIT_INPUT
+    assert json.loads(r.stdout)["errors"][0]["code"] == "unbounded"
+
+
+def test_read_traces_returns_named_columns(tmp_path: Path) -> None:
+    (trace,) = read_traces(write(tmp_path, "t,a,b\n0,1,2\n1,3,4\n"))
+    assert trace.names == ("a", "b") and trace.samples == 2
+    assert trace.time.tolist() == [0.0, 1.0] and trace.column("b").tolist() == [2.0, 4.0]
