@@ -142,3 +142,16 @@ def test_console_script_never_prints_a_traceback(tmp_path: Path) -> None:
     assert proc.returncode == EXIT_INPUT
     assert "Traceback" not in proc.stderr
     assert f"{bad}:2:12: error: the file is not valid UTF-8" in proc.stderr
+
+
+def test_parser_commands_do_not_import_torch() -> None:
+    """`import stlc`, loading and formatting stay fast: torch is imported by the stages that need it."""
+    code = (
+        "import sys, stlc\n"
+        f"stlc.load({CS1!r})\n"
+        "from stlc.cli import main\n"
+        "assert 'torch' not in sys.modules, 'torch was imported'\n"
+    )
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env)
+    assert proc.returncode == 0, proc.stderr

@@ -75,38 +75,29 @@ def _doubling(x: torch.Tensor, w: int, op) -> torch.Tensor:
     return op(m[..., :n_out], m[..., w - k : w - k + n_out])
 
 
-def sliding_max(x: torch.Tensor, w: int) -> torch.Tensor:
-    """``max(x[..., t : t + w])`` for every full window."""
+def _sliding_extreme(x: torch.Tensor, w: int, largest: bool) -> torch.Tensor:
     _check(x, w)
     if w == 1:
         return x
     if w <= SMALL_WINDOW:
-        return x.unfold(-1, w, 1).amax(-1)
+        windows = x.unfold(-1, w, 1)
+        return windows.amax(-1) if largest else windows.amin(-1)
+    op = torch.maximum if largest else torch.minimum
     if w <= DOUBLING_WINDOW:
-        return _doubling(x, w, torch.maximum)
-    return _combine(
-        x, w, -math.inf,
-        lambda b: b.cummax(-1).values,
-        lambda b: b.flip(-1).cummax(-1).values.flip(-1),
-        torch.maximum, aligned_exact=True,
-    )
+        return _doubling(x, w, op)
+    scan = (lambda b: b.cummax(-1).values) if largest else (lambda b: b.cummin(-1).values)
+    return _combine(x, w, -math.inf if largest else math.inf, scan,
+                    lambda b: scan(b.flip(-1)).flip(-1), op, aligned_exact=True)
+
+
+def sliding_max(x: torch.Tensor, w: int) -> torch.Tensor:
+    """``max(x[..., t : t + w])`` for every full window."""
+    return _sliding_extreme(x, w, largest=True)
 
 
 def sliding_min(x: torch.Tensor, w: int) -> torch.Tensor:
     """``min(x[..., t : t + w])`` for every full window."""
-    _check(x, w)
-    if w == 1:
-        return x
-    if w <= SMALL_WINDOW:
-        return x.unfold(-1, w, 1).amin(-1)
-    if w <= DOUBLING_WINDOW:
-        return _doubling(x, w, torch.minimum)
-    return _combine(
-        x, w, math.inf,
-        lambda b: b.cummin(-1).values,
-        lambda b: b.flip(-1).cummin(-1).values.flip(-1),
-        torch.minimum, aligned_exact=True,
-    )
+    return _sliding_extreme(x, w, largest=False)
 
 
 def sliding_sum(x: torch.Tensor, w: int) -> torch.Tensor:
