@@ -106,12 +106,20 @@ def _has_until(node: dict) -> bool:
         _has_until(node[k]) for k in ("child", "left", "right") if k in node)
 
 
-def _window_cost(node: dict) -> int:
-    """Product of window lengths along the deepest path: the per-sample cost of naive peers."""
-    inner = [_window_cost(node[k]) for k in ("child", "left", "right") if k in node]
-    inner += [_window_cost(c) for c in node.get("children", [])]
+def _subtrees(node: dict) -> list[dict]:
+    return [node[k] for k in ("child", "left", "right") if k in node] + list(node.get("children", []))
+
+
+def _nested_cost(node: dict) -> int:
+    """Product of window lengths along the deepest path: PyTeLo re-evaluates a child per offset."""
     own = node["b"] - node["a"] + 1 if "b" in node else 1
-    return own * max(inner, default=1)
+    return own * max((_nested_cost(c) for c in _subtrees(node)), default=1)
+
+
+def _summed_cost(node: dict) -> int:
+    """Sum of window lengths: rtamt's offline operators cost O(T w) each."""
+    own = node["b"] - node["a"] + 1 if "b" in node else 1
+    return own + sum(_summed_cost(c) for c in _subtrees(node))
 
 
 # ----------------------------------------------------------------------------- timing
@@ -166,7 +174,7 @@ def main() -> None:
         names = list(doc.signals)
         h = horizon(spec.formula)
         peer_tree = tree(spec.formula, names)
-        cost = _window_cost(peer_tree)
+        nested, summed = _nested_cost(peer_tree), _summed_cost(peer_tree)
         f = stlc.compile(spec, "standard")
         for length in lengths:
             if length <= h:
@@ -178,8 +186,8 @@ def main() -> None:
                    "seed": 1, "horizon": h, "repeats": reps if length <= 10**4 else 2}
             cells, ratios, agree = [], [], []
             for tool, python, feasible in (
-                ("rtamt", args.rtamt_python, length * cost <= 2 * 10**7),
-                ("pytelo", args.peers_python, have_peers and length * cost <= 10**9),
+                ("rtamt", args.rtamt_python, length * summed <= 5 * 10**7),
+                ("pytelo", args.peers_python, have_peers and length * nested <= 10**9),
                 ("stlcgpp", args.peers_python, have_peers and length <= 10**4),
             ):
                 if not feasible:

@@ -343,28 +343,39 @@ def _json_number(v: float) -> float | str:
 @click.option("--normalize", is_flag=True, help="Scale every predicate into [-1, 1] by the declared signal ranges.")
 @click.option("--at", "at", type=click.IntRange(min=0), default=0, show_default=True,
               help="The step at which to evaluate the robustness.")
+@click.option("--topic", default=None, metavar="TOPIC", help="MCAP: the topic whose messages carry the signals.")
+@click.option("--episode", type=int, default=None, metavar="ID", help="MCAP: check only this episode.")
 @click.option("--json", "as_json", is_flag=True, help="Print one JSON object.")
 def check_command(spec_file: str, trace_file: str, spec: str | None, semantics: str, temperature: float,
-                  normalize: bool, at: int, as_json: bool) -> None:
-    """Evaluate the robustness of a spec on a recorded trace (CSV: a header of signal names and an
-    optional t/time column, then one row per step).
+                  normalize: bool, at: int, topic: str | None, episode: int | None, as_json: bool) -> None:
+    """Evaluate the robustness of a spec on recorded traces.
 
-    Exit 0 when satisfied (robustness > 0), 1 when violated, 2 for an input error.
+    TRACE is a CSV file (a header of signal names and an optional t/time column, then one row per
+    step) or an MCAP file (JSON messages whose fields carry the signals; every finished episode,
+    or --episode ID). Exit 0 when satisfied (robustness > 0; for several episodes: all of them),
+    1 when violated, 2 for an input error.
     """
     import warnings
 
+    from . import record  # noqa: F401 - registers the MCAP reader
     from .compile import StlWarning, compile as compile_spec
     from .traces import read_traces
 
     try:
         doc = load(Path(spec_file))
         chosen = doc.spec(spec)
-        traces = read_traces(trace_file)
+        used = signals_used(chosen.formula)
+        options = {"signals": used}
+        if topic is not None:
+            options["topic"] = topic
+        if episode is not None:
+            options["episode"] = episode
+        traces = read_traces(trace_file, **options)
     except StlError as exc:
         _fail(exc.diagnostics, as_json)
-    trace = traces[0]
-    for note in trace.warnings:
-        click.echo(f"warning: {note}", err=True)
+    for trace in traces:
+        for note in trace.warnings:
+            click.echo(f"warning: {note}", err=True)
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always", StlWarning)
         try:
@@ -373,35 +384,75 @@ def check_command(spec_file: str, trace_file: str, spec: str | None, semantics: 
             _fail(exc.diagnostics, as_json)
     for w in caught:
         click.echo(f"warning: {w.message}", err=True)
-    used = robustness.used
-    missing = [s for s in used if s not in trace.names]
-    if missing:
-        raise InputError(f"{trace.source}: spec '{chosen.name}' reads signal(s) {', '.join(missing)} that the "
-                         f"trace lacks; the trace has: {', '.join(trace.names) or 'no signal columns'}")
-    for extra in (n for n in trace.names if n not in doc.signals):
-        click.echo(f"warning: {trace.source}: ignoring column '{extra}', which is not a signal of "
-                   f"{doc.filename}", err=True)
-    needed = at + robustness.horizon + 1
-    if trace.samples < needed:
-        where = f" at step {at}" if at else ""
-        raise InputError(f"{trace.source}: spec '{chosen.name}' has horizon {robustness.horizon}, so its "
-                         f"robustness{where} needs at least {needed} samples; the trace has {trace.samples}")
-    names = tuple(n for n in doc.signals if n in trace.names)
-    value = float(robustness.at(trace.mapping(names), at))
-    satisfied = value > 0
-    if as_json:
-        click.echo(json.dumps({
-            "spec": chosen.name, "file": doc.filename, "trace": trace.source, "semantics": semantics,
-            "robustness": _json_number(value), "satisfied": satisfied, "horizon": robustness.horizon,
-            "samples": trace.samples, "at": at,
-            **({"temperature": temperature} if semantics == "smooth" else {}),
-            **({"normalized": True} if normalize else {}),
-        }))
+    results = []
+    for trace in traces:
+        where = f"{trace.source}" + (f" ({trace.label})" if trace.label else "")
+        missing = [s for s in used if s not in trace.names]
+        if missing:
+            raise InputError(f"{where}: spec '{chosen.name}' reads signal(s) {', '.join(missing)} that the "
+                             f"trace lacks; the trace has: {', '.join(trace.names) or 'no signal columns'}")
+        for extra in (n for n in trace.names if n not in doc.signals):
+            click.echo(f"warning: {where}: ignoring column '{extra}', which is not a signal of "
+                       f"{doc.filename}", err=True)
+        needed = at + robustness.horizon + 1
+        if trace.samples < needed:
+            step = f" at step {at}" if at else ""
+            raise InputError(f"{where}: spec '{chosen.name}' has horizon {robustness.horizon}, so its "
+                             f"robustness{step} needs at least {needed} samples; the trace has {trace.samples}")
+        names = tuple(n for n in doc.signals if n in trace.names)
+        value = float(robustness.at(trace.mapping(names), at))
+        results.append((trace, value))
+    satisfied = all(v > 0 for _, v in results)
+    common = {"spec": chosen.name, "file": doc.filename, "trace": traces[0].source, "semantics": semantics,
+              "horizon": robustness.horizon, "at": at,
+              **({"temperature": temperature} if semantics == "smooth" else {}),
+              **({"normalized": True} if normalize else {})}
+    if len(results) == 1:
+        trace, value = results[0]
+        if as_json:
+            click.echo(json.dumps({**common, "robustness": _json_number(value), "satisfied": value > 0,
+                                   "samples": trace.samples, **({"episode": trace.label} if trace.label else {})}))
+        else:
+            verdict = "satisfied" if value > 0 else "violated"
+            label = f" ({trace.label})" if trace.label else ""
+            click.echo(f"{chosen.name}{label}: {verdict}, robustness {value:.6g} at step {at} "
+                       f"({robustness.semantics.describe()}, horizon {robustness.horizon}, {trace.samples} samples)")
+    elif as_json:
+        click.echo(json.dumps({**common, "satisfied": satisfied, "episodes": [
+            {"episode": t.label, "robustness": _json_number(v), "satisfied": v > 0, "samples": t.samples}
+            for t, v in results]}))
     else:
-        verdict = "satisfied" if satisfied else "violated"
-        click.echo(f"{chosen.name}: {verdict}, robustness {value:.6g} at step {at} "
-                   f"({robustness.semantics.describe()}, horizon {robustness.horizon}, {trace.samples} samples)")
+        width = max(len(t.label or "-") for t, _ in results)
+        click.echo(f"{'episode'.ljust(width)}  {'robustness':>12}  verdict")
+        for t, v in results:
+            click.echo(f"{(t.label or '-').ljust(width)}  {v:>12.6g}  {'satisfied' if v > 0 else 'violated'}")
+        good = sum(v > 0 for _, v in results)
+        click.echo(f"{chosen.name}: {good} of {len(results)} episodes satisfied "
+                   f"({robustness.semantics.describe()}, horizon {robustness.horizon})")
     sys.exit(EXIT_OK if satisfied else EXIT_VIOLATED)
+
+
+# ----------------------------------------------------------------------------- plot
+
+
+@main.command("plot")
+@click.argument("recording", metavar="EPISODES.mcap")
+@click.option("-o", "--output", required=True, metavar="FIG.png", help="The figure to write (PNG, PDF or SVG).")
+@click.option("--episode", "episodes", type=int, multiple=True, metavar="ID", help="Plot only these episodes.")
+@click.option("--force", is_flag=True, help="Overwrite an existing figure.")
+def plot_command(recording: str, output: str, episodes: tuple[int, ...], force: bool) -> None:
+    """Draw the episodes of a recording: paths with regions and obstacles, and the monitor
+    interval (or the final robustness) over time."""
+    from .record import read_recording
+    from .record.plot import plot_recording
+
+    if Path(output).exists() and not force:
+        raise InputError(f"{output} exists; pass --force to overwrite it")
+    rec = read_recording(recording)
+    for note in rec.warnings:
+        click.echo(f"warning: {note}", err=True)
+    drawn = plot_recording(rec, Path(output), episodes=episodes or None)
+    click.echo(f"wrote {output} ({drawn} episodes)", err=True)
 
 
 if __name__ == "__main__":  # pragma: no cover

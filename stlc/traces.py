@@ -56,10 +56,16 @@ def _error(message: str, source: str, line: int = 1, column: int = 1, text: str 
     return StlTraceFileError(Diagnostic("trace-file", message, source, line, column, text))
 
 
-def read_csv(path: str | os.PathLike[str]) -> list[Trace]:
+def read_csv(path: str | os.PathLike[str], *, topic: str | None = None, episode: int | None = None,
+             signals: tuple[str, ...] | None = None) -> list[Trace]:
     """One trace from a CSV file: a header row of signal names (and optionally ``t``/``time``),
-    then one row per step. Blank lines and lines starting with ``#`` are skipped."""
+    then one row per step. Blank lines and lines starting with ``#`` are skipped.
+
+    ``topic`` and ``episode`` belong to multi-channel formats (MCAP) and are refused here;
+    ``signals`` is accepted and unused (every column is read)."""
     source = os.fspath(path)
+    if topic is not None or episode is not None:
+        raise _error("a CSV file has no topics or episodes (--topic and --episode are for MCAP files)", source)
     try:
         data = Path(source).read_bytes()
     except FileNotFoundError:
