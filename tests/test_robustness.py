@@ -130,7 +130,7 @@ def _rtamt_text(node: ast.Node) -> str:
 @settings(max_examples=120, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(rtamt_formulas, st.integers(2, 6), st.integers(0, 2**32 - 1))  # rtamt fails on 1 sample
 def test_standard_matches_rtamt_discrete_time_offline(formula: str, extra: int, seed: int) -> None:
-    rtamt = pytest.importorskip("rtamt")  # a test-only dependency, installed by the dev extra
+    import rtamt  # a test-only dependency, installed by the dev extra
     spec = loads(HEADER + f"spec s = {formula}").spec()
     h = horizon(spec.formula)
     trace = signals(h + extra, np.random.default_rng(seed))[0]

@@ -19,7 +19,7 @@ import torch
 
 from ..parse import ast
 from ..parse.analysis import horizon, past_depth, signals_used, value_range
-from ..parse.check import SignalInfo, Spec
+from ..parse.check import Spec
 from ..parse.errors import Diagnostic, StlError
 from ..parse.format import format_node
 from .semantics import Agm, Semantics
@@ -75,7 +75,7 @@ class Robustness(torch.nn.Module):
         self.warnings: list[str] = []
         self._scale: dict[int, float] = {}
         if normalize:
-            self._normalise(spec.signals)
+            self._normalise()
         elif isinstance(semantics, Agm):
             self._warn_off_unit_range()
 
@@ -99,7 +99,7 @@ class Robustness(torch.nn.Module):
             return lo_l - hi_r, hi_l - lo_r
         return lo_r - hi_l, hi_r - lo_l
 
-    def _normalise(self, signals: tuple[SignalInfo, ...]) -> None:
+    def _normalise(self) -> None:
         for p in self._predicates():
             lo, hi = self._predicate_range(p)
             if not (math.isfinite(lo) and math.isfinite(hi)):
@@ -122,7 +122,7 @@ class Robustness(torch.nn.Module):
                 msg = (f"{self._where(p)} ranges over {bounds} on the declared signal ranges; AGM expects "
                        "predicates in [-1, 1]: scale it in the spec or compile with normalize=True")
                 self.warnings.append(msg)
-                warnings.warn(msg, StlWarning, stacklevel=3)
+                warnings.warn(msg, StlWarning, stacklevel=4)  # the caller of stlc.compile
 
     # -- inputs
     def _as_tensor(self, trace: Any, samples: int | None = None) -> tuple[torch.Tensor, bool]:
@@ -167,8 +167,6 @@ class Robustness(torch.nn.Module):
         unbatched = x.dim() == 2
         if unbatched:
             x = x.unsqueeze(0)
-        if samples is not None:
-            x = x[:, :samples]
         if self.check_finite and not bool(torch.isfinite(x).all()):
             used_idx = [self._index[s] for s in self.used]
             part = x[..., used_idx]
