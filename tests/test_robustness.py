@@ -81,7 +81,9 @@ def _brute(spec: stlc.parse.Spec, trace: np.ndarray, sem: str, temperature: floa
 
 def _close(got: np.ndarray, want: np.ndarray, tol: float = 1e-9) -> bool:
     both_inf = np.isinf(got) & np.isinf(want) & (np.sign(got) == np.sign(want))
-    return bool(np.all(both_inf | (np.abs(got - want) <= tol * np.maximum(1.0, np.abs(want)))))
+    with np.errstate(invalid="ignore"):  # inf - inf where both are the same infinity
+        near = np.abs(got - want) <= tol * np.maximum(1.0, np.abs(want))
+    return bool(np.all(both_inf | near))
 
 
 @settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow])

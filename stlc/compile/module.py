@@ -12,6 +12,7 @@ from __future__ import annotations
 import math
 import warnings
 from collections.abc import Mapping
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -122,7 +123,7 @@ class Robustness(torch.nn.Module):
                 msg = (f"{self._where(p)} ranges over {bounds} on the declared signal ranges; AGM expects "
                        "predicates in [-1, 1]: scale it in the spec or compile with normalize=True")
                 self.warnings.append(msg)
-                warnings.warn(msg, StlWarning, stacklevel=4)  # the caller of stlc.compile
+                warnings.warn(msg, StlWarning, stacklevel=_caller_level())
 
     # -- inputs
     def _as_tensor(self, trace: Any, samples: int | None = None) -> tuple[torch.Tensor, bool]:
@@ -326,6 +327,17 @@ class Robustness(torch.nn.Module):
     def extra_repr(self) -> str:
         return (f"spec={self.spec.name!r}, semantics={self.semantics.describe()!r}, horizon={self.horizon}, "
                 f"dtype={self.dtype}")
+
+
+def _caller_level() -> int:
+    """The ``stacklevel`` that makes a warning point at the first frame outside the stlc package."""
+    import sys
+
+    package = str(Path(__file__).resolve().parents[1])
+    frame, level = sys._getframe(1), 1
+    while frame is not None and str(Path(frame.f_code.co_filename).resolve()).startswith(package):
+        frame, level = frame.f_back, level + 1
+    return level
 
 
 def _align(a: torch.Tensor, b: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
