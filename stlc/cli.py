@@ -338,7 +338,7 @@ def _json_number(v: float) -> float | str:
 @click.option("--spec", "spec", default=None, metavar="NAME", help="The spec to check (default: the only one).")
 @click.option("--semantics", type=click.Choice(SEMANTICS_NAMES), default="standard", show_default=True,
               help="Quantitative semantics of the robustness.")
-@click.option("--temperature", type=float, default=10.0, show_default=True,
+@click.option("--temperature", type=click.FloatRange(min=0, min_open=True), default=10.0, show_default=True,
               help="Sharpness of the smooth semantics (larger: closer to standard).")
 @click.option("--normalize", is_flag=True, help="Scale every predicate into [-1, 1] by the declared signal ranges.")
 @click.option("--at", "at", type=click.IntRange(min=0), default=0, show_default=True,
@@ -382,6 +382,8 @@ def check_command(spec_file: str, trace_file: str, spec: str | None, semantics: 
             robustness = compile_spec(chosen, semantics, normalize=normalize, temperature=temperature)
         except StlError as exc:
             _fail(exc.diagnostics, as_json)
+        except ValueError as exc:  # an option the semantics refuses, e.g. an infinite temperature
+            raise InputError(str(exc)) from None
     for w in caught:
         click.echo(f"warning: {w.message}", err=True)
     results = []

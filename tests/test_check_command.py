@@ -70,6 +70,14 @@ def test_semantics_options_reach_the_cli(spec: str, tmp_path: Path) -> None:
     assert normalized["normalized"] is True
 
 
+def test_bad_temperatures_are_input_errors(spec: str, tmp_path: Path) -> None:
+    trace = write(tmp_path, "x,y\n1,2\n2,0\n3,0\n")
+    for value in ("0", "-1", "inf"):
+        r = CliRunner().invoke(main, ["check", spec, trace, "--semantics", "smooth", "--temperature", value])
+        assert r.exit_code == EXIT_INPUT, (value, r.output)
+        assert "Traceback" not in r.output and "internal error" not in r.output
+
+
 def test_agm_warning_for_unnormalised_predicates(spec: str, tmp_path: Path) -> None:
     trace = write(tmp_path, "x,y\n1,2\n2,0\n3,0\n")
     r = CliRunner().invoke(main, ["check", spec, trace, "--semantics", "agm"])
