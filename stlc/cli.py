@@ -25,7 +25,7 @@ from typing import Any, NoReturn
 import click
 
 from . import __version__
-from .parse import Document, StlError, ast, format_module, format_node, horizon, load, past_depth
+from .parse import Document, StlError, ast, format_module, format_node, horizon, load, loads, past_depth
 from .parse.analysis import signals_used
 from .parse.document import read_source
 from .parse.errors import Diagnostic
@@ -212,6 +212,14 @@ def _tree_lines(node: ast.Node, depth: int = 0) -> list[str]:
     return lines
 
 
+def _load_document(file: str) -> Document:
+    """A checked document from a path, or from standard input for '-'."""
+    if file == "-":
+        text, name = _read_text(file)
+        return loads(text, name)
+    return load(Path(file))
+
+
 def _specs_of(doc: Document, spec: str | None) -> list[str]:
     if spec is None:
         return list(doc.specs)
@@ -225,7 +233,7 @@ def _specs_of(doc: Document, spec: str | None) -> list[str]:
 @click.option("--raw", is_flag=True, help="Show the tree as parsed, before names are resolved and checked.")
 @click.option("--json", "as_json", is_flag=True, help="Print JSON: node types, children and spans.")
 def parse_command(file: str, spec: str | None, raw: bool, as_json: bool) -> None:
-    """Parse and check FILE; print the checked syntax tree of its specs."""
+    """Parse and check FILE ('-' for standard input); print the checked syntax tree of its specs."""
     if raw:
         text, name = _read_text(file)
         module = parse_module(text, name)
@@ -236,7 +244,7 @@ def parse_command(file: str, spec: str | None, raw: bool, as_json: bool) -> None
                 click.echo("\n".join(_tree_lines(stmt)))
         return
     try:
-        doc = load(Path(file))
+        doc = _load_document(file)
         names = _specs_of(doc, spec)
     except StlError as exc:
         _fail(exc.diagnostics, as_json)
@@ -275,9 +283,10 @@ def _depth(v: float) -> int | None:
 @click.option("--spec", "spec", default=None, metavar="NAME", help="Show only this spec.")
 @click.option("--json", "as_json", is_flag=True, help="Print one JSON object.")
 def info_command(file: str, spec: str | None, as_json: bool) -> None:
-    """Summarise FILE: signals and ranges, constants, definitions, specs and their horizons."""
+    """Summarise FILE ('-' for standard input): signals and ranges, constants, definitions, specs and
+    their horizons."""
     try:
-        doc = load(Path(file))
+        doc = _load_document(file)
         names = _specs_of(doc, spec)
     except StlError as exc:
         _fail(exc.diagnostics, as_json)

@@ -155,3 +155,21 @@ def test_parser_commands_do_not_import_torch() -> None:
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env)
     assert proc.returncode == 0, proc.stderr
+
+
+def test_binary_files_and_long_lines_show_a_short_window(tmp_path: Path) -> None:
+    f = tmp_path / "bin.stl"
+    f.write_bytes(b"signal x\n" + b"\x01\x02" * 200 + b"\xff" + b"\x00" * 300 + b"\n")
+    r = run("info", str(f))
+    assert r.exit_code == EXIT_INPUT
+    lines = r.output.splitlines()
+    assert lines[0] == f"{f}:2:401: error: the file is not valid UTF-8: byte 0xff cannot be decoded"
+    assert len(lines[1]) < 140 and lines[2].strip() == "^"
+    assert lines[2].index("^") < len(lines[1])
+
+
+def test_info_and_parse_read_standard_input() -> None:
+    r = run("info", "-", input="signal x\nspec s = always[0, 3] x > 0\n")
+    assert r.exit_code == 0 and "s: horizon 3" in r.output
+    r = run("parse", "-", input="spec s = y > 0\n")
+    assert r.exit_code == EXIT_INPUT and "<stdin>:1:10: error: unknown name 'y'" in r.output

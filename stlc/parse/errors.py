@@ -41,6 +41,9 @@ class Span:
         }
 
 
+_SHOWN = 120  # characters of a source line shown under a message
+
+
 @dataclass(frozen=True)
 class Diagnostic:
     """One message about one place in the source."""
@@ -59,12 +62,17 @@ class Diagnostic:
         head = f"{self.file}:{self.line}:{self.column}: error: {self.message}"
         lines = [head]
         if self.source_line:
-            text = self.source_line.rstrip("\n").expandtabs(1)
+            text = "".join(c if c.isprintable() else "?" for c in self.source_line.rstrip("\n").expandtabs(1))
+            column = self.column
+            if len(text) > _SHOWN:  # show a window around the column of a very long (or binary) line
+                start = max(0, column - 1 - _SHOWN // 2)
+                text = ("..." if start else "") + text[start : start + _SHOWN] + "..."
+                column = column - start + (3 if start else 0)
             lines.append(f"  {text}")
             width = 1
             if self.end_column is not None and self.end_column > self.column:
-                width = min(self.end_column - self.column, max(1, len(text) - self.column + 1))
-            lines.append("  " + " " * (self.column - 1) + "^" * width)
+                width = min(self.end_column - self.column, max(1, len(text) - column + 1))
+            lines.append("  " + " " * (column - 1) + "^" * width)
         lines.extend(f"  note: {n}" for n in self.notes)
         return "\n".join(lines)
 
