@@ -443,6 +443,116 @@ def check_command(spec_file: str, trace_file: str, spec: str | None, semantics: 
     sys.exit(EXIT_OK if satisfied else EXIT_VIOLATED)
 
 
+# ----------------------------------------------------------------------------- monitor
+
+
+def _bound_text(v: float) -> str:
+    return f"{v:.6g}"
+
+
+@main.command("monitor")
+@click.argument("spec_file", metavar="SPEC.stl")
+@click.argument("input_file", metavar="INPUT")
+@click.option("--spec", "spec", default=None, metavar="NAME", help="The spec to monitor (default: the only one).")
+@click.option("--semantics", type=click.Choice(SEMANTICS_NAMES), default="standard", show_default=True)
+@click.option("--temperature", type=click.FloatRange(min=0, min_open=True), default=10.0, show_default=True,
+              help="Sharpness of the smooth semantics.")
+@click.option("--normalize", is_flag=True, help="Scale every predicate into [-1, 1] by the declared signal ranges.")
+@click.option("--mode", type=click.Choice(["prefix", "stream"]), default="prefix", show_default=True,
+              help="prefix: an interval for the robustness at step 0 after every sample; stream: the "
+                   "robustness at every step, as soon as it is known.")
+@click.option("--json", "as_json", is_flag=True, help="Print one JSON object per sample (JSON lines).")
+def monitor_command(spec_file: str, input_file: str, spec: str | None, semantics: str, temperature: float,
+                    normalize: bool, mode: str, as_json: bool) -> None:
+    """Monitor a CSV stream (a file, or '-' for standard input; header first) sample by sample.
+
+    Prints one line per sample as it arrives. Exit 0 when the spec is satisfied at step 0, 1 when
+    violated, 2 for an input error or an input that ends before the verdict is known.
+    """
+    import csv
+
+    from .monitor import monitor
+    from .traces import TIME_COLUMNS
+
+    try:
+        doc = load(Path(spec_file))
+        chosen = doc.spec(spec)
+    except StlError as exc:
+        _fail(exc.diagnostics, as_json)
+    try:
+        mon = monitor(chosen, semantics, mode, normalize=normalize, temperature=temperature)
+    except StlError as exc:
+        _fail(exc.diagnostics, as_json)
+    except ValueError as exc:
+        raise InputError(str(exc)) from None
+    name = "<stdin>" if input_file == "-" else input_file
+    try:
+        stream = sys.stdin if input_file == "-" else open(input_file, encoding="utf-8", newline="")
+    except OSError as exc:
+        raise InputError(f"{name}: cannot read the file: {exc.strerror or exc}") from None
+    columns: list[str] | None = None
+    index: list[int] = []
+    verdict = None
+    used = set(signals_used(chosen.formula))
+
+    def fail(line: int, message: str) -> NoReturn:
+        click.echo(f"{name}:{line}:1: error: {message}", err=True)
+        sys.exit(EXIT_INPUT)
+
+    with stream:
+        for number, line in enumerate(stream, start=1):
+            if not line.strip() or line.lstrip().startswith("#"):
+                continue
+            try:
+                cells = [c.strip() for c in next(csv.reader([line]))]
+            except csv.Error as exc:
+                fail(number, f"not a CSV line ({exc})")
+            if columns is None:
+                columns = cells
+                missing = [s for s in doc.signals if s in used and s not in columns]
+                if missing:
+                    fail(number, f"the header lacks signal(s) {', '.join(missing)} that spec '{chosen.name}' "
+                                 f"reads; it has: {', '.join(columns)}")
+                for extra in (c for c in columns if c not in doc.signals and c not in TIME_COLUMNS):
+                    click.echo(f"warning: {name}: ignoring column '{extra}', which is not a signal", err=True)
+                index = [columns.index(s) if s in columns else -1 for s in doc.signals]
+                continue
+            if len(cells) != len(columns):
+                fail(number, f"row has {len(cells)} cells, the header has {len(columns)} columns")
+            sample = []
+            for sig, j in zip(doc.signals, index):
+                if j < 0:
+                    sample.append(0.0)  # a signal the spec does not read
+                    continue
+                try:
+                    v = float(cells[j])
+                except ValueError:
+                    fail(number, f"column '{sig}': '{cells[j]}' is not a number")
+                if not math.isfinite(v):
+                    fail(number, f"column '{sig}': {cells[j]} is not a finite number")
+                sample.append(v)
+            verdict = mon.update(sample)
+            if as_json:
+                click.echo(json.dumps({
+                    "t": verdict.t, "lower": _json_number(verdict.lower), "upper": _json_number(verdict.upper),
+                    "verdict": verdict.verdict, "decided_at": verdict.decided_at,
+                    **({"values": [[k, _json_number(v)] for k, v in verdict.values]} if mode == "stream" else {}),
+                }))
+            else:
+                text = f"{verdict.t}: [{_bound_text(verdict.lower)}, {_bound_text(verdict.upper)}] {verdict.verdict}"
+                if verdict.values:
+                    text += "  " + " ".join(f"rho({k})={v:.6g}" for k, v in verdict.values)
+                click.echo(text)
+            sys.stdout.flush()
+    if columns is None:
+        raise InputError(f"{name}: the input is empty; expected a header row of signal names")
+    if verdict is None or verdict.verdict == "undecided":
+        seen = 0 if verdict is None else verdict.t + 1
+        raise InputError(f"{name}: the input ended after {seen} samples with the verdict undecided; spec "
+                         f"'{chosen.name}' (horizon {mon.horizon}) decides by {mon.horizon + 1} samples")
+    sys.exit(EXIT_OK if verdict.verdict == "satisfied" else EXIT_VIOLATED)
+
+
 # ----------------------------------------------------------------------------- plot
 
 

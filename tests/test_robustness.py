@@ -86,7 +86,7 @@ def _close(got: np.ndarray, want: np.ndarray, tol: float = 1e-9) -> bool:
     return bool(np.all(both_inf | near))
 
 
-@settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(formulas, st.sampled_from(SEMANTICS), st.integers(1, 6), st.integers(0, 2**32 - 1))
 def test_matches_brute_force_reference(formula: str, semantics: str, extra: int, seed: int) -> None:
     spec = loads(HEADER + f"spec s = {formula}").spec()
@@ -129,7 +129,7 @@ def _rtamt_text(node: ast.Node) -> str:
     raise TypeError(type(node).__name__)
 
 
-@settings(max_examples=120, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@settings(max_examples=200, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(rtamt_formulas, st.integers(2, 6), st.integers(0, 2**32 - 1))  # rtamt fails on 1 sample
 def test_standard_matches_rtamt_discrete_time_offline(formula: str, extra: int, seed: int) -> None:
     import rtamt  # a test-only dependency, installed by the dev extra

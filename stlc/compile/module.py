@@ -224,7 +224,23 @@ class Robustness(torch.nn.Module):
         channels = x.transpose(1, 2).contiguous()  # (batch, n, T): each signal contiguous in time
         memo: dict[int, torch.Tensor] = {}
         out = self._formula(self.spec.formula, channels, memo)
-        return out.expand(x.shape[0], x.shape[1] - self.horizon)
+        return out.expand(*out.shape[:-2], x.shape[0], x.shape[1] - self.horizon)
+
+    # -- hooks that interval evaluation (the online monitor) overrides
+    def _predicate_values(self, node: ast.Predicate, x: torch.Tensor) -> torch.Tensor:
+        """The predicate's robustness at every sample: ``(batch, T)``."""
+        left, right = self._expr(node.left, x), self._expr(node.right, x)
+        value = left - right if node.op in (">=", ">") else right - left
+        scale = self._scale.get(id(node))
+        if scale is not None:
+            value = value / scale
+        return value.expand(x.shape[0], x.shape[2])
+
+    def _constant(self, value: float, x: torch.Tensor) -> torch.Tensor:
+        return torch.full((x.shape[0], x.shape[2]), value, dtype=x.dtype, device=x.device)
+
+    def _negate(self, values: torch.Tensor) -> torch.Tensor:
+        return -values
 
     # -- formulas: (batch, L) tensors, L = T - horizon(node)
     def _formula(self, node: ast.Node, x: torch.Tensor, memo: dict[int, torch.Tensor]) -> torch.Tensor:
@@ -242,28 +258,23 @@ class Robustness(torch.nn.Module):
         if isinstance(node, ast.Ref):
             return f(node.body)
         if isinstance(node, ast.Predicate):
-            left, right = self._expr(node.left, x), self._expr(node.right, x)
-            value = left - right if node.op in (">=", ">") else right - left
-            scale = self._scale.get(id(node))
-            if scale is not None:
-                value = value / scale
-            return value.expand(x.shape[0], x.shape[2])
+            return self._predicate_values(node, x)
         if isinstance(node, ast.BoolConst):
-            v = sem.top if node.value else sem.bottom
-            return torch.full((x.shape[0], x.shape[2]), v, dtype=x.dtype, device=x.device)
+            return self._constant(sem.top if node.value else sem.bottom, x)
         if isinstance(node, ast.Not):
-            return -f(node.operand)
+            return self._negate(f(node.operand))
         if isinstance(node, (ast.And, ast.Or)):
             parts = [f(o) for o in node.operands]
             length = min(p.shape[-1] for p in parts)
             parts = [p[..., :length] for p in parts]
             return sem.conj_many(parts) if isinstance(node, ast.And) else sem.disj_many(parts)
         if isinstance(node, ast.Implies):
-            left, right = _align(-f(node.left), f(node.right))
+            left, right = _align(self._negate(f(node.left)), f(node.right))
             return sem.disj_many([left, right])
         if isinstance(node, ast.Iff):
             a, b = _align(f(node.left), f(node.right))
-            return sem.conj_many([sem.disj_many([-a, b]), sem.disj_many([-b, a])])
+            neg = self._negate
+            return sem.conj_many([sem.disj_many([neg(a), b]), sem.disj_many([neg(b), a])])
         if isinstance(node, (ast.Always, ast.Eventually)):
             child = f(node.operand)
             lo, hi = node.interval.lo, node.interval.hi

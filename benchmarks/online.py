@@ -1,0 +1,166 @@
+"""Online monitoring cost per sample: stlc's stream monitor against rtamt's discrete-time online
+monitor (and stlrom where installed), on the same samples, in one script.
+
+    python benchmarks/online.py [--samples 10000]
+
+Single stream: ``update`` called once per sample, median over repeats. Batched: one monitor steps
+1000 streams with arrays (1000, n) per sample. Window lengths 10, 100 and 1000 show the cost flat
+in the window length; 10^4 and 10^5 samples flat in the stream's length.
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+HERE = Path(__file__).resolve().parent
+sys.path.insert(0, str(HERE.parent))
+
+import stlc  # noqa: E402
+from stlc.monitor import monitor  # noqa: E402
+
+FORMULAS = {  # stlc, rtamt, stlrom syntax
+    "G[0,10]": ("always[0, 10] x >= 0.5", "always[0:10](x >= 0.5)", "alw_[0, 10] (x[t] >= 0.5)"),
+    "G[0,100]": ("always[0, 100] x >= 0.5", "always[0:100](x >= 0.5)", "alw_[0, 100] (x[t] >= 0.5)"),
+    "G[0,1000]": ("always[0, 1000] x >= 0.5", "always[0:1000](x >= 0.5)", "alw_[0, 1000] (x[t] >= 0.5)"),
+    "G[0,20](F[0,3]x & F[0,3]y)": (
+        "always[0, 20] (eventually[0, 3] x >= 0.5 and eventually[0, 3] y >= 0.5)",
+        "always[0:20]((eventually[0:3](x >= 0.5)) and (eventually[0:3](y >= 0.5)))",
+        "alw_[0, 20] ((ev_[0, 3] (x[t] >= 0.5)) and (ev_[0, 3] (y[t] >= 0.5)))"),
+    "x U[1,5] y": ("x >= 0.5 until[1, 5] y >= 0.5", "(x >= 0.5) until[1:5] (y >= 0.5)",
+                   "(x[t] >= 0.5) until_[1, 5] (y[t] >= 0.5)"),
+}
+
+# stlrom's robust satisfaction interval of phi at time 0, recomputed after each sample.
+STLROM_SNIPPET = """
+import sys, time, json, numpy as np, stlrom
+formula, n = sys.argv[1], int(sys.argv[2])
+x = np.random.default_rng(0).uniform(-1, 1, size=(n, 2))
+driver = stlrom.STLDriver()
+driver.parse_string("signal x, y\\nphi := " + formula + "\\n")
+mon = driver.get_monitor("phi")
+start = time.perf_counter()
+for k in range(n):
+    mon.add_sample([float(k), float(x[k, 0]), float(x[k, 1])])
+    mon.eval_rob()
+    bounds = (mon.lower_rob, mon.upper_rob)
+print(json.dumps({"us": (time.perf_counter() - start) / n * 1e6}))
+"""
+
+
+def ours_single(text: str, xs: list[list[float]]) -> float:
+    doc = stlc.loads(f"signal x, y\nspec s = {text}")
+    times = []
+    for _ in range(3):
+        mon = monitor(doc.spec(), mode="stream")
+        start = time.perf_counter()
+        for sample in xs:
+            mon.update(sample)
+        times.append((time.perf_counter() - start) / len(xs))
+    return statistics.median(times) * 1e6
+
+
+def ours_batched(text: str, xb: np.ndarray) -> float:
+    doc = stlc.loads(f"signal x, y\nspec s = {text}")
+    mon = monitor(doc.spec(), mode="stream", batch=xb.shape[1])
+    start = time.perf_counter()
+    for sample in xb:
+        mon.update(sample)
+    return xb.shape[0] * xb.shape[1] / (time.perf_counter() - start)
+
+
+def rtamt_single(text: str, xs: list[list[float]]) -> float | None:
+    try:
+        import rtamt
+    except ImportError:
+        return None
+    spec = rtamt.StlDiscreteTimeSpecification()
+    spec.declare_var("x", "float")
+    spec.declare_var("y", "float")
+    spec.spec = text
+    spec.parse()
+    spec.pastify()
+    start = time.perf_counter()
+    for k, (a, b) in enumerate(xs):
+        spec.update(k, [("x", a), ("y", b)])
+    return (time.perf_counter() - start) / len(xs) * 1e6
+
+
+def ours_prefix(text: str, xs: list[list[float]]) -> float:
+    """Prefix mode, one stream: microseconds per sample over the first horizon + 1 samples (after
+    them the verdict is final and an update costs nothing)."""
+    doc = stlc.loads(f"signal x, y\nspec s = {text}")
+    mon = monitor(doc.spec(), mode="prefix")
+    n = mon.horizon + 1
+    start = time.perf_counter()
+    for sample in xs[:n]:
+        mon.update(sample)
+    return (time.perf_counter() - start) / n * 1e6
+
+
+def ours_prefix_batched(text: str, xb: np.ndarray) -> float:
+    """Prefix mode, 1000 streams: samples per second over the first horizon + 1 samples."""
+    doc = stlc.loads(f"signal x, y\nspec s = {text}")
+    mon = monitor(doc.spec(), mode="prefix", batch=xb.shape[1])
+    n = mon.horizon + 1
+    start = time.perf_counter()
+    for sample in xb[:n]:
+        mon.update(sample)
+    return n * xb.shape[1] / (time.perf_counter() - start)
+
+
+def stlrom_single(formula: str, n: int, python: str) -> str:
+    try:
+        proc = subprocess.run([python, "-c", STLROM_SNIPPET, formula, str(n)], capture_output=True, text=True,
+                              timeout=300)
+    except subprocess.TimeoutExpired:
+        return "over 300 s"
+    if proc.returncode != 0:
+        return "not available"
+    import json
+
+    return f"{json.loads(proc.stdout)['us']:.1f}"
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser()
+    parser.add_argument("--samples", type=int, default=10_000)
+    parser.add_argument("--peers-python", default=str(HERE / ".peers" / "bin" / "python"),
+                        help="interpreter with stlrom (see setup_peers.sh)")
+    args = parser.parse_args()
+    rng = np.random.default_rng(0)
+    xs = rng.uniform(-1, 1, size=(args.samples, 2)).tolist()
+    xb = rng.uniform(-1, 1, size=(2000, 1000, 2))
+    print(f"# Stream monitoring, {args.samples} samples (microseconds per sample; batched: samples per second)")
+    print()
+    print("| formula | stream: stlc | rtamt online | x rtamt | stream: stlc, 1000 streams | prefix: stlc, first "
+          "h+1 samples | prefix: stlc, 1000 streams | prefix: stlrom (2000 samples) |")
+    print("|---|---|---|---|---|---|---|---|")
+    for label, (ours_text, rtamt_text, stlrom_text) in FORMULAS.items():
+        ours = ours_single(ours_text, xs)
+        theirs = rtamt_single(rtamt_text, xs)
+        batched = ours_batched(ours_text, xb)
+        prefix = ours_prefix(ours_text, xs)
+        prefix_many = ours_prefix_batched(ours_text, xb)
+        rom = stlrom_single(stlrom_text, min(args.samples, 2000), args.peers_python) if Path(
+            args.peers_python).exists() else "not installed"
+        ratio = f"{theirs / ours:.1f}x" if theirs else "-"
+        theirs_text = f"{theirs:.1f}" if theirs else "not installed"
+        print(f"| {label} | {ours:.2f} | {theirs_text} | {ratio} | {batched / 1e6:.2f} M/s | {prefix:.0f} | "
+              f"{prefix_many / 1e6:.2f} M/s | {rom} |", flush=True)
+    print()
+    print("| stream length | stlc G[0,100], us/sample |")
+    print("|---|---|")
+    for n in (10_000, 100_000):
+        long = rng.uniform(-1, 1, size=(n, 2)).tolist()
+        print(f"| {n} | {ours_single(FORMULAS['G[0,100]'][0], long):.2f} |", flush=True)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,268 @@
+"""Online monitors: feed samples one at a time (or B streams at once) and read, after each, how
+the specification stands.
+
+``mode="prefix"``: after sample k, an interval ``[lower, upper]`` that contains the robustness at
+time 0 that the complete trace will have, whatever the samples still to come within the declared
+signal ranges; the verdict is ``satisfied`` once lower > 0, ``violated`` once upper < 0. At the
+horizon lower == upper == the offline robustness.
+
+``mode="stream"``: the robustness signal ``rho(phi, t)`` of a long or endless stream, each value
+emitted as soon as the samples up to ``t + horizon`` have arrived, with amortised per-sample cost
+independent of window lengths and memory bounded by the horizon. Its interval for time 0 is
+``(-inf, inf)`` until ``rho(phi, 0)`` is out, then that value.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from typing import Any, NamedTuple
+
+import numpy as np
+import torch
+
+from ..compile import make_semantics
+from ..compile.module import Robustness, StlTraceError, _trace_error
+from ..parse.check import Spec
+from ..parse.document import Document
+from .prefix import IntervalRobustness
+from .stream import StreamGraph
+
+__all__ = ["monitor", "PrefixMonitor", "StreamMonitor", "Verdict", "BatchVerdict"]
+
+SATISFIED, VIOLATED, UNDECIDED = "satisfied", "violated", "undecided"
+
+
+class Verdict(NamedTuple):
+    """The state of one stream after sample ``t`` (a named tuple: cheap to make per sample).
+
+    ``decided_at`` is the first sample at which the verdict was known; ``values`` (stream mode)
+    holds the ``(time, robustness)`` pairs completed by this sample.
+    """
+
+    t: int
+    lower: float
+    upper: float
+    verdict: str
+    decided_at: int | None
+    values: tuple[tuple[int, float], ...] = ()
+
+
+@dataclass(frozen=True)
+class BatchVerdict:
+    """The state of B streams after sample ``t``: tensors ``(B,)``; ``decided_at`` is -1 while
+    undecided; ``values`` pairs a time with a tensor ``(B,)``."""
+
+    t: int
+    lower: torch.Tensor
+    upper: torch.Tensor
+    verdict: tuple[str, ...]
+    decided_at: torch.Tensor
+    values: tuple[tuple[int, torch.Tensor], ...] = ()
+
+
+def _verdicts(lower: np.ndarray, upper: np.ndarray, complete: bool) -> np.ndarray:
+    """0 undecided, 1 satisfied, -1 violated (a complete trace is satisfied only when > 0)."""
+    if complete:
+        return np.where(lower > 0, 1, -1)
+    return np.where(lower > 0, 1, np.where(upper < 0, -1, 0))
+
+
+_NAMES = {1: SATISFIED, -1: VIOLATED, 0: UNDECIDED}
+
+
+class _Monitor:
+    def __init__(self, spec: Spec, semantics: str, batch: int | None, normalize: bool, temperature: float):
+        self.spec = spec
+        self.semantics = semantics
+        self.batch = batch
+        sem = make_semantics(semantics, temperature=temperature)
+        self._offline = Robustness(spec, sem, normalize=normalize, check_finite=False)
+        self.horizon = self._offline.horizon
+        self.signal_names = self._offline.signal_names
+        self._n = len(self.signal_names)
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget every sample: the monitor starts a new trace."""
+        self.t = -1
+        self._decided = np.full(self.batch or 1, -1, dtype=np.int64)
+        self._code = np.zeros(self.batch or 1, dtype=np.int64)
+
+    def _sample(self, sample: Any) -> np.ndarray:
+        """The sample as floats ``(n,)`` or ``(B, n)`` in signal order, checked."""
+        where = f"sample {self.t + 1}"
+        if isinstance(sample, Mapping):
+            missing = [s for s in self._offline.used if s not in sample]
+            if missing:
+                raise _trace_error(f"{where}: missing signal(s) {', '.join(missing)}")
+            rows = [sample.get(name, 0.0) for name in self.signal_names]
+            values = np.stack([np.asarray(_to_numpy(r), dtype=np.float64) for r in rows], axis=-1)
+        else:
+            values = np.asarray(_to_numpy(sample), dtype=np.float64)
+        shape = (self._n,) if self.batch is None else (self.batch, self._n)
+        if values.shape != shape:
+            raise _trace_error(f"{where}: expected {shape[-1]} values ({', '.join(self.signal_names)})"
+                               + (f" for each of {self.batch} streams" if self.batch else "")
+                               + f", got shape {values.shape}")
+        used = [self._offline._index[s] for s in self._offline.used]
+        bad = ~np.isfinite(values[..., used])
+        if bad.any():
+            idx = np.argwhere(bad)[0]
+            name = self._offline.used[idx[-1]]
+            stream = f" of stream {idx[0]}" if self.batch is not None else ""
+            raise _trace_error(f"{where}{stream}: signal '{name}' is {values[tuple(idx[:-1]) + (used[idx[-1]],)]}")
+        return values
+
+    def _record(self, lower: np.ndarray, upper: np.ndarray, complete: bool) -> np.ndarray:
+        code = _verdicts(lower, upper, complete)
+        newly = (self._decided < 0) & (code != 0)
+        self._decided[newly] = self.t
+        self._code = code
+        return code
+
+
+def _finite_sum(values) -> bool:
+    """True when every value is a finite number (a huge sum overflowing is sent to the full check)."""
+    try:
+        return math.isfinite(sum(values))
+    except TypeError:
+        return False
+
+
+def _to_numpy(x: Any) -> Any:
+    if isinstance(x, torch.Tensor):
+        return x.detach().cpu().numpy()
+    return x
+
+
+class PrefixMonitor(_Monitor):
+    """Robust satisfaction intervals of ``rho(phi, 0)`` after every sample."""
+
+    def __init__(self, spec: Spec, semantics: str = "standard", *, batch: int | None = None,
+                 normalize: bool = False, temperature: float = 10.0, dtype: torch.dtype = torch.float64,
+                 device: torch.device | str | None = None):
+        sem = make_semantics(semantics, temperature=temperature)
+        self._interval = IntervalRobustness(spec, sem, dtype=dtype, device=device, normalize=normalize,
+                                            check_finite=False)
+        self._dtype, self._device = dtype, self._interval.device
+        super().__init__(spec, semantics, batch, normalize, temperature)
+
+    def reset(self) -> None:
+        super().reset()
+        self._buffer = torch.zeros(self.batch or 1, self.horizon + 1, len(self._interval.signal_names),
+                                   dtype=self._dtype, device=self._device)
+        self._final: tuple[np.ndarray, np.ndarray] | None = None
+
+    def update(self, sample: Any) -> Verdict | BatchVerdict:
+        """Take the next sample (signal order, or a mapping name -> value); the new interval."""
+        values = self._sample(sample)
+        self.t += 1
+        if self._final is None:
+            self._buffer[:, self.t] = torch.as_tensor(values, dtype=self._dtype, device=self._device).reshape(
+                self._buffer.shape[0], -1)
+            with torch.no_grad():
+                bounds = self._interval.bounds(self._buffer, self.t + 1).cpu().numpy()
+            lower, upper = bounds[0], bounds[1]
+            complete = self.t >= self.horizon
+            if complete:
+                self._final = (lower, upper)
+            self._record(lower, upper, complete)
+        else:
+            lower, upper = self._final
+        return self._result(lower, upper)
+
+    def _result(self, lower, upper, values=()):
+        if self.batch is None:
+            decided = int(self._decided[0])
+            return Verdict(self.t, float(lower[0]), float(upper[0]), _NAMES[int(self._code[0])],
+                           None if decided < 0 else decided, values)
+        return BatchVerdict(self.t, torch.from_numpy(np.array(lower)), torch.from_numpy(np.array(upper)),
+                            tuple(_NAMES[int(c)] for c in self._code), torch.from_numpy(self._decided.copy()),
+                            values)
+
+
+class StreamMonitor(_Monitor):
+    """The robustness signal of an endless stream, each value as soon as it is determined."""
+
+    def __init__(self, spec: Spec, semantics: str = "standard", *, batch: int | None = None,
+                 normalize: bool = False, temperature: float = 10.0):
+        super().__init__(spec, semantics, batch, normalize, temperature)
+        self._normalize, self._temperature = normalize, temperature
+        self._make_graph()
+
+    def _make_graph(self) -> None:
+        self._graph = StreamGraph(self.spec.formula, self._offline._index, self.semantics, batch=self.batch,
+                                  scale=self._offline._scale, temperature=self._temperature)
+        self._emitted = 0
+        self._first: Any = None
+        self._first_verdict = UNDECIDED
+        self._decided_at: int | None = None
+
+    def reset(self) -> None:
+        super().reset()
+        if hasattr(self, "_graph"):
+            self._make_graph()
+
+    def update(self, sample: Any) -> Verdict | BatchVerdict:
+        """Take the next sample; the verdict on ``rho(phi, 0)`` and the newly completed values."""
+        if self.batch is None:
+            if not (type(sample) in (tuple, list) and len(sample) == self._n and _finite_sum(sample)):
+                sample = self._sample(sample).tolist()  # checked, with a clear error for bad samples
+            return self._update_one(sample)
+        return self._update_batch(self._sample(sample))
+
+    def _update_one(self, sample) -> Verdict:
+        """One stream: plain floats all the way (this is the per-sample hot path)."""
+        self.t += 1
+        out = self._graph.push(sample)
+        start = self._emitted
+        if not out:
+            if self._first is None:
+                return Verdict(self.t, -math.inf, math.inf, UNDECIDED, None, ())
+            pairs = ()
+        else:
+            self._emitted = start + len(out)
+            pairs = ((start, out[0]),) if len(out) == 1 else tuple((start + i, v) for i, v in enumerate(out))
+            if self._first is None:
+                self._first = first = float(out[0])
+                self._first_verdict = SATISFIED if first > 0 else VIOLATED
+                self._decided_at = self.t
+        first = self._first
+        return Verdict(self.t, first, first, self._first_verdict, self._decided_at, pairs)
+
+    def _update_batch(self, values: np.ndarray) -> BatchVerdict:
+        self.t += 1
+        out = self._graph.push(values)
+        start = self._emitted
+        self._emitted += len(out)
+        if out and self._first is None:
+            self._first = np.asarray(out[0], dtype=np.float64).copy()
+            self._record(self._first, self._first, True)
+        pairs = tuple((start + i, torch.from_numpy(np.asarray(v, dtype=np.float64))) for i, v in enumerate(out))
+        if self._first is None:
+            inf = np.full(self.batch, math.inf)
+            return BatchVerdict(self.t, torch.from_numpy(-inf), torch.from_numpy(inf),
+                                (UNDECIDED,) * self.batch, torch.from_numpy(self._decided.copy()), pairs)
+        first = torch.from_numpy(self._first)
+        return BatchVerdict(self.t, first, first, tuple(_NAMES[int(c)] for c in self._code),
+                            torch.from_numpy(self._decided.copy()), pairs)
+
+
+def monitor(spec: Spec | Document, semantics: str = "standard", mode: str = "prefix", *, batch: int | None = None,
+            normalize: bool = False, temperature: float = 10.0, **options) -> PrefixMonitor | StreamMonitor:
+    """An online monitor of ``spec``: ``update(sample)`` after every sample, ``reset()`` to restart.
+
+    ``batch=B`` steps B streams at once (samples ``(B, n)``, results as tensors ``(B,)``).
+    """
+    if isinstance(spec, Document):
+        spec = spec.spec()
+    if mode == "prefix":
+        return PrefixMonitor(spec, semantics, batch=batch, normalize=normalize, temperature=temperature, **options)
+    if mode == "stream":
+        return StreamMonitor(spec, semantics, batch=batch, normalize=normalize, temperature=temperature)
+    raise ValueError(f"unknown monitor mode '{mode}'; choose 'prefix' or 'stream'")
+
+
+__all__ += ["StlTraceError"]

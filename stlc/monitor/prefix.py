@@ -1,0 +1,62 @@
+"""Prefix monitoring: after each sample, an interval that must contain the final robustness.
+
+The robust satisfaction interval (Deshmukh et al.): samples not yet seen are replaced, predicate
+by predicate, by the bounds of the predicate over the declared signal ranges, and the interval
+is propagated through the formula. Every operator of ``standard``, ``agm`` (both variants) and
+``smooth`` is monotone in each argument, so each bound is the formula evaluated at the bounds
+of its predicates (negation swaps them). Intervals are carried as tensors with a leading
+dimension of two (lower, upper) through the same kernels as the offline robustness, so at the
+horizon the interval is the offline value, exactly.
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+
+from ..compile.module import Robustness
+from ..parse import ast
+
+__all__ = ["IntervalRobustness"]
+
+
+class IntervalRobustness(Robustness):
+    """Robustness bounds at time 0 when only the first ``known`` samples have arrived."""
+
+    def __init__(self, *args, **kwargs):
+        super().__init__(*args, **kwargs)
+        self.known = 0
+        self._bounds: dict[int, tuple[float, float]] = {}
+        for p in self._predicates():
+            lo, hi = self._predicate_range(p)
+            scale = self._scale.get(id(p))
+            if scale is not None:
+                lo, hi = lo / scale, hi / scale
+            self._bounds[id(p)] = (lo, hi)
+
+    def bounds(self, x: torch.Tensor, known: int) -> torch.Tensor:
+        """``(2, batch)``: lower and upper bounds of the robustness at time 0 of ``x`` ``(batch,
+        horizon + 1, n)``, of which the first ``known`` samples are real."""
+        self.known = known
+        out = self._evaluate_chunk(x[:, : self.horizon + 1])
+        return out[..., 0]
+
+    def _predicate_values(self, node: ast.Predicate, x: torch.Tensor) -> torch.Tensor:
+        value = super()._predicate_values(node, x)
+        lo, hi = self._bounds[id(node)]
+        known = torch.arange(x.shape[2], device=x.device) < self.known
+        lower = torch.where(known, value, torch.full_like(value, lo))
+        upper = torch.where(known, value, torch.full_like(value, hi))
+        return torch.stack([lower, upper])
+
+    def _constant(self, value: float, x: torch.Tensor) -> torch.Tensor:
+        return torch.full((2, x.shape[0], x.shape[2]), value, dtype=x.dtype, device=x.device)
+
+    def _negate(self, values: torch.Tensor) -> torch.Tensor:
+        return -values.flip(0)  # [lo, hi] -> [-hi, -lo]
+
+
+def unbounded(value: float) -> float | None:
+    """JSON-friendly bound: ``None`` for an infinite one."""
+    return None if math.isinf(value) else value

@@ -1,0 +1,199 @@
+"""Online monitors: soundness and exactness of prefix intervals, stream values equal offline ones."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from click.testing import CliRunner
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+import stlc
+from stlc.cli import EXIT_INPUT, EXIT_OK, EXIT_VIOLATED, main
+from stlc.compile import StlTraceError
+from stlc.monitor import monitor
+from stlc.parse import horizon, loads
+
+from test_robustness import HEADER, _close, _compound, leaves, predicates
+
+SEMANTICS = ["standard", "agm", "agm-unshifted", "smooth"]
+formulas = st.recursive(leaves, _compound, max_leaves=6)
+bounded_past = st.recursive(leaves, lambda c: _compound(c, past_unbounded=False), max_leaves=6)
+
+
+@settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(formulas, st.sampled_from(SEMANTICS), st.integers(0, 2**32 - 1))
+def test_prefix_intervals_contain_the_final_robustness_and_end_exactly(formula, semantics, seed) -> None:
+    spec = loads(HEADER + f"spec s = {formula}").spec()
+    h = horizon(spec.formula)
+    rng = np.random.default_rng(seed)
+    trace = rng.uniform(-1, 1, size=(3, h + 3, 3))  # inside the declared ranges [-1, 1]
+    final = stlc.compile(spec, semantics)(torch.from_numpy(trace)).numpy()
+    mon = monitor(spec, semantics, "prefix", batch=3)
+    for k in range(h + 3):
+        v = mon.update(trace[:, k])
+        lower, upper = v.lower.numpy(), v.upper.numpy()
+        assert np.all((lower <= final + 1e-12) | np.isclose(lower, final)), (formula, k, lower, final)
+        assert np.all((upper >= final - 1e-12) | np.isclose(upper, final)), (formula, k, upper, final)
+        if k >= h:  # the horizon: exactly the offline value
+            assert _close(lower, final, 0.0) and _close(upper, final, 0.0), (formula, k, lower, upper, final)
+
+
+@settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(st.data(), st.sampled_from(SEMANTICS), st.integers(0, 2**32 - 1), st.integers(1, 8))
+def test_stream_values_equal_the_offline_robustness_signal(data, semantics, seed, extra) -> None:
+    formula = data.draw(formulas if semantics == "standard" else bounded_past)
+    spec = loads(HEADER + f"spec s = {formula}").spec()
+    h = horizon(spec.formula)
+    length = h + extra
+    trace = np.random.default_rng(seed).uniform(-1, 1, size=(2, length, 3))
+    offline = stlc.compile(spec, semantics).signal(torch.from_numpy(trace)).numpy()
+    one = monitor(spec, semantics, "stream")
+    many = monitor(spec, semantics, "stream", batch=2)
+    got_one, got_many = [], []
+    for k in range(length):
+        v = one.update(trace[0, k].tolist())
+        assert all(t == len(got_one) + i for i, (t, _) in enumerate(v.values))  # in order, no gaps
+        got_one += [x for _, x in v.values]
+        got_many += [x.numpy() for _, x in many.update(trace[:, k]).values]
+        assert len(got_one) == max(0, k + 1 - h)  # each value as soon as its samples are in
+    assert _close(np.array(got_one), offline[0], 1e-9), (formula, got_one, offline[0])
+    assert _close(np.stack(got_many, 1), offline, 1e-9)
+
+
+def _run(text: str, values: list[float], mode: str = "prefix"):
+    mon = monitor(loads(text).spec(), mode=mode)
+    return [mon.update([v]) for v in values]
+
+
+def test_eventually_is_satisfied_at_the_first_sample_above_the_threshold() -> None:
+    out = _run("signal x in [0, 6]\nspec s = eventually[0, 5] x > 1", [0.5, 0.2, 1.5, 0.0])
+    assert [v.verdict for v in out] == ["undecided", "undecided", "satisfied", "satisfied"]
+    assert (out[0].lower, out[0].upper) == (-0.5, 5.0)  # the unseen samples may reach 6
+    assert out[2].lower == 0.5 and out[3].decided_at == 2
+
+
+def test_always_is_violated_at_the_first_sample_below_the_threshold() -> None:
+    out = _run("signal x in [0, 6]\nspec s = always[0, 5] x > 1", [2.0, 3.0, 0.5, 2.0])
+    assert [v.verdict for v in out] == ["undecided", "undecided", "violated", "violated"]
+    assert out[2].upper == -0.5 and out[2].decided_at == 2
+
+
+def test_signals_without_a_range_leave_the_interval_open() -> None:
+    out = _run("signal x\nspec s = eventually[0, 2] x > 1", [0.0, 0.0, 0.0])
+    assert (out[0].lower, out[0].upper) == (-1.0, math.inf)
+    assert (out[2].lower, out[2].upper, out[2].verdict) == (-1.0, -1.0, "violated")
+
+
+def test_prefix_at_the_horizon_and_after() -> None:
+    out = _run("signal x in [0, 6]\nspec s = always[0, 2] x > 1", [2.0, 3.0, 4.0, 0.0, 0.0])
+    assert [(v.lower, v.upper) for v in out[2:]] == [(1.0, 1.0)] * 3  # later samples do not matter
+    assert out[-1].verdict == "satisfied" and out[-1].decided_at == 2
+
+
+def test_stream_mode_emits_each_value_after_the_horizon() -> None:
+    out = _run("signal x in [0, 6]\nspec s = always[0, 2] x > 1", [2.0, 3.0, 4.0, 0.0, 5.0], mode="stream")
+    assert [v.values for v in out] == [(), (), ((0, 1.0),), ((1, -1.0),), ((2, -1.0),)]
+    assert out[1].verdict == "undecided" and out[2].verdict == "satisfied" and out[2].lower == 1.0
+
+
+def test_past_formulas_are_emitted_at_once() -> None:
+    out = _run("signal x\nspec s = once[0, 2] x > 1", [0.0, 3.0, 0.0, 0.0, 0.0], mode="stream")
+    assert [v.values for v in out] == [((0, -1.0),), ((1, 2.0),), ((2, 2.0),), ((3, 2.0),), ((4, -1.0),)]
+
+
+def test_reset_starts_a_new_trace() -> None:
+    mon = monitor(loads("signal x in [0, 6]\nspec s = eventually[0, 1] x > 1").spec())
+    mon.update([2.0])
+    mon.reset()
+    v = mon.update([0.0])
+    assert v.t == 0 and v.verdict == "undecided"
+
+
+def test_long_streams_use_memory_bounded_by_the_horizon() -> None:
+    mon = monitor(loads("signal x\nspec s = always[0, 50] eventually[0, 20] x > 0").spec(), mode="stream")
+    rng = np.random.default_rng(0)
+    for v in rng.uniform(-1, 1, 5000).tolist():
+        mon.update([v])
+    sizes = [len(getattr(n, "queues", [[]])[0]) for n in mon._graph._cache.values()]
+    assert max(sizes) <= 71
+
+
+def test_unbounded_since_needs_a_bound_under_agm() -> None:
+    with pytest.raises(ValueError, match="unbounded 'since' under agm depends on the whole history"):
+        monitor(loads("signal x\nspec s = x > 0 since x > 1").spec(), "agm", "stream")
+
+
+def test_bad_samples_name_the_signal_and_sample() -> None:
+    mon = monitor(loads("signal x, y\nspec s = always[0, 1] x > y").spec(), mode="stream")
+    mon.update([1.0, 0.0])
+    with pytest.raises(StlTraceError, match="sample 1: signal 'y' is nan"):
+        mon.update([1.0, math.nan])
+    with pytest.raises(StlTraceError, match=r"sample 1: expected 2 values \(x, y\), got shape \(3,\)"):
+        mon.update([1.0, 2.0, 3.0])
+    many = monitor(loads("signal x, y\nspec s = x > y").spec(), batch=2)
+    with pytest.raises(StlTraceError, match="sample 0 of stream 1: signal 'x' is inf"):
+        many.update(np.array([[0.0, 0.0], [math.inf, 0.0]]))
+
+
+def test_mapping_samples() -> None:
+    mon = monitor(loads("signal x, y, unused\nspec s = eventually[0, 1] x > y").spec())
+    assert mon.update({"x": 2.0, "y": 1.0}).verdict == "satisfied"
+
+
+# ----------------------------------------------------------------------------- CLI
+
+
+SPEC = "signal x in [0, 6]\nspec ev = eventually[0, 5] x > 1\n"
+
+
+@pytest.fixture()
+def spec_file(tmp_path: Path) -> str:
+    path = tmp_path / "m.stl"
+    path.write_text(SPEC)
+    return str(path)
+
+
+def test_cli_prints_a_line_per_sample_and_exits_with_the_verdict(spec_file: str) -> None:
+    r = CliRunner().invoke(main, ["monitor", spec_file, "-"], input="x\n0.5\n0.2\n1.5\n0\n")
+    assert r.exit_code == EXIT_OK
+    assert r.output.splitlines() == ["0: [-0.5, 5] undecided", "1: [-0.5, 5] undecided", "2: [0.5, 5] satisfied",
+                                     "3: [0.5, 5] satisfied"]
+    r = CliRunner().invoke(main, ["monitor", spec_file, "-"], input="x\n0\n0\n0\n0\n0\n0\n")
+    assert r.exit_code == EXIT_VIOLATED
+
+
+def test_cli_json_lines_and_stream_mode(spec_file: str) -> None:
+    r = CliRunner().invoke(main, ["monitor", spec_file, "-", "--mode", "stream", "--json"],
+                           input="t,x\n0,0.5\n1,0.2\n2,0\n3,0\n4,0\n5,0.3\n6,2\n")
+    lines = [json.loads(s) for s in r.stdout.splitlines()]
+    assert r.exit_code == EXIT_VIOLATED
+    assert lines[0] == {"t": 0, "lower": "-inf", "upper": "inf", "verdict": "undecided", "decided_at": None,
+                        "values": []}
+    assert lines[5]["values"] == [[0, -0.5]] and lines[6]["values"] == [[1, 1.0]]
+
+
+def test_cli_malformed_line_keeps_what_was_printed(spec_file: str) -> None:
+    r = CliRunner().invoke(main, ["monitor", spec_file, "-"], input="x\n0.5\nabc\n2\n")
+    assert r.exit_code == EXIT_INPUT
+    assert r.stdout.splitlines() == ["0: [-0.5, 5] undecided"]
+    assert "<stdin>:3:1: error: column 'x': 'abc' is not a number" in r.stderr
+
+
+def test_cli_input_that_ends_undecided_is_an_input_error(spec_file: str) -> None:
+    r = CliRunner().invoke(main, ["monitor", spec_file, "-"], input="x\n0.5\n")
+    assert r.exit_code == EXIT_INPUT
+    assert "ended after 1 samples with the verdict undecided" in r.stderr
+
+
+def test_cli_header_must_carry_the_signals(spec_file: str, tmp_path: Path) -> None:
+    path = tmp_path / "in.csv"
+    path.write_text("y\n1\n")
+    r = CliRunner().invoke(main, ["monitor", spec_file, str(path)])
+    assert r.exit_code == EXIT_INPUT
+    assert f"{path}:1:1: error: the header lacks signal(s) x that spec 'ev' reads; it has: y" in r.stderr
