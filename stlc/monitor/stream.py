@@ -337,15 +337,35 @@ def _window_algebra(graph: "StreamGraph", disj: bool):
     return sem.stat, sem.merge, sem.finish
 
 
+#: Windows of one stream under ``standard`` up to this length take min/max of a deque (in C).
+SHORT_WINDOW = 32
+
+
 class _FutureWindow(_Node):
     """``always``/``eventually[a, b]``: the value at t when the child's value at t + b arrives."""
 
     def __init__(self, graph, child, a, b, disj):
         super().__init__(graph)
         self.child, self.b = child, b
+        w = b - a + 1
+        self.short = None
+        if graph.batch is None and isinstance(graph.sem, _Standard) and w <= SHORT_WINDOW:
+            self.short = deque(maxlen=w)
+            self.reduce = max if disj else min
+            self.step = self._step_short
         self.stat, merge, self.finish = _window_algebra(graph, disj)
-        self.push = SlidingAggregate(b - a + 1, merge).push
+        self.push = SlidingAggregate(w, merge).push
         self.seen = 0
+
+    def _step_short(self):
+        out = []
+        window, reduce = self.short, self.reduce
+        for v in self.graph.values(self.child):
+            window.append(v)
+            if self.seen >= self.b:
+                out.append(reduce(window))
+            self.seen += 1
+        return out
 
     def step(self):
         out = []
