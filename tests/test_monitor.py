@@ -197,3 +197,13 @@ def test_cli_header_must_carry_the_signals(spec_file: str, tmp_path: Path) -> No
     r = CliRunner().invoke(main, ["monitor", spec_file, str(path)])
     assert r.exit_code == EXIT_INPUT
     assert f"{path}:1:1: error: the header lacks signal(s) x that spec 'ev' reads; it has: y" in r.stderr
+
+
+@pytest.mark.parametrize("batch", [None, 2])
+def test_undefined_expressions_in_a_stream(batch) -> None:
+    mon = monitor(loads("signal x\nspec s = sqrt(x) > 1 and x ^ 0.5 > 0").spec(), mode="stream", batch=batch)
+    good = [4.0] if batch is None else np.array([[4.0], [9.0]])
+    bad = [-1.0] if batch is None else np.array([[4.0], [-9.0]])
+    mon.update(good)
+    with pytest.raises(StlTraceError, match="sample 1: the robustness is undefined"):
+        mon.update(bad)

@@ -370,3 +370,9 @@ def test_robustness_is_a_torch_module_that_moves_with_its_device() -> None:
     f = stlc.compile(loads("signal x\nspec s = x > 0").spec(), device="cpu")
     assert isinstance(f, torch.nn.Module)
     assert "horizon=0" in repr(f)
+
+
+def test_undefined_expressions_are_reported_not_returned_as_nan() -> None:
+    f = stlc.compile(loads("signal x\nspec s = always[0, 1] sqrt(x) > 0.5").spec())
+    with pytest.raises(StlTraceError, match=r"the robustness at time 1 is undefined \(NaN\)"):
+        f.signal(torch.tensor([[[1.0], [4.0], [-1.0]]], dtype=torch.float64))

@@ -217,8 +217,15 @@ class Robustness(torch.nn.Module):
     def _evaluate(self, x: torch.Tensor) -> torch.Tensor:
         per_chunk = max(1, self.chunk_samples // max(1, x.shape[1]))
         if x.shape[0] <= per_chunk:
-            return self._evaluate_chunk(x)
-        return torch.cat([self._evaluate_chunk(part) for part in x.split(per_chunk)], dim=0)
+            out = self._evaluate_chunk(x)
+        else:
+            out = torch.cat([self._evaluate_chunk(part) for part in x.split(per_chunk)], dim=0)
+        if self.check_finite and bool(torch.isnan(out).any()):
+            b, t = (int(v) for v in torch.isnan(out).nonzero()[0][-2:])
+            raise _trace_error(f"the robustness at time {t}" + (f" of trace {b}" if out.shape[-2] > 1 else "")
+                               + " is undefined (NaN): an expression of the spec is undefined on the trace (sqrt or "
+                               "log of a negative number, a negative base to a fractional power, ...)")
+        return out
 
     def _evaluate_chunk(self, x: torch.Tensor) -> torch.Tensor:
         channels = x.transpose(1, 2).contiguous()  # (batch, n, T): each signal contiguous in time

@@ -123,6 +123,11 @@ class _Monitor:
         return code
 
 
+def _undefined(t: int) -> StlTraceError:
+    return _trace_error(f"sample {t}: the robustness is undefined (NaN): an expression of the spec is undefined on "
+                        "these values (sqrt or log of a negative number, a negative base to a fractional power, ...)")
+
+
 def _finite_sum(values) -> bool:
     """True when every value is a finite number (a huge sum overflowing is sent to the full check)."""
     try:
@@ -218,6 +223,9 @@ class StreamMonitor(_Monitor):
         self.t += 1
         out = self._graph.push(sample)
         start = self._emitted
+        for v in out:
+            if v != v:
+                raise _undefined(self.t)
         if not out:
             if self._first is None:
                 return Verdict(self.t, -math.inf, math.inf, UNDECIDED, None, ())
@@ -234,7 +242,10 @@ class StreamMonitor(_Monitor):
 
     def _update_batch(self, values: np.ndarray) -> BatchVerdict:
         self.t += 1
-        out = self._graph.push(values)
+        with np.errstate(invalid="ignore", divide="ignore", over="ignore"):  # NaN is reported below
+            out = self._graph.push(values)
+        if any(np.isnan(v).any() for v in out):
+            raise _undefined(self.t)
         start = self._emitted
         self._emitted += len(out)
         if out and self._first is None:

@@ -74,8 +74,22 @@ class _FloatOps:
     def const(v, like):
         return v
 
-    functions = {"abs": abs, "sqrt": math.sqrt, "exp": math.exp, "log": math.log, "sin": math.sin, "cos": math.cos,
-                 "hypot": math.hypot, "min": min, "max": max}
+    functions = {
+        # as numpy does: NaN or an infinity where math would raise, so that both backends agree
+        "abs": abs, "sin": math.sin, "cos": math.cos, "hypot": math.hypot, "min": min, "max": max,
+        "sqrt": lambda v: math.sqrt(v) if v >= 0 else math.nan,
+        "exp": lambda v: math.exp(v) if v < 709.7 else math.inf,
+        "log": lambda v: math.log(v) if v > 0 else (-math.inf if v == 0 else math.nan),
+    }
+
+
+def _float_pow(a: float, b: float) -> float:
+    try:
+        return math.pow(a, b)
+    except (ValueError, ZeroDivisionError):
+        return math.nan
+    except OverflowError:
+        return math.inf
 
 
 class _ArrayOps:
@@ -573,7 +587,7 @@ class StreamGraph:
     def _namespace(self) -> dict[str, Any]:
         names = {f"_{k}": f for k, f in self.ops.functions.items()}
         names["_full"] = lambda n, v: np.full(n, v, dtype=np.float64)
-        names["_pow"] = math.pow if self.batch is None else np.power
+        names["_pow"] = _float_pow if self.batch is None else np.power
         return {"__builtins__": {}, **names}
 
     def _source(self, node: ast.Node) -> str:
