@@ -3,7 +3,8 @@ monitor (and stlrom where installed), on the same samples, in one script.
 
     python benchmarks/online.py [--samples 10000]
 
-Single stream: ``update`` called once per sample, median over repeats. Batched: one monitor steps
+Single stream: ``update`` called once per sample; median of repeated runs after a warm-up run, the
+garbage collector run before each, the same for rtamt. Batched: one monitor steps
 1000 streams with arrays (1000, n) per sample. Window lengths 10, 100 and 1000 show the cost flat
 in the window length; 10^4 and 10^5 samples flat in the stream's length.
 """
@@ -11,6 +12,7 @@ in the window length; 10^4 and 10^5 samples flat in the stream's length.
 from __future__ import annotations
 
 import argparse
+import gc
 import statistics
 import subprocess
 import sys
@@ -54,16 +56,29 @@ print(json.dumps({"us": (time.perf_counter() - start) / n * 1e6}))
 """
 
 
+def _timed(setup, run, repeats: int = 5) -> float:
+    """Median seconds of ``run(setup())`` after a warm-up run, with the collector run before each;
+    ``setup`` (building the monitor) is not timed. Both tools are measured the same way."""
+    run(setup())
+    times = []
+    for _ in range(repeats):
+        state = setup()
+        gc.collect()
+        start = time.perf_counter()
+        run(state)
+        times.append(time.perf_counter() - start)
+    return statistics.median(times)
+
+
 def ours_single(text: str, xs: list[list[float]]) -> float:
     doc = stlc.loads(f"signal x, y\nspec s = {text}")
-    times = []
-    for _ in range(3):
-        mon = monitor(doc.spec(), mode="stream")
-        start = time.perf_counter()
+
+    def run(mon) -> None:
+        update = mon.update
         for sample in xs:
-            mon.update(sample)
-        times.append((time.perf_counter() - start) / len(xs))
-    return statistics.median(times) * 1e6
+            update(sample)
+
+    return _timed(lambda: monitor(doc.spec(), mode="stream"), run) / len(xs) * 1e6
 
 
 def ours_batched(text: str, xb: np.ndarray) -> float:
@@ -80,16 +95,21 @@ def rtamt_single(text: str, xs: list[list[float]]) -> float | None:
         import rtamt
     except ImportError:
         return None
-    spec = rtamt.StlDiscreteTimeSpecification()
-    spec.declare_var("x", "float")
-    spec.declare_var("y", "float")
-    spec.spec = text
-    spec.parse()
-    spec.pastify()
-    start = time.perf_counter()
-    for k, (a, b) in enumerate(xs):
-        spec.update(k, [("x", a), ("y", b)])
-    return (time.perf_counter() - start) / len(xs) * 1e6
+    def setup():
+        spec = rtamt.StlDiscreteTimeSpecification()
+        spec.declare_var("x", "float")
+        spec.declare_var("y", "float")
+        spec.spec = text
+        spec.parse()
+        spec.pastify()
+        return spec
+
+    def run(spec) -> None:
+        update = spec.update
+        for k, (a, b) in enumerate(xs):
+            update(k, [("x", a), ("y", b)])
+
+    return _timed(setup, run, repeats=3) / len(xs) * 1e6
 
 
 def ours_prefix(text: str, xs: list[list[float]]) -> float:

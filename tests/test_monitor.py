@@ -115,13 +115,21 @@ def test_reset_starts_a_new_trace() -> None:
     assert v.t == 0 and v.verdict == "undecided"
 
 
-def test_long_streams_use_memory_bounded_by_the_horizon() -> None:
-    mon = monitor(loads("signal x\nspec s = always[0, 50] eventually[0, 20] x > 0").spec(), mode="stream")
+@pytest.mark.parametrize("semantics", ["standard", "agm"])
+def test_long_streams_use_memory_bounded_by_the_horizon(semantics: str) -> None:
+    from collections import deque
+
+    spec = loads("signal x in [-1, 1]\nspec s = always[0, 50] eventually[0, 20] x > 0").spec()
+    mon = monitor(spec, semantics, mode="stream")
     rng = np.random.default_rng(0)
     for v in rng.uniform(-1, 1, 5000).tolist():
         mon.update([v])
-    sizes = [len(getattr(n, "queues", [[]])[0]) for n in mon._graph._cache.values()]
-    assert max(sizes) <= 71
+    if mon._fast is not None:  # the generated function keeps its state in deques of fixed length
+        held = [len(q) for q in mon._fast.__globals__.values() if isinstance(q, deque)]
+    else:
+        held = [len(q) for n in mon._graph._cache.values() for q in getattr(n, "queues", [])]
+        held += [len(n.push.__self__.block) for n in mon._graph._cache.values() if hasattr(n, "push")]
+    assert held and max(held) <= 71
 
 
 def test_unbounded_since_needs_a_bound_under_agm() -> None:

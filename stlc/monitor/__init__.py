@@ -26,6 +26,7 @@ from ..compile import make_semantics
 from ..compile.module import Robustness, StlTraceError, _trace_error
 from ..parse.check import Spec
 from ..parse.document import Document
+from .fast import compile_standard_monitor
 from .prefix import IntervalRobustness
 from .stream import StreamGraph
 
@@ -151,6 +152,7 @@ class PrefixMonitor(_Monitor):
         sem = make_semantics(semantics, temperature=temperature)
         self._interval = IntervalRobustness(spec, sem, dtype=dtype, device=device, normalize=normalize,
                                             check_finite=False)
+        self._exact = Robustness(spec, sem, dtype=dtype, device=device, normalize=normalize, check_finite=False)
         self._dtype, self._device = dtype, self._interval.device
         super().__init__(spec, semantics, batch, normalize, temperature)
 
@@ -167,12 +169,15 @@ class PrefixMonitor(_Monitor):
         if self._final is None:
             self._buffer[:, self.t] = torch.as_tensor(values, dtype=self._dtype, device=self._device).reshape(
                 self._buffer.shape[0], -1)
-            with torch.no_grad():
-                bounds = self._interval.bounds(self._buffer, self.t + 1).cpu().numpy()
-            lower, upper = bounds[0], bounds[1]
             complete = self.t >= self.horizon
-            if complete:
-                self._final = (lower, upper)
+            with torch.no_grad():
+                if complete:  # every sample is in: the offline value itself, bit for bit
+                    value = self._exact(self._buffer).cpu().numpy()
+                    lower, upper = value, value.copy()
+                    self._final = (lower, upper)
+                else:
+                    bounds = self._interval.bounds(self._buffer, self.t + 1).cpu().numpy()
+                    lower, upper = bounds[0], bounds[1]
             self._record(lower, upper, complete)
         else:
             lower, upper = self._final
@@ -198,8 +203,19 @@ class StreamMonitor(_Monitor):
         self._make_graph()
 
     def _make_graph(self) -> None:
-        self._graph = StreamGraph(self.spec.formula, self._offline._index, self.semantics, batch=self.batch,
-                                  scale=self._offline._scale, temperature=self._temperature)
+        self._fast = None
+        if self.batch is None and self.semantics == "standard":
+            # One stream, max/min: the whole monitor as one generated function (see fast.py).
+            def check(sample: Any, k: int) -> list[float]:
+                self.t = k
+                return self._sample(sample).tolist()
+
+            self._fast, self._delay, _ = compile_standard_monitor(
+                self.spec.formula, self._offline._index, self._offline._scale, self._n, check, _undefined, Verdict)
+            self.update = self._fast  # an instance attribute: the generated per-sample hot path
+        else:
+            self._graph = StreamGraph(self.spec.formula, self._offline._index, self.semantics, batch=self.batch,
+                                      scale=self._offline._scale, temperature=self._temperature)
         self._emitted = 0
         self._first: Any = None
         self._first_verdict = UNDECIDED
@@ -207,7 +223,7 @@ class StreamMonitor(_Monitor):
 
     def reset(self) -> None:
         super().reset()
-        if hasattr(self, "_graph"):
+        if hasattr(self, "_emitted"):
             self._make_graph()
 
     def update(self, sample: Any) -> Verdict | BatchVerdict:
