@@ -62,8 +62,9 @@ def test_stream_values_equal_the_offline_robustness_signal(data, semantics, seed
         got_one += [x for _, x in v.values]
         got_many += [x.numpy() for _, x in many.update(trace[:, k]).values]
         assert len(got_one) == max(0, k + 1 - h)  # each value as soon as its samples are in
-    assert _close(np.array(got_one), offline[0], 1e-9), (formula, got_one, offline[0])
-    assert _close(np.stack(got_many, 1), offline, 1e-9)
+    tol = 0.0 if semantics == "standard" else 1e-9  # max/min: bit for bit
+    assert _close(np.array(got_one), offline[0], tol), (formula, got_one, offline[0])
+    assert _close(np.stack(got_many, 1), offline, tol)
 
 
 def _run(text: str, values: list[float], mode: str = "prefix"):
