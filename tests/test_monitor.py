@@ -19,7 +19,7 @@ from stlc.compile import StlTraceError
 from stlc.monitor import monitor
 from stlc.parse import horizon, loads
 
-from test_robustness import HEADER, _close, _compound, leaves, predicates
+from test_robustness import HEADER, _close, _compound, leaves
 
 SEMANTICS = ["standard", "agm", "agm-unshifted", "smooth"]
 formulas = st.recursive(leaves, _compound, max_leaves=6)

@@ -15,7 +15,7 @@ independent of window lengths and memory bounded by the horizon. Its interval fo
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any, NamedTuple
 
