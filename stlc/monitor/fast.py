@@ -16,7 +16,7 @@ from collections import deque
 from typing import Callable
 
 from ..parse import ast
-from .stream import SHORT_WINDOW, SlidingAggregate
+from .stream import FLOAT_OPS, SHORT_WINDOW, SlidingAggregate, _float_pow
 
 __all__ = ["compile_standard_monitor"]
 
@@ -29,9 +29,8 @@ class _Codegen:
         self.index = index
         self.scale = scale
         self.lines: list[str] = []
-        self.env: dict[str, object] = {"deque": deque, "inf": math.inf, "_pow": _pow, "_sqrt": _sqrt,
-                                       "_log": _log, "_exp": _exp, "_abs": abs, "_sin": math.sin, "_cos": math.cos,
-                                       "_hypot": math.hypot, "_min": min, "_max": max}
+        self.env: dict[str, object] = {"deque": deque, "inf": math.inf, "_pow": _float_pow,
+                                       **{f"_{k}": f for k, f in FLOAT_OPS.functions.items()}}
         self.scalars: list[str] = []
         self.done: dict[int, tuple[str, int]] = {}
         self.count = 0
@@ -266,27 +265,6 @@ def _since(Lh, Rh, a: int) -> float:
             best = term if term > best else best
         reach = Lh[j] if Lh[j] < reach else reach
     return best
-
-
-def _pow(a: float, b: float) -> float:
-    try:
-        return math.pow(a, b)
-    except (ValueError, ZeroDivisionError):
-        return math.nan
-    except OverflowError:
-        return math.inf
-
-
-def _sqrt(v: float) -> float:
-    return math.sqrt(v) if v >= 0 else math.nan
-
-
-def _log(v: float) -> float:
-    return math.log(v) if v > 0 else (-math.inf if v == 0 else math.nan)
-
-
-def _exp(v: float) -> float:
-    return math.exp(v) if v < 709.7 else math.inf
 
 
 def compile_standard_monitor(formula: ast.Node, index: dict[str, int], scale: dict[int, float] | None,
