@@ -216,3 +216,16 @@ def test_undefined_expressions_in_a_stream(batch) -> None:
     mon.update(good)
     with pytest.raises(StlTraceError, match="sample 1: the robustness is undefined"):
         mon.update(bad)
+
+
+@pytest.mark.parametrize("semantics", ["standard", "agm"])
+def test_builtin_functions_in_stream_predicates(semantics: str) -> None:
+    spec = loads(HEADER + "spec s = always[0, 2] (max(x, y, z) - hypot(x, y) / 2 > min(x, z, 0.1) "
+                 "and sqrt(abs(y)) < 0.9)").spec()
+    trace = np.random.default_rng(3).uniform(-1, 1, size=(2, 8, 3))
+    offline = stlc.compile(spec, semantics).signal(torch.from_numpy(trace)).numpy()
+    one, many = monitor(spec, semantics, "stream"), monitor(spec, semantics, "stream", batch=2)
+    got_one = [x for k in range(8) for _, x in one.update(trace[0, k].tolist()).values]
+    got_many = [x.numpy() for k in range(8) for _, x in many.update(trace[:, k]).values]
+    assert _close(np.array(got_one), offline[0], 1e-12)
+    assert _close(np.stack(got_many, 1), offline, 1e-12)

@@ -16,7 +16,7 @@ from collections import deque
 from typing import Callable
 
 from ..parse import ast
-from .stream import FLOAT_OPS, SHORT_WINDOW, SlidingAggregate, _float_pow
+from .stream import FLOAT_OPS, SHORT_WINDOW, SlidingAggregate, _float_pow, expression_source
 
 __all__ = ["compile_standard_monitor"]
 
@@ -76,7 +76,8 @@ class _Codegen:
         if isinstance(node, ast.Ref):
             return self.node(node.body)
         if isinstance(node, ast.Predicate):
-            left, right = self.source(node.left), self.source(node.right)
+            left = expression_source(node.left, self.index, False)
+            right = expression_source(node.right, self.index, False)
             body = f"({left}) - ({right})" if node.op in (">=", ">") else f"({right}) - ({left})"
             if id(node) in self.scale:
                 body = f"({body}) / {self.scale[id(node)]!r}"
@@ -228,22 +229,6 @@ class _Codegen:
             return v, m
         raise TypeError(f"not a resolved formula node: {type(node).__name__}")
 
-    def source(self, node: ast.Node) -> str:
-        if isinstance(node, (ast.Number, ast.Constant)):
-            return repr(float(node.value))
-        if isinstance(node, ast.Signal):
-            return f"s[{self.index[node.name]}]"
-        if isinstance(node, ast.Ref):
-            return self.source(node.body)
-        if isinstance(node, ast.Neg):
-            return f"(-{self.source(node.operand)})"
-        if isinstance(node, ast.BinOp):
-            left, right = self.source(node.left), self.source(node.right)
-            return f"_pow({left}, {right})" if node.op == "^" else f"({left} {node.op} {right})"
-        if isinstance(node, ast.Builtin):
-            args = [self.source(a) for a in node.args]
-            return f"_{node.func}({', '.join(args)})"
-        raise TypeError(f"not a resolved expression node: {type(node).__name__}")
 
 
 def _until(L, R, a: int, b: int) -> float:

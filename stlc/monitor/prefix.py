@@ -11,7 +11,6 @@ horizon the interval is the offline value, exactly.
 
 from __future__ import annotations
 
-import math
 
 import torch
 
@@ -56,7 +55,3 @@ class IntervalRobustness(Robustness):
     def _negate(self, values: torch.Tensor) -> torch.Tensor:
         return -values.flip(0)  # [lo, hi] -> [-hi, -lo]
 
-
-def unbounded(value: float) -> float | None:
-    """JSON-friendly bound: ``None`` for an infinite one."""
-    return None if math.isinf(value) else value

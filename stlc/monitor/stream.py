@@ -544,7 +544,8 @@ class StreamGraph:
         if isinstance(node, ast.Ref):
             return b(node.body)
         if isinstance(node, ast.Predicate):
-            left, right = self._source(node.left), self._source(node.right)
+            left = expression_source(node.left, self.index, self.batch is not None)
+            right = expression_source(node.right, self.index, self.batch is not None)
             body = f"({left}) - ({right})" if node.op in (">=", ">") else f"({right}) - ({left})"
             scale = self.scale.get(id(node))
             if scale is not None:
@@ -590,28 +591,29 @@ class StreamGraph:
         names["_pow"] = _float_pow if self.batch is None else np.power
         return {"__builtins__": {}, **names}
 
-    def _source(self, node: ast.Node) -> str:
-        """Python source of an arithmetic expression of the sample ``s`` (floats, or columns ``(B,)``)."""
-        if isinstance(node, (ast.Number, ast.Constant)):
-            return repr(float(node.value))
-        if isinstance(node, ast.Signal):
-            i = self.index[node.name]
-            return f"s[{i}]" if self.batch is None else f"s[:, {i}]"
-        if isinstance(node, ast.Ref):
-            return self._source(node.body)
-        if isinstance(node, ast.Neg):
-            return f"(-{self._source(node.operand)})"
-        if isinstance(node, ast.BinOp):
-            left, right = self._source(node.left), self._source(node.right)
-            if node.op == "^":
-                return f"_pow({left}, {right})"
-            return f"({left} {node.op} {right})"
-        if isinstance(node, ast.Builtin):
-            args = [self._source(a) for a in node.args]
-            if node.func in ("min", "max") and len(args) > 2:
-                out = args[0]
-                for a in args[1:]:
-                    out = f"_{node.func}({out}, {a})"
-                return out
-            return f"_{node.func}({', '.join(args)})"
-        raise TypeError(f"not a resolved expression node: {type(node).__name__}")
+
+
+def expression_source(node: ast.Node, index: dict[str, int], batched: bool) -> str:
+    """Python source of a resolved arithmetic expression of the sample ``s``: floats ``s[i]`` for
+    one stream, columns ``s[:, i]`` for many; functions are the namespace's ``_name``."""
+    if isinstance(node, (ast.Number, ast.Constant)):
+        return repr(float(node.value))
+    if isinstance(node, ast.Signal):
+        i = index[node.name]
+        return f"s[:, {i}]" if batched else f"s[{i}]"
+    if isinstance(node, ast.Ref):
+        return expression_source(node.body, index, batched)
+    if isinstance(node, ast.Neg):
+        return f"(-{expression_source(node.operand, index, batched)})"
+    if isinstance(node, ast.BinOp):
+        left, right = expression_source(node.left, index, batched), expression_source(node.right, index, batched)
+        return f"_pow({left}, {right})" if node.op == "^" else f"({left} {node.op} {right})"
+    if isinstance(node, ast.Builtin):
+        args = [expression_source(a, index, batched) for a in node.args]
+        if node.func in ("min", "max") and len(args) > 2:  # pairwise: numpy's minimum takes two
+            out = args[0]
+            for a in args[1:]:
+                out = f"_{node.func}({out}, {a})"
+            return out
+        return f"_{node.func}({', '.join(args)})"
+    raise TypeError(f"not a resolved expression node: {type(node).__name__}")
