@@ -75,6 +75,7 @@ class Robustness(torch.nn.Module):
         self._ranges = {s.name: (s.lower, s.upper) for s in spec.signals if s.bounded}
         self.warnings: list[str] = []
         self._scale: dict[int, float] = {}
+        self._numbers: dict[tuple[float, torch.dtype, torch.device], torch.Tensor] = {}
         if normalize:
             self._normalise()
         elif isinstance(semantics, Agm):
@@ -311,7 +312,11 @@ class Robustness(torch.nn.Module):
     # -- arithmetic: tensors broadcastable to (batch, T); ``x`` is (batch, n, T)
     def _expr(self, node: ast.Node, x: torch.Tensor) -> torch.Tensor:
         if isinstance(node, ast.Number) or isinstance(node, ast.Constant):
-            return torch.tensor(node.value, dtype=x.dtype, device=x.device)
+            key = (node.value, x.dtype, x.device)
+            value = self._numbers.get(key)
+            if value is None:  # made once: a tensor per number per call is a measurable cost
+                value = self._numbers[key] = torch.tensor(node.value, dtype=x.dtype, device=x.device)
+            return value
         if isinstance(node, ast.Signal):
             return x[:, self._index[node.name]]
         if isinstance(node, ast.Ref):

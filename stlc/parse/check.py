@@ -65,6 +65,8 @@ class CheckedModule:
     constants: dict[str, float]
     definitions: dict[str, Definition]
     specs: dict[str, Spec]
+    #: resolved bodies of the definitions without parameters (names and calls replaced by nodes)
+    resolved: dict[str, ast.Node] = field(default_factory=dict)
 
 
 @dataclass(frozen=True)
@@ -230,7 +232,13 @@ class _Checker:
                 node, kind = self.spec_formula(stmt.name)
                 if kind == FORMULA:
                     specs[stmt.name] = Spec(stmt.name, node, stmt.span, signals, self.filename)
-        return CheckedModule(dict(self.signals), dict(self.constants), definitions, specs)
+        resolved: dict[str, ast.Node] = {}
+        for name, definition in definitions.items():
+            if not definition.params:
+                body, kind = self.instantiate(name, (), definition.span, _Scope({}))
+                if kind != BAD and isinstance(body, ast.Ref):
+                    resolved[name] = body.body
+        return CheckedModule(dict(self.signals), dict(self.constants), definitions, specs, resolved)
 
     def signal_range(self, stmt: ast.SignalDecl) -> None:
         assert stmt.bounds is not None

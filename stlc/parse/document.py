@@ -89,6 +89,23 @@ class Document:
                                       self.filename, 1, 1))
         return self.specs[name]
 
+    def expression(self, name: str) -> ast.Node:
+        """The resolved body of the parameterless expression definition ``name`` (e.g. a barrier)."""
+        definition = self.definitions.get(name)
+        span = definition.span if definition is not None else None
+        where = (span.file, span.line, span.column) if span is not None else (self.filename, 1, 1)
+        if definition is None:
+            names = ", ".join(n for n, d in self.definitions.items() if d.kind == "expression" and not d.params)
+            raise StlError(Diagnostic("unknown-name", f"no definition named '{name}' (expression definitions of "
+                                      f"the file: {names or 'none'})", self.filename, 1, 1))
+        if definition.kind != "expression":
+            raise StlError(Diagnostic("type", f"'{name}' is a formula; expected an arithmetic expression over the "
+                                      "signals", *where))
+        if definition.params:
+            raise StlError(Diagnostic("arity", f"'{name}' takes parameters; expected a definition without "
+                                      "parameters", *where))
+        return self.checked.resolved[name]
+
     def horizon(self, name: str | None = None) -> int:
         return horizon(self.spec(name).formula)
 

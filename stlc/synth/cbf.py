@@ -1,0 +1,246 @@
+"""The discrete-time CBF safety filter (the seed paper's Pb. 3), batched over instances.
+
+For a state ``q``, a reference control ``u_ref`` and barriers ``b_i`` (safe where ``b_i > 0``), find
+
+    min_u (u - u_ref)^T diag(w) (u - u_ref)
+    s.t.  c_i(u) = b_i(f(q, u)) + (alpha_i - 1) b_i(q) >= 0   for every barrier i,  u in the control box.
+
+The constraint is affine in ``u`` only for linear barriers of linear systems; for circles, discs and
+the unicycle it is not. The filter solves it by sequential quadratic programming: linearise ``c``
+at the current iterate (exact Jacobian by autograd), solve the QP with the box exactly
+(``solve_box_qp``: every active set of at most m constraints is enumerated in one batched tensor
+program, which is exact for a strictly convex QP and fast for the few controls of a robot), repeat
+until the step vanishes. The true constraint is then checked; an instance whose iterate is not
+truly safe falls back to a lattice over the control box: the nearest safe lattice point (refined by
+bisection toward the SQP iterate) if one exists, else the least-violating control, flagged as
+infeasible. A control that is not verified safe is never reported safe.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+
+import torch
+
+from .dynamics import Dynamics
+
+__all__ = ["CbfFilter", "CbfResult", "solve_box_qp", "circle_barriers", "BarrierFn"]
+
+#: ``barrier(q, rows)`` maps states ``(R, G, n)`` of the instances ``rows`` (indices into the batch;
+#: ``None``: all of them, in order) to barrier values ``(R, G, L)``: each instance may have its own
+#: obstacles.
+BarrierFn = Callable[[torch.Tensor, "torch.Tensor | None"], torch.Tensor]
+
+
+@dataclass(frozen=True)
+class CbfResult:
+    """The filter's answer for a batch: all tensors have the batch as first dimension."""
+
+    control: torch.Tensor  # (B, m): the control to apply
+    changed: torch.Tensor  # (B,) bool: the control differs from the (box-clipped) reference
+    feasible: torch.Tensor  # (B,) bool: every CBF constraint holds at ``control`` (verified)
+    barrier: torch.Tensor  # (B, L): b_i(q) at the current state
+    constraint: torch.Tensor  # (B, L): c_i(control), >= 0 where feasible
+    iterations: torch.Tensor  # (B,) int: SQP iterations used (0: the reference was safe)
+    fallback: torch.Tensor  # (B,) bool: the lattice fallback decided the control
+
+
+def circle_barriers(centers: torch.Tensor, radii: torch.Tensor, position: tuple[int, int] = (0, 1),
+                    inside: bool = False) -> BarrierFn:
+    """Barriers ``(x - xo)^2 + (y - yo)^2 - r^2`` (outside each circle) for obstacles ``(B, L, 2)``, ``(B, L)``.
+
+    ``inside=True`` gives ``r^2 - (x - xo)^2 - (y - yo)^2`` (stay inside each disc).
+    """
+    ix, iy = position
+    sign = -1.0 if inside else 1.0
+
+    def barrier(q: torch.Tensor, rows: torch.Tensor | None = None) -> torch.Tensor:
+        c, r = centers.to(q), radii.to(q)
+        if rows is not None:
+            c, r = c[rows], r[rows]
+        dx = q[..., ix, None] - c[:, None, :, 0]
+        dy = q[..., iy, None] - c[:, None, :, 1]
+        return sign * (dx * dx + dy * dy - r[:, None, :] ** 2)
+
+    return barrier
+
+
+_SUBSETS: dict[tuple[int, int], list[torch.Tensor]] = {}
+
+
+def _subsets(n_constraints: int, m: int) -> list[torch.Tensor]:
+    key = (n_constraints, m)
+    if key not in _SUBSETS:
+        _SUBSETS[key] = [torch.tensor(list(itertools.combinations(range(n_constraints), k)), dtype=torch.long)
+                         for k in range(1, min(m, n_constraints) + 1)]
+    return _SUBSETS[key]
+
+
+def solve_box_qp(target: torch.Tensor, weights: torch.Tensor, G: torch.Tensor, h: torch.Tensor,
+                 tol: float = 1e-9) -> tuple[torch.Tensor, torch.Tensor]:
+    """Exact solution of ``min (u - target)^T diag(weights) (u - target) s.t. G u <= h``, batched.
+
+    ``target`` ``(B, m)``, ``weights`` ``(m,)`` positive, ``G`` ``(B, c, m)``, ``h`` ``(B, c)``. The optimum of a
+    strictly convex QP is the projection of the target onto the affine set of some linearly
+    independent active set of at most m constraints; every such set is enumerated, and the feasible
+    candidate of least cost is the optimum. Returns ``(u, feasible)``; where no candidate is
+    feasible (an empty polytope) ``u`` is the candidate of least total violation.
+    """
+    B, c, m = G.shape
+    scale = weights.rsqrt().to(G)  # z = sqrt(w) u turns the cost into a Euclidean distance
+    Gz = G * scale
+    p = target / scale  # target in z coordinates: sqrt(w) * target
+    candidates = [p.unsqueeze(1)]  # (B, 1, m): the unconstrained optimum
+    for idx in _subsets(c, m):
+        idx = idx.to(G.device)
+        k = idx.shape[1]
+        Gs = Gz[:, idx]  # (B, S, k, m)
+        hs = h[:, idx]  # (B, S, k)
+        M = Gs @ Gs.transpose(-1, -2)  # (B, S, k, k)
+        rhs = (Gs @ p[:, None, :, None]).squeeze(-1) - hs
+        mu, info = torch.linalg.solve_ex(M, rhs.unsqueeze(-1))
+        z = p[:, None] - (Gs.transpose(-1, -2) @ mu).squeeze(-1)  # (B, S, m)
+        # a (nearly) dependent set gives no point of its own: its optimum is another set's
+        gram = torch.diagonal(M, dim1=-2, dim2=-1).prod(-1)
+        det = torch.linalg.det(M) if k > 1 else gram
+        singular = (info != 0) | (det.abs() <= 1e-12 * gram.clamp(min=1e-300))
+        z = torch.where(singular.unsqueeze(-1), torch.full_like(z, math.nan), z)
+        candidates.append(z)
+    z = torch.cat(candidates, dim=1)  # (B, N, m)
+    slack = (z @ Gz.transpose(-1, -2)) - h[:, None]  # (B, N, c): <= 0 where feasible
+    bound = tol * (1.0 + h.abs())[:, None]
+    violation = (slack - bound).clamp(min=0).sum(-1)
+    violation = torch.where(torch.isnan(violation), torch.full_like(violation, math.inf), violation)
+    feasible = violation == 0
+    cost = ((z - p[:, None]) ** 2).sum(-1)
+    cost = torch.where(feasible, cost, torch.full_like(cost, math.inf))
+    best_cost, best = cost.min(dim=1)
+    any_feasible = torch.isfinite(best_cost)
+    least_violating = violation.argmin(dim=1)
+    pick = torch.where(any_feasible, best, least_violating)
+    u = z.gather(1, pick[:, None, None].expand(B, 1, m)).squeeze(1) * scale
+    return u, any_feasible
+
+
+class CbfFilter:
+    """Makes reference controls safe for ``dynamics`` under barriers with rates ``alpha``.
+
+    ``weights`` are the cost's diagonal (case study 1: ``(1, 0.03)``). ``alpha`` is one number or
+    one per barrier. ``lattice`` is the number of points per control of the fallback lattice.
+    """
+
+    def __init__(self, dynamics: Dynamics, *, alpha: float | Sequence[float], weights: Sequence[float] | None = None,
+                 max_iterations: int = 12, step_tol: float = 1e-10, lattice: int | None = None):
+        self.dynamics = dynamics
+        self.alpha = alpha
+        self.weights = tuple(float(w) for w in (weights or [1.0] * dynamics.m))
+        if len(self.weights) != dynamics.m or min(self.weights) <= 0:
+            raise ValueError(f"the CBF cost needs {dynamics.m} positive weights, got {list(self.weights)}")
+        alphas = [alpha] if isinstance(alpha, (int, float)) else list(alpha)
+        if not all(0.0 <= a <= 1.0 for a in alphas):
+            raise ValueError(f"alpha must lie in [0, 1], got {alphas}")
+        self.max_iterations = max_iterations
+        self.step_tol = step_tol
+        self.lattice = lattice or max(3, int(round(4096 ** (1.0 / dynamics.m))))
+
+    def _alpha(self, like: torch.Tensor, L: int) -> torch.Tensor:
+        a = torch.as_tensor(self.alpha, dtype=like.dtype, device=like.device)
+        return a.expand(L) if a.dim() == 0 else a
+
+    def __call__(self, q: torch.Tensor, u_ref: torch.Tensor, barrier: BarrierFn) -> CbfResult:
+        dyn = self.dynamics
+        B, m = u_ref.shape
+        lo, hi = dyn.bounds(u_ref)
+        w = torch.tensor(self.weights, dtype=u_ref.dtype, device=u_ref.device)
+        u_ref = u_ref.detach()
+        with torch.no_grad():
+            bq = barrier(q[:, None], None)[:, 0]  # (B, L)
+        need = (1.0 - self._alpha(bq, bq.shape[-1])) * bq  # c(u) = b(f(q, u)) - need
+
+        def constraint(rows: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
+            """c(u) for instances ``rows``, ``u`` ``(R, G, m)`` -> ``(R, G, L)``."""
+            qs = q[rows][:, None].expand(-1, u.shape[1], -1)
+            return barrier(dyn.step(qs, u), rows) - need[rows][:, None]
+
+        all_rows = torch.arange(B, device=u_ref.device)
+        u_clip = torch.minimum(torch.maximum(u_ref, lo), hi)
+        with torch.no_grad():
+            c_clip = constraint(all_rows, u_clip[:, None])[:, 0]
+        u, c_now = u_clip.clone(), c_clip.clone()
+        iterations = torch.zeros(B, dtype=torch.long, device=u.device)
+        fallback = torch.zeros(B, dtype=torch.bool, device=u.device)
+        rows = (~(c_clip >= 0).all(-1)).nonzero().squeeze(-1)
+        if rows.numel():
+            # Starts: the clipped reference, and the nearest safe point of a lattice over the box
+            # (the constraint is not convex in general: a second start guards against a poor local
+            # optimum and against a linearisation that has no feasible point).
+            grid_u, grid_safe, least = self._lattice(rows, u_ref[rows], w, lo, hi, constraint)
+            R = rows.numel()
+            both, it = self._sqp(torch.cat([rows, rows]), torch.cat([u_clip[rows], grid_u]),
+                                 torch.cat([u_ref[rows], u_ref[rows]]), w, lo, hi, need, constraint)
+            cands, iters = [both[:R], both[R:]], it[:R] + it[R:]
+            cands += [grid_u, least]
+            pts = torch.stack(cands, dim=1)  # (R, 4, m)
+            with torch.no_grad():
+                c_pts = constraint(rows, pts)  # (R, 4, L)
+            safe = (c_pts >= 0).all(-1)
+            cost = ((pts - u_ref[rows][:, None]) ** 2 * w).sum(-1)
+            best = torch.where(safe, cost, torch.full_like(cost, math.inf)).argmin(1)
+            pick = torch.where(safe.any(1), best, torch.full_like(best, 3))
+            r = torch.arange(rows.numel(), device=u.device)
+            u[rows], c_now[rows] = pts[r, pick], c_pts[r, pick]
+            iterations[rows] = iters
+            fallback[rows] = pick >= 2
+        feasible = (c_now >= 0).all(-1)
+        changed = (u - u_clip).abs().amax(-1) > 1e-12
+        return CbfResult(u, changed, feasible, bq, c_now, iterations, fallback)
+
+    def _sqp(self, rows, u, u_ref, w, lo, hi, need, constraint):
+        """SQP iterations from ``u`` for instances ``rows``; returns the last iterate and the count."""
+        m = u.shape[-1]
+        L = need.shape[-1]
+        u = u.clone()
+        count = torch.zeros(rows.numel(), dtype=torch.long, device=u.device)
+        active = torch.ones(rows.numel(), dtype=torch.bool, device=u.device)
+        margin = 1e-9 * (1.0 + need[rows].abs())  # aim a hair inside, so the limit is truly safe
+        eye = torch.eye(m, dtype=u.dtype, device=u.device)
+        box_G, box_h = torch.cat([eye, -eye]), torch.cat([hi, -lo])  # u <= hi, -u <= -lo
+        for _ in range(self.max_iterations):
+            idx = active.nonzero().squeeze(-1)
+            if idx.numel() == 0:
+                break
+            ua = u[idx].clone().requires_grad_(True)
+            with torch.enable_grad():
+                ca = constraint(rows[idx], ua[:, None])[:, 0]  # (R, L)
+                jac = torch.stack([torch.autograd.grad(ca[:, i].sum(), ua, retain_graph=i < L - 1)[0]
+                                   for i in range(L)], dim=1)  # (R, L, m)
+            ca = ca.detach()
+            # c + J (u' - u) >= margin  <=>  -J u' <= c - J u - margin
+            G = torch.cat([-jac, box_G.expand(idx.numel(), -1, -1)], dim=1)
+            h = torch.cat([ca - (jac @ u[idx, :, None]).squeeze(-1) - margin[idx],
+                           box_h.expand(idx.numel(), -1)], dim=1)
+            u_new, ok = solve_box_qp(u_ref[idx], w, G, h)
+            step = (u_new - u[idx]).abs().amax(-1)
+            u[idx] = torch.where(ok[:, None], u_new, u[idx])
+            count[idx] += 1
+            done = (~ok) | (step <= self.step_tol * (1 + u[idx].abs().amax(-1)))
+            active[idx[done]] = False
+        return u, count
+
+    def _lattice(self, rows, u_ref, w, lo, hi, constraint):
+        """The nearest safe point of a lattice over the box, and the least-violating lattice point."""
+        m = u_ref.shape[-1]
+        axes = [torch.linspace(float(lo[i]), float(hi[i]), self.lattice, dtype=u_ref.dtype, device=u_ref.device)
+                for i in range(m)]
+        grid = torch.stack(torch.meshgrid(*axes, indexing="ij"), dim=-1).reshape(-1, m)
+        pts = grid.expand(rows.numel(), -1, -1)
+        with torch.no_grad():
+            worst = constraint(rows, pts).amin(-1)  # (R, G)
+        safe = worst >= 0
+        cost = ((pts - u_ref[:, None]) ** 2 * w).sum(-1)
+        nearest = torch.where(safe, cost, torch.full_like(cost, math.inf)).argmin(1)
+        least = (worst - 1e-12 * cost).argmax(1)  # the largest worst-case value, ties by cost
+        return grid[nearest], safe.any(1), grid[least]

@@ -1,0 +1,301 @@
+"""Discrete-time dynamics ``q' = f(q, u)`` as batched torch functions with named states and controls.
+
+A ``Dynamics`` steps a batch of states ``(B, n)`` with controls ``(B, m)`` and rolls out a whole
+control sequence ``(B, H, m)`` in one call (vectorised over time where the model allows it, which is
+what makes the reference-control optimisation cheap). State names are matched to the spec's signals
+by name. Models: ``unicycle`` (exact discretisation, smooth at omega = 0), ``single-integrator``,
+``double-integrator`` and any linear system from python-control (``linear_system``; continuous
+systems are discretised with ``control.c2d``). ``register_dynamics`` adds a model to ``DYNAMICS``,
+which is what ``--dynamics NAME`` looks up (see docs/synthesis.md).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field, replace
+from typing import Any
+
+import numpy as np
+import torch
+
+__all__ = ["Dynamics", "DYNAMICS", "register_dynamics", "make_dynamics", "unicycle", "single_integrator",
+           "double_integrator", "linear_system", "StlDynamicsError"]
+
+
+class StlDynamicsError(ValueError):
+    """A dynamics model that cannot be built as asked (unknown name, bad matrices or bounds)."""
+
+
+StepFn = Callable[[torch.Tensor, torch.Tensor], torch.Tensor]
+RolloutFn = Callable[[torch.Tensor, torch.Tensor], torch.Tensor]
+
+
+@dataclass(frozen=True)
+class Dynamics:
+    """A discrete-time model with box-bounded controls.
+
+    ``step(q, u)`` maps ``(B, n)``, ``(B, m)`` to ``(B, n)``. ``rollout(q0, u)`` maps ``(B, n)`` and
+    ``(B, H, m)`` to the states ``(B, H + 1, n)`` including ``q0``. ``matrices`` holds ``(A, B)``
+    for linear models (the next state is then affine in ``u``).
+    """
+
+    name: str
+    state_names: tuple[str, ...]
+    control_names: tuple[str, ...]
+    u_low: tuple[float, ...]
+    u_high: tuple[float, ...]
+    step_fn: StepFn = field(repr=False)
+    rollout_fn: RolloutFn | None = field(default=None, repr=False)
+    matrices: tuple[np.ndarray, np.ndarray] | None = field(default=None, repr=False, compare=False)
+    dt: float = 1.0
+    description: str = ""
+
+    def __post_init__(self) -> None:
+        m = len(self.control_names)
+        if len(self.u_low) != m or len(self.u_high) != m:
+            raise StlDynamicsError(f"{self.name}: {m} controls ({', '.join(self.control_names)}) but "
+                                   f"{len(self.u_low)} lower and {len(self.u_high)} upper bounds")
+        for name, lo, hi in zip(self.control_names, self.u_low, self.u_high):
+            if not (math.isfinite(lo) and math.isfinite(hi) and lo < hi):
+                raise StlDynamicsError(f"{self.name}: control '{name}' needs finite bounds lo < hi, got [{lo}, {hi}]")
+
+    @property
+    def n(self) -> int:
+        return len(self.state_names)
+
+    @property
+    def m(self) -> int:
+        return len(self.control_names)
+
+    def bounds(self, like: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """The control box as tensors of ``like``'s dtype and device."""
+        lo = torch.tensor(self.u_low, dtype=like.dtype, device=like.device)
+        hi = torch.tensor(self.u_high, dtype=like.dtype, device=like.device)
+        return lo, hi
+
+    def with_bounds(self, low: Sequence[float], high: Sequence[float]) -> "Dynamics":
+        """The same model with another control box."""
+        return replace(self, u_low=tuple(float(v) for v in low), u_high=tuple(float(v) for v in high))
+
+    def step(self, q: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
+        return self.step_fn(q, u)
+
+    def rollout(self, q0: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
+        """States ``(B, H + 1, n)`` from ``q0`` ``(B, n)`` under ``u`` ``(B, H, m)``."""
+        if self.rollout_fn is not None:
+            return self.rollout_fn(q0, u)
+        states = [q0]
+        for k in range(u.shape[1]):
+            states.append(self.step_fn(states[-1], u[:, k]))
+        return torch.stack(states, dim=1)
+
+
+# ----------------------------------------------------------------------------- unicycle
+
+
+def _unicycle_increments(theta: torch.Tensor, v: torch.Tensor, omega: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Exact position increments over one step of constant (v, omega).
+
+    ``v/omega (sin(theta + omega) - sin(theta)) = v cos(theta + omega/2) sinc(omega/2)`` (and the
+    same for y with sin), so nothing divides by omega: smooth, with exact gradients, at omega = 0.
+    ``torch.sinc`` is the normalised sinc, hence the division by pi.
+    """
+    half = 0.5 * omega
+    s = torch.sinc(half / math.pi)
+    mid = theta + half
+    return v * torch.cos(mid) * s, v * torch.sin(mid) * s
+
+
+def _unicycle_step(q: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
+    theta, v, omega = q[..., 2], u[..., 0], u[..., 1]
+    dx, dy = _unicycle_increments(theta, v, omega)
+    return torch.stack([q[..., 0] + dx, q[..., 1] + dy, theta + omega], dim=-1)
+
+
+def _unicycle_rollout(q0: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
+    # theta_k = theta_0 + sum of omegas; positions are cumulative sums of the increments.
+    v, omega = u[..., 0], u[..., 1]
+    theta_next = q0[:, 2:3] + torch.cumsum(omega, dim=1)
+    theta_prev = theta_next - omega
+    dx, dy = _unicycle_increments(theta_prev, v, omega)
+    x = torch.cat([q0[:, 0:1], q0[:, 0:1] + torch.cumsum(dx, dim=1)], dim=1)
+    y = torch.cat([q0[:, 1:2], q0[:, 1:2] + torch.cumsum(dy, dim=1)], dim=1)
+    theta = torch.cat([q0[:, 2:3], theta_next], dim=1)
+    return torch.stack([x, y, theta], dim=-1)
+
+
+def unicycle(v: tuple[float, float] = (0.0, 1.0), omega: tuple[float, float] = (-0.5, 0.5)) -> Dynamics:
+    """Case study 1's unicycle, ``q = (x, y, theta)``, ``u = (v, omega)``, time step 1."""
+    return Dynamics("unicycle", ("x", "y", "theta"), ("v", "omega"), (v[0], omega[0]), (v[1], omega[1]),
+                    _unicycle_step, _unicycle_rollout,
+                    description="x' = x + v/w (sin(th + w) - sin th), y' = y + v/w (cos th - cos(th + w)), th' = th + w")
+
+
+# ----------------------------------------------------------------------------- linear systems
+
+
+def _linear_functions(A: np.ndarray, B: np.ndarray) -> tuple[StepFn, RolloutFn]:
+    cache: dict[tuple[Any, Any, int], tuple[torch.Tensor, torch.Tensor]] = {}
+
+    def mats(like: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        key = (like.dtype, like.device, 0)
+        if key not in cache:
+            cache[key] = (torch.as_tensor(A, dtype=like.dtype, device=like.device),
+                          torch.as_tensor(B, dtype=like.dtype, device=like.device))
+        return cache[key]
+
+    def step(q: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
+        At, Bt = mats(q)
+        return q @ At.T + u @ Bt.T
+
+    powers: dict[tuple[Any, Any, int], tuple[torch.Tensor, torch.Tensor]] = {}
+
+    def rollout(q0: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
+        # q_k = A^k q0 + sum_j A^(k-1-j) B u_j: two matrix products for the whole horizon.
+        H = u.shape[1]
+        key = (q0.dtype, q0.device, H)
+        if key not in powers:
+            n, m = B.shape
+            Ak = [np.eye(n)]
+            for _ in range(H):
+                Ak.append(A @ Ak[-1])
+            free = np.stack(Ak)  # (H+1, n, n)
+            forced = np.zeros((H + 1, n, H, m))
+            for k in range(1, H + 1):
+                for j in range(k):
+                    forced[k, :, j, :] = Ak[k - 1 - j] @ B
+            powers[key] = (torch.as_tensor(free, dtype=q0.dtype, device=q0.device),
+                           torch.as_tensor(forced.reshape(H + 1, n, H * m), dtype=q0.dtype, device=q0.device))
+        free_t, forced_t = powers[key]
+        out = torch.einsum("kij,bj->bki", free_t, q0)
+        if H:
+            out = out + torch.einsum("kij,bj->bki", forced_t, u.reshape(u.shape[0], -1))
+        return out
+
+    return step, rollout
+
+
+def _linear(name: str, A, B, states: Sequence[str], controls: Sequence[str], low, high, dt: float,
+            description: str) -> Dynamics:
+    A = np.atleast_2d(np.asarray(A, dtype=float))
+    B = np.asarray(B, dtype=float)
+    if B.ndim == 1:
+        B = B.reshape(-1, 1)
+    n, m = B.shape
+    if A.shape != (n, n):
+        raise StlDynamicsError(f"{name}: A has shape {A.shape}, expected ({n}, {n}) to match B {B.shape}")
+    if len(states) != n or len(controls) != m:
+        raise StlDynamicsError(f"{name}: {n} states and {m} controls, but names {list(states)} and {list(controls)}")
+    if not (np.isfinite(A).all() and np.isfinite(B).all()):
+        raise StlDynamicsError(f"{name}: A and B must be finite")
+    step, rollout = _linear_functions(A, B)
+    return Dynamics(name, tuple(states), tuple(controls), tuple(float(v) for v in low), tuple(float(v) for v in high),
+                    step, rollout, matrices=(A, B), dt=dt, description=description)
+
+
+def single_integrator(bound: float = 0.6, states: Sequence[str] = ("x", "y"),
+                      controls: Sequence[str] | None = None) -> Dynamics:
+    """``q' = q + u`` with ``u`` in ``[-bound, bound]^n`` (case study 2: two dimensions, bound 0.6)."""
+    n = len(states)
+    controls = tuple(controls) if controls is not None else tuple(f"u{s}" for s in states)
+    return _linear("single-integrator", np.eye(n), np.eye(n), states, controls, [-bound] * n, [bound] * n, 1.0,
+                   "q' = q + u")
+
+
+def double_integrator(bound: float = 1.0, positions: Sequence[str] = ("x", "y"), dt: float = 1.0) -> Dynamics:
+    """Position and velocity per axis, acceleration controls, exact zero-order-hold discretisation.
+
+    Built as a continuous python-control system and discretised with ``control.c2d``:
+    ``p' = p + dt v + dt^2/2 a``, ``v' = v + dt a``. States ``x, y, vx, vy``; controls ``ax, ay``.
+    """
+    import control
+
+    k = len(positions)
+    A = np.block([[np.zeros((k, k)), np.eye(k)], [np.zeros((k, k)), np.zeros((k, k))]])
+    B = np.vstack([np.zeros((k, k)), np.eye(k)])
+    states = [*positions, *(f"v{p}" for p in positions)]
+    controls = [f"a{p}" for p in positions]
+    system = control.ss(A, B, np.eye(2 * k), np.zeros((2 * k, k)), states=states, inputs=controls)
+    dyn = linear_system(system, dt=dt, low=[-bound] * k, high=[bound] * k)
+    return replace(dyn, name="double-integrator", description="p' = p + dt v + dt^2/2 a, v' = v + dt a")
+
+
+def linear_system(system, *, dt: float | None = None, low: Sequence[float], high: Sequence[float],
+                  states: Sequence[str] | None = None, controls: Sequence[str] | None = None,
+                  name: str = "linear") -> Dynamics:
+    """A python-control ``StateSpace`` as ``Dynamics`` (continuous systems discretised by ``c2d``, ZOH)."""
+    import control
+
+    if not isinstance(system, control.StateSpace):
+        raise StlDynamicsError(f"{name}: expected a control.StateSpace, got {type(system).__name__}")
+    if system.isctime(strict=True):
+        if dt is None or not dt > 0:
+            raise StlDynamicsError(f"{name}: a continuous-time system needs a time step dt > 0 to be discretised")
+        system = control.c2d(system, dt, method="zoh")
+    elif dt is not None and system.dt not in (True, None) and not math.isclose(float(system.dt), dt):
+        raise StlDynamicsError(f"{name}: the system is discrete with dt = {system.dt}, but dt = {dt} was asked")
+    step_dt = float(system.dt) if system.dt not in (True, None) else 1.0
+    states = list(states) if states is not None else list(system.state_labels)
+    controls = list(controls) if controls is not None else list(system.input_labels)
+    return _linear(name, system.A, system.B, states, controls, low, high, step_dt,
+                   f"linear system with {system.nstates} states and {system.ninputs} inputs")
+
+
+# ----------------------------------------------------------------------------- registry
+
+
+DYNAMICS: dict[str, Callable[..., Dynamics]] = {
+    "unicycle": unicycle,
+    "single-integrator": single_integrator,
+    "double-integrator": double_integrator,
+}
+
+
+def register_dynamics(name: str, factory: Callable[..., Dynamics]) -> None:
+    """Make ``factory`` available as ``--dynamics name`` (it is called with the scenario's options)."""
+    if not name or not all(c.isalnum() or c in "-_" for c in name):
+        raise StlDynamicsError(f"a dynamics name is letters, digits, '-' and '_', got {name!r}")
+    DYNAMICS[name] = factory
+
+
+def make_dynamics(name: str, options: dict[str, Any] | None = None) -> Dynamics:
+    """The model called ``name``, built with ``options`` (a scenario's ``[dynamics]`` table).
+
+    ``linear`` builds a python-control system from ``A``, ``B`` (and ``continuous``, ``dt``,
+    ``states``, ``controls``); every model accepts ``low`` and ``high`` control bounds.
+    """
+    options = dict(options or {})
+    low, high = options.pop("low", None), options.pop("high", None)
+    if name == "linear":
+        import control
+
+        try:
+            A = np.atleast_2d(np.asarray(options.pop("A"), dtype=float))
+            B = np.asarray(options.pop("B"), dtype=float)
+        except KeyError as exc:
+            raise StlDynamicsError(f"linear dynamics need the matrix {exc.args[0]} in the scenario's [dynamics] table") from None
+        B = B.reshape(-1, 1) if B.ndim == 1 else B
+        continuous = bool(options.pop("continuous", False))
+        dt = options.pop("dt", None)
+        states = options.pop("states", None)
+        controls = options.pop("controls", None)
+        if options:
+            raise StlDynamicsError(f"linear dynamics: unknown option(s) {', '.join(sorted(options))}")
+        if low is None or high is None:
+            raise StlDynamicsError("linear dynamics need control bounds 'low' and 'high'")
+        n, m = B.shape
+        states = states or [f"q{i}" for i in range(n)]
+        controls = controls or [f"u{i}" for i in range(m)]
+        system = control.ss(A, B, np.eye(n), np.zeros((n, m)), dt=0 if continuous else (dt or True),
+                            states=list(states), inputs=list(controls))
+        return linear_system(system, dt=dt if continuous else None, low=low, high=high)
+    if name not in DYNAMICS:
+        raise StlDynamicsError(f"unknown dynamics '{name}'; choose one of {', '.join([*DYNAMICS, 'linear'])}")
+    try:
+        dyn = DYNAMICS[name](**options)
+    except TypeError as exc:
+        raise StlDynamicsError(f"{name}: bad option in the scenario's [dynamics] table: {exc}") from None
+    if low is not None or high is not None:
+        dyn = dyn.with_bounds(low if low is not None else dyn.u_low, high if high is not None else dyn.u_high)
+    return dyn

@@ -1,0 +1,327 @@
+"""Initial guesses aimed at the spec's targets: what makes the reference-control solve reliable.
+
+The AGM landscape is flat away from the regions a spec asks to visit, and the alternatives of a
+disjunction pull against each other, so a solve from a fixed or uniformly random guess rarely
+finds a satisfying plan (``../shared/notes/direct-solution.md``). This module reads the spec's
+*goals* (the operands of ``eventually`` and the right sides of ``until``, with their absolute time
+windows and their disjunction alternatives), finds for each alternative a state deep inside it (a
+lattice search over the declared signal ranges, maximising the standard robustness), and builds
+*tours*: one alternative per goal, visited in window order (or cyclically, for goals repeated by an
+enclosing ``always``). A greedy steering policy (the control of a lattice over the box whose
+constant application for a few steps comes closest to the current target) turns each tour into a
+control sequence from the current state and time. Tours advance on arrival (the target's
+robustness positive, at or after a chosen earliest time) or at the goal's deadline; replaying
+the state machine over the history makes guesses made at step k start from the right goal.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+from dataclasses import dataclass, replace
+
+import torch
+
+from ..compile import compile as compile_spec
+from ..parse import ast
+from ..parse.analysis import horizon, signals_used
+from ..parse.check import Spec
+from ..parse.format import format_node
+from ..compile.expression import Expression
+from .dynamics import Dynamics
+
+__all__ = ["Target", "Goal", "goals_of", "Tour", "tours_of", "TourSteering"]
+
+
+@dataclass(frozen=True)
+class Target:
+    """One alternative of a goal: a state formula and a state deep inside it."""
+
+    text: str
+    point: tuple[float, ...]  # in the spec's signal order (0 where not read)
+    mask: tuple[float, ...]  # 1 / range^2 for the signals the alternative reads, else 0
+    spec: Spec  # the alternative alone, for the arrival test
+
+
+@dataclass(frozen=True)
+class Goal:
+    alternatives: tuple[Target, ...]
+    lo: int  # absolute window of the visit
+    hi: int
+    repeating: bool  # inside an ``always`` with a non-trivial window: visited again and again
+
+
+def _alternatives(node: ast.Node) -> list[ast.Node]:
+    while isinstance(node, ast.Ref):
+        node = node.body
+    if isinstance(node, ast.Or):
+        return [a for o in node.operands for a in _alternatives(o)]
+    return [node]
+
+
+def _target(spec: Spec, node: ast.Node, points: int = 20000) -> Target | None:
+    """A state deep inside ``node`` (a formula without temporal operators), or None."""
+    if horizon(node) != 0 or any(isinstance(n, (ast.Historically, ast.Once, ast.Since, ast.Prev))
+                                 for n in ast.walk(node)):
+        return None
+    used = signals_used(node)
+    info = {s.name: s for s in spec.signals}
+    if not used or len(used) > 4 or any(not info[s].bounded for s in used):
+        return None
+    per_axis = max(2, int(points ** (1.0 / len(used))))
+    axes = [torch.linspace(info[s].lower, info[s].upper, per_axis, dtype=torch.float64) for s in used]
+    grid = torch.stack(torch.meshgrid(*axes, indexing="ij"), dim=-1).reshape(-1, len(used))
+    states = torch.zeros(grid.shape[0], 1, len(spec.signals), dtype=torch.float64)
+    for j, s in enumerate(used):
+        states[:, 0, info[s].index] = grid[:, j]
+    alone = replace(spec, name=format_node(node), formula=node)
+    rho = compile_spec(alone, "standard", check_finite=False)(states)
+    best = int(rho.argmax())
+    if not float(rho[best]) > 0:
+        return None
+    point = [0.0] * len(spec.signals)
+    mask = [0.0] * len(spec.signals)
+    for s in used:
+        i = info[s].index
+        point[i] = float(states[best, 0, i])
+        mask[i] = 1.0 / max(info[s].upper - info[s].lower, 1e-12) ** 2
+    return Target(format_node(node), tuple(point), tuple(mask), alone)
+
+
+def goals_of(spec: Spec) -> list[Goal]:
+    """The visits a spec asks for, with absolute windows, in the order of their windows."""
+    goals: list[Goal] = []
+
+    def visit(node: ast.Node, lo: int, hi: int, repeating: bool) -> None:
+        if isinstance(node, ast.Ref):
+            visit(node.body, lo, hi, repeating)
+        elif isinstance(node, ast.And):
+            for o in node.operands:
+                visit(o, lo, hi, repeating)
+        elif isinstance(node, ast.Always):
+            a, b = node.interval.lo, node.interval.hi
+            visit(node.operand, lo + a, hi + b, repeating or b > a)
+        elif isinstance(node, (ast.Eventually, ast.Until)):
+            a, b = node.interval.lo, node.interval.hi
+            child = node.operand if isinstance(node, ast.Eventually) else node.right
+            alts = [t for t in (_target(spec, n) for n in _alternatives(child)) if t is not None]
+            if alts:
+                goals.append(Goal(tuple(alts), lo + a, hi + b, repeating))
+
+    visit(spec.formula, 0, 0, False)
+    goals.sort(key=lambda g: (g.lo, g.hi))
+    return goals
+
+
+@dataclass(frozen=True)
+class Tour:
+    """Targets visited in order; stage ``i`` may end from ``earliest[i]`` on arrival, and ends at ``deadline[i]``."""
+
+    targets: tuple[Target, ...]
+    earliest: tuple[int, ...]
+    deadline: tuple[int, ...]
+    cyclic: bool
+
+
+def tours_of(goals: list[Goal], limit: int = 12) -> list[Tour]:
+    """Tours over one alternative per goal: sequential with a few dwell variants, or cyclic."""
+    if not goals:
+        return []
+    tours: list[Tour] = []
+    combos = list(itertools.islice(itertools.product(*(g.alternatives for g in goals)), limit))
+    if any(g.repeating for g in goals):
+        for combo in combos:
+            for start in range(len(combo)):
+                order = combo[start:] + combo[:start]
+                tours.append(Tour(tuple(order), (0,) * len(order), (10**9,) * len(order), True))
+    else:
+        for combo in combos:
+            for dwell in (None, 4, 2):
+                earliest = tuple(g.lo if dwell is None else max(g.lo, g.hi - dwell) for g in goals)
+                tours.append(Tour(tuple(combo), earliest, tuple(g.hi for g in goals), False))
+    return tours[:limit]
+
+
+class _StateRobustness:
+    """The standard robustness of a formula without temporal operators at states ``(M, ns)``.
+
+    A few tensor operations, where the general compiler would cost a module call per state test.
+    """
+
+    def __init__(self, node: ast.Node, signal_names: tuple[str, ...]):
+        self.node = node
+        self.signal_names = signal_names
+        self._sides: dict[int, tuple[Expression, Expression]] = {}
+        # a conjunction of affine predicates (a box, a polytope) is min(q @ A^T + c): one product
+        rows = _affine_conjunction(node, signal_names)
+        self._affine = None if rows is None else (torch.tensor([r[0] for r in rows], dtype=torch.float64),
+                                                  torch.tensor([r[1] for r in rows], dtype=torch.float64))
+
+    def __call__(self, q: torch.Tensor) -> torch.Tensor:
+        if self._affine is not None:
+            A, c = self._affine
+            return (q @ A.to(q).T + c.to(q)).amin(-1)
+        return self._eval(self.node, q)
+
+    def _eval(self, node: ast.Node, q: torch.Tensor) -> torch.Tensor:
+        if isinstance(node, ast.Ref):
+            return self._eval(node.body, q)
+        if isinstance(node, ast.Predicate):
+            sides = self._sides.get(id(node))
+            if sides is None:
+                sides = self._sides[id(node)] = (Expression(node.left, self.signal_names),
+                                                 Expression(node.right, self.signal_names))
+            left, right = sides[0](q), sides[1](q)
+            return left - right if node.op in (">=", ">") else right - left
+        if isinstance(node, ast.BoolConst):
+            return torch.full(q.shape[:-1], math.inf if node.value else -math.inf, dtype=q.dtype, device=q.device)
+        if isinstance(node, ast.Not):
+            return -self._eval(node.operand, q)
+        if isinstance(node, (ast.And, ast.Or)):
+            parts = [self._eval(o, q) for o in node.operands]
+            out = parts[0]
+            for p in parts[1:]:
+                out = torch.minimum(out, p) if isinstance(node, ast.And) else torch.maximum(out, p)
+            return out
+        if isinstance(node, ast.Implies):
+            return torch.maximum(-self._eval(node.left, q), self._eval(node.right, q))
+        if isinstance(node, ast.Iff):
+            a, b = self._eval(node.left, q), self._eval(node.right, q)
+            return torch.minimum(torch.maximum(-a, b), torch.maximum(-b, a))
+        raise TypeError(f"not a state formula: {type(node).__name__}")
+
+
+def _affine(node: ast.Node, names: tuple[str, ...]) -> tuple[list[float], float] | None:
+    """``(coefficients, constant)`` of an affine expression of the signals, or None."""
+    if isinstance(node, (ast.Number, ast.Constant)):
+        return [0.0] * len(names), float(node.value)
+    if isinstance(node, ast.Signal):
+        coef = [0.0] * len(names)
+        coef[names.index(node.name)] = 1.0
+        return coef, 0.0
+    if isinstance(node, ast.Ref):
+        return _affine(node.body, names)
+    if isinstance(node, ast.Neg):
+        inner = _affine(node.operand, names)
+        return None if inner is None else ([-a for a in inner[0]], -inner[1])
+    if isinstance(node, ast.BinOp) and node.op in "+-*/":
+        a, b = _affine(node.left, names), _affine(node.right, names)
+        if a is None or b is None:
+            return None
+        if node.op in "+-":
+            sign = 1.0 if node.op == "+" else -1.0
+            return [x + sign * y for x, y in zip(a[0], b[0])], a[1] + sign * b[1]
+        a_const, b_const = not any(a[0]), not any(b[0])
+        if node.op == "*" and (a_const or b_const):
+            k, (coef, c) = (a[1], b) if a_const else (b[1], a)
+            return [k * x for x in coef], k * c
+        if node.op == "/" and b_const and b[1] != 0:
+            return [x / b[1] for x in a[0]], a[1] / b[1]
+    return None
+
+
+def _affine_conjunction(node: ast.Node, names: tuple[str, ...]) -> list[tuple[list[float], float]] | None:
+    while isinstance(node, ast.Ref):
+        node = node.body
+    parts = node.operands if isinstance(node, ast.And) else (node,)
+    rows = []
+    for p in parts:
+        while isinstance(p, ast.Ref):
+            p = p.body
+        if not isinstance(p, ast.Predicate):
+            return None
+        left, right = _affine(p.left, names), _affine(p.right, names)
+        if left is None or right is None:
+            return None
+        sign = 1.0 if p.op in (">=", ">") else -1.0
+        rows.append(([sign * (x - y) for x, y in zip(left[0], right[0])], sign * (left[1] - right[1])))
+    return rows
+
+
+class TourSteering:
+    """Control sequences that follow tours, batched over many (state, tour) pairs.
+
+    ``lattice`` controls per axis are tried at each step; each is held for ``lookahead`` steps and
+    scored by the closest approach to the current target (weighted by the declared ranges).
+    """
+
+    def __init__(self, spec: Spec, dynamics: Dynamics, tours: list[Tour], state_to_spec: torch.Tensor,
+                 lattice: int = 11, lookahead: int = 3):
+        self.dynamics = dynamics
+        self.tours = tours
+        self.state_to_spec = state_to_spec  # index of each spec signal in the state vector (-1: none)
+        targets: list[Target] = []
+        for tour in tours:
+            for t in tour.targets:
+                if t not in targets:
+                    targets.append(t)
+        self.targets = targets
+        names = tuple(x.name for x in spec.signals)
+        self.inside = [_StateRobustness(t.spec.formula, names) for t in targets]
+        self.stage_target = [[targets.index(t) for t in tour.targets] for tour in tours]
+        self.lattice = lattice
+        self.lookahead = lookahead
+
+    def _spec_states(self, states: torch.Tensor) -> torch.Tensor:
+        idx = self.state_to_spec.clamp(min=0)
+        out = states[..., idx]
+        return torch.where(self.state_to_spec >= 0, out, torch.zeros_like(out))
+
+    def __call__(self, history: torch.Tensor, k: int, steps: int) -> torch.Tensor:
+        """Controls ``(E, len(tours), steps, m)`` from states ``history`` ``(E, k + 1, n)`` at time ``k``."""
+        dyn = self.dynamics
+        E, n_tours = history.shape[0], len(self.tours)
+        dtype, device = history.dtype, history.device
+        points = torch.tensor([t.point for t in self.targets], dtype=dtype, device=device)  # (P, ns)
+        masks = torch.tensor([t.mask for t in self.targets], dtype=dtype, device=device)
+        length = max(len(s) for s in self.stage_target)
+        stage_ids = torch.tensor([s + [s[-1]] * (length - len(s)) for s in self.stage_target], device=device)
+        stage_len = torch.tensor([len(s) for s in self.stage_target], device=device)
+        earliest = torch.tensor([list(t.earliest) + [10**9] * (length - len(t.earliest)) for t in self.tours],
+                                device=device)
+        deadline = torch.tensor([list(t.deadline) + [10**9] * (length - len(t.deadline)) for t in self.tours],
+                                device=device)
+        cyclic = torch.tensor([t.cyclic for t in self.tours], device=device)
+        N = E * n_tours
+        stage = torch.zeros(N, dtype=torch.long, device=device)
+        tour_of = torch.arange(n_tours, device=device).repeat(E)
+
+        def inside(q: torch.Tensor) -> torch.Tensor:
+            """Whether each state ``(M, n)`` is inside each target: ``(M, P)``."""
+            spec_q = self._spec_states(q)
+            return torch.stack([f(spec_q) > 0 for f in self.inside], dim=-1)
+
+        def advance(arrived_all: torch.Tensor, t: int) -> None:
+            nonlocal stage
+            s = stage.clamp(max=length - 1)
+            current = stage_ids[tour_of, s]
+            arrived = arrived_all.gather(1, current[:, None]).squeeze(1)
+            move = (arrived & (t >= earliest[tour_of, s])) | (t >= deadline[tour_of, s])
+            nxt = stage + move.long()
+            last = stage_len[tour_of]
+            stage = torch.where(cyclic[tour_of], nxt % last, torch.minimum(nxt, last - 1))
+
+        if k:  # replay the history: which stage each tour is in at time k
+            seen = inside(history[:, :k].reshape(E * k, -1)).reshape(E, k, -1).repeat_interleave(n_tours, dim=0)
+            for t in range(k):
+                advance(seen[:, t], t)
+        lo, hi = dyn.bounds(history)
+        axes = [torch.linspace(float(lo[i]), float(hi[i]), self.lattice, dtype=dtype, device=device)
+                for i in range(dyn.m)]
+        grid = torch.stack(torch.meshgrid(*axes, indexing="ij"), dim=-1).reshape(-1, dyn.m)  # (C, m)
+        C = grid.shape[0]
+        held = grid[:, None].expand(C, self.lookahead, dyn.m)
+        q = history[:, k].repeat_interleave(n_tours, dim=0)
+        controls = []
+        for t in range(k, k + steps):
+            advance(inside(q), t)
+            current = stage_ids[tour_of, stage.clamp(max=length - 1)]
+            goal, weight = points[current], masks[current]  # (N, ns)
+            future = dyn.rollout(q.repeat_interleave(C, 0), held.repeat(N, 1, 1))[:, 1:]  # (N*C, L, n)
+            diff = (self._spec_states(future) - goal.repeat_interleave(C, 0)[:, None]) ** 2
+            dist = (diff * weight.repeat_interleave(C, 0)[:, None]).sum(-1).reshape(N, C, self.lookahead)
+            score = dist.amin(-1) + 1e-3 * dist[..., 0]
+            u = grid[score.argmin(-1)]
+            controls.append(u)
+            q = dyn.step(q, u)
+        return torch.stack(controls, dim=1).reshape(E, n_tours, steps, dyn.m)

@@ -1,0 +1,306 @@
+"""The reference-control problems of the seed paper: whole horizon (Pb. 2.A) and MPC (Pb. 2.B).
+
+Both maximise a robustness (AGM by default) of the history followed by the rollout of the planned
+controls, minus ``lambda * J`` with ``J = 1/2 sum ||u_k||^2``, over controls in a box. The solver,
+``PlanOptimizer``, runs Adam on a tanh reparametrisation of the box (``u = mid + half tanh z``:
+every iterate is admissible, gradients are exact by autograd through the rollout) for many initial
+guesses of many episodes at once: one tensor program, because these problems are small and bound
+by per-operation overhead, so that 16 starts cost little more than one
+(``../shared/notes/direct-solution.md``). The best iterate of every start is kept (Adam is not
+monotone) and the best start of every episode is returned.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, replace
+
+import torch
+
+from ..compile import compile as compile_spec
+from ..compile.module import Robustness
+from ..compile.semantics import make_semantics
+from ..parse import ast
+from ..parse.analysis import horizon
+from ..parse.check import Spec
+from ..parse.errors import Diagnostic, StlError
+from .dynamics import Dynamics
+
+__all__ = ["PlanOptimizer", "Solution", "DirectProblem", "MpcProblem", "StlSynthError", "state_to_spec_index"]
+
+
+class StlSynthError(StlError):
+    """A spec, scenario or dynamics that the synthesizer cannot work with."""
+
+
+def synth_error(message: str, file: str = "<scenario>", line: int = 1, column: int = 1) -> StlSynthError:
+    return StlSynthError(Diagnostic("synth", message, file, line, column))
+
+
+def state_to_spec_index(spec: Spec, dynamics: Dynamics, used: tuple[str, ...]) -> torch.Tensor:
+    """For each spec signal, the index of the same-named state (-1 for signals the spec does not read)."""
+    index = []
+    for s in spec.signals:
+        if s.name in dynamics.state_names:
+            index.append(dynamics.state_names.index(s.name))
+        elif s.name in used:
+            where = s.span
+            raise StlSynthError(Diagnostic(
+                "synth", f"the spec reads signal '{s.name}', which the {dynamics.name} dynamics do not have "
+                f"(states: {', '.join(dynamics.state_names)})", where.file if where else spec.filename,
+                where.line if where else 1, where.column if where else 1))
+        else:
+            index.append(-1)
+    return torch.tensor(index, dtype=torch.long)
+
+
+@dataclass(frozen=True)
+class Solution:
+    controls: torch.Tensor  # (E, H, m): the best plan of each episode
+    value: torch.Tensor  # (E,): its objective
+    feasible: torch.Tensor  # (E,) bool: the plan meets the problem's constraints (MPC), else True
+    robustness: torch.Tensor  # (E,): the robustness part of the objective
+
+
+class PlanOptimizer:
+    """Batched Adam on ``u = mid + half * tanh(z)`` for problems ``(E, S, H, m)``."""
+
+    def __init__(self, dynamics: Dynamics, lr: float = 0.15, betas: tuple[float, float] = (0.9, 0.99),
+                 edge: float = 0.97, patience: int = 0, tolerance: float = 1e-5):
+        self.dynamics = dynamics
+        self.lr = lr
+        self.patience = patience
+        self.tolerance = tolerance
+        self.betas = betas
+        self.edge = edge  # initial guesses on the box's edge start this far inside (tanh is flat there)
+
+    def maximize(self, evaluate: Callable[[torch.Tensor], tuple[torch.Tensor, torch.Tensor, torch.Tensor]],
+                 guesses: torch.Tensor, iterations: int) -> Solution:
+        """``evaluate(u (N, H, m)) -> (value, robustness, feasible)``, each ``(N,)``; maximise the value.
+
+        Among starts, a feasible one beats any infeasible one; then the larger value wins. An
+        episode stops early (its starts are frozen), if ``patience`` > 0, once its best start is feasible with positive
+        robustness and its best value has gained less than ``tolerance`` over ``patience``
+        iterations; an episode's result never depends on the others in the batch.
+        """
+        E, S, H, m = guesses.shape
+        lo, hi = self.dynamics.bounds(guesses)
+        mid, half = (hi + lo) / 2, (hi - lo) / 2
+        z = torch.atanh(((guesses - mid) / half).clamp(-self.edge, self.edge)).reshape(E * S, H, m)
+        first, second = torch.zeros_like(z), torch.zeros_like(z)
+        b1, b2 = self.betas
+        best_u = torch.zeros_like(z)
+        best_score = torch.full((E * S,), -torch.inf, dtype=z.dtype, device=z.device)
+        best_value = best_score.clone()
+        best_rob = best_score.clone()
+        best_ok = torch.zeros(E * S, dtype=torch.bool, device=z.device)
+        running = torch.ones(E, dtype=torch.bool, device=z.device)
+        history: list[torch.Tensor] = []
+        for it in range(iterations + 1):
+            z.requires_grad_(True)
+            u = mid + half * torch.tanh(z)
+            with torch.enable_grad():
+                value, rob, ok = evaluate(u)
+                if it < iterations:
+                    (grad,) = torch.autograd.grad(value.sum(), z)
+            with torch.no_grad():
+                value, rob = value.detach(), rob.detach()
+                score = value - 1e3 * (~ok).to(value.dtype)
+                live = running.repeat_interleave(S)
+                better = (score > best_score) & live
+                best_score = torch.where(better, score, best_score)
+                best_value = torch.where(better, value, best_value)
+                best_rob = torch.where(better, rob, best_rob)
+                best_ok = torch.where(better, ok, best_ok)
+                best_u = torch.where(better[:, None, None], u.detach(), best_u)
+                episode_best = best_score.reshape(E, S).max(dim=1)
+                top = episode_best.values
+                history.append(top)
+                if self.patience and len(history) > self.patience:
+                    rows = torch.arange(E, device=z.device) * S + episode_best.indices
+                    settled = (top - history[-1 - self.patience] < self.tolerance) & best_ok[rows] & (best_rob[rows] > 0)
+                    running = running & ~settled
+                if it == iterations or not bool(running.any()):
+                    break
+                z = z.detach()
+                grad = -grad * running.repeat_interleave(S).to(grad.dtype)[:, None, None]  # frozen: no step
+                first = b1 * first + (1 - b1) * grad
+                second = b2 * second + (1 - b2) * grad * grad
+                t = it + 1
+                step = (first / (1 - b1**t)) / ((second / (1 - b2**t)).sqrt() + 1e-12)
+                z = z - self.lr * step
+        pick = best_score.reshape(E, S).argmax(dim=1)
+        rows = torch.arange(E, device=z.device) * S + pick
+        return Solution(best_u[rows], best_value[rows], best_ok[rows], best_rob[rows])
+
+
+def _polarities(node: ast.Node, sign: int = 1, out: dict[int, int] | None = None) -> dict[int, int]:
+    """+1 for predicates under an even number of negations, -1 under an odd one, 0 under both."""
+    out = {} if out is None else out
+    if isinstance(node, ast.Predicate):
+        out[id(node)] = sign if out.get(id(node), sign) == sign else 0
+    elif isinstance(node, ast.Not):
+        _polarities(node.operand, -sign, out)
+    elif isinstance(node, ast.Implies):
+        _polarities(node.left, -sign, out)
+        _polarities(node.right, sign, out)
+    elif isinstance(node, ast.Iff):
+        for side in (node.left, node.right):
+            _polarities(side, sign, out)
+            _polarities(side, -sign, out)
+    else:
+        for child in ast.children(node):
+            _polarities(child, sign, out)
+    return out
+
+
+class TightenedRobustness(Robustness):
+    """Robustness with every predicate tightened by ``margin`` (in the predicate's units).
+
+    A predicate that must hold is shifted down, one that must not hold (under a negation) up, so
+    that a plan with positive tightened robustness keeps ``margin`` clear of every region edge it
+    relies on: a disturbance or a CBF deflection smaller than that cannot undo it.
+    """
+
+    def __init__(self, spec: Spec, semantics: str, margin: float):
+        super().__init__(spec, make_semantics(semantics), check_finite=False)
+        self.margin = float(margin)
+        self._polarity = _polarities(spec.formula)
+
+    def _predicate_values(self, node: ast.Predicate, x: torch.Tensor) -> torch.Tensor:
+        value = super()._predicate_values(node, x)
+        sign = self._polarity.get(id(node), 0)
+        return value - sign * self.margin if sign else value
+
+
+def _robustness(spec: Spec, semantics: str, margin: float) -> Robustness:
+    if margin:
+        return TightenedRobustness(spec, semantics, margin)
+    return compile_spec(spec, semantics, check_finite=False)
+
+
+def _cost(u: torch.Tensor) -> torch.Tensor:
+    return 0.5 * (u * u).sum(dim=(-1, -2))
+
+
+class DirectProblem:
+    """Pb. 2.A: at step ``k``, plan ``u_k .. u_{K-1}`` with the history ``q_0 .. q_k`` fixed."""
+
+    def __init__(self, spec: Spec, dynamics: Dynamics, *, semantics: str = "agm", lam: float = 0.0,
+                 horizon_steps: int | None = None, margin: float = 0.0):
+        self.spec = spec
+        self.dynamics = dynamics
+        self.robustness = _robustness(spec, semantics, margin)
+        self.K = horizon_steps if horizon_steps is not None else self.robustness.horizon
+        if self.K < self.robustness.horizon or self.K < 1:
+            raise synth_error(f"the planning horizon K = {self.K} must be at least the spec's horizon "
+                              f"{self.robustness.horizon} and at least 1")
+        self.lam = lam
+        self.index = state_to_spec_index(spec, dynamics, self.robustness.used)
+
+    def to_spec(self, states: torch.Tensor) -> torch.Tensor:
+        idx = self.index.to(states.device)
+        out = states[..., idx.clamp(min=0)]
+        return torch.where(idx >= 0, out, torch.zeros_like(out))
+
+    def steps(self, k: int) -> int:
+        return self.K - k
+
+    def evaluator(self, history: torch.Tensor, k: int, starts: int):
+        """``evaluate(u)`` for ``starts`` plans per episode; ``history`` is ``(E, k + 1, n)``."""
+        past = self.to_spec(history[:, :k]).repeat_interleave(starts, 0)  # (E*S, k, ns)
+        q_now = history[:, k].repeat_interleave(starts, 0)
+
+        def evaluate(u: torch.Tensor):
+            trace = torch.cat([past, self.to_spec(self.dynamics.rollout(q_now, u))], dim=1)
+            rho = self.robustness(trace)
+            value = rho - self.lam * _cost(u) if self.lam else rho
+            return value, rho, torch.ones_like(rho, dtype=torch.bool)
+
+        return evaluate
+
+    def satisfied(self, solution: Solution) -> torch.Tensor:
+        return solution.robustness > 0
+
+
+class MpcProblem:
+    """Pb. 2.B for ``phi = always[0, k1] psi``: plan ``H = h_p + h_psi`` steps at a time.
+
+    At step ``k`` the plan has ``N_k = min(H, K - k)`` controls (``K = k1 + h_psi``; the last steps
+    shorten it, the paper's footnote). The objective is the robustness of ``always[0, h_p] psi`` over
+    the windows that start at ``k .. min(k + h_p, k1)``; psi must stay positive on the earlier
+    windows that are not complete yet, those starting at ``max(0, k - h_psi + 1) .. min(k - 1, k1)``
+    (fewer at the start: the footnote again). The constraints enter the objective as the penalty
+    ``mu * sum min(0, psi_s - constraint_margin)`` and decide the choice among starts (a plan that meets them
+    beats any that does not). After ``k1`` no window starts any more and the objective is the
+    conjunction of the constrained windows' robustness.
+    """
+
+    def __init__(self, spec: Spec, dynamics: Dynamics, *, semantics: str = "agm", lam: float = 0.0,
+                 h_p: int = 0, penalty: float = 10.0, margin: float = 0.0, constraint_margin: float = 1e-3):
+        node = spec.formula
+        while isinstance(node, ast.Ref):
+            node = node.body
+        if not isinstance(node, ast.Always) or node.interval.lo != 0:
+            where = spec.span
+            raise StlSynthError(Diagnostic(
+                "synth", f"MPC needs a spec of the form 'always[0, k1] psi'; '{spec.name}' is not (use --method direct)",
+                where.file if where else spec.filename, where.line if where else 1, where.column if where else 1))
+        if h_p < 0:
+            raise synth_error(f"the MPC prediction horizon h_p must be >= 0, got {h_p}")
+        self.spec = spec
+        self.dynamics = dynamics
+        self.k1 = node.interval.hi
+        self.psi_spec = replace(spec, name=f"{spec.name}.psi", formula=node.operand)
+        self.psi = _robustness(self.psi_spec, semantics, margin)
+        self.semantics = make_semantics(semantics)
+        self.h = horizon(node.operand)
+        self.h_p = h_p
+        self.H = h_p + self.h
+        self.K = self.k1 + self.h
+        self.lam = lam
+        self.penalty = penalty
+        self.constraint_margin = constraint_margin
+        self.index = state_to_spec_index(spec, dynamics, self.psi.used)
+
+    to_spec = DirectProblem.to_spec
+
+    def steps(self, k: int) -> int:
+        return max(1, min(self.H, self.K - k))
+
+    def windows(self, k: int) -> tuple[int, list[int], list[int]]:
+        """The first sample read, the objective windows and the constrained windows at step ``k``."""
+        first = max(0, k - self.h + 1)
+        objective = list(range(k, min(k + self.h_p, self.k1) + 1))
+        constrained = list(range(first, min(k - 1, self.k1) + 1))
+        return first, objective, constrained
+
+    def evaluator(self, history: torch.Tensor, k: int, starts: int):
+        first, objective, constrained = self.windows(k)
+        past = self.to_spec(history[:, first:k]).repeat_interleave(starts, 0)
+        q_now = history[:, k].repeat_interleave(starts, 0)
+        obj_idx = [s - first for s in objective]
+        con_idx = [s - first for s in constrained]
+        sem = self.semantics
+
+
+        def evaluate(u: torch.Tensor):
+            trace = torch.cat([past, self.to_spec(self.dynamics.rollout(q_now, u))], dim=1)
+            psi = self.psi.signal(trace)  # psi at windows first, first + 1, ...
+            cons = psi[:, con_idx] if con_idx else None
+            if obj_idx:
+                rho = sem.conj(psi[:, obj_idx].T, 0) if len(obj_idx) > 1 else psi[:, obj_idx[0]]
+            else:
+                rho = sem.conj(cons.T, 0) if len(con_idx) > 1 else cons[:, 0]
+            value = rho - self.lam * _cost(u) if self.lam else rho
+            if cons is not None:
+                value = value + self.penalty * (cons - self.constraint_margin).clamp(max=0).sum(-1)
+                ok = (cons > 0).all(-1)
+            else:
+                ok = torch.ones_like(rho, dtype=torch.bool)
+            return value, rho, ok
+
+        return evaluate
+
+    def satisfied(self, solution: Solution) -> torch.Tensor:
+        return solution.feasible & (solution.robustness > 0)

@@ -1,0 +1,369 @@
+"""The direct solution: episodes of reference solve -> CBF filter -> step, batched over episodes.
+
+At each step k of an episode: solve the reference problem (Pb. 2.A over the rest of the horizon,
+or Pb. 2.B over an MPC window) with the history fixed, take the first control, make it safe with
+the CBF filter (Pb. 3), apply it plus the scenario's disturbance, repeat. Episodes run in lockstep
+batches (one tensor program for all their starts); an episode's random draws come from its own
+generator, seeded by ``(seed, episode index)``, so its result does not depend on the batch it ran
+in. What makes the solve reliable (``guesses`` and ``PlanOptimizer``): every solve starts from the
+previous plan shifted (warm start), guesses aimed at the spec's targets from the current state and
+time, and uniform random guesses; a solve whose best plan is not satisfying is redone at once with
+many more starts and iterations (a rescue).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import torch
+
+from ..compile import compile as compile_spec
+from ..compile.expression import Expression
+from ..parse.document import Document
+from .cbf import CbfFilter, circle_barriers
+from .dynamics import Dynamics, make_dynamics
+from .guesses import TourSteering, goals_of, tours_of
+from .reference import DirectProblem, MpcProblem, PlanOptimizer, Solution, StlSynthError, synth_error
+from .scenario import Scenario
+
+__all__ = ["Synthesizer", "EpisodeResult", "RunSummary"]
+
+REPORTED_SEMANTICS = ("agm", "agm-unshifted", "standard")
+
+
+@dataclass
+class EpisodeResult:
+    """One executed episode: states ``(K + 1, n)``, controls ``(K, m)`` and what was measured."""
+
+    index: int
+    seed: list[int]
+    states: np.ndarray
+    reference: np.ndarray
+    applied: np.ndarray
+    barrier_names: tuple[str, ...]
+    barriers: np.ndarray  # (K + 1, L): b_i(q_k)
+    cbf_changed: np.ndarray  # (K,) bool
+    cbf_feasible: np.ndarray  # (K,) bool: a safe control existed and was applied
+    obstacles: list[dict[str, Any]]
+    robustness: dict[str, float]
+    planned_robustness: np.ndarray  # (K,): the robustness of the best plan at each step
+    rescues: int
+    monitor: list[tuple[float, float, str]]
+    safe: bool
+    satisfied: bool
+    reference_seconds: list[float] = field(default_factory=list)  # per step, amortised over the batch
+    cbf_seconds: list[float] = field(default_factory=list)
+    episode_seconds: float = 0.0
+
+    @property
+    def success(self) -> bool:
+        return self.safe and self.satisfied
+
+
+@dataclass
+class RunSummary:
+    episodes: int
+    success_rate: float
+    satisfied_rate: float
+    safe_rate: float
+    safety_violations: int  # episodes with some b_i(q_k) <= 0
+    unsafe_steps: int  # steps where no safe control existed (least-violating control applied)
+    mean_robustness_successful: dict[str, float]
+    median_reference_solve_seconds: float
+    median_cbf_solve_seconds: float
+    median_episode_seconds: float
+    total_seconds: float
+    rescues: int
+    batch: int
+
+    def as_dict(self) -> dict[str, Any]:
+        out = dict(self.__dict__)
+        out["mean_robustness_successful"] = dict(self.mean_robustness_successful)
+        return out
+
+
+def summarize(results: list[EpisodeResult], total_seconds: float, batch: int) -> RunSummary:
+    n = len(results)
+    ok = [r for r in results if r.success]
+    mean_rob = {s: (float(np.mean([r.robustness[s] for r in ok])) if ok else math.nan) for s in REPORTED_SEMANTICS}
+    ref = [t for r in results for t in r.reference_seconds]
+    cbf = [t for r in results for t in r.cbf_seconds]
+    return RunSummary(
+        episodes=n, success_rate=len(ok) / n if n else math.nan,
+        satisfied_rate=sum(r.satisfied for r in results) / n if n else math.nan,
+        safe_rate=sum(r.safe for r in results) / n if n else math.nan,
+        safety_violations=sum(not r.safe for r in results),
+        unsafe_steps=int(sum((~r.cbf_feasible).sum() for r in results)),
+        mean_robustness_successful=mean_rob,
+        median_reference_solve_seconds=float(np.median(ref)) if ref else math.nan,
+        median_cbf_solve_seconds=float(np.median(cbf)) if cbf else math.nan,
+        median_episode_seconds=float(np.median([r.episode_seconds for r in results])) if n else math.nan,
+        total_seconds=total_seconds, rescues=sum(r.rescues for r in results), batch=batch)
+
+
+class Synthesizer:
+    """Runs the direct solution (whole horizon or MPC) of ``document``'s spec under ``scenario``."""
+
+    def __init__(self, document: Document, scenario: Scenario, *, dynamics: str | Dynamics | None = None,
+                 method: str | None = None, device: torch.device | str | None = None,
+                 dtype: torch.dtype = torch.float64):
+        self.document = document
+        self.scenario = scenario
+        self.spec = document.spec(scenario.spec)
+        self.device = torch.device(device) if device is not None else torch.device("cpu")
+        self.dtype = dtype
+        if isinstance(dynamics, Dynamics):
+            self.dynamics = dynamics
+        else:
+            name = dynamics or scenario.dynamics
+            if name is None:
+                raise synth_error("no dynamics: give --dynamics NAME or set [dynamics] name in the scenario",
+                                  scenario.path)
+            options = scenario.dynamics_options if (dynamics is None or dynamics == scenario.dynamics) else {}
+            self.dynamics = make_dynamics(name, options)
+        self.method = method or scenario.method
+        sem = scenario.semantics
+        if self.method == "direct":
+            self.problem: DirectProblem | MpcProblem = DirectProblem(self.spec, self.dynamics, semantics=sem,
+                                                                     lam=scenario.lam, margin=scenario.solver.margin)
+        elif self.method == "mpc":
+            self.problem = MpcProblem(self.spec, self.dynamics, semantics=sem, lam=scenario.lam, h_p=scenario.h_p,
+                                      margin=scenario.solver.margin)
+        else:
+            raise synth_error(f"unknown method '{self.method}'; expected direct or mpc", scenario.path)
+        self.K = self.problem.K
+        self.optimizer = PlanOptimizer(self.dynamics, lr=scenario.solver.learning_rate,
+                                       patience=scenario.solver.patience)
+        self.tours = tours_of(goals_of(self.spec))
+        self.steering = TourSteering(self.spec, self.dynamics, self.tours, self.problem.index)
+        self._check_scenario()
+        self.barrier_exprs = [Expression(self.document.expression(b), self.dynamics.state_names, b)
+                              for b in scenario.barriers]
+        self.barrier_names = tuple([*(f"obstacle{i}" for i in range(len(scenario.obstacles))), *scenario.barriers])
+        n_barriers = len(self.barrier_names)
+        self.cbf = (CbfFilter(self.dynamics, alpha=scenario.alpha, weights=scenario.weights) if n_barriers else None)
+        self.final = {s: compile_spec(self.spec, s, check_finite=False) for s in REPORTED_SEMANTICS}
+
+    # -- set-up checks
+    def _check_scenario(self) -> None:
+        sc, dyn = self.scenario, self.dynamics
+        for table in (sc.initial, sc.disturbance):
+            for name in table:
+                if name not in dyn.state_names:
+                    raise synth_error(f"'{name}' is not a state of the {dyn.name} dynamics "
+                                      f"(states: {', '.join(dyn.state_names)})", sc.path)
+        if sc.weights is not None and len(sc.weights) != dyn.m:
+            raise synth_error(f"[cbf] weights has {len(sc.weights)} entries, the {dyn.name} dynamics have "
+                              f"{dyn.m} controls ({', '.join(dyn.control_names)})", sc.path)
+        if sc.obstacles and not {"x", "y"} <= set(dyn.state_names):
+            raise synth_error("circular obstacles need states named x and y", sc.path)
+
+    # -- random draws of one episode
+    def _draw(self, index: int, seed: int) -> dict[str, Any]:
+        rng = np.random.default_rng([seed, index])
+        dyn, sc = self.dynamics, self.scenario
+        q0 = np.zeros(dyn.n)
+        for i, name in enumerate(dyn.state_names):
+            if name in sc.initial:
+                lo, hi = sc.initial[name]
+                q0[i] = rng.uniform(lo, hi)
+        obstacles = [(np.asarray(o.center) + np.asarray(o.spread) * rng.uniform(0, 1, 2), o.radius)
+                     for o in sc.obstacles]
+        w = np.zeros((self.K, dyn.n))
+        for i, name in enumerate(dyn.state_names):
+            if name in sc.disturbance:
+                lo, hi = sc.disturbance[name]
+                w[:, i] = rng.uniform(lo, hi, self.K)
+        gen = torch.Generator().manual_seed(int(rng.integers(0, 2**62)))
+        return {"q0": q0, "obstacles": obstacles, "w": w, "gen": gen}
+
+    def _barrier_fn(self, draws: list[dict[str, Any]]):
+        n_obs = len(self.scenario.obstacles)
+        centers = torch.tensor(np.array([[c for c, _ in d["obstacles"]] for d in draws]).reshape(len(draws), n_obs, 2),
+                               dtype=self.dtype, device=self.device)
+        radii = torch.tensor([[r for _, r in d["obstacles"]] for d in draws], dtype=self.dtype,
+                             device=self.device).reshape(len(draws), n_obs)
+        circles = circle_barriers(centers, radii) if n_obs else None
+        exprs = self.barrier_exprs
+        margin = self.scenario.cbf_margin
+
+        def barrier(q: torch.Tensor, rows: torch.Tensor | None = None) -> torch.Tensor:
+            parts = []
+            if circles is not None:
+                parts.append(circles(q, rows))
+            parts.extend(e(q).unsqueeze(-1) for e in exprs)
+            values = torch.cat(parts, dim=-1)
+            return values - margin if margin else values
+
+        return barrier
+
+    # -- one solve for a batch
+    def _guesses(self, history: torch.Tensor, k: int, steps: int, warm: torch.Tensor | None,
+                 draws: list[dict[str, Any]], total: int) -> torch.Tensor:
+        E, m = history.shape[0], self.dynamics.m
+        parts = []
+        if warm is not None:
+            parts.append(warm[:, None])
+        if self.tours:
+            aimed = self.steering(history, k, steps)
+            parts.append(aimed[:, : max(0, total - len(parts))])
+        used = sum(p.shape[1] for p in parts)
+        n_random = max(total - used, 0)
+        if n_random:
+            lo, hi = self.dynamics.bounds(history)
+            rand = torch.stack([torch.rand((n_random, steps, m), generator=d["gen"], dtype=self.dtype)
+                                for d in draws]).to(self.device)
+            parts.append(lo + (hi - lo) * rand)
+        return torch.cat(parts, dim=1)
+
+    def _solve(self, history: torch.Tensor, k: int, warm: torch.Tensor | None, draws) -> tuple[Solution, torch.Tensor]:
+        st = self.scenario.solver
+        steps = self.problem.steps(k)
+        guesses = self._guesses(history, k, steps, warm, draws, st.starts)
+        iters = st.iterations_first if (k == 0 or warm is None) else st.iterations
+        sol = self.optimizer.maximize(self.problem.evaluator(history, k, guesses.shape[1]), guesses, iters)
+        bad = ~self.problem.satisfied(sol)
+        rescued = torch.zeros_like(bad)
+        if bool(bad.any()):
+            rows = bad.nonzero().squeeze(-1)
+            sub_draws = [draws[i] for i in rows.tolist()]
+            again = self._guesses(history[rows], k, steps, sol.controls[rows], sub_draws, st.rescue_starts)
+            extra = self.optimizer.maximize(self.problem.evaluator(history[rows], k, again.shape[1]), again,
+                                            st.rescue_iterations)
+            keep_old = (sol.feasible[rows] & ~extra.feasible) | (
+                (sol.feasible[rows] == extra.feasible) & (sol.value[rows] >= extra.value))
+            pick = lambda old, new: torch.where(  # noqa: E731
+                keep_old.reshape(-1, *([1] * (old.dim() - 1))), old[rows], new)
+            controls = sol.controls.clone()
+            controls[rows] = pick(sol.controls, extra.controls)
+            value, feasible, rob = sol.value.clone(), sol.feasible.clone(), sol.robustness.clone()
+            value[rows], feasible[rows], rob[rows] = (pick(sol.value, extra.value), pick(sol.feasible, extra.feasible),
+                                                      pick(sol.robustness, extra.robustness))
+            sol = Solution(controls, value, feasible, rob)
+            rescued[rows] = True
+        return sol, rescued
+
+    def _shift(self, plan: torch.Tensor, k_next: int) -> torch.Tensor:
+        """The previous plan moved one step on, fitted to the next problem's length."""
+        steps = self.problem.steps(k_next)
+        rest = plan[:, 1:]
+        if rest.shape[1] >= steps:
+            return rest[:, :steps]
+        pad = plan[:, -1:].expand(-1, steps - rest.shape[1], -1)
+        return torch.cat([rest, pad], dim=1)
+
+    # -- episodes
+    def run_batch(self, indices: list[int], seed: int,
+                  on_step: Callable[[int], None] | None = None) -> list[EpisodeResult]:
+        """Run the episodes ``indices`` in lockstep."""
+        from ..monitor import PrefixMonitor
+
+        t_start = time.perf_counter()
+        dyn, K, E = self.dynamics, self.K, len(indices)
+        draws = [self._draw(i, seed) for i in indices]
+        states = torch.zeros(E, K + 1, dyn.n, dtype=self.dtype, device=self.device)
+        states[:, 0] = torch.tensor(np.array([d["q0"] for d in draws]), dtype=self.dtype, device=self.device)
+        w = torch.tensor(np.array([d["w"] for d in draws]), dtype=self.dtype, device=self.device)
+        barrier = self._barrier_fn(draws) if self.cbf is not None else None
+        L = len(self.barrier_names)
+        reference = torch.zeros(E, K, dyn.m, dtype=self.dtype, device=self.device)
+        applied = torch.zeros_like(reference)
+        changed = torch.zeros(E, K, dtype=torch.bool)
+        feasible = torch.ones(E, K, dtype=torch.bool)
+        planned = torch.zeros(E, K, dtype=self.dtype)
+        rescues = torch.zeros(E, dtype=torch.long)
+        ref_t, cbf_t = [], []
+        monitor = PrefixMonitor(self.spec, self.scenario.semantics, batch=E)
+        intervals: list[list[tuple[float, float, str]]] = [[] for _ in range(E)]
+
+        def observe(k: int) -> None:
+            v = monitor.update(self.problem.to_spec(states[:, k]).cpu())
+            for e in range(E):
+                intervals[e].append((float(v.lower[e]), float(v.upper[e]), v.verdict[e]))
+
+        observe(0)
+        warm = None
+        for k in range(K):
+            t0 = time.perf_counter()
+            sol, rescued = self._solve(states[:, : k + 1], k, warm, draws)
+            t1 = time.perf_counter()
+            u_ref = sol.controls[:, 0]
+            reference[:, k] = u_ref
+            planned[:, k] = sol.robustness.cpu()
+            rescues += rescued.long().cpu()
+            if self.cbf is not None:
+                res = self.cbf(states[:, k], u_ref, barrier)
+                u = res.control
+                changed[:, k], feasible[:, k] = res.changed.cpu(), res.feasible.cpu()
+            else:
+                lo, hi = dyn.bounds(u_ref)
+                u = torch.minimum(torch.maximum(u_ref, lo), hi)
+            t2 = time.perf_counter()
+            applied[:, k] = u
+            with torch.no_grad():
+                states[:, k + 1] = dyn.step(states[:, k], u) + w[:, k]
+            ref_t.append((t1 - t0) / E)
+            cbf_t.append((t2 - t1) / E)
+            warm = self._shift(sol.controls, k + 1) if k + 1 < K else None
+            observe(k + 1)
+            if on_step is not None:
+                on_step(E)
+        with torch.no_grad():
+            trace = self.problem.to_spec(states)
+            rob = {s: f(trace).cpu().numpy() for s, f in self.final.items()}
+            b_values = barrier(states, None).cpu().numpy() if barrier is not None else np.zeros((E, K + 1, 0))
+        elapsed = (time.perf_counter() - t_start) / E
+        sem = self.scenario.semantics if self.scenario.semantics in rob else "standard"
+        results = []
+        for e, index in enumerate(indices):
+            safe = bool((b_values[e] > 0).all())
+            results.append(EpisodeResult(
+                index=index, seed=[seed, index], states=states[e].cpu().numpy(), reference=reference[e].cpu().numpy(),
+                applied=applied[e].cpu().numpy(), barrier_names=self.barrier_names,
+                barriers=b_values[e], cbf_changed=changed[e].numpy(), cbf_feasible=feasible[e].numpy(),
+                obstacles=[{"center": [float(c[0]), float(c[1])], "radius": float(r)} for c, r in draws[e]["obstacles"]],
+                robustness={s: float(v[e]) for s, v in rob.items()}, planned_robustness=planned[e].numpy(),
+                rescues=int(rescues[e]), monitor=intervals[e], safe=safe, satisfied=bool(rob[sem][e] > 0),
+                reference_seconds=list(ref_t), cbf_seconds=list(cbf_t), episode_seconds=elapsed))
+        return results
+
+    def run(self, episodes: int, seed: int = 0, batch: int = 32, recorder=None,
+            on_step: Callable[[int], None] | None = None) -> tuple[list[EpisodeResult], RunSummary]:
+        """Run ``episodes`` episodes in batches of ``batch``; record each to ``recorder`` if given."""
+        if episodes < 1:
+            raise synth_error(f"the number of episodes must be at least 1, got {episodes}")
+        if batch < 1:
+            raise synth_error(f"the batch size must be at least 1, got {batch}")
+        t0 = time.perf_counter()
+        results: list[EpisodeResult] = []
+        for start in range(0, episodes, batch):
+            chunk = self.run_batch(list(range(start, min(start + batch, episodes))), seed, on_step)
+            if recorder is not None:
+                for r in chunk:
+                    self.record(recorder, r)
+            results.extend(chunk)
+        return results, summarize(results, time.perf_counter() - t0, batch)
+
+    def record(self, recorder, r: EpisodeResult) -> None:
+        """Write one episode to an open ``stlc.record.Recorder``."""
+        ep = recorder.episode(r.index, seed=r.seed[0] * 1_000_003 + r.seed[1], initial_state=r.states[0].tolist(),
+                              obstacles=r.obstacles)
+        K = r.applied.shape[0]
+        for k in range(K + 1):
+            lower, upper, verdict = r.monitor[k]
+            cbf = {n: float(v) for n, v in zip(r.barrier_names, r.barriers[k])} if r.barrier_names else None
+            if k < K:
+                ep.step(k, state=r.states[k].tolist(), control=r.applied[k].tolist(),
+                        reference=r.reference[k].tolist(), cbf=cbf, cbf_changed=bool(r.cbf_changed[k]),
+                        monitor=(lower, upper, verdict))
+            else:
+                ep.step(k, state=r.states[k].tolist(), cbf=cbf, monitor=(lower, upper, verdict))
+        ep.finish(robustness=r.robustness, success=r.success,
+                  timings={"episode_seconds": r.episode_seconds,
+                           "reference_solve_seconds_median": float(np.median(r.reference_seconds)),
+                           "cbf_solve_seconds_median": float(np.median(r.cbf_seconds))})
