@@ -576,5 +576,134 @@ def plot_command(recording: str, output: str, episodes: tuple[int, ...], force: 
     click.echo(f"wrote {output} ({drawn} episodes)", err=True)
 
 
+# ----------------------------------------------------------------------------- synth
+
+
+def _default_scenario(spec_file: str) -> str | None:
+    candidate = Path(spec_file).with_suffix(".toml")
+    return str(candidate) if candidate.is_file() else None
+
+
+@main.command("synth")
+@click.argument("spec_file", metavar="SPEC.stl")
+@click.option("--dynamics", default=None, metavar="NAME",
+              help="unicycle, single-integrator, double-integrator, linear (matrices in the scenario), or a "
+                   "registered model. Default: the scenario's [dynamics] name.")
+@click.option("--method", type=click.Choice(["direct", "mpc"]), default=None,
+              help="direct: Pb. 2.A over the rest of the horizon; mpc: Pb. 2.B. Default: the scenario's.")
+@click.option("--scenario", "scenario_file", default=None, metavar="FILE.toml",
+              help="Initial states, obstacles, barriers, weights, solver effort. Default: SPEC.toml beside the spec.")
+@click.option("--spec", "spec", default=None, metavar="NAME", help="The spec to synthesize for (default: the scenario's, "
+              "or the only one).")
+@click.option("--episodes", type=click.IntRange(min=1), default=20, show_default=True)
+@click.option("--seed", type=int, default=0, show_default=True, help="Episode i draws from seed (S, i).")
+@click.option("--batch", type=click.IntRange(min=1), default=32, show_default=True,
+              help="Episodes solved in lockstep as one tensor program (timings are then per episode, amortised).")
+@click.option("--out", "out_dir", default=None, metavar="DIR",
+              help="Where episodes.mcap and summary.json go. Default: runs/<spec>-<method>.")
+@click.option("--force", is_flag=True, help="Overwrite an existing episodes.mcap / summary.json in DIR.")
+@click.option("--device", default=None, metavar="DEV", help="torch device, e.g. cuda (default: cpu).")
+@click.option("--json", "as_json", is_flag=True, help="Print one JSON object on stdout.")
+def synth_command(spec_file: str, dynamics: str | None, method: str | None, scenario_file: str | None,
+                  spec: str | None, episodes: int, seed: int, batch: int, out_dir: str | None, force: bool,
+                  device: str | None, as_json: bool) -> None:
+    """Synthesize controls with the direct solution (reference solve + CBF filter at every step).
+
+    Runs EPISODES episodes, records each to DIR/episodes.mcap, writes DIR/summary.json and prints a
+    table (or --json). Exit 0 when every episode is safe and satisfying, 1 when some is not, 2 for
+    an input error.
+    """
+    import dataclasses
+
+    import torch
+    from rich.console import Console
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+
+    from .record import Recorder
+    from .synth.dynamics import StlDynamicsError
+    from .synth.runner import Synthesizer
+    from .synth.scenario import Scenario, load_scenario
+
+    torch.set_num_threads(1)  # measured: one thread is faster for these small, overhead-bound problems
+    doc = load(Path(spec_file))
+    scenario_file = scenario_file or _default_scenario(spec_file)
+    scenario = load_scenario(scenario_file) if scenario_file else Scenario(path="<no scenario>",
+                                                                          name=Path(spec_file).stem)
+    if spec is not None:
+        scenario = dataclasses.replace(scenario, spec=spec)
+    if device is not None and device.startswith("cuda") and not torch.cuda.is_available():
+        raise InputError(f"--device {device}: CUDA is not available on this machine")
+    try:
+        synth = Synthesizer(doc, scenario, dynamics=dynamics, method=method, device=device)
+    except StlDynamicsError as exc:
+        raise InputError(f"{scenario.path}: {exc}") from None
+    chosen = synth.spec.name
+    out = Path(out_dir) if out_dir else Path("runs") / f"{Path(spec_file).stem}-{synth.method}"
+    mcap_path, summary_path = out / "episodes.mcap", out / "summary.json"
+    existing = [str(p) for p in (mcap_path, summary_path) if p.exists()]
+    if existing and not force:
+        raise InputError(f"{', '.join(existing)} exist(s); pass --force to overwrite, or choose another --out")
+    out.mkdir(parents=True, exist_ok=True)
+    recorder = Recorder(mcap_path, state=synth.dynamics.state_names, control=synth.dynamics.control_names,
+                        spec_text=doc.text, spec_name=chosen, scenario=scenario.as_json(), force=force)
+    err = Console(stderr=True)
+    columns = [TextColumn(f"{chosen} {synth.method}"), BarColumn(), MofNCompleteColumn(), TextColumn("steps"),
+               TimeElapsedColumn(), TimeRemainingColumn()]
+    try:
+        with recorder, Progress(*columns, console=err, transient=True, disable=not err.is_terminal) as bar:
+            task = bar.add_task("episodes", total=episodes * synth.K)
+            results, summary = synth.run(episodes, seed=seed, batch=batch, recorder=recorder,
+                                         on_step=lambda n: bar.advance(task, n))
+    except KeyboardInterrupt:
+        err.print(f"interrupted: the finished episodes are in {mcap_path}")
+        raise
+    report = {
+        "spec": chosen, "file": doc.filename, "scenario": scenario.path, "method": synth.method,
+        "dynamics": synth.dynamics.name, "semantics": scenario.semantics, "seed": seed, "episodes": episodes,
+        "batch": batch, "horizon": synth.K,
+        "success_rate": summary.success_rate, "satisfied_rate": summary.satisfied_rate,
+        "safe_rate": summary.safe_rate, "safety_violations": summary.safety_violations,
+        "steps_without_safe_control": summary.unsafe_steps, "rescue_solves": summary.rescues,
+        "mean_robustness_successful": {k: _json_number(v) if not math.isnan(v) else None
+                                       for k, v in summary.mean_robustness_successful.items()},
+        "median_reference_solve_seconds": summary.median_reference_solve_seconds,
+        "median_cbf_solve_seconds": summary.median_cbf_solve_seconds,
+        "median_episode_seconds": summary.median_episode_seconds,
+        "total_seconds": summary.total_seconds,
+        "failed_episodes": [r.index for r in results if not r.success],
+        "recording": str(mcap_path), "summary": str(summary_path),
+    }
+    tmp = summary_path.with_suffix(".json.tmp")
+    tmp.write_text(json.dumps(report, indent=2) + "\n", encoding="utf-8")
+    os.replace(tmp, summary_path)
+    if as_json:
+        click.echo(json.dumps(report))
+    else:
+        from rich.table import Table
+
+        table = Table(title=f"{chosen}: {synth.method} solution, {episodes} episodes "
+                            f"({synth.dynamics.name}, {scenario.semantics}, seed {seed})")
+        table.add_column("measure")
+        table.add_column("value", justify="right")
+        rows = [
+            ("success rate (safe and satisfying)", f"{summary.success_rate:.1%}"),
+            ("satisfying / safe", f"{summary.satisfied_rate:.1%} / {summary.safe_rate:.1%}"),
+            ("episodes with a safety violation", str(summary.safety_violations)),
+            ("steps with no safe control", str(summary.unsafe_steps)),
+            *[(f"mean robustness of successes ({k})", f"{v:.4f}") for k, v in summary.mean_robustness_successful.items()],
+            ("median reference solve", f"{summary.median_reference_solve_seconds * 1e3:.2f} ms"),
+            ("median CBF solve", f"{summary.median_cbf_solve_seconds * 1e3:.3f} ms"),
+            ("median episode", f"{summary.median_episode_seconds:.3f} s"),
+            ("total", f"{summary.total_seconds:.1f} s"),
+        ]
+        for name, value in rows:
+            table.add_row(name, value)
+        Console().print(table)
+        if batch > 1:
+            click.echo(f"timings are per episode, amortised over batches of {batch}; --batch 1 gives latencies")
+        click.echo(f"wrote {mcap_path} and {summary_path}")
+    sys.exit(EXIT_OK if summary.success_rate == 1.0 else EXIT_VIOLATED)
+
+
 if __name__ == "__main__":  # pragma: no cover
     main()
