@@ -10,10 +10,13 @@ the unicycle it is not. The filter solves it by sequential quadratic programming
 at the current iterate (exact Jacobian by autograd), solve the QP with the box exactly
 (``solve_box_qp``: every active set of at most m constraints is enumerated in one batched tensor
 program, which is exact for a strictly convex QP and fast for the few controls of a robot), repeat
-until the step vanishes. The true constraint is then checked; an instance whose iterate is not
-truly safe falls back to a lattice over the control box: the nearest safe lattice point (refined by
-bisection toward the SQP iterate) if one exists, else the least-violating control, flagged as
-infeasible. A control that is not verified safe is never reported safe.
+until the step vanishes. Because the constraint is not convex in general (a faster pass may clear
+an obstacle that a slower one hits), SQP runs from several starts at once: the clipped reference,
+and the cheapest distinct safe points of a lattice over the control box (from a safe start, steps
+are cut back so the iterates stay safe and never get costlier). The cheapest truly safe candidate
+wins; when no candidate is safe (no safe control was found), the least-violating lattice point is
+applied and the instance is flagged infeasible. A control that is not verified safe is never
+reported safe.
 """
 
 from __future__ import annotations
@@ -174,32 +177,37 @@ class CbfFilter:
         fallback = torch.zeros(B, dtype=torch.bool, device=u.device)
         rows = (~(c_clip >= 0).all(-1)).nonzero().squeeze(-1)
         if rows.numel():
-            # Starts: the clipped reference, and the nearest safe point of a lattice over the box
-            # (the constraint is not convex in general: a second start guards against a poor local
+            # Starts: the clipped reference, and a few cheap, distinct safe points of a lattice over
+            # the box (the constraint is not convex in general: they guard against a poor local
             # optimum and against a linearisation that has no feasible point).
-            grid_u, grid_safe, least = self._lattice(rows, u_ref[rows], w, lo, hi, constraint)
-            R = rows.numel()
-            both, it = self._sqp(torch.cat([rows, rows]), torch.cat([u_clip[rows], grid_u]),
-                                 torch.cat([u_ref[rows], u_ref[rows]]), w, lo, hi, need, constraint)
-            cands, iters = [both[:R], both[R:]], it[:R] + it[R:]
-            cands += [grid_u, least]
-            pts = torch.stack(cands, dim=1)  # (R, 4, m)
+            grid_u, grid_safe, least = self._lattice(rows, u_ref[rows], w, lo, hi, constraint)  # (R, k, m)
+            R, k = rows.numel(), grid_u.shape[1]
+            starts = torch.cat([u_clip[rows], grid_u.transpose(0, 1).reshape(k * R, -1)])
+            ends, it = self._sqp(rows.repeat(k + 1), starts, u_ref[rows].repeat(k + 1, 1), w, lo, hi, need,
+                                 constraint)
+            iters = it.reshape(k + 1, R).sum(0)
+            pts = torch.cat([ends.reshape(k + 1, R, -1).transpose(0, 1), grid_u, least[:, None]], dim=1)
             with torch.no_grad():
-                c_pts = constraint(rows, pts)  # (R, 4, L)
+                c_pts = constraint(rows, pts)  # (R, 2k + 2, L)
             safe = (c_pts >= 0).all(-1)
             cost = ((pts - u_ref[rows][:, None]) ** 2 * w).sum(-1)
             best = torch.where(safe, cost, torch.full_like(cost, math.inf)).argmin(1)
-            pick = torch.where(safe.any(1), best, torch.full_like(best, 3))
+            pick = torch.where(safe.any(1), best, torch.full_like(best, pts.shape[1] - 1))
             r = torch.arange(rows.numel(), device=u.device)
             u[rows], c_now[rows] = pts[r, pick], c_pts[r, pick]
             iterations[rows] = iters
-            fallback[rows] = pick >= 2
+            fallback[rows] = pick > k  # a lattice point, not an SQP limit, was best
         feasible = (c_now >= 0).all(-1)
         changed = (u - u_clip).abs().amax(-1) > 1e-12
         return CbfResult(u, changed, feasible, bq, c_now, iterations, fallback)
 
     def _sqp(self, rows, u, u_ref, w, lo, hi, need, constraint):
-        """SQP iterations from ``u`` for instances ``rows``; returns the last iterate and the count."""
+        """SQP iterations from ``u`` for instances ``rows``; returns the last iterate and the count.
+
+        From a truly safe start the iterates stay safe and never get costlier: a step is cut back
+        (halved up to 10 times) until both hold, so a poor linearisation cannot throw the iterate
+        to a worse local optimum. From an unsafe start (the clipped reference) full steps are taken.
+        """
         m = u.shape[-1]
         L = need.shape[-1]
         u = u.clone()
@@ -208,6 +216,10 @@ class CbfFilter:
         margin = 1e-9 * (1.0 + need[rows].abs())  # aim a hair inside, so the limit is truly safe
         eye = torch.eye(m, dtype=u.dtype, device=u.device)
         box_G, box_h = torch.cat([eye, -eye]), torch.cat([hi, -lo])  # u <= hi, -u <= -lo
+        with torch.no_grad():
+            descent = (constraint(rows, u[:, None])[:, 0] >= 0).all(-1)  # safe starts stay safe
+        fractions = 0.5 ** torch.arange(0, 11, dtype=u.dtype, device=u.device)  # 1, 1/2, ..., 1/1024
+
         for _ in range(self.max_iterations):
             idx = active.nonzero().squeeze(-1)
             if idx.numel() == 0:
@@ -223,6 +235,22 @@ class CbfFilter:
             h = torch.cat([ca - (jac @ u[idx, :, None]).squeeze(-1) - margin[idx],
                            box_h.expand(idx.numel(), -1)], dim=1)
             u_new, ok = solve_box_qp(u_ref[idx], w, G, h)
+            cut = descent[idx]
+            if bool(cut.any()):
+                sel = cut.nonzero().squeeze(-1)
+                base, target = u[idx[sel]], u_new[sel]
+                trial = base[:, None] + fractions[None, :, None] * (target - base)[:, None]  # (S, F, m)
+                with torch.no_grad():
+                    safe = (constraint(rows[idx[sel]], trial) >= 0).all(-1)
+                cheaper = ((trial - u_ref[idx[sel]][:, None]) ** 2 * w).sum(-1) <= ((base - u_ref[idx[sel]]) ** 2
+                                                                                    * w).sum(-1)[:, None] + 1e-15
+                good = safe & cheaper
+                first_good = torch.where(good.any(1), good.float().argmax(1), torch.full_like(sel, -1))
+                accepted = first_good >= 0
+                chosen = trial[torch.arange(sel.numel(), device=u.device), first_good.clamp(min=0)]
+                u_new[sel] = torch.where(accepted[:, None], chosen, base)
+                ok = ok.clone()
+                ok[sel] = ok[sel] & accepted
             step = (u_new - u[idx]).abs().amax(-1)
             u[idx] = torch.where(ok[:, None], u_new, u[idx])
             count[idx] += 1
@@ -230,8 +258,13 @@ class CbfFilter:
             active[idx[done]] = False
         return u, count
 
-    def _lattice(self, rows, u_ref, w, lo, hi, constraint):
-        """The nearest safe point of a lattice over the box, and the least-violating lattice point."""
+    def _lattice(self, rows, u_ref, w, lo, hi, constraint, starts: int = 3):
+        """Safe lattice points to start SQP from, and the least-violating lattice point.
+
+        The safe set may have several components (passing an obstacle on either side, or fast
+        enough to clear it): the ``starts`` cheapest safe points that lie at least four lattice
+        spacings apart (greedily), so that each component near the optimum gets a start.
+        """
         m = u_ref.shape[-1]
         axes = [torch.linspace(float(lo[i]), float(hi[i]), self.lattice, dtype=u_ref.dtype, device=u_ref.device)
                 for i in range(m)]
@@ -241,6 +274,17 @@ class CbfFilter:
             worst = constraint(rows, pts).amin(-1)  # (R, G)
         safe = worst >= 0
         cost = ((pts - u_ref[:, None]) ** 2 * w).sum(-1)
-        nearest = torch.where(safe, cost, torch.full_like(cost, math.inf)).argmin(1)
-        least = (worst - 1e-12 * cost).argmax(1)  # the largest worst-case value, ties by cost
-        return grid[nearest], safe.any(1), grid[least]
+        cost = torch.where(safe, cost, torch.full_like(cost, math.inf))
+        spacing = (hi - lo) / (self.lattice - 1)
+        chosen = []
+        for _ in range(starts):
+            pick = cost.argmin(1)
+            chosen.append(grid[pick])
+            near = ((grid[None] - grid[pick][:, None]).abs() / spacing <= 4).all(-1)  # (R, G)
+            cost = torch.where(near, torch.full_like(cost, math.inf), cost)
+        # least violating: the largest worst-case constraint value; among ties, the cheapest
+        top = worst.amax(1, keepdim=True)
+        tied = worst >= top - 1e-12 * (1 + top.abs())
+        full_cost = ((pts - u_ref[:, None]) ** 2 * w).sum(-1)
+        least = torch.where(tied, full_cost, torch.full_like(full_cost, math.inf)).argmin(1)
+        return torch.stack(chosen, dim=1), safe.any(1), grid[least]

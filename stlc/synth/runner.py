@@ -58,7 +58,7 @@ class EpisodeResult:
     satisfied: bool
     reference_seconds: list[float] = field(default_factory=list)  # per step, amortised over the batch
     cbf_seconds: list[float] = field(default_factory=list)
-    episode_seconds: float = 0.0
+    episode_seconds: float = 0.0  # the controller's time: solves, filter and steps (not monitor, recording)
 
     @property
     def success(self) -> bool:
@@ -152,16 +152,17 @@ class Synthesizer:
     # -- set-up checks
     def _check_scenario(self) -> None:
         sc, dyn = self.scenario, self.dynamics
-        for table in (sc.initial, sc.disturbance):
+        for label, table in (("initial", sc.initial), ("disturbance", sc.disturbance)):
             for name in table:
                 if name not in dyn.state_names:
-                    raise synth_error(f"'{name}' is not a state of the {dyn.name} dynamics "
-                                      f"(states: {', '.join(dyn.state_names)})", sc.path)
+                    raise synth_error(f"[{label}] '{name}' is not a state of the {dyn.name} dynamics "
+                                      f"(states: {', '.join(dyn.state_names)})", sc.path, *sc.where(label, name))
         if sc.weights is not None and len(sc.weights) != dyn.m:
             raise synth_error(f"[cbf] weights has {len(sc.weights)} entries, the {dyn.name} dynamics have "
-                              f"{dyn.m} controls ({', '.join(dyn.control_names)})", sc.path)
+                              f"{dyn.m} controls ({', '.join(dyn.control_names)})", sc.path, *sc.where("cbf", "weights"))
         if sc.obstacles and not {"x", "y"} <= set(dyn.state_names):
-            raise synth_error("circular obstacles need states named x and y", sc.path)
+            raise synth_error(f"circular obstacles need states named x and y; the {dyn.name} dynamics have "
+                              f"{', '.join(dyn.state_names)}", sc.path, *sc.where("obstacles", "center"))
 
     # -- random draws of one episode
     def _draw(self, index: int, seed: int) -> dict[str, Any]:
@@ -263,7 +264,6 @@ class Synthesizer:
         """Run the episodes ``indices`` in lockstep."""
         from ..monitor import PrefixMonitor
 
-        t_start = time.perf_counter()
         dyn, K, E = self.dynamics, self.K, len(indices)
         draws = [self._draw(i, seed) for i in indices]
         states = torch.zeros(E, K + 1, dyn.n, dtype=self.dtype, device=self.device)
@@ -288,6 +288,7 @@ class Synthesizer:
 
         observe(0)
         warm = None
+        control_seconds = 0.0  # what the controller costs: solves, filter, steps (not the monitor)
         for k in range(K):
             t0 = time.perf_counter()
             sol, rescued = self._solve(states[:, : k + 1], k, warm, draws)
@@ -307,6 +308,7 @@ class Synthesizer:
             applied[:, k] = u
             with torch.no_grad():
                 states[:, k + 1] = dyn.step(states[:, k], u) + w[:, k]
+            control_seconds += time.perf_counter() - t0
             ref_t.append((t1 - t0) / E)
             cbf_t.append((t2 - t1) / E)
             warm = self._shift(sol.controls, k + 1) if k + 1 < K else None
@@ -317,7 +319,7 @@ class Synthesizer:
             trace = self.problem.to_spec(states)
             rob = {s: f(trace).cpu().numpy() for s, f in self.final.items()}
             b_values = barrier(states, None).cpu().numpy() if barrier is not None else np.zeros((E, K + 1, 0))
-        elapsed = (time.perf_counter() - t_start) / E
+        elapsed = control_seconds / E
         sem = self.scenario.semantics if self.scenario.semantics in rob else "standard"
         results = []
         for e, index in enumerate(indices):

@@ -71,6 +71,10 @@ class Scenario:
     scene: dict[str, Any] = field(default_factory=dict)
     text: str = ""
 
+    def where(self, table: str, key: str) -> tuple[int, int]:
+        """The line and column where ``key`` is set in ``[table]`` (1, 1 when unknown)."""
+        return _line_of(self.text, table, key) if self.text else (1, 1)
+
     def as_json(self) -> dict[str, Any]:
         """The scene and settings as the JSON the recorder attaches (docs/mcap.md)."""
         out = {"name": self.name, **self.scene}

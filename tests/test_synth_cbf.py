@@ -1,0 +1,146 @@
+"""The CBF filter: never unsafe when a safe control exists, optimal, exact QPs, infeasibility said."""
+
+from __future__ import annotations
+
+import math
+
+import cvxpy as cp
+import numpy as np
+import pytest
+import torch
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from stlc.synth.cbf import CbfFilter, circle_barriers, solve_box_qp
+from stlc.synth.dynamics import double_integrator, single_integrator, unicycle
+
+f64 = torch.float64
+
+
+def _lattice_best(dyn, q, u_ref, barrier, alpha, weights, n=201):
+    """Brute force: the cheapest safe control on a fine lattice (or None), per instance."""
+    axes = [torch.linspace(lo, hi, n, dtype=f64) for lo, hi in zip(dyn.u_low, dyn.u_high)]
+    grid = torch.stack(torch.meshgrid(*axes, indexing="ij"), -1).reshape(-1, dyn.m)
+    B = q.shape[0]
+    nxt = dyn.step(q[:, None].expand(-1, grid.shape[0], -1), grid.expand(B, -1, -1))
+    c = barrier(nxt, None) - (1 - alpha) * barrier(q[:, None], None)
+    safe = c.amin(-1) >= 0
+    cost = ((grid[None] - u_ref[:, None]) ** 2 * torch.tensor(weights, dtype=f64)).sum(-1)
+    best = torch.where(safe, cost, torch.full_like(cost, math.inf)).amin(1)
+    return safe.any(1), best
+
+
+def _random_case(seed: int, B: int, dyn):
+    g = torch.Generator().manual_seed(seed)
+    q = torch.rand((B, dyn.n), generator=g, dtype=f64) * 10
+    if dyn.n == 3:
+        q[:, 2] = torch.rand(B, generator=g, dtype=f64) * 2 * math.pi
+    centers = torch.rand((B, 4, 2), generator=g, dtype=f64) * 10
+    radii = 0.3 + torch.rand((B, 4), generator=g, dtype=f64)
+    lo, hi = dyn.bounds(q)
+    u_ref = lo + (hi - lo) * (1.4 * torch.rand((B, dyn.m), generator=g, dtype=f64) - 0.2)  # some outside the box
+    barrier = circle_barriers(centers, radii)
+    inside = (barrier(q[:, None], None)[:, 0] > 0).all(-1)  # only states that are safe now
+    return q[inside], u_ref[inside], circle_barriers(centers[inside], radii[inside])
+
+
+@pytest.mark.parametrize("make, weights, alpha", [(unicycle, (1.0, 0.03), 0.7),
+                                                   (lambda: single_integrator(bound=0.6), (1.0, 1.0), 0.8)])
+@given(seed=st.integers(0, 2**31 - 1))
+@settings(max_examples=6, deadline=None)
+def test_never_unsafe_when_a_safe_control_exists_and_as_good_as_brute_force(make, weights, alpha, seed) -> None:
+    dyn = make()
+    q, u_ref, barrier = _random_case(seed, 300, dyn)
+    res = CbfFilter(dyn, alpha=alpha, weights=weights)(q, u_ref, barrier)
+    exists, best = _lattice_best(dyn, q, u_ref, barrier, alpha, weights)
+    # the true constraint, recomputed here, at the returned control
+    c = barrier(dyn.step(q[:, None], res.control[:, None]), None)[:, 0] - (1 - alpha) * barrier(q[:, None], None)[:, 0]
+    lo, hi = dyn.bounds(q)
+    assert ((res.control >= lo - 1e-12) & (res.control <= hi + 1e-12)).all()
+    assert bool((res.feasible == (c >= 0).all(-1)).all()), "feasible must mean verified safe"
+    assert bool(res.feasible[exists].all()), "a safe control existed but the filter returned an unsafe one"
+    ours = ((res.control - u_ref) ** 2 * torch.tensor(weights, dtype=f64)).sum(-1)
+    assert bool((ours[exists] <= best[exists] + 1e-6).all()), "worse than a 201^2 lattice"
+
+
+def test_a_safe_reference_is_returned_clipped_and_unchanged() -> None:
+    dyn = unicycle()
+    q = torch.tensor([[1.0, 1.0, 0.0]], dtype=f64)
+    barrier = circle_barriers(torch.tensor([[[5.0, 5.0]]], dtype=f64), torch.tensor([[0.5]], dtype=f64))
+    res = CbfFilter(dyn, alpha=0.7, weights=(1, 0.03))(q, torch.tensor([[1.5, 0.2]], dtype=f64), barrier)
+    assert res.control.tolist() == [[1.0, 0.2]] and not res.changed[0] and res.feasible[0]
+    assert res.iterations[0] == 0
+
+
+def test_no_safe_control_is_said_and_the_least_violating_one_applied() -> None:
+    """A double integrator racing at a wall: no admissible braking keeps the CBF condition."""
+    dyn = double_integrator(bound=0.1)
+    q = torch.tensor([[0.0, 0.0, 1.0, 0.0]], dtype=f64)  # x = 0, vx = 1; the wall is x = 1.2
+
+    def wall(states, rows=None):
+        return (1.2 - states[..., 0]).unsqueeze(-1)
+
+    res = CbfFilter(dyn, alpha=0.5)(q, torch.tensor([[0.1, 0.03]], dtype=f64), wall)
+    assert not bool(res.feasible[0]) and bool(res.changed[0])
+    # the least violating control brakes fully: x' = 0.95, b' = 0.25 < (1 - 0.5) * 1.2
+    assert res.control[0, 0].item() == pytest.approx(-0.1)
+    assert res.constraint[0, 0].item() == pytest.approx(0.25 - 0.6)
+    assert abs(res.control[0, 1].item() - 0.03) < 0.2 / 63  # the other axis stays near the reference
+
+
+def test_box_qp_matches_cvxpy() -> None:
+    rng = np.random.default_rng(3)
+    B, m, c = 200, 2, 7
+    G = torch.tensor(rng.normal(size=(B, c, m)))
+    h = torch.tensor(rng.uniform(0.1, 1.0, size=(B, c)))  # 0 is feasible: non-empty polytopes
+    target = torch.tensor(rng.normal(scale=3, size=(B, m)))
+    w = torch.tensor([1.0, 0.03], dtype=f64)
+    u, ok = solve_box_qp(target, w, G, h)
+    assert bool(ok.all())
+    x = cp.Variable(m)
+    Gp, hp, tp = cp.Parameter((c, m)), cp.Parameter(c), cp.Parameter(m)
+    problem = cp.Problem(cp.Minimize(cp.sum(cp.multiply(w.numpy(), cp.square(x - tp)))), [Gp @ x <= hp])
+    for i in range(B):
+        Gp.value, hp.value, tp.value = G[i].numpy(), h[i].numpy(), target[i].numpy()
+        problem.solve(solver=cp.CLARABEL)
+        # ours is exact: feasible, and no costlier than the interior-point solution (tolerance 1e-6)
+        assert (G[i].numpy() @ u[i].numpy() <= h[i].numpy() + 1e-9).all()
+        assert problem.value is not None and float(problem.objective.value) >= -1e-12
+        ours = float((w * (u[i] - target[i]) ** 2).sum())
+        assert ours <= problem.value + 1e-7
+        assert u[i].numpy() == pytest.approx(x.value, abs=5e-5)
+
+
+def test_box_qp_reports_an_empty_polytope() -> None:
+    G = torch.tensor([[[1.0, 0.0], [-1.0, 0.0]]], dtype=f64)
+    h = torch.tensor([[-1.0, -1.0]], dtype=f64)  # x <= -1 and x >= 1
+    _, ok = solve_box_qp(torch.zeros(1, 2, dtype=f64), torch.ones(2, dtype=f64), G, h)
+    assert not bool(ok[0])
+
+
+def test_convex_disc_barrier_matches_cvxpy_on_the_true_problem() -> None:
+    """Case study 2's filter (single integrator, stay in a disc) is a convex QCQP: cvxpy solves it exactly."""
+    dyn = single_integrator(bound=0.6)
+    rng = np.random.default_rng(5)
+    B = 60
+    r = np.sqrt(rng.uniform(0, 0.95, B))
+    ang = rng.uniform(0, 2 * np.pi, B)
+    q = torch.tensor(np.stack([2 + r * np.cos(ang), 2 + r * np.sin(ang)], -1))
+    u_ref = torch.tensor(rng.uniform(-0.6, 0.6, (B, 2)))
+
+    def disc(states, rows=None):
+        return (1 - (states[..., 0] - 2) ** 2 - (states[..., 1] - 2) ** 2).unsqueeze(-1)
+
+    res = CbfFilter(dyn, alpha=0.8)(q, u_ref, disc)
+    assert bool(res.feasible.all())
+    u = cp.Variable(2)
+    qp, up, need = cp.Parameter(2), cp.Parameter(2), cp.Parameter()
+    problem = cp.Problem(cp.Minimize(cp.sum_squares(u - up)),
+                         [1 - cp.sum_squares(qp + u - np.array([2.0, 2.0])) >= need, u <= 0.6, u >= -0.6])
+    for i in range(B):
+        qp.value, up.value = q[i].numpy(), u_ref[i].numpy()
+        need.value = 0.2 * float(disc(q[i : i + 1])[0, 0])
+        problem.solve(solver=cp.CLARABEL)
+        ours = float(((res.control[i] - u_ref[i]) ** 2).sum())
+        assert ours <= problem.value + 1e-7  # and ours is verified feasible (above)
+        assert res.control[i].numpy() == pytest.approx(u.value, abs=1e-4)

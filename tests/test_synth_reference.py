@@ -1,0 +1,146 @@
+"""Reference problems (Pb. 2.A, 2.B), aimed guesses, and whole seeded episodes of both case studies."""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+import stlc
+from stlc.synth.dynamics import single_integrator, unicycle
+from stlc.synth.guesses import goals_of, tours_of
+from stlc.synth.reference import DirectProblem, MpcProblem, PlanOptimizer, StlSynthError, TightenedRobustness
+from stlc.synth.runner import Synthesizer
+from stlc.synth.scenario import load_scenario
+
+ROOT = Path(__file__).resolve().parents[1]
+CS1, CS2 = stlc.load(ROOT / "specs" / "cs1.stl"), stlc.load(ROOT / "specs" / "cs2.stl")
+f64 = torch.float64
+
+
+def test_agm_gradient_through_the_unicycle_rollout_matches_finite_differences() -> None:
+    problem = DirectProblem(CS1.spec("phi1"), unicycle(), semantics="agm")
+    g = torch.Generator().manual_seed(4)
+    history = torch.tensor([[[1.2, 1.4, 0.8]]], dtype=f64)
+    evaluate = problem.evaluator(history, 0, 1)
+    # a plan through A and C, perturbed, so that the AGM branches are generic (no ties)
+    u = torch.stack([torch.full((20,), 0.9, dtype=f64), 0.3 * (torch.rand(20, generator=g, dtype=f64) - 0.5)], -1)
+    u = u[None].requires_grad_(True)
+    assert torch.autograd.gradcheck(lambda u: evaluate(u)[0], (u,), eps=1e-7, atol=1e-6)
+
+
+def test_goals_of_phi1_are_a_or_b_then_c() -> None:
+    goals = goals_of(CS1.spec("phi1"))
+    assert [(g.lo, g.hi, g.repeating) for g in goals] == [(1, 10, False), (11, 20, False)]
+    assert [len(g.alternatives) for g in goals] == [2, 1]
+    points = [tuple(round(v, 1) for v in t.point[:2]) for g in goals for t in g.alternatives]
+    assert points == [(2.0, 8.0), (8.0, 2.0), (8.0, 8.0)]  # the centres of A, B and C
+    tours = tours_of(goals)
+    assert len(tours) == 6 and all(not t.cyclic for t in tours)
+
+
+def test_goals_of_phi2_repeat() -> None:
+    goals = goals_of(CS2.spec("phi2"))
+    assert [(g.lo, g.hi, g.repeating) for g in goals] == [(0, 10, True), (0, 10, True)]
+    assert all(t.cyclic for t in tours_of(goals))
+
+
+def test_aimed_guesses_alone_reach_a_target() -> None:
+    synth = Synthesizer(CS1, load_scenario(ROOT / "specs" / "cs1.toml"))
+    history = torch.tensor([[[1.0, 1.0, 0.5]]], dtype=f64)
+    plans = synth.steering(history, 0, 20)  # (1, tours, 20, 2)
+    lo, hi = synth.dynamics.bounds(history)
+    assert ((plans >= lo) & (plans <= hi)).all()
+    traces = synth.dynamics.rollout(history[:, 0].expand(plans.shape[1], -1), plans[0])
+    rho = synth.final["standard"](synth.problem.to_spec(traces))
+    assert int((rho > 0).sum()) >= 2  # guesses aimed at A and at B satisfy phi1 without any optimisation
+
+
+def test_optimizer_keeps_controls_in_the_box_and_improves() -> None:
+    problem = DirectProblem(CS1.spec("phi1"), unicycle(), semantics="agm")
+    history = torch.tensor([[[1.0, 1.0, 0.0]]], dtype=f64)
+    guesses = torch.zeros(1, 4, 20, 2, dtype=f64) + torch.tensor([0.5, 0.0], dtype=f64)
+    start = problem.evaluator(history, 0, 1)(guesses[:, 0])[0]
+    sol = PlanOptimizer(unicycle()).maximize(problem.evaluator(history, 0, 4), guesses, 30)
+    assert sol.controls.shape == (1, 20, 2)
+    assert float(sol.value[0]) >= float(start[0])
+    assert (sol.controls[..., 0] >= 0).all() and (sol.controls[..., 0] <= 1).all()
+    assert (sol.controls[..., 1].abs() <= 0.5).all()
+
+
+def test_mpc_windows_follow_the_footnote() -> None:
+    mpc = MpcProblem(CS2.spec("phi2"), single_integrator(), h_p=0)
+    assert (mpc.k1, mpc.h, mpc.H, mpc.K) == (7, 3, 3, 10)
+    assert mpc.windows(0) == (0, [0], [])  # no earlier windows at the start
+    assert mpc.windows(1) == (0, [1], [0])
+    assert mpc.windows(5) == (3, [5], [3, 4])  # the previous h_psi - 1 windows
+    assert mpc.windows(8) == (6, [], [6, 7])  # no new window after k1: only the constraints
+    assert [mpc.steps(k) for k in (0, 7, 8, 9)] == [3, 3, 2, 1]  # shortened at the end
+    with pytest.raises(StlSynthError, match="always\\[0, k1\\] psi"):
+        MpcProblem(CS1.spec("phi1"), unicycle())
+
+
+def test_mpc_plan_keeps_earlier_windows_positive() -> None:
+    mpc = MpcProblem(CS2.spec("phi2"), single_integrator(), h_p=0)
+    # q0 in B, q1 on the way; at k = 2 the windows 0 and 1 are incomplete and constrained
+    history = torch.tensor([[[2.5, 1.5], [2.1, 1.9], [1.6, 2.4]]], dtype=f64)
+    g = torch.Generator().manual_seed(0)
+    guesses = (torch.rand(1, 16, 3, 2, generator=g, dtype=f64) - 0.5) * 1.2
+    sol = PlanOptimizer(mpc.dynamics, lr=0.3).maximize(mpc.evaluator(history, 2, 16), guesses, 60)
+    assert bool(sol.feasible[0])
+    trace = torch.cat([history, mpc.dynamics.rollout(history[:, 2], sol.controls)[:, 1:]], dim=1)
+    psi = stlc.compile(mpc.psi_spec, "agm").signal(trace)[0]  # independent evaluation
+    assert float(psi[0]) > 0 and float(psi[1]) > 0  # the constrained windows
+    assert float(psi[2]) == pytest.approx(float(sol.robustness[0]))  # the objective window
+
+
+def test_tightened_robustness_shrinks_goals_and_grows_obstacles() -> None:
+    spec = CS1.spec("phi1")
+    loose, tight = stlc.compile(spec, "standard"), TightenedRobustness(spec, "standard", 0.01)
+    g = torch.Generator().manual_seed(1)
+    traces = torch.rand(50, 21, 3, generator=g, dtype=f64) * 10
+    assert torch.allclose(tight(traces), loose(traces) - 0.01, atol=1e-12)  # max-min: exactly shifted
+
+
+@pytest.mark.parametrize("case, episodes", [("cs1", 2), ("cs2", 3)])
+def test_short_seeded_episodes_are_satisfying_and_safe(case: str, episodes: int) -> None:
+    doc = CS1 if case == "cs1" else CS2
+    synth = Synthesizer(doc, load_scenario(ROOT / "specs" / f"{case}.toml"))
+    results, summary = synth.run(episodes, seed=11, batch=episodes)
+    for r in results:
+        assert r.safe and r.satisfied, (case, r.index, r.robustness)
+        assert (r.barriers > 0).all()
+        # the recorded robustness is the spec's, recomputed here from the states
+        trace = synth.problem.to_spec(torch.tensor(r.states)[None])
+        assert float(stlc.compile(doc.spec(), "standard")(trace)[0]) == pytest.approx(r.robustness["standard"])
+        lo, hi = np.array(synth.dynamics.u_low), np.array(synth.dynamics.u_high)
+        assert (r.applied >= lo - 1e-12).all() and (r.applied <= hi + 1e-12).all()
+        assert r.monitor[-1][0] == pytest.approx(r.robustness["agm"]) and r.monitor[-1][2] == "satisfied"
+    assert summary.success_rate == 1.0
+
+
+def test_an_episode_does_not_depend_on_its_batch() -> None:
+    scenario = load_scenario(ROOT / "specs" / "cs2.toml")
+    synth = Synthesizer(CS2, scenario)
+    alone = synth.run_batch([1], seed=3)[0]
+    together = synth.run_batch([0, 1], seed=3)[1]
+    again = synth.run_batch([1], seed=3)[0]
+    assert np.array_equal(alone.states, again.states)  # reproducible
+    assert np.allclose(alone.states, together.states, atol=1e-12)
+    assert alone.robustness == pytest.approx(together.robustness, abs=1e-12)
+
+
+def test_spec_signals_must_be_states() -> None:
+    scenario = dataclasses.replace(load_scenario(ROOT / "specs" / "cs1.toml"), dynamics="double-integrator",
+                                   dynamics_options={}, obstacles=(), weights=None,
+                                   initial={"x": (0.5, 2.0), "y": (0.5, 2.0)})
+    synth = Synthesizer(CS1, scenario)  # x, y are states of the double integrator; theta is not read
+    assert synth.dynamics.state_names == ("x", "y", "vx", "vy")
+    with pytest.raises(StlSynthError, match=r"cs1.toml:\d+:1: error: \[initial\] 'theta' is not a state"):
+        Synthesizer(CS1, dataclasses.replace(scenario, initial={"theta": (0.0, 1.0)}))
+    doc = stlc.loads("signal x, z in [0, 1]\nspec s = eventually[0, 3] z > 0.5\n", "z.stl")
+    with pytest.raises(StlSynthError, match="reads signal 'z'"):
+        Synthesizer(doc, dataclasses.replace(scenario, spec=None), dynamics="single-integrator")
