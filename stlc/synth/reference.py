@@ -159,18 +159,26 @@ class TightenedRobustness(Robustness):
 
     A predicate that must hold is shifted down, one that must not hold (under a negation) up, so
     that a plan with positive tightened robustness keeps ``margin`` clear of every region edge it
-    relies on: a disturbance or a CBF deflection smaller than that cannot undo it.
+    relies on: a disturbance or a CBF deflection smaller than that cannot undo it. Only samples
+    from ``future_from`` on are tightened: the history is what it is.
     """
 
     def __init__(self, spec: Spec, semantics: str, margin: float):
         super().__init__(spec, make_semantics(semantics), check_finite=False)
         self.margin = float(margin)
+        self.future_from = 0
         self._polarity = _polarities(spec.formula)
 
     def _predicate_values(self, node: ast.Predicate, x: torch.Tensor) -> torch.Tensor:
         value = super()._predicate_values(node, x)
         sign = self._polarity.get(id(node), 0)
-        return value - sign * self.margin if sign else value
+        if not sign:
+            return value
+        if self.future_from <= 0:
+            return value - sign * self.margin
+        shift = torch.zeros(value.shape[-1], dtype=value.dtype, device=value.device)
+        shift[self.future_from:] = sign * self.margin
+        return value - shift
 
 
 def _robustness(spec: Spec, semantics: str, margin: float) -> Robustness:
@@ -213,6 +221,8 @@ class DirectProblem:
 
         def evaluate(u: torch.Tensor):
             trace = torch.cat([past, self.to_spec(self.dynamics.rollout(q_now, u))], dim=1)
+            if isinstance(self.robustness, TightenedRobustness):
+                self.robustness.future_from = k + 1  # q_0 .. q_k are known: not tightened
             rho = self.robustness(trace)
             value = rho - self.lam * _cost(u) if self.lam else rho
             return value, rho, torch.ones_like(rho, dtype=torch.bool)
@@ -286,6 +296,8 @@ class MpcProblem:
 
         def evaluate(u: torch.Tensor):
             trace = torch.cat([past, self.to_spec(self.dynamics.rollout(q_now, u))], dim=1)
+            if isinstance(self.psi, TightenedRobustness):
+                self.psi.future_from = k - first + 1  # q_first .. q_k are known: not tightened
             psi = self.psi.signal(trace)  # psi at windows first, first + 1, ...
             cons = psi[:, con_idx] if con_idx else None
             if obj_idx:
