@@ -705,5 +705,321 @@ def synth_command(spec_file: str, dynamics: str | None, method: str | None, scen
     sys.exit(EXIT_OK if summary.success_rate == 1.0 else EXIT_VIOLATED)
 
 
+# ----------------------------------------------------------------------------- the RNN stage
+
+
+def _synth_config(spec_file: str, scenario_file: str | None, spec: str | None, dynamics: str | None,
+                  method: str | None) -> dict[str, Any]:
+    """What a worker needs to rebuild the synthesizer: texts, not objects."""
+    doc = load(Path(spec_file))
+    scenario_file = scenario_file or _default_scenario(spec_file)
+    scenario_text = read_source(scenario_file) if scenario_file else None
+    if scenario_file:
+        from .synth.scenario import load_scenario
+
+        scenario = load_scenario(scenario_file)
+        spec = spec or scenario.spec
+    return {"spec_text": doc.text, "spec_file": doc.filename, "spec_name": doc.spec(spec).name,
+            "scenario_text": scenario_text, "scenario_path": scenario_file, "dynamics": dynamics, "method": method}
+
+
+def _synthesizer_of(config: dict[str, Any]):
+    from .synth.dataset import _make_synthesizer
+    from .synth.dynamics import StlDynamicsError
+
+    try:
+        return _make_synthesizer(config)
+    except StlDynamicsError as exc:
+        raise InputError(f"{config['scenario_path'] or config['spec_file']}: {exc}") from None
+
+
+def _progress(label: str, total: int, unit: str):
+    from rich.console import Console
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+
+    err = Console(stderr=True)
+    return Progress(TextColumn(label), BarColumn(), MofNCompleteColumn(), TextColumn(unit), TimeElapsedColumn(),
+                    TextColumn("ETA"), TimeRemainingColumn(), console=err, transient=True, disable=not err.is_terminal)
+
+
+def _run_dataset(config: dict[str, Any], out: Path, trajectories: int, seed: int, batch: int, workers: int,
+                 ray: str | None) -> "Any":
+    from .synth.dataset import generate_dataset
+
+    _synthesizer_of(config)  # input errors before any worker starts
+    t0 = __import__("time").perf_counter()
+    with _progress("dataset", trajectories, "satisfying trajectories") as bar:
+        task = bar.add_task("dataset", total=trajectories)
+        data = generate_dataset(config, out, target=trajectories, seed=seed, batch=batch, workers=workers,
+                                ray_address=ray, progress=lambda ok, n: bar.update(task, completed=min(ok, trajectories)))
+    data.meta["wall_seconds"] = __import__("time").perf_counter() - t0
+    return data
+
+
+def _dataset_report(data, out: Path) -> dict[str, Any]:
+    return {"dataset": str(out), "trajectories": data.size, "episodes_run": data.episodes_run,
+            "satisfying_fraction": data.size / max(data.episodes_run, 1),
+            "dataset_seconds": data.meta.get("wall_seconds"),
+            "dataset_controller_seconds": data.seconds,
+            **{f"mean_robustness_{k.replace('-', '_')}": float(v.mean()) for k, v in data.robustness.items()}}
+
+
+@main.command("dataset")
+@click.argument("spec_file", metavar="SPEC.stl")
+@click.option("--scenario", "scenario_file", default=None, metavar="FILE.toml", help="Default: SPEC.toml beside the spec.")
+@click.option("--spec", default=None, metavar="NAME")
+@click.option("--dynamics", default=None, metavar="NAME")
+@click.option("--method", type=click.Choice(["direct", "mpc"]), default=None, help="Reference solver (default: the scenario's).")
+@click.option("--trajectories", type=click.IntRange(min=1), default=500, show_default=True,
+              help="Satisfying trajectories to keep.")
+@click.option("--seed", type=int, default=0, show_default=True)
+@click.option("--batch", type=click.IntRange(min=1), default=50, show_default=True, help="Episodes per shard (lockstep).")
+@click.option("--workers", type=click.IntRange(min=1), default=1, show_default=True, help="Local worker processes.")
+@click.option("--ray", "ray", default=None, metavar="ADDRESS", help="Run shards on a Ray cluster ('local' starts one).")
+@click.option("--import-npy", "import_npy", nargs=2, default=None, metavar="Q.npy U.npy",
+              help="Import trajectories made elsewhere: states (M, n, K+1) and reference controls (M, m, K).")
+@click.option("--control-scale", default=None, metavar="A,B",
+              help="With --import-npy: factors for the controls (the authors' case study 1: 0.5,0.1666667).")
+@click.option("--out", "out_dir", required=True, metavar="DIR", help="The dataset directory (resumed if it exists).")
+@click.option("--json", "as_json", is_flag=True)
+def dataset_command(spec_file: str, scenario_file: str | None, spec: str | None, dynamics: str | None,
+                    method: str | None, trajectories: int, seed: int, batch: int, workers: int, ray: str | None,
+                    import_npy: tuple[str, str] | None, control_scale: str | None, out_dir: str, as_json: bool) -> None:
+    """Generate (or import) a dataset of satisfying trajectories for the RNN.
+
+    Runs direct-solution episodes until TRAJECTORIES are safe and satisfying; shards of --batch
+    episodes run on --workers processes (or --ray); an interrupted run resumes in the same --out.
+    Format: docs/rnn.md.
+    """
+    import numpy as np
+
+    config = _synth_config(spec_file, scenario_file, spec, dynamics, method)
+    out = Path(out_dir)
+    if import_npy:
+        from .synth.dataset import import_arrays
+        from .synth.pipeline import authors_arrays
+
+        synth = _synthesizer_of(config)
+        arrays = []
+        for name in import_npy:
+            try:
+                arrays.append(np.load(name))
+            except (OSError, ValueError) as exc:
+                raise InputError(f"{name}: cannot read a .npy array: {exc}") from None
+        scale = tuple(float(v) for v in control_scale.split(",")) if control_scale else (1.0,) * synth.dynamics.m
+        try:
+            states, reference, rob = authors_arrays(arrays[0], arrays[1], scale, synth)
+        except ValueError as exc:
+            raise InputError(f"{import_npy[0]}, {import_npy[1]}: {exc}") from None
+        lo, hi = np.array(synth.dynamics.u_low), np.array(synth.dynamics.u_high)
+        outside = int(((reference < lo - 1e-9) | (reference > hi + 1e-9)).any(axis=(1, 2)).sum())
+        if outside:
+            click.echo(f"warning: {outside} imported trajectories have controls outside the box; they are kept",
+                       err=True)
+        meta = {"imported_from": [str(Path(n).resolve()) for n in import_npy], "control_scale": list(scale),
+                **{k: config[k] for k in ("spec_text", "spec_name", "spec_file", "scenario_text", "scenario_path")},
+                "dynamics": synth.dynamics.name, "method": "imported", "seed": None, "horizon": synth.K,
+                "semantics": synth.scenario.semantics, "state_names": list(synth.dynamics.state_names),
+                "control_names": list(synth.dynamics.control_names), "u_low": list(synth.dynamics.u_low),
+                "u_high": list(synth.dynamics.u_high)}
+        data = import_arrays(states, reference, meta, out, rob)
+    else:
+        data = _run_dataset(config, out, trajectories, seed, batch, workers, ray)
+    report = _dataset_report(data, out)
+    if as_json:
+        click.echo(json.dumps(report))
+    else:
+        click.echo(f"{out}: {data.size} satisfying trajectories from {data.episodes_run} episodes"
+                   + (f" in {report['dataset_seconds']:.1f} s" if report.get("dataset_seconds") else "")
+                   + f"; mean robustness agm {report['mean_robustness_agm']:.4f}, "
+                   f"agm-unshifted {report['mean_robustness_agm_unshifted']:.4f}")
+
+
+def _run_train(dataset_dir: str, model_path: Path, config_kwargs: dict[str, Any], force: bool) -> dict[str, Any]:
+    from .synth.dataset import load_dataset
+    from .synth.rnn import TrainConfig, save_policy, train_policy
+
+    if model_path.exists() and not force:
+        raise InputError(f"{model_path} exists; pass --force to overwrite it")
+    data = load_dataset(dataset_dir)
+    if data.size < 2:
+        raise InputError(f"{dataset_dir}: {data.size} trajectory; training needs at least 2")
+    cfg = TrainConfig(**config_kwargs)
+    meta = data.meta
+    info = {"spec_text": meta["spec_text"], "spec_name": meta["spec_name"], "spec_file": meta["spec_file"],
+            "scenario_text": meta["scenario_text"], "scenario_path": meta["scenario_path"],
+            "dynamics": meta["dynamics"], "state_names": meta["state_names"], "control_names": meta["control_names"],
+            "dataset": str(Path(dataset_dir).resolve()), "dataset_size": data.size, "train": dict(cfg.__dict__)}
+    checkpoint_path = model_path.with_suffix(".best.pt")
+    with _progress("training", cfg.epochs, "epochs") as bar:
+        task = bar.add_task("train", total=cfg.epochs)
+        result = train_policy(data.states, data.reference, meta["u_low"], meta["u_high"], cfg,
+                              on_epoch=lambda e, tl, vl: bar.update(task, completed=e,
+                                                                     description=f"train {tl:.2e} val {vl:.2e}"),
+                              checkpoint=lambda pol, e, vl: save_policy(pol, checkpoint_path,
+                                                                        {**info, "epoch": e, "validation_loss": vl}))
+    info.update({"best_epoch": result.best_epoch, "validation_loss": result.validation_loss[result.best_epoch - 1],
+                 "train_loss": result.train_loss[result.best_epoch - 1], "train_seconds": result.seconds})
+    save_policy(result.policy, model_path, info)
+    try:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+
+        fig, ax = plt.subplots(figsize=(6, 3.5))
+        ax.semilogy(result.train_loss, label="training")
+        ax.semilogy(result.validation_loss, label="validation")
+        ax.axvline(result.best_epoch - 1, color="gray", lw=0.8, ls="--")
+        ax.set_xlabel("epoch")
+        ax.set_ylabel("MSE of the reference control")
+        ax.legend()
+        fig.tight_layout()
+        fig.savefig(model_path.with_suffix(".loss.png"), dpi=120)
+        plt.close(fig)
+    except Exception:  # noqa: BLE001 - a plot is a convenience, never a failure
+        pass
+    return {"model": str(model_path), "train_seconds": result.seconds, "best_epoch": result.best_epoch,
+            "validation_loss": info["validation_loss"], "train_loss": info["train_loss"], "epochs": cfg.epochs,
+            "dataset_size": data.size}
+
+
+@main.command("train")
+@click.argument("dataset_dir", metavar="DATASET")
+@click.option("--out", "model_file", default=None, metavar="MODEL.pt", help="Default: DATASET/../model.pt.")
+@click.option("--epochs", type=click.IntRange(min=1), default=300, show_default=True)
+@click.option("--hidden", type=click.IntRange(min=1), default=64, show_default=True)
+@click.option("--layers", type=click.IntRange(min=1), default=2, show_default=True)
+@click.option("--dropout", type=click.FloatRange(0, 1, max_open=True), default=0.5, show_default=True)
+@click.option("--lr", "learning_rate", type=click.FloatRange(min=0, min_open=True), default=0.01, show_default=True)
+@click.option("--batch", type=click.IntRange(min=1), default=128, show_default=True)
+@click.option("--validation", type=click.FloatRange(0, 1, max_open=True), default=0.1, show_default=True)
+@click.option("--seed", type=int, default=0, show_default=True)
+@click.option("--force", is_flag=True)
+@click.option("--json", "as_json", is_flag=True)
+def train_command(dataset_dir: str, model_file: str | None, epochs: int, hidden: int, layers: int, dropout: float,
+                  learning_rate: float, batch: int, validation: float, seed: int, force: bool, as_json: bool) -> None:
+    """Train the LSTM policy on a dataset's reference controls (MSE over whole sequences)."""
+    import torch
+
+    torch.set_num_threads(max(1, min(4, os.cpu_count() or 1)))
+    model_path = Path(model_file) if model_file else Path(dataset_dir).resolve().parent / "model.pt"
+    report = _run_train(dataset_dir, model_path, dict(epochs=epochs, hidden=hidden, layers=layers, dropout=dropout,
+                                                      learning_rate=learning_rate, batch=batch,
+                                                      validation=validation, seed=seed), force)
+    if as_json:
+        click.echo(json.dumps(report))
+    else:
+        click.echo(f"wrote {model_path}: {epochs} epochs in {report['train_seconds']:.1f} s, best epoch "
+                   f"{report['best_epoch']} (validation MSE {report['validation_loss']:.3g})")
+
+
+def _run_eval(model_path: str, out: Path, tests: int, seed: int, direct: bool, force: bool) -> dict[str, Any]:
+    import dataclasses
+
+    from .record import Recorder
+    from .record.plot import plot_recording
+    from .record import read_recording
+    from .synth.dataset import load_dataset
+    from .synth.pipeline import evaluate
+    from .synth.rnn import load_policy
+
+    policy, info = load_policy(model_path)
+    mcap_path, report_path = out / "rnn_episodes.mcap", out / "report.json"
+    existing = [str(p) for p in (mcap_path, report_path) if p.exists()]
+    if existing and not force:
+        raise InputError(f"{', '.join(existing)} exist(s); pass --force to overwrite, or choose another --out")
+    out.mkdir(parents=True, exist_ok=True)
+    config = {k: info[k] for k in ("spec_text", "spec_file", "spec_name", "scenario_text", "scenario_path")}
+    config.update({"dynamics": info["dynamics"], "method": None})
+    synth = _synthesizer_of(config)
+    if tuple(info["state_names"]) != synth.dynamics.state_names:
+        raise InputError(f"{model_path}: the model's states {info['state_names']} are not the dynamics' "
+                         f"{list(synth.dynamics.state_names)}")
+    dataset = None
+    try:
+        dataset = load_dataset(info["dataset"])
+    except Exception:  # noqa: BLE001 - the dataset may have moved: its figures are then left out
+        dataset = None
+    total = tests * (2 if direct else 1)
+    with _progress("evaluation", total, "tests") as bar:
+        task = bar.add_task("eval", total=total)
+        counts = {"rnn": 0, "direct": 0}
+
+        def on_progress(kind: str, n: int) -> None:
+            if kind == "rnn":
+                counts["rnn"] = n
+            else:
+                counts["direct"] += n / synth.K
+            bar.update(task, completed=counts["rnn"] + counts["direct"])
+
+        report, rnn, _ = evaluate(policy, synth, tests=tests, seed=seed, direct=direct, dataset=dataset,
+                                  on_progress=on_progress)
+    doc_text = info["spec_text"]
+    with Recorder(mcap_path, state=synth.dynamics.state_names, control=synth.dynamics.control_names,
+                  spec_text=doc_text, spec_name=info["spec_name"], scenario=synth.scenario.as_json(),
+                  force=force) as rec:
+        for r in rnn:
+            synth.record(rec, r)
+    try:
+        plot_recording(read_recording(mcap_path), out / "rnn_episodes.png", episodes=list(range(min(tests, 30))))
+    except Exception:  # noqa: BLE001
+        pass
+    report.update({"model": str(model_path), "recording": str(mcap_path), "report": str(report_path),
+                   "spec": info["spec_name"], "dynamics": info["dynamics"]})
+    tmp = report_path.with_suffix(".json.tmp")
+    tmp.write_text(json.dumps(report, indent=2) + "\n", encoding="utf-8")
+    os.replace(tmp, report_path)
+    return report
+
+
+def _table(report: dict[str, Any]) -> "Any":
+    from rich.table import Table
+
+    table = Table(title=f"{report.get('spec', '')}: RNN+CBF vs direct solution on {report['tests']} random tests")
+    table.add_column("")
+    table.add_column("direct solution", justify="right")
+    table.add_column("RNN solution", justify="right")
+    pct = lambda v: "-" if v is None else f"{100 * v:.1f} %"  # noqa: E731
+    num = lambda v, f=".4f": "-" if v is None else format(v, f)  # noqa: E731
+    table.add_row("success rate (safe and satisfying)", pct(report.get("direct_success_rate")), pct(report["rnn_success_rate"]))
+    table.add_row("safety violations", str(report.get("direct_safety_violations", "-")), str(report["rnn_safety_violations"]))
+    table.add_row("mean robustness, agm-unshifted (paper's)", num(report.get("direct_mean_robustness_agm_unshifted")),
+                  num(report["rnn_mean_robustness_agm_unshifted"]))
+    table.add_row("mean robustness, agm", num(report.get("direct_mean_robustness_agm")), num(report["rnn_mean_robustness_agm"]))
+    if "dataset_mean_robustness_agm_unshifted" in report:
+        table.add_row("dataset mean robustness (agm-unshifted / agm)",
+                      f"{report['dataset_mean_robustness_agm_unshifted']:.4f} / {report['dataset_mean_robustness_agm']:.4f}", "")
+    table.add_row("one step (reference solve / RNN)", num(report.get("direct_reference_solve_median_seconds_batched"), ".2e") + " s*",
+                  f"{report['rnn_step_median_seconds']:.2e} s")
+    table.add_row("whole trajectory with the CBF", num(report.get("direct_episode_median_seconds_batched"), ".3f") + " s*",
+                  f"{report['rnn_trajectory_median_seconds']:.4f} s")
+    return table
+
+
+@main.command("eval")
+@click.argument("model_file", metavar="MODEL.pt")
+@click.option("--tests", type=click.IntRange(min=1), default=1000, show_default=True)
+@click.option("--seed", type=int, default=1, show_default=True, help="Seed of the tests (use one the dataset did not).")
+@click.option("--direct/--no-direct", default=True, show_default=True, help="Also run the direct solution on the tests.")
+@click.option("--out", "out_dir", default=None, metavar="DIR", help="Default: the model's folder.")
+@click.option("--force", is_flag=True)
+@click.option("--json", "as_json", is_flag=True)
+def eval_command(model_file: str, tests: int, seed: int, direct: bool, out_dir: str | None, force: bool,
+                 as_json: bool) -> None:
+    """Test the RNN+CBF controller on random tests with obstacles it never saw (and the direct solution)."""
+    from rich.console import Console
+
+    out = Path(out_dir) if out_dir else Path(model_file).resolve().parent
+    report = _run_eval(model_file, out, tests, seed, direct, force)
+    if as_json:
+        click.echo(json.dumps(report))
+    else:
+        Console().print(_table(report))
+        click.echo("* direct-solution timings are per episode, amortised over batches; RNN timings are latencies "
+                   f"(one test at a time). Wrote {report['report']} and {report['recording']}")
+    sys.exit(EXIT_OK if report["rnn_success_rate"] == 1.0 else EXIT_VIOLATED)
+
+
 if __name__ == "__main__":  # pragma: no cover
     main()

@@ -165,13 +165,12 @@ def _linear_functions(A: np.ndarray, B: np.ndarray) -> tuple[StepFn, RolloutFn]:
             for k in range(1, H + 1):
                 for j in range(k):
                     forced[k, :, j, :] = Ak[k - 1 - j] @ B
-            powers[key] = (torch.as_tensor(free, dtype=q0.dtype, device=q0.device),
-                           torch.as_tensor(forced.reshape(H + 1, n, H * m), dtype=q0.dtype, device=q0.device))
-        free_t, forced_t = powers[key]
-        out = torch.einsum("kij,bj->bki", free_t, q0)
-        if H:
-            out = out + torch.einsum("kij,bj->bki", forced_t, u.reshape(u.shape[0], -1))
-        return out
+            # one matrix maps [q0, u_0 .. u_{H-1}] to all states: (n + H m) -> (H + 1) n
+            both = np.concatenate([free, forced.reshape(H + 1, n, H * m)], axis=2).reshape((H + 1) * n, n + H * m)
+            powers[key] = (torch.as_tensor(both.T.copy(), dtype=q0.dtype, device=q0.device), None)
+        matrix, _ = powers[key]
+        stacked = torch.cat([q0, u.reshape(u.shape[0], -1)], dim=1) if H else q0
+        return (stacked @ matrix).reshape(q0.shape[0], H + 1, q0.shape[1])
 
     return step, rollout
 

@@ -91,7 +91,6 @@ class PlanOptimizer:
         b1, b2 = self.betas
         best_u = torch.zeros_like(z)
         best_score = torch.full((E * S,), -torch.inf, dtype=z.dtype, device=z.device)
-        best_value = best_score.clone()
         best_rob = best_score.clone()
         best_ok = torch.zeros(E * S, dtype=torch.bool, device=z.device)
         running = torch.ones(E, dtype=torch.bool, device=z.device)
@@ -106,13 +105,14 @@ class PlanOptimizer:
             with torch.no_grad():
                 value, rob = value.detach(), rob.detach()
                 score = value - 1e3 * (~ok).to(value.dtype)
-                live = running.repeat_interleave(S)
-                better = (score > best_score) & live
+                better = score > best_score
+                if self.patience:
+                    better = better & running.repeat_interleave(S)
                 best_score = torch.where(better, score, best_score)
-                best_value = torch.where(better, value, best_value)
-                best_rob = torch.where(better, rob, best_rob)
-                best_ok = torch.where(better, ok, best_ok)
                 best_u = torch.where(better[:, None, None], u.detach(), best_u)
+                if self.patience:
+                    best_rob = torch.where(better, rob, best_rob)
+                    best_ok = torch.where(better, ok, best_ok)
                 episode_best = best_score.reshape(E, S).max(dim=1)
                 top = episode_best.values
                 history.append(top)
@@ -131,7 +131,9 @@ class PlanOptimizer:
                 z = z - self.lr * step
         pick = best_score.reshape(E, S).argmax(dim=1)
         rows = torch.arange(E, device=z.device) * S + pick
-        return Solution(best_u[rows], best_value[rows], best_ok[rows], best_rob[rows])
+        with torch.no_grad():  # the chosen plans' parts, evaluated once more (cheaper than tracking them)
+            all_value, all_rob, all_ok = evaluate(best_u)
+        return Solution(best_u[rows], all_value[rows], all_ok[rows], all_rob[rows])
 
 
 def _polarities(node: ast.Node, sign: int = 1, out: dict[int, int] | None = None) -> dict[int, int]:
@@ -168,6 +170,7 @@ class TightenedRobustness(Robustness):
         self.margin = float(margin)
         self.future_from = 0
         self._polarity = _polarities(spec.formula)
+        self._shifts: dict[tuple, torch.Tensor] = {}
 
     def _predicate_values(self, node: ast.Predicate, x: torch.Tensor) -> torch.Tensor:
         value = super()._predicate_values(node, x)
@@ -176,9 +179,13 @@ class TightenedRobustness(Robustness):
             return value
         if self.future_from <= 0:
             return value - sign * self.margin
-        shift = torch.zeros(value.shape[-1], dtype=value.dtype, device=value.device)
-        shift[self.future_from:] = sign * self.margin
-        return value - shift
+        key = (value.shape[-1], self.future_from, value.dtype, value.device)
+        shift = self._shifts.get(key)
+        if shift is None:  # made once per trace length and split
+            shift = torch.zeros(value.shape[-1], dtype=value.dtype, device=value.device)
+            shift[self.future_from:] = self.margin
+            self._shifts[key] = shift
+        return value - shift if sign > 0 else value + shift
 
 
 def _robustness(spec: Spec, semantics: str, margin: float) -> Robustness:
@@ -207,7 +214,11 @@ class DirectProblem:
         self.index = state_to_spec_index(spec, dynamics, self.robustness.used)
 
     def to_spec(self, states: torch.Tensor) -> torch.Tensor:
-        idx = self.index.to(states.device)
+        """States in the spec's signal order (zeros for signals the spec declares but does not read)."""
+        idx = self.index
+        if idx.numel() == states.shape[-1] and bool((idx == torch.arange(idx.numel())).all()):
+            return states  # the common case: the states are the spec's signals, in order
+        idx = idx.to(states.device)
         out = states[..., idx.clamp(min=0)]
         return torch.where(idx >= 0, out, torch.zeros_like(out))
 

@@ -1,0 +1,253 @@
+"""The seed paper's contribution: an LSTM trained by imitation, made safe by the CBF filter.
+
+``LstmPolicy`` maps the state sequence ``q_0 .. q_k`` to the reference control ``u_k^ref`` (the
+hidden state carries the history, which STL satisfaction needs); its output is ``tanh`` scaled to
+the control box. ``train_policy`` fits it to a dataset's reference controls (MSE over whole
+sequences, Adam, a seeded validation split, the best checkpoint kept). ``RnnController`` runs it in
+closed loop: at each step the LSTM predicts the reference control from the current state, the CBF
+filter makes it safe against the obstacles of the moment (never seen in training), the system
+steps. A saved model (``model.pt``) carries the spec, the scenario and the normalisation, so that
+it loads and runs alone.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from torch import nn
+
+from ..parse.errors import Diagnostic, StlError
+
+__all__ = ["LstmPolicy", "TrainConfig", "train_policy", "save_policy", "load_policy", "RnnController",
+           "StlModelError"]
+
+MODEL_FORMAT = "stlc-lstm-policy"
+
+
+class StlModelError(StlError):
+    """A model file that cannot be loaded."""
+
+
+class LstmPolicy(nn.Module):
+    """``u_k = mid + half * tanh(W h_k)``, ``h_k = LSTM((q_k - mean) / std, h_{k-1})``."""
+
+    def __init__(self, n_states: int, n_controls: int, u_low, u_high, mean, std, hidden: int = 64,
+                 layers: int = 2, dropout: float = 0.5):
+        super().__init__()
+        self.config = {"n_states": n_states, "n_controls": n_controls, "hidden": hidden, "layers": layers,
+                       "dropout": dropout}
+        self.lstm = nn.LSTM(n_states, hidden, layers, batch_first=True, dropout=dropout if layers > 1 else 0.0)
+        self.head = nn.Linear(hidden, n_controls)
+        as64 = lambda v: torch.as_tensor(np.asarray(v, dtype=np.float64))  # noqa: E731
+        self.register_buffer("mean", as64(mean))
+        self.register_buffer("std", as64(std))
+        self.register_buffer("u_mid", (as64(u_high) + as64(u_low)) / 2)
+        self.register_buffer("u_half", (as64(u_high) - as64(u_low)) / 2)
+
+    def forward(self, states: torch.Tensor, hidden=None):
+        """Controls ``(B, T, m)`` for states ``(B, T, n)``; also the final hidden state."""
+        x = (states - self.mean) / self.std
+        h, hidden = self.lstm(x.to(self.head.weight.dtype), hidden)
+        return self.u_mid + self.u_half * torch.tanh(self.head(h)).to(self.u_mid.dtype), hidden
+
+    def step(self, state: torch.Tensor, hidden=None):
+        """One closed-loop step: controls ``(B, m)`` for states ``(B, n)``."""
+        u, hidden = self.forward(state[:, None], hidden)
+        return u[:, 0], hidden
+
+
+@dataclass
+class TrainConfig:
+    epochs: int = 300
+    hidden: int = 64
+    layers: int = 2
+    dropout: float = 0.5
+    learning_rate: float = 0.01
+    batch: int = 128
+    validation: float = 0.1
+    seed: int = 0
+    dtype: str = "float32"  # the network; inputs and outputs stay float64
+
+
+@dataclass
+class TrainResult:
+    policy: LstmPolicy
+    train_loss: list[float] = field(default_factory=list)
+    validation_loss: list[float] = field(default_factory=list)
+    best_epoch: int = 0
+    seconds: float = 0.0
+
+
+def train_policy(states: np.ndarray, reference: np.ndarray, u_low, u_high, config: TrainConfig,
+                 on_epoch: Callable[[int, float, float], None] | None = None,
+                 checkpoint: Callable[[LstmPolicy, int, float], None] | None = None) -> TrainResult:
+    """Fit an ``LstmPolicy`` to ``reference (M, K, m)`` from ``states (M, K+1, n)`` (the last state is unused).
+
+    The input at step k is ``q_k`` and the target ``u_k^ref``. A seeded fraction ``validation``
+    of the trajectories is held out; the weights of the epoch with the least validation loss are
+    kept (and passed to ``checkpoint``).
+    """
+    torch.manual_seed(config.seed)
+    rng = np.random.default_rng(config.seed)
+    M = states.shape[0]
+    order = rng.permutation(M)
+    n_val = int(round(config.validation * M)) if M > 1 else 0
+    val_idx, train_idx = order[:n_val], order[n_val:]
+    inputs = torch.as_tensor(states[:, :-1], dtype=torch.float64)
+    targets = torch.as_tensor(reference, dtype=torch.float64)
+    flat = inputs[train_idx].reshape(-1, inputs.shape[-1])
+    mean = flat.mean(0)
+    std = flat.std(0).clamp(min=1e-6) if flat.shape[0] > 1 else torch.ones_like(mean)
+    policy = LstmPolicy(inputs.shape[-1], targets.shape[-1], u_low, u_high, mean, std, config.hidden,
+                        config.layers, config.dropout)
+    policy.lstm.to(getattr(torch, config.dtype))
+    policy.head.to(getattr(torch, config.dtype))
+    optimizer = torch.optim.Adam(policy.parameters(), lr=config.learning_rate)
+    result = TrainResult(policy)
+    best_state, best_val = None, math.inf
+    t0 = time.perf_counter()
+    gen = torch.Generator().manual_seed(config.seed)
+    for epoch in range(1, config.epochs + 1):
+        policy.train()
+        perm = torch.as_tensor(train_idx)[torch.randperm(len(train_idx), generator=gen)]
+        total, count = 0.0, 0
+        for start in range(0, len(perm), config.batch):
+            rows = perm[start : start + config.batch]
+            pred, _ = policy(inputs[rows])
+            loss = ((pred - targets[rows]) ** 2).mean()
+            optimizer.zero_grad()
+            loss.backward()
+            optimizer.step()
+            total += float(loss.detach()) * len(rows)
+            count += len(rows)
+        train_loss = total / max(count, 1)
+        policy.eval()
+        with torch.no_grad():
+            rows = torch.as_tensor(val_idx if n_val else train_idx)
+            pred, _ = policy(inputs[rows])
+            val_loss = float(((pred - targets[rows]) ** 2).mean())
+        result.train_loss.append(train_loss)
+        result.validation_loss.append(val_loss)
+        if val_loss < best_val:
+            best_val, result.best_epoch = val_loss, epoch
+            best_state = {k: v.detach().clone() for k, v in policy.state_dict().items()}
+            if checkpoint is not None:
+                checkpoint(policy, epoch, val_loss)
+        if on_epoch is not None:
+            on_epoch(epoch, train_loss, val_loss)
+    if best_state is not None:
+        policy.load_state_dict(best_state)
+    policy.eval()
+    result.seconds = time.perf_counter() - t0
+    return result
+
+
+def save_policy(policy: LstmPolicy, path: str | os.PathLike[str], info: dict[str, Any]) -> None:
+    """Write the model with everything needed to run it alone (``info``: spec, scenario, dynamics...)."""
+    payload = {"format": MODEL_FORMAT, "config": dict(policy.config), "state_dict": policy.state_dict(),
+               "info": info}
+    target = Path(path)
+    tmp = target.with_suffix(target.suffix + ".tmp")
+    torch.save(payload, tmp)
+    os.replace(tmp, target)
+
+
+def load_policy(path: str | os.PathLike[str]) -> tuple[LstmPolicy, dict[str, Any]]:
+    name = os.fspath(path)
+    try:
+        payload = torch.load(name, map_location="cpu", weights_only=True)
+    except FileNotFoundError:
+        raise StlModelError(Diagnostic("model", "no such model file", name, 1, 1)) from None
+    except Exception as exc:  # noqa: BLE001 - a foreign or damaged file
+        raise StlModelError(Diagnostic("model", f"not a model file stlc can read: {exc}", name, 1, 1)) from None
+    if not isinstance(payload, dict) or payload.get("format") != MODEL_FORMAT:
+        raise StlModelError(Diagnostic("model", "not an stlc model (made by 'stlc train')", name, 1, 1))
+    cfg = payload["config"]
+    sd = payload["state_dict"]
+    policy = LstmPolicy(cfg["n_states"], cfg["n_controls"], np.zeros(cfg["n_controls"]), np.ones(cfg["n_controls"]),
+                        np.zeros(cfg["n_states"]), np.ones(cfg["n_states"]), cfg["hidden"], cfg["layers"], cfg["dropout"])
+    dtype = sd["head.weight"].dtype
+    policy.lstm.to(dtype)
+    policy.head.to(dtype)
+    policy.load_state_dict(sd)
+    policy.eval()
+    return policy, payload["info"]
+
+
+class RnnController:
+    """The RNN+CBF feedback controller over a synthesizer's dynamics, barriers and draws."""
+
+    def __init__(self, policy: LstmPolicy, synth):
+        self.policy = policy
+        self.synth = synth
+
+    def run_batch(self, indices: list[int], seed: int):
+        """Episodes ``indices`` (draws of ``synth`` for ``seed``) under the RNN+CBF controller."""
+        from ..monitor import PrefixMonitor
+        from .runner import EpisodeResult
+
+        synth, dyn, K, E = self.synth, self.synth.dynamics, self.synth.K, len(indices)
+        draws = [synth._draw(i, seed) for i in indices]
+        states = torch.zeros(E, K + 1, dyn.n, dtype=torch.float64)
+        states[:, 0] = torch.tensor(np.array([d["q0"] for d in draws]), dtype=torch.float64)
+        w = torch.tensor(np.array([d["w"] for d in draws]), dtype=torch.float64)
+        barrier = synth._barrier_fn(draws) if synth.cbf is not None else None
+        reference = torch.zeros(E, K, dyn.m, dtype=torch.float64)
+        applied = torch.zeros_like(reference)
+        changed = torch.zeros(E, K, dtype=torch.bool)
+        feasible = torch.ones(E, K, dtype=torch.bool)
+        monitor = PrefixMonitor(synth.spec, synth.scenario.semantics, batch=E)
+        intervals: list[list[tuple[float, float, str]]] = [[] for _ in range(E)]
+
+        def observe(k: int) -> None:
+            v = monitor.update(synth.problem.to_spec(states[:, k]))
+            for e in range(E):
+                intervals[e].append((float(v.lower[e]), float(v.upper[e]), v.verdict[e]))
+
+        observe(0)
+        hidden = None
+        rnn_t, cbf_t, total = [], [], 0.0
+        lo, hi = dyn.bounds(states)
+        for k in range(K):
+            t0 = time.perf_counter()
+            with torch.no_grad():
+                u_ref, hidden = self.policy.step(states[:, k], hidden)
+            t1 = time.perf_counter()
+            if synth.cbf is not None:
+                res = synth.cbf(states[:, k], u_ref, barrier)
+                u = res.control.detach()
+                changed[:, k], feasible[:, k] = res.changed, res.feasible
+            else:
+                u = torch.minimum(torch.maximum(u_ref, lo), hi)
+            with torch.no_grad():
+                states[:, k + 1] = dyn.step(states[:, k], u) + w[:, k]
+            t2 = time.perf_counter()
+            total += t2 - t0
+            rnn_t.append((t1 - t0) / E)
+            cbf_t.append((t2 - t1) / E)
+            reference[:, k], applied[:, k] = u_ref, u
+            observe(k + 1)
+        with torch.no_grad():
+            trace = synth.problem.to_spec(states)
+            rob = {s: f(trace).numpy() for s, f in synth.final.items()}
+            b_values = barrier(states, None).numpy() if barrier is not None else np.zeros((E, K + 1, 0))
+        sem = synth.scenario.semantics
+        out = []
+        for e, index in enumerate(indices):
+            out.append(EpisodeResult(
+                index=index, seed=[seed, index], states=states[e].numpy(), reference=reference[e].numpy(),
+                applied=applied[e].numpy(), barrier_names=synth.barrier_names, barriers=b_values[e],
+                cbf_changed=changed[e].numpy(), cbf_feasible=feasible[e].numpy(),
+                obstacles=[{"center": [float(c[0]), float(c[1])], "radius": float(r)} for c, r in draws[e]["obstacles"]],
+                robustness={s: float(v[e]) for s, v in rob.items()}, planned_robustness=np.zeros(K), rescues=0,
+                monitor=intervals[e], safe=bool((b_values[e] > 0).all()), satisfied=bool(rob[sem][e] > 0),
+                reference_seconds=list(rnn_t), cbf_seconds=list(cbf_t), episode_seconds=total / E))
+        return out
