@@ -589,8 +589,19 @@ def _default_scenario(spec_file: str) -> str | None:
 @click.option("--dynamics", default=None, metavar="NAME",
               help="unicycle, single-integrator, double-integrator, linear (matrices in the scenario), or a "
                    "registered model. Default: the scenario's [dynamics] name.")
-@click.option("--method", type=click.Choice(["direct", "mpc"]), default=None,
-              help="direct: Pb. 2.A over the rest of the horizon; mpc: Pb. 2.B. Default: the scenario's.")
+@click.option("--method", type=click.Choice(["rnn", "direct", "mpc"]), default="rnn", show_default=True,
+              help="rnn: the whole pipeline (dataset, training, evaluation); direct: Pb. 2.A episodes; mpc: Pb. 2.B.")
+@click.option("--reference", type=click.Choice(["direct", "mpc"]), default=None,
+              help="rnn: the solver that makes the dataset (default: the scenario's method).")
+@click.option("--trajectories", type=click.IntRange(min=2), default=500, show_default=True,
+              help="rnn: satisfying trajectories in the dataset.")
+@click.option("--epochs", type=click.IntRange(min=1), default=300, show_default=True, help="rnn: training epochs.")
+@click.option("--dagger-rounds", type=click.IntRange(min=0), default=2, show_default=True,
+              help="rnn: DAgger rounds after imitation (0: the paper's plain imitation).")
+@click.option("--tests", type=click.IntRange(min=1), default=1000, show_default=True,
+              help="rnn: random tests with unseen obstacles.")
+@click.option("--workers", type=click.IntRange(min=1), default=max(1, min(2, os.cpu_count() or 1)), show_default=True,
+              help="rnn: worker processes for the dataset and the DAgger labels.")
 @click.option("--scenario", "scenario_file", default=None, metavar="FILE.toml",
               help="Initial states, obstacles, barriers, weights, solver effort. Default: SPEC.toml beside the spec.")
 @click.option("--spec", "spec", default=None, metavar="NAME", help="The spec to synthesize for (default: the scenario's, "
@@ -604,16 +615,27 @@ def _default_scenario(spec_file: str) -> str | None:
 @click.option("--force", is_flag=True, help="Overwrite an existing episodes.mcap / summary.json in DIR.")
 @click.option("--device", default=None, metavar="DEV", help="torch device, e.g. cuda (default: cpu).")
 @click.option("--json", "as_json", is_flag=True, help="Print one JSON object on stdout.")
-def synth_command(spec_file: str, dynamics: str | None, method: str | None, scenario_file: str | None,
+def synth_command(spec_file: str, dynamics: str | None, method: str, reference: str | None, trajectories: int,
+                  epochs: int, dagger_rounds: int, tests: int, workers: int, scenario_file: str | None,
                   spec: str | None, episodes: int, seed: int, batch: int, out_dir: str | None, force: bool,
                   device: str | None, as_json: bool) -> None:
-    """Synthesize controls with the direct solution (reference solve + CBF filter at every step).
+    """Synthesize a controller: the RNN+CBF pipeline (default), or direct-solution episodes.
 
-    Runs EPISODES episodes, records each to DIR/episodes.mcap, writes DIR/summary.json and prints a
-    table (or --json). Exit 0 when every episode is safe and satisfying, 1 when some is not, 2 for
-    an input error.
+    --method rnn: make a dataset of satisfying trajectories with the direct solution, train the
+    LSTM, test it (and the direct solution) on random tests with unseen obstacles; DIR gets
+    dataset/, model.pt, rnn_episodes.mcap, report.json and plots. Exit 0 when every test is safe
+    and satisfying, 1 when some is not.
+
+    --method direct|mpc: run EPISODES episodes, record each to DIR/episodes.mcap, write
+    DIR/summary.json. Exit 0 when every episode is safe and satisfying, 1 when some is not.
+    Exit 2 for an input error.
     """
     import dataclasses
+
+    if method == "rnn":
+        _synth_rnn(spec_file, scenario_file, spec, dynamics, reference, trajectories, epochs, dagger_rounds, tests,
+                   workers, seed, out_dir, force, as_json)
+        return
 
     import torch
     from rich.console import Console
@@ -640,6 +662,7 @@ def synth_command(spec_file: str, dynamics: str | None, method: str | None, scen
     chosen = synth.spec.name
     out = Path(out_dir) if out_dir else Path("runs") / f"{Path(spec_file).stem}-{synth.method}"
     mcap_path, summary_path = out / "episodes.mcap", out / "summary.json"
+
     existing = [str(p) for p in (mcap_path, summary_path) if p.exists()]
     if existing and not force:
         raise InputError(f"{', '.join(existing)} exist(s); pass --force to overwrite, or choose another --out")
@@ -706,6 +729,48 @@ def synth_command(spec_file: str, dynamics: str | None, method: str | None, scen
 
 
 # ----------------------------------------------------------------------------- the RNN stage
+
+
+def _synth_rnn(spec_file: str, scenario_file: str | None, spec: str | None, dynamics: str | None,
+               reference: str | None, trajectories: int, epochs: int, dagger_rounds: int, tests: int, workers: int,
+               seed: int, out_dir: str | None, force: bool, as_json: bool) -> None:
+    """dataset -> train -> eval, in one directory."""
+    import torch
+    from rich.console import Console
+
+    torch.set_num_threads(1)
+    config = _synth_config(spec_file, scenario_file, spec, dynamics, reference)
+    out = Path(out_dir) if out_dir else Path("runs") / f"{Path(spec_file).stem}-rnn"
+    model_path = out / "model.pt"
+    if (out / "report.json").exists() and not force:
+        raise InputError(f"{out / 'report.json'} exists; pass --force to overwrite, or choose another --out")
+    err = Console(stderr=True)
+    err.print(f"[1/3] dataset: {trajectories} satisfying trajectories -> {out / 'dataset'}")
+    data = _run_dataset(config, out / "dataset", trajectories, seed, 50, workers, None)
+    ds = _dataset_report(data, out / "dataset")
+    err.print(f"      {data.size} from {data.episodes_run} episodes in {ds['dataset_seconds']:.1f} s")
+    err.print(f"[2/3] training: {epochs} epochs, {dagger_rounds} DAgger rounds -> {model_path}")
+    tr = _run_train(str(out / "dataset"), model_path, {"epochs": epochs, "seed": seed}, True,
+                    dagger_rounds=dagger_rounds, workers=workers)
+    err.print(f"      {tr['train_seconds']:.1f} s")
+    err.print(f"[3/3] evaluation: {tests} random tests (seed {seed + 1}) -> {out}")
+    ev = _run_eval(str(model_path), out, tests, seed + 1, True, True)
+    report = {**{f"dataset_{k}" if not k.startswith("dataset") else k: v for k, v in ds.items()},
+              **{f"train_{k}" if not k.startswith("train") else k: v for k, v in tr.items()}, **ev}
+    tmp = (out / "report.json").with_suffix(".json.tmp")
+    tmp.write_text(json.dumps(report, indent=2) + "\n", encoding="utf-8")
+    os.replace(tmp, out / "report.json")
+    if as_json:
+        click.echo(json.dumps(report))
+    else:
+        Console().print(_table(report))
+        click.echo(f"dataset {data.size} trajectories in {ds['dataset_seconds']:.1f} s; training {tr['train_seconds']:.1f} s")
+        click.echo(f"* direct-solution timings are per episode, amortised over batches; RNN timings are latencies. "
+                   f"Wrote {out}")
+    sys.exit(EXIT_OK if report["rnn_success_rate"] == 1.0 else EXIT_VIOLATED)
+
+
+
 
 
 def _synth_config(spec_file: str, scenario_file: str | None, spec: str | None, dynamics: str | None,
@@ -835,9 +900,11 @@ def dataset_command(spec_file: str, scenario_file: str | None, spec: str | None,
                    f"agm-unshifted {report['mean_robustness_agm_unshifted']:.4f}")
 
 
-def _run_train(dataset_dir: str, model_path: Path, config_kwargs: dict[str, Any], force: bool) -> dict[str, Any]:
+def _run_train(dataset_dir: str, model_path: Path, config_kwargs: dict[str, Any], force: bool, *,
+               consistent: bool = True, dagger_rounds: int = 2, dagger_size: int = 500, workers: int = 1) -> dict[str, Any]:
     from .synth.dataset import load_dataset
-    from .synth.rnn import TrainConfig, save_policy, train_policy
+    from .synth.pipeline import fit_policy
+    from .synth.rnn import TrainConfig, save_policy
 
     if model_path.exists() and not force:
         raise InputError(f"{model_path} exists; pass --force to overwrite it")
@@ -846,42 +913,35 @@ def _run_train(dataset_dir: str, model_path: Path, config_kwargs: dict[str, Any]
         raise InputError(f"{dataset_dir}: {data.size} trajectory; training needs at least 2")
     cfg = TrainConfig(**config_kwargs)
     meta = data.meta
+    worker_config = {"spec_text": meta["spec_text"], "spec_file": meta["spec_file"], "spec_name": meta["spec_name"],
+                     "scenario_text": meta["scenario_text"], "scenario_path": meta["scenario_path"],
+                     "dynamics": meta["dynamics"], "method": meta["method"] if meta["method"] in ("direct", "mpc") else None}
+    synth = _synthesizer_of(worker_config)
     info = {"spec_text": meta["spec_text"], "spec_name": meta["spec_name"], "spec_file": meta["spec_file"],
             "scenario_text": meta["scenario_text"], "scenario_path": meta["scenario_path"],
             "dynamics": meta["dynamics"], "state_names": meta["state_names"], "control_names": meta["control_names"],
             "dataset": str(Path(dataset_dir).resolve()), "dataset_size": data.size, "train": dict(cfg.__dict__)}
-    checkpoint_path = model_path.with_suffix(".best.pt")
-    with _progress("training", cfg.epochs, "epochs") as bar:
-        task = bar.add_task("train", total=cfg.epochs)
-        result = train_policy(data.states, data.reference, meta["u_low"], meta["u_high"], cfg,
-                              on_epoch=lambda e, tl, vl: bar.update(task, completed=e,
-                                                                     description=f"train {tl:.2e} val {vl:.2e}"),
-                              checkpoint=lambda pol, e, vl: save_policy(pol, checkpoint_path,
-                                                                        {**info, "epoch": e, "validation_loss": vl}))
-    info.update({"best_epoch": result.best_epoch, "validation_loss": result.validation_loss[result.best_epoch - 1],
-                 "train_loss": result.train_loss[result.best_epoch - 1], "train_seconds": result.seconds})
-    save_policy(result.policy, model_path, info)
-    try:
-        import matplotlib
+    total = cfg.epochs * (1 + dagger_rounds)
+    with _progress("training", total, "epochs") as bar:
+        task = bar.add_task("train", total=total)
+        done = {"stages": 0}
 
-        matplotlib.use("Agg")
-        import matplotlib.pyplot as plt
+        def on_stage(kind: str, r: int) -> None:
+            done["stages"] = r
+            bar.update(task, description="DAgger: labelling" if kind == "dagger" else "imitation")
 
-        fig, ax = plt.subplots(figsize=(6, 3.5))
-        ax.semilogy(result.train_loss, label="training")
-        ax.semilogy(result.validation_loss, label="validation")
-        ax.axvline(result.best_epoch - 1, color="gray", lw=0.8, ls="--")
-        ax.set_xlabel("epoch")
-        ax.set_ylabel("MSE of the reference control")
-        ax.legend()
-        fig.tight_layout()
-        fig.savefig(model_path.with_suffix(".loss.png"), dpi=120)
-        plt.close(fig)
-    except Exception:  # noqa: BLE001 - a plot is a convenience, never a failure
-        pass
-    return {"model": str(model_path), "train_seconds": result.seconds, "best_epoch": result.best_epoch,
-            "validation_loss": info["validation_loss"], "train_loss": info["train_loss"], "epochs": cfg.epochs,
-            "dataset_size": data.size}
+        def on_epoch(e: int, tl: float, vl: float) -> None:
+            bar.update(task, completed=done["stages"] * cfg.epochs + e)
+
+        policy, fit = fit_policy(data, synth, cfg, consistent=consistent, dagger_rounds=dagger_rounds,
+                                 dagger_size=dagger_size, workers=workers, worker_config=worker_config,
+                                 on_stage=on_stage, on_epoch=on_epoch)
+    info.update({"fit": fit, "train_seconds": fit["train_seconds"]})
+    save_policy(policy, model_path, info)
+    return {"model": str(model_path), "train_seconds": fit["train_seconds"], "epochs": cfg.epochs,
+            "dataset_size": data.size, "consistent_size": fit["consistent_size"], "final_size": fit["final_size"],
+            "dagger_rounds": dagger_rounds, "stages": fit["stages"],
+            "validation_loss": fit["stages"][-1]["validation_loss"]}
 
 
 @main.command("train")
@@ -895,23 +955,35 @@ def _run_train(dataset_dir: str, model_path: Path, config_kwargs: dict[str, Any]
 @click.option("--batch", type=click.IntRange(min=1), default=128, show_default=True)
 @click.option("--validation", type=click.FloatRange(0, 1, max_open=True), default=0.1, show_default=True)
 @click.option("--seed", type=int, default=0, show_default=True)
+@click.option("--consistent/--no-consistent", default=True, show_default=True,
+              help="Drop demonstrations whose choice of alternative disagrees with their neighbours'.")
+@click.option("--dagger-rounds", type=click.IntRange(min=0), default=2, show_default=True,
+              help="Rounds of DAgger: the expert labels the states the RNN visits (0: plain imitation, as the paper).")
+@click.option("--dagger-size", type=click.IntRange(min=1), default=500, show_default=True,
+              help="Trajectories run and labelled per DAgger round.")
+@click.option("--workers", type=click.IntRange(min=1), default=1, show_default=True, help="Processes for labelling.")
 @click.option("--force", is_flag=True)
 @click.option("--json", "as_json", is_flag=True)
 def train_command(dataset_dir: str, model_file: str | None, epochs: int, hidden: int, layers: int, dropout: float,
-                  learning_rate: float, batch: int, validation: float, seed: int, force: bool, as_json: bool) -> None:
+                  learning_rate: float, batch: int, validation: float, seed: int, consistent: bool, dagger_rounds: int,
+                  dagger_size: int, workers: int, force: bool, as_json: bool) -> None:
     """Train the LSTM policy on a dataset's reference controls (MSE over whole sequences)."""
     import torch
 
-    torch.set_num_threads(max(1, min(4, os.cpu_count() or 1)))
+    torch.set_num_threads(1)
     model_path = Path(model_file) if model_file else Path(dataset_dir).resolve().parent / "model.pt"
     report = _run_train(dataset_dir, model_path, dict(epochs=epochs, hidden=hidden, layers=layers, dropout=dropout,
                                                       learning_rate=learning_rate, batch=batch,
-                                                      validation=validation, seed=seed), force)
+                                                      validation=validation, seed=seed), force,
+                        consistent=consistent, dagger_rounds=dagger_rounds, dagger_size=dagger_size, workers=workers)
     if as_json:
         click.echo(json.dumps(report))
     else:
-        click.echo(f"wrote {model_path}: {epochs} epochs in {report['train_seconds']:.1f} s, best epoch "
-                   f"{report['best_epoch']} (validation MSE {report['validation_loss']:.3g})")
+        for st in report["stages"]:
+            click.echo(f"  {st['stage']}: {st['trajectories']} trajectories, {st['seconds']:.1f} s, validation MSE "
+                       f"{st['validation_loss']:.3g}" + (f", RNN success on new draws {st['rnn_success_on_new_draws']:.1%}"
+                                                         if "rnn_success_on_new_draws" in st else ""))
+        click.echo(f"wrote {model_path}: {report['train_seconds']:.1f} s in all")
 
 
 def _run_eval(model_path: str, out: Path, tests: int, seed: int, direct: bool, force: bool) -> dict[str, Any]:

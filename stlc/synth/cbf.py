@@ -224,12 +224,12 @@ class CbfFilter:
             idx = active.nonzero().squeeze(-1)
             if idx.numel() == 0:
                 break
-            ua = u[idx].clone().requires_grad_(True)
+            # the Jacobian in one backward pass: L copies of each iterate, copy i differentiates c_i
+            ua = u[idx][:, None].expand(-1, L, -1).clone().requires_grad_(True)  # (R, L, m)
             with torch.enable_grad():
-                ca = constraint(rows[idx], ua[:, None])[:, 0]  # (R, L)
-                jac = torch.stack([torch.autograd.grad(ca[:, i].sum(), ua, retain_graph=i < L - 1)[0]
-                                   for i in range(L)], dim=1)  # (R, L, m)
-            ca = ca.detach()
+                c_all = constraint(rows[idx], ua)  # (R, L copies, L constraints)
+                (jac,) = torch.autograd.grad(torch.diagonal(c_all, dim1=1, dim2=2).sum(), ua)  # (R, L, m)
+            ca = c_all[:, 0].detach()
             # c + J (u' - u) >= margin  <=>  -J u' <= c - J u - margin
             G = torch.cat([-jac, box_G.expand(idx.numel(), -1, -1)], dim=1)
             h = torch.cat([ca - (jac @ u[idx, :, None]).squeeze(-1) - margin[idx],

@@ -20,7 +20,7 @@ from .dataset import Dataset
 from .rnn import LstmPolicy, RnnController
 from .runner import EpisodeResult, Synthesizer, summarize
 
-__all__ = ["evaluate", "authors_arrays"]
+__all__ = ["evaluate", "authors_arrays", "mode_labels", "consistent_subset", "relabel", "fit_policy"]
 
 
 def _mean(values) -> float:
@@ -115,3 +115,129 @@ def authors_arrays(Q: np.ndarray, U: np.ndarray, control_scale: tuple[float, ...
         trace = synth.problem.to_spec(torch.as_tensor(states))
         rob = {s: f(trace).numpy() for s, f in synth.final.items()}
     return states, reference, rob
+
+
+def mode_labels(states: np.ndarray, synth: Synthesizer) -> np.ndarray:
+    """Which alternative of each multi-alternative goal a trajectory took: ``(M, goals)`` ints.
+
+    For phi1 this is A (0) or B (1). The first alternative whose robustness is positive within the
+    goal's window counts; -1 where none is.
+    """
+    from .guesses import _StateRobustness, goals_of
+
+    goals = [g for g in goals_of(synth.spec) if len(g.alternatives) > 1]
+    names = tuple(s.name for s in synth.spec.signals)
+    trace = synth.problem.to_spec(torch.as_tensor(states)).numpy()
+    labels = np.full((states.shape[0], len(goals)), -1, dtype=np.int64)
+    for j, goal in enumerate(goals):
+        lo, hi = goal.lo, min(goal.hi, trace.shape[1] - 1)
+        first = np.full((states.shape[0], len(goal.alternatives)), np.iinfo(np.int64).max)
+        for a, target in enumerate(goal.alternatives):
+            inside = _StateRobustness(target.spec.formula, names)(torch.as_tensor(trace[:, lo : hi + 1])).numpy() > 0
+            hit = inside.any(1)
+            first[hit, a] = inside[hit].argmax(1)
+        some = first.min(1) < np.iinfo(np.int64).max
+        labels[some, j] = first[some].argmin(1)
+    return labels
+
+
+def consistent_subset(states: np.ndarray, labels: np.ndarray, neighbours: int = 10) -> np.ndarray:
+    """Trajectories whose mode agrees with the majority of their nearest initial states.
+
+    Imitation by least squares averages demonstrations that choose different alternatives from
+    nearly the same start (heading between A and B reaches neither); dropping the minority of each
+    neighbourhood makes the demonstrated choice a learnable function of the initial state.
+    """
+    M = states.shape[0]
+    if labels.shape[1] == 0 or M <= neighbours:
+        return np.ones(M, dtype=bool)
+    x = states[:, 0, :]
+    x = (x - x.mean(0)) / np.maximum(x.std(0), 1e-12)
+    d = ((x[:, None] - x[None]) ** 2).sum(-1)
+    np.fill_diagonal(d, np.inf)
+    near = np.argsort(d, axis=1)[:, :neighbours]
+    keep = np.ones(M, dtype=bool)
+    for j in range(labels.shape[1]):
+        votes = labels[near, j]
+        majority = np.array([np.bincount(v[v >= 0]).argmax() if (v >= 0).any() else -1 for v in votes])
+        keep &= labels[:, j] == majority
+    return keep
+
+
+def _relabel_shard(states: np.ndarray, indices: list[int], seed: int):
+    from .dataset import _WORKER
+
+    return _WORKER["synth"].relabel(states, indices, seed)
+
+
+def relabel(synth: Synthesizer, states: np.ndarray, indices: list[int], seed: int, *, batch: int = 50,
+            workers: int = 1, worker_config: dict[str, Any] | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """``synth.relabel`` over many trajectories, in batches, on ``workers`` processes if asked."""
+    chunks = [(states[i : i + batch], indices[i : i + batch]) for i in range(0, len(indices), batch)]
+    if workers <= 1 or worker_config is None or len(chunks) == 1:
+        parts = [synth.relabel(X, idx, seed) for X, idx in chunks]
+    else:
+        import multiprocessing
+        from concurrent.futures import ProcessPoolExecutor
+
+        from .dataset import _worker_init
+
+        with ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn"),
+                                 initializer=_worker_init, initargs=(worker_config,)) as pool:
+            parts = list(pool.map(_relabel_shard, [X for X, _ in chunks], [idx for _, idx in chunks],
+                                  [seed] * len(chunks)))
+    return np.concatenate([p[0] for p in parts]), np.concatenate([p[1] for p in parts])
+
+
+def fit_policy(dataset: Dataset, synth: Synthesizer, config, *, consistent: bool = True, dagger_rounds: int = 2,
+               dagger_size: int = 500, workers: int = 1, worker_config: dict[str, Any] | None = None,
+               on_stage=None, on_epoch=None):
+    """Train the LSTM on ``dataset`` (optionally its consistent subset), then ``dagger_rounds`` of DAgger.
+
+    Returns the policy and what was done (sizes, losses, seconds per stage).
+    """
+    import time as _time
+
+    from .rnn import train_policy
+
+    states, reference = dataset.states, dataset.reference
+    info: dict[str, Any] = {"dataset_size": dataset.size}
+    if consistent:
+        keep = consistent_subset(states, mode_labels(states, synth))
+        states, reference = states[keep], reference[keep]
+    info["consistent_size"] = int(states.shape[0])
+    meta = dataset.meta
+    stages = []
+    t0 = _time.perf_counter()
+    if on_stage is not None:
+        on_stage("train", 0)
+    result = train_policy(states, reference, meta["u_low"], meta["u_high"], config, on_epoch=on_epoch)
+    stages.append({"stage": "imitation", "trajectories": int(states.shape[0]), "seconds": result.seconds,
+                   "validation_loss": result.validation_loss[result.best_epoch - 1], "best_epoch": result.best_epoch})
+    policy = result.policy
+    for r in range(dagger_rounds):
+        if on_stage is not None:
+            on_stage("dagger", r + 1)
+        t1 = _time.perf_counter()
+        controller = RnnController(policy, synth)
+        offset = 1_000_000 * (r + 1)  # draws that no dataset episode and no test uses
+        indices = list(range(offset, offset + dagger_size))
+        runs = []
+        for start in range(0, dagger_size, 100):
+            runs.extend(controller.run_batch(indices[start : start + 100], int(meta.get("seed") or 0)))
+        X = np.stack([run.states for run in runs])
+        rnn_success = float(np.mean([run.success for run in runs]))
+        L, P = relabel(synth, X, indices, int(meta.get("seed") or 0), workers=workers, worker_config=worker_config)
+        good = (P > 0).all(1)
+        states, reference = np.concatenate([states, X[good]]), np.concatenate([reference, L[good]])
+        label_seconds = _time.perf_counter() - t1
+        result = train_policy(states, reference, meta["u_low"], meta["u_high"], config, on_epoch=on_epoch)
+        policy = result.policy
+        stages.append({"stage": f"dagger {r + 1}", "rnn_success_on_new_draws": rnn_success,
+                       "labelled": int(good.sum()), "trajectories": int(states.shape[0]),
+                       "label_seconds": label_seconds, "seconds": result.seconds,
+                       "validation_loss": result.validation_loss[result.best_epoch - 1],
+                       "best_epoch": result.best_epoch})
+    info.update({"stages": stages, "train_seconds": _time.perf_counter() - t0, "final_size": int(states.shape[0]),
+                 "dagger_rounds": dagger_rounds, "consistent": consistent})
+    return policy, info

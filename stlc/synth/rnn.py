@@ -63,6 +63,40 @@ class LstmPolicy(nn.Module):
         u, hidden = self.forward(state[:, None], hidden)
         return u[:, 0], hidden
 
+    def stepper(self) -> "NumpyStepper":
+        """A float64 numpy copy for one robot at a time: a step is a few small matrix products,
+        without torch's per-call overhead (measured about 10 times faster at batch 1)."""
+        return NumpyStepper(self)
+
+
+class NumpyStepper:
+    """``u = stepper(q)`` for one state ``(n,)``, carrying the LSTM's state between calls."""
+
+    def __init__(self, policy: LstmPolicy):
+        sd = {k: v.detach().double().cpu().numpy() for k, v in policy.state_dict().items()}
+        layers = policy.config["layers"]
+        self.W = [np.concatenate([sd[f"lstm.weight_ih_l{i}"], sd[f"lstm.weight_hh_l{i}"]], axis=1) for i in range(layers)]
+        self.b = [sd[f"lstm.bias_ih_l{i}"] + sd[f"lstm.bias_hh_l{i}"] for i in range(layers)]
+        self.head_W, self.head_b = sd["head.weight"], sd["head.bias"]
+        self.mean, self.inv_std = sd["mean"], 1.0 / sd["std"]
+        self.mid, self.half = sd["u_mid"], sd["u_half"]
+        self.hidden = policy.config["hidden"]
+        self.reset()
+
+    def reset(self) -> None:
+        self.h = [np.zeros(self.hidden) for _ in self.W]
+        self.c = [np.zeros(self.hidden) for _ in self.W]
+
+    def __call__(self, q: np.ndarray) -> np.ndarray:
+        x = (q - self.mean) * self.inv_std
+        H = self.hidden
+        for i, (W, b) in enumerate(zip(self.W, self.b)):
+            g = W @ np.concatenate([x, self.h[i]]) + b  # gates i, f, g, o (torch's order)
+            gi, gf, go = (1.0 / (1.0 + np.exp(-g[j * H:(j + 1) * H])) for j in (0, 1, 3))
+            self.c[i] = gf * self.c[i] + gi * np.tanh(g[2 * H:3 * H])
+            self.h[i] = x = go * np.tanh(self.c[i])
+        return self.mid + self.half * np.tanh(self.head_W @ x + self.head_b)
+
 
 @dataclass
 class TrainConfig:
@@ -214,12 +248,16 @@ class RnnController:
 
         observe(0)
         hidden = None
+        alone = self.policy.stepper() if E == 1 else None  # one robot: numpy, no per-call torch overhead
         rnn_t, cbf_t, total = [], [], 0.0
         lo, hi = dyn.bounds(states)
         for k in range(K):
             t0 = time.perf_counter()
-            with torch.no_grad():
-                u_ref, hidden = self.policy.step(states[:, k], hidden)
+            if alone is not None:
+                u_ref = torch.from_numpy(alone(states[0, k].numpy()))[None]
+            else:
+                with torch.no_grad():
+                    u_ref, hidden = self.policy.step(states[:, k], hidden)
             t1 = time.perf_counter()
             if synth.cbf is not None:
                 res = synth.cbf(states[:, k], u_ref, barrier)

@@ -334,6 +334,27 @@ class Synthesizer:
                 reference_seconds=list(ref_t), cbf_seconds=list(cbf_t), episode_seconds=elapsed))
         return results
 
+    def relabel(self, states: np.ndarray, indices: list[int], seed: int) -> tuple[np.ndarray, np.ndarray]:
+        """The expert's reference controls along given trajectories ``(E, K + 1, n)`` (DAgger).
+
+        At every step k the reference problem is solved with the given ``q_0 .. q_k`` as history,
+        exactly as in an episode (warm start, aimed guesses, rescue). Returns the controls
+        ``(E, K, m)`` and the robustness of each step's best plan ``(E, K)``.
+        """
+        draws = [self._draw(i, seed) for i in indices]
+        hist = torch.as_tensor(states, dtype=self.dtype, device=self.device)
+        E, K = hist.shape[0], self.K
+        controls = torch.zeros(E, K, self.dynamics.m, dtype=self.dtype)
+        planned = torch.zeros(E, K, dtype=self.dtype)
+        warm = None
+        for k in range(K):
+            sol, _ = self._solve(hist[:, : k + 1], k, warm, draws)
+            controls[:, k] = sol.controls[:, 0].cpu()
+            ok = self.problem.satisfied(sol)
+            planned[:, k] = torch.where(ok, sol.robustness, torch.full_like(sol.robustness, -1.0)).cpu()
+            warm = self._shift(sol.controls, k + 1) if k + 1 < K else None
+        return controls.numpy(), planned.numpy()
+
     def run(self, episodes: int, seed: int = 0, batch: int = 32, recorder=None,
             on_step: Callable[[int], None] | None = None) -> tuple[list[EpisodeResult], RunSummary]:
         """Run ``episodes`` episodes in batches of ``batch``; record each to ``recorder`` if given."""
