@@ -596,7 +596,7 @@ def _default_scenario(spec_file: str) -> str | None:
 @click.option("--trajectories", type=click.IntRange(min=2), default=500, show_default=True,
               help="rnn: satisfying trajectories in the dataset.")
 @click.option("--epochs", type=click.IntRange(min=1), default=300, show_default=True, help="rnn: training epochs.")
-@click.option("--dagger-rounds", type=click.IntRange(min=0), default=2, show_default=True,
+@click.option("--dagger-rounds", type=click.IntRange(min=0), default=5, show_default=True,
               help="rnn: DAgger rounds after imitation (0: the paper's plain imitation).")
 @click.option("--tests", type=click.IntRange(min=1), default=1000, show_default=True,
               help="rnn: random tests with unseen obstacles.")
@@ -901,7 +901,7 @@ def dataset_command(spec_file: str, scenario_file: str | None, spec: str | None,
 
 
 def _run_train(dataset_dir: str, model_path: Path, config_kwargs: dict[str, Any], force: bool, *,
-               consistent: bool = True, dagger_rounds: int = 2, dagger_size: int = 500, workers: int = 1) -> dict[str, Any]:
+               consistent: bool = True, dagger_rounds: int = 5, dagger_size: int = 500, workers: int = 1) -> dict[str, Any]:
     from .synth.dataset import load_dataset
     from .synth.pipeline import fit_policy
     from .synth.rnn import TrainConfig, save_policy
@@ -921,20 +921,22 @@ def _run_train(dataset_dir: str, model_path: Path, config_kwargs: dict[str, Any]
             "scenario_text": meta["scenario_text"], "scenario_path": meta["scenario_path"],
             "dynamics": meta["dynamics"], "state_names": meta["state_names"], "control_names": meta["control_names"],
             "dataset": str(Path(dataset_dir).resolve()), "dataset_size": data.size, "train": dict(cfg.__dict__)}
-    total = cfg.epochs * (1 + dagger_rounds)
+    per_round = max(1, cfg.epochs // 3)  # DAgger rounds continue from the current weights
+    total = cfg.epochs + dagger_rounds * per_round
     with _progress("training", total, "epochs") as bar:
         task = bar.add_task("train", total=total)
-        done = {"stages": 0}
+        done = {"offset": 0}
 
         def on_stage(kind: str, r: int) -> None:
-            done["stages"] = r
+            done["offset"] = 0 if r == 0 else cfg.epochs + (r - 1) * per_round
             bar.update(task, description="DAgger: labelling" if kind == "dagger" else "imitation")
 
         def on_epoch(e: int, tl: float, vl: float) -> None:
-            bar.update(task, completed=done["stages"] * cfg.epochs + e)
+            bar.update(task, completed=done["offset"] + e)
 
         policy, fit = fit_policy(data, synth, cfg, consistent=consistent, dagger_rounds=dagger_rounds,
-                                 dagger_size=dagger_size, workers=workers, worker_config=worker_config,
+                                 dagger_size=dagger_size, dagger_epochs=per_round, workers=workers,
+                                 worker_config=worker_config,
                                  on_stage=on_stage, on_epoch=on_epoch)
     info.update({"fit": fit, "train_seconds": fit["train_seconds"]})
     save_policy(policy, model_path, info)
@@ -957,7 +959,7 @@ def _run_train(dataset_dir: str, model_path: Path, config_kwargs: dict[str, Any]
 @click.option("--seed", type=int, default=0, show_default=True)
 @click.option("--consistent/--no-consistent", default=True, show_default=True,
               help="Drop demonstrations whose choice of alternative disagrees with their neighbours'.")
-@click.option("--dagger-rounds", type=click.IntRange(min=0), default=2, show_default=True,
+@click.option("--dagger-rounds", type=click.IntRange(min=0), default=5, show_default=True,
               help="Rounds of DAgger: the expert labels the states the RNN visits (0: plain imitation, as the paper).")
 @click.option("--dagger-size", type=click.IntRange(min=1), default=500, show_default=True,
               help="Trajectories run and labelled per DAgger round.")

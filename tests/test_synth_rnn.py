@@ -136,3 +136,16 @@ def test_cli_pipeline_end_to_end_small(tmp_path: Path) -> None:
     evaluated = CliRunner().invoke(main, ["eval", str(out / "model.pt"), "--tests", "3", "--no-direct",
                                           "--out", str(tmp_path / "ev"), "--json"])
     assert evaluated.exit_code in (0, 1) and json.loads(evaluated.stdout)["tests"] == 3
+
+
+def test_dataset_on_ray_equals_local(tmp_path: Path) -> None:
+    pytest.importorskip("ray")
+    import ray
+
+    local = generate_dataset(_config(CS2), tmp_path / "a", target=4, seed=2, batch=2)
+    try:
+        on_ray = generate_dataset(_config(CS2), tmp_path / "b", target=4, seed=2, batch=2, workers=2,
+                                  ray_address="local")
+    finally:
+        ray.shutdown()
+    assert np.allclose(local.states, on_ray.states, atol=1e-12)

@@ -104,12 +104,22 @@ def solve_box_qp(target: torch.Tensor, weights: torch.Tensor, G: torch.Tensor, h
         hs = h[:, idx]  # (B, S, k)
         M = Gs @ Gs.transpose(-1, -2)  # (B, S, k, k)
         rhs = (Gs @ p[:, None, :, None]).squeeze(-1) - hs
-        mu, info = torch.linalg.solve_ex(M, rhs.unsqueeze(-1))
-        z = p[:, None] - (Gs.transpose(-1, -2) @ mu).squeeze(-1)  # (B, S, m)
-        # a (nearly) dependent set gives no point of its own: its optimum is another set's
         gram = torch.diagonal(M, dim1=-2, dim2=-1).prod(-1)
-        det = torch.linalg.det(M) if k > 1 else gram
-        singular = (info != 0) | (det.abs() <= 1e-12 * gram.clamp(min=1e-300))
+        if k == 1:  # closed forms for one and two active constraints: no batched solver calls
+            det = M[..., 0, 0]
+            mu = rhs / torch.where(det > 0, det, torch.ones_like(det))[..., None]
+        elif k == 2:
+            a, b, c, d = M[..., 0, 0], M[..., 0, 1], M[..., 1, 0], M[..., 1, 1]
+            det = a * d - b * c
+            safe = torch.where(det.abs() > 0, det, torch.ones_like(det))
+            mu = torch.stack([d * rhs[..., 0] - b * rhs[..., 1], a * rhs[..., 1] - c * rhs[..., 0]], -1) / safe[..., None]
+        else:
+            sol, info = torch.linalg.solve_ex(M, rhs.unsqueeze(-1))
+            mu = sol.squeeze(-1)
+            det = torch.where(info == 0, torch.linalg.det(M), torch.zeros_like(gram))
+        z = p[:, None] - (Gs.transpose(-1, -2) @ mu.unsqueeze(-1)).squeeze(-1)  # (B, S, m)
+        # a (nearly) dependent set gives no point of its own: its optimum is another set's
+        singular = det.abs() <= 1e-12 * gram.clamp(min=1e-300)
         z = torch.where(singular.unsqueeze(-1), torch.full_like(z, math.nan), z)
         candidates.append(z)
     z = torch.cat(candidates, dim=1)  # (B, N, m)
@@ -148,16 +158,21 @@ class CbfFilter:
         self.max_iterations = max_iterations
         self.step_tol = step_tol
         self.lattice = lattice or max(3, int(round(4096 ** (1.0 / dynamics.m))))
+        self._constants: dict[tuple, tuple[torch.Tensor, torch.Tensor, torch.Tensor]] = {}
 
-    def _alpha(self, like: torch.Tensor, L: int) -> torch.Tensor:
-        a = torch.as_tensor(self.alpha, dtype=like.dtype, device=like.device)
-        return a.expand(L) if a.dim() == 0 else a
+    def _alpha(self, like: torch.Tensor, L: int) -> torch.Tensor | float:
+        if isinstance(self.alpha, (int, float)):
+            return float(self.alpha)
+        return torch.as_tensor(self.alpha, dtype=like.dtype, device=like.device)
 
     def __call__(self, q: torch.Tensor, u_ref: torch.Tensor, barrier: BarrierFn) -> CbfResult:
         dyn = self.dynamics
         B, m = u_ref.shape
-        lo, hi = dyn.bounds(u_ref)
-        w = torch.tensor(self.weights, dtype=u_ref.dtype, device=u_ref.device)
+        key = (u_ref.dtype, u_ref.device)
+        if key not in self._constants:  # made once: the filter runs at every step
+            lo, hi = dyn.bounds(u_ref)
+            self._constants[key] = (lo, hi, torch.tensor(self.weights, dtype=u_ref.dtype, device=u_ref.device))
+        lo, hi, w = self._constants[key]
         u_ref = u_ref.detach()
         with torch.no_grad():
             bq = barrier(q[:, None], None)[:, 0]  # (B, L)
@@ -168,10 +183,9 @@ class CbfFilter:
             qs = q[rows][:, None].expand(-1, u.shape[1], -1)
             return barrier(dyn.step(qs, u), rows) - need[rows][:, None]
 
-        all_rows = torch.arange(B, device=u_ref.device)
         u_clip = torch.minimum(torch.maximum(u_ref, lo), hi)
-        with torch.no_grad():
-            c_clip = constraint(all_rows, u_clip[:, None])[:, 0]
+        with torch.no_grad():  # every instance: no row gathers
+            c_clip = (barrier(dyn.step(q, u_clip)[:, None], None) - need[:, None])[:, 0]
         u, c_now = u_clip.clone(), c_clip.clone()
         iterations = torch.zeros(B, dtype=torch.long, device=u.device)
         fallback = torch.zeros(B, dtype=torch.bool, device=u.device)

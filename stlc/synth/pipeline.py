@@ -189,9 +189,9 @@ def relabel(synth: Synthesizer, states: np.ndarray, indices: list[int], seed: in
     return np.concatenate([p[0] for p in parts]), np.concatenate([p[1] for p in parts])
 
 
-def fit_policy(dataset: Dataset, synth: Synthesizer, config, *, consistent: bool = True, dagger_rounds: int = 2,
-               dagger_size: int = 500, workers: int = 1, worker_config: dict[str, Any] | None = None,
-               on_stage=None, on_epoch=None):
+def fit_policy(dataset: Dataset, synth: Synthesizer, config, *, consistent: bool = True, dagger_rounds: int = 5,
+               dagger_size: int = 500, dagger_epochs: int | None = None, workers: int = 1,
+               worker_config: dict[str, Any] | None = None, on_stage=None, on_epoch=None):
     """Train the LSTM on ``dataset`` (optionally its consistent subset), then ``dagger_rounds`` of DAgger.
 
     Returns the policy and what was done (sizes, losses, seconds per stage).
@@ -201,7 +201,8 @@ def fit_policy(dataset: Dataset, synth: Synthesizer, config, *, consistent: bool
     from .rnn import train_policy
 
     states, reference = dataset.states, dataset.reference
-    info: dict[str, Any] = {"dataset_size": dataset.size}
+    dagger_epochs = dagger_epochs or max(1, config.epochs // 3)
+    info: dict[str, Any] = {"dataset_size": dataset.size, "dagger_epochs": dagger_epochs}
     if consistent:
         keep = consistent_subset(states, mode_labels(states, synth))
         states, reference = states[keep], reference[keep]
@@ -231,7 +232,10 @@ def fit_policy(dataset: Dataset, synth: Synthesizer, config, *, consistent: bool
         good = (P > 0).all(1)
         states, reference = np.concatenate([states, X[good]]), np.concatenate([reference, L[good]])
         label_seconds = _time.perf_counter() - t1
-        result = train_policy(states, reference, meta["u_low"], meta["u_high"], config, on_epoch=on_epoch)
+        # continue from the current weights: the aggregate grows each round, and a warm start needs
+        # fewer epochs than a fresh fit
+        result = train_policy(states, reference, meta["u_low"], meta["u_high"], config, on_epoch=on_epoch,
+                              init=policy, epochs=dagger_epochs)
         policy = result.policy
         stages.append({"stage": f"dagger {r + 1}", "rnn_success_on_new_draws": rnn_success,
                        "labelled": int(good.sum()), "trajectories": int(states.shape[0]),

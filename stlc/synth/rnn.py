@@ -122,12 +122,14 @@ class TrainResult:
 
 def train_policy(states: np.ndarray, reference: np.ndarray, u_low, u_high, config: TrainConfig,
                  on_epoch: Callable[[int, float, float], None] | None = None,
-                 checkpoint: Callable[[LstmPolicy, int, float], None] | None = None) -> TrainResult:
+                 checkpoint: Callable[[LstmPolicy, int, float], None] | None = None,
+                 init: LstmPolicy | None = None, epochs: int | None = None) -> TrainResult:
     """Fit an ``LstmPolicy`` to ``reference (M, K, m)`` from ``states (M, K+1, n)`` (the last state is unused).
 
     The input at step k is ``q_k`` and the target ``u_k^ref``. A seeded fraction ``validation``
     of the trajectories is held out; the weights of the epoch with the least validation loss are
-    kept (and passed to ``checkpoint``).
+    kept (and passed to ``checkpoint``). ``init`` continues training a policy (its weights and
+    normalisation) for ``epochs`` (default ``config.epochs``).
     """
     torch.manual_seed(config.seed)
     rng = np.random.default_rng(config.seed)
@@ -140,16 +142,19 @@ def train_policy(states: np.ndarray, reference: np.ndarray, u_low, u_high, confi
     flat = inputs[train_idx].reshape(-1, inputs.shape[-1])
     mean = flat.mean(0)
     std = flat.std(0).clamp(min=1e-6) if flat.shape[0] > 1 else torch.ones_like(mean)
-    policy = LstmPolicy(inputs.shape[-1], targets.shape[-1], u_low, u_high, mean, std, config.hidden,
-                        config.layers, config.dropout)
-    policy.lstm.to(getattr(torch, config.dtype))
-    policy.head.to(getattr(torch, config.dtype))
+    if init is not None:
+        policy = init
+    else:
+        policy = LstmPolicy(inputs.shape[-1], targets.shape[-1], u_low, u_high, mean, std, config.hidden,
+                            config.layers, config.dropout)
+        policy.lstm.to(getattr(torch, config.dtype))
+        policy.head.to(getattr(torch, config.dtype))
     optimizer = torch.optim.Adam(policy.parameters(), lr=config.learning_rate)
     result = TrainResult(policy)
     best_state, best_val = None, math.inf
     t0 = time.perf_counter()
     gen = torch.Generator().manual_seed(config.seed)
-    for epoch in range(1, config.epochs + 1):
+    for epoch in range(1, (epochs or config.epochs) + 1):
         policy.train()
         perm = torch.as_tensor(train_idx)[torch.randperm(len(train_idx), generator=gen)]
         total, count = 0.0, 0
