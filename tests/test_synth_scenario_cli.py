@@ -55,7 +55,7 @@ def test_scenario_errors_name_file_line_and_key(text: str, where: str, message: 
 
 def test_synth_writes_recording_and_summary_and_refuses_to_overwrite(tmp_path: Path) -> None:
     out = tmp_path / "run"
-    r = run("synth", CS2, "--episodes", "3", "--seed", "5", "--out", str(out), "--json")
+    r = run("synth", CS2, "--method", "mpc", "--episodes", "3", "--seed", "5", "--out", str(out), "--json")
     assert r.exit_code == EXIT_OK, r.output
     report = json.loads(r.stdout)
     for key in ("success_rate", "mean_robustness_successful", "safety_violations", "median_reference_solve_seconds",
@@ -73,19 +73,23 @@ def test_synth_writes_recording_and_summary_and_refuses_to_overwrite(tmp_path: P
     assert checked.exit_code == EXIT_OK
     values = [e["robustness"] for e in json.loads(checked.stdout)["episodes"]]
     assert values == pytest.approx([m["robustness"]["agm"] for m in summaries])
-    again = run("synth", CS2, "--episodes", "1", "--out", str(out))
+    again = run("synth", CS2, "--method", "mpc", "--episodes", "1", "--out", str(out))
     assert again.exit_code == EXIT_INPUT and "pass --force" in again.output
-    forced = run("synth", CS2, "--episodes", "1", "--out", str(out), "--force")
+    forced = run("synth", CS2, "--method", "mpc", "--episodes", "1", "--out", str(out), "--force")
     assert forced.exit_code == EXIT_OK and "success rate" in forced.stdout
 
 
 def test_synth_input_errors_exit_2(tmp_path: Path) -> None:
     r = run("synth", CS1, "--dynamics", "bicycle", "--out", str(tmp_path / "a"))
     assert r.exit_code == EXIT_INPUT and "unknown dynamics 'bicycle'" in r.output
+    assert not (tmp_path / "a").exists()  # nothing is written for a bad input
+    r = run("synth", CS1, "--method", "direct", "--dynamics", "bicycle", "--out", str(tmp_path / "a2"))
+    assert r.exit_code == EXIT_INPUT and "unknown dynamics 'bicycle'" in r.output
     r = run("synth", CS1, "--method", "mpc", "--out", str(tmp_path / "b"))
     assert r.exit_code == EXIT_INPUT and "MPC needs a spec of the form" in r.output
     bad = tmp_path / "bad.toml"
     bad.write_text("[cbf]\nbarriers = ['nope']\n")
-    r = run("synth", CS2, "--scenario", str(bad), "--dynamics", "single-integrator", "--out", str(tmp_path / "c"))
+    r = run("synth", CS2, "--method", "mpc", "--scenario", str(bad), "--dynamics", "single-integrator",
+            "--out", str(tmp_path / "c"))
     assert r.exit_code == EXIT_INPUT and "no definition named 'nope'" in r.output
     assert "Traceback" not in r.output

@@ -7,7 +7,7 @@ ordered like ``signal_names``, with gradients.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 
 import torch
 
@@ -15,7 +15,7 @@ from ..parse import ast
 from ..parse.analysis import signals_used
 from ..parse.format import format_node
 
-__all__ = ["Expression"]
+__all__ = ["Expression", "evaluate_expression"]
 
 _UNARY = {"abs": torch.abs, "sqrt": torch.sqrt, "exp": torch.exp, "log": torch.log, "sin": torch.sin,
           "cos": torch.cos}
@@ -36,38 +36,48 @@ class Expression:
         self._index = {s: i for i, s in enumerate(self.signal_names)}
 
     def __call__(self, states: torch.Tensor) -> torch.Tensor:
-        out = self._eval(self.node, states)
+        index = self._index
+        out = evaluate_expression(self.node, lambda name: states[..., index[name]],
+                                  lambda value: torch.tensor(value, dtype=states.dtype, device=states.device))
         return out.expand(states.shape[:-1]) if out.dim() < states.dim() - 1 else out
 
-    def _eval(self, node: ast.Node, q: torch.Tensor) -> torch.Tensor:
-        if isinstance(node, (ast.Number, ast.Constant)):
-            return torch.tensor(node.value, dtype=q.dtype, device=q.device)
-        if isinstance(node, ast.Signal):
-            return q[..., self._index[node.name]]
-        if isinstance(node, ast.Ref):
-            return self._eval(node.body, q)
-        if isinstance(node, ast.Neg):
-            return -self._eval(node.operand, q)
-        if isinstance(node, ast.BinOp):
-            a, b = self._eval(node.left, q), self._eval(node.right, q)
-            if node.op == "+":
+
+def evaluate_expression(node: ast.Node, signal: Callable[[str], torch.Tensor],
+                        number: Callable[[float], torch.Tensor]) -> torch.Tensor:
+    """A resolved arithmetic expression as torch operations; ``signal(name)`` and ``number(value)``
+    give the leaves (the compiler and ``Expression`` lay out their tensors differently)."""
+
+    def ev(n: ast.Node) -> torch.Tensor:
+        if isinstance(n, (ast.Number, ast.Constant)):
+            return number(n.value)
+        if isinstance(n, ast.Signal):
+            return signal(n.name)
+        if isinstance(n, ast.Ref):
+            return ev(n.body)
+        if isinstance(n, ast.Neg):
+            return -ev(n.operand)
+        if isinstance(n, ast.BinOp):
+            a, b = ev(n.left), ev(n.right)
+            if n.op == "+":
                 return a + b
-            if node.op == "-":
+            if n.op == "-":
                 return a - b
-            if node.op == "*":
+            if n.op == "*":
                 return a * b
-            if node.op == "/":
+            if n.op == "/":
                 return a / b
             return torch.pow(a, b)
-        if isinstance(node, ast.Builtin):
-            args = [self._eval(a, q) for a in node.args]
-            if node.func in _UNARY:
-                return _UNARY[node.func](args[0])
-            if node.func == "hypot":
+        if isinstance(n, ast.Builtin):
+            args = [ev(a) for a in n.args]
+            if n.func in _UNARY:
+                return _UNARY[n.func](args[0])
+            if n.func == "hypot":
                 return torch.hypot(*torch.broadcast_tensors(args[0], args[1]))
-            reduce = torch.minimum if node.func == "min" else torch.maximum
+            reduce = torch.minimum if n.func == "min" else torch.maximum
             out = args[0]
             for a in args[1:]:
                 out = reduce(out, a)
             return out
-        raise TypeError(f"not a resolved arithmetic expression node: {type(node).__name__}")
+        raise TypeError(f"not a resolved arithmetic expression node: {type(n).__name__}")
+
+    return ev(node)

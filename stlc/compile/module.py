@@ -23,6 +23,7 @@ from ..parse.analysis import horizon, past_depth, signals_used, value_range
 from ..parse.check import Spec
 from ..parse.errors import Diagnostic, StlError
 from ..parse.format import format_node
+from .expression import evaluate_expression
 from .semantics import Agm, Semantics
 
 __all__ = ["Robustness", "StlTraceError", "StlWarning"]
@@ -38,12 +39,6 @@ class StlWarning(UserWarning):
 
 def _trace_error(message: str, source: str = "<trace>", line: int = 1, column: int = 1) -> StlTraceError:
     return StlTraceError(Diagnostic("trace", message, source, line, column))
-
-
-_BUILTINS = {
-    "abs": torch.abs, "sqrt": torch.sqrt, "exp": torch.exp, "log": torch.log,
-    "sin": torch.sin, "cos": torch.cos,
-}
 
 
 class Robustness(torch.nn.Module):
@@ -311,41 +306,15 @@ class Robustness(torch.nn.Module):
 
     # -- arithmetic: tensors broadcastable to (batch, T); ``x`` is (batch, n, T)
     def _expr(self, node: ast.Node, x: torch.Tensor) -> torch.Tensor:
-        if isinstance(node, ast.Number) or isinstance(node, ast.Constant):
-            key = (node.value, x.dtype, x.device)
-            value = self._numbers.get(key)
-            if value is None:  # made once: a tensor per number per call is a measurable cost
-                value = self._numbers[key] = torch.tensor(node.value, dtype=x.dtype, device=x.device)
-            return value
-        if isinstance(node, ast.Signal):
-            return x[:, self._index[node.name]]
-        if isinstance(node, ast.Ref):
-            return self._expr(node.body, x)
-        if isinstance(node, ast.Neg):
-            return -self._expr(node.operand, x)
-        if isinstance(node, ast.BinOp):
-            a, b = self._expr(node.left, x), self._expr(node.right, x)
-            if node.op == "+":
-                return a + b
-            if node.op == "-":
-                return a - b
-            if node.op == "*":
-                return a * b
-            if node.op == "/":
-                return a / b
-            return torch.pow(a, b)
-        if isinstance(node, ast.Builtin):
-            args = [self._expr(a, x) for a in node.args]
-            if node.func in _BUILTINS:
-                return _BUILTINS[node.func](args[0])
-            if node.func == "hypot":
-                return torch.hypot(*torch.broadcast_tensors(args[0], args[1]))
-            reduce = torch.minimum if node.func == "min" else torch.maximum
-            out = args[0]
-            for a in args[1:]:
-                out = reduce(out, a)
-            return out
-        raise TypeError(f"not a resolved expression node: {type(node).__name__}")
+        index = self._index
+        return evaluate_expression(node, lambda name: x[:, index[name]], lambda value: self._number(value, x))
+
+    def _number(self, value: float, x: torch.Tensor) -> torch.Tensor:
+        key = (value, x.dtype, x.device)
+        tensor = self._numbers.get(key)
+        if tensor is None:  # made once: a tensor per number per call is a measurable cost
+            tensor = self._numbers[key] = torch.tensor(value, dtype=x.dtype, device=x.device)
+        return tensor
 
     def extra_repr(self) -> str:
         return (f"spec={self.spec.name!r}, semantics={self.semantics.describe()!r}, horizon={self.horizon}, "
