@@ -936,8 +936,9 @@ def _run_train(dataset_dir: str, model_path: Path, config_kwargs: dict[str, Any]
 
         policy, fit = fit_policy(data, synth, cfg, consistent=consistent, dagger_rounds=dagger_rounds,
                                  dagger_size=dagger_size, dagger_epochs=per_round, workers=workers,
-                                 worker_config=worker_config,
-                                 on_stage=on_stage, on_epoch=on_epoch)
+                                 worker_config=worker_config, on_stage=on_stage, on_epoch=on_epoch,
+                                 checkpoint=lambda pol, stages: save_policy(
+                                     pol, model_path.with_suffix(".checkpoint.pt"), {**info, "stages": list(stages)}))
     info.update({"fit": fit, "train_seconds": fit["train_seconds"]})
     save_policy(policy, model_path, info)
     return {"model": str(model_path), "train_seconds": fit["train_seconds"], "epochs": cfg.epochs,

@@ -118,7 +118,8 @@ def test_short_seeded_episodes_are_satisfying_and_safe(case: str, episodes: int)
         assert float(stlc.compile(doc.spec(), "standard")(trace)[0]) == pytest.approx(r.robustness["standard"])
         lo, hi = np.array(synth.dynamics.u_low), np.array(synth.dynamics.u_high)
         assert (r.applied >= lo - 1e-12).all() and (r.applied <= hi + 1e-12).all()
-        assert r.monitor[-1][0] == pytest.approx(r.robustness["agm"]) and r.monitor[-1][2] == "satisfied"
+        final = r.robustness[synth.scenario.semantics]  # the monitor runs the scenario's semantics
+        assert r.monitor[-1][0] == pytest.approx(final) and r.monitor[-1][2] == "satisfied"
     assert summary.success_rate == 1.0
 
 

@@ -191,10 +191,11 @@ def relabel(synth: Synthesizer, states: np.ndarray, indices: list[int], seed: in
 
 def fit_policy(dataset: Dataset, synth: Synthesizer, config, *, consistent: bool = True, dagger_rounds: int = 5,
                dagger_size: int = 500, dagger_epochs: int | None = None, workers: int = 1,
-               worker_config: dict[str, Any] | None = None, on_stage=None, on_epoch=None):
+               worker_config: dict[str, Any] | None = None, on_stage=None, on_epoch=None, checkpoint=None):
     """Train the LSTM on ``dataset`` (optionally its consistent subset), then ``dagger_rounds`` of DAgger.
 
-    Returns the policy and what was done (sizes, losses, seconds per stage).
+    Returns the policy and what was done (sizes, losses, seconds per stage). ``checkpoint(policy,
+    stages)`` is called after every stage, so an interrupted training keeps its last stage.
     """
     import time as _time
 
@@ -216,6 +217,8 @@ def fit_policy(dataset: Dataset, synth: Synthesizer, config, *, consistent: bool
     stages.append({"stage": "imitation", "trajectories": int(states.shape[0]), "seconds": result.seconds,
                    "validation_loss": result.validation_loss[result.best_epoch - 1], "best_epoch": result.best_epoch})
     policy = result.policy
+    if checkpoint is not None:
+        checkpoint(policy, stages)
     for r in range(dagger_rounds):
         if on_stage is not None:
             on_stage("dagger", r + 1)
@@ -242,6 +245,8 @@ def fit_policy(dataset: Dataset, synth: Synthesizer, config, *, consistent: bool
                        "label_seconds": label_seconds, "seconds": result.seconds,
                        "validation_loss": result.validation_loss[result.best_epoch - 1],
                        "best_epoch": result.best_epoch})
+        if checkpoint is not None:
+            checkpoint(policy, stages)
     info.update({"stages": stages, "train_seconds": _time.perf_counter() - t0, "final_size": int(states.shape[0]),
                  "dagger_rounds": dagger_rounds, "consistent": consistent})
     return policy, info
