@@ -31,7 +31,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 import stlc  # noqa: E402
-from stlc.synth.reference import DirectProblem, MpcProblem  # noqa: E402
+from stlc.synth.reference import MpcProblem  # noqa: E402
 from stlc.synth.runner import EpisodeResult, Synthesizer, summarize  # noqa: E402
 from stlc.synth.scenario import load_scenario  # noqa: E402
 

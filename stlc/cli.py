@@ -653,8 +653,13 @@ def synth_command(spec_file: str, dynamics: str | None, method: str, reference: 
                                                                           name=Path(spec_file).stem)
     if spec is not None:
         scenario = dataclasses.replace(scenario, spec=spec)
-    if device is not None and device.startswith("cuda") and not torch.cuda.is_available():
-        raise InputError(f"--device {device}: CUDA is not available on this machine")
+    if device is not None:
+        try:
+            torch.device(device)
+        except RuntimeError:
+            raise InputError(f"--device {device}: not a torch device (e.g. cpu, cuda, cuda:1)") from None
+        if device.startswith("cuda") and not torch.cuda.is_available():
+            raise InputError(f"--device {device}: CUDA is not available on this machine")
     try:
         synth = Synthesizer(doc, scenario, dynamics=dynamics, method=method, device=device)
     except StlDynamicsError as exc:
@@ -871,7 +876,11 @@ def dataset_command(spec_file: str, scenario_file: str | None, spec: str | None,
                 arrays.append(np.load(name))
             except (OSError, ValueError) as exc:
                 raise InputError(f"{name}: cannot read a .npy array: {exc}") from None
-        scale = tuple(float(v) for v in control_scale.split(",")) if control_scale else (1.0,) * synth.dynamics.m
+        try:
+            scale = tuple(float(v) for v in control_scale.split(",")) if control_scale else (1.0,) * synth.dynamics.m
+        except ValueError:
+            raise InputError(f"--control-scale {control_scale}: expected numbers separated by commas, "
+                             f"e.g. 0.5,0.1666667") from None
         try:
             states, reference, rob = authors_arrays(arrays[0], arrays[1], scale, synth)
         except ValueError as exc:
@@ -990,11 +999,8 @@ def train_command(dataset_dir: str, model_file: str | None, epochs: int, hidden:
 
 
 def _run_eval(model_path: str, out: Path, tests: int, seed: int, direct: bool, force: bool) -> dict[str, Any]:
-    import dataclasses
-
-    from .record import Recorder
+    from .record import Recorder, read_recording
     from .record.plot import plot_recording
-    from .record import read_recording
     from .synth.dataset import load_dataset
     from .synth.pipeline import evaluate
     from .synth.rnn import load_policy

@@ -45,6 +45,8 @@ def test_case_study_scenarios_have_the_papers_numbers() -> None:
     ("[[obstacles]]\ncenter = [1, 2]\nradius = -1\n", "s.toml:3:1", "expected a positive radius, got -1"),
     ("[dynamics\nname = 'x'\n", "s.toml:1:10", "invalid TOML"),
     ("[weather]\nrain = 1\n", "s.toml:1:1", "unknown table [weather]"),
+    ("semantics = 'agn'\n", "s.toml:1:1", "'semantics': expected one of agm, agm-unshifted"),
+    ("[dynamics]\nname = 'unicycle'\nlow = ['a', 0]\n", "s.toml:3:1", "'dynamics.low': expected finite numbers"),
 ])
 def test_scenario_errors_name_file_line_and_key(text: str, where: str, message: str) -> None:
     with pytest.raises(StlScenarioError) as info:
@@ -93,3 +95,18 @@ def test_synth_input_errors_exit_2(tmp_path: Path) -> None:
             "--out", str(tmp_path / "c"))
     assert r.exit_code == EXIT_INPUT and "no definition named 'nope'" in r.output
     assert "Traceback" not in r.output
+
+
+def test_scenario_semantics_are_the_compilers() -> None:
+    from stlc.compile.semantics import SEMANTICS
+    from stlc.synth.scenario import SEMANTIC_NAMES
+
+    assert set(SEMANTIC_NAMES) == set(SEMANTICS)
+
+
+def test_bad_options_exit_2_without_traceback(tmp_path: Path) -> None:
+    q = ROOT / "tests" / "data" / "Q_case1.npy"
+    r = run("dataset", CS1, "--import-npy", str(q), str(q), "--control-scale", "half,third", "--out", str(tmp_path / "d"))
+    assert r.exit_code == EXIT_INPUT and "--control-scale half,third: expected numbers" in r.output
+    r = run("synth", CS2, "--method", "mpc", "--device", "toaster", "--out", str(tmp_path / "e"))
+    assert r.exit_code == EXIT_INPUT and "not a torch device" in r.output

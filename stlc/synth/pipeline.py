@@ -18,7 +18,7 @@ import torch
 
 from .dataset import Dataset
 from .rnn import LstmPolicy, RnnController
-from .runner import EpisodeResult, Synthesizer, summarize
+from .runner import EpisodeResult, Synthesizer
 
 __all__ = ["evaluate", "authors_arrays", "mode_labels", "consistent_subset", "relabel", "fit_policy"]
 

@@ -212,13 +212,13 @@ class DirectProblem:
                               f"{self.robustness.horizon} and at least 1")
         self.lam = lam
         self.index = state_to_spec_index(spec, dynamics, self.robustness.used)
+        self._identity = bool((self.index == torch.arange(self.index.numel())).all())
 
     def to_spec(self, states: torch.Tensor) -> torch.Tensor:
         """States in the spec's signal order (zeros for signals the spec declares but does not read)."""
-        idx = self.index
-        if idx.numel() == states.shape[-1] and bool((idx == torch.arange(idx.numel())).all()):
+        if self._identity and states.shape[-1] == self.index.numel():
             return states  # the common case: the states are the spec's signals, in order
-        idx = idx.to(states.device)
+        idx = self.index.to(states.device)
         out = states[..., idx.clamp(min=0)]
         return torch.where(idx >= 0, out, torch.zeros_like(out))
 
@@ -283,6 +283,7 @@ class MpcProblem:
         self.penalty = penalty
         self.constraint_margin = constraint_margin
         self.index = state_to_spec_index(spec, dynamics, self.psi.used)
+        self._identity = bool((self.index == torch.arange(self.index.numel())).all())
 
     to_spec = DirectProblem.to_spec
 

@@ -65,7 +65,7 @@ class LstmPolicy(nn.Module):
 
     def stepper(self) -> "NumpyStepper":
         """A float64 numpy copy for one robot at a time: a step is a few small matrix products,
-        without torch's per-call overhead (measured about 10 times faster at batch 1)."""
+        without torch's per-call overhead."""
         return NumpyStepper(self)
 
 
@@ -229,68 +229,21 @@ class RnnController:
         self.synth = synth
 
     def run_batch(self, indices: list[int], seed: int):
-        """Episodes ``indices`` (draws of ``synth`` for ``seed``) under the RNN+CBF controller."""
-        from ..monitor import PrefixMonitor
-        from .runner import EpisodeResult
+        """Episodes ``indices`` (draws of ``synth`` for ``seed``) under the RNN+CBF controller.
 
-        synth, dyn, K, E = self.synth, self.synth.dynamics, self.synth.K, len(indices)
-        draws = [synth._draw(i, seed) for i in indices]
-        states = torch.zeros(E, K + 1, dyn.n, dtype=torch.float64)
-        states[:, 0] = torch.tensor(np.array([d["q0"] for d in draws]), dtype=torch.float64)
-        w = torch.tensor(np.array([d["w"] for d in draws]), dtype=torch.float64)
-        barrier = synth._barrier_fn(draws) if synth.cbf is not None else None
-        reference = torch.zeros(E, K, dyn.m, dtype=torch.float64)
-        applied = torch.zeros_like(reference)
-        changed = torch.zeros(E, K, dtype=torch.bool)
-        feasible = torch.ones(E, K, dtype=torch.bool)
-        monitor = PrefixMonitor(synth.spec, synth.scenario.semantics, batch=E)
-        intervals: list[list[tuple[float, float, str]]] = [[] for _ in range(E)]
+        ``reference_seconds`` of the results are the network's time per step.
+        """
+        from .runner import EpisodeBatch
 
-        def observe(k: int) -> None:
-            v = monitor.update(synth.problem.to_spec(states[:, k]))
-            for e in range(E):
-                intervals[e].append((float(v.lower[e]), float(v.upper[e]), v.verdict[e]))
-
-        observe(0)
+        batch = EpisodeBatch(self.synth, indices, seed)
+        alone = self.policy.stepper() if len(indices) == 1 else None  # one robot: numpy, no torch overhead
         hidden = None
-        alone = self.policy.stepper() if E == 1 else None  # one robot: numpy, no per-call torch overhead
-        rnn_t, cbf_t, total = [], [], 0.0
-        lo, hi = dyn.bounds(states)
-        for k in range(K):
+        for k in range(self.synth.K):
             t0 = time.perf_counter()
             if alone is not None:
-                u_ref = torch.from_numpy(alone(states[0, k].numpy()))[None]
+                u_ref = torch.from_numpy(alone(batch.states[0, k].cpu().numpy())).to(batch.states)[None]
             else:
                 with torch.no_grad():
-                    u_ref, hidden = self.policy.step(states[:, k], hidden)
-            t1 = time.perf_counter()
-            if synth.cbf is not None:
-                res = synth.cbf(states[:, k], u_ref, barrier)
-                u = res.control.detach()
-                changed[:, k], feasible[:, k] = res.changed, res.feasible
-            else:
-                u = torch.minimum(torch.maximum(u_ref, lo), hi)
-            with torch.no_grad():
-                states[:, k + 1] = dyn.step(states[:, k], u) + w[:, k]
-            t2 = time.perf_counter()
-            total += t2 - t0
-            rnn_t.append((t1 - t0) / E)
-            cbf_t.append((t2 - t1) / E)
-            reference[:, k], applied[:, k] = u_ref, u
-            observe(k + 1)
-        with torch.no_grad():
-            trace = synth.problem.to_spec(states)
-            rob = {s: f(trace).numpy() for s, f in synth.final.items()}
-            b_values = barrier(states, None).numpy() if barrier is not None else np.zeros((E, K + 1, 0))
-        sem = synth.scenario.semantics
-        out = []
-        for e, index in enumerate(indices):
-            out.append(EpisodeResult(
-                index=index, seed=[seed, index], states=states[e].numpy(), reference=reference[e].numpy(),
-                applied=applied[e].numpy(), barrier_names=synth.barrier_names, barriers=b_values[e],
-                cbf_changed=changed[e].numpy(), cbf_feasible=feasible[e].numpy(),
-                obstacles=[{"center": [float(c[0]), float(c[1])], "radius": float(r)} for c, r in draws[e]["obstacles"]],
-                robustness={s: float(v[e]) for s, v in rob.items()}, planned_robustness=np.zeros(K), rescues=0,
-                monitor=intervals[e], safe=bool((b_values[e] > 0).all()), satisfied=bool(rob[sem][e] > 0),
-                reference_seconds=list(rnn_t), cbf_seconds=list(cbf_t), episode_seconds=total / E))
-        return out
+                    u_ref, hidden = self.policy.step(batch.states[:, k], hidden)
+            batch.step(k, u_ref, t0, time.perf_counter())
+        return batch.results()

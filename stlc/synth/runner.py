@@ -28,10 +28,10 @@ from ..parse.document import Document
 from .cbf import CbfFilter, circle_barriers
 from .dynamics import Dynamics, make_dynamics
 from .guesses import TourSteering, goals_of, tours_of
-from .reference import DirectProblem, MpcProblem, PlanOptimizer, Solution, StlSynthError, synth_error
+from .reference import DirectProblem, MpcProblem, PlanOptimizer, Solution, synth_error
 from .scenario import Scenario
 
-__all__ = ["Synthesizer", "EpisodeResult", "RunSummary"]
+__all__ = ["Synthesizer", "EpisodeBatch", "EpisodeResult", "RunSummary"]
 
 REPORTED_SEMANTICS = ("agm", "agm-unshifted", "standard")
 
@@ -105,6 +105,84 @@ def summarize(results: list[EpisodeResult], total_seconds: float, batch: int) ->
         median_episode_seconds=float(np.median([r.episode_seconds for r in results])) if n else math.nan,
         total_seconds=total_seconds, rescues=sum(r.rescues for r in results), batch=batch)
 
+
+class EpisodeBatch:
+    """Episodes in lockstep under some controller: their draws, states, controls, CBF activity,
+    monitor intervals and timings, and the results at the end (shared by the direct solution and
+    the RNN controller, which differ only in how they make the reference control)."""
+
+    def __init__(self, synth: "Synthesizer", indices: list[int], seed: int):
+        from ..monitor import PrefixMonitor
+
+        self.synth, self.indices, self.seed = synth, indices, seed
+        dyn, K, E = synth.dynamics, synth.K, len(indices)
+        dtype, device = synth.dtype, synth.device
+        self.draws = [synth._draw(i, seed) for i in indices]
+        self.states = torch.zeros(E, K + 1, dyn.n, dtype=dtype, device=device)
+        self.states[:, 0] = torch.tensor(np.array([d["q0"] for d in self.draws]), dtype=dtype, device=device)
+        self.w = torch.tensor(np.array([d["w"] for d in self.draws]), dtype=dtype, device=device)
+        self.barrier = synth._barrier_fn(self.draws) if synth.cbf is not None else None
+        self.reference = torch.zeros(E, K, dyn.m, dtype=dtype, device=device)
+        self.applied = torch.zeros_like(self.reference)
+        self.changed = torch.zeros(E, K, dtype=torch.bool)
+        self.feasible = torch.ones(E, K, dtype=torch.bool)
+        self.planned = torch.zeros(E, K, dtype=dtype)
+        self.rescues = torch.zeros(E, dtype=torch.long)
+        self.reference_seconds: list[float] = []
+        self.cbf_seconds: list[float] = []
+        self.control_seconds = 0.0  # what the controller costs: solves, filter, steps (not the monitor)
+        self._monitor = PrefixMonitor(synth.spec, synth.scenario.semantics, batch=E)
+        self.intervals: list[list[tuple[float, float, str]]] = [[] for _ in range(E)]
+        self._observe(0)
+
+    def _observe(self, k: int) -> None:
+        v = self._monitor.update(self.synth.problem.to_spec(self.states[:, k]).cpu())
+        for e, out in enumerate(self.intervals):
+            out.append((float(v.lower[e]), float(v.upper[e]), v.verdict[e]))
+
+    def step(self, k: int, u_ref: torch.Tensor, t0: float, t1: float) -> None:
+        """Filter ``u_ref`` (made between ``t0`` and ``t1``), apply it, step; record everything."""
+        synth, dyn, E = self.synth, self.synth.dynamics, len(self.indices)
+        self.reference[:, k] = u_ref
+        if synth.cbf is not None:
+            res = synth.cbf(self.states[:, k], u_ref, self.barrier)
+            u = res.control.detach()
+            self.changed[:, k], self.feasible[:, k] = res.changed.cpu(), res.feasible.cpu()
+        else:
+            lo, hi = dyn.bounds(u_ref)
+            u = torch.minimum(torch.maximum(u_ref, lo), hi)
+        t2 = time.perf_counter()
+        self.applied[:, k] = u
+        with torch.no_grad():
+            self.states[:, k + 1] = dyn.step(self.states[:, k], u) + self.w[:, k]
+        self.control_seconds += time.perf_counter() - t0
+        self.reference_seconds.append((t1 - t0) / E)
+        self.cbf_seconds.append((t2 - t1) / E)
+        self._observe(k + 1)
+
+    def results(self) -> list[EpisodeResult]:
+        """One ``EpisodeResult`` per episode: robustness of the executed trajectory, safety, timings."""
+        synth, E, K = self.synth, len(self.indices), self.synth.K
+        with torch.no_grad():
+            trace = synth.problem.to_spec(self.states)
+            rob = {s: f(trace).cpu().numpy() for s, f in synth.final.items()}
+            b_values = (self.barrier(self.states, None).cpu().numpy() if self.barrier is not None
+                        else np.zeros((E, K + 1, 0)))
+        sem = synth.scenario.semantics if synth.scenario.semantics in rob else "standard"
+        out = []
+        for e, index in enumerate(self.indices):
+            out.append(EpisodeResult(
+                index=index, seed=[self.seed, index], states=self.states[e].cpu().numpy(),
+                reference=self.reference[e].cpu().numpy(), applied=self.applied[e].cpu().numpy(),
+                barrier_names=synth.barrier_names, barriers=b_values[e], cbf_changed=self.changed[e].numpy(),
+                cbf_feasible=self.feasible[e].numpy(),
+                obstacles=[{"center": [float(c[0]), float(c[1])], "radius": float(r)}
+                           for c, r in self.draws[e]["obstacles"]],
+                robustness={s: float(v[e]) for s, v in rob.items()}, planned_robustness=self.planned[e].numpy(),
+                rescues=int(self.rescues[e]), monitor=self.intervals[e], safe=bool((b_values[e] > 0).all()),
+                satisfied=bool(rob[sem][e] > 0), reference_seconds=list(self.reference_seconds),
+                cbf_seconds=list(self.cbf_seconds), episode_seconds=self.control_seconds / E))
+        return out
 
 class Synthesizer:
     """Runs the direct solution (whole horizon or MPC) of ``document``'s spec under ``scenario``."""
@@ -206,7 +284,7 @@ class Synthesizer:
     # -- one solve for a batch
     def _guesses(self, history: torch.Tensor, k: int, steps: int, warm: torch.Tensor | None,
                  draws: list[dict[str, Any]], total: int) -> torch.Tensor:
-        E, m = history.shape[0], self.dynamics.m
+        m = self.dynamics.m
         parts = []
         if warm is not None:
             parts.append(warm[:, None])
@@ -262,77 +340,19 @@ class Synthesizer:
     def run_batch(self, indices: list[int], seed: int,
                   on_step: Callable[[int], None] | None = None) -> list[EpisodeResult]:
         """Run the episodes ``indices`` in lockstep."""
-        from ..monitor import PrefixMonitor
-
-        dyn, K, E = self.dynamics, self.K, len(indices)
-        draws = [self._draw(i, seed) for i in indices]
-        states = torch.zeros(E, K + 1, dyn.n, dtype=self.dtype, device=self.device)
-        states[:, 0] = torch.tensor(np.array([d["q0"] for d in draws]), dtype=self.dtype, device=self.device)
-        w = torch.tensor(np.array([d["w"] for d in draws]), dtype=self.dtype, device=self.device)
-        barrier = self._barrier_fn(draws) if self.cbf is not None else None
-        L = len(self.barrier_names)
-        reference = torch.zeros(E, K, dyn.m, dtype=self.dtype, device=self.device)
-        applied = torch.zeros_like(reference)
-        changed = torch.zeros(E, K, dtype=torch.bool)
-        feasible = torch.ones(E, K, dtype=torch.bool)
-        planned = torch.zeros(E, K, dtype=self.dtype)
-        rescues = torch.zeros(E, dtype=torch.long)
-        ref_t, cbf_t = [], []
-        monitor = PrefixMonitor(self.spec, self.scenario.semantics, batch=E)
-        intervals: list[list[tuple[float, float, str]]] = [[] for _ in range(E)]
-
-        def observe(k: int) -> None:
-            v = monitor.update(self.problem.to_spec(states[:, k]).cpu())
-            for e in range(E):
-                intervals[e].append((float(v.lower[e]), float(v.upper[e]), v.verdict[e]))
-
-        observe(0)
+        batch = EpisodeBatch(self, indices, seed)
         warm = None
-        control_seconds = 0.0  # what the controller costs: solves, filter, steps (not the monitor)
-        for k in range(K):
+        for k in range(self.K):
             t0 = time.perf_counter()
-            sol, rescued = self._solve(states[:, : k + 1], k, warm, draws)
+            sol, rescued = self._solve(batch.states[:, : k + 1], k, warm, batch.draws)
             t1 = time.perf_counter()
-            u_ref = sol.controls[:, 0]
-            reference[:, k] = u_ref
-            planned[:, k] = sol.robustness.cpu()
-            rescues += rescued.long().cpu()
-            if self.cbf is not None:
-                res = self.cbf(states[:, k], u_ref, barrier)
-                u = res.control
-                changed[:, k], feasible[:, k] = res.changed.cpu(), res.feasible.cpu()
-            else:
-                lo, hi = dyn.bounds(u_ref)
-                u = torch.minimum(torch.maximum(u_ref, lo), hi)
-            t2 = time.perf_counter()
-            applied[:, k] = u
-            with torch.no_grad():
-                states[:, k + 1] = dyn.step(states[:, k], u) + w[:, k]
-            control_seconds += time.perf_counter() - t0
-            ref_t.append((t1 - t0) / E)
-            cbf_t.append((t2 - t1) / E)
-            warm = self._shift(sol.controls, k + 1) if k + 1 < K else None
-            observe(k + 1)
+            batch.planned[:, k] = sol.robustness.cpu()
+            batch.rescues += rescued.long().cpu()
+            batch.step(k, sol.controls[:, 0], t0, t1)
+            warm = self._shift(sol.controls, k + 1) if k + 1 < self.K else None
             if on_step is not None:
-                on_step(E)
-        with torch.no_grad():
-            trace = self.problem.to_spec(states)
-            rob = {s: f(trace).cpu().numpy() for s, f in self.final.items()}
-            b_values = barrier(states, None).cpu().numpy() if barrier is not None else np.zeros((E, K + 1, 0))
-        elapsed = control_seconds / E
-        sem = self.scenario.semantics if self.scenario.semantics in rob else "standard"
-        results = []
-        for e, index in enumerate(indices):
-            safe = bool((b_values[e] > 0).all())
-            results.append(EpisodeResult(
-                index=index, seed=[seed, index], states=states[e].cpu().numpy(), reference=reference[e].cpu().numpy(),
-                applied=applied[e].cpu().numpy(), barrier_names=self.barrier_names,
-                barriers=b_values[e], cbf_changed=changed[e].numpy(), cbf_feasible=feasible[e].numpy(),
-                obstacles=[{"center": [float(c[0]), float(c[1])], "radius": float(r)} for c, r in draws[e]["obstacles"]],
-                robustness={s: float(v[e]) for s, v in rob.items()}, planned_robustness=planned[e].numpy(),
-                rescues=int(rescues[e]), monitor=intervals[e], safe=safe, satisfied=bool(rob[sem][e] > 0),
-                reference_seconds=list(ref_t), cbf_seconds=list(cbf_t), episode_seconds=elapsed))
-        return results
+                on_step(len(indices))
+        return batch.results()
 
     def relabel(self, states: np.ndarray, indices: list[int], seed: int) -> tuple[np.ndarray, np.ndarray]:
         """The expert's reference controls along given trajectories ``(E, K + 1, n)`` (DAgger).

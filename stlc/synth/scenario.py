@@ -22,6 +22,10 @@ from ..parse.errors import Diagnostic, StlError
 __all__ = ["Scenario", "Obstacle", "SolverSettings", "load_scenario", "StlScenarioError"]
 
 
+#: the robustness semantics a reference solve can maximise (stlc.compile's registry)
+SEMANTIC_NAMES = ("agm", "agm-unshifted", "standard", "smooth")
+
+
 class StlScenarioError(StlError):
     """A scenario file that cannot be used: TOML syntax, unknown keys, wrong types or values."""
 
@@ -180,8 +184,16 @@ def loads_scenario(text: str, name: str = "<scenario>") -> Scenario:
     method = top.get("method", "direct")
     if method not in ("direct", "mpc"):
         raise fail("", "method", f"expected 'direct' or 'mpc', got '{method}'")
+    semantics = top.get("semantics", "agm")
+    if semantics not in SEMANTIC_NAMES:
+        raise fail("", "semantics", f"expected one of {', '.join(SEMANTIC_NAMES)}, got '{semantics}'")
     dyn = dict(data.get("dynamics", {}))
     dyn_name = dyn.pop("name", None)
+    for key in ("low", "high"):
+        value = dyn.get(key)
+        if value is not None and not (value and all(isinstance(v, (int, float)) and not isinstance(v, bool)
+                                                    and math.isfinite(v) for v in value)):
+            raise fail("dynamics", key, f"expected finite numbers, one per control, got {value!r}")
     initial = {k: number_pair("initial", k, v) for k, v in data.get("initial", {}).items()}
     disturbance = {k: number_pair("disturbance", k, v) for k, v in data.get("disturbance", {}).items()}
     obstacles = []
@@ -228,7 +240,7 @@ def loads_scenario(text: str, name: str = "<scenario>") -> Scenario:
         raise fail("", "lambda", f"expected a number >= 0, got {lam}")
     return Scenario(
         path=name, name=str(top.get("name", Path(name).stem)), spec=top.get("spec"), method=method,
-        semantics=top.get("semantics", "agm"), dynamics=dyn_name, dynamics_options=dyn, lam=lam,
+        semantics=semantics, dynamics=dyn_name, dynamics_options=dyn, lam=lam,
         initial=initial, obstacles=tuple(obstacles), barriers=tuple(barriers), alpha=alpha, weights=weights,
         cbf_margin=margin, disturbance=disturbance, h_p=int(h_p), solver=solver,
         scene=dict(data.get("scene", {})), text=text)
