@@ -5,6 +5,14 @@ document's signal order) or a mapping ``name -> (batch, time)``. Each sub-formul
 ``(batch, T - horizon(sub))``: its robustness at every time where its horizon fits, so that the
 robustness signal of the whole spec has ``T - horizon`` samples and ``forward`` (time 0) evaluates
 only the first ``horizon + 1`` samples.
+
+Extension hooks (public, for subclasses): ``predicate_values`` (a predicate's values at every
+sample), ``constant`` (``true``/``false``) and ``negate`` decide what flows through the formula, so
+a subclass can carry other values through the same kernels: the prefix monitor carries
+``[lower, upper]`` intervals, the planner tightens predicates by a margin.
+``evaluate_unchecked`` runs the formula on a trace tensor without input checks;
+``predicates``, ``predicate_range``, ``predicate_scale`` and ``signal_index`` describe the spec's
+predicates and channels.
 """
 
 from __future__ import annotations
@@ -21,24 +29,12 @@ import torch
 from ..parse import ast
 from ..parse.analysis import horizon, past_depth, signals_used, value_range
 from ..parse.check import Spec
-from ..parse.errors import Diagnostic, StlError
+from ..errors import Diagnostic, StlError, StlTraceError, StlWarning, trace_error
 from ..parse.format import format_node
 from .expression import evaluate_expression
 from .semantics import Agm, Semantics
 
 __all__ = ["Robustness", "StlTraceError", "StlWarning"]
-
-
-class StlTraceError(StlError):
-    """A trace that does not fit the spec: shape, missing signals, non-finite values, too short."""
-
-
-class StlWarning(UserWarning):
-    """A spec that compiles but may not mean what its author expects (e.g. AGM predicates off [-1, 1])."""
-
-
-def _trace_error(message: str, source: str = "<trace>", line: int = 1, column: int = 1) -> StlTraceError:
-    return StlTraceError(Diagnostic("trace", message, source, line, column))
 
 
 class Robustness(torch.nn.Module):
@@ -66,10 +62,10 @@ class Robustness(torch.nn.Module):
         self.past_depth = past_depth(spec.formula)
         self.signal_names: tuple[str, ...] = tuple(s.name for s in spec.signals)
         self.used: tuple[str, ...] = signals_used(spec.formula)
-        self._index = {s.name: s.index for s in spec.signals}
+        self.signal_index = {s.name: s.index for s in spec.signals}
         self._ranges = {s.name: (s.lower, s.upper) for s in spec.signals if s.bounded}
         self.warnings: list[str] = []
-        self._scale: dict[int, float] = {}
+        self.predicate_scale: dict[int, float] = {}
         self._numbers: dict[tuple[float, torch.dtype, torch.device], torch.Tensor] = {}
         if normalize:
             self._normalise()
@@ -77,7 +73,8 @@ class Robustness(torch.nn.Module):
             self._warn_off_unit_range()
 
     # -- predicates and normalisation
-    def _predicates(self) -> list[ast.Predicate]:
+    def predicates(self) -> list[ast.Predicate]:
+        """The spec's predicates, each once (shared definitions are one node)."""
         seen: dict[int, ast.Predicate] = {}
         for n in ast.walk(self.spec.formula):
             if isinstance(n, ast.Predicate):
@@ -89,7 +86,8 @@ class Robustness(torch.nn.Module):
         place = f"{span.file}:{span.line}:{span.column}: " if span is not None else ""
         return f"{place}predicate '{format_node(node)}'"
 
-    def _predicate_range(self, p: ast.Predicate) -> tuple[float, float]:
+    def predicate_range(self, p: ast.Predicate) -> tuple[float, float]:
+        """The predicate's value range over the declared signal ranges (before normalisation)."""
         lo_l, hi_l = value_range(p.left, self._ranges)
         lo_r, hi_r = value_range(p.right, self._ranges)
         if p.op in (">=", ">"):
@@ -97,8 +95,8 @@ class Robustness(torch.nn.Module):
         return lo_r - hi_l, hi_r - lo_l
 
     def _normalise(self) -> None:
-        for p in self._predicates():
-            lo, hi = self._predicate_range(p)
+        for p in self.predicates():
+            lo, hi = self.predicate_range(p)
             if not (math.isfinite(lo) and math.isfinite(hi)):
                 unbounded = [s for s in signals_used(p) if s not in self._ranges]
                 why = (f"signal '{unbounded[0]}' has no declared range" if unbounded
@@ -109,11 +107,11 @@ class Robustness(torch.nn.Module):
                     p.span.column if p.span else 1))
             scale = max(abs(lo), abs(hi))
             if scale > 0:
-                self._scale[id(p)] = scale
+                self.predicate_scale[id(p)] = scale
 
     def _warn_off_unit_range(self) -> None:
-        for p in self._predicates():
-            lo, hi = self._predicate_range(p)
+        for p in self.predicates():
+            lo, hi = self.predicate_range(p)
             if lo < -1 or hi > 1:
                 bounds = f"[{lo:g}, {hi:g}]"
                 msg = (f"{self._where(p)} ranges over {bounds} on the declared signal ranges; AGM expects "
@@ -128,7 +126,7 @@ class Robustness(torch.nn.Module):
             missing = [s for s in self.used if s not in trace]
             if missing:
                 have = ", ".join(map(str, trace)) or "none"
-                raise _trace_error(f"missing signal(s) {', '.join(missing)} (the trace has: {have})")
+                raise trace_error(f"missing signal(s) {', '.join(missing)} (the trace has: {have})")
             present = [s for s in self.signal_names if s in trace]
             first = torch.as_tensor(trace[present[0]]) if present else None
             shape = first.shape if first is not None else None
@@ -137,12 +135,12 @@ class Robustness(torch.nn.Module):
                 if name in trace:
                     col = torch.as_tensor(trace[name])
                     if shape is not None and col.shape != shape:
-                        raise _trace_error(f"signal '{name}' has shape {tuple(col.shape)}, others {tuple(shape)}")
+                        raise trace_error(f"signal '{name}' has shape {tuple(col.shape)}, others {tuple(shape)}")
                     columns.append((col[..., :samples] if samples is not None else col).to(self.dtype))
                 else:  # not read by this spec: any value will do
                     columns.append(None)
             if shape is None:
-                raise _trace_error(f"the trace has none of the signals {', '.join(self.signal_names)}")
+                raise trace_error(f"the trace has none of the signals {', '.join(self.signal_names)}")
             device = self.device or first.device
             like = next(c for c in columns if c is not None)
             columns = [torch.zeros_like(like) if c is None else c for c in columns]
@@ -155,9 +153,9 @@ class Robustness(torch.nn.Module):
                                 f"got {type(trace).__name__}")
             x = trace
             if x.dim() not in (2, 3):
-                raise _trace_error(f"a trace tensor has shape (batch, time, n) or (time, n), got {tuple(x.shape)}")
+                raise trace_error(f"a trace tensor has shape (batch, time, n) or (time, n), got {tuple(x.shape)}")
             if x.shape[-1] != len(self.signal_names):
-                raise _trace_error(f"the trace has {x.shape[-1]} channels but the spec declares "
+                raise trace_error(f"the trace has {x.shape[-1]} channels but the spec declares "
                                    f"{len(self.signal_names)} signals ({', '.join(self.signal_names)})")
             x = x[..., :samples, :] if samples is not None else x
             x = x.to(dtype=self.dtype, device=self.device or x.device)
@@ -165,18 +163,18 @@ class Robustness(torch.nn.Module):
         if unbatched:
             x = x.unsqueeze(0)
         if self.check_finite and not bool(torch.isfinite(x).all()):
-            used_idx = [self._index[s] for s in self.used]
+            used_idx = [self.signal_index[s] for s in self.used]
             part = x[..., used_idx]
             bad = ~torch.isfinite(part)
             if bool(bad.any()):
                 b, t, c = (int(v) for v in bad.nonzero()[0])
-                raise _trace_error(f"signal '{self.used[c]}' is {part[b, t, c].item()} at sample {t}"
+                raise trace_error(f"signal '{self.used[c]}' is {part[b, t, c].item()} at sample {t}"
                                    + (f" of trace {b}" if x.shape[0] > 1 else ""))
         return x, unbatched
 
     def _need(self, x: torch.Tensor, samples: int, what: str) -> None:
         if x.shape[1] < samples:
-            raise _trace_error(f"{what} needs at least {samples} samples (horizon {self.horizon}), "
+            raise trace_error(f"{what} needs at least {samples} samples (horizon {self.horizon}), "
                                f"the trace has {x.shape[1]}")
 
     # -- public evaluation
@@ -200,7 +198,7 @@ class Robustness(torch.nn.Module):
     def at(self, trace: Any, t: int) -> torch.Tensor:
         """Robustness at time ``t`` (past operators see samples 0..t)."""
         if t < 0:
-            raise _trace_error(f"time {t} is negative")
+            raise trace_error(f"time {t} is negative")
         x, unbatched = self._as_tensor(trace, samples=t + self.horizon + 1)
         self._need(x, t + self.horizon + 1, f"the robustness at time {t}")
         out = self._evaluate(x)[:, t]
@@ -213,36 +211,39 @@ class Robustness(torch.nn.Module):
     def _evaluate(self, x: torch.Tensor) -> torch.Tensor:
         per_chunk = max(1, self.chunk_samples // max(1, x.shape[1]))
         if x.shape[0] <= per_chunk:
-            out = self._evaluate_chunk(x)
+            out = self.evaluate_unchecked(x)
         else:
-            out = torch.cat([self._evaluate_chunk(part) for part in x.split(per_chunk)], dim=0)
+            out = torch.cat([self.evaluate_unchecked(part) for part in x.split(per_chunk)], dim=0)
         if self.check_finite and bool(torch.isnan(out).any()):
             b, t = (int(v) for v in torch.isnan(out).nonzero()[0][-2:])
-            raise _trace_error(f"the robustness at time {t}" + (f" of trace {b}" if out.shape[-2] > 1 else "")
+            raise trace_error(f"the robustness at time {t}" + (f" of trace {b}" if out.shape[-2] > 1 else "")
                                + " is undefined (NaN): an expression of the spec is undefined on the trace (sqrt or "
                                "log of a negative number, a negative base to a fractional power, ...)")
         return out
 
-    def _evaluate_chunk(self, x: torch.Tensor) -> torch.Tensor:
+    def evaluate_unchecked(self, x: torch.Tensor) -> torch.Tensor:
+        """The robustness signal of ``x`` ``(batch, T, n)``, without the input and NaN checks."""
         channels = x.transpose(1, 2).contiguous()  # (batch, n, T): each signal contiguous in time
         memo: dict[int, torch.Tensor] = {}
         out = self._formula(self.spec.formula, channels, memo)
         return out.expand(*out.shape[:-2], x.shape[0], x.shape[1] - self.horizon)
 
-    # -- hooks that interval evaluation (the online monitor) overrides
-    def _predicate_values(self, node: ast.Predicate, x: torch.Tensor) -> torch.Tensor:
+    # -- extension hooks: what flows through the formula (overridden by the prefix monitor, the planner)
+    def predicate_values(self, node: ast.Predicate, x: torch.Tensor) -> torch.Tensor:
         """The predicate's robustness at every sample: ``(batch, T)``."""
         left, right = self._expr(node.left, x), self._expr(node.right, x)
         value = left - right if node.op in (">=", ">") else right - left
-        scale = self._scale.get(id(node))
+        scale = self.predicate_scale.get(id(node))
         if scale is not None:
             value = value / scale
         return value.expand(x.shape[0], x.shape[2])
 
-    def _constant(self, value: float, x: torch.Tensor) -> torch.Tensor:
+    def constant(self, value: float, x: torch.Tensor) -> torch.Tensor:
+        """The values of ``true``/``false`` (``value`` is ``top``/``bottom``) at every sample."""
         return torch.full((x.shape[0], x.shape[2]), value, dtype=x.dtype, device=x.device)
 
-    def _negate(self, values: torch.Tensor) -> torch.Tensor:
+    def negate(self, values: torch.Tensor) -> torch.Tensor:
+        """The values of ``not`` applied to ``values``."""
         return -values
 
     # -- formulas: (batch, L) tensors, L = T - horizon(node)
@@ -261,22 +262,22 @@ class Robustness(torch.nn.Module):
         if isinstance(node, ast.Ref):
             return f(node.body)
         if isinstance(node, ast.Predicate):
-            return self._predicate_values(node, x)
+            return self.predicate_values(node, x)
         if isinstance(node, ast.BoolConst):
-            return self._constant(sem.top if node.value else sem.bottom, x)
+            return self.constant(sem.top if node.value else sem.bottom, x)
         if isinstance(node, ast.Not):
-            return self._negate(f(node.operand))
+            return self.negate(f(node.operand))
         if isinstance(node, (ast.And, ast.Or)):
             parts = [f(o) for o in node.operands]
             length = min(p.shape[-1] for p in parts)
             parts = [p[..., :length] for p in parts]
             return sem.conj_many(parts) if isinstance(node, ast.And) else sem.disj_many(parts)
         if isinstance(node, ast.Implies):
-            left, right = _align(self._negate(f(node.left)), f(node.right))
+            left, right = _align(self.negate(f(node.left)), f(node.right))
             return sem.disj_many([left, right])
         if isinstance(node, ast.Iff):
             a, b = _align(f(node.left), f(node.right))
-            neg = self._negate
+            neg = self.negate
             return sem.conj_many([sem.disj_many([neg(a), b]), sem.disj_many([neg(b), a])])
         if isinstance(node, (ast.Always, ast.Eventually)):
             child = f(node.operand)
@@ -306,7 +307,7 @@ class Robustness(torch.nn.Module):
 
     # -- arithmetic: tensors broadcastable to (batch, T); ``x`` is (batch, n, T)
     def _expr(self, node: ast.Node, x: torch.Tensor) -> torch.Tensor:
-        index = self._index
+        index = self.signal_index
         return evaluate_expression(node, lambda name: x[:, index[name]], lambda value: self._number(value, x))
 
     def _number(self, value: float, x: torch.Tensor) -> torch.Tensor:

@@ -7,6 +7,13 @@ windows over the future (``window_conj``), over the past (``past_window_conj``) 
 differs and one entry in ``SEMANTICS``: every operation has a generic default written from the
 definitions.
 
+Each semantics has two faces, both here: the tensor operations above, which the offline
+robustness and the prefix monitor evaluate, and ``monoid(ops)``, its conjunction as a
+commutative monoid over per-value statistics (``stat``, ``merge``, ``finish``), which the stream
+monitors fold incrementally over Python floats or numpy arrays (``ops`` supplies the scalar
+arithmetic of either backend). ``SEMANTICS`` is the one registry of names; ``SEMANTICS_NAMES``
+lists them in order.
+
 All operations are differentiable and keep per-sample cost independent of window lengths, except
 ``until``/``since`` of ``agm`` and ``smooth``, which cost O(T * window) (see docs/semantics.md).
 """
@@ -15,12 +22,15 @@ from __future__ import annotations
 
 import math
 from abc import ABC, abstractmethod
+from typing import Any
 
 import torch
 
+from .names import SEMANTICS_NAMES
 from .windows import sliding_logsumexp, sliding_max, sliding_min, sliding_sum, until_max_min
 
-__all__ = ["Semantics", "Standard", "Agm", "AgmUnshifted", "Smooth", "SEMANTICS", "make_semantics"]
+__all__ = ["Semantics", "Standard", "Agm", "AgmUnshifted", "Smooth", "SEMANTICS", "SEMANTICS_NAMES", "make_semantics",
+           "Monoid"]
 
 
 def _shift_right(x: torch.Tensor, k: int, fill: float) -> torch.Tensor:
@@ -30,6 +40,96 @@ def _shift_right(x: torch.Tensor, k: int, fill: float) -> torch.Tensor:
     length = x.shape[-1]
     head = torch.full((*x.shape[:-1], min(k, length)), fill, dtype=x.dtype, device=x.device)
     return torch.cat([head, x[..., : max(length - k, 0)]], dim=-1)
+
+
+class Monoid:
+    """A conjunction as a commutative monoid over statistics: ``stat``, ``merge``, ``finish``.
+
+    ``finish(None)`` is the conjunction of nothing (``top``). Disjunction is ``-conj(-x)``. ``ops``
+    is the arithmetic backend (floats or numpy arrays, ``stlc.monitor.stream``).
+    """
+
+    top = math.inf
+    bottom = -math.inf
+
+    def __init__(self, ops: Any):
+        self.ops = ops
+
+    def stat(self, v: Any) -> Any:
+        raise NotImplementedError
+
+    def merge(self, a: Any, b: Any) -> Any:
+        raise NotImplementedError
+
+    def finish(self, s: Any) -> Any:
+        raise NotImplementedError
+
+    def conj(self, values: list) -> Any:
+        acc = None
+        for v in values:
+            s = self.stat(v)
+            acc = s if acc is None else self.merge(acc, s)
+        return self.finish(acc)
+
+    def disj(self, values: list) -> Any:
+        return -self.conj([-v for v in values])
+
+
+class MinMonoid(Monoid):
+    """The standard semantics' conjunction: the minimum."""
+
+    def stat(self, v):
+        return v
+
+    def merge(self, a, b):
+        return self.ops.minimum(a, b)
+
+    def finish(self, s):
+        return self.top if s is None else s
+
+
+class AgmMonoid(Monoid):
+    """AGM's conjunction from (count, non-positive count, sum of logs, sum of negative parts)."""
+
+    top, bottom = 1.0, -1.0
+
+    def __init__(self, ops: Any, shifted: bool = True):
+        super().__init__(ops)
+        self.shifted = shifted
+
+    def stat(self, v):
+        ops = self.ops
+        positive = ops.gt0(v)
+        log = ops.log1p_pos(v) if self.shifted else ops.log_pos(v)
+        return (1.0, 1.0 - ops.indicator(positive), log, ops.clamp_neg(v))
+
+    def merge(self, a, b):
+        return (a[0] + b[0], a[1] + b[1], a[2] + b[2], a[3] + b[3])
+
+    def finish(self, s):
+        if s is None:
+            return self.top
+        n, nonpos, log, neg = s
+        ops = self.ops
+        gm = ops.expm1(log / n) if self.shifted else ops.exp(log / n)
+        return ops.where(nonpos > 0.5, neg / n, gm)
+
+
+class LogSumExpMonoid(Monoid):
+    """The smooth semantics' conjunction: a soft minimum, carried as ``logsumexp(-tau v)``."""
+
+    def __init__(self, ops: Any, tau: float):
+        super().__init__(ops)
+        self.tau = tau
+
+    def stat(self, v):
+        return -self.tau * v
+
+    def merge(self, a, b):
+        return self.ops.logaddexp(a, b)
+
+    def finish(self, s):
+        return self.top if s is None else -s / self.tau
 
 
 class Semantics(ABC):
@@ -110,11 +210,18 @@ class Semantics(ABC):
     def describe(self) -> str:
         return self.name
 
+    @abstractmethod
+    def monoid(self, ops: Any) -> Monoid:
+        """The stream face: this semantics' conjunction as a monoid over ``ops``' values."""
+
 
 class Standard(Semantics):
     """Classical max/min robustness (Donze-Maler), discrete time, rtamt's conventions."""
 
     name = "standard"
+
+    def monoid(self, ops):
+        return MinMonoid(ops)
 
     def conj(self, xs, dim):
         return xs.amin(dim)
@@ -168,6 +275,10 @@ class Agm(Semantics):
 
     name = "agm"
     top = 1.0
+
+    def monoid(self, ops):
+        return AgmMonoid(ops, shifted=self.shifted)
+
     bottom = -1.0
     shifted = True
 
@@ -273,6 +384,9 @@ class Smooth(Semantics):
             raise ValueError(f"the temperature must be a positive finite number, got {temperature}")
         self.tau = float(temperature)
 
+    def monoid(self, ops):
+        return LogSumExpMonoid(ops, self.tau)
+
     def conj(self, xs, dim):
         return -torch.logsumexp(-self.tau * xs, dim) / self.tau
 
@@ -308,12 +422,15 @@ class Smooth(Semantics):
         return f"smooth (temperature {self.tau:g})"
 
 
+#: The one registry of semantics names: the CLI's choices, scenarios, monitors and the compiler read it.
 SEMANTICS: dict[str, type[Semantics]] = {
     "standard": Standard,
     "agm": Agm,
     "agm-unshifted": AgmUnshifted,
     "smooth": Smooth,
 }
+if tuple(SEMANTICS) != SEMANTICS_NAMES:  # pragma: no cover - a registry edited on one side only
+    raise ImportError(f"compile/names.py lists {SEMANTICS_NAMES}, the registry {tuple(SEMANTICS)}")
 
 
 def make_semantics(name: str, **options) -> Semantics:

@@ -23,7 +23,8 @@ import numpy as np
 import torch
 
 from ..compile import make_semantics
-from ..compile.module import Robustness, StlTraceError, _trace_error
+from ..compile.module import Robustness
+from ..errors import StlTraceError, trace_error
 from ..parse.check import Spec
 from ..parse.document import Document
 from .fast import compile_standard_monitor
@@ -97,23 +98,23 @@ class _Monitor:
         if isinstance(sample, Mapping):
             missing = [s for s in self._offline.used if s not in sample]
             if missing:
-                raise _trace_error(f"{where}: missing signal(s) {', '.join(missing)}")
+                raise trace_error(f"{where}: missing signal(s) {', '.join(missing)}")
             rows = [sample.get(name, 0.0) for name in self.signal_names]
             values = np.stack([np.asarray(_to_numpy(r), dtype=np.float64) for r in rows], axis=-1)
         else:
             values = np.asarray(_to_numpy(sample), dtype=np.float64)
         shape = (self._n,) if self.batch is None else (self.batch, self._n)
         if values.shape != shape:
-            raise _trace_error(f"{where}: expected {shape[-1]} values ({', '.join(self.signal_names)})"
+            raise trace_error(f"{where}: expected {shape[-1]} values ({', '.join(self.signal_names)})"
                                + (f" for each of {self.batch} streams" if self.batch else "")
                                + f", got shape {values.shape}")
-        used = [self._offline._index[s] for s in self._offline.used]
+        used = [self._offline.signal_index[s] for s in self._offline.used]
         bad = ~np.isfinite(values[..., used])
         if bad.any():
             idx = np.argwhere(bad)[0]
             name = self._offline.used[idx[-1]]
             stream = f" of stream {idx[0]}" if self.batch is not None else ""
-            raise _trace_error(f"{where}{stream}: signal '{name}' is {values[tuple(idx[:-1]) + (used[idx[-1]],)]}")
+            raise trace_error(f"{where}{stream}: signal '{name}' is {values[tuple(idx[:-1]) + (used[idx[-1]],)]}")
         return values
 
     def _record(self, lower: np.ndarray, upper: np.ndarray, complete: bool) -> np.ndarray:
@@ -125,7 +126,7 @@ class _Monitor:
 
 
 def _undefined(t: int) -> StlTraceError:
-    return _trace_error(f"sample {t}: the robustness is undefined (NaN): an expression of the spec is undefined on "
+    return trace_error(f"sample {t}: the robustness is undefined (NaN): an expression of the spec is undefined on "
                         "these values (sqrt or log of a negative number, a negative base to a fractional power, ...)")
 
 
@@ -211,11 +212,11 @@ class StreamMonitor(_Monitor):
                 return self._sample(sample).tolist()
 
             self._fast, self._delay, _ = compile_standard_monitor(
-                self.spec.formula, self._offline._index, self._offline._scale, self._n, check, _undefined, Verdict)
+                self.spec.formula, self._offline.signal_index, self._offline.predicate_scale, self._n, check, _undefined, Verdict)
             self.update = self._fast  # an instance attribute: the generated per-sample hot path
         else:
-            self._graph = StreamGraph(self.spec.formula, self._offline._index, self.semantics, batch=self.batch,
-                                      scale=self._offline._scale, temperature=self._temperature)
+            self._graph = StreamGraph(self.spec.formula, self._offline.signal_index, self.semantics, batch=self.batch,
+                                      scale=self._offline.predicate_scale, temperature=self._temperature)
         self._emitted = 0
         self._first: Any = None
         self._first_verdict = UNDECIDED

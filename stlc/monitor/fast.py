@@ -16,7 +16,7 @@ from collections import deque
 from typing import Callable
 
 from ..parse import ast
-from .stream import FLOAT_OPS, SHORT_WINDOW, SlidingAggregate, _float_pow, expression_source
+from .stream import FLOAT_OPS, SHORT_WINDOW, SlidingAggregate, float_pow, expression_source
 
 __all__ = ["compile_standard_monitor"]
 
@@ -29,7 +29,7 @@ class _Codegen:
         self.index = index
         self.scale = scale
         self.lines: list[str] = []
-        self.env: dict[str, object] = {"deque": deque, "inf": math.inf, "_pow": _float_pow,
+        self.env: dict[str, object] = {"deque": deque, "inf": math.inf, "_pow": float_pow,
                                        **{f"_{k}": f for k, f in FLOAT_OPS.functions.items()}}
         self.scalars: list[str] = []
         self.done: dict[int, tuple[str, int]] = {}
@@ -73,162 +73,210 @@ class _Codegen:
         return self.done[key]
 
     def _node(self, node: ast.Node) -> tuple[str, int]:
-        if isinstance(node, ast.Ref):
-            return self.node(node.body)
-        if isinstance(node, ast.Predicate):
-            left = expression_source(node.left, self.index, False)
-            right = expression_source(node.right, self.index, False)
-            body = f"({left}) - ({right})" if node.op in (">=", ">") else f"({right}) - ({left})"
-            if id(node) in self.scale:
-                body = f"({body}) / {self.scale[id(node)]!r}"
-            v = self.fresh("v")
-            self.emit(f"{v} = {body}")
-            return v, 0
-        if isinstance(node, ast.BoolConst):
-            v = self.fresh("v")
-            self.emit(f"{v} = {'inf' if node.value else '-inf'}")
-            return v, 0
-        if isinstance(node, ast.Not):
-            c, d = self.node(node.operand)
-            v = self.fresh("v")
-            self.emit(f"if k >= {d}: {v} = -{c}")
-            return v, d
-        if isinstance(node, (ast.And, ast.Or, ast.Implies, ast.Iff)):
-            if isinstance(node, (ast.And, ast.Or)):
-                parts = [self.node(o) for o in node.operands]
-            else:
-                parts = [self.node(node.left), self.node(node.right)]
-            d = max(p[1] for p in parts)
-            exprs = [self.aligned(var, dv, d) for var, dv in parts]
-            v = self.fresh("v")
-            if isinstance(node, (ast.And, ast.Or)) and len(exprs) == 2 and all(e.startswith("v") for e in exprs):
-                a_, b_ = exprs
-                op = "<" if isinstance(node, ast.And) else ">"
-                value = f"{a_} if {a_} {op} {b_} else {b_}"
-            elif isinstance(node, ast.And):
-                value = f"min({', '.join(exprs)})"
-            elif isinstance(node, ast.Or):
-                value = f"max({', '.join(exprs)})"
-            elif isinstance(node, ast.Implies):
-                value = f"max(-{exprs[0]}, {exprs[1]})"
-            else:
-                a, b = exprs
-                value = f"min(max(-{a}, {b}), max(-{b}, {a}))"
-            self.emit(f"if k >= {d}: {v} = {value}")
-            return v, d
-        if isinstance(node, (ast.Always, ast.Eventually)):
-            c, dc = self.node(node.operand)
-            a, b = node.interval.lo, node.interval.hi
-            w = b - a + 1
-            reduce = "min" if isinstance(node, ast.Always) else "max"
-            v = self.fresh("v")
-            if w <= SHORT_WINDOW:
-                q = self.state("win", deque(maxlen=w))
-                self.emit(f"if k >= {dc}:")
-                self.emit(f"{q}.append({c})", 1)
-                self.emit(f"if k >= {dc + b}: {v} = {reduce}({q})", 1)
-            else:
-                push = self.state("push", SlidingAggregate(w, min if reduce == "min" else max).push)
-                r = self.fresh("r")
-                self.emit(f"if k >= {dc}:")
-                self.emit(f"{r} = {push}({c})", 1)
-                self.emit(f"if k >= {dc + b}: {v} = {r}", 1)
-            return v, dc + b
-        if isinstance(node, (ast.Historically, ast.Once)):
-            c, dc = self.node(node.operand)
-            a, b = node.interval.lo, node.interval.hi
-            reduce = "min" if isinstance(node, ast.Historically) else "max"
-            empty = "inf" if reduce == "min" else "-inf"
-            v = self.fresh("v")
-            self.emit(f"if k >= {dc}:")
-            src = c
-            if a:
-                delay = self.state("delay", deque(maxlen=a + 1))
-                self.emit(f"{delay}.append({c})", 1)
-                self.emit(f"if len({delay}) <= {a}: {v} = {empty}", 1)
-                self.emit("else:", 1)
-                src, indent = f"{delay}[0]", 2
-            else:
-                indent = 1
-            if b is None:
-                run = self.scalar("run")
-                self.emit(f"{run} = {src} if {run} is None else {reduce}({run}, {src})", indent)
-                self.emit(f"{v} = {run}", indent)
-            else:
-                q = self.state("win", deque(maxlen=b - a + 1))
-                self.emit(f"{q}.append({src})", indent)
-                self.emit(f"{v} = {reduce}({q})", indent)
-            return v, dc
-        if isinstance(node, ast.Next):
-            c, dc = self.node(node.operand)
-            v = self.fresh("v")
-            self.emit(f"if k >= {dc + 1}: {v} = {c}")
-            return v, dc + 1
-        if isinstance(node, ast.Prev):
-            c, dc = self.node(node.operand)
-            v, last = self.fresh("v"), self.scalar("last")
-            self.emit(f"if k >= {dc}:")
-            self.emit(f"{v} = inf if {last} is None else {last}", 1)
-            self.emit(f"{last} = {c}", 1)
-            return v, dc
-        if isinstance(node, ast.Until):
-            (lv, dl), (rv, dr) = self.node(node.left), self.node(node.right)
-            a, b = node.interval.lo, node.interval.hi
-            m = max(dl, dr)
-            L = self.state("L", deque(maxlen=b + 1 + m - dl))
-            R = self.state("R", deque(maxlen=b + 1 + m - dr))
-            self.emit(f"if k >= {dl}: {L}.append({lv})")
-            self.emit(f"if k >= {dr}: {R}.append({rv})")
-            v = self.fresh("v")
-            if b <= UNROLL_UNTIL:  # straight-line comparisons: no calls
-                self.emit(f"if k >= {b + m}:")
-                best, reach, r, l_ = (self.fresh(n) for n in ("best", "reach", "r", "l"))
-                first = True
-                for j in range(b + 1):
-                    if j >= a:
-                        self.emit(f"{r} = {R}[{j}]", 1)
-                        if j == 0:
-                            term = r
-                        else:
-                            self.emit(f"{r} = {r} if {r} < {reach} else {reach}", 1)
-                            term = r
-                        if first:
-                            self.emit(f"{best} = {term}", 1)
-                            first = False
-                        else:
-                            self.emit(f"{best} = {term} if {term} > {best} else {best}", 1)
-                    if j < b:
-                        if j == 0:
-                            self.emit(f"{reach} = {L}[0]", 1)
-                        else:
-                            self.emit(f"{l_} = {L}[{j}]", 1)
-                            self.emit(f"{reach} = {l_} if {l_} < {reach} else {reach}", 1)
-                self.emit(f"{v} = {best}", 1)
-            else:
-                self.env["_until"] = _until
-                self.emit(f"if k >= {b + m}: {v} = _until({L}, {R}, {a}, {b})")
-            return v, b + m
-        if isinstance(node, ast.Since):
-            (lv, dl), (rv, dr) = self.node(node.left), self.node(node.right)
-            m = max(dl, dr)
-            l_at, r_at = self.aligned(lv, dl, m), self.aligned(rv, dr, m)
-            v = self.fresh("v")
-            a, b = node.interval.lo, node.interval.hi
-            if b is None:  # S(t) = max(r(t), min(l(t), S(t - 1)))
-                run = self.scalar("since")
-                self.emit(f"if k >= {m}:")
-                self.emit(f"{run} = {r_at} if {run} is None else max({r_at}, min({l_at}, {run}))", 1)
-                self.emit(f"{v} = {run}", 1)
-            else:
-                Lh = self.state("Lh", deque(maxlen=b + 1))
-                Rh = self.state("Rh", deque(maxlen=b + 1))
-                self.env["_since"] = _since
-                self.emit(f"if k >= {m}:")
-                self.emit(f"{Lh}.append({l_at}); {Rh}.append({r_at})", 1)
-                self.emit(f"{v} = _since({Lh}, {Rh}, {a})", 1)
-            return v, m
-        raise TypeError(f"not a resolved formula node: {type(node).__name__}")
+        """The variable holding ``node``'s value and the delay (samples) after which it is known."""
+        method = _GENERATORS.get(type(node))
+        if method is None:
+            raise TypeError(f"not a resolved formula node: {type(node).__name__}")
+        return method(self, node)
 
+    def _gen_ref(self, node) -> tuple[str, int]:
+        """A definition: its body."""
+        return self.node(node.body)
+
+    def _gen_predicate(self, node) -> tuple[str, int]:
+        """The predicate's value, at once."""
+        left = expression_source(node.left, self.index, False)
+        right = expression_source(node.right, self.index, False)
+        body = f"({left}) - ({right})" if node.op in (">=", ">") else f"({right}) - ({left})"
+        if id(node) in self.scale:
+            body = f"({body}) / {self.scale[id(node)]!r}"
+        v = self.fresh("v")
+        self.emit(f"{v} = {body}")
+        return v, 0
+
+    def _gen_bool_const(self, node) -> tuple[str, int]:
+        """true/false: +inf/-inf."""
+        v = self.fresh("v")
+        self.emit(f"{v} = {'inf' if node.value else '-inf'}")
+        return v, 0
+
+    def _gen_not(self, node) -> tuple[str, int]:
+        """The negated value."""
+        c, d = self.node(node.operand)
+        v = self.fresh("v")
+        self.emit(f"if k >= {d}: {v} = -{c}")
+        return v, d
+
+    def _gen_boolean(self, node) -> tuple[str, int]:
+        """and, or, ->, <->: min/max of the children aligned to the latest."""
+        if isinstance(node, (ast.And, ast.Or)):
+            parts = [self.node(o) for o in node.operands]
+        else:
+            parts = [self.node(node.left), self.node(node.right)]
+        d = max(p[1] for p in parts)
+        exprs = [self.aligned(var, dv, d) for var, dv in parts]
+        v = self.fresh("v")
+        if isinstance(node, (ast.And, ast.Or)) and len(exprs) == 2 and all(e.startswith("v") for e in exprs):
+            a_, b_ = exprs
+            op = "<" if isinstance(node, ast.And) else ">"
+            value = f"{a_} if {a_} {op} {b_} else {b_}"
+        elif isinstance(node, ast.And):
+            value = f"min({', '.join(exprs)})"
+        elif isinstance(node, ast.Or):
+            value = f"max({', '.join(exprs)})"
+        elif isinstance(node, ast.Implies):
+            value = f"max(-{exprs[0]}, {exprs[1]})"
+        else:
+            a, b = exprs
+            value = f"min(max(-{a}, {b}), max(-{b}, {a}))"
+        self.emit(f"if k >= {d}: {v} = {value}")
+        return v, d
+
+    def _gen_future_window(self, node) -> tuple[str, int]:
+        """always/eventually[a, b]: a deque (short windows) or a sliding aggregate, b samples late."""
+        c, dc = self.node(node.operand)
+        a, b = node.interval.lo, node.interval.hi
+        w = b - a + 1
+        reduce = "min" if isinstance(node, ast.Always) else "max"
+        v = self.fresh("v")
+        if w <= SHORT_WINDOW:
+            q = self.state("win", deque(maxlen=w))
+            self.emit(f"if k >= {dc}:")
+            self.emit(f"{q}.append({c})", 1)
+            self.emit(f"if k >= {dc + b}: {v} = {reduce}({q})", 1)
+        else:
+            push = self.state("push", SlidingAggregate(w, min if reduce == "min" else max).push)
+            r = self.fresh("r")
+            self.emit(f"if k >= {dc}:")
+            self.emit(f"{r} = {push}({c})", 1)
+            self.emit(f"if k >= {dc + b}: {v} = {r}", 1)
+        return v, dc + b
+
+    def _gen_past_window(self, node) -> tuple[str, int]:
+        """historically/once[a, b]: a delay line of a samples, then a window or a running value."""
+        c, dc = self.node(node.operand)
+        a, b = node.interval.lo, node.interval.hi
+        reduce = "min" if isinstance(node, ast.Historically) else "max"
+        empty = "inf" if reduce == "min" else "-inf"
+        v = self.fresh("v")
+        self.emit(f"if k >= {dc}:")
+        src = c
+        if a:
+            delay = self.state("delay", deque(maxlen=a + 1))
+            self.emit(f"{delay}.append({c})", 1)
+            self.emit(f"if len({delay}) <= {a}: {v} = {empty}", 1)
+            self.emit("else:", 1)
+            src, indent = f"{delay}[0]", 2
+        else:
+            indent = 1
+        if b is None:
+            run = self.scalar("run")
+            self.emit(f"{run} = {src} if {run} is None else {reduce}({run}, {src})", indent)
+            self.emit(f"{v} = {run}", indent)
+        else:
+            q = self.state("win", deque(maxlen=b - a + 1))
+            self.emit(f"{q}.append({src})", indent)
+            self.emit(f"{v} = {reduce}({q})", indent)
+        return v, dc
+
+    def _gen_next(self, node) -> tuple[str, int]:
+        """The child one sample late."""
+        c, dc = self.node(node.operand)
+        v = self.fresh("v")
+        self.emit(f"if k >= {dc + 1}: {v} = {c}")
+        return v, dc + 1
+
+    def _gen_prev(self, node) -> tuple[str, int]:
+        """The child's previous value (+inf at the start)."""
+        c, dc = self.node(node.operand)
+        v, last = self.fresh("v"), self.scalar("last")
+        self.emit(f"if k >= {dc}:")
+        self.emit(f"{v} = inf if {last} is None else {last}", 1)
+        self.emit(f"{last} = {c}", 1)
+        return v, dc
+
+    def _gen_until(self, node) -> tuple[str, int]:
+        """until[a, b]: unrolled comparisons for short windows, else a call; b samples late."""
+        (lv, dl), (rv, dr) = self.node(node.left), self.node(node.right)
+        a, b = node.interval.lo, node.interval.hi
+        m = max(dl, dr)
+        L = self.state("L", deque(maxlen=b + 1 + m - dl))
+        R = self.state("R", deque(maxlen=b + 1 + m - dr))
+        self.emit(f"if k >= {dl}: {L}.append({lv})")
+        self.emit(f"if k >= {dr}: {R}.append({rv})")
+        v = self.fresh("v")
+        if b <= UNROLL_UNTIL:  # straight-line comparisons: no calls
+            self.emit(f"if k >= {b + m}:")
+            best, reach, r, l_ = (self.fresh(n) for n in ("best", "reach", "r", "l"))
+            first = True
+            for j in range(b + 1):
+                if j >= a:
+                    self.emit(f"{r} = {R}[{j}]", 1)
+                    if j == 0:
+                        term = r
+                    else:
+                        self.emit(f"{r} = {r} if {r} < {reach} else {reach}", 1)
+                        term = r
+                    if first:
+                        self.emit(f"{best} = {term}", 1)
+                        first = False
+                    else:
+                        self.emit(f"{best} = {term} if {term} > {best} else {best}", 1)
+                if j < b:
+                    if j == 0:
+                        self.emit(f"{reach} = {L}[0]", 1)
+                    else:
+                        self.emit(f"{l_} = {L}[{j}]", 1)
+                        self.emit(f"{reach} = {l_} if {l_} < {reach} else {reach}", 1)
+            self.emit(f"{v} = {best}", 1)
+        else:
+            self.env["_until"] = _until
+            self.emit(f"if k >= {b + m}: {v} = _until({L}, {R}, {a}, {b})")
+        return v, b + m
+
+    def _gen_since(self, node) -> tuple[str, int]:
+        """since[a, b]: a running value when unbounded, else a call over the last b samples."""
+        (lv, dl), (rv, dr) = self.node(node.left), self.node(node.right)
+        m = max(dl, dr)
+        l_at, r_at = self.aligned(lv, dl, m), self.aligned(rv, dr, m)
+        v = self.fresh("v")
+        a, b = node.interval.lo, node.interval.hi
+        if b is None:  # S(t) = max(r(t), min(l(t), S(t - 1)))
+            run = self.scalar("since")
+            self.emit(f"if k >= {m}:")
+            self.emit(f"{run} = {r_at} if {run} is None else max({r_at}, min({l_at}, {run}))", 1)
+            self.emit(f"{v} = {run}", 1)
+        else:
+            Lh = self.state("Lh", deque(maxlen=b + 1))
+            Rh = self.state("Rh", deque(maxlen=b + 1))
+            self.env["_since"] = _since
+            self.emit(f"if k >= {m}:")
+            self.emit(f"{Lh}.append({l_at}); {Rh}.append({r_at})", 1)
+            self.emit(f"{v} = _since({Lh}, {Rh}, {a})", 1)
+        return v, m
+
+
+
+
+#: Formula node type -> the code generator of ``_Codegen`` for it.
+_GENERATORS = {
+    ast.Ref: _Codegen._gen_ref,
+    ast.Predicate: _Codegen._gen_predicate,
+    ast.BoolConst: _Codegen._gen_bool_const,
+    ast.Not: _Codegen._gen_not,
+    ast.And: _Codegen._gen_boolean,
+    ast.Or: _Codegen._gen_boolean,
+    ast.Implies: _Codegen._gen_boolean,
+    ast.Iff: _Codegen._gen_boolean,
+    ast.Always: _Codegen._gen_future_window,
+    ast.Eventually: _Codegen._gen_future_window,
+    ast.Historically: _Codegen._gen_past_window,
+    ast.Once: _Codegen._gen_past_window,
+    ast.Next: _Codegen._gen_next,
+    ast.Prev: _Codegen._gen_prev,
+    ast.Until: _Codegen._gen_until,
+    ast.Since: _Codegen._gen_since,
+}
 
 
 def _until(L, R, a: int, b: int) -> float:

@@ -27,9 +27,9 @@ class IntervalRobustness(Robustness):
         super().__init__(*args, **kwargs)
         self.known = 0
         self._bounds: dict[int, tuple[float, float]] = {}
-        for p in self._predicates():
-            lo, hi = self._predicate_range(p)
-            scale = self._scale.get(id(p))
+        for p in self.predicates():
+            lo, hi = self.predicate_range(p)
+            scale = self.predicate_scale.get(id(p))
             if scale is not None:
                 lo, hi = lo / scale, hi / scale
             self._bounds[id(p)] = (lo, hi)
@@ -38,20 +38,20 @@ class IntervalRobustness(Robustness):
         """``(2, batch)``: lower and upper bounds of the robustness at time 0 of ``x`` ``(batch,
         horizon + 1, n)``, of which the first ``known`` samples are real."""
         self.known = known
-        out = self._evaluate_chunk(x[:, : self.horizon + 1])
+        out = self.evaluate_unchecked(x[:, : self.horizon + 1])
         return out[..., 0]
 
-    def _predicate_values(self, node: ast.Predicate, x: torch.Tensor) -> torch.Tensor:
-        value = super()._predicate_values(node, x)
+    def predicate_values(self, node: ast.Predicate, x: torch.Tensor) -> torch.Tensor:
+        value = super().predicate_values(node, x)
         lo, hi = self._bounds[id(node)]
         known = torch.arange(x.shape[2], device=x.device) < self.known
         lower = torch.where(known, value, torch.full_like(value, lo))
         upper = torch.where(known, value, torch.full_like(value, hi))
         return torch.stack([lower, upper])
 
-    def _constant(self, value: float, x: torch.Tensor) -> torch.Tensor:
+    def constant(self, value: float, x: torch.Tensor) -> torch.Tensor:
         return torch.full((2, x.shape[0], x.shape[2]), value, dtype=x.dtype, device=x.device)
 
-    def _negate(self, values: torch.Tensor) -> torch.Tensor:
+    def negate(self, values: torch.Tensor) -> torch.Tensor:
         return -values.flip(0)  # [lo, hi] -> [-hi, -lo]
 

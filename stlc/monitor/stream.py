@@ -20,9 +20,10 @@ from typing import Any, Callable
 
 import numpy as np
 
+from ..compile.semantics import MinMonoid, make_semantics
 from ..parse import ast
 
-__all__ = ["StreamGraph", "FLOAT_OPS", "ARRAY_OPS", "stream_semantics"]
+__all__ = ["StreamGraph", "FLOAT_OPS", "ARRAY_OPS", "float_pow", "SlidingAggregate", "SHORT_WINDOW", "expression_source"]
 
 
 # ----------------------------------------------------------------------------- arithmetic backends
@@ -83,7 +84,7 @@ class _FloatOps:
     }
 
 
-def _float_pow(a: float, b: float) -> float:
+def float_pow(a: float, b: float) -> float:
     try:
         return math.pow(a, b)
     except (ValueError, ZeroDivisionError):
@@ -131,96 +132,6 @@ class _ArrayOps:
 
 FLOAT_OPS = _FloatOps()
 ARRAY_OPS = _ArrayOps()
-
-
-# ----------------------------------------------------------------------------- semantics as monoids
-
-
-class _StreamSemantics:
-    """A conjunction as a commutative monoid over statistics: ``stat``, ``merge``, ``finish``.
-
-    ``finish(None)`` is the conjunction of nothing (``top``). Disjunction is ``-conj(-x)``.
-    """
-
-    top = math.inf
-    bottom = -math.inf
-
-    def __init__(self, ops):
-        self.ops = ops
-
-    def conj(self, values: list) -> Any:
-        acc = None
-        for v in values:
-            s = self.stat(v)
-            acc = s if acc is None else self.merge(acc, s)
-        return self.finish(acc)
-
-    def disj(self, values: list) -> Any:
-        return -self.conj([-v for v in values])
-
-
-class _Standard(_StreamSemantics):
-    def stat(self, v):
-        return v
-
-    def merge(self, a, b):
-        return self.ops.minimum(a, b)
-
-    def finish(self, s):
-        return self.top if s is None else s
-
-
-class _Agm(_StreamSemantics):
-    top, bottom = 1.0, -1.0
-    shifted = True
-
-    def stat(self, v):
-        ops = self.ops
-        positive = ops.gt0(v)
-        log = ops.log1p_pos(v) if self.shifted else ops.log_pos(v)
-        return (1.0, 1.0 - ops.indicator(positive), log, ops.clamp_neg(v))
-
-    def merge(self, a, b):
-        return (a[0] + b[0], a[1] + b[1], a[2] + b[2], a[3] + b[3])
-
-    def finish(self, s):
-        if s is None:
-            return self.top
-        n, nonpos, log, neg = s
-        ops = self.ops
-        gm = ops.expm1(log / n) if self.shifted else ops.exp(log / n)
-        return ops.where(nonpos > 0.5, neg / n, gm)
-
-
-class _AgmUnshifted(_Agm):
-    shifted = False
-
-
-class _Smooth(_StreamSemantics):
-    def __init__(self, ops, tau: float):
-        super().__init__(ops)
-        self.tau = tau
-
-    def stat(self, v):
-        return -self.tau * v
-
-    def merge(self, a, b):
-        return self.ops.logaddexp(a, b)
-
-    def finish(self, s):
-        return self.top if s is None else -s / self.tau
-
-
-def stream_semantics(name: str, ops, temperature: float = 10.0) -> _StreamSemantics:
-    if name == "standard":
-        return _Standard(ops)
-    if name == "agm":
-        return _Agm(ops)
-    if name == "agm-unshifted":
-        return _AgmUnshifted(ops)
-    if name == "smooth":
-        return _Smooth(ops, float(temperature))
-    raise ValueError(f"unknown semantics '{name}'")
 
 
 class SlidingAggregate:
@@ -343,7 +254,7 @@ class _Prev(_Node):
 def _window_algebra(graph: "StreamGraph", disj: bool):
     """``(stat, merge, finish)`` of a conjunction window, or of a disjunction one as its dual."""
     sem = graph.sem
-    if isinstance(sem, _Standard):  # no statistics: min or max directly
+    if isinstance(sem, MinMonoid):  # no statistics: min or max directly
         ops = graph.ops
         return (lambda v: v), (ops.maximum if disj else ops.minimum), (lambda s: s)
     if disj:
@@ -363,7 +274,7 @@ class _FutureWindow(_Node):
         self.child, self.b = child, b
         w = b - a + 1
         self.short = None
-        if graph.batch is None and isinstance(graph.sem, _Standard) and w <= SHORT_WINDOW:
+        if graph.batch is None and isinstance(graph.sem, MinMonoid) and w <= SHORT_WINDOW:
             self.short = deque(maxlen=w)
             self.reduce = max if disj else min
             self.step = self._step_short
@@ -434,7 +345,7 @@ class _Until(_Node):
         self.rq.extend(self.graph.values(self.right))
         out = []
         sem = self.graph.sem
-        if isinstance(sem, _Standard):  # max over k of min(r(t+k), min l(t .. t+k-1))
+        if isinstance(sem, MinMonoid):  # max over k of min(r(t+k), min l(t .. t+k-1))
             ops = self.graph.ops
             lo, hi = ops.minimum, ops.maximum
             while len(self.lq) > self.b and len(self.rq) > self.b:
@@ -510,7 +421,7 @@ class StreamGraph:
                  scale: dict[int, float] | None = None, temperature: float = 10.0):
         self.ops = FLOAT_OPS if batch is None else ARRAY_OPS
         self.batch = batch
-        self.sem = stream_semantics(semantics, self.ops, temperature)
+        self.sem = make_semantics(semantics, temperature=temperature).monoid(self.ops)
         self.index = index
         self.scale = scale or {}
         self.semantics = semantics
@@ -588,7 +499,7 @@ class StreamGraph:
     def _namespace(self) -> dict[str, Any]:
         names = {f"_{k}": f for k, f in self.ops.functions.items()}
         names["_full"] = lambda n, v: np.full(n, v, dtype=np.float64)
-        names["_pow"] = _float_pow if self.batch is None else np.power
+        names["_pow"] = float_pow if self.batch is None else np.power
         return {"__builtins__": {}, **names}
 
 

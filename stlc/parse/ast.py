@@ -14,7 +14,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field, fields
 from typing import Iterator, Union
 
-from .errors import Span
+from ..errors import Span
 
 __all__ = [
     "Node", "Number", "Name", "Call", "Neg", "BinOp", "Signal", "Constant", "Builtin", "Ref",

@@ -13,7 +13,7 @@ import math
 from dataclasses import dataclass, field
 
 from . import ast
-from .errors import Diagnostic, Span, StlCheckError, diagnostic_at
+from ..errors import Diagnostic, Span, StlCheckError, diagnostic_at
 
 __all__ = ["SignalInfo", "Definition", "Spec", "CheckedModule", "check_module", "const_value"]
 
@@ -149,21 +149,10 @@ def _describe(kind: str) -> str:
     return "a formula" if kind == FORMULA else "a number"
 
 
-class _Checker:
-    def __init__(self, module: ast.Module, text: str, filename: str):
-        self.module = module
-        self.text = text
-        self.filename = filename
-        self.errors: list[Diagnostic] = []
-        self.decls: dict[str, ast.Node] = {}
-        self.signals: dict[str, SignalInfo] = {}
-        self.constants: dict[str, float] = {}
-        self.const_state: dict[str, str] = {}
-        self.def_state: dict[str, str] = {}
-        self.def_kind: dict[str, str] = {}
-        self.instances: dict[tuple[str, tuple[ast.Node, ...]], tuple[ast.Node, str]] = {}
+class _Reporting:
+    """Reports problems with file, line, column and the expansion that led there."""
 
-    # -- reporting
+
     def error(self, code: str, message: str, span: Span | None, scope: _Scope | None = None,
               notes: tuple[str, ...] = ()) -> None:
         if scope is not None and scope.call_site is not None:
@@ -175,13 +164,18 @@ class _Checker:
         if len(self.errors) >= MAX_ERRORS:
             raise _TooManyErrors
 
+
     def _line_of(self, name: str) -> str:
         decl = self.decls.get(name)
         if decl is not None and decl.span is not None:
             return f"line {decl.span.line}"
         return "an earlier line"
 
-    # -- declarations
+
+class _Declarations:
+    """Signals, constants and signal ranges: names declared once, constants folded."""
+
+
     def collect(self) -> None:
         index = 0
         for stmt in self.module.statements:
@@ -210,35 +204,6 @@ class _Checker:
                                    stmt.span)
                     seen.add(p)
 
-    def check(self) -> CheckedModule:
-        self.collect()
-        for stmt in self.module.statements:
-            if isinstance(stmt, ast.ConstDecl) and self.decls.get(stmt.name) is stmt:
-                self.constant(stmt.name)
-        for stmt in self.module.statements:
-            if isinstance(stmt, ast.SignalDecl) and stmt.bounds is not None:
-                self.signal_range(stmt)
-        definitions: dict[str, Definition] = {}
-        for stmt in self.module.statements:
-            if isinstance(stmt, ast.DefDecl) and self.decls.get(stmt.name) is stmt:
-                kind = self.definition_kind(stmt.name, stmt.span)
-                if kind != BAD:
-                    kind_name = "formula" if kind == FORMULA else "expression"
-                    definitions[stmt.name] = Definition(stmt.name, stmt.params, kind_name, stmt.body, stmt.span)
-        specs: dict[str, Spec] = {}
-        signals = tuple(self.signals.values())
-        for stmt in self.module.statements:
-            if isinstance(stmt, ast.SpecDecl) and self.decls.get(stmt.name) is stmt:
-                node, kind = self.spec_formula(stmt.name)
-                if kind == FORMULA:
-                    specs[stmt.name] = Spec(stmt.name, node, stmt.span, signals, self.filename)
-        resolved: dict[str, ast.Node] = {}
-        for name, definition in definitions.items():
-            if not definition.params:
-                body, kind = self.instantiate(name, (), definition.span, _Scope({}))
-                if kind != BAD and isinstance(body, ast.Ref):
-                    resolved[name] = body.body
-        return CheckedModule(dict(self.signals), dict(self.constants), definitions, specs, resolved)
 
     def signal_range(self, stmt: ast.SignalDecl) -> None:
         assert stmt.bounds is not None
@@ -256,6 +221,7 @@ class _Checker:
                 info = self.signals.get(name)
                 if info is not None and self.decls.get(name) is stmt:
                     self.signals[name] = SignalInfo(name, info.index, lo, hi, info.span)
+
 
     def require_constant(self, node: ast.Node, kind: str, raw: ast.Node, what: str,
                          scope: _Scope | None = None) -> float | None:
@@ -275,6 +241,7 @@ class _Checker:
             return None
         return value
 
+
     def constant(self, name: str, chain: tuple[str, ...] = ()) -> float | None:
         state = self.const_state.get(name)
         if state == "done":
@@ -290,6 +257,11 @@ class _Checker:
         if value is not None:
             self.constants[name] = value
         return value
+
+
+class _Names:
+    """Names and calls: definitions checked once on their own, instantiated per argument tuple, recursion refused."""
+
 
     def definition_kind(self, name: str, use_span: Span | None, scope: _Scope | None = None) -> str:
         """Check a definition on its own (parameters unknown) once; its kind, or BAD."""
@@ -316,6 +288,7 @@ class _Checker:
         self.def_kind[name] = kind
         return kind
 
+
     def spec_formula(self, name: str) -> tuple[ast.Node, str]:
         key = (name, ())
         if key in self.instances:
@@ -334,40 +307,17 @@ class _Checker:
         self.instances[key] = (node, kind)
         return node, kind
 
-    # -- expressions and formulas
-    def expr(self, node: ast.Node, scope: _Scope) -> tuple[ast.Node, str]:
-        method = getattr(self, "_" + type(node).__name__)
-        return method(node, scope)
-
-    def formula(self, node: ast.Node, scope: _Scope, where: str) -> ast.Node | None:
-        res, kind = self.expr(node, scope)
-        if kind == NUMBER:
-            self.error("type", f"{where} must be a formula, but this is an arithmetic expression "
-                       "(compare it with a threshold, e.g. 'x > 0')", node.span, scope)
-            return None
-        return res if kind == FORMULA else None
-
-    def number(self, node: ast.Node, scope: _Scope, where: str) -> ast.Node | None:
-        res, kind = self.expr(node, scope)
-        if kind == FORMULA:
-            self.error("type", f"{where} must be a number, but this is a formula", node.span, scope)
-            return None
-        return res if kind == NUMBER else None
-
-    def _Number(self, node: ast.Number, scope: _Scope):
-        return node, NUMBER
-
-    def _BoolConst(self, node: ast.BoolConst, scope: _Scope):
-        return node, FORMULA
 
     def _all_names(self, scope: _Scope) -> list[str]:
         return list(scope.params) + list(self.decls) + list(ast.BUILTINS)
+
 
     def _unknown(self, name: str, span: Span | None, scope: _Scope) -> tuple[ast.Node, str]:
         close = difflib.get_close_matches(name, self._all_names(scope), n=1, cutoff=0.6)
         hint = f"; did you mean '{close[0]}'?" if close else ""
         self.error("unknown-name", f"unknown name '{name}'{hint}", span, scope)
         return ast.BoolConst(False, span=span), BAD
+
 
     def _Name(self, node: ast.Name, scope: _Scope):
         name = node.name
@@ -391,6 +341,7 @@ class _Checker:
                 return node, BAD
             return ast.Constant(name, value, span=node.span), NUMBER
         return self.instantiate(name, (), node.span, scope)
+
 
     def _Call(self, node: ast.Call, scope: _Scope):
         name = node.name
@@ -429,6 +380,7 @@ class _Checker:
         if any(a is None for a in args):
             return node, BAD
         return self.instantiate(name, tuple(args), node.span, scope)  # type: ignore[arg-type]
+
 
     def instantiate(self, name: str, args: tuple[ast.Node, ...], span: Span | None, scope: _Scope):
         decl = self.decls[name]
@@ -469,11 +421,47 @@ class _Checker:
         body, kind = self.instances[key]
         return ast.Ref(name, args, body, span=span), kind
 
+
+class _Arithmetic:
+    """Arithmetic: numbers, operators, built-in functions and their constant domains."""
+
+
+    def expr(self, node: ast.Node, scope: _Scope) -> tuple[ast.Node, str]:
+        method = getattr(self, "_" + type(node).__name__)
+        return method(node, scope)
+
+
+    def formula(self, node: ast.Node, scope: _Scope, where: str) -> ast.Node | None:
+        res, kind = self.expr(node, scope)
+        if kind == NUMBER:
+            self.error("type", f"{where} must be a formula, but this is an arithmetic expression "
+                       "(compare it with a threshold, e.g. 'x > 0')", node.span, scope)
+            return None
+        return res if kind == FORMULA else None
+
+
+    def number(self, node: ast.Node, scope: _Scope, where: str) -> ast.Node | None:
+        res, kind = self.expr(node, scope)
+        if kind == FORMULA:
+            self.error("type", f"{where} must be a number, but this is a formula", node.span, scope)
+            return None
+        return res if kind == NUMBER else None
+
+
+    def _Number(self, node: ast.Number, scope: _Scope):
+        return node, NUMBER
+
+
+    def _BoolConst(self, node: ast.BoolConst, scope: _Scope):
+        return node, FORMULA
+
+
     def _Neg(self, node: ast.Neg, scope: _Scope):
         operand = self.number(node.operand, scope, "the operand of unary '-'")
         if operand is None:
             return node, BAD
         return ast.Neg(operand, span=node.span), NUMBER
+
 
     def _BinOp(self, node: ast.BinOp, scope: _Scope):
         left = self.number(node.left, scope, f"the left operand of '{node.op}'")
@@ -491,11 +479,21 @@ class _Checker:
                 return node, BAD
         return ast.BinOp(node.op, left, right, span=node.span), NUMBER
 
+
     def _check_domain(self, node: ast.Builtin, scope: _Scope) -> None:
         if node.func in ("sqrt", "log"):
             v = const_value(node.args[0])
             if v is not None and (v < 0 or (node.func == "log" and v == 0)):
                 self.error("domain", f"'{node.func}' of the constant {_fmt_num(v)} is undefined", node.span, scope)
+
+
+    def _Param(self, node, scope):
+        return node, NUMBER
+
+
+class _Formulas:
+    """Formulas: Boolean and temporal operators, and their intervals (whole, non-negative steps)."""
+
 
     def _Predicate(self, node: ast.Predicate, scope: _Scope):
         left = self.number(node.left, scope, f"the left side of '{node.op}'")
@@ -504,9 +502,11 @@ class _Checker:
             return node, BAD
         return ast.Predicate(left, node.op, right, span=node.span), FORMULA
 
+
     def _Not(self, node: ast.Not, scope: _Scope):
         operand = self.formula(node.operand, scope, "the operand of 'not'")
         return (ast.Not(operand, span=node.span), FORMULA) if operand is not None else (node, BAD)
+
 
     def _nary(self, node, scope: _Scope, word: str):
         ops = [self.formula(o, scope, f"each operand of '{word}'") for o in node.operands]
@@ -514,11 +514,14 @@ class _Checker:
             return node, BAD
         return type(node)(tuple(ops), span=node.span), FORMULA
 
+
     def _And(self, node: ast.And, scope: _Scope):
         return self._nary(node, scope, "and")
 
+
     def _Or(self, node: ast.Or, scope: _Scope):
         return self._nary(node, scope, "or")
+
 
     def _binary(self, node, scope: _Scope, word: str):
         left = self.formula(node.left, scope, f"the left side of '{word}'")
@@ -527,11 +530,14 @@ class _Checker:
             return node, BAD
         return type(node)(left, right, span=node.span), FORMULA
 
+
     def _Implies(self, node: ast.Implies, scope: _Scope):
         return self._binary(node, scope, "->")
 
+
     def _Iff(self, node: ast.Iff, scope: _Scope):
         return self._binary(node, scope, "<->")
+
 
     def interval(self, interval: ast.Interval | None, word: str, future: bool, span: Span | None,
                  scope: _Scope) -> ast.Interval | None | bool:
@@ -572,6 +578,7 @@ class _Checker:
             return interval
         return ast.Interval(ast.Number(float(lo), str(lo)), ast.Number(float(hi), str(hi)), span=interval.span)
 
+
     def _unary_temporal(self, node, scope: _Scope, word: str, future: bool):
         interval = self.interval(node.interval, word, future, node.span, scope)
         operand = self.formula(node.operand, scope, f"the operand of '{word}'")
@@ -579,27 +586,35 @@ class _Checker:
             return node, BAD
         return type(node)(interval, operand, span=node.span), FORMULA
 
+
     def _Always(self, node, scope):
         return self._unary_temporal(node, scope, "always", True)
+
 
     def _Eventually(self, node, scope):
         return self._unary_temporal(node, scope, "eventually", True)
 
+
     def _Historically(self, node, scope):
         return self._unary_temporal(node, scope, "historically", False)
 
+
     def _Once(self, node, scope):
         return self._unary_temporal(node, scope, "once", False)
+
 
     def _step(self, node, scope, word):
         operand = self.formula(node.operand, scope, f"the operand of '{word}'")
         return (type(node)(operand, span=node.span), FORMULA) if operand is not None else (node, BAD)
 
+
     def _Next(self, node, scope):
         return self._step(node, scope, "next")
 
+
     def _Prev(self, node, scope):
         return self._step(node, scope, "prev")
+
 
     def _binary_temporal(self, node, scope: _Scope, word: str, future: bool):
         interval = self.interval(node.interval, word, future, node.span, scope)
@@ -609,14 +624,61 @@ class _Checker:
             return node, BAD
         return type(node)(interval, left, right, span=node.span), FORMULA
 
+
     def _Until(self, node, scope):
         return self._binary_temporal(node, scope, "until", True)
+
 
     def _Since(self, node, scope):
         return self._binary_temporal(node, scope, "since", False)
 
-    def _Param(self, node, scope):
-        return node, NUMBER
+
+class _Checker(_Reporting, _Declarations, _Names, _Arithmetic, _Formulas):
+    """Checks a module and resolves it: each base class holds one job; this one the state and the order."""
+
+    def __init__(self, module: ast.Module, text: str, filename: str):
+        self.module = module
+        self.text = text
+        self.filename = filename
+        self.errors: list[Diagnostic] = []
+        self.decls: dict[str, ast.Node] = {}
+        self.signals: dict[str, SignalInfo] = {}
+        self.constants: dict[str, float] = {}
+        self.const_state: dict[str, str] = {}
+        self.def_state: dict[str, str] = {}
+        self.def_kind: dict[str, str] = {}
+        self.instances: dict[tuple[str, tuple[ast.Node, ...]], tuple[ast.Node, str]] = {}
+
+
+    def check(self) -> CheckedModule:
+        self.collect()
+        for stmt in self.module.statements:
+            if isinstance(stmt, ast.ConstDecl) and self.decls.get(stmt.name) is stmt:
+                self.constant(stmt.name)
+        for stmt in self.module.statements:
+            if isinstance(stmt, ast.SignalDecl) and stmt.bounds is not None:
+                self.signal_range(stmt)
+        definitions: dict[str, Definition] = {}
+        for stmt in self.module.statements:
+            if isinstance(stmt, ast.DefDecl) and self.decls.get(stmt.name) is stmt:
+                kind = self.definition_kind(stmt.name, stmt.span)
+                if kind != BAD:
+                    kind_name = "formula" if kind == FORMULA else "expression"
+                    definitions[stmt.name] = Definition(stmt.name, stmt.params, kind_name, stmt.body, stmt.span)
+        specs: dict[str, Spec] = {}
+        signals = tuple(self.signals.values())
+        for stmt in self.module.statements:
+            if isinstance(stmt, ast.SpecDecl) and self.decls.get(stmt.name) is stmt:
+                node, kind = self.spec_formula(stmt.name)
+                if kind == FORMULA:
+                    specs[stmt.name] = Spec(stmt.name, node, stmt.span, signals, self.filename)
+        resolved: dict[str, ast.Node] = {}
+        for name, definition in definitions.items():
+            if not definition.params:
+                body, kind = self.instantiate(name, (), definition.span, _Scope({}))
+                if kind != BAD and isinstance(body, ast.Ref):
+                    resolved[name] = body.body
+        return CheckedModule(dict(self.signals), dict(self.constants), definitions, specs, resolved)
 
 
 def ast_walk_args(args: tuple[ast.Node, ...]):

@@ -3,21 +3,28 @@
 from __future__ import annotations
 
 import os
+import sys
 from dataclasses import dataclass
 from pathlib import Path
 
 from . import ast
 from .analysis import horizon, past_depth
 from .check import CheckedModule, Definition, SignalInfo, Spec, check_module
-from .errors import Diagnostic, StlError, StlFileError
+from ..errors import Diagnostic, StlError, StlFileError
 from .parser import parse_module
 
-__all__ = ["Document", "load", "loads", "read_source"]
+__all__ = ["Document", "load", "loads", "read_source", "load_input", "STDIN"]
+
+#: The path that means standard input to ``read_source`` and ``load_input``.
+STDIN = "-"
 
 
 def read_source(path: str | os.PathLike[str]) -> str:
-    """The text of a specification file, or ``StlFileError`` naming the file and the problem."""
+    """The text of a specification file (``-``: standard input), or ``StlFileError`` naming the
+    file and the problem."""
     name = os.fspath(path)
+    if name == STDIN:
+        return decode_source(sys.stdin.buffer.read(), "<stdin>")
     try:
         data = Path(name).read_bytes()
     except FileNotFoundError:
@@ -26,6 +33,11 @@ def read_source(path: str | os.PathLike[str]) -> str:
         raise StlFileError(Diagnostic("file", "is a directory, expected a .stl file", name, 1, 1)) from None
     except OSError as exc:
         raise StlFileError(Diagnostic("file", f"cannot read the file: {exc.strerror or exc}", name, 1, 1)) from None
+    return decode_source(data, name)
+
+
+def decode_source(data: bytes, name: str) -> str:
+    """UTF-8 ``data`` as text (a leading BOM dropped), or an error at the first bad byte."""
     try:
         text = data.decode("utf-8")
     except UnicodeDecodeError as exc:
@@ -123,6 +135,13 @@ def loads(text: str, filename: str = "<string>") -> Document:
         )
     checked = check_module(module, text, filename)
     return Document(filename, text, module, checked)
+
+
+def load_input(path: str) -> Document:
+    """A ``Document`` from the file ``path``, or from standard input for ``-``."""
+    if path == STDIN:
+        return loads(read_source(STDIN), "<stdin>")
+    return load(Path(path))
 
 
 def load(source: str | os.PathLike[str]) -> Document:

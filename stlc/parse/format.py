@@ -9,8 +9,9 @@ associativity rules would build, so a nested ``(a and b) and c`` keeps its paren
 from __future__ import annotations
 
 from . import ast
+from .parser import parse_module
 
-__all__ = ["format_node", "format_module", "format_number", "LINE_WIDTH"]
+__all__ = ["format_node", "format_module", "format_number", "format_text", "LINE_WIDTH"]
 
 LINE_WIDTH = 100
 
@@ -206,4 +207,15 @@ def _align_trailing(rows: list[list[str | None]]) -> list[str]:
         width = max(len(rows[k][0] or "") for k in range(i, j))
         result.extend(f"{(rows[k][0] or '').ljust(width)}  {rows[k][1]}" for k in range(i, j))
         i = j
+    return result
+
+
+def format_text(text: str, filename: str = "<string>") -> str:
+    """``text`` in canonical form, guarded: the result must parse back to the same tree with the
+    same comments, else ``RuntimeError`` (a bug of the formatter; nothing should be written)."""
+    module = parse_module(text, filename)
+    result = format_module(module)
+    again = parse_module(result, filename)
+    if again != module or [c.text for c in again.comments] != [c.text for c in module.comments]:
+        raise RuntimeError(f"the formatter changed the meaning of {filename}; nothing was written")
     return result

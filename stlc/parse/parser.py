@@ -16,7 +16,7 @@ from lark import Lark, Token, Transformer, v_args
 from lark.exceptions import UnexpectedCharacters, UnexpectedInput, UnexpectedToken, VisitError
 
 from . import ast
-from .errors import Diagnostic, Span, StlSyntaxError, source_line_at
+from ..errors import Diagnostic, Span, StlSyntaxError, source_line_at
 
 __all__ = ["parse_module", "grammar_path", "grammar_text", "RESERVED_WORDS", "OPERATOR_LETTERS"]
 

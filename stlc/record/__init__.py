@@ -1,12 +1,11 @@
-"""Recording episodes to MCAP and reading them back (``stlc check`` reads ``.mcap`` traces).
+"""Recording episodes to MCAP (Foxglove-ready) and drawing them.
 
-Importing this package registers the MCAP trace reader for ``.mcap`` files.
+Reading MCAP files back is the trace stage's job (``stlc.traces.read_recording``); it is
+re-exported here for convenience.
 """
 
-from ..traces import register_reader
-from .reader import Recording, read_mcap_traces, read_recording
-from .writer import EpisodeRecord, Recorder, StlRecordError
-
-register_reader(".mcap", read_mcap_traces)
+from ..errors import StlRecordError
+from ..traces.mcap import Recording, read_mcap_traces, read_recording
+from .writer import EpisodeRecord, Recorder
 
 __all__ = ["Recorder", "EpisodeRecord", "StlRecordError", "Recording", "read_recording", "read_mcap_traces"]

@@ -5,11 +5,13 @@ the online monitor's interval over time (or, without monitor data, each episode'
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from pathlib import Path
 
-from .reader import Recording
+from ..errors import input_error
+from ..traces.mcap import Recording, mcap_error, read_recording
 
-__all__ = ["plot_recording"]
+__all__ = ["plot_recording", "plot_file"]
 
 
 def plot_recording(rec: Recording, output: Path, episodes: tuple[int, ...] | None = None,
@@ -26,9 +28,7 @@ def plot_recording(rec: Recording, output: Path, episodes: tuple[int, ...] | Non
     state_eps = sorted({m["episode"] for _, m in rec.decoded("/stlc/state")})
     ids = [e for e in state_eps if episodes is None or e in episodes][:max_episodes]
     if not ids:
-        from .reader import _error
-
-        raise _error("no episode to plot" + (f" among {', '.join(map(str, episodes))}" if episodes else ""),
+        raise mcap_error("no episode to plot" + (f" among {', '.join(map(str, episodes))}" if episodes else ""),
                      rec.path)
     fig, (ax, ax2) = plt.subplots(1, 2, figsize=(11, 5), gridspec_kw={"width_ratios": [1, 1.2]})
     for region in scenario.get("regions", []):
@@ -90,3 +90,14 @@ def plot_recording(rec: Recording, output: Path, episodes: tuple[int, ...] | Non
     fig.savefig(output, dpi=120)
     plt.close(fig)
     return len(ids)
+
+
+def plot_file(recording: str, output: str, *, episodes: tuple[int, ...] | None = None, force: bool = False,
+              warn: Callable[[str], None] = lambda note: None) -> int:
+    """Draw the recording's episodes to ``output`` (refused if it exists, unless ``force``)."""
+    if Path(output).exists() and not force:
+        raise input_error("exists; pass --force to overwrite it", output)
+    rec = read_recording(recording)
+    for note in rec.warnings:
+        warn(note)
+    return plot_recording(rec, Path(output), episodes=episodes)

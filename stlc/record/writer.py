@@ -23,14 +23,10 @@ from typing import Any
 from mcap.writer import CompressionType, Writer
 
 from .. import __version__
-from ..parse.errors import Diagnostic, StlError
+from ..errors import Diagnostic, StlRecordError
 from . import schemas
 
 __all__ = ["Recorder", "EpisodeRecord", "StlRecordError"]
-
-
-class StlRecordError(StlError):
-    """A recording that cannot be written as asked: existing file, bad values, misuse."""
 
 
 def _record_error(message: str, path: str) -> StlRecordError:

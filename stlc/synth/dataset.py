@@ -23,24 +23,23 @@ from __future__ import annotations
 import json
 import os
 from collections.abc import Callable
-from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
+from concurrent.futures import FIRST_COMPLETED, Future, wait
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from ..parse.errors import Diagnostic, StlError
+from ..errors import Diagnostic, StlDatasetError
+from ..files import atomic_path, write_json
+from . import workers as workers_
+from .config import SynthConfig
+from .runner import REPORTED_SEMANTICS
 
 __all__ = ["Dataset", "generate_dataset", "load_dataset", "import_arrays", "StlDatasetError", "FORMAT"]
 
 FORMAT = "stlc-dataset"
 VERSION = 1
-SEMANTICS = ("agm", "agm-unshifted", "standard")
-
-
-class StlDatasetError(StlError):
-    """A dataset directory that cannot be used as asked (mismatch, missing files, bad arrays)."""
 
 
 def _error(message: str, path: str | os.PathLike[str]) -> StlDatasetError:
@@ -64,55 +63,6 @@ class Dataset:
         return int(self.states.shape[0])
 
 
-# ----------------------------------------------------------------------------- workers
-
-_WORKER: dict[str, Any] = {}
-
-
-def _make_synthesizer(config: dict[str, Any]):
-    import torch
-
-    from ..parse.document import loads
-    from .runner import Synthesizer
-    from .scenario import Scenario, loads_scenario
-
-    torch.set_num_threads(1)
-    doc = loads(config["spec_text"], config["spec_file"])
-    if config["scenario_text"] is not None:
-        scenario = loads_scenario(config["scenario_text"], config["scenario_path"])
-    else:
-        scenario = Scenario(path="<no scenario>", name=Path(config["spec_file"]).stem)
-    import dataclasses
-
-    scenario = dataclasses.replace(scenario, spec=config["spec_name"])
-    return Synthesizer(doc, scenario, dynamics=config["dynamics"], method=config["method"])
-
-
-def _worker_init(config: dict[str, Any]) -> None:
-    _WORKER["synth"] = _make_synthesizer(config)
-
-
-def _run_shard(shard: int, batch: int, seed: int) -> dict[str, np.ndarray]:
-    synth = _WORKER["synth"]
-    results = synth.run_batch(list(range(shard * batch, (shard + 1) * batch)), seed)
-    return _pack(results)
-
-
-def _pack(results) -> dict[str, np.ndarray]:
-    out = {
-        "index": np.array([r.index for r in results], dtype=np.int64),
-        "states": np.stack([r.states for r in results]),
-        "reference": np.stack([r.reference for r in results]),
-        "applied": np.stack([r.applied for r in results]),
-        "safe": np.array([r.safe for r in results]),
-        "satisfied": np.array([r.satisfied for r in results]),
-        "seconds": np.array([r.episode_seconds for r in results]),
-    }
-    for s in SEMANTICS:
-        out[f"robustness_{s}"] = np.array([r.robustness[s] for r in results])
-    return out
-
-
 # ----------------------------------------------------------------------------- storage
 
 
@@ -122,9 +72,8 @@ def _shard_path(root: Path, shard: int) -> Path:
 
 def _write_shard(root: Path, shard: int, arrays: dict[str, np.ndarray]) -> None:
     path = _shard_path(root, shard)
-    tmp = path.with_suffix(".tmp.npz")
-    np.savez(tmp, **arrays)
-    os.replace(tmp, path)
+    with atomic_path(path, suffix=".npz") as tmp:
+        np.savez(tmp, **arrays)
 
 
 def _read_shard(path: Path) -> dict[str, np.ndarray] | None:
@@ -138,28 +87,26 @@ def _read_shard(path: Path) -> dict[str, np.ndarray] | None:
 _IDENTITY = ("format", "version", "spec_text", "spec_name", "scenario_text", "dynamics", "method", "seed", "batch")
 
 
-def generate_dataset(config: dict[str, Any], out: str | os.PathLike[str], *, target: int, seed: int = 0,
+def generate_dataset(config: SynthConfig, out: str | os.PathLike[str], *, target: int, seed: int = 0,
                      batch: int = 50, workers: int = 1, ray_address: str | None = None,
                      progress: Callable[[int, int], None] | None = None) -> Dataset:
     """Run episodes until ``target`` are safe and satisfying; store and return them.
 
-    ``config``: ``spec_text``, ``spec_file``, ``spec_name``, ``scenario_text``, ``scenario_path``,
-    ``dynamics``, ``method`` (see ``stlc dataset``). ``progress(satisfying, episodes)`` is called as
-    shards finish. An existing directory made with the same identity is resumed; one made
-    differently is an error (choose another directory).
+    ``progress(satisfying, episodes)`` is called as shards finish. An existing directory made with
+    the same identity is resumed; one made differently is an error (choose another directory).
     """
     if target < 1:
         raise _error(f"the number of trajectories must be at least 1, got {target}", out)
     root = Path(out)
-    synth = _make_synthesizer(config)  # fails early on a bad spec or scenario, in this process
+    synth = config.build()  # fails early on a bad spec or scenario, in this process
     meta = {
-        "format": FORMAT, "version": VERSION, **{k: config[k] for k in ("spec_text", "spec_name", "scenario_text",
-                                                                         "spec_file", "scenario_path")},
+        "format": FORMAT, "version": VERSION, **{k: getattr(config, k) for k in (
+            "spec_text", "spec_name", "scenario_text", "spec_file", "scenario_path")},
         "dynamics": synth.dynamics.name, "method": synth.method, "seed": seed, "batch": batch,
         "semantics": synth.scenario.semantics, "horizon": synth.K,
         "state_names": list(synth.dynamics.state_names), "control_names": list(synth.dynamics.control_names),
         "u_low": list(synth.dynamics.u_low), "u_high": list(synth.dynamics.u_high),
-        "dynamics_options": synth.scenario.dynamics_options if config["dynamics"] in (None, synth.scenario.dynamics) else {},
+        "dynamics_options": synth.scenario.dynamics_options if config.dynamics in (None, synth.scenario.dynamics) else {},
     }
     meta_path = root / "meta.json"
     if meta_path.exists():
@@ -180,9 +127,7 @@ def generate_dataset(config: dict[str, Any], out: str | os.PathLike[str], *, tar
         if arrays is not None:
             done[int(path.stem.split("-")[1])] = arrays
     meta["target"] = target
-    tmp = meta_path.with_suffix(".json.tmp")
-    tmp.write_text(json.dumps(meta, indent=2) + "\n", encoding="utf-8")
-    os.replace(tmp, meta_path)
+    write_json(meta_path, meta)
 
     def satisfying_prefix() -> tuple[int, int]:
         count, episodes, shard = 0, 0, 0
@@ -202,12 +147,12 @@ def generate_dataset(config: dict[str, Any], out: str | os.PathLike[str], *, tar
         if ray_address is not None:
             _run_with_ray(config, root, done, batch, seed, target, satisfying_prefix, report, ray_address, workers)
         elif workers <= 1:
-            _WORKER["synth"] = synth
+            workers_.use_synthesizer(synth)
             shard = 0
             while satisfying_prefix()[0] < target:
                 while shard in done:
                     shard += 1
-                arrays = _run_shard(shard, batch, seed)
+                arrays = workers_.run_shard(shard, batch, seed)
                 _write_shard(root, shard, arrays)
                 done[shard] = arrays
                 report()
@@ -225,18 +170,14 @@ def _next_shards(done: dict[int, Any], running: set[int], start: int):
 
 
 def _run_with_processes(config, root, done, batch, seed, target, satisfying_prefix, report, workers) -> None:
-    import multiprocessing
-
-    context = multiprocessing.get_context("spawn")  # fork after torch threads is unsafe
-    with ProcessPoolExecutor(max_workers=workers, mp_context=context, initializer=_worker_init,
-                             initargs=(config,)) as pool:
+    with workers_.process_pool(config, workers) as pool:
         running: dict[Future, int] = {}
         shards = _next_shards(done, set(), 0)
         try:
             while satisfying_prefix()[0] < target:
                 while len(running) < workers:
                     s = next(shards)
-                    running[pool.submit(_run_shard, s, batch, seed)] = s
+                    running[pool.submit(workers_.run_shard, s, batch, seed)] = s
                 finished, _ = wait(running, return_when=FIRST_COMPLETED)
                 for fut in finished:
                     s = running.pop(fut)
@@ -260,10 +201,10 @@ def _run_with_ray(config, root, done, batch, seed, target, satisfying_prefix, re
     @ray.remote(num_cpus=1)
     class ShardWorker:  # a warm worker: the synthesizer is built once per actor
         def __init__(self, config):
-            _worker_init(config)
+            workers_.init_worker(config)
 
         def run(self, shard, batch, seed):
-            return _run_shard(shard, batch, seed)
+            return workers_.run_shard(shard, batch, seed)
 
     n = max(1, workers if workers > 1 else int(ray.available_resources().get("CPU", 1)))
     actors = [ShardWorker.remote(config) for _ in range(n)]
@@ -302,7 +243,7 @@ def load_dataset(path: str | os.PathLike[str], target: int | None = None) -> Dat
     if meta.get("format") != FORMAT:
         raise _error(f"meta.json is not an stlc dataset (format {meta.get('format')!r})", meta_path)
     target = int(target or meta.get("target") or 0) or None
-    states, reference, indices, robustness = [], [], [], {s: [] for s in SEMANTICS}
+    states, reference, indices, robustness = [], [], [], {s: [] for s in REPORTED_SEMANTICS}
     episodes, seconds, shard, count = 0, 0.0, 0, 0
     while True:
         path_s = _shard_path(root, shard)
@@ -324,7 +265,7 @@ def load_dataset(path: str | os.PathLike[str], target: int | None = None) -> Dat
         states.append(a["states"][keep])
         reference.append(a["reference"][keep])
         indices.append(a["index"][keep])
-        for s in SEMANTICS:
+        for s in REPORTED_SEMANTICS:
             robustness[s].append(a[f"robustness_{s}"][keep])
         episodes += used
         seconds += float(a["seconds"][:used].sum())
@@ -348,9 +289,9 @@ def import_arrays(states: np.ndarray, reference: np.ndarray, meta: dict[str, Any
     (root / "shards").mkdir(parents=True, exist_ok=True)
     arrays = {"index": np.arange(M), "states": states, "reference": reference, "applied": reference,
               "safe": np.ones(M, bool), "satisfied": np.ones(M, bool), "seconds": np.zeros(M)}
-    for s in SEMANTICS:
+    for s in REPORTED_SEMANTICS:
         arrays[f"robustness_{s}"] = robustness[s]
     _write_shard(root, 0, arrays)
     meta = {"format": FORMAT, "version": VERSION, "target": M, "batch": M, **meta}
-    (root / "meta.json").write_text(json.dumps(meta, indent=2) + "\n", encoding="utf-8")
+    write_json(root / "meta.json", meta)
     return load_dataset(root)

@@ -19,12 +19,15 @@ from typing import Any
 import numpy as np
 import torch
 
+from ..errors import Diagnostic, StlDynamicsError
+
 __all__ = ["Dynamics", "DYNAMICS", "register_dynamics", "make_dynamics", "unicycle", "single_integrator",
            "double_integrator", "linear_system", "StlDynamicsError"]
 
 
-class StlDynamicsError(ValueError):
-    """A dynamics model that cannot be built as asked (unknown name, bad matrices or bounds)."""
+def _error(message: str) -> StlDynamicsError:
+    """A model that cannot be built; the synthesizer puts the scenario's file and line on it."""
+    return StlDynamicsError(Diagnostic("dynamics", message, "<dynamics>", 0, 0))
 
 
 StepFn = Callable[[torch.Tensor, torch.Tensor], torch.Tensor]
@@ -54,11 +57,11 @@ class Dynamics:
     def __post_init__(self) -> None:
         m = len(self.control_names)
         if len(self.u_low) != m or len(self.u_high) != m:
-            raise StlDynamicsError(f"{self.name}: {m} controls ({', '.join(self.control_names)}) but "
+            raise _error(f"{self.name}: {m} controls ({', '.join(self.control_names)}) but "
                                    f"{len(self.u_low)} lower and {len(self.u_high)} upper bounds")
         for name, lo, hi in zip(self.control_names, self.u_low, self.u_high):
             if not (math.isfinite(lo) and math.isfinite(hi) and lo < hi):
-                raise StlDynamicsError(f"{self.name}: control '{name}' needs finite bounds lo < hi, got [{lo}, {hi}]")
+                raise _error(f"{self.name}: control '{name}' needs finite bounds lo < hi, got [{lo}, {hi}]")
 
     @property
     def n(self) -> int:
@@ -183,11 +186,11 @@ def _linear(name: str, A, B, states: Sequence[str], controls: Sequence[str], low
         B = B.reshape(-1, 1)
     n, m = B.shape
     if A.shape != (n, n):
-        raise StlDynamicsError(f"{name}: A has shape {A.shape}, expected ({n}, {n}) to match B {B.shape}")
+        raise _error(f"{name}: A has shape {A.shape}, expected ({n}, {n}) to match B {B.shape}")
     if len(states) != n or len(controls) != m:
-        raise StlDynamicsError(f"{name}: {n} states and {m} controls, but names {list(states)} and {list(controls)}")
+        raise _error(f"{name}: {n} states and {m} controls, but names {list(states)} and {list(controls)}")
     if not (np.isfinite(A).all() and np.isfinite(B).all()):
-        raise StlDynamicsError(f"{name}: A and B must be finite")
+        raise _error(f"{name}: A and B must be finite")
     step, rollout = _linear_functions(A, B)
     return Dynamics(name, tuple(states), tuple(controls), tuple(float(v) for v in low), tuple(float(v) for v in high),
                     step, rollout, matrices=(A, B), dt=dt, description=description)
@@ -227,13 +230,13 @@ def linear_system(system, *, dt: float | None = None, low: Sequence[float], high
     import control
 
     if not isinstance(system, control.StateSpace):
-        raise StlDynamicsError(f"{name}: expected a control.StateSpace, got {type(system).__name__}")
+        raise _error(f"{name}: expected a control.StateSpace, got {type(system).__name__}")
     if system.isctime(strict=True):
         if dt is None or not dt > 0:
-            raise StlDynamicsError(f"{name}: a continuous-time system needs a time step dt > 0 to be discretised")
+            raise _error(f"{name}: a continuous-time system needs a time step dt > 0 to be discretised")
         system = control.c2d(system, dt, method="zoh")
     elif dt is not None and system.dt not in (True, None) and not math.isclose(float(system.dt), dt):
-        raise StlDynamicsError(f"{name}: the system is discrete with dt = {system.dt}, but dt = {dt} was asked")
+        raise _error(f"{name}: the system is discrete with dt = {system.dt}, but dt = {dt} was asked")
     step_dt = float(system.dt) if system.dt not in (True, None) else 1.0
     states = list(states) if states is not None else list(system.state_labels)
     controls = list(controls) if controls is not None else list(system.input_labels)
@@ -254,7 +257,7 @@ DYNAMICS: dict[str, Callable[..., Dynamics]] = {
 def register_dynamics(name: str, factory: Callable[..., Dynamics]) -> None:
     """Make ``factory`` available as ``--dynamics name`` (it is called with the scenario's options)."""
     if not name or not all(c.isalnum() or c in "-_" for c in name):
-        raise StlDynamicsError(f"a dynamics name is letters, digits, '-' and '_', got {name!r}")
+        raise _error(f"a dynamics name is letters, digits, '-' and '_', got {name!r}")
     DYNAMICS[name] = factory
 
 
@@ -273,16 +276,16 @@ def make_dynamics(name: str, options: dict[str, Any] | None = None) -> Dynamics:
             A = np.atleast_2d(np.asarray(options.pop("A"), dtype=float))
             B = np.asarray(options.pop("B"), dtype=float)
         except KeyError as exc:
-            raise StlDynamicsError(f"linear dynamics need the matrix {exc.args[0]} in the scenario's [dynamics] table") from None
+            raise _error(f"linear dynamics need the matrix {exc.args[0]} in the scenario's [dynamics] table") from None
         B = B.reshape(-1, 1) if B.ndim == 1 else B
         continuous = bool(options.pop("continuous", False))
         dt = options.pop("dt", None)
         states = options.pop("states", None)
         controls = options.pop("controls", None)
         if options:
-            raise StlDynamicsError(f"linear dynamics: unknown option(s) {', '.join(sorted(options))}")
+            raise _error(f"linear dynamics: unknown option(s) {', '.join(sorted(options))}")
         if low is None or high is None:
-            raise StlDynamicsError("linear dynamics need control bounds 'low' and 'high'")
+            raise _error("linear dynamics need control bounds 'low' and 'high'")
         n, m = B.shape
         states = states or [f"q{i}" for i in range(n)]
         controls = controls or [f"u{i}" for i in range(m)]
@@ -290,11 +293,11 @@ def make_dynamics(name: str, options: dict[str, Any] | None = None) -> Dynamics:
                             states=list(states), inputs=list(controls))
         return linear_system(system, dt=dt if continuous else None, low=low, high=high)
     if name not in DYNAMICS:
-        raise StlDynamicsError(f"unknown dynamics '{name}'; choose one of {', '.join([*DYNAMICS, 'linear'])}")
+        raise _error(f"unknown dynamics '{name}'; choose one of {', '.join([*DYNAMICS, 'linear'])}")
     try:
         dyn = DYNAMICS[name](**options)
     except TypeError as exc:
-        raise StlDynamicsError(f"{name}: bad option in the scenario's [dynamics] table: {exc}") from None
+        raise _error(f"{name}: bad option in the scenario's [dynamics] table: {exc}") from None
     if low is not None or high is not None:
         dyn = dyn.with_bounds(low if low is not None else dyn.u_low, high if high is not None else dyn.u_high)
     return dyn

@@ -30,7 +30,7 @@ from ..parse.format import format_node
 from ..compile.expression import Expression
 from .dynamics import Dynamics
 
-__all__ = ["Target", "Goal", "goals_of", "Tour", "tours_of", "TourSteering"]
+__all__ = ["Target", "Goal", "goals_of", "Tour", "tours_of", "TourSteering", "StateRobustness"]
 
 
 @dataclass(frozen=True)
@@ -142,7 +142,7 @@ def tours_of(goals: list[Goal], limit: int = 12) -> list[Tour]:
     return tours[:limit]
 
 
-class _StateRobustness:
+class StateRobustness:
     """The standard robustness of a formula without temporal operators at states ``(M, ns)``.
 
     A few tensor operations, where the general compiler would cost a module call per state test.
@@ -257,7 +257,7 @@ class TourSteering:
                     targets.append(t)
         self.targets = targets
         names = tuple(x.name for x in spec.signals)
-        self.inside = [_StateRobustness(t.spec.formula, names) for t in targets]
+        self.inside = [StateRobustness(t.spec.formula, names) for t in targets]
         self.stage_target = [[targets.index(t) for t in tour.targets] for tour in tours]
         self.lattice = lattice
         self.lookahead = lookahead

@@ -16,9 +16,11 @@ from typing import Any
 import numpy as np
 import torch
 
+from .config import SynthConfig
 from .dataset import Dataset
 from .rnn import LstmPolicy, RnnController
-from .runner import EpisodeResult, Synthesizer
+from .runner import REPORTED_SEMANTICS, EpisodeResult, Synthesizer
+from .workers import process_pool, relabel_chunk
 
 __all__ = ["evaluate", "authors_arrays", "mode_labels", "consistent_subset", "relabel", "fit_policy"]
 
@@ -30,7 +32,7 @@ def _mean(values) -> float:
 
 def _robustness_stats(results: list[EpisodeResult], prefix: str) -> dict[str, float]:
     out = {}
-    for s in ("agm", "agm-unshifted", "standard"):
+    for s in REPORTED_SEMANTICS:
         key = s.replace("-", "_")
         out[f"{prefix}_mean_robustness_{key}"] = _mean(r.robustness[s] for r in results)
         out[f"{prefix}_mean_robustness_{key}_successful"] = _mean(r.robustness[s] for r in results if r.success)
@@ -72,7 +74,7 @@ def evaluate(policy: LstmPolicy, synth: Synthesizer, *, tests: int = 1000, seed:
         "rnn_failed_tests": [r.index for r in rnn if not r.success][:100],
     }
     if dataset is not None:
-        for s in ("agm", "agm-unshifted", "standard"):
+        for s in REPORTED_SEMANTICS:
             report[f"dataset_mean_robustness_{s.replace('-', '_')}"] = float(np.mean(dataset.robustness[s]))
         report["dataset_size"] = dataset.size
     direct_results: list[EpisodeResult] = []
@@ -112,7 +114,7 @@ def authors_arrays(Q: np.ndarray, U: np.ndarray, control_scale: tuple[float, ...
     states = np.ascontiguousarray(np.transpose(Q, (0, 2, 1)), dtype=np.float64)
     reference = np.ascontiguousarray(np.transpose(U, (0, 2, 1)) * np.asarray(control_scale), dtype=np.float64)
     with torch.no_grad():
-        trace = synth.problem.to_spec(torch.as_tensor(states))
+        trace = synth.to_spec(torch.as_tensor(states))
         rob = {s: f(trace).numpy() for s, f in synth.final.items()}
     return states, reference, rob
 
@@ -123,17 +125,17 @@ def mode_labels(states: np.ndarray, synth: Synthesizer) -> np.ndarray:
     For phi1 this is A (0) or B (1). The first alternative whose robustness is positive within the
     goal's window counts; -1 where none is.
     """
-    from .guesses import _StateRobustness, goals_of
+    from .guesses import StateRobustness, goals_of
 
     goals = [g for g in goals_of(synth.spec) if len(g.alternatives) > 1]
     names = tuple(s.name for s in synth.spec.signals)
-    trace = synth.problem.to_spec(torch.as_tensor(states)).numpy()
+    trace = synth.to_spec(torch.as_tensor(states)).numpy()
     labels = np.full((states.shape[0], len(goals)), -1, dtype=np.int64)
     for j, goal in enumerate(goals):
         lo, hi = goal.lo, min(goal.hi, trace.shape[1] - 1)
         first = np.full((states.shape[0], len(goal.alternatives)), np.iinfo(np.int64).max)
         for a, target in enumerate(goal.alternatives):
-            inside = _StateRobustness(target.spec.formula, names)(torch.as_tensor(trace[:, lo : hi + 1])).numpy() > 0
+            inside = StateRobustness(target.spec.formula, names)(torch.as_tensor(trace[:, lo : hi + 1])).numpy() > 0
             hit = inside.any(1)
             first[hit, a] = inside[hit].argmax(1)
         some = first.min(1) < np.iinfo(np.int64).max
@@ -164,34 +166,23 @@ def consistent_subset(states: np.ndarray, labels: np.ndarray, neighbours: int = 
     return keep
 
 
-def _relabel_shard(states: np.ndarray, indices: list[int], seed: int):
-    from .dataset import _WORKER
-
-    return _WORKER["synth"].relabel(states, indices, seed)
-
-
 def relabel(synth: Synthesizer, states: np.ndarray, indices: list[int], seed: int, *, batch: int = 50,
-            workers: int = 1, worker_config: dict[str, Any] | None = None) -> tuple[np.ndarray, np.ndarray]:
-    """``synth.relabel`` over many trajectories, in batches, on ``workers`` processes if asked."""
+            workers: int = 1, worker_config: SynthConfig | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """``synth.relabel`` over many trajectories, in batches, on ``workers`` processes if asked
+    (``worker_config`` rebuilds ``synth`` in each)."""
     chunks = [(states[i : i + batch], indices[i : i + batch]) for i in range(0, len(indices), batch)]
     if workers <= 1 or worker_config is None or len(chunks) == 1:
         parts = [synth.relabel(X, idx, seed) for X, idx in chunks]
     else:
-        import multiprocessing
-        from concurrent.futures import ProcessPoolExecutor
-
-        from .dataset import _worker_init
-
-        with ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn"),
-                                 initializer=_worker_init, initargs=(worker_config,)) as pool:
-            parts = list(pool.map(_relabel_shard, [X for X, _ in chunks], [idx for _, idx in chunks],
+        with process_pool(worker_config, workers) as pool:
+            parts = list(pool.map(relabel_chunk, [X for X, _ in chunks], [idx for _, idx in chunks],
                                   [seed] * len(chunks)))
     return np.concatenate([p[0] for p in parts]), np.concatenate([p[1] for p in parts])
 
 
 def fit_policy(dataset: Dataset, synth: Synthesizer, config, *, consistent: bool = True, dagger_rounds: int = 5,
                dagger_size: int = 500, dagger_epochs: int | None = None, workers: int = 1,
-               worker_config: dict[str, Any] | None = None, on_stage=None, on_epoch=None, checkpoint=None):
+               worker_config: SynthConfig | None = None, on_stage=None, on_epoch=None, checkpoint=None):
     """Train the LSTM on ``dataset`` (optionally its consistent subset), then ``dagger_rounds`` of DAgger.
 
     Returns the policy and what was done (sizes, losses, seconds per stage). ``checkpoint(policy,

@@ -23,14 +23,10 @@ from ..compile.semantics import make_semantics
 from ..parse import ast
 from ..parse.analysis import horizon
 from ..parse.check import Spec
-from ..parse.errors import Diagnostic, StlError
+from ..errors import Diagnostic, StlSynthError
 from .dynamics import Dynamics
 
 __all__ = ["PlanOptimizer", "Solution", "DirectProblem", "MpcProblem", "StlSynthError", "state_to_spec_index"]
-
-
-class StlSynthError(StlError):
-    """A spec, scenario or dynamics that the synthesizer cannot work with."""
 
 
 def synth_error(message: str, file: str = "<scenario>", line: int = 1, column: int = 1) -> StlSynthError:
@@ -172,8 +168,8 @@ class TightenedRobustness(Robustness):
         self._polarity = _polarities(spec.formula)
         self._shifts: dict[tuple, torch.Tensor] = {}
 
-    def _predicate_values(self, node: ast.Predicate, x: torch.Tensor) -> torch.Tensor:
-        value = super()._predicate_values(node, x)
+    def predicate_values(self, node: ast.Predicate, x: torch.Tensor) -> torch.Tensor:
+        value = super().predicate_values(node, x)
         sign = self._polarity.get(id(node), 0)
         if not sign:
             return value

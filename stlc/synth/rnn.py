@@ -24,16 +24,13 @@ import numpy as np
 import torch
 from torch import nn
 
-from ..parse.errors import Diagnostic, StlError
+from ..errors import Diagnostic, StlModelError
+from ..files import atomic_path
 
 __all__ = ["LstmPolicy", "TrainConfig", "train_policy", "save_policy", "load_policy", "RnnController",
            "StlModelError"]
 
 MODEL_FORMAT = "stlc-lstm-policy"
-
-
-class StlModelError(StlError):
-    """A model file that cannot be loaded."""
 
 
 class LstmPolicy(nn.Module):
@@ -98,8 +95,10 @@ class NumpyStepper:
         return self.mid + self.half * np.tanh(self.head_W @ x + self.head_b)
 
 
-@dataclass
+@dataclass(frozen=True)
 class TrainConfig:
+    """The network and its optimisation (``stlc train``'s options)."""
+
     epochs: int = 300
     hidden: int = 64
     layers: int = 2
@@ -194,9 +193,8 @@ def save_policy(policy: LstmPolicy, path: str | os.PathLike[str], info: dict[str
     payload = {"format": MODEL_FORMAT, "config": dict(policy.config), "state_dict": policy.state_dict(),
                "info": info}
     target = Path(path)
-    tmp = target.with_suffix(target.suffix + ".tmp")
-    torch.save(payload, tmp)
-    os.replace(tmp, target)
+    with atomic_path(target) as tmp:
+        torch.save(payload, tmp)
 
 
 def load_policy(path: str | os.PathLike[str]) -> tuple[LstmPolicy, dict[str, Any]]:

@@ -1,18 +1,17 @@
-"""The direct solution: episodes of reference solve -> CBF filter -> step, batched over episodes.
+"""Episodes: plan -> CBF filter -> step, batched over episodes, under any registered method.
 
-At each step k of an episode: solve the reference problem (Pb. 2.A over the rest of the horizon,
-or Pb. 2.B over an MPC window) with the history fixed, take the first control, make it safe with
-the CBF filter (Pb. 3), apply it plus the scenario's disturbance, repeat. Episodes run in lockstep
-batches (one tensor program for all their starts); an episode's random draws come from its own
-generator, seeded by ``(seed, episode index)``, so its result does not depend on the batch it ran
-in. What makes the solve reliable (``guesses`` and ``PlanOptimizer``): every solve starts from the
-previous plan shifted (warm start), guesses aimed at the spec's targets from the current state and
-time, and uniform random guesses; a solve whose best plan is not satisfying is redone at once with
-many more starts and iterations (a rescue).
+At each step k of an episode: the method's planner (``methods``; ``direct`` and ``mpc`` are in
+``gradient``) plans the remaining controls with the history fixed, the first control is made safe
+by the CBF filter (Pb. 3) and applied plus the scenario's disturbance, and so on. Episodes run in
+lockstep batches (one tensor program for all their starts); an episode's random draws
+(``EpisodeDraw``) come from its own generator, seeded by ``(seed, episode index)``, so its result
+does not depend on the batch it ran in. ``EpisodeBatch`` is shared with the RNN controller, which
+differs only in how it makes the reference control.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 from collections.abc import Callable
@@ -24,16 +23,31 @@ import torch
 
 from ..compile import compile as compile_spec
 from ..compile.expression import Expression
+from ..errors import StlDynamicsError
 from ..parse.document import Document
 from .cbf import CbfFilter, circle_barriers
 from .dynamics import Dynamics, make_dynamics
-from .guesses import TourSteering, goals_of, tours_of
-from .reference import DirectProblem, MpcProblem, PlanOptimizer, Solution, synth_error
+from .methods import get_method
+from .reference import synth_error
 from .scenario import Scenario
 
-__all__ = ["Synthesizer", "EpisodeBatch", "EpisodeResult", "RunSummary"]
+__all__ = ["Synthesizer", "EpisodeBatch", "EpisodeDraw", "EpisodeResult", "RunSummary", "summarize",
+           "REPORTED_SEMANTICS"]
 
+#: The semantics every executed episode is scored in (results, datasets, reports). ``smooth`` is
+#: left out: it needs a temperature and says nothing these do not.
 REPORTED_SEMANTICS = ("agm", "agm-unshifted", "standard")
+
+
+@dataclass(frozen=True)
+class EpisodeDraw:
+    """The random draws of one episode: initial state ``q0 (n,)``, circular obstacles ``(centre,
+    radius)``, disturbance ``w (K, n)``, and the generator that seeds the planner's randomness."""
+
+    q0: np.ndarray
+    obstacles: tuple[tuple[np.ndarray, float], ...]
+    w: np.ndarray
+    generator: torch.Generator
 
 
 @dataclass
@@ -117,11 +131,11 @@ class EpisodeBatch:
         self.synth, self.indices, self.seed = synth, indices, seed
         dyn, K, E = synth.dynamics, synth.K, len(indices)
         dtype, device = synth.dtype, synth.device
-        self.draws = [synth._draw(i, seed) for i in indices]
+        self.draws = [synth.draw(i, seed) for i in indices]
         self.states = torch.zeros(E, K + 1, dyn.n, dtype=dtype, device=device)
-        self.states[:, 0] = torch.tensor(np.array([d["q0"] for d in self.draws]), dtype=dtype, device=device)
-        self.w = torch.tensor(np.array([d["w"] for d in self.draws]), dtype=dtype, device=device)
-        self.barrier = synth._barrier_fn(self.draws) if synth.cbf is not None else None
+        self.states[:, 0] = torch.tensor(np.array([d.q0 for d in self.draws]), dtype=dtype, device=device)
+        self.w = torch.tensor(np.array([d.w for d in self.draws]), dtype=dtype, device=device)
+        self.barrier = synth.barrier_fn(self.draws) if synth.cbf is not None else None
         self.reference = torch.zeros(E, K, dyn.m, dtype=dtype, device=device)
         self.applied = torch.zeros_like(self.reference)
         self.changed = torch.zeros(E, K, dtype=torch.bool)
@@ -136,7 +150,7 @@ class EpisodeBatch:
         self._observe(0)
 
     def _observe(self, k: int) -> None:
-        v = self._monitor.update(self.synth.problem.to_spec(self.states[:, k]).cpu())
+        v = self._monitor.update(self.synth.to_spec(self.states[:, k]).cpu())
         for e, out in enumerate(self.intervals):
             out.append((float(v.lower[e]), float(v.upper[e]), v.verdict[e]))
 
@@ -164,7 +178,7 @@ class EpisodeBatch:
         """One ``EpisodeResult`` per episode: robustness of the executed trajectory, safety, timings."""
         synth, E, K = self.synth, len(self.indices), self.synth.K
         with torch.no_grad():
-            trace = synth.problem.to_spec(self.states)
+            trace = synth.to_spec(self.states)
             rob = {s: f(trace).cpu().numpy() for s, f in synth.final.items()}
             b_values = (self.barrier(self.states, None).cpu().numpy() if self.barrier is not None
                         else np.zeros((E, K + 1, 0)))
@@ -177,7 +191,7 @@ class EpisodeBatch:
                 barrier_names=synth.barrier_names, barriers=b_values[e], cbf_changed=self.changed[e].numpy(),
                 cbf_feasible=self.feasible[e].numpy(),
                 obstacles=[{"center": [float(c[0]), float(c[1])], "radius": float(r)}
-                           for c, r in self.draws[e]["obstacles"]],
+                           for c, r in self.draws[e].obstacles],
                 robustness={s: float(v[e]) for s, v in rob.items()}, planned_robustness=self.planned[e].numpy(),
                 rescues=int(self.rescues[e]), monitor=self.intervals[e], safe=bool((b_values[e] > 0).all()),
                 satisfied=bool(rob[sem][e] > 0), reference_seconds=list(self.reference_seconds),
@@ -185,7 +199,8 @@ class EpisodeBatch:
         return out
 
 class Synthesizer:
-    """Runs the direct solution (whole horizon or MPC) of ``document``'s spec under ``scenario``."""
+    """Runs episodes of ``document``'s spec under ``scenario`` with a registered method
+    (``direct``, ``mpc``, ...): plans, the CBF filter, the dynamics and the scenario's draws."""
 
     def __init__(self, document: Document, scenario: Scenario, *, dynamics: str | Dynamics | None = None,
                  method: str | None = None, device: torch.device | str | None = None,
@@ -195,30 +210,12 @@ class Synthesizer:
         self.spec = document.spec(scenario.spec)
         self.device = torch.device(device) if device is not None else torch.device("cpu")
         self.dtype = dtype
-        if isinstance(dynamics, Dynamics):
-            self.dynamics = dynamics
-        else:
-            name = dynamics or scenario.dynamics
-            if name is None:
-                raise synth_error("no dynamics: give --dynamics NAME or set [dynamics] name in the scenario",
-                                  scenario.path)
-            options = scenario.dynamics_options if (dynamics is None or dynamics == scenario.dynamics) else {}
-            self.dynamics = make_dynamics(name, options)
+        self.dynamics = dynamics if isinstance(dynamics, Dynamics) else self._make_dynamics(dynamics)
         self.method = method or scenario.method
-        sem = scenario.semantics
-        if self.method == "direct":
-            self.problem: DirectProblem | MpcProblem = DirectProblem(self.spec, self.dynamics, semantics=sem,
-                                                                     lam=scenario.lam, margin=scenario.solver.margin)
-        elif self.method == "mpc":
-            self.problem = MpcProblem(self.spec, self.dynamics, semantics=sem, lam=scenario.lam, h_p=scenario.h_p,
-                                      margin=scenario.solver.margin)
-        else:
-            raise synth_error(f"unknown method '{self.method}'; expected direct or mpc", scenario.path)
-        self.K = self.problem.K
-        self.optimizer = PlanOptimizer(self.dynamics, lr=scenario.solver.learning_rate,
-                                       patience=scenario.solver.patience)
-        self.tours = tours_of(goals_of(self.spec))
-        self.steering = TourSteering(self.spec, self.dynamics, self.tours, self.problem.index)
+        line, column = scenario.where("", "method") if method is None else (0, 0)
+        self.planner = get_method(self.method, scenario.path if method is None else "--method", line,
+                                  column).planner(self.spec, self.dynamics, scenario, dtype=dtype, device=self.device)
+        self.K = self.planner.K
         self._check_scenario()
         self.barrier_exprs = [Expression(self.document.expression(b), self.dynamics.state_names, b)
                               for b in scenario.barriers]
@@ -226,6 +223,24 @@ class Synthesizer:
         n_barriers = len(self.barrier_names)
         self.cbf = (CbfFilter(self.dynamics, alpha=scenario.alpha, weights=scenario.weights) if n_barriers else None)
         self.final = {s: compile_spec(self.spec, s, check_finite=False) for s in REPORTED_SEMANTICS}
+
+    def _make_dynamics(self, name: str | None) -> Dynamics:
+        """The named model with the scenario's options; errors point at the scenario's [dynamics]."""
+        sc = self.scenario
+        name = name or sc.dynamics
+        if name is None:
+            raise synth_error("no dynamics: give --dynamics NAME or set [dynamics] name in the scenario", sc.path)
+        options = sc.dynamics_options if name == sc.dynamics else {}
+        try:
+            return make_dynamics(name, options)
+        except StlDynamicsError as exc:
+            line, column = sc.where("dynamics", "name") if sc.dynamics is not None else (0, 0)
+            raise StlDynamicsError([dataclasses.replace(d, file=sc.path, line=line, column=column)
+                                    for d in exc.diagnostics]) from None
+
+    def to_spec(self, states: torch.Tensor) -> torch.Tensor:
+        """States ``(..., n)`` as the spec's signals, in the document's order."""
+        return self.planner.to_spec(states)
 
     # -- set-up checks
     def _check_scenario(self) -> None:
@@ -243,7 +258,8 @@ class Synthesizer:
                               f"{', '.join(dyn.state_names)}", sc.path, *sc.where("obstacles", "center"))
 
     # -- random draws of one episode
-    def _draw(self, index: int, seed: int) -> dict[str, Any]:
+    def draw(self, index: int, seed: int) -> EpisodeDraw:
+        """Episode ``index``'s draws for ``seed``: the same whatever batch it runs in."""
         rng = np.random.default_rng([seed, index])
         dyn, sc = self.dynamics, self.scenario
         q0 = np.zeros(dyn.n)
@@ -251,21 +267,23 @@ class Synthesizer:
             if name in sc.initial:
                 lo, hi = sc.initial[name]
                 q0[i] = rng.uniform(lo, hi)
-        obstacles = [(np.asarray(o.center) + np.asarray(o.spread) * rng.uniform(0, 1, 2), o.radius)
-                     for o in sc.obstacles]
+        obstacles = tuple((np.asarray(o.center) + np.asarray(o.spread) * rng.uniform(0, 1, 2), o.radius)
+                          for o in sc.obstacles)
         w = np.zeros((self.K, dyn.n))
         for i, name in enumerate(dyn.state_names):
             if name in sc.disturbance:
                 lo, hi = sc.disturbance[name]
                 w[:, i] = rng.uniform(lo, hi, self.K)
-        gen = torch.Generator().manual_seed(int(rng.integers(0, 2**62)))
-        return {"q0": q0, "obstacles": obstacles, "w": w, "gen": gen}
+        generator = torch.Generator().manual_seed(int(rng.integers(0, 2**62)))
+        return EpisodeDraw(q0, obstacles, w, generator)
 
-    def _barrier_fn(self, draws: list[dict[str, Any]]):
+    def barrier_fn(self, draws: list[EpisodeDraw]) -> Callable[[torch.Tensor, torch.Tensor | None], torch.Tensor]:
+        """``b(q, rows) -> (..., L)``: every barrier of the episodes ``draws`` (obstacles, then the
+        scenario's barrier expressions, less the CBF margin) at states ``q``."""
         n_obs = len(self.scenario.obstacles)
-        centers = torch.tensor(np.array([[c for c, _ in d["obstacles"]] for d in draws]).reshape(len(draws), n_obs, 2),
+        centers = torch.tensor(np.array([[c for c, _ in d.obstacles] for d in draws]).reshape(len(draws), n_obs, 2),
                                dtype=self.dtype, device=self.device)
-        radii = torch.tensor([[r for _, r in d["obstacles"]] for d in draws], dtype=self.dtype,
+        radii = torch.tensor([[r for _, r in d.obstacles] for d in draws], dtype=self.dtype,
                              device=self.device).reshape(len(draws), n_obs)
         circles = circle_barriers(centers, radii) if n_obs else None
         exprs = self.barrier_exprs
@@ -281,61 +299,6 @@ class Synthesizer:
 
         return barrier
 
-    # -- one solve for a batch
-    def _guesses(self, history: torch.Tensor, k: int, steps: int, warm: torch.Tensor | None,
-                 draws: list[dict[str, Any]], total: int) -> torch.Tensor:
-        m = self.dynamics.m
-        parts = []
-        if warm is not None:
-            parts.append(warm[:, None])
-        if self.tours:
-            aimed = self.steering(history, k, steps)
-            parts.append(aimed[:, : max(0, total - len(parts))])
-        used = sum(p.shape[1] for p in parts)
-        n_random = max(total - used, 0)
-        if n_random:
-            lo, hi = self.dynamics.bounds(history)
-            rand = torch.stack([torch.rand((n_random, steps, m), generator=d["gen"], dtype=self.dtype)
-                                for d in draws]).to(self.device)
-            parts.append(lo + (hi - lo) * rand)
-        return torch.cat(parts, dim=1)
-
-    def _solve(self, history: torch.Tensor, k: int, warm: torch.Tensor | None, draws) -> tuple[Solution, torch.Tensor]:
-        st = self.scenario.solver
-        steps = self.problem.steps(k)
-        guesses = self._guesses(history, k, steps, warm, draws, st.starts)
-        iters = st.iterations_first if (k == 0 or warm is None) else st.iterations
-        sol = self.optimizer.maximize(self.problem.evaluator(history, k, guesses.shape[1]), guesses, iters)
-        bad = ~self.problem.satisfied(sol)
-        rescued = torch.zeros_like(bad)
-        if bool(bad.any()):
-            rows = bad.nonzero().squeeze(-1)
-            sub_draws = [draws[i] for i in rows.tolist()]
-            again = self._guesses(history[rows], k, steps, sol.controls[rows], sub_draws, st.rescue_starts)
-            extra = self.optimizer.maximize(self.problem.evaluator(history[rows], k, again.shape[1]), again,
-                                            st.rescue_iterations)
-            keep_old = (sol.feasible[rows] & ~extra.feasible) | (
-                (sol.feasible[rows] == extra.feasible) & (sol.value[rows] >= extra.value))
-            pick = lambda old, new: torch.where(  # noqa: E731
-                keep_old.reshape(-1, *([1] * (old.dim() - 1))), old[rows], new)
-            controls = sol.controls.clone()
-            controls[rows] = pick(sol.controls, extra.controls)
-            value, feasible, rob = sol.value.clone(), sol.feasible.clone(), sol.robustness.clone()
-            value[rows], feasible[rows], rob[rows] = (pick(sol.value, extra.value), pick(sol.feasible, extra.feasible),
-                                                      pick(sol.robustness, extra.robustness))
-            sol = Solution(controls, value, feasible, rob)
-            rescued[rows] = True
-        return sol, rescued
-
-    def _shift(self, plan: torch.Tensor, k_next: int) -> torch.Tensor:
-        """The previous plan moved one step on, fitted to the next problem's length."""
-        steps = self.problem.steps(k_next)
-        rest = plan[:, 1:]
-        if rest.shape[1] >= steps:
-            return rest[:, :steps]
-        pad = plan[:, -1:].expand(-1, steps - rest.shape[1], -1)
-        return torch.cat([rest, pad], dim=1)
-
     # -- episodes
     def run_batch(self, indices: list[int], seed: int,
                   on_step: Callable[[int], None] | None = None) -> list[EpisodeResult]:
@@ -344,12 +307,12 @@ class Synthesizer:
         warm = None
         for k in range(self.K):
             t0 = time.perf_counter()
-            sol, rescued = self._solve(batch.states[:, : k + 1], k, warm, batch.draws)
+            plan = self.planner.plan(batch.states[:, : k + 1], k, warm, batch.draws)
             t1 = time.perf_counter()
-            batch.planned[:, k] = sol.robustness.cpu()
-            batch.rescues += rescued.long().cpu()
-            batch.step(k, sol.controls[:, 0], t0, t1)
-            warm = self._shift(sol.controls, k + 1) if k + 1 < self.K else None
+            batch.planned[:, k] = plan.robustness.cpu()
+            batch.rescues += plan.rescued.long().cpu()
+            batch.step(k, plan.controls[:, 0], t0, t1)
+            warm = self.planner.shift(plan.controls, k + 1) if k + 1 < self.K else None
             if on_step is not None:
                 on_step(len(indices))
         return batch.results()
@@ -361,18 +324,18 @@ class Synthesizer:
         exactly as in an episode (warm start, aimed guesses, rescue). Returns the controls
         ``(E, K, m)`` and the robustness of each step's best plan ``(E, K)``.
         """
-        draws = [self._draw(i, seed) for i in indices]
+        draws = [self.draw(i, seed) for i in indices]
         hist = torch.as_tensor(states, dtype=self.dtype, device=self.device)
         E, K = hist.shape[0], self.K
         controls = torch.zeros(E, K, self.dynamics.m, dtype=self.dtype)
         planned = torch.zeros(E, K, dtype=self.dtype)
         warm = None
         for k in range(K):
-            sol, _ = self._solve(hist[:, : k + 1], k, warm, draws)
-            controls[:, k] = sol.controls[:, 0].cpu()
-            ok = self.problem.satisfied(sol)
-            planned[:, k] = torch.where(ok, sol.robustness, torch.full_like(sol.robustness, -1.0)).cpu()
-            warm = self._shift(sol.controls, k + 1) if k + 1 < K else None
+            plan = self.planner.plan(hist[:, : k + 1], k, warm, draws)
+            controls[:, k] = plan.controls[:, 0].cpu()
+            planned[:, k] = torch.where(plan.satisfied, plan.robustness,
+                                        torch.full_like(plan.robustness, -1.0)).cpu()
+            warm = self.planner.shift(plan.controls, k + 1) if k + 1 < K else None
         return controls.numpy(), planned.numpy()
 
     def run(self, episodes: int, seed: int = 0, batch: int = 32, recorder=None,

@@ -9,25 +9,19 @@ Unknown keys and wrong types are errors naming the file, line and key.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import os
 import re
 import tomllib
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from ..parse.errors import Diagnostic, StlError
+from ..errors import Diagnostic, StlScenarioError
 
 __all__ = ["Scenario", "Obstacle", "SolverSettings", "load_scenario", "StlScenarioError"]
-
-
-#: the robustness semantics a reference solve can maximise (stlc.compile's registry)
-SEMANTIC_NAMES = ("agm", "agm-unshifted", "standard", "smooth")
-
-
-class StlScenarioError(StlError):
-    """A scenario file that cannot be used: TOML syntax, unknown keys, wrong types or values."""
 
 
 @dataclass(frozen=True)
@@ -88,21 +82,6 @@ class Scenario:
         return out
 
 
-_KEYS: dict[str, dict[str, type | tuple[type, ...]]] = {
-    "": {"name": str, "spec": str, "method": str, "semantics": str, "lambda": (int, float)},
-    "dynamics": {"name": str, "low": list, "high": list, "A": list, "B": list, "continuous": bool,
-                 "dt": (int, float), "states": list, "controls": list, "bound": (int, float)},
-    "initial": {},  # state name -> [lo, hi]
-    "cbf": {"alpha": (int, float), "weights": list, "barriers": list, "margin": (int, float)},
-    "disturbance": {},  # state name -> [lo, hi]
-    "mpc": {"h_p": int},
-    "solver": {"starts": int, "iterations_first": int, "iterations": int, "rescue_starts": int,
-               "rescue_iterations": int, "learning_rate": (int, float), "margin": (int, float),
-               "patience": int},
-    "scene": {"workspace": list, "regions": list, "safe_set": dict},
-}
-
-
 def _line_of(text: str, table: str, key: str) -> tuple[int, int]:
     """Where ``key`` is set in ``[table]`` (best effort: the first such line after the header)."""
     lines = text.splitlines()
@@ -131,7 +110,147 @@ def load_scenario(path: str | os.PathLike[str]) -> Scenario:
     return loads_scenario(text, name)
 
 
+# ----------------------------------------------------------------------------- validation, table-driven
+
+
+class _Reader:
+    """Reads one scenario text: every value checked with the file, line and key of an error."""
+
+    def __init__(self, text: str, name: str):
+        self.text, self.name = text, name
+
+    def fail(self, table: str, key: str, message: str) -> StlScenarioError:
+        line, col = _line_of(self.text, table, key)
+        where = f"{table}.{key}" if table else key
+        return StlScenarioError(Diagnostic("scenario", f"'{where}': {message}", self.name, line, col))
+
+    def typed(self, table: str, key: str, value: Any, kind: type | tuple[type, ...]) -> Any:
+        bad_bool = isinstance(value, bool) and kind is not bool
+        if not isinstance(value, kind) or bad_bool:
+            raise self.fail(table, key, f"expected {_type_name(kind)}, got {value!r}")
+        return value
+
+    def pair(self, table: str, key: str, value: Any, ordered: bool = True) -> tuple[float, float]:
+        what = "[low, high]" if ordered else "[x, y]"
+        if not (isinstance(value, list) and len(value) == 2 and all(_is_number(v) for v in value)):
+            raise self.fail(table, key, f"expected {what} (two numbers), got {value!r}")
+        lo, hi = float(value[0]), float(value[1])
+        if not (math.isfinite(lo) and math.isfinite(hi)):
+            raise self.fail(table, key, f"expected finite numbers, got [{lo}, {hi}]")
+        if ordered and not lo <= hi:
+            raise self.fail(table, key, f"expected finite low <= high, got [{lo}, {hi}]")
+        return lo, hi
+
+
+# A field reader: (reader, table, key, value) -> the dataclass value, raising with the place.
+FieldRead = Callable[[_Reader, str, str, Any], Any]
+
+
+def _text(r: _Reader, table: str, key: str, v: Any) -> str:
+    return r.typed(table, key, v, str)
+
+
+def _number(low: float | None = None, high: float | None = None, *, strictly: bool = False) -> FieldRead:
+    def read(r: _Reader, table: str, key: str, v: Any) -> float:
+        x = float(r.typed(table, key, v, (int, float)))
+        if low is not None and high is not None and not low <= x <= high:
+            raise r.fail(table, key, f"expected a number in [{low:g}, {high:g}], got {x}")
+        if low is not None and (x <= low if strictly else x < low):
+            raise r.fail(table, key, f"expected a positive number, got {v!r}" if strictly
+                         else f"expected a number >= {low:g}, got {x}")
+        return x
+    return read
+
+
+def _integer(low: int) -> FieldRead:
+    def read(r: _Reader, table: str, key: str, v: Any) -> int:
+        n = r.typed(table, key, v, int)
+        if n < low:
+            raise r.fail(table, key, f"expected a positive number, got {v!r}" if low > 0
+                         else f"expected an integer >= {low}, got {n}")
+        return n
+    return read
+
+
+def _choice(names: Callable[[], tuple[str, ...]], quoted: bool = False) -> FieldRead:
+    def read(r: _Reader, table: str, key: str, v: Any) -> str:
+        value, known = r.typed(table, key, v, str), names()
+        if value not in known:
+            expected = " or ".join(f"'{n}'" for n in known) if quoted else f"one of {', '.join(known)}"
+            raise r.fail(table, key, f"expected {expected}, got '{value}'")
+        return value
+    return read
+
+
+def _weights(r: _Reader, table: str, key: str, v: Any) -> tuple[float, ...]:
+    r.typed(table, key, v, list)
+    if not all(_is_number(w) and w > 0 for w in v):
+        raise r.fail(table, key, f"expected positive numbers, got {v!r}")
+    return tuple(float(w) for w in v)
+
+
+def _barrier_names(r: _Reader, table: str, key: str, v: Any) -> tuple[str, ...]:
+    r.typed(table, key, v, list)
+    if not all(isinstance(b, str) for b in v):
+        raise r.fail(table, key, "expected names of expression definitions of the spec, e.g. [\"safe_disc\"]")
+    return tuple(v)
+
+
+def _any(kind: type | tuple[type, ...]) -> FieldRead:
+    return lambda r, table, key, v: r.typed(table, key, v, kind)
+
+
+def _bounds(r: _Reader, table: str, key: str, v: Any) -> list:
+    if not (isinstance(v, list) and v and all(_is_number(x) and math.isfinite(x) for x in v)):
+        raise r.fail(table, key, f"expected finite numbers, one per control, got {v!r}")
+    return v
+
+
+def _method_names() -> tuple[str, ...]:
+    from .methods import method_names
+
+    return method_names()
+
+
+def _semantics_names() -> tuple[str, ...]:
+    from ..compile.semantics import SEMANTICS_NAMES
+
+    return SEMANTICS_NAMES
+
+
+#: TOML table ("" for the top level) -> key -> (Scenario field, reader). ``solver`` is derived
+#: from ``SolverSettings``' fields; ``initial``, ``disturbance``, ``obstacles`` and the options of
+#: ``dynamics`` have keys of the user's choosing and are read below.
+_FIELDS: dict[str, dict[str, tuple[str, FieldRead]]] = {
+    "": {"name": ("name", _text), "spec": ("spec", _text), "method": ("method", _choice(_method_names, True)),
+         "semantics": ("semantics", _choice(_semantics_names)), "lambda": ("lam", _number(0))},
+    "cbf": {"alpha": ("alpha", _number(0, 1)), "weights": ("weights", _weights),
+            "barriers": ("barriers", _barrier_names), "margin": ("cbf_margin", _number(0))},
+    "mpc": {"h_p": ("h_p", _integer(0))},
+    "dynamics": {"name": ("dynamics", _text)},
+}
+#: Options of ``[dynamics]`` passed to the model (``make_dynamics``), with their checks.
+_DYNAMICS_OPTIONS: dict[str, FieldRead] = {
+    "low": _bounds, "high": _bounds, "A": _any(list), "B": _any(list), "continuous": _any(bool),
+    "dt": _any((int, float)), "states": _any(list), "controls": _any(list), "bound": _any((int, float)),
+}
+_SCENE_KEYS: dict[str, FieldRead] = {"workspace": _any(list), "regions": _any(list), "safe_set": _any(dict)}
+_PAIR_TABLES = {"initial": "initial", "disturbance": "disturbance"}  # table -> field: state name -> [lo, hi]
+
+
+def _solver_reader(f: dataclasses.Field) -> FieldRead:
+    zero_ok = f.name in ("margin", "patience")
+    if f.type in ("int", int):
+        return _integer(0 if zero_ok else 1)
+    return _number(0, strictly=not zero_ok) if not zero_ok else _number(0)
+
+
+_SOLVER_FIELDS = {f.name: _solver_reader(f) for f in dataclasses.fields(SolverSettings)}
+_TABLES = ("dynamics", "initial", "cbf", "disturbance", "mpc", "solver", "scene")
+
+
 def loads_scenario(text: str, name: str = "<scenario>") -> Scenario:
+    """Parse and validate scenario ``text`` (from file ``name``, for the messages)."""
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
@@ -139,111 +258,69 @@ def loads_scenario(text: str, name: str = "<scenario>") -> Scenario:
         line, col = (int(m.group(1)), int(m.group(2))) if m else (1, 1)
         msg = re.sub(r"\s*\(at line \d+, column \d+\)", "", str(exc))
         raise StlScenarioError(Diagnostic("toml", f"invalid TOML: {msg}", name, line, col)) from None
-
-    def fail(table: str, key: str, message: str) -> StlScenarioError:
-        line, col = _line_of(text, table, key)
-        where = f"{table}.{key}" if table else key
-        return StlScenarioError(Diagnostic("scenario", f"'{where}': {message}", name, line, col))
-
-    def number_pair(table: str, key: str, value: Any, ordered: bool = True) -> tuple[float, float]:
-        what = "[low, high]" if ordered else "[x, y]"
-        if not (isinstance(value, list) and len(value) == 2
-                and all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in value)):
-            raise fail(table, key, f"expected {what} (two numbers), got {value!r}")
-        lo, hi = float(value[0]), float(value[1])
-        if not (math.isfinite(lo) and math.isfinite(hi)):
-            raise fail(table, key, f"expected finite numbers, got [{lo}, {hi}]")
-        if ordered and not lo <= hi:
-            raise fail(table, key, f"expected finite low <= high, got [{lo}, {hi}]")
-        return lo, hi
-
+    r = _Reader(text, name)
+    values: dict[str, Any] = {"path": name, "text": text}
     for key, value in data.items():
-        if isinstance(value, dict) or (key == "obstacles" and isinstance(value, list)):
-            continue
-        allowed = _KEYS[""]
-        if key not in allowed:
-            raise fail("", key, f"unknown key; expected one of {', '.join([*allowed, *[k for k in _KEYS if k], 'obstacles'])}")
-        if not isinstance(value, allowed[key]) or isinstance(value, bool):
-            raise fail("", key, f"expected {_type_name(allowed[key])}, got {value!r}")
-    for table, body in data.items():
-        if not isinstance(body, dict):
-            continue
-        if table not in _KEYS or not table:
-            raise fail("", table, f"unknown table [{table}]; expected one of "
-                       f"{', '.join('[' + k + ']' for k in _KEYS if k)} or [[obstacles]]")
-        allowed = _KEYS[table]
-        for key, value in body.items():
-            if table in ("initial", "disturbance"):
-                continue
-            if key not in allowed:
-                raise fail(table, key, f"unknown key in [{table}]; expected one of {', '.join(allowed)}")
-            if not isinstance(value, allowed[key]) or (isinstance(value, bool) and allowed[key] is not bool):
-                raise fail(table, key, f"expected {_type_name(allowed[key])}, got {value!r}")
+        if key == "obstacles" and isinstance(value, list):
+            values["obstacles"] = _obstacles(r, value)
+        elif isinstance(value, dict):
+            _table(r, key, value, values)
+        elif key in _FIELDS[""]:
+            field_name, read = _FIELDS[""][key]
+            values[field_name] = read(r, "", key, value)
+        else:
+            known = [*_FIELDS[""], *_TABLES, "obstacles"]
+            raise r.fail("", key, f"unknown key; expected one of {', '.join(known)}")
+    values.setdefault("name", Path(name).stem)
+    return Scenario(**values)
 
-    top = {k: v for k, v in data.items() if not isinstance(v, (dict, list))}
-    method = top.get("method", "direct")
-    if method not in ("direct", "mpc"):
-        raise fail("", "method", f"expected 'direct' or 'mpc', got '{method}'")
-    semantics = top.get("semantics", "agm")
-    if semantics not in SEMANTIC_NAMES:
-        raise fail("", "semantics", f"expected one of {', '.join(SEMANTIC_NAMES)}, got '{semantics}'")
-    dyn = dict(data.get("dynamics", {}))
-    dyn_name = dyn.pop("name", None)
-    for key in ("low", "high"):
-        value = dyn.get(key)
-        if value is not None and not (value and all(isinstance(v, (int, float)) and not isinstance(v, bool)
-                                                    and math.isfinite(v) for v in value)):
-            raise fail("dynamics", key, f"expected finite numbers, one per control, got {value!r}")
-    initial = {k: number_pair("initial", k, v) for k, v in data.get("initial", {}).items()}
-    disturbance = {k: number_pair("disturbance", k, v) for k, v in data.get("disturbance", {}).items()}
-    obstacles = []
-    raw_obstacles = data.get("obstacles", [])
-    if not isinstance(raw_obstacles, list):
-        raise fail("", "obstacles", "expected an array of tables [[obstacles]]")
-    for i, o in enumerate(raw_obstacles):
+
+def _table(r: _Reader, table: str, body: dict[str, Any], values: dict[str, Any]) -> None:
+    """One ``[table]`` into ``values`` (Scenario fields)."""
+    if table not in _TABLES:
+        raise r.fail("", table, f"unknown table [{table}]; expected one of "
+                     f"{', '.join('[' + k + ']' for k in _TABLES)} or [[obstacles]]")
+    if table in _PAIR_TABLES:
+        values[_PAIR_TABLES[table]] = {k: r.pair(table, k, v) for k, v in body.items()}
+        return
+    fields = _FIELDS.get(table, {})
+    options = {"dynamics": _DYNAMICS_OPTIONS, "solver": _SOLVER_FIELDS, "scene": _SCENE_KEYS}.get(table, {})
+    collected: dict[str, Any] = {}
+    for key, value in body.items():
+        if key in fields:
+            field_name, read = fields[key]
+            values[field_name] = read(r, table, key, value)
+        elif key in options:
+            collected[key] = options[key](r, table, key, value)
+        else:
+            raise r.fail(table, key, f"unknown key in [{table}]; expected one of {', '.join([*fields, *options])}")
+    if table == "dynamics":
+        values["dynamics_options"] = collected
+    elif table == "solver":
+        values["solver"] = SolverSettings(**collected)
+    elif table == "scene":
+        values["scene"] = collected
+
+
+def _obstacles(r: _Reader, raw: list[Any]) -> tuple[Obstacle, ...]:
+    out = []
+    for i, o in enumerate(raw):
         if not isinstance(o, dict):
-            raise fail("", "obstacles", "expected an array of tables [[obstacles]]")
+            raise r.fail("", "obstacles", "expected an array of tables [[obstacles]]")
         unknown = set(o) - {"center", "spread", "radius"}
         if unknown:
-            raise fail("obstacles", sorted(unknown)[0], f"unknown key in obstacle {i + 1}; expected center, spread, radius")
-        center = number_pair("obstacles", "center", o.get("center"), ordered=False)
-        spread = number_pair("obstacles", "spread", o.get("spread", [0.0, 0.0]), ordered=False)
+            raise r.fail("obstacles", sorted(unknown)[0], f"unknown key in obstacle {i + 1}; expected center, spread, radius")
+        center = r.pair("obstacles", "center", o.get("center"), ordered=False)
+        spread = r.pair("obstacles", "spread", o.get("spread", [0.0, 0.0]), ordered=False)
         radius = o.get("radius")
-        if not isinstance(radius, (int, float)) or isinstance(radius, bool) or not radius > 0:
-            raise fail("obstacles", "radius", f"obstacle {i + 1}: expected a positive radius, got {radius!r}")
-        obstacles.append(Obstacle(center, spread, float(radius)))
-    cbf = data.get("cbf", {})
-    alpha = float(cbf.get("alpha", 0.7))
-    if not 0.0 <= alpha <= 1.0:
-        raise fail("cbf", "alpha", f"expected a number in [0, 1], got {alpha}")
-    weights = cbf.get("weights")
-    if weights is not None:
-        if not all(isinstance(w, (int, float)) and not isinstance(w, bool) and w > 0 for w in weights):
-            raise fail("cbf", "weights", f"expected positive numbers, got {weights!r}")
-        weights = tuple(float(w) for w in weights)
-    barriers = cbf.get("barriers", [])
-    if not all(isinstance(b, str) for b in barriers):
-        raise fail("cbf", "barriers", "expected names of expression definitions of the spec, e.g. [\"safe_disc\"]")
-    margin = float(cbf.get("margin", 0.0))
-    if margin < 0:
-        raise fail("cbf", "margin", f"expected a number >= 0, got {margin}")
-    solver_raw = data.get("solver", {})
-    for key, value in solver_raw.items():
-        if not (value > 0 or (key in ("margin", "patience") and value == 0)):
-            raise fail("solver", key, f"expected a positive number, got {value!r}")
-    solver = SolverSettings(**solver_raw)
-    h_p = data.get("mpc", {}).get("h_p", 0)
-    if h_p < 0:
-        raise fail("mpc", "h_p", f"expected an integer >= 0, got {h_p}")
-    lam = float(top.get("lambda", 0.0))
-    if lam < 0:
-        raise fail("", "lambda", f"expected a number >= 0, got {lam}")
-    return Scenario(
-        path=name, name=str(top.get("name", Path(name).stem)), spec=top.get("spec"), method=method,
-        semantics=semantics, dynamics=dyn_name, dynamics_options=dyn, lam=lam,
-        initial=initial, obstacles=tuple(obstacles), barriers=tuple(barriers), alpha=alpha, weights=weights,
-        cbf_margin=margin, disturbance=disturbance, h_p=int(h_p), solver=solver,
-        scene=dict(data.get("scene", {})), text=text)
+        if not _is_number(radius) or not radius > 0:
+            raise r.fail("obstacles", "radius", f"obstacle {i + 1}: expected a positive radius, got {radius!r}")
+        out.append(Obstacle(center, spread, float(radius)))
+    return tuple(out)
+
+
+def _is_number(v: Any) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool)
 
 
 def _type_name(t: type | tuple[type, ...]) -> str:

@@ -105,7 +105,7 @@ def test_signals_used_in_order_of_first_use() -> None:
 def test_case_study_specs_have_the_papers_horizons() -> None:
     from pathlib import Path
 
-    root = Path(__file__).resolve().parents[1] / "specs"
+    root = Path(__file__).resolve().parents[2] / "specs"
     cs1 = loads((root / "cs1.stl").read_text(), "cs1.stl")
     phi1 = cs1.spec("phi1").formula
     assert cs1.horizon("phi1") == 20

@@ -15,58 +15,12 @@ from hypothesis import strategies as st
 import stlc
 from stlc.compile import StlTraceError, StlWarning
 from stlc.parse import StlError, ast, horizon, loads
+from tests.support.reference import reference, rho
+from tests.support.strategies import HEADER, close, formulas, rtamt_formulas, signals
 
-from reference import reference, rho
-
-ROOT = Path(__file__).resolve().parents[1]
-DATA = Path(__file__).resolve().parent / "data"
+ROOT = Path(__file__).resolve().parents[2]
+DATA = Path(__file__).resolve().parents[2] / "tests" / "data"
 SEMANTICS = ["standard", "agm", "agm-unshifted", "smooth"]
-HEADER = "signal x, y, z in [-1, 1]\n"
-
-# ----------------------------------------------------------------------------- formula strategy
-
-predicates = st.one_of(
-    st.builds(lambda s, op, c: f"{s} {op} {c}", st.sampled_from("xyz"), st.sampled_from([">", ">=", "<", "<="]),
-              st.sampled_from(["0", "0.25", "-0.3", "0.5"])),
-    st.builds(lambda a, b: f"{a} - {b} >= 0.1", st.sampled_from("xyz"), st.sampled_from("xyz")),
-    st.builds(lambda a: f"abs({a}) < 0.6", st.sampled_from("xyz")),
-    st.builds(lambda a, b: f"0.5 * {a} + {b} / 2 > 0", st.sampled_from("xyz"), st.sampled_from("xyz")),
-)
-
-
-def intervals(max_hi: int = 4):
-    return st.tuples(st.integers(0, max_hi), st.integers(0, max_hi)).map(lambda p: f"[{min(p)}, {max(p)}]")
-
-
-def _compound(children, past_unbounded: bool = True, iff: bool = True, consts: bool = True):
-    past_iv = st.one_of(st.just(""), intervals()) if past_unbounded else intervals()
-    options = [
-        st.builds(lambda a: f"not ({a})", children),
-        st.lists(children, min_size=2, max_size=3).map(lambda xs: " and ".join(f"({x})" for x in xs)),
-        st.lists(children, min_size=2, max_size=3).map(lambda xs: " or ".join(f"({x})" for x in xs)),
-        st.builds(lambda a, b: f"({a}) -> ({b})", children, children),
-        st.builds(lambda i, a: f"always{i} ({a})", intervals(), children),
-        st.builds(lambda i, a: f"eventually{i} ({a})", intervals(), children),
-        st.builds(lambda i, a, b: f"({a}) until{i} ({b})", intervals(), children, children),
-        st.builds(lambda i, a: f"historically{i} ({a})", past_iv, children),
-        st.builds(lambda i, a: f"once{i} ({a})", past_iv, children),
-        st.builds(lambda i, a, b: f"({a}) since{i} ({b})", past_iv, children, children),
-        st.builds(lambda a: f"next ({a})", children),
-        st.builds(lambda a: f"prev ({a})", children),
-    ]
-    if iff:
-        options.append(st.builds(lambda a, b: f"({a}) <-> ({b})", children, children))
-    return st.one_of(options)
-
-
-leaves = st.one_of(predicates, st.sampled_from(["true", "false"]))
-formulas = st.recursive(leaves, _compound, max_leaves=6)
-rtamt_formulas = st.recursive(predicates, lambda c: _compound(c, iff=False), max_leaves=6)
-
-
-def signals(length: int, rng: np.random.Generator) -> np.ndarray:
-    return rng.uniform(-1, 1, size=(2, length, 3))
-
 
 def _brute(spec: stlc.parse.Spec, trace: np.ndarray, sem: str, temperature: float = 10.0) -> np.ndarray:
     h = horizon(spec.formula)
@@ -77,13 +31,6 @@ def _brute(spec: stlc.parse.Spec, trace: np.ndarray, sem: str, temperature: floa
         for t in range(trace.shape[1] - h):
             out[b, t] = rho(spec.formula, data, t, ref)
     return out
-
-
-def _close(got: np.ndarray, want: np.ndarray, tol: float = 1e-9) -> bool:
-    both_inf = np.isinf(got) & np.isinf(want) & (np.sign(got) == np.sign(want))
-    with np.errstate(invalid="ignore"):  # inf - inf where both are the same infinity
-        near = np.abs(got - want) <= tol * np.maximum(1.0, np.abs(want))
-    return bool(np.all(both_inf | near))
 
 
 @settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.too_slow])
@@ -97,8 +44,8 @@ def test_matches_brute_force_reference(formula: str, semantics: str, extra: int,
     got = f.signal(torch.from_numpy(trace)).numpy()
     want = _brute(spec, trace, semantics)
     assert got.shape == want.shape
-    assert _close(got, want), (formula, semantics, got, want)
-    assert _close(f(torch.from_numpy(trace)).numpy(), want[:, 0])
+    assert close(got, want), (formula, semantics, got, want)
+    assert close(f(torch.from_numpy(trace)).numpy(), want[:, 0])
 
 
 def _rtamt_text(node: ast.Node) -> str:
@@ -145,7 +92,7 @@ def test_standard_matches_rtamt_discrete_time_offline(formula: str, extra: int, 
     data.update({name: trace[:, i].tolist() for i, name in enumerate("xyz")})
     want = np.array([v for _, v in peer.evaluate(data)])[: trace.shape[0] - h]
     got = stlc.compile(spec, "standard").signal(torch.from_numpy(trace)).numpy()
-    assert _close(got, want, 1e-12), (formula, got, want)
+    assert close(got, want, 1e-12), (formula, got, want)
 
 
 # ----------------------------------------------------------------------------- hand-computed cases

@@ -12,13 +12,12 @@ import pytest
 from click.testing import CliRunner
 
 from stlc.cli import EXIT_INPUT, EXIT_OK, EXIT_VIOLATED, main
+from tests.support import run
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 CS1 = str(ROOT / "specs" / "cs1.stl")
 
 
-def run(*args: str, input: str | None = None):
-    return CliRunner().invoke(main, list(args), input=input, catch_exceptions=False)
 
 
 def test_info_shows_phi1_with_horizon_20() -> None:

@@ -11,12 +11,17 @@ import torch
 
 import stlc
 from stlc.synth.dynamics import single_integrator, unicycle
-from stlc.synth.guesses import goals_of, tours_of
-from stlc.synth.reference import DirectProblem, MpcProblem, PlanOptimizer, StlSynthError, TightenedRobustness
+from stlc.synth.reference import (
+    DirectProblem,
+    MpcProblem,
+    PlanOptimizer,
+    StlSynthError,
+    TightenedRobustness,
+)
 from stlc.synth.runner import Synthesizer
 from stlc.synth.scenario import load_scenario
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 CS1, CS2 = stlc.load(ROOT / "specs" / "cs1.stl"), stlc.load(ROOT / "specs" / "cs2.stl")
 f64 = torch.float64
 
@@ -30,33 +35,6 @@ def test_agm_gradient_through_the_unicycle_rollout_matches_finite_differences() 
     u = torch.stack([torch.full((20,), 0.9, dtype=f64), 0.3 * (torch.rand(20, generator=g, dtype=f64) - 0.5)], -1)
     u = u[None].requires_grad_(True)
     assert torch.autograd.gradcheck(lambda u: evaluate(u)[0], (u,), eps=1e-7, atol=1e-6)
-
-
-def test_goals_of_phi1_are_a_or_b_then_c() -> None:
-    goals = goals_of(CS1.spec("phi1"))
-    assert [(g.lo, g.hi, g.repeating) for g in goals] == [(1, 10, False), (11, 20, False)]
-    assert [len(g.alternatives) for g in goals] == [2, 1]
-    points = [tuple(round(v, 1) for v in t.point[:2]) for g in goals for t in g.alternatives]
-    assert points == [(2.0, 8.0), (8.0, 2.0), (8.0, 8.0)]  # the centres of A, B and C
-    tours = tours_of(goals)
-    assert len(tours) == 6 and all(not t.cyclic for t in tours)
-
-
-def test_goals_of_phi2_repeat() -> None:
-    goals = goals_of(CS2.spec("phi2"))
-    assert [(g.lo, g.hi, g.repeating) for g in goals] == [(0, 10, True), (0, 10, True)]
-    assert all(t.cyclic for t in tours_of(goals))
-
-
-def test_aimed_guesses_alone_reach_a_target() -> None:
-    synth = Synthesizer(CS1, load_scenario(ROOT / "specs" / "cs1.toml"))
-    history = torch.tensor([[[1.0, 1.0, 0.5]]], dtype=f64)
-    plans = synth.steering(history, 0, 20)  # (1, tours, 20, 2)
-    lo, hi = synth.dynamics.bounds(history)
-    assert ((plans >= lo) & (plans <= hi)).all()
-    traces = synth.dynamics.rollout(history[:, 0].expand(plans.shape[1], -1), plans[0])
-    rho = synth.final["standard"](synth.problem.to_spec(traces))
-    assert int((rho > 0).sum()) >= 2  # guesses aimed at A and at B satisfy phi1 without any optimisation
 
 
 def test_optimizer_keeps_controls_in_the_box_and_improves() -> None:
@@ -114,7 +92,7 @@ def test_short_seeded_episodes_are_satisfying_and_safe(case: str, episodes: int)
         assert r.safe and r.satisfied, (case, r.index, r.robustness)
         assert (r.barriers > 0).all()
         # the recorded robustness is the spec's, recomputed here from the states
-        trace = synth.problem.to_spec(torch.tensor(r.states)[None])
+        trace = synth.to_spec(torch.tensor(r.states)[None])
         assert float(stlc.compile(doc.spec(), "standard")(trace)[0]) == pytest.approx(r.robustness["standard"])
         lo, hi = np.array(synth.dynamics.u_low), np.array(synth.dynamics.u_high)
         assert (r.applied >= lo - 1e-12).all() and (r.applied <= hi + 1e-12).all()

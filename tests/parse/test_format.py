@@ -8,7 +8,7 @@ import pytest
 
 from stlc.parse import format_module, format_node, parse_module
 
-SPECS = sorted((Path(__file__).resolve().parents[1] / "specs").glob("*.stl"))
+SPECS = sorted((Path(__file__).resolve().parents[2] / "specs").glob("*.stl"))
 
 
 def fmt(text: str) -> str:

@@ -10,7 +10,12 @@ import torch
 
 from stlc.compile import windows
 from stlc.compile.windows import (
-    sliding_logsumexp, sliding_max, sliding_min, sliding_sum, suffix_clamp_scan, until_max_min,
+    sliding_logsumexp,
+    sliding_max,
+    sliding_min,
+    sliding_sum,
+    suffix_clamp_scan,
+    until_max_min,
 )
 
 # 1..8: unfold; 9..4096: doubling; above: van Herk blocks (sums and log-sum-exp: blocks above 8)

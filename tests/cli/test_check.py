@@ -9,16 +9,12 @@ import pytest
 from click.testing import CliRunner
 
 from stlc.cli import EXIT_INPUT, EXIT_OK, EXIT_VIOLATED, main
-from stlc.traces import StlTraceFileError, parse_csv, read_traces
+from tests.support import run
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 CS1 = str(ROOT / "specs" / "cs1.stl")
 CS1_TRACE = str(ROOT / "examples" / "cs1_reference.csv")
 SPEC = "signal x, y in [-5, 5]\nspec s = always[0, 2] x > 0 and eventually[0, 2] y > 1\n"
-
-
-def run(*args: str):
-    return CliRunner().invoke(main, list(args), catch_exceptions=False)
 
 
 @pytest.fixture()
@@ -91,27 +87,6 @@ def test_time_column_and_extra_columns(spec: str, tmp_path: Path) -> None:
     assert "ignoring column 'speed'" in r.stderr
 
 
-@pytest.mark.parametrize(
-    "text, message",
-    [
-        ("", "the file is empty; expected a header row of signal names, then one row per step"),
-        ("x,y\n", "the file has a header but no samples"),
-        ("1,2\n3,4\n", "the first row holds numbers; expected a header row of signal names"),
-        ("x,y\n1,2\n3\n", "row has 1 cells, the header has 2 columns"),
-        ("x,y\n1,2\n3,abc\n", "column 'y': 'abc' is not a number"),
-        ("x,y\n1,2\n3,\n", "column 'y': an empty cell where a number was expected"),
-        ("x,y\n1,nan\n", "column 'y': nan is not a finite number"),
-        ("x,y\n1,inf\n", "column 'y': inf is not a finite number"),
-        ("x,x\n1,2\n", "column 'x' appears twice in the header (columns 1 and 2)"),
-        ("t,x,y\n0,1,2\n0,1,2\n", "column 't' must increase strictly, but 0 follows 0"),
-    ],
-)
-def test_bad_csv_errors(text: str, message: str) -> None:
-    with pytest.raises(StlTraceFileError) as info:
-        parse_csv(text, "trace.csv")
-    assert info.value.message == message
-
-
 def test_bad_cells_are_located_by_line_and_column(spec: str, tmp_path: Path) -> None:
     trace = write(tmp_path, "x,y\n# a comment\n1,2\n\n3,abc\n")
     r = run("check", spec, trace)
@@ -148,7 +123,3 @@ def test_spec_errors_are_reported_before_reading_the_trace(tmp_path: Path) -> No
     assert json.loads(r.stdout)["errors"][0]["code"] == "unbounded"
 
 
-def test_read_traces_returns_named_columns(tmp_path: Path) -> None:
-    (trace,) = read_traces(write(tmp_path, "t,a,b\n0,1,2\n1,3,4\n"))
-    assert trace.names == ("a", "b") and trace.samples == 2
-    assert trace.time.tolist() == [0.0, 1.0] and trace.column("b").tolist() == [2.0, 4.0]

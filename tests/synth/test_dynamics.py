@@ -11,8 +11,16 @@ import torch
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from stlc.synth.dynamics import (DYNAMICS, StlDynamicsError, double_integrator, linear_system, make_dynamics,
-                                 register_dynamics, single_integrator, unicycle)
+from stlc.synth.dynamics import (
+    DYNAMICS,
+    StlDynamicsError,
+    double_integrator,
+    linear_system,
+    make_dynamics,
+    register_dynamics,
+    single_integrator,
+    unicycle,
+)
 
 f64 = torch.float64
 

@@ -1,4 +1,4 @@
-"""Scenario files (errors with file, line and key) and the ``stlc synth`` command."""
+"""``stlc synth``, ``dataset``, ``train``, ``eval``: outputs, recordings, refusals, exit codes."""
 
 from __future__ import annotations
 
@@ -6,53 +6,12 @@ import json
 from pathlib import Path
 
 import pytest
-from click.testing import CliRunner
 
-from stlc.cli import EXIT_INPUT, EXIT_OK, main
+from stlc.cli import EXIT_INPUT, EXIT_OK, EXIT_VIOLATED
 from stlc.record import read_recording
-from stlc.synth.scenario import StlScenarioError, load_scenario, loads_scenario
+from tests.support import ROOT, run
 
-ROOT = Path(__file__).resolve().parents[1]
 CS1, CS2 = str(ROOT / "specs" / "cs1.stl"), str(ROOT / "specs" / "cs2.stl")
-
-
-def run(*args: str):
-    return CliRunner().invoke(main, list(args), catch_exceptions=False)
-
-
-def test_case_study_scenarios_have_the_papers_numbers() -> None:
-    cs1 = load_scenario(ROOT / "specs" / "cs1.toml")
-    assert (cs1.dynamics, cs1.method, cs1.alpha, cs1.weights, cs1.lam) == ("unicycle", "direct", 0.7, (1.0, 0.03), 0.0)
-    assert cs1.dynamics_options == {"low": [0.0, -0.5], "high": [1.0, 0.5]}
-    assert cs1.initial == {"x": (0.5, 2.0), "y": (0.5, 2.0), "theta": (0.0, 1.5707963267948966)}
-    assert [(o.center, o.spread, o.radius) for o in cs1.obstacles] == [
-        ((3.5, 1.5), (3.0, 0.0), 0.5), ((1.5, 3.5), (0.0, 3.0), 0.5), ((3.5, 8.5), (3.0, 0.0), 0.5),
-        ((8.5, 3.5), (0.0, 3.0), 0.5)]
-    cs2 = load_scenario(ROOT / "specs" / "cs2.toml")
-    assert (cs2.dynamics, cs2.method, cs2.alpha, cs2.lam, cs2.h_p) == ("single-integrator", "mpc", 0.8, 1e-6, 0)
-    assert cs2.initial == {"x": (2.3, 2.7), "y": (1.3, 1.7)}
-    assert cs2.disturbance == {"x": (-0.05, 0.05), "y": (-0.05, 0.05)}
-    assert cs2.barriers == ("safe_disc",) and cs2.dynamics_options == {"low": [-0.6, -0.6], "high": [0.6, 0.6]}
-
-
-@pytest.mark.parametrize("text, where, message", [
-    ("name = 'x'\n[cbf]\nalpha = 1.5\n", "s.toml:3:1", "'cbf.alpha': expected a number in [0, 1], got 1.5"),
-    ("name = 'x'\n[cbf]\nalfa = 0.5\n", "s.toml:3:1", "'cbf.alfa': unknown key in [cbf]"),
-    ("methd = 'mpc'\n", "s.toml:1:1", "'methd': unknown key"),
-    ("method = 'rnn'\n", "s.toml:1:1", "'method': expected 'direct' or 'mpc', got 'rnn'"),
-    ("[initial]\nx = [2, 1]\n", "s.toml:2:1", "'initial.x': expected finite low <= high, got [2.0, 1.0]"),
-    ("[solver]\nstarts = 'many'\n", "s.toml:2:1", "'solver.starts': expected an integer, got 'many'"),
-    ("[[obstacles]]\ncenter = [1, 2]\nradius = -1\n", "s.toml:3:1", "expected a positive radius, got -1"),
-    ("[dynamics\nname = 'x'\n", "s.toml:1:10", "invalid TOML"),
-    ("[weather]\nrain = 1\n", "s.toml:1:1", "unknown table [weather]"),
-    ("semantics = 'agn'\n", "s.toml:1:1", "'semantics': expected one of agm, agm-unshifted"),
-    ("[dynamics]\nname = 'unicycle'\nlow = ['a', 0]\n", "s.toml:3:1", "'dynamics.low': expected finite numbers"),
-])
-def test_scenario_errors_name_file_line_and_key(text: str, where: str, message: str) -> None:
-    with pytest.raises(StlScenarioError) as info:
-        loads_scenario(text, "s.toml")
-    out = str(info.value)
-    assert out.startswith(where) and message in out, out
 
 
 def test_synth_writes_recording_and_summary_and_refuses_to_overwrite(tmp_path: Path) -> None:
@@ -97,16 +56,33 @@ def test_synth_input_errors_exit_2(tmp_path: Path) -> None:
     assert "Traceback" not in r.output
 
 
-def test_scenario_semantics_are_the_compilers() -> None:
-    from stlc.compile.semantics import SEMANTICS
-    from stlc.synth.scenario import SEMANTIC_NAMES
-
-    assert set(SEMANTIC_NAMES) == set(SEMANTICS)
-
-
 def test_bad_options_exit_2_without_traceback(tmp_path: Path) -> None:
     q = ROOT / "tests" / "data" / "Q_case1.npy"
     r = run("dataset", CS1, "--import-npy", str(q), str(q), "--control-scale", "half,third", "--out", str(tmp_path / "d"))
-    assert r.exit_code == EXIT_INPUT and "--control-scale half,third: expected numbers" in r.output
+    assert r.exit_code == EXIT_INPUT and "--control-scale: error: half,third: expected numbers" in r.output
     r = run("synth", CS2, "--method", "mpc", "--device", "toaster", "--out", str(tmp_path / "e"))
     assert r.exit_code == EXIT_INPUT and "not a torch device" in r.output
+
+
+def test_cli_pipeline_end_to_end_small(tmp_path: Path) -> None:
+    out = tmp_path / "run"
+    r = run("synth", str(CS2), "--trajectories", "6", "--epochs", "3", "--dagger-rounds", "1", "--tests", "4",
+            "--workers", "1", "--out", str(out), "--json")
+    report = json.loads(r.stdout)
+    # exit 0 exactly when every test is safe and satisfying (the tiny model may or may not manage it)
+    assert r.exit_code == (EXIT_OK if report["rnn_success_rate"] == 1.0 else EXIT_VIOLATED), r.output
+    assert json.loads((out / "report.json").read_text()) == report
+    for key in ("rnn_success_rate", "direct_success_rate", "dataset_seconds", "rnn_step_median_seconds",
+                "rnn_trajectory_median_seconds", "rnn_mean_robustness_agm_unshifted",
+                "dataset_mean_robustness_agm_unshifted", "train_seconds"):
+        assert key in report, key
+    assert report["rnn_safety_violations"] == 0 and report["tests"] == 4
+    for name in ("dataset/meta.json", "model.pt", "rnn_episodes.mcap", "report.json"):
+        assert (out / name).exists(), name
+    again = run("synth", str(CS2), "--trajectories", "6", "--out", str(out))
+    assert again.exit_code == EXIT_INPUT and "--force" in again.output
+    evaluated = run("eval", str(out / "model.pt"), "--tests", "3", "--no-direct", "--out", str(tmp_path / "ev"),
+                    "--json")
+    figures = json.loads(evaluated.stdout)
+    assert figures["tests"] == 3 and "direct_success_rate" not in figures
+    assert evaluated.exit_code == (EXIT_OK if figures["rnn_success_rate"] == 1.0 else EXIT_VIOLATED)

@@ -1,8 +1,11 @@
-"""One exception family for every problem in a user's specification text.
+"""Every error stlc raises about its user's input, in one family, and where it points.
 
-Each error carries the file, the 1-based line and column, the offending source line and a
-short machine-readable code, so that the CLI can print ``file.stl:LINE:COL: error: MESSAGE``
-with a caret, and tools can read the same fields from the exception.
+Each error carries one or more ``Diagnostic``: the file (or signal, trace, option), the 1-based
+line and column (0 when a position means nothing, e.g. an output file that exists), the
+offending source line and a short machine-readable code, so that the CLI prints
+``file.stl:LINE:COL: error: MESSAGE`` with a caret, and tools read the same fields from the
+exception. Every stage raises a subclass of ``StlError`` from here; the command line maps all of
+them to exit code 2. ``StlWarning`` is the one warning category.
 """
 
 from __future__ import annotations
@@ -10,12 +13,10 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 __all__ = [
-    "Diagnostic",
-    "StlError",
-    "StlSyntaxError",
-    "StlCheckError",
-    "StlFileError",
-    "Span",
+    "Span", "Diagnostic", "StlError", "StlSyntaxError", "StlCheckError", "StlFileError", "StlInputError",
+    "StlTraceError", "StlTraceFileError", "StlRecordError", "StlSynthError", "StlScenarioError",
+    "StlDynamicsError", "StlDatasetError", "StlModelError", "StlWarning", "input_error", "trace_error",
+    "source_line_at", "diagnostic_at",
 ]
 
 
@@ -59,7 +60,8 @@ class Diagnostic:
 
     def format(self) -> str:
         """``file:LINE:COL: error: MESSAGE``, the source line, and a caret under the column."""
-        head = f"{self.file}:{self.line}:{self.column}: error: {self.message}"
+        where = f"{self.file}:{self.line}:{self.column}" if self.line > 0 else self.file
+        head = f"{where}: error: {self.message}"
         lines = [head]
         if self.source_line:
             text = "".join(c if c.isprintable() else "?" for c in self.source_line.rstrip("\n").expandtabs(1))
@@ -125,6 +127,57 @@ class StlCheckError(StlError):
 
 class StlFileError(StlError):
     """The file cannot be read: missing, unreadable, not UTF-8, empty."""
+
+
+class StlInputError(StlError):
+    """An option or a path that cannot be used as given (a file that exists without --force, a
+    value out of range); the diagnostic names the option or the file, without a position."""
+
+
+class StlTraceError(StlError):
+    """A trace that does not fit the spec: shape, missing signals, non-finite values, too short."""
+
+
+class StlTraceFileError(StlError):
+    """A trace file that cannot be read: missing, empty, malformed rows, bad or non-finite cells."""
+
+
+class StlRecordError(StlError):
+    """A recording that cannot be written as asked (the file exists, bad values)."""
+
+
+class StlSynthError(StlError):
+    """A spec, scenario or option that the synthesizer cannot work with."""
+
+
+class StlScenarioError(StlError):
+    """A scenario file that cannot be used: TOML syntax, unknown keys, wrong types or values."""
+
+
+class StlDynamicsError(StlError):
+    """A dynamics model that cannot be built: shapes, names, bounds."""
+
+
+class StlDatasetError(StlError):
+    """A dataset directory that cannot be used as asked (mismatch, missing files, bad arrays)."""
+
+
+class StlModelError(StlError):
+    """A model file that cannot be loaded."""
+
+
+class StlWarning(UserWarning):
+    """A spec that compiles but may not mean what its author expects (e.g. AGM predicates off [-1, 1])."""
+
+
+def input_error(message: str, where: str = "stlc", cls: type[StlError] = StlInputError) -> StlError:
+    """An error about ``where`` (an option, a file) that has no line and column."""
+    return cls(Diagnostic("input", message, where, 0, 0))
+
+
+def trace_error(message: str, source: str = "<trace>", line: int = 1, column: int = 1) -> StlTraceError:
+    """A trace that does not fit the spec, at ``source`` (a file, or ``<trace>``)."""
+    return StlTraceError(Diagnostic("trace", message, source, line, column))
 
 
 def source_line_at(text: str, line: int) -> str:

@@ -18,12 +18,11 @@ from stlc.cli import EXIT_INPUT, EXIT_OK, EXIT_VIOLATED, main
 from stlc.compile import StlTraceError
 from stlc.monitor import monitor
 from stlc.parse import horizon, loads
-
-from test_robustness import HEADER, _close, _compound, leaves
+from tests.support.strategies import HEADER, close, compound, leaves
 
 SEMANTICS = ["standard", "agm", "agm-unshifted", "smooth"]
-formulas = st.recursive(leaves, _compound, max_leaves=6)
-bounded_past = st.recursive(leaves, lambda c: _compound(c, past_unbounded=False), max_leaves=6)
+formulas = st.recursive(leaves, compound, max_leaves=6)
+bounded_past = st.recursive(leaves, lambda c: compound(c, past_unbounded=False), max_leaves=6)
 
 
 @settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.too_slow])
@@ -41,7 +40,7 @@ def test_prefix_intervals_contain_the_final_robustness_and_end_exactly(formula, 
         assert np.all((lower <= final + 1e-12) | np.isclose(lower, final)), (formula, k, lower, final)
         assert np.all((upper >= final - 1e-12) | np.isclose(upper, final)), (formula, k, upper, final)
         if k >= h:  # the horizon: exactly the offline value
-            assert _close(lower, final, 0.0) and _close(upper, final, 0.0), (formula, k, lower, upper, final)
+            assert close(lower, final, 0.0) and close(upper, final, 0.0), (formula, k, lower, upper, final)
 
 
 @settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.too_slow])
@@ -63,8 +62,8 @@ def test_stream_values_equal_the_offline_robustness_signal(data, semantics, seed
         got_many += [x.numpy() for _, x in many.update(trace[:, k]).values]
         assert len(got_one) == max(0, k + 1 - h)  # each value as soon as its samples are in
     tol = 0.0 if semantics == "standard" else 1e-9  # max/min: bit for bit
-    assert _close(np.array(got_one), offline[0], tol), (formula, got_one, offline[0])
-    assert _close(np.stack(got_many, 1), offline, tol)
+    assert close(np.array(got_one), offline[0], tol), (formula, got_one, offline[0])
+    assert close(np.stack(got_many, 1), offline, tol)
 
 
 def _run(text: str, values: list[float], mode: str = "prefix"):
@@ -227,5 +226,5 @@ def test_builtin_functions_in_stream_predicates(semantics: str) -> None:
     one, many = monitor(spec, semantics, "stream"), monitor(spec, semantics, "stream", batch=2)
     got_one = [x for k in range(8) for _, x in one.update(trace[0, k].tolist()).values]
     got_many = [x.numpy() for k in range(8) for _, x in many.update(trace[:, k]).values]
-    assert _close(np.array(got_one), offline[0], 1e-12)
-    assert _close(np.stack(got_many, 1), offline, 1e-12)
+    assert close(np.array(got_one), offline[0], 1e-12)
+    assert close(np.stack(got_many, 1), offline, 1e-12)

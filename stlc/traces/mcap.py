@@ -1,4 +1,4 @@
-"""Reading MCAP recordings: stlc's own episodes and any file with JSON messages.
+"""Reading MCAP files: stlc's own recorded episodes and any file with JSON messages.
 
 The reader walks the file's records in order, so that a file cut short (a killed run, a partial
 copy) is read up to its last whole chunk with a warning instead of failing or passing for
@@ -20,10 +20,10 @@ from mcap.exceptions import McapError
 from mcap.records import Attachment, Channel, Footer, Message, Metadata, Schema
 from mcap.stream_reader import StreamReader
 
-from ..parse.errors import Diagnostic
-from ..traces import StlTraceFileError, Trace
+from ..errors import Diagnostic, StlTraceFileError
+from .trace import Trace
 
-__all__ = ["Recording", "read_recording", "read_mcap_traces", "flatten"]
+__all__ = ["Recording", "read_recording", "read_mcap_traces", "flatten", "mcap_error", "STATE_TOPIC"]
 
 STATE_TOPIC = "/stlc/state"
 
@@ -84,7 +84,8 @@ class Recording:
                       key=lambda m: m["step"])
 
 
-def _error(message: str, path: str) -> StlTraceFileError:
+def mcap_error(message: str, path: str) -> StlTraceFileError:
+    """An MCAP file that cannot be read as asked."""
     return StlTraceFileError(Diagnostic("mcap", message, path, 1, 1))
 
 
@@ -92,7 +93,7 @@ def read_recording(path: str | os.PathLike[str]) -> Recording:
     """Decode ``path``; a truncated or unfinished file gives what it holds and a warning."""
     source = os.fspath(path)
     if not Path(source).is_file():
-        raise _error("no such file" if not Path(source).exists() else "not a file", source)
+        raise mcap_error("no such file" if not Path(source).exists() else "not a file", source)
     rec = Recording(source)
     channels: dict[int, Channel] = {}
     schema_records: dict[int, Schema] = {}
@@ -131,17 +132,17 @@ def read_recording(path: str | os.PathLike[str]) -> Recording:
                     rec.complete = True
         except McapError as exc:
             if count == 0 and not channels:
-                raise _error(f"not a readable MCAP file ({type(exc).__name__})", source) from None
+                raise mcap_error(f"not a readable MCAP file ({type(exc).__name__})", source) from None
             rec.warnings.append(f"{source}: the file is truncated (it ends inside a record); read the {count} "
                                 "messages before the cut")
         except (struct.error, EOFError, ValueError) as exc:
             if count == 0 and not channels:
-                raise _error(f"not a readable MCAP file ({exc})", source) from None
+                raise mcap_error(f"not a readable MCAP file ({exc})", source) from None
             rec.warnings.append(f"{source}: the file is truncated or damaged ({exc}); read the {count} "
                                 "messages before the damage")
         except Exception as exc:  # decompression errors of a cut chunk (zstandard, lz4)
             if count == 0 and not channels:
-                raise _error(f"not a readable MCAP file ({type(exc).__name__}: {exc})", source) from None
+                raise mcap_error(f"not a readable MCAP file ({type(exc).__name__}: {exc})", source) from None
             rec.warnings.append(f"{source}: the last chunk cannot be decoded ({type(exc).__name__}); read the "
                                 f"{count} messages before it")
     if not rec.complete and not any("truncated" in w or "damaged" in w or "decoded" in w for w in rec.warnings):
@@ -192,7 +193,7 @@ def read_mcap_traces(path: str | os.PathLike[str], *, topic: str | None = None, 
     rec = read_recording(path)
     source = rec.path
     if not rec.raw:
-        raise _error("the file holds no JSON messages", source)
+        raise mcap_error("the file holds no JSON messages", source)
     wanted = list(signals or ())
 
     def first_fields(t: str) -> list[str]:
@@ -210,7 +211,7 @@ def read_mcap_traces(path: str | os.PathLike[str], *, topic: str | None = None, 
                 return len(_resolve_fields(fields, wanted)) if wanted else len(fields)
             topic = max(rec.raw, key=score)
     elif topic not in rec.raw:
-        raise _error(f"no JSON messages on topic '{topic}'; the file has: {', '.join(sorted(rec.raw))}",
+        raise mcap_error(f"no JSON messages on topic '{topic}'; the file has: {', '.join(sorted(rec.raw))}",
                      source)
     messages = rec.decoded(topic)
     flat = [(ns, flatten(m), m.get("episode"), m.get("step")) for ns, m in messages]
@@ -221,7 +222,7 @@ def read_mcap_traces(path: str | os.PathLike[str], *, topic: str | None = None, 
         have = ", ".join(f for f in fields if not f.startswith("time.")) or "no numeric fields"
         others = {t: first_fields(t) for t in rec.raw if t != topic}
         hint = "".join(f"; topic '{t}' has: {', '.join(f)}" for t, f in others.items() if f)
-        raise _error(f"topic '{topic}' lacks the field(s) {', '.join(missing)} that the spec reads; its messages "
+        raise mcap_error(f"topic '{topic}' lacks the field(s) {', '.join(missing)} that the spec reads; its messages "
                      f"have: {have}{hint}", source)
     names = tuple(resolved)
     groups: dict[Any, list] = defaultdict(list)
@@ -239,7 +240,7 @@ def read_mcap_traces(path: str | os.PathLike[str], *, topic: str | None = None, 
     if episode is not None:
         if episode not in groups:
             known = ", ".join(str(e) for e in sorted(k for k in groups if k is not None)) or "none"
-            raise _error(f"no episode {episode} on topic '{topic}' (episodes: {known})", source)
+            raise mcap_error(f"no episode {episode} on topic '{topic}' (episodes: {known})", source)
         groups = {episode: groups[episode]}
     traces = []
     for eid in sorted(groups, key=lambda e: (e is None, e)):
@@ -249,7 +250,7 @@ def read_mcap_traces(path: str | os.PathLike[str], *, topic: str | None = None, 
             absent = [n for n in names if resolved[n] not in fl]
             if absent:
                 where = f"step {step}" if step is not None else f"time {ns / 1e9:g} s"
-                raise _error(f"topic '{topic}', {where}" + (f" of episode {eid}" if eid is not None else "")
+                raise mcap_error(f"topic '{topic}', {where}" + (f" of episode {eid}" if eid is not None else "")
                              + f": the message lacks {', '.join(absent)}", source)
             rows.append([fl[resolved[n]] for n in names])
         values = np.asarray(rows, dtype=np.float64)
@@ -258,5 +259,5 @@ def read_mcap_traces(path: str | os.PathLike[str], *, topic: str | None = None, 
         traces.append(Trace(source, names, values, time, label, tuple(warnings)))
         warnings = []
     if not traces:
-        raise _error("no finished episode to read", source)
+        raise mcap_error("no finished episode to read", source)
     return traces

@@ -18,9 +18,9 @@ from stlc.cli import EXIT_INPUT, EXIT_OK, EXIT_VIOLATED, main
 from stlc.record import Recorder, StlRecordError, read_mcap_traces, read_recording
 from stlc.traces import StlTraceFileError, read_traces
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 CS1 = ROOT / "specs" / "cs1.stl"
-STATES = np.load(Path(__file__).resolve().parent / "data" / "Q_case1.npy")  # (593, 3, 21)
+STATES = np.load(Path(__file__).resolve().parents[2] / "tests" / "data" / "Q_case1.npy")  # (593, 3, 21)
 SCENARIO = {
     "name": "case study 1", "workspace": [0, 10, 0, 10],
     "regions": [{"name": "A", "box": [1, 3, 7, 9]}, {"name": "B", "box": [7, 9, 1, 3]},
@@ -135,7 +135,7 @@ for e in range(3):
 @pytest.mark.parametrize("chunk", [128 * 1024, 512])
 def test_an_interrupted_run_keeps_every_finished_episode(tmp_path: Path, chunk: int) -> None:
     path = tmp_path / "killed.mcap"
-    script = _KILL_MIDWAY.format(root=str(ROOT), data=str(Path(__file__).parent / "data" / "Q_case1.npy"),
+    script = _KILL_MIDWAY.format(root=str(ROOT), data=str(Path(__file__).resolve().parents[2] / "tests" / "data" / "Q_case1.npy"),
                                  path=str(path), chunk=chunk)
     proc = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True)
     assert proc.returncode == 9, proc.stderr

@@ -6,8 +6,27 @@ import pytest
 
 from stlc.parse import ast, loads, parse_module
 from stlc.parse.ast import (
-    And, Always, BinOp, BoolConst, Call, Eventually, Historically, Iff, Implies, Interval, Name, Neg,
-    Next, Not, Number, Once, Or, Predicate, Prev, Since, Until,
+    Always,
+    And,
+    BinOp,
+    BoolConst,
+    Call,
+    Eventually,
+    Historically,
+    Iff,
+    Implies,
+    Interval,
+    Name,
+    Neg,
+    Next,
+    Not,
+    Number,
+    Once,
+    Or,
+    Predicate,
+    Prev,
+    Since,
+    Until,
 )
 
 

@@ -1,0 +1,75 @@
+"""The ``stlc`` command line: thin commands over the library.
+
+Each command parses its options, calls one library function and renders the result; progress
+bars and tables live in ``render``. Exit codes (stable, documented in README.md):
+  0  success (for ``check``: the specification is satisfied)
+  1  checked and violated (``check``), not in canonical form (``fmt --check``), some episode or
+     test failed (``synth``, ``eval``)
+  2  error in the user's input: syntax, names, types, files, options (every ``StlError``)
+  3  internal error of stlc (a bug: please report it)
+  130 interrupted (Ctrl-C)
+
+Commands import only what they need, so ``stlc fmt`` and ``stlc parse`` start without torch.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import sys
+import traceback
+from typing import Any
+
+import click
+
+from .. import __version__
+from ..errors import StlError
+
+__all__ = ["main", "EXIT_OK", "EXIT_VIOLATED", "EXIT_INPUT", "EXIT_INTERNAL", "EXIT_INTERRUPTED"]
+
+EXIT_OK, EXIT_VIOLATED, EXIT_INPUT, EXIT_INTERNAL, EXIT_INTERRUPTED = 0, 1, 2, 3, 130
+
+
+class _Group(click.Group):
+    """A click group that turns every exception into a message and a documented exit code."""
+
+    def invoke(self, ctx: click.Context) -> Any:
+        try:
+            return super().invoke(ctx)
+        except StlError as exc:
+            for d in exc.diagnostics:
+                click.echo(d.format(), err=True)
+            if ctx.meta.get("stlc.json"):
+                click.echo(json.dumps({"ok": False, "errors": [d.to_json() for d in exc.diagnostics]}))
+            sys.exit(EXIT_INPUT)
+        except (click.exceptions.Exit, click.ClickException, click.Abort, SystemExit):
+            raise
+        except KeyboardInterrupt:
+            click.echo("stlc: interrupted", err=True)
+            sys.exit(EXIT_INTERRUPTED)
+        except BrokenPipeError:
+            sys.stderr.close()
+            sys.exit(EXIT_OK)
+        except Exception as exc:  # a bug in stlc, never the user's fault
+            if os.environ.get("STLC_DEBUG"):
+                traceback.print_exc()
+            click.echo(f"stlc: internal error: {type(exc).__name__}: {exc}\n"
+                       "This is a bug in stlc; set STLC_DEBUG=1 to see the traceback.", err=True)
+            sys.exit(EXIT_INTERNAL)
+
+
+@click.group(cls=_Group, context_settings={"help_option_names": ["-h", "--help"]})
+@click.version_option(__version__, prog_name="stlc")
+def main() -> None:
+    """stlc: Signal Temporal Logic specifications, robustness, monitoring and synthesis.
+
+    Exit codes: 0 ok, 1 checked and violated (or not formatted, for fmt --check),
+    2 error in the input, 3 internal error.
+    """
+
+
+from . import spec, synth, traces  # noqa: E402 - the commands register on ``main``
+
+for _module in (spec, traces, synth):
+    for _command in _module.COMMANDS:
+        main.add_command(_command)

@@ -1,0 +1,149 @@
+"""What the commands show: progress bars, tables and one-line summaries (rich, on a terminal)."""
+
+from __future__ import annotations
+
+import json
+from typing import Any
+
+import click
+
+__all__ = ["command", "ProgressView", "echo_json", "episodes_table", "eval_table", "info_text", "number"]
+
+
+class _Command(click.Command):
+    """Notes whether ``--json`` was asked, so that errors are printed as JSON too."""
+
+    def invoke(self, ctx: click.Context) -> Any:
+        ctx.meta["stlc.json"] = bool(ctx.params.get("as_json"))
+        return super().invoke(ctx)
+
+
+def command(name: str):
+    """``click.command`` for stlc's commands."""
+    return click.command(name, cls=_Command)
+
+
+def echo_json(value: Any) -> None:
+    click.echo(json.dumps(value))
+
+
+def number(v: float | None) -> str:
+    if v is None:
+        return "-"
+    return str(int(v)) if float(v).is_integer() else repr(v)
+
+
+class ProgressView:
+    """A progress bar on standard error for the library's ``progress(what, done, total)`` calls;
+    hidden when standard error is not a terminal."""
+
+    def __init__(self, unit: str):
+        from rich.console import Console
+        from rich.progress import (BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn,
+                                   TimeRemainingColumn)
+
+        self.console = Console(stderr=True)
+        self._bar = Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TextColumn(unit),
+                             TimeElapsedColumn(), TextColumn("ETA"), TimeRemainingColumn(), console=self.console,
+                             transient=True, disable=not self.console.is_terminal)
+        self._task = None
+
+    def __enter__(self) -> "ProgressView":
+        self._bar.__enter__()
+        return self
+
+    def __exit__(self, *exc: Any) -> None:
+        self._bar.__exit__(*exc)
+
+    def __call__(self, what: str, done: float, total: float) -> None:
+        if self._task is None:
+            self._task = self._bar.add_task(what, total=total)
+        self._bar.update(self._task, description=what, completed=done, total=total)
+
+    def say(self, line: str) -> None:
+        self.console.print(line, highlight=False)
+
+
+def info_text(summary: dict[str, Any]) -> str:
+    """``stlc info``'s text from ``stlc.parse.tree.document_summary``."""
+    out = [summary["file"], f"signals ({len(summary['signals'])}, in channel order):"]
+    w = max((len(s["name"]) for s in summary["signals"]), default=0)
+    for s in summary["signals"]:
+        bounded = s["lower"] is not None and s["upper"] is not None
+        rng = f"[{number(s['lower'])}, {number(s['upper'])}]" if bounded else "unbounded"
+        out.append(f"  {s['name'].ljust(w)}  {rng}")
+    if summary["constants"]:
+        out.append("constants:")
+        out.extend(f"  {k} = {number(v)}" for k, v in summary["constants"].items())
+    if summary["definitions"]:
+        out.append("definitions:")
+        heads = [d["name"] + (f"({', '.join(d['params'])})" if d["params"] else "") for d in summary["definitions"]]
+        w = max(len(h) for h in heads)
+        out.extend(f"  {h.ljust(w)}  {d['kind']}" for h, d in zip(heads, summary["definitions"]))
+    out.append("specs:")
+    for s in summary["specs"]:
+        pd = "unbounded" if s["past_depth"] is None else s["past_depth"]
+        out.append(f"  {s['name']}: horizon {s['horizon']}, past depth {pd}, reads {', '.join(s['signals']) or '-'}")
+        out.append(f"    {s['formula']}")
+    return "\n".join(out)
+
+
+def _rows_table(title: str, rows: list[tuple[str, str]]):
+    from rich.table import Table
+
+    table = Table(title=title)
+    table.add_column("measure")
+    table.add_column("value", justify="right")
+    for name, value in rows:
+        table.add_row(name, value)
+    return table
+
+
+def episodes_table(report: Any):
+    """``stlc synth --method direct|mpc``'s table from an ``EpisodesReport``."""
+    s, job = report.summary, report.job
+    rows = [
+        ("success rate (safe and satisfying)", f"{s.success_rate:.1%}"),
+        ("satisfying / safe", f"{s.satisfied_rate:.1%} / {s.safe_rate:.1%}"),
+        ("episodes with a safety violation", str(s.safety_violations)),
+        ("steps with no safe control", str(s.unsafe_steps)),
+        *[(f"mean robustness of successes ({k})", f"{v:.4f}") for k, v in s.mean_robustness_successful.items()],
+        ("median reference solve", f"{s.median_reference_solve_seconds * 1e3:.2f} ms"),
+        ("median CBF solve", f"{s.median_cbf_solve_seconds * 1e3:.3f} ms"),
+        ("median episode", f"{s.median_episode_seconds:.3f} s"),
+        ("total", f"{s.total_seconds:.1f} s"),
+    ]
+    return _rows_table(f"{report.spec}: {report.method} solution, {job.episodes} episodes "
+                       f"({report.dynamics}, {report.semantics}, seed {job.seed})", rows)
+
+
+def eval_table(report: dict[str, Any]):
+    """The RNN+CBF against the direct solution, from an evaluation's JSON."""
+    from rich.table import Table
+
+    table = Table(title=f"{report.get('spec', '')}: RNN+CBF vs direct solution on {report['tests']} random tests")
+    for name, justify in (("", "left"), ("direct solution", "right"), ("RNN solution", "right")):
+        table.add_column(name, justify=justify)
+
+    def pct(v: float | None) -> str:
+        return "-" if v is None else f"{100 * v:.1f} %"
+
+    def num(v: float | None, f: str = ".4f") -> str:
+        return "-" if v is None else format(v, f)
+
+    get = report.get
+    table.add_row("success rate (safe and satisfying)", pct(get("direct_success_rate")), pct(report["rnn_success_rate"]))
+    table.add_row("safety violations", str(get("direct_safety_violations", "-")), str(report["rnn_safety_violations"]))
+    table.add_row("mean robustness, agm-unshifted (paper's)", num(get("direct_mean_robustness_agm_unshifted")),
+                  num(report["rnn_mean_robustness_agm_unshifted"]))
+    table.add_row("mean robustness, agm", num(get("direct_mean_robustness_agm")), num(report["rnn_mean_robustness_agm"]))
+    if "dataset_mean_robustness_agm_unshifted" in report:
+        table.add_row("dataset mean robustness (agm-unshifted / agm)",
+                      f"{report['dataset_mean_robustness_agm_unshifted']:.4f} / {report['dataset_mean_robustness_agm']:.4f}",
+                      "")
+    table.add_row("one step (reference solve / RNN)",
+                  num(get("direct_reference_solve_median_seconds_batched"), ".2e") + " s*",
+                  f"{report['rnn_step_median_seconds']:.2e} s")
+    table.add_row("whole trajectory with the CBF", num(get("direct_episode_median_seconds_batched"), ".3f") + " s*",
+                  f"{report['rnn_trajectory_median_seconds']:.4f} s")
+    return table

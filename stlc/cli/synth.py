@@ -1,0 +1,251 @@
+"""``stlc synth``, ``stlc dataset``, ``stlc train``, ``stlc eval``: the synthesis API, rendered."""
+
+from __future__ import annotations
+
+import os
+import sys
+
+import click
+
+from ..errors import input_error
+from .render import command, ProgressView, echo_json, episodes_table, eval_table
+
+
+def _methods() -> tuple[str, ...]:
+    from ..synth.methods import METHODS  # no torch: the registry names its modules lazily
+
+    return tuple(METHODS)
+
+
+def _config(spec_file: str, scenario_file: str | None, spec: str | None, dynamics: str | None,
+            method: str | None, device: str | None = None):
+    from ..synth import SynthConfig
+
+    return SynthConfig.from_files(spec_file, scenario_file, spec=spec, dynamics=dynamics, method=method,
+                                  device=device)
+
+
+def _plot_evaluation(report, out: str) -> None:
+    """The first 30 test episodes, beside the recording (a figure is a courtesy: never an error)."""
+    from pathlib import Path
+
+    from ..record import read_recording
+    from ..record.plot import plot_recording
+
+    try:
+        plot_recording(read_recording(report.recording), Path(out) / "rnn_episodes.png",
+                       episodes=tuple(range(min(report.figures["tests"], 30))))
+    except Exception:  # noqa: BLE001
+        pass
+
+
+def _show_evaluation(report, out: str, as_json: bool, footer: str) -> None:
+    """An ``EvalReport`` or a ``PipelineReport``: the figure, the table or JSON, the exit code."""
+    from rich.console import Console
+
+    _plot_evaluation(getattr(report, "evaluation", report), out)
+    figures = report.to_json()
+    if as_json:
+        echo_json(figures)
+    else:
+        Console().print(eval_table(figures))
+        click.echo(footer)
+    sys.exit(0 if report.success else 1)
+
+
+@command("synth")
+@click.argument("spec_file", metavar="SPEC.stl")
+@click.option("--dynamics", default=None, metavar="NAME",
+              help="unicycle, single-integrator, double-integrator, linear (matrices in the scenario), or a "
+                   "registered model. Default: the scenario's [dynamics] name.")
+@click.option("--method", type=click.Choice(["rnn", *_methods()]), default="rnn", show_default=True,
+              help="rnn: the whole pipeline (dataset, training, evaluation); direct: Pb. 2.A episodes; mpc: Pb. 2.B.")
+@click.option("--reference", type=click.Choice(_methods()), default=None,
+              help="rnn: the solver that makes the dataset (default: the scenario's method).")
+@click.option("--trajectories", type=click.IntRange(min=2), default=500, show_default=True,
+              help="rnn: satisfying trajectories in the dataset.")
+@click.option("--epochs", type=click.IntRange(min=1), default=300, show_default=True, help="rnn: training epochs.")
+@click.option("--dagger-rounds", type=click.IntRange(min=0), default=5, show_default=True,
+              help="rnn: DAgger rounds after imitation (0: the paper's plain imitation).")
+@click.option("--tests", type=click.IntRange(min=1), default=1000, show_default=True,
+              help="rnn: random tests with unseen obstacles.")
+@click.option("--workers", type=click.IntRange(min=1), default=max(1, min(2, os.cpu_count() or 1)), show_default=True,
+              help="rnn: worker processes for the dataset and the DAgger labels.")
+@click.option("--scenario", "scenario_file", default=None, metavar="FILE.toml",
+              help="Initial states, obstacles, barriers, weights, solver effort. Default: SPEC.toml beside the spec.")
+@click.option("--spec", "spec", default=None, metavar="NAME", help="The spec to synthesize for (default: the scenario's, "
+              "or the only one).")
+@click.option("--episodes", type=click.IntRange(min=1), default=20, show_default=True)
+@click.option("--seed", type=int, default=0, show_default=True, help="Episode i draws from seed (S, i).")
+@click.option("--batch", type=click.IntRange(min=1), default=32, show_default=True,
+              help="Episodes solved in lockstep as one tensor program (timings are then per episode, amortised).")
+@click.option("--out", "out_dir", default=None, metavar="DIR",
+              help="Where episodes.mcap and summary.json go. Default: runs/<spec>-<method>.")
+@click.option("--force", is_flag=True, help="Overwrite an existing episodes.mcap / summary.json in DIR.")
+@click.option("--device", default=None, metavar="DEV", help="torch device, e.g. cuda (default: cpu).")
+@click.option("--json", "as_json", is_flag=True, help="Print one JSON object on stdout.")
+def synth_command(spec_file: str, dynamics: str | None, method: str, reference: str | None, trajectories: int,
+                  epochs: int, dagger_rounds: int, tests: int, workers: int, scenario_file: str | None,
+                  spec: str | None, episodes: int, seed: int, batch: int, out_dir: str | None, force: bool,
+                  device: str | None, as_json: bool) -> None:
+    """Synthesize a controller: the RNN+CBF pipeline (default), or episodes of one method.
+
+    --method rnn: make a dataset of satisfying trajectories with the direct solution, train the
+    LSTM, test it (and the direct solution) on random tests with unseen obstacles; DIR gets
+    dataset/, model.pt, rnn_episodes.mcap, report.json and plots. Exit 0 when every test is safe
+    and satisfying, 1 when some is not.
+
+    --method direct|mpc: run EPISODES episodes, record each to DIR/episodes.mcap, write
+    DIR/summary.json. Exit 0 when every episode is safe and satisfying, 1 when some is not.
+    Exit 2 for an input error.
+    """
+    from ..record import Recorder
+    from ..synth import EpisodesJob, PipelineJob, run_episodes, run_pipeline
+
+    if method == "rnn":
+        job = PipelineJob(_config(spec_file, scenario_file, spec, dynamics, reference, device), out_dir, trajectories,
+                          epochs, dagger_rounds, tests, workers, seed, force)
+        with ProgressView("") as view:
+            report = run_pipeline(job, recorder=Recorder, progress=view, log=view.say)
+        ds, tr = report.dataset, report.training
+        _show_evaluation(report, str(job.out_dir()), as_json,
+                         f"dataset {ds.dataset.size} trajectories in {ds.seconds:.1f} s; training "
+                         f"{tr.fit['train_seconds']:.1f} s\n* direct-solution timings are per episode, amortised "
+                         f"over batches; RNN timings are latencies. Wrote {job.out_dir()}")
+        return
+    job = EpisodesJob(_config(spec_file, scenario_file, spec, dynamics, method, device), episodes, seed, batch,
+                      out_dir, force)
+    with ProgressView("steps") as view:
+        try:
+            report = run_episodes(job, recorder=Recorder, progress=view)
+        except KeyboardInterrupt:
+            view.say(f"interrupted: the finished episodes are in {job.out_dir(method) / 'episodes.mcap'}")
+            raise
+    if as_json:
+        echo_json(report.to_json())
+    else:
+        from rich.console import Console
+
+        Console().print(episodes_table(report))
+        if batch > 1:
+            click.echo(f"timings are per episode, amortised over batches of {batch}; --batch 1 gives latencies")
+        click.echo(f"wrote {report.recording} and {report.summary_path}")
+    sys.exit(0 if report.success else 1)
+
+
+@command("dataset")
+@click.argument("spec_file", metavar="SPEC.stl")
+@click.option("--scenario", "scenario_file", default=None, metavar="FILE.toml", help="Default: SPEC.toml beside the spec.")
+@click.option("--spec", default=None, metavar="NAME")
+@click.option("--dynamics", default=None, metavar="NAME")
+@click.option("--method", type=click.Choice(_methods()), default=None, help="Reference solver (default: the scenario's).")
+@click.option("--trajectories", type=click.IntRange(min=1), default=500, show_default=True,
+              help="Satisfying trajectories to keep.")
+@click.option("--seed", type=int, default=0, show_default=True)
+@click.option("--batch", type=click.IntRange(min=1), default=50, show_default=True, help="Episodes per shard (lockstep).")
+@click.option("--workers", type=click.IntRange(min=1), default=1, show_default=True, help="Local worker processes.")
+@click.option("--ray", "ray", default=None, metavar="ADDRESS", help="Run shards on a Ray cluster ('local' starts one).")
+@click.option("--import-npy", "import_npy", nargs=2, default=None, metavar="Q.npy U.npy",
+              help="Import trajectories made elsewhere: states (M, n, K+1) and reference controls (M, m, K).")
+@click.option("--control-scale", default=None, metavar="A,B",
+              help="With --import-npy: factors for the controls (the authors' case study 1: 0.5,0.1666667).")
+@click.option("--out", "out_dir", required=True, metavar="DIR", help="The dataset directory (resumed if it exists).")
+@click.option("--json", "as_json", is_flag=True)
+def dataset_command(spec_file: str, scenario_file: str | None, spec: str | None, dynamics: str | None,
+                    method: str | None, trajectories: int, seed: int, batch: int, workers: int, ray: str | None,
+                    import_npy: tuple[str, str] | None, control_scale: str | None, out_dir: str, as_json: bool) -> None:
+    """Generate (or import) a dataset of satisfying trajectories for the RNN.
+
+    Runs direct-solution episodes until TRAJECTORIES are safe and satisfying; shards of --batch
+    episodes run on --workers processes (or --ray); an interrupted run resumes in the same --out.
+    Format: docs/rnn.md.
+    """
+    from ..synth import DatasetJob, ImportJob, import_dataset, make_dataset
+
+    config = _config(spec_file, scenario_file, spec, dynamics, method)
+    if import_npy:
+        try:
+            scale = tuple(float(v) for v in control_scale.split(",")) if control_scale else None
+        except ValueError:
+            raise input_error(f"{control_scale}: expected numbers separated by commas, e.g. 0.5,0.1666667",
+                              "--control-scale") from None
+        report = import_dataset(ImportJob(config, import_npy[0], import_npy[1], out_dir, scale))
+    else:
+        with ProgressView("satisfying trajectories") as view:
+            report = make_dataset(DatasetJob(config, out_dir, trajectories, seed, batch, workers, ray), progress=view)
+    for note in report.warnings:
+        click.echo(f"warning: {note}", err=True)
+    figures = report.to_json()
+    if as_json:
+        echo_json(figures)
+    else:
+        click.echo(f"{out_dir}: {report.dataset.size} satisfying trajectories from {report.dataset.episodes_run} "
+                   "episodes" + (f" in {report.seconds:.1f} s" if report.seconds else "")
+                   + f"; mean robustness agm {figures['mean_robustness_agm']:.4f}, "
+                   f"agm-unshifted {figures['mean_robustness_agm_unshifted']:.4f}")
+
+
+@command("train")
+@click.argument("dataset_dir", metavar="DATASET")
+@click.option("--out", "model_file", default=None, metavar="MODEL.pt", help="Default: DATASET/../model.pt.")
+@click.option("--epochs", type=click.IntRange(min=1), default=300, show_default=True)
+@click.option("--hidden", type=click.IntRange(min=1), default=64, show_default=True)
+@click.option("--layers", type=click.IntRange(min=1), default=2, show_default=True)
+@click.option("--dropout", type=click.FloatRange(0, 1, max_open=True), default=0.5, show_default=True)
+@click.option("--lr", "learning_rate", type=click.FloatRange(min=0, min_open=True), default=0.01, show_default=True)
+@click.option("--batch", type=click.IntRange(min=1), default=128, show_default=True)
+@click.option("--validation", type=click.FloatRange(0, 1, max_open=True), default=0.1, show_default=True)
+@click.option("--seed", type=int, default=0, show_default=True)
+@click.option("--consistent/--no-consistent", default=True, show_default=True,
+              help="Drop demonstrations whose choice of alternative disagrees with their neighbours'.")
+@click.option("--dagger-rounds", type=click.IntRange(min=0), default=5, show_default=True,
+              help="Rounds of DAgger: the expert labels the states the RNN visits (0: plain imitation, as the paper).")
+@click.option("--dagger-size", type=click.IntRange(min=1), default=500, show_default=True,
+              help="Trajectories run and labelled per DAgger round.")
+@click.option("--workers", type=click.IntRange(min=1), default=1, show_default=True, help="Processes for labelling.")
+@click.option("--force", is_flag=True)
+@click.option("--json", "as_json", is_flag=True)
+def train_command(dataset_dir: str, model_file: str | None, epochs: int, hidden: int, layers: int, dropout: float,
+                  learning_rate: float, batch: int, validation: float, seed: int, consistent: bool, dagger_rounds: int,
+                  dagger_size: int, workers: int, force: bool, as_json: bool) -> None:
+    """Train the LSTM policy on a dataset's reference controls (MSE over whole sequences)."""
+    from ..synth import TrainConfig, TrainJob, train_model
+
+    network = TrainConfig(epochs=epochs, hidden=hidden, layers=layers, dropout=dropout, learning_rate=learning_rate,
+                          batch=batch, validation=validation, seed=seed)
+    job = TrainJob(dataset_dir, model_file, network, consistent, dagger_rounds, dagger_size, workers, force)
+    with ProgressView("epochs") as view:
+        report = train_model(job, progress=view)
+    if as_json:
+        echo_json(report.to_json())
+        return
+    for st in report.fit["stages"]:
+        click.echo(f"  {st['stage']}: {st['trajectories']} trajectories, {st['seconds']:.1f} s, validation MSE "
+                   f"{st['validation_loss']:.3g}" + (f", RNN success on new draws {st['rnn_success_on_new_draws']:.1%}"
+                                                     if "rnn_success_on_new_draws" in st else ""))
+    click.echo(f"wrote {report.model}: {report.fit['train_seconds']:.1f} s in all")
+
+
+@command("eval")
+@click.argument("model_file", metavar="MODEL.pt")
+@click.option("--tests", type=click.IntRange(min=1), default=1000, show_default=True)
+@click.option("--seed", type=int, default=1, show_default=True, help="Seed of the tests (use one the dataset did not).")
+@click.option("--direct/--no-direct", default=True, show_default=True, help="Also run the direct solution on the tests.")
+@click.option("--out", "out_dir", default=None, metavar="DIR", help="Default: the model's folder.")
+@click.option("--force", is_flag=True)
+@click.option("--json", "as_json", is_flag=True)
+def eval_command(model_file: str, tests: int, seed: int, direct: bool, out_dir: str | None, force: bool,
+                 as_json: bool) -> None:
+    """Test the RNN+CBF controller on random tests with obstacles it never saw (and the direct solution)."""
+    from ..record import Recorder
+    from ..synth import EvalJob, evaluate_model
+
+    job = EvalJob(model_file, out_dir, tests, seed, direct, force)
+    with ProgressView("tests") as view:
+        report = evaluate_model(job, recorder=Recorder, progress=view)
+    _show_evaluation(report, str(job.out_dir()), as_json,
+                     "* direct-solution timings are per episode, amortised over batches; RNN timings are latencies "
+                     f"(one test at a time). Wrote {report.report} and {report.recording}")
+
+
+COMMANDS = (synth_command, dataset_command, train_command, eval_command)

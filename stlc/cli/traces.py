@@ -1,0 +1,130 @@
+"""``stlc check``, ``stlc monitor``, ``stlc plot``: specs against recorded and live traces."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import click
+
+from ..compile.names import SEMANTICS_NAMES
+from .render import command, echo_json
+
+
+def _warn(note: str) -> None:
+    click.echo(f"warning: {note}", err=True)
+
+
+def _semantics_options(f):
+    """--semantics, --temperature, --normalize: shared by check and monitor."""
+    f = click.option("--normalize", is_flag=True,
+                     help="Scale every predicate into [-1, 1] by the declared signal ranges.")(f)
+    f = click.option("--temperature", type=click.FloatRange(min=0, min_open=True), default=10.0, show_default=True,
+                     help="Sharpness of the smooth semantics (larger: closer to standard).")(f)
+    return click.option("--semantics", type=click.Choice(SEMANTICS_NAMES), default="standard", show_default=True,
+                        help="Quantitative semantics of the robustness.")(f)
+
+
+@command("check")
+@click.argument("spec_file", metavar="SPEC.stl")
+@click.argument("trace_file", metavar="TRACE")
+@click.option("--spec", "spec", default=None, metavar="NAME", help="The spec to check (default: the only one).")
+@_semantics_options
+@click.option("--at", "at", type=click.IntRange(min=0), default=0, show_default=True,
+              help="The step at which to evaluate the robustness.")
+@click.option("--topic", default=None, metavar="TOPIC", help="MCAP: the topic whose messages carry the signals.")
+@click.option("--episode", type=int, default=None, metavar="ID", help="MCAP: check only this episode.")
+@click.option("--json", "as_json", is_flag=True, help="Print one JSON object.")
+def check_command(spec_file: str, trace_file: str, spec: str | None, semantics: str, temperature: float,
+                  normalize: bool, at: int, topic: str | None, episode: int | None, as_json: bool) -> None:
+    """Evaluate the robustness of a spec on recorded traces.
+
+    TRACE is a CSV file (a header of signal names and an optional t/time column, then one row per
+    step) or an MCAP file (JSON messages whose fields carry the signals; every finished episode,
+    or --episode ID). Exit 0 when satisfied (robustness > 0; for several episodes: all of them),
+    1 when violated, 2 for an input error.
+    """
+    from ..monitor.files import CheckJob, check_file
+
+    report = check_file(CheckJob(spec_file, trace_file, spec, semantics, temperature, normalize, at, topic, episode),
+                        warn=_warn)
+    if as_json:
+        echo_json(report.to_json())
+    elif len(report.results) == 1:
+        r = report.results[0]
+        label = f" ({r.label})" if r.label else ""
+        click.echo(f"{report.spec}{label}: {'satisfied' if r.satisfied else 'violated'}, robustness "
+                   f"{r.robustness:.6g} at step {at} ({report.semantics}, horizon {report.horizon}, "
+                   f"{r.samples} samples)")
+    else:
+        width = max(len(r.label or "-") for r in report.results)
+        click.echo(f"{'episode'.ljust(width)}  {'robustness':>12}  verdict")
+        for r in report.results:
+            click.echo(f"{(r.label or '-').ljust(width)}  {r.robustness:>12.6g}  "
+                       f"{'satisfied' if r.satisfied else 'violated'}")
+        good = sum(r.satisfied for r in report.results)
+        click.echo(f"{report.spec}: {good} of {len(report.results)} episodes satisfied "
+                   f"({report.semantics}, horizon {report.horizon})")
+    sys.exit(0 if report.satisfied else 1)
+
+
+def _json_number(v: float) -> float | str:
+    return v if abs(v) != float("inf") else ("inf" if v > 0 else "-inf")
+
+
+@command("monitor")
+@click.argument("spec_file", metavar="SPEC.stl")
+@click.argument("input_file", metavar="INPUT")
+@click.option("--spec", "spec", default=None, metavar="NAME", help="The spec to monitor (default: the only one).")
+@_semantics_options
+@click.option("--mode", type=click.Choice(["prefix", "stream"]), default="prefix", show_default=True,
+              help="prefix: an interval for the robustness at step 0 after every sample; stream: the "
+                   "robustness at every step, as soon as it is known.")
+@click.option("--json", "as_json", is_flag=True, help="Print one JSON object per sample (JSON lines).")
+def monitor_command(spec_file: str, input_file: str, spec: str | None, semantics: str, temperature: float,
+                    normalize: bool, mode: str, as_json: bool) -> None:
+    """Monitor a CSV stream (a file, or '-' for standard input; header first) sample by sample.
+
+    Prints one line per sample as it arrives. Exit 0 when the spec is satisfied at step 0, 1 when
+    violated, 2 for an input error or an input that ends before the verdict is known.
+    """
+    from ..monitor.files import monitor_csv
+    from ..parse import load
+    from ..traces.csvfile import open_lines
+
+    chosen = load(Path(spec_file)).spec(spec)
+    verdict = None
+    with open_lines(input_file) as lines:
+        for verdict in monitor_csv(chosen, lines, "<stdin>" if input_file == "-" else input_file,
+                                   semantics=semantics, mode=mode, normalize=normalize, temperature=temperature,
+                                   warn=_warn):
+            if as_json:
+                echo_json({"t": verdict.t, "lower": _json_number(verdict.lower),
+                           "upper": _json_number(verdict.upper), "verdict": verdict.verdict,
+                           "decided_at": verdict.decided_at,
+                           **({"values": [[k, _json_number(v)] for k, v in verdict.values]}
+                              if mode == "stream" else {})})
+            else:
+                text = f"{verdict.t}: [{verdict.lower:.6g}, {verdict.upper:.6g}] {verdict.verdict}"
+                if verdict.values:
+                    text += "  " + " ".join(f"rho({k})={v:.6g}" for k, v in verdict.values)
+                click.echo(text)
+            sys.stdout.flush()
+    sys.exit(0 if verdict.verdict == "satisfied" else 1)
+
+
+@command("plot")
+@click.argument("recording", metavar="EPISODES.mcap")
+@click.option("-o", "--output", required=True, metavar="FIG.png", help="The figure to write (PNG, PDF or SVG).")
+@click.option("--episode", "episodes", type=int, multiple=True, metavar="ID", help="Plot only these episodes.")
+@click.option("--force", is_flag=True, help="Overwrite an existing figure.")
+def plot_command(recording: str, output: str, episodes: tuple[int, ...], force: bool) -> None:
+    """Draw the episodes of a recording: paths with regions and obstacles, and the monitor
+    interval (or the final robustness) over time."""
+    from ..record.plot import plot_file
+
+    drawn = plot_file(recording, output, episodes=episodes or None, force=force, warn=_warn)
+    click.echo(f"wrote {output} ({drawn} episodes)", err=True)
+
+
+COMMANDS = (check_command, monitor_command, plot_command)

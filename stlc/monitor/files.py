@@ -1,0 +1,175 @@
+"""Specs against files: recorded traces checked offline, CSV streams monitored sample by sample.
+
+``check_file`` is ``stlc check``: the robustness of one spec at one step of every trace in a file
+(CSV, or MCAP with one trace per episode), with a verdict per trace. ``monitor_csv`` is ``stlc
+monitor``: a CSV stream read one line at a time (the same reader and errors as ``check``), one
+``Verdict`` per sample, and an error when the stream ends before the verdict is known. Both
+report notes (ignored columns, uneven time stamps, AGM ranges) through a ``warn`` callback.
+"""
+
+from __future__ import annotations
+
+import math
+import warnings
+from collections.abc import Callable, Iterable, Iterator
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from ..compile import compile as compile_spec
+from ..errors import StlWarning, input_error, trace_error
+from ..parse.analysis import signals_used
+from ..parse.document import load
+from ..traces import TIME_COLUMNS, CsvRows, read_traces
+from . import Verdict, monitor
+
+__all__ = ["CheckJob", "TraceResult", "CheckReport", "check_file", "monitor_csv"]
+
+Warn = Callable[[str], None]
+
+
+def _json_number(v: float) -> float | str:
+    """JSON has no infinities: they travel as the strings "inf" and "-inf"."""
+    return v if math.isfinite(v) else ("inf" if v > 0 else "-inf")
+
+
+@dataclass(frozen=True)
+class CheckJob:
+    """Which spec of ``spec_file`` to evaluate on ``trace_file``, how, and at which step."""
+
+    spec_file: str
+    trace_file: str
+    spec: str | None = None
+    semantics: str = "standard"
+    temperature: float = 10.0
+    normalize: bool = False
+    at: int = 0
+    topic: str | None = None
+    episode: int | None = None
+
+
+@dataclass(frozen=True)
+class TraceResult:
+    label: str | None
+    robustness: float
+    samples: int
+
+    @property
+    def satisfied(self) -> bool:
+        return self.robustness > 0
+
+
+@dataclass(frozen=True)
+class CheckReport:
+    job: CheckJob
+    spec: str
+    file: str
+    trace: str
+    semantics: str  # described: "agm", "smooth (temperature 10)", ...
+    horizon: int
+    results: tuple[TraceResult, ...]
+
+    @property
+    def satisfied(self) -> bool:
+        return all(r.satisfied for r in self.results)
+
+    def to_json(self) -> dict[str, Any]:
+        job = self.job
+        common = {"spec": self.spec, "file": self.file, "trace": self.trace, "semantics": job.semantics,
+                  "horizon": self.horizon, "at": job.at,
+                  **({"temperature": job.temperature} if job.semantics == "smooth" else {}),
+                  **({"normalized": True} if job.normalize else {})}
+        if len(self.results) == 1:
+            r = self.results[0]
+            return {**common, "robustness": _json_number(r.robustness), "satisfied": r.satisfied,
+                    "samples": r.samples, **({"episode": r.label} if r.label else {})}
+        return {**common, "satisfied": self.satisfied, "episodes": [
+            {"episode": r.label, "robustness": _json_number(r.robustness), "satisfied": r.satisfied,
+             "samples": r.samples} for r in self.results]}
+
+
+def _compile(spec, semantics: str, *, warn: Warn, **options):
+    """The compiled spec; its warnings go to ``warn``, a refused option is an input error."""
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", StlWarning)
+        try:
+            compiled = compile_spec(spec, semantics, **options)
+        except ValueError as exc:  # an option the semantics refuses, e.g. an infinite temperature
+            raise input_error(str(exc), "--temperature") from None
+    for w in caught:
+        warn(str(w.message))
+    return compiled
+
+
+def check_file(job: CheckJob, *, warn: Warn = lambda note: None) -> CheckReport:
+    """Evaluate the job's spec on every trace of its file."""
+    doc = load(Path(job.spec_file))
+    chosen = doc.spec(job.spec)
+    used = signals_used(chosen.formula)
+    options: dict[str, Any] = {"signals": used}
+    if job.topic is not None:
+        options["topic"] = job.topic
+    if job.episode is not None:
+        options["episode"] = job.episode
+    traces = read_traces(job.trace_file, **options)
+    for trace in traces:
+        for note in trace.warnings:
+            warn(note)
+    robustness = _compile(chosen, job.semantics, warn=warn, normalize=job.normalize, temperature=job.temperature)
+    results = []
+    for trace in traces:
+        where = f"{trace.source}" + (f" ({trace.label})" if trace.label else "")
+        missing = [s for s in used if s not in trace.names]
+        if missing:
+            raise input_error(f"spec '{chosen.name}' reads signal(s) {', '.join(missing)} that the trace lacks; "
+                              f"the trace has: {', '.join(trace.names) or 'no signal columns'}", where)
+        for extra in (n for n in trace.names if n not in doc.signals):
+            warn(f"{where}: ignoring column '{extra}', which is not a signal of {doc.filename}")
+        needed = job.at + robustness.horizon + 1
+        if trace.samples < needed:
+            step = f" at step {job.at}" if job.at else ""
+            raise input_error(f"spec '{chosen.name}' has horizon {robustness.horizon}, so its robustness{step} "
+                              f"needs at least {needed} samples; the trace has {trace.samples}", where)
+        names = tuple(n for n in doc.signals if n in trace.names)
+        value = float(robustness.at(trace.mapping(names), job.at))
+        results.append(TraceResult(trace.label, value, trace.samples))
+    return CheckReport(job, chosen.name, doc.filename, traces[0].source, robustness.semantics.describe(),
+                       robustness.horizon, tuple(results))
+
+
+def monitor_csv(spec, lines: Iterable[str], source: str, *, semantics: str = "standard", mode: str = "prefix",
+                normalize: bool = False, temperature: float = 10.0,
+                warn: Warn = lambda note: None) -> Iterator[Verdict]:
+    """One ``Verdict`` per CSV row of ``lines`` (header first) for ``spec`` (a checked Spec).
+
+    Raises ``StlTraceFileError`` at the line of a bad row, and when the stream ends before the
+    verdict is decided.
+    """
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", StlWarning)
+        try:
+            mon = monitor(spec, semantics, mode, normalize=normalize, temperature=temperature)
+        except ValueError as exc:
+            raise input_error(str(exc), "--temperature") from None
+    for w in caught:
+        warn(str(w.message))
+    rows = CsvRows(lines, source)
+    columns = rows.header()
+    used = set(signals_used(spec.formula))
+    signals = tuple(s.name for s in spec.signals)
+    missing = [s for s in signals if s in used and s not in columns]
+    if missing:
+        raise trace_error(f"the header lacks signal(s) {', '.join(missing)} that spec '{spec.name}' reads; it has: "
+                          f"{', '.join(columns)}", source, rows.header_line)
+    for extra in (c for c in columns if c not in signals and c not in TIME_COLUMNS):
+        warn(f"{source}: ignoring column '{extra}', which is not a signal")
+    index = [columns.index(s) if s in columns else -1 for s in signals]
+    verdict = None
+    for _, values in rows:
+        sample = [values[j] if j >= 0 else 0.0 for j in index]  # 0.0: a signal the spec does not read
+        verdict = mon.update(sample)
+        yield verdict
+    if verdict is None or verdict.verdict == "undecided":
+        seen = 0 if verdict is None else verdict.t + 1
+        raise trace_error(f"the input ended after {seen} samples with the verdict undecided; spec '{spec.name}' "
+                          f"(horizon {mon.horizon}) decides by {mon.horizon + 1} samples", source, 0)

@@ -1,0 +1,478 @@
+"""The synthesis API: run episodes, make a dataset, train, evaluate, and the whole pipeline.
+
+Each function takes one frozen job object and returns a report object whose ``to_json()`` is
+what ``stlc ... --json`` prints and what ``summary.json``/``report.json`` hold. The command line,
+the benchmarks and the tests all call these. Progress is reported through an optional
+``progress(what, done, total)`` callback; nothing here prints.
+
+Recording: synthesis sits below the recording stage, so the functions that record episodes take
+the recorder class as an argument (``recorder=stlc.record.Recorder``: MCAP files that Foxglove
+opens); without it no MCAP file is written. Anything with ``Recorder``'s constructor and
+``episode``/``step``/``finish`` methods will do.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ..errors import StlError, input_error
+from ..files import write_json
+from .config import SynthConfig
+from .rnn import TrainConfig
+
+__all__ = [
+    "Progress", "EpisodesJob", "EpisodesReport", "run_episodes", "DatasetJob", "ImportJob", "DatasetReport",
+    "make_dataset", "import_dataset", "TrainJob", "TrainReport", "train_model", "EvalJob", "EvalReport",
+    "evaluate_model", "PipelineJob", "PipelineReport", "run_pipeline",
+]
+
+#: ``progress(what, done, total)``: a stage's name and how far it is.
+Progress = Callable[[str, float, float], None]
+RecorderFactory = Callable[..., Any]
+
+
+def _json_number(v: float) -> float | str | None:
+    """JSON has no infinities or NaN: they travel as "inf", "-inf" and null."""
+    if math.isnan(v):
+        return None
+    return v if math.isfinite(v) else ("inf" if v > 0 else "-inf")
+
+
+def _refuse_existing(paths: list[Path], force: bool) -> None:
+    existing = [str(p) for p in paths if p.exists()]
+    if existing and not force:
+        raise input_error(f"{', '.join(existing)} exist(s); pass --force to overwrite, or choose another --out",
+                          existing[0])
+
+
+def _one_thread() -> None:
+    """Measured: one torch thread is fastest for these small, overhead-bound problems."""
+    import torch
+
+    torch.set_num_threads(1)
+
+
+# ----------------------------------------------------------------------------- episodes
+
+
+@dataclass(frozen=True)
+class EpisodesJob:
+    """``episodes`` episodes in lockstep batches of ``batch``; episode i draws from ``(seed, i)``.
+    ``out`` (default ``runs/<spec file stem>-<method>``) gets ``episodes.mcap`` and ``summary.json``."""
+
+    synth: SynthConfig
+    episodes: int = 20
+    seed: int = 0
+    batch: int = 32
+    out: str | None = None
+    force: bool = False
+
+    def out_dir(self, method: str) -> Path:
+        return Path(self.out) if self.out else Path("runs") / f"{Path(self.synth.spec_file).stem}-{method}"
+
+
+@dataclass(frozen=True)
+class EpisodesReport:
+    """What ``run_episodes`` measured; ``results`` holds every episode (left out of the JSON)."""
+
+    job: EpisodesJob
+    spec: str
+    scenario: str
+    method: str
+    dynamics: str
+    semantics: str
+    horizon: int
+    summary: Any  # runner.RunSummary
+    results: list = field(repr=False)
+    recording: str | None
+    summary_path: str
+
+    @property
+    def success(self) -> bool:
+        return self.summary.success_rate == 1.0
+
+    def to_json(self) -> dict[str, Any]:
+        s, job = self.summary, self.job
+        return {
+            "spec": self.spec, "file": job.synth.spec_file, "scenario": self.scenario, "method": self.method,
+            "dynamics": self.dynamics, "semantics": self.semantics, "seed": job.seed, "episodes": job.episodes,
+            "batch": job.batch, "horizon": self.horizon,
+            "success_rate": s.success_rate, "satisfied_rate": s.satisfied_rate, "safe_rate": s.safe_rate,
+            "safety_violations": s.safety_violations, "steps_without_safe_control": s.unsafe_steps,
+            "rescue_solves": s.rescues,
+            "mean_robustness_successful": {k: _json_number(v) for k, v in s.mean_robustness_successful.items()},
+            "median_reference_solve_seconds": s.median_reference_solve_seconds,
+            "median_cbf_solve_seconds": s.median_cbf_solve_seconds,
+            "median_episode_seconds": s.median_episode_seconds, "total_seconds": s.total_seconds,
+            "failed_episodes": [r.index for r in self.results if not r.success],
+            "recording": self.recording, "summary": self.summary_path,
+        }
+
+
+def run_episodes(job: EpisodesJob, *, recorder: RecorderFactory | None = None,
+                 progress: Progress | None = None) -> EpisodesReport:
+    """Run the job's episodes with its method, record each (with ``recorder``), write the summary."""
+    _one_thread()
+    synth = job.synth.build()
+    out = job.out_dir(synth.method)
+    mcap_path, summary_path = out / "episodes.mcap", out / "summary.json"
+    _refuse_existing([mcap_path, summary_path], job.force)
+    out.mkdir(parents=True, exist_ok=True)
+    total = job.episodes * synth.K
+    done = [0]
+
+    def on_step(n: int) -> None:
+        done[0] += n
+        if progress is not None:
+            progress(f"{synth.spec.name} {synth.method}", done[0], total)
+
+    if recorder is not None:
+        with recorder(mcap_path, state=synth.dynamics.state_names, control=synth.dynamics.control_names,
+                      spec_text=job.synth.spec_text, spec_name=synth.spec.name, scenario=synth.scenario.as_json(),
+                      force=job.force) as rec:
+            results, summary = synth.run(job.episodes, seed=job.seed, batch=job.batch, recorder=rec, on_step=on_step)
+    else:
+        results, summary = synth.run(job.episodes, seed=job.seed, batch=job.batch, on_step=on_step)
+    report = EpisodesReport(job, synth.spec.name, synth.scenario.path, synth.method, synth.dynamics.name,
+                            synth.scenario.semantics, synth.K, summary, results,
+                            str(mcap_path) if recorder is not None else None, str(summary_path))
+    write_json(summary_path, report.to_json())
+    return report
+
+
+# ----------------------------------------------------------------------------- datasets
+
+
+@dataclass(frozen=True)
+class DatasetJob:
+    """Direct-solution episodes until ``trajectories`` are safe and satisfying, in shards of
+    ``batch`` on ``workers`` processes (or a Ray cluster at ``ray``: 'local' starts one); an
+    interrupted job resumes in the same ``out``."""
+
+    synth: SynthConfig
+    out: str
+    trajectories: int = 500
+    seed: int = 0
+    batch: int = 50
+    workers: int = 1
+    ray: str | None = None
+
+
+@dataclass(frozen=True)
+class ImportJob:
+    """Trajectories made elsewhere: states ``(M, n, K+1)`` and reference controls ``(M, m, K)`` as
+    ``.npy`` files; ``control_scale`` multiplies each control (default 1)."""
+
+    synth: SynthConfig
+    states_file: str
+    controls_file: str
+    out: str
+    control_scale: tuple[float, ...] | None = None
+
+
+@dataclass(frozen=True)
+class DatasetReport:
+    """A dataset on disk and its figures."""
+
+    dataset: Any  # dataset.Dataset
+    out: str
+    seconds: float | None
+    warnings: tuple[str, ...] = ()
+
+    def to_json(self) -> dict[str, Any]:
+        data = self.dataset
+        return {"dataset": self.out, "trajectories": data.size, "episodes_run": data.episodes_run,
+                "satisfying_fraction": data.size / max(data.episodes_run, 1), "dataset_seconds": self.seconds,
+                "dataset_controller_seconds": data.seconds,
+                **{f"mean_robustness_{k.replace('-', '_')}": float(v.mean()) for k, v in data.robustness.items()}}
+
+
+def make_dataset(job: DatasetJob, *, progress: Progress | None = None) -> DatasetReport:
+    """Generate (or resume) the job's dataset."""
+    from .dataset import generate_dataset
+
+    _one_thread()
+    job.synth.build()  # input errors before any worker starts
+    t0 = time.perf_counter()
+
+    def shards_done(ok: int, episodes: int) -> None:
+        if progress is not None:
+            progress("dataset", min(ok, job.trajectories), job.trajectories)
+
+    data = generate_dataset(job.synth, job.out, target=job.trajectories, seed=job.seed, batch=job.batch,
+                            workers=job.workers, ray_address=job.ray, progress=shards_done)
+    return DatasetReport(data, str(job.out), time.perf_counter() - t0)
+
+
+def import_dataset(job: ImportJob) -> DatasetReport:
+    """Store the job's arrays as a dataset (with their robustness under our semantics)."""
+    from .dataset import import_arrays
+    from .pipeline import authors_arrays
+
+    synth = job.synth.build()
+    arrays = []
+    for name in (job.states_file, job.controls_file):
+        try:
+            arrays.append(np.load(name))
+        except (OSError, ValueError) as exc:
+            raise input_error(f"cannot read a .npy array: {exc}", name) from None
+    scale = tuple(job.control_scale) if job.control_scale else (1.0,) * synth.dynamics.m
+    try:
+        states, reference, rob = authors_arrays(arrays[0], arrays[1], scale, synth)
+    except ValueError as exc:
+        raise input_error(str(exc), f"{job.states_file}, {job.controls_file}") from None
+    dyn = synth.dynamics
+    lo, hi = np.array(dyn.u_low), np.array(dyn.u_high)
+    outside = int(((reference < lo - 1e-9) | (reference > hi + 1e-9)).any(axis=(1, 2)).sum())
+    notes = (f"{outside} imported trajectories have controls outside the box; they are kept",) if outside else ()
+    meta = {"imported_from": [str(Path(n).resolve()) for n in (job.states_file, job.controls_file)],
+            "control_scale": list(scale), **{k: v for k, v in job.synth.to_json().items()
+                                             if k not in ("dynamics", "method")},
+            "dynamics": dyn.name, "method": "imported", "seed": None, "horizon": synth.K,
+            "semantics": synth.scenario.semantics, "state_names": list(dyn.state_names),
+            "control_names": list(dyn.control_names), "u_low": list(dyn.u_low), "u_high": list(dyn.u_high)}
+    data = import_arrays(states, reference, meta, job.out, rob)
+    return DatasetReport(data, str(job.out), None, notes)
+
+
+# ----------------------------------------------------------------------------- training
+
+
+@dataclass(frozen=True)
+class TrainJob:
+    """Imitation on a dataset's reference controls, then ``dagger_rounds`` rounds of DAgger (the
+    expert labels ``dagger_size`` trajectories the RNN visits, on ``workers`` processes).
+    ``model`` defaults to ``model.pt`` beside the dataset's directory."""
+
+    dataset: str
+    model: str | None = None
+    network: TrainConfig = TrainConfig()
+    consistent: bool = True
+    dagger_rounds: int = 5
+    dagger_size: int = 500
+    workers: int = 1
+    force: bool = False
+
+    def model_path(self) -> Path:
+        return Path(self.model) if self.model else Path(self.dataset).resolve().parent / "model.pt"
+
+
+@dataclass(frozen=True)
+class TrainReport:
+    model: str
+    fit: dict[str, Any]
+    network: TrainConfig
+    dataset_size: int
+    dagger_rounds: int
+
+    def to_json(self) -> dict[str, Any]:
+        fit = self.fit
+        return {"model": self.model, "train_seconds": fit["train_seconds"], "epochs": self.network.epochs,
+                "dataset_size": self.dataset_size, "consistent_size": fit["consistent_size"],
+                "final_size": fit["final_size"], "dagger_rounds": self.dagger_rounds, "stages": fit["stages"],
+                "validation_loss": fit["stages"][-1]["validation_loss"]}
+
+
+def _dataset_config(meta: dict[str, Any]) -> SynthConfig:
+    """The synthesis config a dataset was made with (imported datasets: the scenario's method)."""
+    from .methods import METHODS
+
+    return SynthConfig.from_json(meta, method=meta["method"] if meta.get("method") in METHODS else None)
+
+
+def train_model(job: TrainJob, *, progress: Progress | None = None) -> TrainReport:
+    """Train the LSTM policy; the model (and a checkpoint after every stage) is written atomically."""
+    from .dataset import load_dataset
+    from .pipeline import fit_policy
+    from .rnn import save_policy
+
+    _one_thread()
+    model_path = job.model_path()
+    if model_path.exists() and not job.force:
+        raise input_error("exists; pass --force to overwrite it", str(model_path))
+    data = load_dataset(job.dataset)
+    if data.size < 2:
+        raise input_error(f"{data.size} trajectory; training needs at least 2", job.dataset)
+    cfg = job.network
+    config = _dataset_config(data.meta)
+    synth = config.build()
+    info = {**config.to_json(), "state_names": data.meta["state_names"], "control_names": data.meta["control_names"],
+            "dataset": str(Path(job.dataset).resolve()), "dataset_size": data.size, "train": dataclasses.asdict(cfg)}
+    info.pop("method")
+    per_round = max(1, cfg.epochs // 3)  # DAgger rounds continue from the current weights
+    total = cfg.epochs + job.dagger_rounds * per_round
+    where = {"offset": 0, "label": "imitation"}
+
+    def on_stage(kind: str, r: int) -> None:
+        where["offset"] = 0 if r == 0 else cfg.epochs + (r - 1) * per_round
+        where["label"] = "DAgger: labelling" if kind == "dagger" else "imitation"
+        if progress is not None:
+            progress(where["label"], where["offset"], total)
+
+    def on_epoch(e: int, train_loss: float, validation_loss: float) -> None:
+        if progress is not None:
+            progress("training", where["offset"] + e, total)
+
+    policy, fit = fit_policy(data, synth, cfg, consistent=job.consistent, dagger_rounds=job.dagger_rounds,
+                             dagger_size=job.dagger_size, dagger_epochs=per_round, workers=job.workers,
+                             worker_config=config, on_stage=on_stage, on_epoch=on_epoch,
+                             checkpoint=lambda pol, stages: save_policy(
+                                 pol, model_path.with_suffix(".checkpoint.pt"), {**info, "stages": list(stages)}))
+    info.update({"fit": fit, "train_seconds": fit["train_seconds"]})
+    save_policy(policy, model_path, info)
+    return TrainReport(str(model_path), fit, cfg, data.size, job.dagger_rounds)
+
+
+# ----------------------------------------------------------------------------- evaluation
+
+
+@dataclass(frozen=True)
+class EvalJob:
+    """``tests`` random tests (seed ``seed``, one the dataset did not use) of a model under the
+    RNN+CBF controller and, with ``direct``, the direct solution; ``out`` defaults to the model's
+    folder and gets ``rnn_episodes.mcap`` and ``report.json``."""
+
+    model: str
+    out: str | None = None
+    tests: int = 1000
+    seed: int = 1
+    direct: bool = True
+    force: bool = False
+
+    def out_dir(self) -> Path:
+        return Path(self.out) if self.out else Path(self.model).resolve().parent
+
+
+@dataclass(frozen=True)
+class EvalReport:
+    """The evaluation's figures (``to_json``), the RNN's test episodes and the paths written."""
+
+    figures: dict[str, Any]
+    rnn_results: list = field(repr=False)
+    recording: str | None
+    report: str
+
+    @property
+    def success(self) -> bool:
+        return self.figures["rnn_success_rate"] == 1.0
+
+    def to_json(self) -> dict[str, Any]:
+        return dict(self.figures)
+
+
+def evaluate_model(job: EvalJob, *, recorder: RecorderFactory | None = None,
+                   progress: Progress | None = None) -> EvalReport:
+    """Test a trained model; record its test episodes (with ``recorder``) and write the report."""
+    from .dataset import load_dataset
+    from .pipeline import evaluate
+    from .rnn import load_policy
+
+    _one_thread()
+    policy, info = load_policy(job.model)
+    out = job.out_dir()
+    mcap_path, report_path = out / "rnn_episodes.mcap", out / "report.json"
+    _refuse_existing([mcap_path, report_path], job.force)
+    out.mkdir(parents=True, exist_ok=True)
+    synth = SynthConfig.from_json(info, method=None).build()
+    if tuple(info["state_names"]) != synth.dynamics.state_names:
+        raise input_error(f"the model's states {info['state_names']} are not the dynamics' "
+                          f"{list(synth.dynamics.state_names)}", job.model)
+    try:
+        dataset = load_dataset(info["dataset"])
+    except (StlError, KeyError):  # the dataset may have moved: its figures are then left out
+        dataset = None
+    total = job.tests * (2 if job.direct else 1)
+    counts = {"rnn": 0.0, "direct": 0.0}
+
+    def on_progress(kind: str, n: int) -> None:
+        if kind == "rnn":
+            counts["rnn"] = n
+        else:
+            counts["direct"] += n / synth.K
+        if progress is not None:
+            progress("evaluation", counts["rnn"] + counts["direct"], total)
+
+    figures, rnn, _ = evaluate(policy, synth, tests=job.tests, seed=job.seed, direct=job.direct, dataset=dataset,
+                               on_progress=on_progress)
+    if recorder is not None:
+        with recorder(mcap_path, state=synth.dynamics.state_names, control=synth.dynamics.control_names,
+                      spec_text=info["spec_text"], spec_name=info["spec_name"], scenario=synth.scenario.as_json(),
+                      force=job.force) as rec:
+            for r in rnn:
+                synth.record(rec, r)
+    figures.update({"model": str(job.model), "recording": str(mcap_path) if recorder is not None else None,
+                    "report": str(report_path), "spec": info["spec_name"], "dynamics": info["dynamics"]})
+    write_json(report_path, figures)
+    return EvalReport(figures, rnn, figures["recording"], str(report_path))
+
+
+# ----------------------------------------------------------------------------- the whole pipeline
+
+
+@dataclass(frozen=True)
+class PipelineJob:
+    """dataset -> training -> evaluation in one directory (default ``runs/<spec file stem>-rnn``):
+    ``dataset/``, ``model.pt``, ``rnn_episodes.mcap``, ``report.json``."""
+
+    synth: SynthConfig
+    out: str | None = None
+    trajectories: int = 500
+    epochs: int = 300
+    dagger_rounds: int = 5
+    tests: int = 1000
+    workers: int = 1
+    seed: int = 0
+    force: bool = False
+
+    def out_dir(self) -> Path:
+        return Path(self.out) if self.out else Path("runs") / f"{Path(self.synth.spec_file).stem}-rnn"
+
+
+@dataclass(frozen=True)
+class PipelineReport:
+    dataset: DatasetReport
+    training: TrainReport
+    evaluation: EvalReport
+
+    @property
+    def success(self) -> bool:
+        return self.evaluation.success
+
+    def to_json(self) -> dict[str, Any]:
+        ds, tr = self.dataset.to_json(), self.training.to_json()
+        return {**{k if k.startswith("dataset") else f"dataset_{k}": v for k, v in ds.items()},
+                **{k if k.startswith("train") else f"train_{k}": v for k, v in tr.items()},
+                **self.evaluation.to_json()}
+
+
+def run_pipeline(job: PipelineJob, *, recorder: RecorderFactory | None = None, progress: Progress | None = None,
+                 log: Callable[[str], None] | None = None) -> PipelineReport:
+    """The paper's pipeline with this project's defaults (DAgger rounds, consistent subset);
+    ``log`` receives one line as each stage starts and ends."""
+    say = log or (lambda line: None)
+    out = job.out_dir()
+    if (out / "report.json").exists() and not job.force:
+        raise input_error("exists; pass --force to overwrite, or choose another --out", str(out / "report.json"))
+    say(f"[1/3] dataset: {job.trajectories} satisfying trajectories -> {out / 'dataset'}")
+    ds = make_dataset(DatasetJob(job.synth, str(out / "dataset"), job.trajectories, job.seed, 50, job.workers),
+                      progress=progress)
+    say(f"      {ds.dataset.size} from {ds.dataset.episodes_run} episodes in {ds.seconds:.1f} s")
+    model = out / "model.pt"
+    say(f"[2/3] training: {job.epochs} epochs, {job.dagger_rounds} DAgger rounds -> {model}")
+    tr = train_model(TrainJob(str(out / "dataset"), str(model), TrainConfig(epochs=job.epochs, seed=job.seed),
+                              dagger_rounds=job.dagger_rounds, workers=job.workers, force=True), progress=progress)
+    say(f"      {tr.fit['train_seconds']:.1f} s")
+    say(f"[3/3] evaluation: {job.tests} random tests (seed {job.seed + 1}) -> {out}")
+    ev = evaluate_model(EvalJob(str(model), str(out), job.tests, job.seed + 1, True, True), recorder=recorder,
+                        progress=progress)
+    report = PipelineReport(ds, tr, ev)
+    write_json(out / "report.json", report.to_json())
+    return report

@@ -1,0 +1,188 @@
+"""CSV traces: one reader for whole files (``stlc check``) and for live streams (``stlc monitor``).
+
+The format: a header row of signal names (and optionally a ``t`` or ``time`` column), then one
+row of numbers per step. Blank lines and lines that start with ``#`` are skipped. ``CsvRows``
+reads it one physical line at a time, so that a stream is checked and used sample by sample
+with exactly the errors a file gets: each names the source, line and column.
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+import os
+import sys
+from collections.abc import Iterable, Iterator
+from contextlib import contextmanager
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import Diagnostic, StlTraceFileError
+from .trace import Trace
+
+__all__ = ["TIME_COLUMNS", "CsvRows", "read_csv", "parse_csv", "open_lines"]
+
+#: Column names read as the time stamp rather than as a signal.
+TIME_COLUMNS = ("t", "time")
+
+
+def csv_error(message: str, source: str, line: int = 1, column: int = 1, text: str = "") -> StlTraceFileError:
+    return StlTraceFileError(Diagnostic("trace-file", message, source, line, column, text))
+
+
+def _is_number(text: str) -> bool:
+    try:
+        float(text)
+    except ValueError:
+        return False
+    return True
+
+
+class CsvRows:
+    """The rows of a CSV trace from an iterable of lines: ``header()`` first, then iterate for
+    ``(line number, values)`` with ``values`` a float array in header order."""
+
+    def __init__(self, lines: Iterable[str], source: str):
+        self.source = source
+        self._lines = enumerate(lines, start=1)
+        self._header: tuple[str, ...] | None = None
+        self.header_line = 0
+        self.header_text = ""
+
+    def _next_row(self) -> tuple[int, str, list[str]] | None:
+        for number, raw in self._lines:
+            if not raw.strip() or raw.lstrip().startswith("#"):
+                continue
+            try:
+                cells = next(csv.reader([raw]))
+            except csv.Error as exc:
+                raise csv_error(f"not a CSV line ({exc})", self.source, number, 1, raw) from None
+            return number, raw, [c.strip() for c in cells]
+        return None
+
+    def header(self) -> tuple[str, ...]:
+        """The column names, checked: named, distinct, not numbers."""
+        if self._header is not None:
+            return self._header
+        row = self._next_row()
+        if row is None:
+            raise csv_error("the file is empty; expected a header row of signal names, then one row per step",
+                            self.source)
+        number, raw, header = row
+        self.header_line, self.header_text = number, raw
+        if "" in header:
+            raise csv_error(f"column {header.index('') + 1} of the header has no name", self.source, number,
+                            header.index("") + 1, raw)
+        seen: dict[str, int] = {}
+        for i, h in enumerate(header):
+            if h in seen:
+                raise csv_error(f"column '{h}' appears twice in the header (columns {seen[h] + 1} and {i + 1})",
+                                self.source, number, i + 1, raw)
+            seen[h] = i
+        if all(_is_number(h) for h in header):
+            raise csv_error("the first row holds numbers; expected a header row of signal names", self.source,
+                            number, 1, raw)
+        self._header = tuple(header)
+        return self._header
+
+    def __iter__(self) -> Iterator[tuple[int, np.ndarray]]:
+        header = self.header()
+        while (row := self._next_row()) is not None:
+            number, raw, cells = row
+            if len(cells) != len(header):
+                raise csv_error(f"row has {len(cells)} cells, the header has {len(header)} columns", self.source,
+                                number, 1, raw)
+            values = np.empty(len(header), dtype=np.float64)
+            for j, cell in enumerate(cells):
+                try:
+                    v = float(cell)
+                except ValueError:
+                    message = (f"column '{header[j]}': '{cell}' is not a number" if cell else
+                               f"column '{header[j]}': an empty cell where a number was expected")
+                    raise csv_error(message, self.source, number, j + 1, raw) from None
+                if not math.isfinite(v):
+                    raise csv_error(f"column '{header[j]}': {cell} is not a finite number", self.source, number,
+                                    j + 1, raw)
+                values[j] = v
+            yield number, values
+
+
+@contextmanager
+def open_lines(path: str) -> Iterator[Iterator[str]]:
+    """The lines of the file ``path`` (``-``: standard input) as they arrive, decoded as UTF-8; a
+    bad byte is an error at its line."""
+    source = "<stdin>" if path == "-" else path
+    try:
+        stream = sys.stdin.buffer if path == "-" else open(path, "rb")
+    except OSError as exc:
+        raise csv_error(f"cannot read the file: {exc.strerror or exc}", source) from None
+
+    def lines() -> Iterator[str]:
+        for number, raw in enumerate(stream, start=1):
+            try:
+                yield raw.decode("utf-8-sig" if number == 1 else "utf-8")
+            except UnicodeDecodeError as exc:
+                raise csv_error(f"the file is not valid UTF-8 (byte 0x{raw[exc.start]:02x})", source, number,
+                                exc.start + 1) from None
+
+    try:
+        yield lines()
+    finally:
+        if stream is not sys.stdin.buffer:
+            stream.close()
+
+
+def read_csv(path: str | os.PathLike[str], *, topic: str | None = None, episode: int | None = None,
+             signals: tuple[str, ...] | None = None) -> list[Trace]:
+    """One trace from a CSV file (see the module's docstring).
+
+    ``topic`` and ``episode`` belong to multi-channel formats (MCAP) and are refused here;
+    ``signals`` is accepted and unused (every column is read)."""
+    source = os.fspath(path)
+    if topic is not None or episode is not None:
+        raise csv_error("a CSV file has no topics or episodes (--topic and --episode are for MCAP files)", source)
+    try:
+        data = Path(source).read_bytes()
+    except FileNotFoundError:
+        raise csv_error("no such file", source) from None
+    except IsADirectoryError:
+        raise csv_error("is a directory, expected a trace file", source) from None
+    except OSError as exc:
+        raise csv_error(f"cannot read the file: {exc.strerror or exc}", source) from None
+    try:
+        text = data.decode("utf-8-sig")
+    except UnicodeDecodeError as exc:
+        line = data.count(b"\n", 0, exc.start) + 1
+        raise csv_error(f"the file is not valid UTF-8 (byte 0x{data[exc.start]:02x})", source, line) from None
+    return [parse_csv(text, source)]
+
+
+def parse_csv(text: str, source: str = "<csv>") -> Trace:
+    """A trace from CSV ``text`` (see ``read_csv``); a ``t``/``time`` column becomes ``Trace.time``."""
+    rows = CsvRows(text.splitlines(), source)
+    header = list(rows.header())
+    numbered = list(rows)
+    if not numbered:
+        raise csv_error("the file has a header but no samples", source, rows.header_line, 1, rows.header_text)
+    values = np.stack([v for _, v in numbered])
+    time_cols = [i for i, h in enumerate(header) if h in TIME_COLUMNS]
+    if len(time_cols) > 1:
+        raise csv_error("the header has both 't' and 'time'; keep one time column", source, rows.header_line,
+                        time_cols[1] + 1)
+    notes: list[str] = []
+    time = None
+    if time_cols:
+        j = time_cols[0]
+        time = values[:, j].copy()
+        steps = np.diff(time)
+        if len(steps) and not (steps > 0).all():
+            k = int(np.argmax(steps <= 0)) + 1
+            line = numbered[k][0]
+            raise csv_error(f"column '{header[j]}' must increase strictly, but {time[k]:g} follows {time[k - 1]:g}",
+                            source, line, j + 1, text.splitlines()[line - 1])
+        if len(steps) > 1 and (steps.max() - steps.min()) > 1e-6 * max(1.0, abs(steps.mean())):
+            notes.append(f"{source}: the time column is not uniformly spaced; samples are read as consecutive steps")
+        values = np.delete(values, j, axis=1)
+        header = [h for i, h in enumerate(header) if i != j]
+    return Trace(source, tuple(header), values, time, None, tuple(notes))

@@ -1,0 +1,23 @@
+"""Settings every test shares: deterministic property tests, one torch thread, quiet AGM warnings.
+
+Property-based tests (hypothesis) run derandomized, so that a run is reproducible and CI and a
+developer see the same examples; set ``HYPOTHESIS_PROFILE=explore`` for fresh random examples.
+Shared helpers (paths, the CLI runner, formula strategies, the brute-force reference evaluator)
+are in ``tests/support``.
+"""
+
+from __future__ import annotations
+
+import os
+
+from hypothesis import settings
+
+settings.register_profile("stlc", derandomize=True, deadline=None)
+settings.register_profile("explore", deadline=None)
+settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "stlc"))
+
+
+def pytest_configure(config) -> None:
+    import torch
+
+    torch.set_num_threads(1)  # the suite is many small problems: one thread is faster and steadier

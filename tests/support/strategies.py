@@ -1,0 +1,59 @@
+"""Hypothesis strategies for random formulas over signals x, y, z in [-1, 1], random signals, and
+a tolerant comparison of robustness arrays (infinities equal when their signs are)."""
+
+from __future__ import annotations
+
+import numpy as np
+from hypothesis import strategies as st
+
+HEADER = "signal x, y, z in [-1, 1]\n"
+
+
+predicates = st.one_of(
+    st.builds(lambda s, op, c: f"{s} {op} {c}", st.sampled_from("xyz"), st.sampled_from([">", ">=", "<", "<="]),
+              st.sampled_from(["0", "0.25", "-0.3", "0.5"])),
+    st.builds(lambda a, b: f"{a} - {b} >= 0.1", st.sampled_from("xyz"), st.sampled_from("xyz")),
+    st.builds(lambda a: f"abs({a}) < 0.6", st.sampled_from("xyz")),
+    st.builds(lambda a, b: f"0.5 * {a} + {b} / 2 > 0", st.sampled_from("xyz"), st.sampled_from("xyz")),
+)
+
+
+def intervals(max_hi: int = 4):
+    return st.tuples(st.integers(0, max_hi), st.integers(0, max_hi)).map(lambda p: f"[{min(p)}, {max(p)}]")
+
+
+def compound(children, past_unbounded: bool = True, iff: bool = True, consts: bool = True):
+    past_iv = st.one_of(st.just(""), intervals()) if past_unbounded else intervals()
+    options = [
+        st.builds(lambda a: f"not ({a})", children),
+        st.lists(children, min_size=2, max_size=3).map(lambda xs: " and ".join(f"({x})" for x in xs)),
+        st.lists(children, min_size=2, max_size=3).map(lambda xs: " or ".join(f"({x})" for x in xs)),
+        st.builds(lambda a, b: f"({a}) -> ({b})", children, children),
+        st.builds(lambda i, a: f"always{i} ({a})", intervals(), children),
+        st.builds(lambda i, a: f"eventually{i} ({a})", intervals(), children),
+        st.builds(lambda i, a, b: f"({a}) until{i} ({b})", intervals(), children, children),
+        st.builds(lambda i, a: f"historically{i} ({a})", past_iv, children),
+        st.builds(lambda i, a: f"once{i} ({a})", past_iv, children),
+        st.builds(lambda i, a, b: f"({a}) since{i} ({b})", past_iv, children, children),
+        st.builds(lambda a: f"next ({a})", children),
+        st.builds(lambda a: f"prev ({a})", children),
+    ]
+    if iff:
+        options.append(st.builds(lambda a, b: f"({a}) <-> ({b})", children, children))
+    return st.one_of(options)
+
+
+leaves = st.one_of(predicates, st.sampled_from(["true", "false"]))
+formulas = st.recursive(leaves, compound, max_leaves=6)
+rtamt_formulas = st.recursive(predicates, lambda c: compound(c, iff=False), max_leaves=6)
+
+
+def signals(length: int, rng: np.random.Generator) -> np.ndarray:
+    return rng.uniform(-1, 1, size=(2, length, 3))
+
+
+def close(got: np.ndarray, want: np.ndarray, tol: float = 1e-9) -> bool:
+    both_inf = np.isinf(got) & np.isinf(want) & (np.sign(got) == np.sign(want))
+    with np.errstate(invalid="ignore"):  # inf - inf where both are the same infinity
+        near = np.abs(got - want) <= tol * np.maximum(1.0, np.abs(want))
+    return bool(np.all(both_inf | near))

@@ -1,0 +1,53 @@
+"""Goals read from the spec, tours over their alternatives, and aimed initial guesses."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import torch
+
+import stlc
+from stlc.synth.guesses import StateRobustness, goals_of, tours_of
+from stlc.synth.runner import Synthesizer
+from stlc.synth.scenario import load_scenario
+
+ROOT = Path(__file__).resolve().parents[2]
+CS1 = stlc.load(ROOT / "specs" / "cs1.stl")
+CS2 = stlc.load(ROOT / "specs" / "cs2.stl")
+f64 = torch.float64
+
+
+def test_goals_of_phi1_are_a_or_b_then_c() -> None:
+    goals = goals_of(CS1.spec("phi1"))
+    assert [(g.lo, g.hi, g.repeating) for g in goals] == [(1, 10, False), (11, 20, False)]
+    assert [len(g.alternatives) for g in goals] == [2, 1]
+    points = [tuple(round(v, 1) for v in t.point[:2]) for g in goals for t in g.alternatives]
+    assert points == [(2.0, 8.0), (8.0, 2.0), (8.0, 8.0)]  # the centres of A, B and C
+    tours = tours_of(goals)
+    assert len(tours) == 6 and all(not t.cyclic for t in tours)
+
+
+def test_goals_of_phi2_repeat() -> None:
+    goals = goals_of(CS2.spec("phi2"))
+    assert [(g.lo, g.hi, g.repeating) for g in goals] == [(0, 10, True), (0, 10, True)]
+    assert all(t.cyclic for t in tours_of(goals))
+
+
+def test_aimed_guesses_alone_reach_a_target() -> None:
+    synth = Synthesizer(CS1, load_scenario(ROOT / "specs" / "cs1.toml"))
+    history = torch.tensor([[[1.0, 1.0, 0.5]]], dtype=f64)
+    plans = synth.planner.steering(history, 0, 20)  # (1, tours, 20, 2)
+    lo, hi = synth.dynamics.bounds(history)
+    assert ((plans >= lo) & (plans <= hi)).all()
+    traces = synth.dynamics.rollout(history[:, 0].expand(plans.shape[1], -1), plans[0])
+    rho = synth.final["standard"](synth.to_spec(traces))
+    assert int((rho > 0).sum()) >= 2  # guesses aimed at A and at B satisfy phi1 without any optimisation
+
+
+def test_state_robustness_of_a_box_is_the_standard_robustness() -> None:
+    doc = stlc.loads("signal x, y in [0, 10]\ndef A = x >= 1 and x <= 3 and y >= 7 and not (y > 9)\nspec s = A\n")
+    spec = doc.spec("s")
+    q = torch.rand(200, 2, dtype=f64) * 10
+    got = StateRobustness(spec.formula, ("x", "y"))(q)
+    want = stlc.compile(spec, "standard")(q[:, None, :])
+    assert torch.allclose(got, want, atol=1e-12)

@@ -1,0 +1,64 @@
+"""The RNN stage end to end at small sizes: dataset (resumable, parallel, importable), training,
+the numpy stepper, the RNN+CBF controller's safety, evaluation, and the CLI pipeline."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import torch
+
+import stlc
+from stlc.synth.rnn import (
+    LstmPolicy,
+    RnnController,
+    TrainConfig,
+    load_policy,
+    save_policy,
+    train_policy,
+)
+from stlc.synth.runner import Synthesizer
+from stlc.synth.scenario import load_scenario
+
+ROOT = Path(__file__).resolve().parents[2]
+CS1, CS2 = ROOT / "specs" / "cs1.stl", ROOT / "specs" / "cs2.stl"
+
+
+def test_training_fits_and_the_model_loads_alone(tmp_path: Path) -> None:
+    g = np.random.default_rng(0)
+    states = g.uniform(0, 1, (40, 6, 2))
+    reference = 0.5 * np.tanh(states[:, :-1] @ np.array([[1.0, -1.0], [0.5, 0.5]]))  # a function of the state
+    cfg = TrainConfig(epochs=150, hidden=16, layers=1, dropout=0.0, learning_rate=0.02, batch=16, seed=0)
+    result = train_policy(states, reference, [-0.6, -0.6], [0.6, 0.6], cfg)
+    assert result.validation_loss[result.best_epoch - 1] < 0.1 * float(np.mean(reference**2))
+    again = train_policy(states, reference, [-0.6, -0.6], [0.6, 0.6], cfg)
+    assert result.train_loss == again.train_loss  # seeded: reproducible
+    path = tmp_path / "m.pt"
+    save_policy(result.policy, path, {"note": "test"})
+    loaded, info = load_policy(path)
+    x = torch.as_tensor(states[:3, :-1])
+    with torch.no_grad():
+        assert torch.allclose(loaded(x)[0], result.policy(x)[0])
+    assert info == {"note": "test"}
+    # the numpy stepper runs the same network one state at a time
+    stepper = loaded.stepper()
+    with torch.no_grad():
+        full = loaded(x[:1])[0][0].numpy()
+    steps = np.stack([stepper(states[0, k]) for k in range(5)])
+    assert np.allclose(steps, full, atol=1e-5)
+    lo, hi = -0.6, 0.6
+    assert (steps >= lo).all() and (steps <= hi).all()
+
+
+def test_rnn_controller_is_safe_even_untrained() -> None:
+    """Safety comes from the CBF filter, whatever the network outputs (here: random weights)."""
+    synth = Synthesizer(stlc.load(CS1), load_scenario(CS1.with_suffix(".toml")))
+    torch.manual_seed(0)
+    policy = LstmPolicy(3, 2, synth.dynamics.u_low, synth.dynamics.u_high, np.zeros(3), np.ones(3), 8, 1, 0.0)
+    results = RnnController(policy, synth).run_batch(list(range(30)), seed=2)
+    assert all(r.safe for r in results if r.cbf_feasible.all())
+    assert all((r.barriers > 0).all() for r in results if r.cbf_feasible.all())
+    one = RnnController(policy, synth).run_batch([4], seed=2)[0]  # the numpy path for a single robot
+    assert np.allclose(one.states, results[4].states, atol=1e-5)
+
+

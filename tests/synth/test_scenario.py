@@ -1,0 +1,61 @@
+"""Scenario files (errors with file, line and key) and the ``stlc synth`` command."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from stlc.synth.scenario import StlScenarioError, load_scenario, loads_scenario
+
+ROOT = Path(__file__).resolve().parents[2]
+CS1, CS2 = str(ROOT / "specs" / "cs1.stl"), str(ROOT / "specs" / "cs2.stl")
+
+
+def test_case_study_scenarios_have_the_papers_numbers() -> None:
+    cs1 = load_scenario(ROOT / "specs" / "cs1.toml")
+    assert (cs1.dynamics, cs1.method, cs1.alpha, cs1.weights, cs1.lam) == ("unicycle", "direct", 0.7, (1.0, 0.03), 0.0)
+    assert cs1.dynamics_options == {"low": [0.0, -0.5], "high": [1.0, 0.5]}
+    assert cs1.initial == {"x": (0.5, 2.0), "y": (0.5, 2.0), "theta": (0.0, 1.5707963267948966)}
+    assert [(o.center, o.spread, o.radius) for o in cs1.obstacles] == [
+        ((3.5, 1.5), (3.0, 0.0), 0.5), ((1.5, 3.5), (0.0, 3.0), 0.5), ((3.5, 8.5), (3.0, 0.0), 0.5),
+        ((8.5, 3.5), (0.0, 3.0), 0.5)]
+    cs2 = load_scenario(ROOT / "specs" / "cs2.toml")
+    assert (cs2.dynamics, cs2.method, cs2.alpha, cs2.lam, cs2.h_p) == ("single-integrator", "mpc", 0.8, 1e-6, 0)
+    assert cs2.initial == {"x": (2.3, 2.7), "y": (1.3, 1.7)}
+    assert cs2.disturbance == {"x": (-0.05, 0.05), "y": (-0.05, 0.05)}
+    assert cs2.barriers == ("safe_disc",) and cs2.dynamics_options == {"low": [-0.6, -0.6], "high": [0.6, 0.6]}
+
+
+@pytest.mark.parametrize("text, where, message", [
+    ("name = 'x'\n[cbf]\nalpha = 1.5\n", "s.toml:3:1", "'cbf.alpha': expected a number in [0, 1], got 1.5"),
+    ("name = 'x'\n[cbf]\nalfa = 0.5\n", "s.toml:3:1", "'cbf.alfa': unknown key in [cbf]"),
+    ("methd = 'mpc'\n", "s.toml:1:1", "'methd': unknown key"),
+    ("method = 'rnn'\n", "s.toml:1:1", "'method': expected 'direct' or 'mpc', got 'rnn'"),
+    ("[initial]\nx = [2, 1]\n", "s.toml:2:1", "'initial.x': expected finite low <= high, got [2.0, 1.0]"),
+    ("[solver]\nstarts = 'many'\n", "s.toml:2:1", "'solver.starts': expected an integer, got 'many'"),
+    ("[[obstacles]]\ncenter = [1, 2]\nradius = -1\n", "s.toml:3:1", "expected a positive radius, got -1"),
+    ("[dynamics\nname = 'x'\n", "s.toml:1:10", "invalid TOML"),
+    ("[weather]\nrain = 1\n", "s.toml:1:1", "unknown table [weather]"),
+    ("semantics = 'agn'\n", "s.toml:1:1", "'semantics': expected one of standard, agm, agm-unshifted, smooth, got 'agn'"),
+    ("[dynamics]\nname = 'unicycle'\nlow = ['a', 0]\n", "s.toml:3:1", "'dynamics.low': expected finite numbers"),
+])
+def test_scenario_errors_name_file_line_and_key(text: str, where: str, message: str) -> None:
+    with pytest.raises(StlScenarioError) as info:
+        loads_scenario(text, "s.toml")
+    out = str(info.value)
+    assert out.startswith(where) and message in out, out
+
+
+def test_scenario_semantics_and_methods_are_the_registries() -> None:
+    from stlc.compile.semantics import SEMANTICS
+    from stlc.synth.methods import METHODS
+
+    for name in SEMANTICS:
+        assert loads_scenario(f"semantics = '{name}'\n", "s.toml").semantics == name
+    for name in METHODS:
+        assert loads_scenario(f"method = '{name}'\n", "s.toml").method == name
+    with pytest.raises(StlScenarioError, match="expected one of standard, agm, agm-unshifted, smooth"):
+        loads_scenario("semantics = 'rtamt'\n", "s.toml")
+
+
