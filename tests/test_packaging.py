@@ -19,11 +19,22 @@ SPECS = sorted((ROOT / "specs").glob("*.stl"))
 
 
 @pytest.mark.parametrize("path", SPECS, ids=[p.name for p in SPECS])
-def test_every_shipped_spec_loads(path: Path) -> None:
+def test_every_shipped_spec_loads_and_needs_exactly_its_horizon(path: Path) -> None:
+    import torch
+
+    import stlc
+    from stlc.errors import StlTraceError
+
     doc = load(path)
     assert doc.specs, f"{path.name} declares no spec"
     for name in doc.specs:
-        assert doc.horizon(name) >= 0
+        h = doc.horizon(name)
+        robustness = stlc.compile(doc.spec(name), "standard")
+        mid = [0.5 * (s.lower + s.upper) if s.bounded else 0.5 for s in doc.signal_info.values()]
+        trace = torch.tensor(mid, dtype=torch.float64).expand(h + 1, -1)
+        assert robustness(trace).shape == ()  # h + 1 samples are enough ...
+        with pytest.raises(StlTraceError, match=f"needs at least {h + 1} samples"):
+            robustness(trace[:h])  # ... and h are not
 
 
 def test_grammar_is_read_from_the_checkout_in_development() -> None:

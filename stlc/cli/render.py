@@ -2,12 +2,11 @@
 
 from __future__ import annotations
 
-import json
 from typing import Any
 
 import click
 
-__all__ = ["command", "ProgressView", "echo_json", "episodes_table", "eval_table", "info_text", "number"]
+__all__ = ["command", "ProgressView", "episodes_table", "eval_table"]
 
 
 class _Command(click.Command):
@@ -21,16 +20,6 @@ class _Command(click.Command):
 def command(name: str):
     """``click.command`` for stlc's commands."""
     return click.command(name, cls=_Command)
-
-
-def echo_json(value: Any) -> None:
-    click.echo(json.dumps(value))
-
-
-def number(v: float | None) -> str:
-    if v is None:
-        return "-"
-    return str(int(v)) if float(v).is_integer() else repr(v)
 
 
 class ProgressView:
@@ -62,30 +51,6 @@ class ProgressView:
 
     def say(self, line: str) -> None:
         self.console.print(line, highlight=False)
-
-
-def info_text(summary: dict[str, Any]) -> str:
-    """``stlc info``'s text from ``stlc.parse.tree.document_summary``."""
-    out = [summary["file"], f"signals ({len(summary['signals'])}, in channel order):"]
-    w = max((len(s["name"]) for s in summary["signals"]), default=0)
-    for s in summary["signals"]:
-        bounded = s["lower"] is not None and s["upper"] is not None
-        rng = f"[{number(s['lower'])}, {number(s['upper'])}]" if bounded else "unbounded"
-        out.append(f"  {s['name'].ljust(w)}  {rng}")
-    if summary["constants"]:
-        out.append("constants:")
-        out.extend(f"  {k} = {number(v)}" for k, v in summary["constants"].items())
-    if summary["definitions"]:
-        out.append("definitions:")
-        heads = [d["name"] + (f"({', '.join(d['params'])})" if d["params"] else "") for d in summary["definitions"]]
-        w = max(len(h) for h in heads)
-        out.extend(f"  {h.ljust(w)}  {d['kind']}" for h, d in zip(heads, summary["definitions"]))
-    out.append("specs:")
-    for s in summary["specs"]:
-        pd = "unbounded" if s["past_depth"] is None else s["past_depth"]
-        out.append(f"  {s['name']}: horizon {s['horizon']}, past depth {pd}, reads {', '.join(s['signals']) or '-'}")
-        out.append(f"    {s['formula']}")
-    return "\n".join(out)
 
 
 def _rows_table(title: str, rows: list[tuple[str, str]]):

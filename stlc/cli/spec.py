@@ -12,8 +12,8 @@ from ..files import write_atomic
 from ..parse import horizon, load_input, read_source
 from ..parse.format import format_text
 from ..parse.parser import parse_module
-from ..parse.tree import document_summary, node_to_json, tree_lines
-from .render import command, info_text
+from ..parse.tree import document_summary, node_to_json, summary_text, tree_lines
+from .render import command
 
 
 @command("fmt")
@@ -91,7 +91,7 @@ def info_command(file: str, spec: str | None, as_json: bool) -> None:
     their horizons."""
     doc = load_input(file)
     summary = document_summary(doc, None if spec is None else [doc.spec(spec).name])
-    click.echo(json.dumps(summary, indent=2) if as_json else info_text(summary))
+    click.echo(json.dumps(summary, indent=2) if as_json else summary_text(summary))
 
 
 COMMANDS = (fmt_command, parse_command, info_command)

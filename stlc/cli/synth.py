@@ -2,13 +2,14 @@
 
 from __future__ import annotations
 
+import json
 import os
 import sys
 
 import click
 
 from ..errors import input_error
-from .render import command, ProgressView, echo_json, episodes_table, eval_table
+from .render import ProgressView, command, episodes_table, eval_table
 
 
 def _methods() -> tuple[str, ...]:
@@ -23,6 +24,21 @@ def _config(spec_file: str, scenario_file: str | None, spec: str | None, dynamic
 
     return SynthConfig.from_files(spec_file, scenario_file, spec=spec, dynamics=dynamics, method=method,
                                   device=device)
+
+
+def _problem_options(f):
+    """--scenario, --spec, --dynamics: what to synthesize for (``SynthConfig.from_files``)."""
+    for option in reversed([
+        click.option("--scenario", "scenario_file", default=None, metavar="FILE.toml",
+                     help="Initial states, obstacles, barriers, weights, solver effort. Default: SPEC.toml beside it."),
+        click.option("--spec", "spec", default=None, metavar="NAME",
+                     help="The spec to synthesize for (default: the scenario's, or the only one)."),
+        click.option("--dynamics", default=None, metavar="NAME",
+                     help="unicycle, single-integrator, double-integrator, linear (matrices in the scenario), or a "
+                          "registered model. Default: the scenario's [dynamics] name."),
+    ]):
+        f = option(f)
+    return f
 
 
 def _plot_evaluation(report, out: str) -> None:
@@ -46,7 +62,7 @@ def _show_evaluation(report, out: str, as_json: bool, footer: str) -> None:
     _plot_evaluation(getattr(report, "evaluation", report), out)
     figures = report.to_json()
     if as_json:
-        echo_json(figures)
+        click.echo(json.dumps(figures))
     else:
         Console().print(eval_table(figures))
         click.echo(footer)
@@ -55,9 +71,7 @@ def _show_evaluation(report, out: str, as_json: bool, footer: str) -> None:
 
 @command("synth")
 @click.argument("spec_file", metavar="SPEC.stl")
-@click.option("--dynamics", default=None, metavar="NAME",
-              help="unicycle, single-integrator, double-integrator, linear (matrices in the scenario), or a "
-                   "registered model. Default: the scenario's [dynamics] name.")
+@_problem_options
 @click.option("--method", type=click.Choice(["rnn", *_methods()]), default="rnn", show_default=True,
               help="rnn: the whole pipeline (dataset, training, evaluation); direct: Pb. 2.A episodes; mpc: Pb. 2.B.")
 @click.option("--reference", type=click.Choice(_methods()), default=None,
@@ -71,10 +85,6 @@ def _show_evaluation(report, out: str, as_json: bool, footer: str) -> None:
               help="rnn: random tests with unseen obstacles.")
 @click.option("--workers", type=click.IntRange(min=1), default=max(1, min(2, os.cpu_count() or 1)), show_default=True,
               help="rnn: worker processes for the dataset and the DAgger labels.")
-@click.option("--scenario", "scenario_file", default=None, metavar="FILE.toml",
-              help="Initial states, obstacles, barriers, weights, solver effort. Default: SPEC.toml beside the spec.")
-@click.option("--spec", "spec", default=None, metavar="NAME", help="The spec to synthesize for (default: the scenario's, "
-              "or the only one).")
 @click.option("--episodes", type=click.IntRange(min=1), default=20, show_default=True)
 @click.option("--seed", type=int, default=0, show_default=True, help="Episode i draws from seed (S, i).")
 @click.option("--batch", type=click.IntRange(min=1), default=32, show_default=True,
@@ -122,7 +132,7 @@ def synth_command(spec_file: str, dynamics: str | None, method: str, reference: 
             view.say(f"interrupted: the finished episodes are in {job.out_dir(method) / 'episodes.mcap'}")
             raise
     if as_json:
-        echo_json(report.to_json())
+        click.echo(json.dumps(report.to_json()))
     else:
         from rich.console import Console
 
@@ -135,9 +145,7 @@ def synth_command(spec_file: str, dynamics: str | None, method: str, reference: 
 
 @command("dataset")
 @click.argument("spec_file", metavar="SPEC.stl")
-@click.option("--scenario", "scenario_file", default=None, metavar="FILE.toml", help="Default: SPEC.toml beside the spec.")
-@click.option("--spec", default=None, metavar="NAME")
-@click.option("--dynamics", default=None, metavar="NAME")
+@_problem_options
 @click.option("--method", type=click.Choice(_methods()), default=None, help="Reference solver (default: the scenario's).")
 @click.option("--trajectories", type=click.IntRange(min=1), default=500, show_default=True,
               help="Satisfying trajectories to keep.")
@@ -175,14 +183,7 @@ def dataset_command(spec_file: str, scenario_file: str | None, spec: str | None,
             report = make_dataset(DatasetJob(config, out_dir, trajectories, seed, batch, workers, ray), progress=view)
     for note in report.warnings:
         click.echo(f"warning: {note}", err=True)
-    figures = report.to_json()
-    if as_json:
-        echo_json(figures)
-    else:
-        click.echo(f"{out_dir}: {report.dataset.size} satisfying trajectories from {report.dataset.episodes_run} "
-                   "episodes" + (f" in {report.seconds:.1f} s" if report.seconds else "")
-                   + f"; mean robustness agm {figures['mean_robustness_agm']:.4f}, "
-                   f"agm-unshifted {figures['mean_robustness_agm_unshifted']:.4f}")
+    click.echo(json.dumps(report.to_json()) if as_json else report.text())
 
 
 @command("train")
@@ -216,14 +217,7 @@ def train_command(dataset_dir: str, model_file: str | None, epochs: int, hidden:
     job = TrainJob(dataset_dir, model_file, network, consistent, dagger_rounds, dagger_size, workers, force)
     with ProgressView("epochs") as view:
         report = train_model(job, progress=view)
-    if as_json:
-        echo_json(report.to_json())
-        return
-    for st in report.fit["stages"]:
-        click.echo(f"  {st['stage']}: {st['trajectories']} trajectories, {st['seconds']:.1f} s, validation MSE "
-                   f"{st['validation_loss']:.3g}" + (f", RNN success on new draws {st['rnn_success_on_new_draws']:.1%}"
-                                                     if "rnn_success_on_new_draws" in st else ""))
-    click.echo(f"wrote {report.model}: {report.fit['train_seconds']:.1f} s in all")
+    click.echo(json.dumps(report.to_json()) if as_json else report.text())
 
 
 @command("eval")

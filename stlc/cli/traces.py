@@ -2,13 +2,14 @@
 
 from __future__ import annotations
 
+import json
 import sys
 from pathlib import Path
 
 import click
 
 from ..compile.names import SEMANTICS_NAMES
-from .render import command, echo_json
+from .render import command
 
 
 def _warn(note: str) -> None:
@@ -48,28 +49,8 @@ def check_command(spec_file: str, trace_file: str, spec: str | None, semantics: 
 
     report = check_file(CheckJob(spec_file, trace_file, spec, semantics, temperature, normalize, at, topic, episode),
                         warn=_warn)
-    if as_json:
-        echo_json(report.to_json())
-    elif len(report.results) == 1:
-        r = report.results[0]
-        label = f" ({r.label})" if r.label else ""
-        click.echo(f"{report.spec}{label}: {'satisfied' if r.satisfied else 'violated'}, robustness "
-                   f"{r.robustness:.6g} at step {at} ({report.semantics}, horizon {report.horizon}, "
-                   f"{r.samples} samples)")
-    else:
-        width = max(len(r.label or "-") for r in report.results)
-        click.echo(f"{'episode'.ljust(width)}  {'robustness':>12}  verdict")
-        for r in report.results:
-            click.echo(f"{(r.label or '-').ljust(width)}  {r.robustness:>12.6g}  "
-                       f"{'satisfied' if r.satisfied else 'violated'}")
-        good = sum(r.satisfied for r in report.results)
-        click.echo(f"{report.spec}: {good} of {len(report.results)} episodes satisfied "
-                   f"({report.semantics}, horizon {report.horizon})")
+    click.echo(json.dumps(report.to_json()) if as_json else report.text())
     sys.exit(0 if report.satisfied else 1)
-
-
-def _json_number(v: float) -> float | str:
-    return v if abs(v) != float("inf") else ("inf" if v > 0 else "-inf")
 
 
 @command("monitor")
@@ -88,7 +69,7 @@ def monitor_command(spec_file: str, input_file: str, spec: str | None, semantics
     Prints one line per sample as it arrives. Exit 0 when the spec is satisfied at step 0, 1 when
     violated, 2 for an input error or an input that ends before the verdict is known.
     """
-    from ..monitor.files import monitor_csv
+    from ..monitor.files import monitor_csv, verdict_json, verdict_text
     from ..parse import load
     from ..traces.csvfile import open_lines
 
@@ -98,17 +79,7 @@ def monitor_command(spec_file: str, input_file: str, spec: str | None, semantics
         for verdict in monitor_csv(chosen, lines, "<stdin>" if input_file == "-" else input_file,
                                    semantics=semantics, mode=mode, normalize=normalize, temperature=temperature,
                                    warn=_warn):
-            if as_json:
-                echo_json({"t": verdict.t, "lower": _json_number(verdict.lower),
-                           "upper": _json_number(verdict.upper), "verdict": verdict.verdict,
-                           "decided_at": verdict.decided_at,
-                           **({"values": [[k, _json_number(v)] for k, v in verdict.values]}
-                              if mode == "stream" else {})})
-            else:
-                text = f"{verdict.t}: [{verdict.lower:.6g}, {verdict.upper:.6g}] {verdict.verdict}"
-                if verdict.values:
-                    text += "  " + " ".join(f"rho({k})={v:.6g}" for k, v in verdict.values)
-                click.echo(text)
+            click.echo(json.dumps(verdict_json(verdict, mode == "stream")) if as_json else verdict_text(verdict))
             sys.stdout.flush()
     sys.exit(0 if verdict.verdict == "satisfied" else 1)
 

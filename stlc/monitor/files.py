@@ -23,7 +23,7 @@ from ..parse.document import load
 from ..traces import TIME_COLUMNS, CsvRows, read_traces
 from . import Verdict, monitor
 
-__all__ = ["CheckJob", "TraceResult", "CheckReport", "check_file", "monitor_csv"]
+__all__ = ["CheckJob", "TraceResult", "CheckReport", "check_file", "monitor_csv", "verdict_text", "verdict_json"]
 
 Warn = Callable[[str], None]
 
@@ -72,6 +72,22 @@ class CheckReport:
     @property
     def satisfied(self) -> bool:
         return all(r.satisfied for r in self.results)
+
+    def text(self) -> str:
+        """The verdicts for people: one line for one trace, a table of episodes for several."""
+        if len(self.results) == 1:
+            r = self.results[0]
+            label = f" ({r.label})" if r.label else ""
+            return (f"{self.spec}{label}: {'satisfied' if r.satisfied else 'violated'}, robustness {r.robustness:.6g} "
+                    f"at step {self.job.at} ({self.semantics}, horizon {self.horizon}, {r.samples} samples)")
+        width = max(len(r.label or "-") for r in self.results)
+        lines = [f"{'episode'.ljust(width)}  {'robustness':>12}  verdict"]
+        lines += [f"{(r.label or '-').ljust(width)}  {r.robustness:>12.6g}  {'satisfied' if r.satisfied else 'violated'}"
+                  for r in self.results]
+        good = sum(r.satisfied for r in self.results)
+        lines.append(f"{self.spec}: {good} of {len(self.results)} episodes satisfied ({self.semantics}, horizon "
+                     f"{self.horizon})")
+        return "\n".join(lines)
 
     def to_json(self) -> dict[str, Any]:
         job = self.job
@@ -135,6 +151,21 @@ def check_file(job: CheckJob, *, warn: Warn = lambda note: None) -> CheckReport:
         results.append(TraceResult(trace.label, value, trace.samples))
     return CheckReport(job, chosen.name, doc.filename, traces[0].source, robustness.semantics.describe(),
                        robustness.horizon, tuple(results))
+
+
+def verdict_text(verdict: Verdict) -> str:
+    """``t: [lower, upper] verdict`` and, in stream mode, the robustness values completed."""
+    text = f"{verdict.t}: [{verdict.lower:.6g}, {verdict.upper:.6g}] {verdict.verdict}"
+    if verdict.values:
+        text += "  " + " ".join(f"rho({k})={v:.6g}" for k, v in verdict.values)
+    return text
+
+
+def verdict_json(verdict: Verdict, stream: bool) -> dict[str, Any]:
+    """One JSON line of ``stlc monitor --json``."""
+    return {"t": verdict.t, "lower": _json_number(verdict.lower), "upper": _json_number(verdict.upper),
+            "verdict": verdict.verdict, "decided_at": verdict.decided_at,
+            **({"values": [[k, _json_number(v)] for k, v in verdict.values]} if stream else {})}
 
 
 def monitor_csv(spec, lines: Iterable[str], source: str, *, semantics: str = "standard", mode: str = "prefix",

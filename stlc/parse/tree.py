@@ -12,7 +12,7 @@ from .analysis import horizon, past_depth, signals_used
 from .document import Document
 from .format import format_node
 
-__all__ = ["node_to_json", "tree_lines", "document_summary"]
+__all__ = ["node_to_json", "tree_lines", "document_summary", "summary_text"]
 
 _TEMPORAL = (ast.Always, ast.Eventually, ast.Historically, ast.Once, ast.Until, ast.Since)
 
@@ -74,3 +74,33 @@ def document_summary(doc: Document, names: list[str] | None = None) -> dict[str,
         "definitions": [{"name": d.name, "params": list(d.params), "kind": d.kind} for d in doc.definitions.values()],
         "specs": specs,
     }
+
+
+def _number(v: float | None) -> str:
+    if v is None:
+        return "-"
+    return str(int(v)) if float(v).is_integer() else repr(v)
+
+
+def summary_text(summary: dict[str, Any]) -> str:
+    """``document_summary`` for people: what ``stlc info`` prints."""
+    out = [summary["file"], f"signals ({len(summary['signals'])}, in channel order):"]
+    w = max((len(s["name"]) for s in summary["signals"]), default=0)
+    for s in summary["signals"]:
+        bounded = s["lower"] is not None and s["upper"] is not None
+        rng = f"[{_number(s['lower'])}, {_number(s['upper'])}]" if bounded else "unbounded"
+        out.append(f"  {s['name'].ljust(w)}  {rng}")
+    if summary["constants"]:
+        out.append("constants:")
+        out.extend(f"  {k} = {_number(v)}" for k, v in summary["constants"].items())
+    if summary["definitions"]:
+        out.append("definitions:")
+        heads = [d["name"] + (f"({', '.join(d['params'])})" if d["params"] else "") for d in summary["definitions"]]
+        w = max(len(h) for h in heads)
+        out.extend(f"  {h.ljust(w)}  {d['kind']}" for h, d in zip(heads, summary["definitions"]))
+    out.append("specs:")
+    for s in summary["specs"]:
+        pd = "unbounded" if s["past_depth"] is None else s["past_depth"]
+        out.append(f"  {s['name']}: horizon {s['horizon']}, past depth {pd}, reads {', '.join(s['signals']) or '-'}")
+        out.append(f"    {s['formula']}")
+    return "\n".join(out)

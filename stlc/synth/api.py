@@ -187,6 +187,12 @@ class DatasetReport:
     seconds: float | None
     warnings: tuple[str, ...] = ()
 
+    def text(self) -> str:
+        data, fig = self.dataset, self.to_json()
+        took = f" in {self.seconds:.1f} s" if self.seconds else ""
+        return (f"{self.out}: {data.size} satisfying trajectories from {data.episodes_run} episodes{took}; mean "
+                f"robustness agm {fig['mean_robustness_agm']:.4f}, agm-unshifted {fig['mean_robustness_agm_unshifted']:.4f}")
+
     def to_json(self) -> dict[str, Any]:
         data = self.dataset
         return {"dataset": self.out, "trajectories": data.size, "episodes_run": data.episodes_run,
@@ -272,6 +278,13 @@ class TrainReport:
     network: TrainConfig
     dataset_size: int
     dagger_rounds: int
+
+    def text(self) -> str:
+        lines = [f"  {st['stage']}: {st['trajectories']} trajectories, {st['seconds']:.1f} s, validation MSE "
+                 f"{st['validation_loss']:.3g}" + (f", RNN success on new draws {st['rnn_success_on_new_draws']:.1%}"
+                                                   if "rnn_success_on_new_draws" in st else "")
+                 for st in self.fit["stages"]]
+        return "\n".join([*lines, f"wrote {self.model}: {self.fit['train_seconds']:.1f} s in all"])
 
     def to_json(self) -> dict[str, Any]:
         fit = self.fit

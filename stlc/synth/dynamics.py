@@ -277,7 +277,11 @@ def make_dynamics(name: str, options: dict[str, Any] | None = None) -> Dynamics:
             B = np.asarray(options.pop("B"), dtype=float)
         except KeyError as exc:
             raise _error(f"linear dynamics need the matrix {exc.args[0]} in the scenario's [dynamics] table") from None
+        except (TypeError, ValueError):
+            raise _error("linear dynamics: A and B must be matrices of numbers (arrays of equal-length rows)") from None
         B = B.reshape(-1, 1) if B.ndim == 1 else B
+        if A.ndim != 2 or B.ndim != 2 or A.shape[0] != A.shape[1] or A.shape[0] != B.shape[0]:
+            raise _error(f"linear: A has shape {A.shape} and B {B.shape}; expected A (n, n) and B (n, m)")
         continuous = bool(options.pop("continuous", False))
         dt = options.pop("dt", None)
         states = options.pop("states", None)

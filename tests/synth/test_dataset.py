@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 from pathlib import Path
 
 import numpy as np
@@ -47,7 +48,8 @@ def test_dataset_with_two_workers_equals_one(tmp_path: Path) -> None:
 
 
 def test_dataset_on_ray_equals_local(tmp_path: Path) -> None:
-    pytest.importorskip("ray")
+    if not os.environ.get("CI"):  # .ci/run installs the [ray] extra: there the test must run
+        pytest.importorskip("ray", reason="the optional [ray] extra is not installed")
     import ray
 
     local = generate_dataset(_config(CS2), tmp_path / "a", target=4, seed=2, batch=2)

@@ -1,0 +1,36 @@
+"""The shared pieces under every stage: the error family and atomic writes."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import pytest
+
+from stlc.errors import (Diagnostic, StlDatasetError, StlDynamicsError, StlError, StlInputError, StlModelError,
+                         StlRecordError, StlScenarioError, StlSynthError, StlTraceError, StlTraceFileError,
+                         input_error)
+from stlc.files import atomic_path, write_atomic
+
+
+@pytest.mark.parametrize("cls", [StlDatasetError, StlDynamicsError, StlInputError, StlModelError, StlRecordError,
+                                 StlScenarioError, StlSynthError, StlTraceError, StlTraceFileError])
+def test_every_error_is_an_stl_error(cls: type) -> None:
+    assert issubclass(cls, StlError) and not issubclass(cls, ValueError)
+
+
+def test_a_diagnostic_without_a_position_names_only_its_place() -> None:
+    assert input_error("exists; pass --force", "run/model.pt").format() == "run/model.pt: error: exists; pass --force"
+    assert Diagnostic("x", "bad", "f.stl", 3, 7).format() == "f.stl:3:7: error: bad"
+
+
+def test_atomic_writes_replace_keep_the_mode_and_leave_nothing_on_failure(tmp_path: Path) -> None:
+    target = tmp_path / "spec.stl"
+    target.write_text("old")
+    os.chmod(target, 0o640)
+    write_atomic(target, "new\r\n")
+    assert target.read_bytes() == b"new\r\n" and (target.stat().st_mode & 0o777) == 0o640
+    with pytest.raises(RuntimeError), atomic_path(target) as tmp:
+        tmp.write_text("half")
+        raise RuntimeError("killed")
+    assert target.read_bytes() == b"new\r\n" and sorted(p.name for p in tmp_path.iterdir()) == ["spec.stl"]
