@@ -53,7 +53,7 @@ class NaiveSolver:
         self.fixed = np.array([0.5, 0.0]) if self.dyn.name == "unicycle" else np.clip(np.zeros(self.dyn.m), lo, hi)
 
     def _functions(self, history: torch.Tensor, k: int, steps: int):
-        problem = self.synth.problem
+        problem = self.synth.planner.problem
         evaluate = problem.evaluator(history, k, 1)
         m = self.dyn.m
 
@@ -84,7 +84,7 @@ class NaiveSolver:
         return objective, constraints, parts
 
     def solve(self, history: torch.Tensor, k: int, warm: np.ndarray | None, rng: np.random.Generator) -> tuple[np.ndarray, bool]:
-        steps = self.synth.problem.steps(k)
+        steps = self.synth.planner.problem.steps(k)
         m = self.dyn.m
         objective, constraints, parts = self._functions(history, k, steps)
         bounds = list(zip(np.tile(self.lo, steps), np.tile(self.hi, steps)))
@@ -107,12 +107,12 @@ class NaiveSolver:
     def episode(self, index: int, seed: int) -> EpisodeResult:
         synth, dyn = self.synth, self.dyn
         t0 = time.perf_counter()
-        draw = synth._draw(index, seed)
+        draw = synth.draw(index, seed)
         rng = np.random.default_rng([seed, index, 1])
         K = synth.K
         states = torch.zeros(1, K + 1, dyn.n, dtype=torch.float64)
-        states[0, 0] = torch.as_tensor(draw["q0"])
-        barrier = synth._barrier_fn([draw]) if synth.cbf is not None else None
+        states[0, 0] = torch.as_tensor(draw.q0)
+        barrier = synth.barrier_fn([draw]) if synth.cbf is not None else None
         ref_t, cbf_t, reference, applied = [], [], [], []
         warm = None
         for k in range(K):
@@ -123,15 +123,15 @@ class NaiveSolver:
             u = synth.cbf(states[:, k], u_ref, barrier).control if synth.cbf is not None else u_ref
             t3 = time.perf_counter()
             with torch.no_grad():
-                states[:, k + 1] = dyn.step(states[:, k], u) + torch.as_tensor(draw["w"][k])
+                states[:, k + 1] = dyn.step(states[:, k], u) + torch.as_tensor(draw.w[k])
             reference.append(u_ref[0].numpy())
             applied.append(u[0].numpy())
             ref_t.append(t2 - t1)
             cbf_t.append(t3 - t2)
-            nxt = synth.problem.steps(k + 1) if k + 1 < K else 0
+            nxt = synth.planner.problem.steps(k + 1) if k + 1 < K else 0
             warm = np.concatenate([plan[1:], plan[-1:].repeat(max(0, nxt - (len(plan) - 1)), 0)])[:nxt].reshape(-1) if nxt else None
         with torch.no_grad():
-            trace = synth.problem.to_spec(states)
+            trace = synth.to_spec(states)
             rob = {s: float(f(trace)[0]) for s, f in synth.final.items()}
             b = barrier(states, None)[0].numpy() if barrier is not None else np.zeros((K + 1, 0))
         sem = synth.scenario.semantics

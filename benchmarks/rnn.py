@@ -7,19 +7,23 @@ Per case study: `stlc dataset` (500 trajectories for cs1, 1000 for cs2, as the p
 the paper), `stlc eval` on 1000 random tests (with the direct solution on the same tests). For cs1
 also the authors' published dataset (`shared/reference-data/`), imported and trained on with our
 pipeline (plain imitation, as they did), evaluated on the same tests. Every figure comes from the
-commands' --json output; the table goes to benchmarks/results/rnn.md.
+synthesis API's reports (what the commands print with --json); the table goes to
+benchmarks/results/rnn.md.
 """
 
 from __future__ import annotations
 
 import argparse
-import json
-import subprocess
 import sys
 import tempfile
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from stlc.record import Recorder  # noqa: E402
+from stlc.synth import (DatasetJob, EvalJob, ImportJob, SynthConfig, TrainJob, evaluate_model,  # noqa: E402
+                        import_dataset, make_dataset, train_model)
 AUTHORS = ROOT.parent / "shared" / "reference-data"
 PAPER = {"cs1": {"success": "99.5 %", "robustness": "0.0425 (dataset 0.0423)", "step": "0.417 ms",
                  "trajectory": "58.2 ms", "dataset": "about 2 h for 500"},
@@ -27,11 +31,15 @@ PAPER = {"cs1": {"success": "99.5 %", "robustness": "0.0425 (dataset 0.0423)", "
                  "dataset": "about 40 min for 1000"}}
 
 
-def stlc(*args: str) -> dict:
-    proc = subprocess.run([sys.executable, "-m", "stlc", *args, "--json"], capture_output=True, text=True, cwd=ROOT)
-    if proc.returncode not in (0, 1):
-        raise SystemExit(f"stlc {' '.join(args)} failed ({proc.returncode}):\n{proc.stderr}")
-    return json.loads(proc.stdout)
+def train(dataset: Path, model: Path, workers: int, plain: bool = False) -> dict:
+    """``stlc train``: ours (consistent subset, 5 DAgger rounds) or plain imitation, as the paper."""
+    job = TrainJob(str(dataset), str(model), consistent=not plain, dagger_rounds=0 if plain else 5, workers=workers,
+                   force=True)
+    return train_model(job).to_json()
+
+
+def evaluate(model: Path, out: Path, tests: int, direct: bool = True) -> dict:
+    return evaluate_model(EvalJob(str(model), str(out), tests, direct=direct, force=True), recorder=Recorder).to_json()
 
 
 def row(case: str, variant: str, ds: dict | None, tr: dict | None, ev: dict) -> str:
@@ -63,27 +71,23 @@ def main() -> None:
              "| dataset robustness | RNN step (ms) | trajectory with CBF (ms) | direct success on the same tests |",
              "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]
     for case in args.cases.split(","):
-        spec = f"specs/{case}.stl"
+        config = SynthConfig.from_files(ROOT / "specs" / f"{case}.stl")
         n = 500 if case == "cs1" else 1000
         d = out / case
-        ds = stlc("dataset", spec, "--trajectories", str(n), "--workers", str(args.workers), "--out", str(d / "dataset"))
-        tr = stlc("train", str(d / "dataset"), "--out", str(d / "model.pt"), "--workers", str(args.workers), "--force")
-        ev = stlc("eval", str(d / "model.pt"), "--tests", str(args.tests), "--out", str(d / "eval"), "--force")
+        ds = make_dataset(DatasetJob(config, str(d / "dataset"), n, workers=args.workers)).to_json()
+        tr = train(d / "dataset", d / "model.pt", args.workers)
+        ev = evaluate(d / "model.pt", d / "eval", args.tests)
         lines.append(row(case, "ours: consistent + 5 DAgger rounds", ds, tr, ev))
         print(lines[-1], flush=True)
-        tr0 = stlc("train", str(d / "dataset"), "--out", str(d / "plain.pt"), "--dagger-rounds", "0",
-                   "--no-consistent", "--force")
-        ev0 = stlc("eval", str(d / "plain.pt"), "--tests", str(args.tests), "--no-direct", "--out", str(d / "eval-plain"),
-                   "--force")
+        tr0 = train(d / "dataset", d / "plain.pt", args.workers, plain=True)
+        ev0 = evaluate(d / "plain.pt", d / "eval-plain", args.tests, direct=False)
         lines.append(row(case, "ours: plain imitation (as the paper)", ds, tr0, ev0))
         print(lines[-1], flush=True)
         if case == "cs1" and (AUTHORS / "Q_case1.npy").exists():
-            ida = stlc("dataset", spec, "--import-npy", str(AUTHORS / "Q_case1.npy"), str(AUTHORS / "U_case1.npy"),
-                       "--control-scale", "0.5,0.16666666666666666", "--out", str(d / "authors"))
-            tra = stlc("train", str(d / "authors"), "--out", str(d / "authors.pt"), "--dagger-rounds", "0",
-                       "--no-consistent", "--force")
-            eva = stlc("eval", str(d / "authors.pt"), "--tests", str(args.tests), "--no-direct",
-                       "--out", str(d / "eval-authors"), "--force")
+            ida = import_dataset(ImportJob(config, str(AUTHORS / "Q_case1.npy"), str(AUTHORS / "U_case1.npy"),
+                                           str(d / "authors"), (0.5, 1 / 6))).to_json()
+            tra = train(d / "authors", d / "authors.pt", args.workers, plain=True)
+            eva = evaluate(d / "authors.pt", d / "eval-authors", args.tests, direct=False)
             lines.append(row(case, "authors' dataset, plain imitation", {"trajectories": ida["trajectories"]}, tra, eva))
             print(lines[-1], flush=True)
         p = PAPER[case]

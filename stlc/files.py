@@ -1,4 +1,5 @@
-"""Writing files so that a reader never sees half of one: the one atomic-write helper of stlc.
+"""Writing files so that a reader never sees half of one: the one atomic-write helper of stlc,
+and the one rule for floats in JSON output.
 
 Every file stlc writes for its user (reports, dataset shards and metadata, models, a
 reformatted spec) goes through ``atomic_path``: the content is written to a temporary file
@@ -9,6 +10,7 @@ either the old file or the new one, never a torn one. An existing file keeps its
 from __future__ import annotations
 
 import json
+import math
 import os
 import tempfile
 from collections.abc import Iterator
@@ -16,7 +18,7 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
-__all__ = ["atomic_path", "write_atomic", "write_json"]
+__all__ = ["atomic_path", "write_atomic", "write_json", "json_number"]
 
 
 @contextmanager
@@ -46,6 +48,13 @@ def write_atomic(path: str | os.PathLike[str], data: str | bytes) -> None:
                 f.write(data)
         else:
             tmp.write_bytes(data)
+
+
+def json_number(v: float) -> float | str | None:
+    """A float as JSON allows it: infinities as the strings "inf" and "-inf", NaN as null."""
+    if math.isnan(v):
+        return None
+    return v if math.isfinite(v) else ("inf" if v > 0 else "-inf")
 
 
 def write_json(path: str | os.PathLike[str], value: Any) -> None:

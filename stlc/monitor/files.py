@@ -9,7 +9,6 @@ report notes (ignored columns, uneven time stamps, AGM ranges) through a ``warn`
 
 from __future__ import annotations
 
-import math
 import warnings
 from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass
@@ -18,6 +17,7 @@ from typing import Any
 
 from ..compile import compile as compile_spec
 from ..errors import StlWarning, input_error, trace_error
+from ..files import json_number
 from ..parse.analysis import signals_used
 from ..parse.document import load
 from ..traces import TIME_COLUMNS, CsvRows, read_traces
@@ -26,11 +26,6 @@ from . import Verdict, monitor
 __all__ = ["CheckJob", "TraceResult", "CheckReport", "check_file", "monitor_csv", "verdict_text", "verdict_json"]
 
 Warn = Callable[[str], None]
-
-
-def _json_number(v: float) -> float | str:
-    """JSON has no infinities: they travel as the strings "inf" and "-inf"."""
-    return v if math.isfinite(v) else ("inf" if v > 0 else "-inf")
 
 
 @dataclass(frozen=True)
@@ -97,10 +92,10 @@ class CheckReport:
                   **({"normalized": True} if job.normalize else {})}
         if len(self.results) == 1:
             r = self.results[0]
-            return {**common, "robustness": _json_number(r.robustness), "satisfied": r.satisfied,
+            return {**common, "robustness": json_number(r.robustness), "satisfied": r.satisfied,
                     "samples": r.samples, **({"episode": r.label} if r.label else {})}
         return {**common, "satisfied": self.satisfied, "episodes": [
-            {"episode": r.label, "robustness": _json_number(r.robustness), "satisfied": r.satisfied,
+            {"episode": r.label, "robustness": json_number(r.robustness), "satisfied": r.satisfied,
              "samples": r.samples} for r in self.results]}
 
 
@@ -163,9 +158,9 @@ def verdict_text(verdict: Verdict) -> str:
 
 def verdict_json(verdict: Verdict, stream: bool) -> dict[str, Any]:
     """One JSON line of ``stlc monitor --json``."""
-    return {"t": verdict.t, "lower": _json_number(verdict.lower), "upper": _json_number(verdict.upper),
+    return {"t": verdict.t, "lower": json_number(verdict.lower), "upper": json_number(verdict.upper),
             "verdict": verdict.verdict, "decided_at": verdict.decided_at,
-            **({"values": [[k, _json_number(v)] for k, v in verdict.values]} if stream else {})}
+            **({"values": [[k, json_number(v)] for k, v in verdict.values]} if stream else {})}
 
 
 def monitor_csv(spec, lines: Iterable[str], source: str, *, semantics: str = "standard", mode: str = "prefix",

@@ -14,7 +14,6 @@ opens); without it no MCAP file is written. Anything with ``Recorder``'s constru
 from __future__ import annotations
 
 import dataclasses
-import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -24,7 +23,7 @@ from typing import Any
 import numpy as np
 
 from ..errors import StlError, input_error
-from ..files import write_json
+from ..files import json_number, write_json
 from .config import SynthConfig
 from .rnn import TrainConfig
 
@@ -37,13 +36,6 @@ __all__ = [
 #: ``progress(what, done, total)``: a stage's name and how far it is.
 Progress = Callable[[str, float, float], None]
 RecorderFactory = Callable[..., Any]
-
-
-def _json_number(v: float) -> float | str | None:
-    """JSON has no infinities or NaN: they travel as "inf", "-inf" and null."""
-    if math.isnan(v):
-        return None
-    return v if math.isfinite(v) else ("inf" if v > 0 else "-inf")
 
 
 def _refuse_existing(paths: list[Path], force: bool) -> None:
@@ -108,7 +100,7 @@ class EpisodesReport:
             "success_rate": s.success_rate, "satisfied_rate": s.satisfied_rate, "safe_rate": s.safe_rate,
             "safety_violations": s.safety_violations, "steps_without_safe_control": s.unsafe_steps,
             "rescue_solves": s.rescues,
-            "mean_robustness_successful": {k: _json_number(v) for k, v in s.mean_robustness_successful.items()},
+            "mean_robustness_successful": {k: json_number(v) for k, v in s.mean_robustness_successful.items()},
             "median_reference_solve_seconds": s.median_reference_solve_seconds,
             "median_cbf_solve_seconds": s.median_cbf_solve_seconds,
             "median_episode_seconds": s.median_episode_seconds, "total_seconds": s.total_seconds,

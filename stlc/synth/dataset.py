@@ -194,7 +194,7 @@ def _run_with_ray(config, root, done, batch, seed, target, satisfying_prefix, re
     try:
         import ray
     except ImportError:
-        raise _error("--ray needs Ray: pip install 'ray[default]'", root) from None
+        raise _error("--ray needs Ray: pip install 'stlc[ray]' (or pip install -e '.[ray]' in a checkout)", root) from None
     ray.init(address=None if address in ("", "local") else address, ignore_reinit_error=True,
              log_to_driver=False)
 
