@@ -43,14 +43,11 @@ def _problem_options(f):
 
 def _plot_evaluation(report, out: str) -> None:
     """The first 30 test episodes, beside the recording (a figure is a courtesy: never an error)."""
-    from pathlib import Path
-
-    from ..record import read_recording
-    from ..record.plot import plot_recording
+    from ..record.plot import plot_file
 
     try:
-        plot_recording(read_recording(report.recording), Path(out) / "rnn_episodes.png",
-                       episodes=tuple(range(min(report.figures["tests"], 30))))
+        plot_file(report.recording, f"{out}/rnn_episodes.png", episodes=tuple(range(min(report.figures["tests"], 30))),
+                  force=True)
     except Exception:  # noqa: BLE001
         pass
 

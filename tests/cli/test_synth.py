@@ -77,7 +77,7 @@ def test_cli_pipeline_end_to_end_small(tmp_path: Path) -> None:
                 "dataset_mean_robustness_agm_unshifted", "train_seconds"):
         assert key in report, key
     assert report["rnn_safety_violations"] == 0 and report["tests"] == 4
-    for name in ("dataset/meta.json", "model.pt", "rnn_episodes.mcap", "report.json"):
+    for name in ("dataset/meta.json", "model.pt", "rnn_episodes.mcap", "report.json", "rnn_episodes.png"):
         assert (out / name).exists(), name
     again = run("synth", str(CS2), "--trajectories", "6", "--out", str(out))
     assert again.exit_code == EXIT_INPUT and "--force" in again.output
