@@ -42,7 +42,7 @@ def _shift_right(x: torch.Tensor, k: int, fill: float) -> torch.Tensor:
     return torch.cat([head, x[..., : max(length - k, 0)]], dim=-1)
 
 
-class Monoid:
+class Monoid(ABC):
     """A conjunction as a commutative monoid over statistics: ``stat``, ``merge``, ``finish``.
 
     ``finish(None)`` is the conjunction of nothing (``top``). Disjunction is ``-conj(-x)``. ``ops``
@@ -55,14 +55,17 @@ class Monoid:
     def __init__(self, ops: Any):
         self.ops = ops
 
+    @abstractmethod
     def stat(self, v: Any) -> Any:
-        raise NotImplementedError
+        """The statistic of one value."""
 
+    @abstractmethod
     def merge(self, a: Any, b: Any) -> Any:
-        raise NotImplementedError
+        """Two statistics combined (associative, commutative)."""
 
+    @abstractmethod
     def finish(self, s: Any) -> Any:
-        raise NotImplementedError
+        """The conjunction from a statistic (``None``: of nothing, ``top``)."""
 
     def conj(self, values: list) -> Any:
         acc = None
