@@ -45,6 +45,12 @@ class Span:
 _SHOWN = 120  # characters of a source line shown under a message
 
 
+def _shown(name: str) -> str:
+    """A file name as it can be printed: bytes that are not UTF-8 (kept by the OS as surrogates)
+    shown as ``\\xNN`` escapes."""
+    return name.encode("utf-8", "surrogateescape").decode("utf-8", "backslashreplace")
+
+
 @dataclass(frozen=True)
 class Diagnostic:
     """One message about one place in the source."""
@@ -60,7 +66,8 @@ class Diagnostic:
 
     def format(self) -> str:
         """``file:LINE:COL: error: MESSAGE``, the source line, and a caret under the column."""
-        where = f"{self.file}:{self.line}:{self.column}" if self.line > 0 else self.file
+        name = _shown(self.file)
+        where = f"{name}:{self.line}:{self.column}" if self.line > 0 else name
         head = f"{where}: error: {self.message}"
         lines = [head]
         if self.source_line:

@@ -34,3 +34,8 @@ def test_atomic_writes_replace_keep_the_mode_and_leave_nothing_on_failure(tmp_pa
         tmp.write_text("half")
         raise RuntimeError("killed")
     assert target.read_bytes() == b"new\r\n" and sorted(p.name for p in tmp_path.iterdir()) == ["spec.stl"]
+
+
+def test_file_names_that_are_not_utf8_are_printed_escaped() -> None:
+    name = b"\xfe.csv".decode("utf-8", "surrogateescape")
+    assert Diagnostic("x", "bad", name, 1, 1).format().startswith("\\xfe.csv:1:1: error: bad")

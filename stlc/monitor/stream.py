@@ -500,6 +500,7 @@ class StreamGraph:
         names = {f"_{k}": f for k, f in self.ops.functions.items()}
         names["_full"] = lambda n, v: np.full(n, v, dtype=np.float64)
         names["_pow"] = float_pow if self.batch is None else np.power
+        names["inf"] = math.inf  # what repr() writes for an infinite value, should one arise
         return {"__builtins__": {}, **names}
 
 

@@ -364,7 +364,14 @@ class _Names:
             if any(a is None for a in args):
                 return node, BAD
             result = ast.Builtin(name, tuple(args), span=node.span)  # type: ignore[arg-type]
-            self._check_domain(result, scope)
+            if not self._check_domain(result, scope):
+                return node, BAD
+            if all(const_value(a) is not None for a in args):
+                value = const_value(result)
+                if value is None or not math.isfinite(value):
+                    self.error("number", f"'{name}' of these constants does not evaluate to a finite number",
+                               node.span, scope)
+                    return node, BAD
             return result, NUMBER
         decl = self.decls.get(name)
         if decl is None:
@@ -449,6 +456,15 @@ class _Arithmetic:
 
 
     def _Number(self, node: ast.Number, scope: _Scope):
+        if not math.isfinite(node.value):
+            self.error("number", f"the number {node.text} is too large: numbers must be finite (at most about "
+                       "1.8e308)", node.span, scope)
+            return node, BAD
+        if node.text and node.text.isdigit() and int(node.text) > 2**53:
+            self.error("number", f"the integer {node.text} is above 2^53 = 9007199254740992 and cannot be "
+                       "represented exactly; write it with a decimal point or an exponent if an approximation "
+                       "is meant", node.span, scope)
+            return node, BAD
         return node, NUMBER
 
 
@@ -477,14 +493,24 @@ class _Arithmetic:
             if base == 0.0 and exponent is not None and exponent < 0:
                 self.error("division-by-zero", "0 raised to a negative power", node.span, scope)
                 return node, BAD
-        return ast.BinOp(node.op, left, right, span=node.span), NUMBER
+        result = ast.BinOp(node.op, left, right, span=node.span)
+        if const_value(left) is not None and const_value(right) is not None:
+            value = const_value(result)
+            if value is None or not math.isfinite(value):
+                self.error("number", "this constant expression does not evaluate to a finite number",
+                           node.span, scope)
+                return node, BAD
+        return result, NUMBER
 
 
-    def _check_domain(self, node: ast.Builtin, scope: _Scope) -> None:
+    def _check_domain(self, node: ast.Builtin, scope: _Scope) -> bool:
+        """False (and an error) for sqrt or log of a constant outside their domain."""
         if node.func in ("sqrt", "log"):
             v = const_value(node.args[0])
             if v is not None and (v < 0 or (node.func == "log" and v == 0)):
                 self.error("domain", f"'{node.func}' of the constant {_fmt_num(v)} is undefined", node.span, scope)
+                return False
+        return True
 
 
     def _Param(self, node, scope):

@@ -11,6 +11,7 @@ from __future__ import annotations
 import csv
 import math
 import os
+import re
 import sys
 from collections.abc import Iterable, Iterator
 from contextlib import contextmanager
@@ -31,12 +32,19 @@ def csv_error(message: str, source: str, line: int = 1, column: int = 1, text: s
     return StlTraceFileError(Diagnostic("trace-file", message, source, line, column, text))
 
 
+#: A number as people write it in a CSV cell: ASCII digits, an optional sign, point and exponent, or
+#: inf/nan (refused later as not finite). Python's ``float`` also takes ``1_0`` and non-ASCII digits
+#: such as ``٥``: those are not numbers in a trace.
+_NUMBER = re.compile(r"[+-]?(?:(?:\d+\.?\d*|\.\d+)(?:[eE][+-]?\d+)?|inf(?:inity)?|nan)", re.IGNORECASE | re.ASCII)
+
+
+def parse_number(text: str) -> float | None:
+    """The value of a CSV cell, or None when it is not a number."""
+    return float(text) if _NUMBER.fullmatch(text) else None
+
+
 def _is_number(text: str) -> bool:
-    try:
-        float(text)
-    except ValueError:
-        return False
-    return True
+    return parse_number(text) is not None
 
 
 class CsvRows:
@@ -95,12 +103,11 @@ class CsvRows:
                                 number, 1, raw)
             values = np.empty(len(header), dtype=np.float64)
             for j, cell in enumerate(cells):
-                try:
-                    v = float(cell)
-                except ValueError:
+                v = parse_number(cell)
+                if v is None:
                     message = (f"column '{header[j]}': '{cell}' is not a number" if cell else
                                f"column '{header[j]}': an empty cell where a number was expected")
-                    raise csv_error(message, self.source, number, j + 1, raw) from None
+                    raise csv_error(message, self.source, number, j + 1, raw)
                 if not math.isfinite(v):
                     raise csv_error(f"column '{header[j]}': {cell} is not a finite number", self.source, number,
                                     j + 1, raw)
@@ -142,6 +149,9 @@ def read_csv(path: str | os.PathLike[str], *, topic: str | None = None, episode:
     source = os.fspath(path)
     if topic is not None or episode is not None:
         raise csv_error("a CSV file has no topics or episodes (--topic and --episode are for MCAP files)", source)
+    if Path(source).exists() and not Path(source).is_dir() and not Path(source).is_file():
+        raise csv_error("is not a regular file (a device, FIFO or socket); expected a trace file "
+                        "(stlc monitor reads streams)", source)
     try:
         data = Path(source).read_bytes()
     except FileNotFoundError:

@@ -9,6 +9,22 @@ import pytest
 from stlc.parse import StlError, StlFileError, StlSyntaxError, load, loads
 
 CORPUS = [
+    ('number-overflow', 'signal x\nspec a = always[0,2] x < 1e400\n',
+     'number', 2, 26,
+     "the number 1e400 is too large: numbers must be finite (at most about 1.8e308)"),
+    ('integer-beyond-2-53', 'signal x\nspec a = always[0, 9007199254740993] x > 0\n',
+     'number', 2, 20,
+     "the integer 9007199254740993 is above 2^53 = 9007199254740992 and cannot be represented exactly; "
+     "write it with a decimal point or an exponent if an approximation is meant"),
+    ('constant-overflow', 'signal x\nspec a = x > 1.5e308 * 10\n',
+     'number', 2, 14,
+     "this constant expression does not evaluate to a finite number"),
+    ('constant-complex-power', 'signal x\nspec a = x > (-8) ^ 0.5\n',
+     'number', 2, 14,
+     "this constant expression does not evaluate to a finite number"),
+    ('builtin-overflow', 'signal x\nspec a = x > exp(1000)\n',
+     'number', 2, 14,
+     "'exp' of these constants does not evaluate to a finite number"),
     ('unbalanced-paren', 'signal x\nspec a = (x > 0 and\n  always[0,5] x < 1\nspec b = x > 1\n',
      'syntax', 4, 1,
      "unexpected 'spec'; expected ')'"),

@@ -86,3 +86,32 @@ def test_open_lines_reports_bad_utf8_at_its_line(tmp_path: Path) -> None:
 
 def test_the_built_in_formats_are_registered_without_importing_anything_else() -> None:
     assert set(READERS) >= {".csv", ".mcap"}
+
+
+@pytest.mark.parametrize("cell", ["1_0", "\u0665", "0x10", "1e", "--1", "١٢"])
+def test_cells_that_python_would_read_are_not_numbers_in_a_trace(cell: str) -> None:
+    with pytest.raises(StlTraceFileError, match="is not a number"):
+        parse_csv(f"x\n1\n{cell}\n", "t.csv")
+
+
+def test_ordinary_number_forms_are_read() -> None:
+    trace = parse_csv("x\n1e3\n-.5\n+2.\n 7 \n", "t.csv")
+    assert trace.values[:, 0].tolist() == [1000.0, -0.5, 2.0, 7.0]
+
+
+def test_a_device_or_fifo_is_refused_at_once(tmp_path: Path) -> None:
+    import os
+
+    link = tmp_path / "zero.csv"
+    link.symlink_to("/dev/zero")
+    fifo = tmp_path / "pipe.csv"
+    os.mkfifo(fifo)
+    for path in (link, fifo):
+        with pytest.raises(StlTraceFileError, match="is not a regular file"):
+            read_traces(path)
+
+
+def test_a_cell_over_the_csv_field_limit_is_an_error_at_its_line() -> None:
+    with pytest.raises(StlTraceFileError) as info:
+        parse_csv("x\n" + "1" * 200_000 + "\n", "t.csv")
+    assert info.value.line == 2 and "field limit" in info.value.message
