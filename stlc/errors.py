@@ -189,8 +189,8 @@ def trace_error(message: str, source: str = "<trace>", line: int = 1, column: in
 
 def source_line_at(text: str, line: int) -> str:
     """The 1-based ``line`` of ``text`` without its newline, or '' past the end."""
-    lines = text.splitlines()
-    return lines[line - 1] if 1 <= line <= len(lines) else ""
+    lines = text.split("\n")  # lines as the parser counts them: \r, \x0c, U+2028 ... do not end one
+    return lines[line - 1].rstrip("\r") if 1 <= line <= len(lines) else ""
 
 
 def diagnostic_at(code: str, message: str, span: Span, text: str, notes: tuple[str, ...] = ()) -> Diagnostic:

@@ -126,7 +126,9 @@ class Document:
 
 
 def loads(text: str, filename: str = "<string>") -> Document:
-    """Parse and check specification ``text``; raises ``StlError`` subclasses on bad input."""
+    """Parse and check specification ``text``; raises ``StlError`` subclasses on bad input. A
+    leading byte-order mark is dropped, as from files and standard input."""
+    text = text[1:] if text.startswith("\ufeff") else text
     module = parse_module(text, filename)
     if not module.statements:
         raise StlFileError(

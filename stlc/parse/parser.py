@@ -369,7 +369,8 @@ def _syntax_error(text: str, filename: str, err: UnexpectedInput) -> StlSyntaxEr
     elif isinstance(err, UnexpectedCharacters):
         line, column = err.line, err.column
         ch = text[err.pos_in_stream] if 0 <= err.pos_in_stream < len(text) else "?"
-        message = f"unexpected character '{ch}'"
+        shown = ch if ch.isprintable() else ascii(ch)[1:-1]  # NUL, VT, ... as \x00, \x0b
+        message = f"unexpected character '{shown}'"
         if ch in _UNICODE_HINTS:
             message += f"; did you mean '{_UNICODE_HINTS[ch]}'?"
         end_column = column + 1

@@ -233,3 +233,29 @@ def test_spec_choice_errors() -> None:
     with pytest.raises(StlError, match=r"no spec named 'c' \(the file has: a, b\)"):
         doc.spec("c")
     assert doc.spec("b").name == "b"
+
+
+@pytest.mark.parametrize("ch", ["\r", "\x0b", "\x0c", "\x1c", "\x1d", "\x1e", "\x85", "\u2028", "\u2029"])
+def test_line_breaks_other_than_newline_in_a_comment_do_not_shift_the_line_shown(ch: str) -> None:
+    with pytest.raises(StlError) as info:
+        loads(f"signal x # a{ch}b\nspec s = always[0,5] y > 0\n", "t.stl")
+    d = info.value.diagnostics[0]
+    assert (d.line, d.column, d.source_line) == (2, 22, "spec s = always[0,5] y > 0")
+
+
+def test_control_characters_are_escaped_in_messages() -> None:
+    with pytest.raises(StlSyntaxError) as info:
+        loads("signal x\nspec s = x > 0 \x00\n", "t.stl")
+    assert info.value.message == "unexpected character '\\x00'"
+    assert "\x00" not in info.value.format()
+
+
+def test_byte_order_mark_is_accepted_from_strings_and_standard_input(monkeypatch) -> None:
+    import io
+    import sys
+
+    assert loads("\ufeffsignal x\nspec s = x > 0\n").signals == ("x",)
+    monkeypatch.setattr(sys, "stdin", io.TextIOWrapper(io.BytesIO("\ufeffsignal x\nspec s = x > 0\n".encode())))
+    from stlc.parse import load_input
+
+    assert load_input("-").signals == ("x",)
