@@ -12,7 +12,7 @@ from ..files import write_atomic
 from ..parse import horizon, load_input, read_source
 from ..parse.format import format_text
 from ..parse.parser import parse_module
-from ..parse.tree import document_summary, node_to_json, summary_text, tree_lines
+from ..parse.tree import document_summary, json_text, node_to_json, summary_text, tree_lines
 from .render import command
 
 
@@ -64,7 +64,7 @@ def parse_command(file: str, spec: str | None, raw: bool, as_json: bool) -> None
     if raw:
         module = parse_module(read_source(file), "<stdin>" if file == "-" else file)
         if as_json:
-            click.echo(json.dumps(node_to_json(module), indent=2))
+            click.echo(json_text(node_to_json(module)))
         else:
             for stmt in module.statements:
                 click.echo("\n".join(tree_lines(stmt)))
@@ -72,9 +72,9 @@ def parse_command(file: str, spec: str | None, raw: bool, as_json: bool) -> None
     doc = load_input(file)
     names = list(doc.specs) if spec is None else [doc.spec(spec).name]
     if as_json:
-        click.echo(json.dumps({"file": doc.filename, "signals": doc.signals, "specs": {
+        click.echo(json_text({"file": doc.filename, "signals": doc.signals, "specs": {
             n: {"horizon": horizon(doc.specs[n].formula), "formula": node_to_json(doc.specs[n].formula)}
-            for n in names}}, indent=2))
+            for n in names}}))
         return
     for n in names:
         s = doc.specs[n]

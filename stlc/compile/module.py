@@ -30,6 +30,7 @@ from ..parse import ast
 from ..parse.analysis import horizon, past_depth, signals_used, value_range
 from ..parse.check import Spec
 from ..errors import Diagnostic, StlError, StlTraceError, StlWarning, trace_error
+from ..nesting import deep
 from ..parse.format import format_node
 from .expression import evaluate_expression
 from .semantics import Agm, Semantics
@@ -221,6 +222,7 @@ class Robustness(torch.nn.Module):
                                "log of a negative number, a negative base to a fractional power, ...)")
         return out
 
+    @deep
     def evaluate_unchecked(self, x: torch.Tensor) -> torch.Tensor:
         """The robustness signal of ``x`` ``(batch, T, n)``, without the input and NaN checks."""
         channels = x.transpose(1, 2).contiguous()  # (batch, n, T): each signal contiguous in time

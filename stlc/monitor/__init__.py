@@ -25,6 +25,7 @@ import torch
 from ..compile import make_semantics
 from ..compile.module import Robustness
 from ..errors import StlTraceError, trace_error
+from ..nesting import deep
 from ..parse.check import Spec
 from ..parse.document import Document
 from .fast import compile_standard_monitor
@@ -147,6 +148,7 @@ def _to_numpy(x: Any) -> Any:
 class PrefixMonitor(_Monitor):
     """Robust satisfaction intervals of ``rho(phi, 0)`` after every sample."""
 
+    @deep
     def __init__(self, spec: Spec, semantics: str = "standard", *, batch: int | None = None,
                  normalize: bool = False, temperature: float = 10.0, dtype: torch.dtype = torch.float64,
                  device: torch.device | str | None = None):
@@ -197,6 +199,7 @@ class PrefixMonitor(_Monitor):
 class StreamMonitor(_Monitor):
     """The robustness signal of an endless stream, each value as soon as it is determined."""
 
+    @deep
     def __init__(self, spec: Spec, semantics: str = "standard", *, batch: int | None = None,
                  normalize: bool = False, temperature: float = 10.0):
         super().__init__(spec, semantics, batch, normalize, temperature)

@@ -16,7 +16,7 @@ from collections import deque
 from typing import Callable
 
 from ..parse import ast
-from .stream import FLOAT_OPS, SHORT_WINDOW, SlidingAggregate, float_pow, expression_source
+from .stream import FLOAT_OPS, SHORT_WINDOW, SlidingAggregate, expression_code, float_pow
 
 __all__ = ["compile_standard_monitor"]
 
@@ -85,8 +85,10 @@ class _Codegen:
 
     def _gen_predicate(self, node) -> tuple[str, int]:
         """The predicate's value, at once."""
-        left = expression_source(node.left, self.index, False)
-        right = expression_source(node.right, self.index, False)
+        setup_left, left = expression_code(node.left, self.index, False, self.fresh("l") + "_")
+        setup_right, right = expression_code(node.right, self.index, False, self.fresh("r") + "_")
+        for line in (*setup_left, *setup_right):
+            self.emit(line)
         body = f"({left}) - ({right})" if node.op in (">=", ">") else f"({right}) - ({left})"
         if id(node) in self.scale:
             body = f"({body}) / {self.scale[id(node)]!r}"

@@ -23,7 +23,8 @@ import numpy as np
 from ..compile.semantics import MinMonoid, make_semantics
 from ..parse import ast
 
-__all__ = ["StreamGraph", "FLOAT_OPS", "ARRAY_OPS", "float_pow", "SlidingAggregate", "SHORT_WINDOW", "expression_source"]
+__all__ = ["StreamGraph", "FLOAT_OPS", "ARRAY_OPS", "float_pow", "SlidingAggregate", "SHORT_WINDOW", "expression_source",
+           "expression_code"]
 
 
 # ----------------------------------------------------------------------------- arithmetic backends
@@ -426,6 +427,7 @@ class StreamGraph:
         self.scale = scale or {}
         self.semantics = semantics
         self._cache: dict[int, _Node] = {}
+        self._order: list[_Node] = []  # every node after its children
         self.root = self._build(formula)
         self.sample: Any = None
         self.tick = -1
@@ -441,12 +443,16 @@ class StreamGraph:
         """Feed one sample (a sequence of floats, or an array ``(B, n)``); the new root values."""
         self.sample = sample
         self.tick += 1
-        return self.values(self.root)
+        values = self.values
+        for node in self._order:  # children first, so that no step recurses: any depth
+            values(node)
+        return self.root.last
 
     def _build(self, node: ast.Node) -> _Node:
         key = id(node)
         if key not in self._cache:
             self._cache[key] = self._make(node)
+            self._order.append(self._cache[key])
         return self._cache[key]
 
     def _make(self, node: ast.Node) -> _Node:
@@ -455,8 +461,9 @@ class StreamGraph:
         if isinstance(node, ast.Ref):
             return b(node.body)
         if isinstance(node, ast.Predicate):
-            left = expression_source(node.left, self.index, self.batch is not None)
-            right = expression_source(node.right, self.index, self.batch is not None)
+            batched = self.batch is not None
+            setup_left, left = expression_code(node.left, self.index, batched, "_l")
+            setup_right, right = expression_code(node.right, self.index, batched, "_r")
             body = f"({left}) - ({right})" if node.op in (">=", ">") else f"({right}) - ({left})"
             scale = self.scale.get(id(node))
             if scale is not None:
@@ -464,7 +471,10 @@ class StreamGraph:
             if self.batch is not None and not any(isinstance(n, ast.Signal) for n in ast.walk(node)):
                 body = f"_full({self.batch}, {body})"
             # One generated function per predicate: the arithmetic of a sample in a single call.
-            return _Predicate(self, eval(f"lambda s: {body}", self._namespace()))  # noqa: S307
+            namespace = self._namespace()
+            source = "\n    ".join(["def _predicate(s):", *setup_left, *setup_right, f"return {body}"])
+            exec(compile(source, "<stlc stream predicate>", "exec"), namespace)  # noqa: S102
+            return _Predicate(self, namespace["_predicate"])
         if isinstance(node, ast.BoolConst):
             return _Constant(self, sem.top if node.value else sem.bottom)
         if isinstance(node, ast.Not):
@@ -503,6 +513,54 @@ class StreamGraph:
         names["inf"] = math.inf  # what repr() writes for an infinite value, should one arise
         return {"__builtins__": {}, **names}
 
+
+
+#: Expressions nested deeper than this are generated as a sequence of assignments (Python's
+#: parser refuses more than 200 nested parentheses); shallower ones as one expression.
+NESTED_EXPRESSION_DEPTH = 40
+
+
+def _operation(node: ast.Node, parts: list[str], index: dict[str, int], batched: bool) -> str:
+    """The source of one node given its children's sources (``parts``, in field order)."""
+    if isinstance(node, (ast.Number, ast.Constant)):
+        return repr(float(node.value))
+    if isinstance(node, ast.Signal):
+        i = index[node.name]
+        return f"s[:, {i}]" if batched else f"s[{i}]"
+    if isinstance(node, ast.Ref):
+        return parts[-1]  # the body (the arguments are already substituted into it)
+    if isinstance(node, ast.Neg):
+        return f"(-{parts[0]})"
+    if isinstance(node, ast.BinOp):
+        left, right = parts
+        return f"_pow({left}, {right})" if node.op == "^" else f"({left} {node.op} {right})"
+    if isinstance(node, ast.Builtin):
+        if node.func in ("min", "max") and len(parts) > 2:  # pairwise: numpy's minimum takes two
+            out = parts[0]
+            for a in parts[1:]:
+                out = f"_{node.func}({out}, {a})"
+            return out
+        return f"_{node.func}({', '.join(parts)})"
+    raise TypeError(f"not a resolved expression node: {type(node).__name__}")
+
+
+def expression_code(node: ast.Node, index: dict[str, int], batched: bool, stem: str = "_e") -> tuple[list[str], str]:
+    """``(statements, expression)``: Python source computing ``node`` from the sample ``s``. Shallow
+    expressions are one expression and no statement; deep ones (any depth) assign each operation to
+    a temporary ``{stem}N`` in order, so that no line nests."""
+    if ast.fold(node, lambda n, depths: 1 + max(depths, default=0)) <= NESTED_EXPRESSION_DEPTH:
+        return [], expression_source(node, index, batched)
+    lines: list[str] = []
+
+    def step(n: ast.Node, parts: list[str]) -> str:
+        text = _operation(n, parts, index, batched)
+        if isinstance(n, (ast.Number, ast.Constant, ast.Signal, ast.Ref)):
+            return text
+        name = f"{stem}{len(lines)}"
+        lines.append(f"{name} = {text}")
+        return name
+
+    return lines, ast.fold(node, step)
 
 
 def expression_source(node: ast.Node, index: dict[str, int], batched: bool) -> str:

@@ -3,48 +3,54 @@
 from __future__ import annotations
 
 import math
-from functools import lru_cache
 
+from ..nesting import deep
 from . import ast
 
 __all__ = ["horizon", "past_depth", "signals_used"]
 
 
-@lru_cache(maxsize=4096)
+def _operands(node: ast.Node, values: list) -> list:
+    """The children's values, less those of intervals (which are not formulas)."""
+    return [v for c, v in zip(ast.children(node), values) if not isinstance(c, ast.Interval)]
+
+
+def _horizon_step(node: ast.Node, values: list[int]) -> int:
+    ops = _operands(node, values)
+    deepest = max(ops, default=0)
+    if isinstance(node, (ast.Always, ast.Eventually, ast.Until)):
+        return _hi(node.interval) + deepest
+    if isinstance(node, ast.Next):
+        return 1 + deepest
+    return deepest
+
+
 def horizon(node: ast.Node) -> int:
     """The number of future samples needed to evaluate ``node`` at a time t (beyond t itself).
 
     Predicates need 0; ``G/F[a,b]`` add b; ``until[a,b]`` adds b over the larger side; ``next``
-    adds 1; past operators add nothing (they look back, not ahead).
+    adds 1; past operators add nothing (they look back, not ahead). Linear in the size of the
+    formula's DAG, at any depth.
     """
-    if isinstance(node, ast.Ref):
-        return horizon(node.body)
-    if isinstance(node, (ast.Always, ast.Eventually)):
-        return _hi(node.interval) + horizon(node.operand)
-    if isinstance(node, ast.Until):
-        return _hi(node.interval) + max(horizon(node.left), horizon(node.right))
-    if isinstance(node, ast.Next):
-        return 1 + horizon(node.operand)
-    return max((horizon(c) for c in ast.children(node) if not isinstance(c, ast.Interval)), default=0)
+    return ast.fold(node, _horizon_step)
 
 
-@lru_cache(maxsize=4096)
+def _past_step(node: ast.Node, values: list[float]) -> float:
+    deepest = max(_operands(node, values), default=0)
+    if isinstance(node, (ast.Historically, ast.Once, ast.Since)):
+        hi = node.interval.hi if node.interval is not None else None
+        return (math.inf if hi is None else hi) + deepest
+    if isinstance(node, ast.Prev):
+        return 1 + deepest
+    return deepest
+
+
 def past_depth(node: ast.Node) -> float:
     """The number of past samples needed at time t; ``math.inf`` for an unbounded past operator.
 
     ``H/O[a,b]`` add b, ``since[a,b]`` adds b over the larger side, ``prev`` adds 1.
     """
-    if isinstance(node, ast.Ref):
-        return past_depth(node.body)
-    if isinstance(node, (ast.Historically, ast.Once)):
-        hi = node.interval.hi if node.interval is not None else None
-        return (math.inf if hi is None else hi) + past_depth(node.operand)
-    if isinstance(node, ast.Since):
-        hi = node.interval.hi if node.interval is not None else None
-        return (math.inf if hi is None else hi) + max(past_depth(node.left), past_depth(node.right))
-    if isinstance(node, ast.Prev):
-        return 1 + past_depth(node.operand)
-    return max((past_depth(c) for c in ast.children(node) if not isinstance(c, ast.Interval)), default=0)
+    return ast.fold(node, _past_step)
 
 
 def _hi(interval: ast.Interval | None) -> int:
@@ -73,7 +79,7 @@ def _mul(a: Range, b: Range) -> Range:
     return min(products), max(products)
 
 
-def value_range(node: ast.Node, ranges: dict[str, Range]) -> Range:
+def _value_range(node: ast.Node, ranges: dict[str, Range]) -> Range:
     """Bounds of a resolved arithmetic expression over the signals' ``ranges`` (interval arithmetic).
 
     Signals missing from ``ranges`` are unbounded. The bounds are sound, not always tight.
@@ -86,13 +92,13 @@ def value_range(node: ast.Node, ranges: dict[str, Range]) -> Range:
     if isinstance(node, ast.Signal):
         return ranges.get(node.name, (-inf, inf))
     if isinstance(node, ast.Ref):
-        return value_range(node.body, ranges)
+        return _value_range(node.body, ranges)
     if isinstance(node, ast.Neg):
-        lo, hi = value_range(node.operand, ranges)
+        lo, hi = _value_range(node.operand, ranges)
         return -hi, -lo
     if isinstance(node, ast.BinOp):
-        a = value_range(node.left, ranges)
-        b = value_range(node.right, ranges)
+        a = _value_range(node.left, ranges)
+        b = _value_range(node.right, ranges)
         if node.op == "+":
             return a[0] + b[0], a[1] + b[1]
         if node.op == "-":
@@ -105,7 +111,7 @@ def value_range(node: ast.Node, ranges: dict[str, Range]) -> Range:
             return _mul(a, (1 / b[1], 1 / b[0]))
         return _power_range(a, b)
     if isinstance(node, ast.Builtin):
-        args = [value_range(x, ranges) for x in node.args]
+        args = [_value_range(x, ranges) for x in node.args]
         lo, hi = args[0]
         f = node.func
         if f == "abs":
@@ -127,7 +133,7 @@ def value_range(node: ast.Node, ranges: dict[str, Range]) -> Range:
         if f == "max":
             return max(r[0] for r in args), max(r[1] for r in args)
         if f == "hypot":
-            mags = [value_range(ast.Builtin("abs", (x,)), ranges) for x in node.args]
+            mags = [_value_range(ast.Builtin("abs", (x,)), ranges) for x in node.args]
             return math.hypot(mags[0][0], mags[1][0]), math.hypot(mags[0][1], mags[1][1])
     return -inf, inf
 
@@ -159,3 +165,6 @@ def _power_range(base: Range, exponent: Range) -> Range:
     if lo > 0 and p < 0:
         return (hi ** p if hi < inf else 0.0), lo ** p
     return -inf, inf
+
+
+value_range = deep(_value_range)

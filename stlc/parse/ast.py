@@ -12,9 +12,11 @@ interval bound is an integer ``Number``. The compiler only ever sees resolved tr
 from __future__ import annotations
 
 from dataclasses import dataclass, field, fields
-from typing import Iterator, Union
+from typing import Callable, Iterator, TypeVar, Union
 
 from ..errors import Span
+
+T = TypeVar("T")
 
 __all__ = [
     "Node", "Number", "Name", "Call", "Neg", "BinOp", "Signal", "Constant", "Builtin", "Ref",
@@ -326,9 +328,35 @@ def children(node: Node) -> Iterator[Node]:
 
 
 def walk(node: Node) -> Iterator[Node]:
-    """``node`` and all its descendants, depth first, parents before children."""
+    """``node`` and all its distinct descendants, depth first, parents before children.
+
+    A resolved formula is a DAG (a definition used twice is one node): each node object is visited
+    once, so that the cost grows with the text, not with the expansion. Iterative: any depth.
+    """
+    seen: set[int] = set()
     stack = [node]
     while stack:
         current = stack.pop()
+        if id(current) in seen:
+            continue
+        seen.add(id(current))
         yield current
         stack.extend(reversed(list(children(current))))
+
+
+def fold(node: Node, combine: Callable[[Node, list[T]], T]) -> T:
+    """``combine(n, [values of n's children])`` for every distinct node, children first; the value
+    of ``node``. Iterative and memoised by node identity (DAGs cost their size, any depth)."""
+    values: dict[int, T] = {}
+    stack: list[tuple[Node, bool]] = [(node, False)]
+    while stack:
+        current, ready = stack.pop()
+        if id(current) in values:
+            continue
+        kids = list(children(current))
+        if ready:
+            values[id(current)] = combine(current, [values[id(c)] for c in kids])
+        else:
+            stack.append((current, True))
+            stack.extend((c, False) for c in reversed(kids) if id(c) not in values)
+    return values[id(node)]

@@ -14,6 +14,7 @@ from dataclasses import dataclass, field
 
 from . import ast
 from ..errors import Diagnostic, Span, StlCheckError, diagnostic_at
+from ..nesting import deep
 
 __all__ = ["SignalInfo", "Definition", "Spec", "CheckedModule", "check_module", "const_value"]
 
@@ -88,19 +89,34 @@ class _TooManyErrors(Exception):
     pass
 
 
-def const_value(node: ast.Node) -> float | None:
-    """The value of a resolved arithmetic expression that depends on no signal, else ``None``."""
+def const_value(node: ast.Node, memo: dict[int, tuple[ast.Node, float | None]] | None = None) -> float | None:
+    """The value of a resolved arithmetic expression that depends on no signal, else ``None``.
+
+    ``memo`` (node identity -> (node, value); the node is kept so that its identity is not reused)
+    makes repeated questions about sub-expressions cost nothing: the checker asks at every level.
+    """
+    if memo is not None:
+        hit = memo.get(id(node))
+        if hit is not None:
+            return hit[1]
+    value = _const_value(node, memo)
+    if memo is not None:
+        memo[id(node)] = (node, value)
+    return value
+
+
+def _const_value(node: ast.Node, memo) -> float | None:
     if isinstance(node, ast.Number):
         return node.value
     if isinstance(node, ast.Constant):
         return node.value
     if isinstance(node, ast.Ref):
-        return const_value(node.body)
+        return const_value(node.body, memo)
     if isinstance(node, ast.Neg):
-        v = const_value(node.operand)
+        v = const_value(node.operand, memo)
         return None if v is None else -v
     if isinstance(node, ast.BinOp):
-        a, b = const_value(node.left), const_value(node.right)
+        a, b = const_value(node.left, memo), const_value(node.right, memo)
         if a is None or b is None:
             return None
         try:
@@ -108,7 +124,7 @@ def const_value(node: ast.Node) -> float | None:
         except (ZeroDivisionError, OverflowError, ValueError):
             return None
     if isinstance(node, ast.Builtin):
-        vals = [const_value(a) for a in node.args]
+        vals = [const_value(a, memo) for a in node.args]
         if any(v is None for v in vals):
             return None
         try:
@@ -164,6 +180,10 @@ class _Reporting:
         if len(self.errors) >= MAX_ERRORS:
             raise _TooManyErrors
 
+
+    def const(self, node: ast.Node) -> float | None:
+        """``const_value`` of ``node``, remembered for the whole check."""
+        return const_value(node, self.const_memo)
 
     def _line_of(self, name: str) -> str:
         decl = self.decls.get(name)
@@ -235,7 +255,7 @@ class _Declarations:
             self.error("not-constant", f"{what} must be a constant expression, but it depends on {depends}",
                        raw.span, scope)
             return None
-        value = const_value(node)
+        value = self.const(node)
         if value is None or not math.isfinite(value):
             self.error("not-constant", f"{what} does not evaluate to a finite number", raw.span, scope)
             return None
@@ -366,8 +386,8 @@ class _Names:
             result = ast.Builtin(name, tuple(args), span=node.span)  # type: ignore[arg-type]
             if not self._check_domain(result, scope):
                 return node, BAD
-            if all(const_value(a) is not None for a in args):
-                value = const_value(result)
+            if all(self.const(a) is not None for a in args):
+                value = self.const(result)
                 if value is None or not math.isfinite(value):
                     self.error("number", f"'{name}' of these constants does not evaluate to a finite number",
                                node.span, scope)
@@ -420,10 +440,14 @@ class _Names:
             body, kind = self.expr(decl.body, inner)
             self.instances[key] = (body, kind if len(self.errors) == n_before else BAD)
         elif key not in self.instances:
-            # Inside a definition checked on its own: arguments are unknown numbers.
-            inner = _Scope(dict(zip(params, args)), expanding=scope.expanding + (name,),
-                           call_site=scope.call_site, notes=scope.notes)
-            body, kind = self.expr(decl.body, inner)
+            # Inside a definition checked on its own: arguments are unknown numbers. The same call
+            # expands the same way (its errors, if any, were reported the first time), so it is
+            # expanded once: definitions that call each other twice cost their text, not 2^depth.
+            if key not in self.param_instances:
+                inner = _Scope(dict(zip(params, args)), expanding=scope.expanding + (name,),
+                               call_site=scope.call_site, notes=scope.notes)
+                self.param_instances[key] = self.expr(decl.body, inner)
+            body, kind = self.param_instances[key]
             return ast.Ref(name, args, body, span=span), kind
         body, kind = self.instances[key]
         return ast.Ref(name, args, body, span=span), kind
@@ -484,18 +508,18 @@ class _Arithmetic:
         right = self.number(node.right, scope, f"the right operand of '{node.op}'")
         if left is None or right is None:
             return node, BAD
-        if node.op == "/" and const_value(right) == 0.0:
+        if node.op == "/" and self.const(right) == 0.0:
             self.error("division-by-zero", "division by zero: the divisor is a constant equal to 0",
                        node.right.span, scope)
             return node, BAD
         if node.op == "^":
-            base, exponent = const_value(left), const_value(right)
+            base, exponent = self.const(left), self.const(right)
             if base == 0.0 and exponent is not None and exponent < 0:
                 self.error("division-by-zero", "0 raised to a negative power", node.span, scope)
                 return node, BAD
         result = ast.BinOp(node.op, left, right, span=node.span)
-        if const_value(left) is not None and const_value(right) is not None:
-            value = const_value(result)
+        if self.const(left) is not None and self.const(right) is not None:
+            value = self.const(result)
             if value is None or not math.isfinite(value):
                 self.error("number", "this constant expression does not evaluate to a finite number",
                            node.span, scope)
@@ -506,7 +530,7 @@ class _Arithmetic:
     def _check_domain(self, node: ast.Builtin, scope: _Scope) -> bool:
         """False (and an error) for sqrt or log of a constant outside their domain."""
         if node.func in ("sqrt", "log"):
-            v = const_value(node.args[0])
+            v = self.const(node.args[0])
             if v is not None and (v < 0 or (node.func == "log" and v == 0)):
                 self.error("domain", f"'{node.func}' of the constant {_fmt_num(v)} is undefined", node.span, scope)
                 return False
@@ -674,6 +698,8 @@ class _Checker(_Reporting, _Declarations, _Names, _Arithmetic, _Formulas):
         self.def_state: dict[str, str] = {}
         self.def_kind: dict[str, str] = {}
         self.instances: dict[tuple[str, tuple[ast.Node, ...]], tuple[ast.Node, str]] = {}
+        self.param_instances: dict[tuple[str, tuple[ast.Node, ...]], tuple[ast.Node, str]] = {}
+        self.const_memo: dict[int, tuple[ast.Node, float | None]] = {}
 
 
     def check(self) -> CheckedModule:
@@ -736,6 +762,7 @@ def _fmt_num(v: float) -> str:
     return str(int(v)) if float(v).is_integer() else repr(v)
 
 
+@deep
 def check_module(module: ast.Module, text: str, filename: str) -> CheckedModule:
     """Check and resolve ``module``; raise ``StlCheckError`` listing every problem found."""
     checker = _Checker(module, text, filename)

@@ -8,6 +8,7 @@ associativity rules would build, so a nested ``(a and b) and c`` keeps its paren
 
 from __future__ import annotations
 
+from ..nesting import deep
 from . import ast
 from .parser import parse_module
 
@@ -64,7 +65,7 @@ def _is_zero(node: ast.Node) -> bool:
 
 
 def _wrap(node: ast.Node, minimum: int) -> str:
-    text = format_node(node)
+    text = _format(node)
     return f"({text})" if _level(node) < minimum else text
 
 
@@ -73,7 +74,7 @@ _UNARY_WORDS = {
 }
 
 
-def format_node(node: ast.Node) -> str:
+def _format(node: ast.Node) -> str:
     """Canonical text of one formula or expression, raw or resolved."""
     if isinstance(node, ast.Number):
         return format_number(node)
@@ -85,7 +86,7 @@ def format_node(node: ast.Node) -> str:
         name = node.func if isinstance(node, ast.Builtin) else node.name
         if isinstance(node, ast.Ref) and not node.args:
             return name
-        return f"{name}({', '.join(format_node(a) for a in node.args)})"
+        return f"{name}({', '.join(_format(a) for a in node.args)})"
     if isinstance(node, ast.Neg):
         return "-" + _wrap(node.operand, POWER)
     if isinstance(node, ast.BinOp):
@@ -114,6 +115,12 @@ def format_node(node: ast.Node) -> str:
     if isinstance(node, ast.Iff):
         return f"{_wrap(node.left, IMPLIES)} <-> {_wrap(node.right, IMPLIES)}"
     raise TypeError(f"cannot format {type(node).__name__}")
+
+
+@deep
+def format_node(node: ast.Node) -> str:
+    """Canonical text of an expression or formula (any depth)."""
+    return _format(node)
 
 
 def _statement_head(stmt: ast.Node) -> str:
@@ -145,6 +152,7 @@ def format_statement(stmt: ast.Node) -> list[str]:
     return [head] + ["    " + parts[0]] + [f"    {word} {p}" for p in parts[1:]]
 
 
+@deep
 def format_module(module: ast.Module) -> str:
     """A whole file in canonical form, keeping every comment.
 
@@ -210,6 +218,7 @@ def _align_trailing(rows: list[list[str | None]]) -> list[str]:
     return result
 
 
+@deep
 def format_text(text: str, filename: str = "<string>") -> str:
     """``text`` in canonical form, guarded: the result must parse back to the same tree with the
     same comments, else ``RuntimeError`` (a bug of the formatter; nothing should be written)."""

@@ -17,6 +17,7 @@ from lark.exceptions import UnexpectedCharacters, UnexpectedInput, UnexpectedTok
 
 from . import ast
 from ..errors import Diagnostic, Span, StlSyntaxError, source_line_at
+from ..nesting import deep
 
 __all__ = ["parse_module", "grammar_path", "grammar_text", "RESERVED_WORDS", "OPERATOR_LETTERS"]
 
@@ -383,6 +384,7 @@ def _syntax_error(text: str, filename: str, err: UnexpectedInput) -> StlSyntaxEr
     )
 
 
+@deep
 def parse_module(text: str, filename: str = "<string>") -> ast.Module:
     """Parse ``text`` into a raw ``ast.Module`` with spans and comments.
 

@@ -3,37 +3,77 @@ the summary that ``stlc info`` shows (signals, constants, definitions, specs, ho
 
 from __future__ import annotations
 
+import json
 import math
 from dataclasses import fields
 from typing import Any
 
+from ..nesting import deep
 from . import ast
 from .analysis import horizon, past_depth, signals_used
 from .document import Document
 from .format import format_node
 
-__all__ = ["node_to_json", "tree_lines", "document_summary", "summary_text"]
+__all__ = ["node_to_json", "json_text", "tree_lines", "document_summary", "summary_text"]
 
 _TEMPORAL = (ast.Always, ast.Eventually, ast.Historically, ast.Once, ast.Until, ast.Since)
 
 
-def node_to_json(node: Any) -> Any:
-    """A node as JSON: its ``type``, its fields (children nested) and its ``span``."""
+def _to_json(node: Any, seen: set[int]) -> Any:
+    """A node as JSON: its ``type``, its fields (children nested) and its ``span``.
+
+    A definition used more than once is one node: its body is given at its first occurrence, and
+    later ones have ``"body": null, "shared": true``, so the output grows with the text.
+    """
     if isinstance(node, ast.Node):
         out: dict[str, Any] = {"type": type(node).__name__}
+        repeated = isinstance(node, ast.Ref) and id(node.body) in seen
+        if isinstance(node, ast.Ref):
+            seen.add(id(node.body))
         for f in fields(node):
-            if f.name != "span":
-                out[f.name] = node_to_json(getattr(node, f.name))
+            if f.name == "span":
+                continue
+            if f.name == "body" and repeated:
+                out["body"], out["shared"] = None, True
+                continue
+            out[f.name] = _to_json(getattr(node, f.name), seen)
         if isinstance(node, ast.Interval) and isinstance(node.start, ast.Number):
             out["lo"], out["hi"] = node.lo, node.hi
         if node.span is not None:
             out["span"] = node.span.to_json()
         return out
     if isinstance(node, tuple):
-        return [node_to_json(v) for v in node]
+        return [_to_json(v, seen) for v in node]
     if isinstance(node, float) and math.isinf(node):
         return None
     return node
+
+
+@deep
+def node_to_json(node: Any) -> Any:
+    """``_to_json`` of ``node`` (any depth)."""
+    return _to_json(node, set())
+
+
+#: JSON nested deeper than this is printed compact: indenting it would grow as the square of its depth.
+INDENT_DEPTH = 100
+
+
+def _json_depth(value: Any) -> int:
+    deepest, stack = 0, [(value, 1)]
+    while stack:
+        current, depth = stack.pop()
+        deepest = max(deepest, depth)
+        children = current.values() if isinstance(current, dict) else current if isinstance(current, list) else ()
+        stack.extend((c, depth + 1) for c in children if isinstance(c, (dict, list)))
+    return deepest
+
+
+@deep
+def json_text(value: Any, indent: int | None = 2) -> str:
+    """``json.dumps`` of ``value`` at any depth (the trees of deeply nested specs); compact past
+    ``INDENT_DEPTH`` levels."""
+    return json.dumps(value, indent=indent if _json_depth(value) <= INDENT_DEPTH else None)
 
 
 def _label(node: ast.Node) -> str:
@@ -47,13 +87,27 @@ def _label(node: ast.Node) -> str:
 
 
 def tree_lines(node: ast.Node, depth: int = 0) -> list[str]:
-    """The tree under ``node``, one node a line, indented two spaces a level (predicates are leaves)."""
-    if isinstance(node, ast.Interval):
-        return []
-    lines = ["  " * depth + _label(node)]
-    if not isinstance(node, ast.Predicate):
-        for child in ast.children(node):
-            lines.extend(tree_lines(child, depth + 1))
+    """The tree under ``node``, one node a line, indented two spaces a level (predicates are leaves).
+
+    Iterative (any depth); a definition's body is shown at its first use only, later uses say
+    ``(shown above)``.
+    """
+    lines: list[str] = []
+    seen: set[int] = set()
+    stack = [(node, depth)]
+    while stack:
+        current, level = stack.pop()
+        if isinstance(current, ast.Interval):
+            continue
+        label = "  " * level + _label(current)
+        if isinstance(current, ast.Ref) and id(current.body) in seen:
+            lines.append(label + " (shown above)")
+            continue
+        lines.append(label)
+        if isinstance(current, ast.Ref):
+            seen.add(id(current.body))
+        if not isinstance(current, ast.Predicate):
+            stack.extend((child, level + 1) for child in reversed(list(ast.children(current))))
     return lines
 
 

@@ -24,6 +24,7 @@ import torch
 from ..compile import compile as compile_spec
 from ..compile.expression import Expression
 from ..errors import StlDynamicsError
+from ..nesting import deep
 from ..parse.document import Document
 from .cbf import CbfFilter, circle_barriers
 from .dynamics import Dynamics, make_dynamics
@@ -202,6 +203,7 @@ class Synthesizer:
     """Runs episodes of ``document``'s spec under ``scenario`` with a registered method
     (``direct``, ``mpc``, ...): plans, the CBF filter, the dynamics and the scenario's draws."""
 
+    @deep
     def __init__(self, document: Document, scenario: Scenario, *, dynamics: str | Dynamics | None = None,
                  method: str | None = None, device: torch.device | str | None = None,
                  dtype: torch.dtype = torch.float64):

@@ -1,0 +1,103 @@
+"""Deeply nested specifications: the recursive passes get a bigger stack when they need one.
+
+Parsing, checking, formatting and compiling walk the formula recursively, which is the clearest
+way to write them, and Python's default stack ends near a few hundred levels of nesting. Machine-
+written specs nest far deeper. ``deep`` runs a pass as usual and, only when it runs out of stack
+(``RecursionError``), runs it again on a thread with a large stack and a high recursion limit; the
+passes it wraps are pure, so the retry changes nothing but the depth they can reach. Shallow
+inputs pay nothing. Past ``MAX_NESTING`` levels (about what that stack holds) the error is a
+clear ``StlInputError`` instead of a crash.
+"""
+
+from __future__ import annotations
+
+import functools
+import inspect
+import os
+import sys
+import threading
+import traceback
+from collections.abc import Callable
+from typing import Any, TypeVar
+
+from .errors import input_error
+
+__all__ = ["deep", "MAX_NESTING"]
+
+F = TypeVar("F", bound=Callable[..., Any])
+
+#: Nesting levels (operators inside operators) that every pass handles; documented in docs/language.md.
+MAX_NESTING = 20_000
+_STACK_BYTES = 1 << 30  # virtual memory: only the pages a deep pass touches are used
+_RECURSION_LIMIT = 2_000_000
+_LOCK = threading.Lock()
+_DEEP = threading.local()
+
+
+def _depth() -> int:
+    """The calling thread's number of Python frames."""
+    frame, depth = sys._getframe(1), 0
+    while frame is not None:
+        frame, depth = frame.f_back, depth + 1
+    return depth
+
+
+def _run_on_big_stack(fn: Callable[..., Any], args: tuple, kwargs: dict) -> Any:
+    outcome: dict[str, Any] = {}
+
+    def target() -> None:
+        _DEEP.active = True
+        try:
+            outcome["value"] = fn(*args, **kwargs)
+        except BaseException as exc:  # noqa: BLE001 - handed back to the caller's thread
+            outcome["error"] = exc
+
+    with _LOCK:  # the stack size and the recursion limit are process-wide settings
+        old_size, old_limit = threading.stack_size(), sys.getrecursionlimit()
+        threading.stack_size(_STACK_BYTES)
+        sys.setrecursionlimit(_RECURSION_LIMIT)
+        try:
+            worker = threading.Thread(target=target, name="stlc-deep")
+            worker.start()
+            worker.join()
+        finally:
+            threading.stack_size(old_size)
+            # the caller may itself be deep (near the old limit): never set a limit below its depth
+            sys.setrecursionlimit(max(old_limit, _depth() + 50))
+    if "error" in outcome:
+        raise outcome["error"]
+    return outcome["value"]
+
+
+def _source(fn: Callable[..., Any], args: tuple, kwargs: dict) -> str:
+    try:
+        bound = inspect.signature(fn).bind_partial(*args, **kwargs)
+    except TypeError:
+        return "stlc"
+    name = bound.arguments.get("filename")
+    return name if isinstance(name, str) else "stlc"
+
+
+def deep(fn: F) -> F:
+    """``fn`` as usual; on ``RecursionError``, again on a big stack; a clear error past that."""
+
+    @functools.wraps(fn)
+    def wrapper(*args: Any, **kwargs: Any) -> Any:
+        if getattr(_DEEP, "active", False):  # already on the big stack: nothing more to give
+            return fn(*args, **kwargs)
+        try:
+            return fn(*args, **kwargs)
+        except RecursionError:
+            pass
+        try:
+            return _run_on_big_stack(fn, args, kwargs)
+        except RecursionError:
+            if os.environ.get("STLC_DEBUG"):
+                traceback.print_exc(limit=12)
+            raise input_error(f"the specification nests deeper than stlc handles (about {MAX_NESTING:,} levels "
+                              "of operators inside operators); split it with definitions",
+                              _source(fn, args, kwargs)) from None
+
+    return wrapper  # type: ignore[return-value]
+
+
