@@ -27,9 +27,9 @@ __all__ = ["deep", "MAX_NESTING"]
 F = TypeVar("F", bound=Callable[..., Any])
 
 #: Nesting levels (operators inside operators) that every pass handles; documented in docs/language.md.
-MAX_NESTING = 20_000
-_STACK_BYTES = 1 << 30  # virtual memory: only the pages a deep pass touches are used
-_RECURSION_LIMIT = 2_000_000
+MAX_NESTING = 100_000
+_STACK_BYTES = 2 << 30  # virtual memory: only the pages a deep pass touches are used
+_RECURSION_LIMIT = 1_000_000  # frames; the stack holds them with room for C frames (json, hashing)
 _LOCK = threading.Lock()
 _DEEP = threading.local()
 

@@ -60,3 +60,13 @@ def test_definitions_that_double_cost_their_text() -> None:
         assert float(stlc.compile(spec)(torch.tensor([[0.9]], dtype=torch.float64))) > 0
     assert len(tree_lines(doc.spec("s").formula)) < 200  # shared bodies shown once
     assert time.perf_counter() - t0 < 60  # a loose bound: the doubling used to take hours (2^40)
+
+
+def test_beyond_what_the_stack_holds_is_a_clear_error_naming_the_file(monkeypatch) -> None:
+    import stlc.nesting
+
+    monkeypatch.setattr(stlc.nesting, "_RECURSION_LIMIT", 3_000)  # the real stack holds ~10^5 levels
+    with pytest.raises(stlc.StlError) as info:
+        stlc.loads(HEADER + "spec s = " + "not " * N + "x > 0\n", "deep.stl")
+    assert info.value.file == "deep.stl" and "nests deeper than stlc handles" in info.value.message
+    assert stlc.loads(HEADER + "spec s = not x > 0\n").spec()  # and the limit is back to normal after
