@@ -289,10 +289,11 @@ class Robustness(torch.nn.Module):
             return sem.window_conj(shifted, w) if isinstance(node, ast.Always) else sem.window_disj(shifted, w)
         if isinstance(node, (ast.Historically, ast.Once)):
             child = f(node.operand)
-            lo, hi = node.interval.lo, node.interval.hi
-            if isinstance(node, ast.Historically):
-                return sem.past_window_conj(child, lo, hi)
-            return sem.past_window_disj(child, lo, hi)
+            conj = isinstance(node, ast.Historically)
+            lo, hi = _past_window(node.interval, child.shape[-1])
+            if lo is None:  # the window starts before the trace does, at every sample
+                return self.constant(sem.top if conj else sem.bottom, x)[..., : child.shape[-1]]
+            return sem.past_window_conj(child, lo, hi) if conj else sem.past_window_disj(child, lo, hi)
         if isinstance(node, ast.Next):
             return f(node.operand)[..., 1:]
         if isinstance(node, ast.Prev):
@@ -304,7 +305,10 @@ class Robustness(torch.nn.Module):
             return sem.until(left, right, node.interval.lo, node.interval.hi)
         if isinstance(node, ast.Since):
             left, right = _align(f(node.left), f(node.right))
-            return sem.since(left, right, node.interval.lo, node.interval.hi)
+            lo, hi = _past_window(node.interval, left.shape[-1])
+            if lo is None:
+                return self.constant(sem.bottom, x)[..., : left.shape[-1]]
+            return sem.since(left, right, lo, hi)
         raise TypeError(f"not a resolved formula node: {type(node).__name__}")
 
     # -- arithmetic: tensors broadcastable to (batch, T); ``x`` is (batch, n, T)
@@ -333,6 +337,16 @@ def _caller_level() -> int:
     while frame is not None and str(Path(frame.f_code.co_filename).resolve()).startswith(package):
         frame, level = frame.f_back, level + 1
     return level
+
+
+def _past_window(interval: ast.Interval, length: int) -> tuple[int | None, int | None]:
+    """A past window ``[lo, hi]`` cut to a signal of ``length`` samples: at sample t only t
+    samples lie behind, so a longer window is the same window cut (and costs the trace, not the
+    bound). ``(None, None)`` when even ``lo`` reaches before the start at every sample."""
+    lo, hi = interval.lo, interval.hi
+    if lo > length - 1:
+        return None, None
+    return lo, (None if hi is None else min(hi, length - 1))
 
 
 def _align(a: torch.Tensor, b: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:

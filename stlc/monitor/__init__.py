@@ -24,7 +24,7 @@ import torch
 
 from ..compile import make_semantics
 from ..compile.module import Robustness
-from ..errors import StlTraceError, trace_error
+from ..errors import StlTraceError, input_error, trace_error
 from ..nesting import deep
 from ..parse.check import Spec
 from ..parse.document import Document
@@ -35,6 +35,9 @@ from .stream import StreamGraph
 __all__ = ["monitor", "PrefixMonitor", "StreamMonitor", "Verdict", "BatchVerdict"]
 
 SATISFIED, VIOLATED, UNDECIDED = "satisfied", "violated", "undecided"
+
+#: The most memory a prefix monitor's sample buffer may take (it keeps ``horizon + 1`` samples).
+PREFIX_MEMORY_LIMIT = 1 << 30
 
 
 class Verdict(NamedTuple):
@@ -157,6 +160,12 @@ class PrefixMonitor(_Monitor):
                                             check_finite=False)
         self._exact = Robustness(spec, sem, dtype=dtype, device=device, normalize=normalize, check_finite=False)
         self._dtype, self._device = dtype, self._interval.device
+        size = (batch or 1) * (self._interval.horizon + 1) * len(self._interval.signal_names) * dtype.itemsize
+        if size > PREFIX_MEMORY_LIMIT:
+            raise input_error(f"spec '{spec.name}' has horizon {self._interval.horizon:,}: a prefix monitor keeps "
+                              f"that many samples ({size / 2**30:,.1f} GiB here, more than the "
+                              f"{PREFIX_MEMORY_LIMIT / 2**30:g} GiB it allows); the stream monitor (--mode stream) "
+                              "keeps only what its windows need", spec.filename)
         super().__init__(spec, semantics, batch, normalize, temperature)
 
     def reset(self) -> None:

@@ -323,3 +323,19 @@ def test_undefined_expressions_are_reported_not_returned_as_nan() -> None:
     f = stlc.compile(loads("signal x\nspec s = always[0, 1] sqrt(x) > 0.5").spec())
     with pytest.raises(StlTraceError, match=r"the robustness at time 1 is undefined \(NaN\)"):
         f.signal(torch.tensor([[[1.0], [4.0], [-1.0]]], dtype=torch.float64))
+
+
+@pytest.mark.parametrize("semantics", ["standard", "agm", "agm-unshifted", "smooth"])
+@pytest.mark.parametrize("formula", [
+    "historically[2, 1000000000] x > 0", "once[0, 1000000000] x > 0.3", "x > -0.5 since[1, 1000000000] y > 0.2",
+    "historically[50, 60] x > 0", "once[30, 40] x > 0", "x > 0 since[25, 99] y > 0",
+])
+def test_past_windows_longer_than_the_trace_are_the_windows_cut_to_it(formula: str, semantics: str) -> None:
+    """A past bound far beyond the trace costs the trace, not the bound, and means what the
+    definitions say (windows reaching before the start are empty)."""
+    spec = loads(HEADER + f"spec s = {formula}").spec()
+    trace = signals(20, np.random.default_rng(7))
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", StlWarning)
+        got = stlc.compile(spec, semantics).signal(torch.from_numpy(trace)).numpy()
+    assert close(got, _brute(spec, trace, semantics)), (formula, semantics)

@@ -228,3 +228,13 @@ def test_builtin_functions_in_stream_predicates(semantics: str) -> None:
     got_many = [x.numpy() for k in range(8) for _, x in many.update(trace[:, k]).values]
     assert close(np.array(got_one), offline[0], 1e-12)
     assert close(np.stack(got_many, 1), offline, 1e-12)
+
+
+def test_a_prefix_monitor_that_would_not_fit_in_memory_is_refused_clearly() -> None:
+    from stlc.errors import StlInputError
+
+    spec = loads("signal x in [-1, 1]\nspec s = always[0, 1000000000000] x > 0\n", "huge.stl").spec()
+    with pytest.raises(StlInputError, match="--mode stream") as info:
+        monitor(spec, "standard", "prefix")
+    assert info.value.file == "huge.stl"
+    assert monitor(spec, "standard", "stream").update([0.5]).verdict == "undecided"  # the stream monitor copes

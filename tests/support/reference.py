@@ -118,7 +118,7 @@ def rho(node: ast.Node, trace: dict[str, Values], t: int, sem: RefSemantics, sca
         return sem.disj([r(node.operand, t + k) for k in range(node.interval.lo, node.interval.hi + 1)])
     if isinstance(node, (ast.Historically, ast.Once)):
         hi = t if node.interval.hi is None else node.interval.hi
-        times = [t - k for k in range(node.interval.lo, hi + 1) if t - k >= 0]
+        times = [t - k for k in range(node.interval.lo, min(hi, t) + 1)]  # the offsets that stay in the trace
         if isinstance(node, ast.Historically):
             return sem.conj([r(node.operand, u) for u in times]) if times else sem.top
         return sem.disj([r(node.operand, u) for u in times]) if times else sem.bottom
@@ -136,9 +136,7 @@ def rho(node: ast.Node, trace: dict[str, Values], t: int, sem: RefSemantics, sca
     if isinstance(node, ast.Since):
         hi = t if node.interval.hi is None else node.interval.hi
         terms = []
-        for tp in range(t - hi, t - node.interval.lo + 1):
-            if tp < 0:
-                continue
+        for tp in range(max(t - hi, 0), t - node.interval.lo + 1):
             right = r(node.right, tp)
             lefts = [r(node.left, u) for u in range(tp + 1, t + 1)]
             terms.append(sem.conj([right, sem.conj(lefts)]) if lefts else right)
