@@ -18,7 +18,7 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
-__all__ = ["atomic_path", "write_atomic", "write_json", "json_number"]
+__all__ = ["atomic_path", "write_atomic", "write_json", "json_number", "output_directory", "output_files"]
 
 
 @contextmanager
@@ -26,8 +26,11 @@ def atomic_path(path: str | os.PathLike[str], suffix: str = "") -> Iterator[Path
     """A temporary path beside ``path`` to write to; moved over ``path`` when the block ends
     normally, removed when it raises. ``suffix`` ends the temporary name (``np.savez`` wants
     ``.npz``)."""
-    target = Path(path)
-    fd, name = tempfile.mkstemp(dir=target.parent, prefix=f".{target.name}.", suffix=f".tmp{suffix}")
+    target = Path(os.path.realpath(path))  # a symlink is written through, not replaced by a file
+    try:
+        fd, name = tempfile.mkstemp(dir=target.parent, prefix=f".{target.name}.", suffix=f".tmp{suffix}")
+    except OSError as exc:
+        raise _cannot_write(path, exc) from None
     os.close(fd)
     tmp = Path(name)
     try:
@@ -35,6 +38,9 @@ def atomic_path(path: str | os.PathLike[str], suffix: str = "") -> Iterator[Path
         if target.exists():
             os.chmod(tmp, target.stat().st_mode & 0o7777)
         os.replace(tmp, target)
+    except OSError as exc:
+        tmp.unlink(missing_ok=True)
+        raise _cannot_write(path, exc) from None
     except BaseException:
         tmp.unlink(missing_ok=True)
         raise
@@ -48,6 +54,47 @@ def write_atomic(path: str | os.PathLike[str], data: str | bytes) -> None:
                 f.write(data)
         else:
             tmp.write_bytes(data)
+
+
+def _cannot_write(path: str | os.PathLike[str], exc: OSError) -> Exception:
+    from .errors import input_error
+
+    return input_error(f"cannot write the file: {exc.strerror or exc}", os.fspath(path))
+
+
+def output_directory(path: str | os.PathLike[str]) -> Path:
+    """``path`` as a directory for outputs, made (with its parents) if missing; an error naming it
+    when it is a file or cannot be made."""
+    from .errors import input_error
+
+    directory = Path(path)
+    if directory.exists() and not directory.is_dir():
+        raise input_error("is not a directory; outputs go into a directory (choose another --out)", str(path))
+    try:
+        directory.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise input_error(f"cannot make the output directory: {exc.strerror or exc}", str(path)) from None
+    return directory
+
+
+def output_files(directory: str | os.PathLike[str], names: list[str], force: bool) -> list[Path]:
+    """The paths ``names`` in ``directory``, checked before any work starts: none may be a
+    directory, and none may exist unless ``force``. The directory is made only then."""
+    from .errors import input_error
+
+    base = Path(directory)
+    if base.exists() and not base.is_dir():
+        raise input_error("is not a directory; outputs go into a directory (choose another --out)", str(base))
+    paths = [base / n for n in names]
+    for p in paths:
+        if p.is_dir():
+            raise input_error("is a directory; it cannot be overwritten by an output file", str(p))
+    existing = [str(p) for p in paths if p.exists()]
+    if existing and not force:
+        raise input_error(f"{', '.join(existing)} exist(s); pass --force to overwrite, or choose another --out",
+                          existing[0])
+    output_directory(base)
+    return paths
 
 
 def json_number(v: float) -> float | str | None:

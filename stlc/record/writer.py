@@ -86,7 +86,10 @@ class Recorder:
             if pose is not None and "theta" not in self.state:
                 pose = ("x", "y", None)
         self.pose = pose
-        self._file = open(self.path, "wb")
+        try:
+            self._file = open(self.path, "wb")
+        except OSError as exc:
+            raise _record_error(f"cannot write the file: {exc.strerror or exc}", self.path) from None
         self._writer = Writer(self._file, chunk_size=chunk_size, compression=CompressionType.ZSTD)
         self._writer.start(profile="", library=f"stlc {__version__}")
         self._channels: dict[str, int] = {}

@@ -23,7 +23,7 @@ from typing import Any
 import numpy as np
 
 from ..errors import StlError, input_error
-from ..files import json_number, write_json
+from ..files import json_number, output_files, write_json
 from .config import SynthConfig
 from .rnn import TrainConfig
 
@@ -36,13 +36,6 @@ __all__ = [
 #: ``progress(what, done, total)``: a stage's name and how far it is.
 Progress = Callable[[str, float, float], None]
 RecorderFactory = Callable[..., Any]
-
-
-def _refuse_existing(paths: list[Path], force: bool) -> None:
-    existing = [str(p) for p in paths if p.exists()]
-    if existing and not force:
-        raise input_error(f"{', '.join(existing)} exist(s); pass --force to overwrite, or choose another --out",
-                          existing[0])
 
 
 def _one_thread() -> None:
@@ -115,9 +108,7 @@ def run_episodes(job: EpisodesJob, *, recorder: RecorderFactory | None = None,
     _one_thread()
     synth = job.synth.build()
     out = job.out_dir(synth.method)
-    mcap_path, summary_path = out / "episodes.mcap", out / "summary.json"
-    _refuse_existing([mcap_path, summary_path], job.force)
-    out.mkdir(parents=True, exist_ok=True)
+    mcap_path, summary_path = output_files(out, ["episodes.mcap", "summary.json"], job.force)
     total = job.episodes * synth.K
     done = [0]
 
@@ -295,7 +286,7 @@ def _dataset_config(meta: dict[str, Any]) -> SynthConfig:
 
 def train_model(job: TrainJob, *, progress: Progress | None = None) -> TrainReport:
     """Train the LSTM policy; the model (and a checkpoint after every stage) is written atomically."""
-    from .dataset import load_dataset
+    from .dataset import TRAINING_META, load_dataset, require_meta
     from .pipeline import fit_policy
     from .rnn import save_policy
 
@@ -304,6 +295,7 @@ def train_model(job: TrainJob, *, progress: Progress | None = None) -> TrainRepo
     if model_path.exists() and not job.force:
         raise input_error("exists; pass --force to overwrite it", str(model_path))
     data = load_dataset(job.dataset)
+    require_meta(data, TRAINING_META, job.dataset)
     if data.size < 2:
         raise input_error(f"{data.size} trajectory; training needs at least 2", job.dataset)
     cfg = job.network
@@ -378,15 +370,14 @@ def evaluate_model(job: EvalJob, *, recorder: RecorderFactory | None = None,
     """Test a trained model; record its test episodes (with ``recorder``) and write the report."""
     from .dataset import load_dataset
     from .pipeline import evaluate
-    from .rnn import load_policy
+    from .rnn import load_policy, require_info
 
     _one_thread()
     policy, info = load_policy(job.model)
+    require_info(info, job.model)
+    synth = SynthConfig.from_json(info, method=None).build()  # input errors before any output exists
     out = job.out_dir()
-    mcap_path, report_path = out / "rnn_episodes.mcap", out / "report.json"
-    _refuse_existing([mcap_path, report_path], job.force)
-    out.mkdir(parents=True, exist_ok=True)
-    synth = SynthConfig.from_json(info, method=None).build()
+    mcap_path, report_path = output_files(out, ["rnn_episodes.mcap", "report.json"], job.force)
     if tuple(info["state_names"]) != synth.dynamics.state_names:
         raise input_error(f"the model's states {info['state_names']} are not the dynamics' "
                           f"{list(synth.dynamics.state_names)}", job.model)
@@ -464,8 +455,8 @@ def run_pipeline(job: PipelineJob, *, recorder: RecorderFactory | None = None, p
     ``log`` receives one line as each stage starts and ends."""
     say = log or (lambda line: None)
     out = job.out_dir()
-    if (out / "report.json").exists() and not job.force:
-        raise input_error("exists; pass --force to overwrite, or choose another --out", str(out / "report.json"))
+    job.synth.build()  # input errors before any output exists
+    output_files(out, ["report.json", "model.pt", "rnn_episodes.mcap"], job.force)
     say(f"[1/3] dataset: {job.trajectories} satisfying trajectories -> {out / 'dataset'}")
     ds = make_dataset(DatasetJob(job.synth, str(out / "dataset"), job.trajectories, job.seed, 50, job.workers),
                       progress=progress)

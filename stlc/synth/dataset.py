@@ -31,7 +31,7 @@ from typing import Any
 import numpy as np
 
 from ..errors import Diagnostic, StlDatasetError
-from ..files import atomic_path, write_json
+from ..files import atomic_path, output_directory, write_json
 from . import workers as workers_
 from .config import SynthConfig
 from .runner import REPORTED_SEMANTICS
@@ -76,12 +76,30 @@ def _write_shard(root: Path, shard: int, arrays: dict[str, np.ndarray]) -> None:
         np.savez(tmp, **arrays)
 
 
+#: What training reads from a dataset's metadata (``require_meta``).
+TRAINING_META = ("spec_text", "spec_file", "spec_name", "scenario_text", "scenario_path", "dynamics", "method",
+                 "state_names", "control_names", "u_low", "u_high")
+
+
+def require_meta(data: "Dataset", keys: tuple[str, ...], path: str | os.PathLike[str]) -> None:
+    """An error naming the dataset when its metadata lacks what a stage needs."""
+    missing = [k for k in keys if k not in data.meta]
+    if missing:
+        raise _error(f"meta.json lacks {', '.join(missing)}; the dataset is damaged or not made by stlc",
+                     Path(path) / "meta.json")
+_SHARD = ("index", "states", "reference", "safe", "satisfied", "seconds",
+          *(f"robustness_{s}" for s in REPORTED_SEMANTICS))
+
+
 def _read_shard(path: Path) -> dict[str, np.ndarray] | None:
     try:
-        with np.load(path) as data:
-            return {k: data[k] for k in data.files}
-    except (OSError, ValueError, EOFError):
+        with np.load(path, allow_pickle=False) as data:
+            arrays = {k: data[k] for k in data.files}
+    except (OSError, ValueError, EOFError, KeyError):
         return None  # a torn or foreign file: recomputed
+    if any(k not in arrays for k in _SHARD) or len({len(arrays[k]) for k in _SHARD}) != 1:
+        return None  # not one of ours, or damaged: recomputed (or, when reading, the end of the dataset)
+    return arrays
 
 
 _IDENTITY = ("format", "version", "spec_text", "spec_name", "scenario_text", "dynamics", "method", "seed", "batch")
@@ -118,7 +136,7 @@ def generate_dataset(config: SynthConfig, out: str | os.PathLike[str], *, target
         if diff:
             raise _error(f"this directory holds a dataset made with other settings ({', '.join(diff)} differ); "
                          "choose another --out, or remove it", root)
-    (root / "shards").mkdir(parents=True, exist_ok=True)
+    output_directory(root / "shards")
     done: dict[int, dict[str, np.ndarray]] = {}
     for path in sorted((root / "shards").glob("shard-*.npz")):
         if path.name.endswith(".tmp.npz"):
@@ -240,9 +258,13 @@ def load_dataset(path: str | os.PathLike[str], target: int | None = None) -> Dat
         meta = json.loads(meta_path.read_text(encoding="utf-8"))
     except ValueError:
         raise _error("meta.json is not valid JSON", meta_path) from None
-    if meta.get("format") != FORMAT:
-        raise _error(f"meta.json is not an stlc dataset (format {meta.get('format')!r})", meta_path)
-    target = int(target or meta.get("target") or 0) or None
+    if not isinstance(meta, dict) or meta.get("format") != FORMAT:
+        found = meta.get("format") if isinstance(meta, dict) else type(meta).__name__
+        raise _error(f"meta.json is not an stlc dataset (format {found!r})", meta_path)
+    stored = meta.get("target")
+    if stored is not None and (not isinstance(stored, int) or isinstance(stored, bool) or stored < 1):
+        raise _error(f"meta.json: 'target' is {stored!r}, expected a positive integer", meta_path)
+    target = int(target or stored or 0) or None
     states, reference, indices, robustness = [], [], [], {s: [] for s in REPORTED_SEMANTICS}
     episodes, seconds, shard, count = 0, 0.0, 0, 0
     while True:
@@ -286,7 +308,7 @@ def import_arrays(states: np.ndarray, reference: np.ndarray, meta: dict[str, Any
     if (root / "meta.json").exists():
         raise _error("a dataset exists here; choose another --out", root)
     M = states.shape[0]
-    (root / "shards").mkdir(parents=True, exist_ok=True)
+    output_directory(root / "shards")
     arrays = {"index": np.arange(M), "states": states, "reference": reference, "applied": reference,
               "safe": np.ones(M, bool), "satisfied": np.ones(M, bool), "seconds": np.zeros(M)}
     for s in REPORTED_SEMANTICS:

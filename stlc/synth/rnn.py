@@ -203,20 +203,55 @@ def load_policy(path: str | os.PathLike[str]) -> tuple[LstmPolicy, dict[str, Any
         payload = torch.load(name, map_location="cpu", weights_only=True)
     except FileNotFoundError:
         raise StlModelError(Diagnostic("model", "no such model file", name, 1, 1)) from None
-    except Exception as exc:  # noqa: BLE001 - a foreign or damaged file
-        raise StlModelError(Diagnostic("model", f"not a model file stlc can read: {exc}", name, 1, 1)) from None
+    except Exception as exc:  # noqa: BLE001 - a foreign or damaged file; torch's advice is not repeated
+        raise StlModelError(Diagnostic("model", f"not a model file stlc can read (as plain weights: "
+                                       f"{type(exc).__name__})", name, 0, 0)) from None
     if not isinstance(payload, dict) or payload.get("format") != MODEL_FORMAT:
-        raise StlModelError(Diagnostic("model", "not an stlc model (made by 'stlc train')", name, 1, 1))
-    cfg = payload["config"]
-    sd = payload["state_dict"]
+        raise StlModelError(Diagnostic("model", "not an stlc model (made by 'stlc train')", name, 0, 0))
+    cfg, sd, info = _checked_payload(payload, name)
     policy = LstmPolicy(cfg["n_states"], cfg["n_controls"], np.zeros(cfg["n_controls"]), np.ones(cfg["n_controls"]),
                         np.zeros(cfg["n_states"]), np.ones(cfg["n_states"]), cfg["hidden"], cfg["layers"], cfg["dropout"])
     dtype = sd["head.weight"].dtype
     policy.lstm.to(dtype)
     policy.head.to(dtype)
-    policy.load_state_dict(sd)
+    try:
+        policy.load_state_dict(sd)
+    except RuntimeError:
+        raise StlModelError(Diagnostic("model", "the weights do not fit the network the file describes", name,
+                                       0, 0)) from None
     policy.eval()
-    return policy, payload["info"]
+    return policy, info
+
+
+#: What a model file must say about its network before anything is allocated (a hostile or damaged
+#: file must not make stlc allocate terabytes): key -> (type, lowest, highest).
+_NETWORK = {"n_states": (int, 1, 1024), "n_controls": (int, 1, 1024), "hidden": (int, 1, 8192),
+            "layers": (int, 1, 64), "dropout": ((int, float), 0, 1)}
+_INFO = ("spec_text", "spec_file", "spec_name", "scenario_path", "dynamics", "state_names", "control_names")
+
+
+def _checked_payload(payload: dict[str, Any], name: str) -> tuple[dict[str, Any], dict[str, Any], dict[str, Any]]:
+    def bad(what: str) -> StlModelError:
+        return StlModelError(Diagnostic("model", f"a damaged stlc model: {what}", name, 0, 0))
+
+    cfg, sd, info = payload.get("config"), payload.get("state_dict"), payload.get("info")
+    if not isinstance(cfg, dict) or not isinstance(sd, dict) or not isinstance(info, dict):
+        raise bad("it lacks its network description, weights or metadata")
+    for key, (kind, lo, hi) in _NETWORK.items():
+        v = cfg.get(key)
+        if not isinstance(v, kind) or isinstance(v, bool) or not lo <= v <= hi:
+            raise bad(f"'{key}' is {v!r}, expected a number in [{lo}, {hi}]")
+    if not all(isinstance(t, torch.Tensor) for t in sd.values()) or "head.weight" not in sd:
+        raise bad("its weights are not tensors of an LSTM policy")
+    return cfg, sd, info
+
+
+def require_info(info: dict[str, Any], name: str) -> None:
+    """An error naming the model when its metadata lacks what running it needs."""
+    missing = [k for k in _INFO if k not in info]
+    if missing:
+        raise StlModelError(Diagnostic("model", f"a damaged stlc model: its metadata lacks {', '.join(missing)}",
+                                       name, 0, 0))
 
 
 class RnnController:

@@ -153,6 +153,8 @@ def _text(r: _Reader, table: str, key: str, v: Any) -> str:
 def _number(low: float | None = None, high: float | None = None, *, strictly: bool = False) -> FieldRead:
     def read(r: _Reader, table: str, key: str, v: Any) -> float:
         x = float(r.typed(table, key, v, (int, float)))
+        if not math.isfinite(x):  # TOML has nan and inf
+            raise r.fail(table, key, f"expected a finite number, got {v!r}")
         if low is not None and high is not None and not low <= x <= high:
             raise r.fail(table, key, f"expected a number in [{low:g}, {high:g}], got {x}")
         if low is not None and (x <= low if strictly else x < low):
@@ -184,7 +186,7 @@ def _choice(names: Callable[[], tuple[str, ...]], quoted: bool = False) -> Field
 
 def _weights(r: _Reader, table: str, key: str, v: Any) -> tuple[float, ...]:
     r.typed(table, key, v, list)
-    if not all(_is_number(w) and w > 0 for w in v):
+    if not all(_is_number(w) and 0 < w < math.inf for w in v):
         raise r.fail(table, key, f"expected positive numbers, got {v!r}")
     return tuple(float(w) for w in v)
 
@@ -198,6 +200,43 @@ def _barrier_names(r: _Reader, table: str, key: str, v: Any) -> tuple[str, ...]:
 
 def _any(kind: type | tuple[type, ...]) -> FieldRead:
     return lambda r, table, key, v: r.typed(table, key, v, kind)
+
+
+def _box(r: _Reader, table: str, key: str, v: Any, what: str) -> list[float]:
+    if not (isinstance(v, list) and len(v) == 4 and all(_is_number(x) and math.isfinite(x) for x in v)
+            and v[0] < v[1] and v[2] < v[3]):
+        raise r.fail(table, key, f"{what}: expected [x_low, x_high, y_low, y_high] (four finite numbers, lows "
+                     f"below highs), got {v!r}")
+    return [float(x) for x in v]
+
+
+def _workspace(r: _Reader, table: str, key: str, v: Any) -> list[float]:
+    return _box(r, table, key, v, "the workspace")
+
+
+def _regions(r: _Reader, table: str, key: str, v: Any) -> list[dict[str, Any]]:
+    """Boxes drawn in recordings and plots: ``{ name = "A", box = [...], kind = "goal" | "obstacle" }``."""
+    r.typed(table, key, v, list)
+    out = []
+    for i, region in enumerate(v):
+        what = f"region {i + 1}"
+        if not isinstance(region, dict):
+            raise r.fail(table, key, f"{what}: expected a table {{ name = ..., box = [...], kind = ... }}")
+        unknown = set(region) - {"name", "box", "kind"}
+        if unknown:
+            raise r.fail(table, key, f"{what}: unknown key '{sorted(unknown)[0]}'; expected name, box, kind")
+        if not isinstance(region.get("name", ""), str) or region.get("kind", "goal") not in ("goal", "obstacle"):
+            raise r.fail(table, key, f"{what}: 'name' is a string and 'kind' is \"goal\" or \"obstacle\"")
+        out.append({**region, "box": _box(r, table, key, region.get("box"), what)})
+    return out
+
+
+def _safe_set(r: _Reader, table: str, key: str, v: Any) -> dict[str, Any]:
+    r.typed(table, key, v, dict)
+    center, radius = v.get("center"), v.get("radius")
+    if set(v) != {"center", "radius"} or not _is_number(radius) or not 0 < radius < math.inf:
+        raise r.fail(table, key, f"expected {{ center = [x, y], radius = r }} with r > 0, got {v!r}")
+    return {"center": list(r.pair(table, key, center, ordered=False)), "radius": float(radius)}
 
 
 def _bounds(r: _Reader, table: str, key: str, v: Any) -> list:
@@ -232,9 +271,9 @@ _FIELDS: dict[str, dict[str, tuple[str, FieldRead]]] = {
 #: Options of ``[dynamics]`` passed to the model (``make_dynamics``), with their checks.
 _DYNAMICS_OPTIONS: dict[str, FieldRead] = {
     "low": _bounds, "high": _bounds, "A": _any(list), "B": _any(list), "continuous": _any(bool),
-    "dt": _any((int, float)), "states": _any(list), "controls": _any(list), "bound": _any((int, float)),
+    "dt": _number(0, strictly=True), "states": _any(list), "controls": _any(list), "bound": _number(),
 }
-_SCENE_KEYS: dict[str, FieldRead] = {"workspace": _any(list), "regions": _any(list), "safe_set": _any(dict)}
+_SCENE_KEYS: dict[str, FieldRead] = {"workspace": _workspace, "regions": _regions, "safe_set": _safe_set}
 _PAIR_TABLES = {"initial": "initial", "disturbance": "disturbance"}  # table -> field: state name -> [lo, hi]
 
 
