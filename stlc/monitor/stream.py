@@ -565,25 +565,8 @@ def expression_code(node: ast.Node, index: dict[str, int], batched: bool, stem: 
 
 def expression_source(node: ast.Node, index: dict[str, int], batched: bool) -> str:
     """Python source of a resolved arithmetic expression of the sample ``s``: floats ``s[i]`` for
-    one stream, columns ``s[:, i]`` for many; functions are the namespace's ``_name``."""
-    if isinstance(node, (ast.Number, ast.Constant)):
-        return repr(float(node.value))
-    if isinstance(node, ast.Signal):
-        i = index[node.name]
-        return f"s[:, {i}]" if batched else f"s[{i}]"
+    one stream, columns ``s[:, i]`` for many; functions are the namespace's ``_name``. One nested
+    expression (``expression_code`` for any depth)."""
     if isinstance(node, ast.Ref):
         return expression_source(node.body, index, batched)
-    if isinstance(node, ast.Neg):
-        return f"(-{expression_source(node.operand, index, batched)})"
-    if isinstance(node, ast.BinOp):
-        left, right = expression_source(node.left, index, batched), expression_source(node.right, index, batched)
-        return f"_pow({left}, {right})" if node.op == "^" else f"({left} {node.op} {right})"
-    if isinstance(node, ast.Builtin):
-        args = [expression_source(a, index, batched) for a in node.args]
-        if node.func in ("min", "max") and len(args) > 2:  # pairwise: numpy's minimum takes two
-            out = args[0]
-            for a in args[1:]:
-                out = f"_{node.func}({out}, {a})"
-            return out
-        return f"_{node.func}({', '.join(args)})"
-    raise TypeError(f"not a resolved expression node: {type(node).__name__}")
+    return _operation(node, [expression_source(c, index, batched) for c in ast.children(node)], index, batched)
