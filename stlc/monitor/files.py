@@ -107,8 +107,8 @@ def _compile(spec, semantics: str, *, warn: Warn, **options):
             compiled = compile_spec(spec, semantics, **options)
         except ValueError as exc:  # an option the semantics refuses, e.g. an infinite temperature
             raise input_error(str(exc), "--temperature") from None
-    for w in caught:
-        warn(str(w.message))
+    for message in dict.fromkeys(str(w.message) for w in caught):  # a monitor compiles the spec more than once
+        warn(message)
     return compiled
 
 
@@ -177,8 +177,8 @@ def monitor_csv(spec, lines: Iterable[str], source: str, *, semantics: str = "st
             mon = monitor(spec, semantics, mode, normalize=normalize, temperature=temperature)
         except ValueError as exc:
             raise input_error(str(exc), "--temperature") from None
-    for w in caught:
-        warn(str(w.message))
+    for message in dict.fromkeys(str(w.message) for w in caught):  # a monitor compiles the spec more than once
+        warn(message)
     rows = CsvRows(lines, source)
     columns = rows.header()
     used = set(signals_used(spec.formula))
