@@ -18,6 +18,8 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
+from .errors import input_error
+
 __all__ = ["atomic_path", "write_atomic", "write_json", "json_number", "output_directory", "output_files"]
 
 
@@ -57,16 +59,12 @@ def write_atomic(path: str | os.PathLike[str], data: str | bytes) -> None:
 
 
 def _cannot_write(path: str | os.PathLike[str], exc: OSError) -> Exception:
-    from .errors import input_error
-
     return input_error(f"cannot write the file: {exc.strerror or exc}", os.fspath(path))
 
 
 def output_directory(path: str | os.PathLike[str]) -> Path:
     """``path`` as a directory for outputs, made (with its parents) if missing; an error naming it
     when it is a file or cannot be made."""
-    from .errors import input_error
-
     directory = Path(path)
     if directory.exists() and not directory.is_dir():
         raise input_error("is not a directory; outputs go into a directory (choose another --out)", str(path))
@@ -80,8 +78,6 @@ def output_directory(path: str | os.PathLike[str]) -> Path:
 def output_files(directory: str | os.PathLike[str], names: list[str], force: bool) -> list[Path]:
     """The paths ``names`` in ``directory``, checked before any work starts: none may be a
     directory, and none may exist unless ``force``. The directory is made only then."""
-    from .errors import input_error
-
     base = Path(directory)
     if base.exists() and not base.is_dir():
         raise input_error("is not a directory; outputs go into a directory (choose another --out)", str(base))

@@ -99,17 +99,19 @@ class CheckReport:
              "samples": r.samples} for r in self.results]}
 
 
-def _compile(spec, semantics: str, *, warn: Warn, **options):
-    """The compiled spec; its warnings go to ``warn``, a refused option is an input error."""
+def _built(build: Callable[[], Any], spec, warn: Warn) -> Any:
+    """``build()`` (a compiled spec or a monitor) with its warnings passed to ``warn``, each once (a
+    monitor compiles the spec more than once); an option or spec the semantics refuses is an input
+    error naming the option or the spec file."""
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always", StlWarning)
         try:
-            compiled = compile_spec(spec, semantics, **options)
-        except ValueError as exc:  # an option the semantics refuses, e.g. an infinite temperature
-            raise input_error(str(exc), "--temperature") from None
-    for message in dict.fromkeys(str(w.message) for w in caught):  # a monitor compiles the spec more than once
+            built = build()
+        except ValueError as exc:  # an infinite temperature; an unbounded 'since' in a stream monitor
+            raise input_error(str(exc), "--temperature" if "temperature" in str(exc) else spec.filename) from None
+    for message in dict.fromkeys(str(w.message) for w in caught):
         warn(message)
-    return compiled
+    return built
 
 
 def check_file(job: CheckJob, *, warn: Warn = lambda note: None) -> CheckReport:
@@ -126,7 +128,8 @@ def check_file(job: CheckJob, *, warn: Warn = lambda note: None) -> CheckReport:
     for trace in traces:
         for note in trace.warnings:
             warn(note)
-    robustness = _compile(chosen, job.semantics, warn=warn, normalize=job.normalize, temperature=job.temperature)
+    robustness = _built(lambda: compile_spec(chosen, job.semantics, normalize=job.normalize,
+                                             temperature=job.temperature), chosen, warn)
     results = []
     for trace in traces:
         where = f"{trace.source}" + (f" ({trace.label})" if trace.label else "")
@@ -171,14 +174,7 @@ def monitor_csv(spec, lines: Iterable[str], source: str, *, semantics: str = "st
     Raises ``StlTraceFileError`` at the line of a bad row, and when the stream ends before the
     verdict is decided.
     """
-    with warnings.catch_warnings(record=True) as caught:
-        warnings.simplefilter("always", StlWarning)
-        try:
-            mon = monitor(spec, semantics, mode, normalize=normalize, temperature=temperature)
-        except ValueError as exc:
-            raise input_error(str(exc), "--temperature") from None
-    for message in dict.fromkeys(str(w.message) for w in caught):  # a monitor compiles the spec more than once
-        warn(message)
+    mon = _built(lambda: monitor(spec, semantics, mode, normalize=normalize, temperature=temperature), spec, warn)
     rows = CsvRows(lines, source)
     columns = rows.header()
     used = set(signals_used(spec.formula))

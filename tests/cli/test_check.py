@@ -123,3 +123,9 @@ def test_spec_errors_are_reported_before_reading_the_trace(tmp_path: Path) -> No
     assert json.loads(r.stdout)["errors"][0]["code"] == "unbounded"
 
 
+
+
+def test_a_spec_the_stream_monitor_refuses_is_reported_at_the_spec_file(tmp_path: Path) -> None:
+    spec = write(tmp_path, "signal x in [-1, 1]\nspec s = x > 0 since x > 0.5\n", "since.stl")
+    r = run("monitor", spec, write(tmp_path, "x\n0.6\n0.1\n"), "--semantics", "agm", "--mode", "stream")
+    assert r.exit_code == EXIT_INPUT and r.output.startswith(f"{spec}: error: an unbounded 'since'"), r.output
