@@ -39,3 +39,22 @@ def test_atomic_writes_replace_keep_the_mode_and_leave_nothing_on_failure(tmp_pa
 def test_file_names_that_are_not_utf8_are_printed_escaped() -> None:
     name = b"\xfe.csv".decode("utf-8", "surrogateescape")
     assert Diagnostic("x", "bad", name, 1, 1).format().startswith("\\xfe.csv:1:1: error: bad")
+
+
+def test_a_directory_that_refuses_writes_is_an_input_error(tmp_path: Path, monkeypatch) -> None:
+    """What a read-only directory does to an unprivileged user (the tests may run as root, whom
+    permissions do not stop, so the refusal is the operating system's answer, simulated)."""
+    import tempfile
+
+    from tests.support import run
+
+    spec = tmp_path / "s.stl"
+    spec.write_text("signal x\nspec s  =  x>0\n")
+
+    def refuse(*args, **kwargs):
+        raise PermissionError(13, "Permission denied")
+
+    monkeypatch.setattr(tempfile, "mkstemp", refuse)
+    r = run("fmt", "--write", str(spec))
+    assert r.exit_code == 2 and f"{spec}: error: cannot write the file: Permission denied" in r.output
+    assert spec.read_text() == "signal x\nspec s  =  x>0\n"

@@ -4,18 +4,81 @@ the online monitor's interval over time (or, without monitor data, each episode'
 
 from __future__ import annotations
 
+import json
 import math
 from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 from ..errors import input_error
 from ..traces.mcap import Recording, mcap_error, read_recording
 
-__all__ = ["plot_recording", "plot_file"]
+__all__ = ["plot_recording", "plot_file", "workspace_of"]
+
+
+def _numbers(value: Any, count: int) -> list[float] | None:
+    """``value`` as ``count`` finite numbers, else None."""
+    if not isinstance(value, list) or len(value) != count:
+        return None
+    if not all(isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) for v in value):
+        return None
+    return [float(v) for v in value]
+
+
+def _disc(value: Any) -> tuple[list[float], float] | None:
+    """A ``{"center": [x, y], "radius": r}`` object with finite numbers and r > 0, else None."""
+    if not isinstance(value, dict):
+        return None
+    center, radius = _numbers(value.get("center"), 2), value.get("radius")
+    if center is None or not isinstance(radius, (int, float)) or not (0 < radius < math.inf):
+        return None
+    return center, float(radius)
+
+
+def workspace_of(rec: Recording, warn: Callable[[str], None]) -> dict[str, Any]:
+    """The scenario attachment as the figure draws it: regions with four finite box bounds, the safe
+    set and the workspace; what does not have that form is left out with one warning naming it."""
+    data = rec.attachments.get("scenario.json")
+    if data is None:
+        return {"regions": [], "safe_set": None, "workspace": None, "name": ""}
+    try:
+        scenario = json.loads(data)
+    except (ValueError, UnicodeDecodeError):
+        scenario = None
+    if not isinstance(scenario, dict):
+        warn(f"{rec.path}: the scenario attachment is not a JSON object; the figure has no workspace")
+        return {"regions": [], "safe_set": None, "workspace": None, "name": ""}
+    problems: list[str] = []
+    regions = []
+    raw_regions = scenario.get("regions", [])
+    for i, region in enumerate(raw_regions if isinstance(raw_regions, list) else []):
+        box = _numbers(region.get("box"), 4) if isinstance(region, dict) else None
+        if box is None:
+            problems.append(f"regions[{i}] has no 'box' of four finite numbers")
+            continue
+        regions.append({"box": box, "obstacle": region.get("kind") == "obstacle", "name": str(region.get("name", ""))})
+    if not isinstance(raw_regions, list):
+        problems.append("'regions' is not a list")
+    safe = scenario.get("safe_set")
+    if safe is not None and _disc(safe) is None:
+        problems.append("'safe_set' is not a disc (center [x, y], radius > 0)")
+    workspace = scenario.get("workspace")
+    if workspace is not None and _numbers(workspace, 4) is None:
+        problems.append("'workspace' is not four finite numbers")
+    if problems:
+        warn(f"{rec.path}: the scenario attachment is malformed ({'; '.join(problems)}); drawn without those parts")
+    name = scenario.get("name")
+    return {"regions": regions, "safe_set": _disc(safe), "workspace": _numbers(workspace, 4),
+            "name": name if isinstance(name, str) else ""}
+
+
+def _bound(value: Any) -> float:
+    """A monitor bound as drawn: a finite number, else NaN (unbounded or not a number)."""
+    return float(value) if isinstance(value, (int, float)) and not isinstance(value, bool) else math.nan
 
 
 def plot_recording(rec: Recording, output: Path, episodes: tuple[int, ...] | None = None,
-                   max_episodes: int = 200) -> int:
+                   max_episodes: int = 200, warn: Callable[[str], None] = lambda note: None) -> int:
     """Write the figure to ``output``; return the number of episodes drawn."""
     import matplotlib
 
@@ -23,63 +86,68 @@ def plot_recording(rec: Recording, output: Path, episodes: tuple[int, ...] | Non
     import matplotlib.pyplot as plt
     from matplotlib.patches import Circle, Rectangle
 
-    scenario = rec.scenario
+    scenario = workspace_of(rec, warn)
     summaries = rec.episode_summaries()
-    state_eps = sorted({m["episode"] for _, m in rec.decoded("/stlc/state")})
+    state_eps = sorted({m["episode"] for _, m in rec.decoded("/stlc/state")
+                        if isinstance(m.get("episode"), int) and not isinstance(m.get("episode"), bool)})
     ids = [e for e in state_eps if episodes is None or e in episodes][:max_episodes]
     if not ids:
         raise mcap_error("no episode to plot" + (f" among {', '.join(map(str, episodes))}" if episodes else ""),
                      rec.path)
     fig, (ax, ax2) = plt.subplots(1, 2, figsize=(11, 5), gridspec_kw={"width_ratios": [1, 1.2]})
-    for region in scenario.get("regions", []):
+    for region in scenario["regions"]:
         x1, x2, y1, y2 = region["box"]
-        obstacle = region.get("kind") == "obstacle"
+        obstacle = region["obstacle"]
         ax.add_patch(Rectangle((x1, y1), x2 - x1, y2 - y1, facecolor="0.35" if obstacle else "tab:green",
                                alpha=0.8 if obstacle else 0.35, edgecolor="k", lw=0.8))
-        ax.text((x1 + x2) / 2, (y1 + y2) / 2, region.get("name", ""), ha="center", va="center",
+        ax.text((x1 + x2) / 2, (y1 + y2) / 2, region["name"], ha="center", va="center",
                 color="w" if obstacle else "k", fontsize=11, weight="bold")
-    safe = scenario.get("safe_set")
-    if safe:
-        ax.add_patch(Circle(safe["center"], safe["radius"], facecolor="none", edgecolor="tab:green", lw=1.5))
+    if scenario["safe_set"]:
+        center, radius = scenario["safe_set"]
+        ax.add_patch(Circle(center, radius, facecolor="none", edgecolor="tab:green", lw=1.5))
     cmap = plt.get_cmap("viridis")
     has_monitor = bool(rec.raw.get("/stlc/monitor"))
     for i, eid in enumerate(ids):
         color = cmap(i / max(1, len(ids) - 1))
-        for o in summaries.get(eid, {}).get("obstacles", []):
-            ax.add_patch(Circle(o["center"], o["radius"], facecolor="tab:red", alpha=0.25, edgecolor="tab:red"))
+        obstacles = summaries.get(eid, {}).get("obstacles", [])
+        for disc in map(_disc, obstacles if isinstance(obstacles, list) else []):
+            if disc is not None:
+                ax.add_patch(Circle(disc[0], disc[1], facecolor="tab:red", alpha=0.25, edgecolor="tab:red"))
         steps = rec.steps("/stlc/state", eid)
-        xs = [s.get("x", math.nan) for s in steps]
-        ys = [s.get("y", math.nan) for s in steps]
+        xs = [_bound(s.get("x")) for s in steps]
+        ys = [_bound(s.get("y")) for s in steps]
         ax.plot(xs, ys, "-", color=color, lw=1.2, marker=".", ms=3)
         if xs:
             ax.plot(xs[0], ys[0], "o", color=color, ms=4)
         if has_monitor:
             mon = rec.steps("/stlc/monitor", eid)
             k = [m["step"] for m in mon]
-            lower = [m["lower"] if m["lower"] is not None else math.nan for m in mon]
-            upper = [m["upper"] if m["upper"] is not None else math.nan for m in mon]
+            lower = [_bound(m.get("lower")) for m in mon]
+            upper = [_bound(m.get("upper")) for m in mon]
             ax2.fill_between(k, lower, upper, color=color, alpha=0.25, step="post")
             ax2.plot(k, lower, color=color, lw=0.8)
             ax2.plot(k, upper, color=color, lw=0.8, ls="--")
-    workspace = scenario.get("workspace")
+    workspace = scenario["workspace"]
     if workspace:
         ax.set_xlim(workspace[0], workspace[1])
         ax.set_ylim(workspace[2], workspace[3])
     ax.set_aspect("equal")
     ax.set_xlabel("x")
     ax.set_ylabel("y")
-    ax.set_title(f"{len(ids)} episode(s)" + (f": {scenario['name']}" if scenario.get("name") else ""))
+    ax.set_title(f"{len(ids)} episode(s)" + (f": {scenario['name']}" if scenario["name"] else ""))
     if has_monitor:
         ax2.axhline(0, color="k", lw=0.8)
         ax2.set_xlabel("step")
         ax2.set_ylabel("robustness interval (monitor)")
         ax2.set_title("online monitor: lower (solid) and upper (dashed) bounds")
     else:
-        semantics = sorted({s for e in ids for s in summaries.get(e, {}).get("robustness", {})})
+        robustness = {e: summaries.get(e, {}).get("robustness") for e in ids}
+        robustness = {e: r if isinstance(r, dict) else {} for e, r in robustness.items()}
+        semantics = sorted({str(s) for r in robustness.values() for s in r})
         for j, sem in enumerate(semantics):
-            values = [summaries.get(e, {}).get("robustness", {}).get(sem) for e in ids]
-            ax2.bar([i + j / (len(semantics) + 1) for i in range(len(ids))],
-                    [math.nan if v is None else v for v in values], width=1 / (len(semantics) + 1), label=sem)
+            values = [_bound(robustness[e].get(sem)) for e in ids]
+            ax2.bar([i + j / (len(semantics) + 1) for i in range(len(ids))], values,
+                    width=1 / (len(semantics) + 1), label=sem)
         ax2.axhline(0, color="k", lw=0.8)
         ax2.set_xlabel("episode")
         ax2.set_ylabel("robustness")
@@ -100,4 +168,4 @@ def plot_file(recording: str, output: str, *, episodes: tuple[int, ...] | None =
     rec = read_recording(recording)
     for note in rec.warnings:
         warn(note)
-    return plot_recording(rec, Path(output), episodes=episodes)
+    return plot_recording(rec, Path(output), episodes=episodes, warn=warn)

@@ -29,6 +29,9 @@ from . import schemas
 __all__ = ["Recorder", "EpisodeRecord", "StlRecordError"]
 
 
+_COMPRESSION = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4, "none": CompressionType.NONE}
+
+
 def _record_error(message: str, path: str) -> StlRecordError:
     return StlRecordError(Diagnostic("record", message, path, 1, 1))
 
@@ -68,6 +71,7 @@ class Recorder:
         force: bool = False,
         chunk_size: int = 128 * 1024,
         pose: tuple[str, str, str | None] | None = None,
+        compression: str = "zstd",
     ):
         self.path = os.fspath(path)
         if Path(self.path).exists() and not force:
@@ -75,6 +79,9 @@ class Recorder:
                                 self.path)
         if not state:
             raise _record_error("a recording needs at least one state name", self.path)
+        if compression not in _COMPRESSION:
+            raise _record_error(f"unknown compression '{compression}'; expected one of {', '.join(_COMPRESSION)}",
+                                self.path)
         if not (dt > 0 and math.isfinite(dt)):
             raise _record_error(f"the time step dt must be positive, got {dt}", self.path)
         self.state = list(state)
@@ -90,7 +97,7 @@ class Recorder:
             self._file = open(self.path, "wb")
         except OSError as exc:
             raise _record_error(f"cannot write the file: {exc.strerror or exc}", self.path) from None
-        self._writer = Writer(self._file, chunk_size=chunk_size, compression=CompressionType.ZSTD)
+        self._writer = Writer(self._file, chunk_size=chunk_size, compression=_COMPRESSION[compression])
         self._writer.start(profile="", library=f"stlc {__version__}")
         self._channels: dict[str, int] = {}
         self._register("/stlc/state", schemas.state_schema(self.state))

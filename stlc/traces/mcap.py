@@ -1,26 +1,27 @@
 """Reading MCAP files: stlc's own recorded episodes and any file with JSON messages.
 
-The reader walks the file's records in order, so that a file cut short (a killed run, a partial
-copy) is read up to its last whole chunk with a warning instead of failing or passing for
-complete. Messages of JSON channels are decoded; other encodings are skipped with a note.
+The records come from ``mcapscan``, which checks every checksum: a file cut short (a killed run, a
+partial copy) is read up to its last whole record, and a damaged chunk or attachment is left out;
+each with a warning that names it. An episode (or the part of a trace) whose messages a damaged
+chunk may have held is left out too, so damage never changes a verdict silently. Messages of JSON
+channels are decoded; other encodings are skipped with a note.
 """
 
 from __future__ import annotations
 
 import json
+import math
 import os
-import struct
 from collections import defaultdict
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
-from mcap.exceptions import McapError
-from mcap.records import Attachment, Channel, Footer, Message, Metadata, Schema
-from mcap.stream_reader import StreamReader
+from mcap.records import Attachment, Channel, Message, Metadata, Schema
 
 from ..errors import Diagnostic, StlTraceFileError
+from .mcapscan import Damage, McapScan, NotMcap
 from .trace import Trace
 
 __all__ = ["Recording", "read_recording", "read_mcap_traces", "flatten", "mcap_error", "STATE_TOPIC"]
@@ -39,6 +40,8 @@ class Recording:
     metadata: dict[str, dict[str, str]] = field(default_factory=dict)
     warnings: list[str] = field(default_factory=list)
     complete: bool = False
+    damage: list[Damage] = field(default_factory=list)  # parts that failed their checks (their messages lost)
+    channel_ids: dict[str, set[int]] = field(default_factory=dict)  # topic -> its channel ids
     _decoded: dict[str, list[tuple[int, dict[str, Any]]]] = field(default_factory=dict, repr=False)
 
     def decoded(self, topic: str) -> list[tuple[int, dict[str, Any]]]:
@@ -64,7 +67,7 @@ class Recording:
     @property
     def spec_text(self) -> str | None:
         data = self.attachments.get("spec.stl")
-        return None if data is None else data.decode("utf-8")
+        return None if data is None else data.decode("utf-8", errors="replace")
 
     @property
     def scenario(self) -> dict[str, Any]:
@@ -77,11 +80,26 @@ class Recording:
 
     def episode_summaries(self) -> dict[int, dict[str, Any]]:
         """Episode id -> its summary message, for the episodes that were finished."""
-        return {m["episode"]: m for _, m in self.decoded("/stlc/episode")}
+        return {m["episode"]: m for _, m in self.decoded("/stlc/episode") if _integer(m.get("episode"))}
 
     def steps(self, topic: str, episode: int) -> list[dict[str, Any]]:
-        return sorted((m for _, m in self.decoded(topic) if m.get("episode") == episode),
+        """The messages of ``episode`` on ``topic`` that carry a step number, in step order."""
+        return sorted((m for _, m in self.decoded(topic) if m.get("episode") == episode and _integer(m.get("step"))),
                       key=lambda m: m["step"])
+
+
+def _integer(value: Any) -> bool:
+    return isinstance(value, int) and not isinstance(value, bool)
+
+
+def _order(episode: int | str | None) -> tuple:
+    """Episodes in order: numbers, then names, then the messages without an episode."""
+    return (2, 0, "") if episode is None else (0, episode, "") if _integer(episode) else (1, 0, str(episode))
+
+
+def _group_key(value: Any) -> int | str | None:
+    """An ``episode`` field as a group: integers and strings; anything else is no episode."""
+    return value if _integer(value) or isinstance(value, str) else None
 
 
 def mcap_error(message: str, path: str) -> StlTraceFileError:
@@ -89,8 +107,15 @@ def mcap_error(message: str, path: str) -> StlTraceFileError:
     return StlTraceFileError(Diagnostic("mcap", message, path, 1, 1))
 
 
+def _file_error(rec: Recording, message: str) -> StlTraceFileError:
+    """``message`` about ``rec``'s file, with its damage named: a damaged file says so in its errors."""
+    damage = "".join(f"; {d.text()}" for d in rec.damage)
+    return mcap_error(message + (f" (the file is damaged{damage})" if damage else ""), rec.path)
+
+
 def read_recording(path: str | os.PathLike[str]) -> Recording:
-    """Decode ``path``; a truncated or unfinished file gives what it holds and a warning."""
+    """Decode ``path`` with every checksum checked (``mcapscan``): a truncated or unfinished file
+    gives what it holds, a damaged chunk or attachment is left out; each with a warning that names it."""
     source = os.fspath(path)
     if not Path(source).is_file():
         raise mcap_error("no such file" if not Path(source).exists() else "not a file", source)
@@ -98,56 +123,59 @@ def read_recording(path: str | os.PathLike[str]) -> Recording:
     channels: dict[int, Channel] = {}
     schema_records: dict[int, Schema] = {}
     skipped: set[str] = set()
-    count = 0
-    with open(source, "rb") as f:
-        reader = StreamReader(f, record_size_limit=1 << 30)
-        try:
-            for record in reader.records:
-                if isinstance(record, Schema):
-                    schema_records[record.id] = record
-                elif isinstance(record, Channel):
-                    channels[record.id] = record
-                    schema = schema_records.get(record.schema_id)
-                    parsed = None
-                    if schema is not None and schema.encoding == "jsonschema":
-                        try:
-                            parsed = json.loads(schema.data)
-                        except ValueError:
-                            parsed = None
-                    rec.schemas[record.topic] = (schema.name if schema else "", parsed)
-                elif isinstance(record, Message):
-                    channel = channels.get(record.channel_id)
-                    if channel is None:
-                        continue
-                    if channel.message_encoding != "json":
-                        skipped.add(f"{channel.topic} ({channel.message_encoding})")
-                        continue
-                    rec.raw.setdefault(channel.topic, []).append((record.log_time, bytes(record.data)))
-                    count += 1
-                elif isinstance(record, Attachment):
-                    rec.attachments[record.name] = bytes(record.data)
-                elif isinstance(record, Metadata):
-                    rec.metadata[record.name] = dict(record.metadata)
-                elif isinstance(record, Footer):
-                    rec.complete = True
-        except McapError as exc:
-            if count == 0 and not channels:
-                raise mcap_error(f"not a readable MCAP file ({type(exc).__name__})", source) from None
-            rec.warnings.append(f"{source}: the file is truncated (it ends inside a record); read the {count} "
-                                "messages before the cut")
-        except (struct.error, EOFError, ValueError) as exc:
-            if count == 0 and not channels:
-                raise mcap_error(f"not a readable MCAP file ({exc})", source) from None
-            rec.warnings.append(f"{source}: the file is truncated or damaged ({exc}); read the {count} "
-                                "messages before the damage")
-        except Exception as exc:  # decompression errors of a cut chunk (zstandard, lz4)
-            if count == 0 and not channels:
-                raise mcap_error(f"not a readable MCAP file ({type(exc).__name__}: {exc})", source) from None
-            rec.warnings.append(f"{source}: the last chunk cannot be decoded ({type(exc).__name__}); read the "
-                                f"{count} messages before it")
-    if not rec.complete and not any("truncated" in w or "damaged" in w or "decoded" in w for w in rec.warnings):
+    orphans = 0  # messages of channels never defined (their definition was in a damaged chunk)
+    scan = McapScan(source)
+    try:
+        for record in scan.records():
+            if isinstance(record, Schema):
+                schema_records[record.id] = record
+            elif isinstance(record, Channel):
+                channels[record.id] = record
+                rec.channel_ids.setdefault(record.topic, set()).add(record.id)
+                schema = schema_records.get(record.schema_id)
+                parsed = None
+                if schema is not None and schema.encoding == "jsonschema":
+                    try:
+                        parsed = json.loads(schema.data)
+                    except ValueError:
+                        parsed = None
+                rec.schemas[record.topic] = (schema.name if schema else "", parsed)
+            elif isinstance(record, Message):
+                channel = channels.get(record.channel_id)
+                if channel is None:
+                    orphans += 1
+                    continue
+                if channel.message_encoding != "json":
+                    skipped.add(f"{channel.topic} ({channel.message_encoding})")
+                    continue
+                rec.raw.setdefault(channel.topic, []).append((record.log_time, bytes(record.data)))
+            elif isinstance(record, Attachment):
+                rec.attachments[record.name] = bytes(record.data)
+            elif isinstance(record, Metadata):
+                rec.metadata[record.name] = dict(record.metadata)
+    except NotMcap as exc:
+        raise mcap_error(f"not a readable MCAP file: {exc}", source) from None
+    except OSError as exc:
+        raise mcap_error(f"cannot read the file: {exc.strerror or exc}", source) from None
+    count = sum(len(m) for m in rec.raw.values())
+    rec.complete = scan.complete
+    rec.damage = list(scan.damage)
+    for damage in scan.damage:
+        if damage.cut:
+            if scan.messages == 0 and not channels:
+                raise mcap_error(f"not a readable MCAP file: {damage.text()}", source)
+            rec.warnings.append(f"{source}: {damage.text()}; read the {count} messages before it")
+        elif damage.start_ns is not None:
+            rec.warnings.append(f"{source}: {damage.text()}; the messages in it are left out")
+        else:
+            rec.warnings.append(f"{source}: {damage.text()}; left out")
+    rec.warnings.extend(scan.notes)
+    if not rec.complete and not any(d.cut for d in scan.damage):
         rec.warnings.append(f"{source}: the file has no footer: the writer did not finish; read the {count} "
                             "messages it holds")
+    if orphans:
+        rec.warnings.append(f"{source}: {orphans} messages belong to channels the file never defines"
+                            + (" (their definitions were in a damaged part)" if rec.damage else "") + "; left out")
     if skipped:
         rec.warnings.append(f"{source}: skipped channels that are not JSON: {', '.join(sorted(skipped))}")
     for messages in rec.raw.values():
@@ -163,7 +191,10 @@ def flatten(message: dict[str, Any], prefix: str = "") -> dict[str, float]:
         if isinstance(value, bool):
             continue
         if isinstance(value, (int, float)):
-            out[name] = float(value)
+            try:
+                out[name] = float(value)
+            except OverflowError:  # an integer beyond float range: refused as not finite by the reader
+                out[name] = math.inf if value > 0 else -math.inf
         elif isinstance(value, dict):
             out.update(flatten(value, name + "."))
     return out
@@ -182,6 +213,40 @@ def _resolve_fields(available: list[str], wanted: list[str]) -> dict[str, str]:
     return mapping
 
 
+def _spans(rec: Recording, groups: dict[Any, list], finished: dict[int, dict[str, Any]] | None
+           ) -> dict[Any, tuple[float, float]]:
+    """Each group's log-time span, widened to what a damaged chunk may have taken from it.
+
+    A finished stlc episode knows its span: its summary's time, ``steps`` steps of the file's dt
+    before it. Any other group reaches back to the previous group's last message and on to the
+    next one's first (the first from time 0, the last to the end), since what was lost at its
+    edges cannot be told apart from what it kept.
+    """
+    try:
+        dt_ns = float(rec.metadata.get("stlc", {}).get("dt", "nan")) * 1e9
+    except ValueError:
+        dt_ns = math.nan
+    known: dict[Any, tuple[float, float]] = {}
+    if finished is not None and math.isfinite(dt_ns) and dt_ns > 0:
+        for ns, m in rec.decoded("/stlc/episode"):
+            eid, steps = m.get("episode"), m.get("steps")
+            if eid in groups and _integer(steps) and steps >= 0:
+                known[eid] = (ns - steps * dt_ns - 1, ns)
+    extent = {e: (min(it[0] for it in items), max(it[0] for it in items)) for e, items in groups.items()}
+    extent = {e: (min(lo, known[e][0]), max(hi, known[e][1])) if e in known else (lo, hi)
+              for e, (lo, hi) in extent.items()}
+    order = sorted(extent, key=lambda e: extent[e])
+    spans = {}
+    for i, eid in enumerate(order):
+        if eid in known:
+            spans[eid] = extent[eid]
+        else:
+            first = extent[order[i - 1]][1] + 1 if i > 0 else 0.0
+            last = extent[order[i + 1]][0] - 1 if i + 1 < len(order) else math.inf
+            spans[eid] = (min(first, extent[eid][0]), max(last, extent[eid][1]))
+    return spans
+
+
 def read_mcap_traces(path: str | os.PathLike[str], *, topic: str | None = None, episode: int | None = None,
                      signals: tuple[str, ...] | None = None) -> list[Trace]:
     """Traces of the signals in an MCAP file, one per episode.
@@ -193,7 +258,7 @@ def read_mcap_traces(path: str | os.PathLike[str], *, topic: str | None = None, 
     rec = read_recording(path)
     source = rec.path
     if not rec.raw:
-        raise mcap_error("the file holds no JSON messages", source)
+        raise _file_error(rec, "the file holds no JSON messages")
     wanted = list(signals or ())
 
     def first_fields(t: str) -> list[str]:
@@ -211,10 +276,10 @@ def read_mcap_traces(path: str | os.PathLike[str], *, topic: str | None = None, 
                 return len(_resolve_fields(fields, wanted)) if wanted else len(fields)
             topic = max(rec.raw, key=score)
     elif topic not in rec.raw:
-        raise mcap_error(f"no JSON messages on topic '{topic}'; the file has: {', '.join(sorted(rec.raw))}",
-                     source)
+        raise _file_error(rec, f"no JSON messages on topic '{topic}'; the file has: {', '.join(sorted(rec.raw))}")
     messages = rec.decoded(topic)
-    flat = [(ns, flatten(m), m.get("episode"), m.get("step")) for ns, m in messages]
+    flat = [(ns, flatten(m), _group_key(m.get("episode")), m.get("step") if _integer(m.get("step")) else None)
+            for ns, m in messages]
     fields = sorted({f for _, fl, _, _ in flat for f in fl})
     resolved = _resolve_fields(fields, wanted) if wanted else {f: f for f in fields if f not in ("episode", "step")}
     missing = [n for n in wanted if n not in resolved]
@@ -222,8 +287,8 @@ def read_mcap_traces(path: str | os.PathLike[str], *, topic: str | None = None, 
         have = ", ".join(f for f in fields if not f.startswith("time.")) or "no numeric fields"
         others = {t: first_fields(t) for t in rec.raw if t != topic}
         hint = "".join(f"; topic '{t}' has: {', '.join(f)}" for t, f in others.items() if f)
-        raise mcap_error(f"topic '{topic}' lacks the field(s) {', '.join(missing)} that the spec reads; its messages "
-                     f"have: {have}{hint}", source)
+        raise _file_error(rec, f"topic '{topic}' lacks the field(s) {', '.join(missing)} that the spec reads; "
+                               f"its messages have: {have}{hint}")
     names = tuple(resolved)
     groups: dict[Any, list] = defaultdict(list)
     for item in flat:
@@ -233,31 +298,64 @@ def read_mcap_traces(path: str | os.PathLike[str], *, topic: str | None = None, 
     if finished is not None:
         unfinished = [e for e in groups if e not in finished]
         if unfinished:
-            warnings.append(f"{source}: episode(s) {', '.join(map(str, sorted(unfinished)))} did not finish and "
-                            "are left out")
+            listed = ", ".join(map(str, sorted(unfinished, key=_order)))
+            warnings.append(f"{source}: episode(s) {listed} did not finish and are left out")
             for e in unfinished:
                 del groups[e]
+    lost = [d for d in rec.damage if d.start_ns is not None and not d.cut]
+    if lost:
+        read = set().union(*(rec.channel_ids.get(t, set()) for t in (topic, "/stlc/episode")))
+        touched = []
+        spans = _spans(rec, groups, finished)
+        for d in lost:
+            if (d.channels is None or d.channels & read) and not any(d.covers(*span) for span in spans.values()):
+                until = "on" if d.end_ns is None else f"to {d.end_ns / 1e9:g} s"
+                warnings.append(f"{source}: {d.what} held no message of an episode that was read: the episodes "
+                                f"recorded from log time {d.start_ns / 1e9:g} s {until} are missing")
+        for eid, (first, last) in spans.items():
+            hits = [d for d in lost if d.covers(first, last, read)]
+            if not hits:
+                continue
+            if eid is None:  # one trace without episodes: keep it up to the first damaged chunk it meets
+                cut = min(d.start_ns for d in hits)
+                kept = [it for it in groups[eid] if it[0] < cut]
+                if not kept:
+                    raise _file_error(rec, f"topic '{topic}': its first messages were in a damaged chunk; "
+                                           "nothing is left to check")
+                groups[eid] = kept
+                warnings.append(f"{source}: topic '{topic}' is read up to log time {cut / 1e9:g} s, where a "
+                                "damaged chunk begins")
+            else:
+                touched.append(eid)
+                del groups[eid]
+        if touched:
+            warnings.append(f"{source}: episode(s) {', '.join(map(str, sorted(touched, key=_order)))} had messages "
+                            "in a damaged chunk and are left out")
     if episode is not None:
         if episode not in groups:
-            known = ", ".join(str(e) for e in sorted(k for k in groups if k is not None)) or "none"
-            raise mcap_error(f"no episode {episode} on topic '{topic}' (episodes: {known})", source)
+            known = ", ".join(str(e) for e in sorted((k for k in groups if k is not None), key=_order)) or "none"
+            raise _file_error(rec, f"no episode {episode} on topic '{topic}' (episodes: {known})")
         groups = {episode: groups[episode]}
     traces = []
-    for eid in sorted(groups, key=lambda e: (e is None, e)):
+    for eid in sorted(groups, key=_order):
         items = sorted(groups[eid], key=lambda it: (it[3] if it[3] is not None else 0, it[0]))
         rows = []
         for ns, fl, _, step in items:
+            where = f"step {step}" if step is not None else f"time {ns / 1e9:g} s"
+            where = f"topic '{topic}', {where}" + (f" of episode {eid}" if eid is not None else "")
             absent = [n for n in names if resolved[n] not in fl]
             if absent:
-                where = f"step {step}" if step is not None else f"time {ns / 1e9:g} s"
-                raise mcap_error(f"topic '{topic}', {where}" + (f" of episode {eid}" if eid is not None else "")
-                             + f": the message lacks {', '.join(absent)}", source)
-            rows.append([fl[resolved[n]] for n in names])
+                raise _file_error(rec, f"{where}: the message lacks a number for {', '.join(absent)}")
+            row = [fl[resolved[n]] for n in names]
+            bad = [f"{n} is {v}" for n, v in zip(names, row) if not math.isfinite(v)]
+            if bad:
+                raise _file_error(rec, f"{where}: {', '.join(bad)}; only finite numbers can be checked")
+            rows.append(row)
         values = np.asarray(rows, dtype=np.float64)
         time = np.asarray([it[0] for it in items], dtype=np.float64) / 1e9
         label = None if eid is None else f"episode {eid}"
         traces.append(Trace(source, names, values, time, label, tuple(warnings)))
         warnings = []
     if not traces:
-        raise mcap_error("no finished episode to read", source)
+        raise _file_error(rec, "no finished episode to read")
     return traces

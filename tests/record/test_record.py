@@ -17,30 +17,8 @@ from mcap.writer import Writer
 from stlc.cli import EXIT_INPUT, EXIT_OK, EXIT_VIOLATED, main
 from stlc.record import Recorder, StlRecordError, read_mcap_traces, read_recording
 from stlc.traces import StlTraceFileError, read_traces
-
-ROOT = Path(__file__).resolve().parents[2]
-CS1 = ROOT / "specs" / "cs1.stl"
-STATES = np.load(Path(__file__).resolve().parents[2] / "tests" / "data" / "Q_case1.npy")  # (593, 3, 21)
-SCENARIO = {
-    "name": "case study 1", "workspace": [0, 10, 0, 10],
-    "regions": [{"name": "A", "box": [1, 3, 7, 9]}, {"name": "B", "box": [7, 9, 1, 3]},
-                {"name": "C", "box": [7, 9, 7, 9]}, {"name": "Obs", "box": [4, 6, 4, 6], "kind": "obstacle"}],
-}
-
-
-def record(path: Path, episodes: int = 3, finish_last: bool = True, **options) -> None:
-    rng = np.random.default_rng(0)
-    with Recorder(path, state=["x", "y", "theta"], control=["v", "omega"], spec_text=CS1.read_text(),
-                  spec_name="phi1", scenario=SCENARIO, dt=0.5, **options) as rec:
-        for e in range(episodes):
-            obstacles = [{"center": [3.5 + 3 * rng.uniform(), 1.5], "radius": 0.5}]
-            ep = rec.episode(seed=e, initial_state=STATES[e, :, 0], obstacles=obstacles)
-            for k in range(21):
-                ep.step(state=STATES[e, :, k], control=[0.5, 0.1 * k / 20], reference=[0.6, -0.1],
-                        cbf=[1.0 + k, 2.5], cbf_changed=k % 3 == 0,
-                        monitor=(-math.inf if k < 20 else 0.05, math.inf if k < 3 else 0.2, "undecided"))
-            if e < episodes - 1 or finish_last:
-                ep.finish(robustness={"standard": 0.08, "agm": 0.05}, success=True, timings={"seconds": 0.01})
+from tests.support import CS1, ROOT
+from tests.support.recordings import SCENARIO, STATES, record
 
 
 def test_round_trip_identical_values(tmp_path: Path) -> None:
@@ -250,3 +228,13 @@ def test_plot_writes_a_figure_and_refuses_to_overwrite(tmp_path: Path) -> None:
     assert out.read_bytes() == before
     r = CliRunner().invoke(main, ["plot", str(path), "-o", str(out), "--episode", "1", "--force"])
     assert r.exit_code == EXIT_OK and "1 episodes" in r.output
+
+
+@pytest.mark.parametrize("compression", ["zstd", "lz4", "none"])
+def test_every_chunk_compression_reads_back(tmp_path: Path, compression: str) -> None:
+    path = tmp_path / f"{compression}.mcap"
+    record(path, episodes=2, compression=compression)
+    (first, second) = read_mcap_traces(path, signals=("x", "y"))
+    assert np.array_equal(second.values, STATES[1, :2].T) and not first.warnings
+    with pytest.raises(StlRecordError, match="unknown compression 'bz2'; expected one of zstd, lz4, none"):
+        Recorder(tmp_path / "x.mcap", state=["x"], compression="bz2")

@@ -5,6 +5,8 @@ from __future__ import annotations
 from pathlib import Path
 
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from stlc.synth.scenario import StlScenarioError, load_scenario, loads_scenario
 
@@ -59,3 +61,28 @@ def test_scenario_semantics_and_methods_are_the_registries() -> None:
         loads_scenario("semantics = 'rtamt'\n", "s.toml")
 
 
+
+
+@settings(max_examples=100)
+@given(base=st.sampled_from(["cs1", "cs2"]), seed=st.integers(0, 2**32 - 1), rounds=st.integers(1, 4))
+def test_mutated_scenarios_build_or_fail_clearly(base: str, seed: int, rounds: int) -> None:
+    """A mutated scenario either builds a synthesizer that draws episodes or is an StlError
+    (exit 2): every check happens before any work or output (the fuzzing of issue 14)."""
+    import random
+    import tempfile
+
+    from stlc.errors import StlError
+    from stlc.synth.config import SynthConfig
+    from tests.support import SPECS
+    from tests.support.mutations import mutate_text
+
+    text = mutate_text((SPECS / f"{base}.toml").read_text(), random.Random(seed), rounds)
+    with tempfile.TemporaryDirectory() as work:
+        scenario = Path(work) / "fuzzed.toml"
+        scenario.write_text(text, encoding="utf-8")
+        try:
+            synth = SynthConfig.from_files(SPECS / f"{base}.stl", scenario).build()
+        except StlError:
+            return
+        draw = synth.draw(0, seed)
+        assert draw is not None
