@@ -3,8 +3,9 @@
     python benchmarks/rnn.py [--out DIR] [--cases cs1,cs2] [--tests 1000] [--workers 2]
 
 Per case study: `stlc dataset` (500 trajectories for cs1, 1000 for cs2, as the paper), `stlc train`
-(300 epochs; with consistent demonstrations and 3 DAgger rounds, and again with plain imitation as
-the paper), `stlc eval` on 1000 random tests (with the direct solution on the same tests). For cs1
+(300 epochs; with consistent demonstrations and 5 DAgger rounds, and again with plain imitation as
+the paper), `stlc eval` on 1000 random tests (with the direct solution and, for our model, the
+monitor-guarded controller on the same tests). For cs1
 also the authors' published dataset (`shared/reference-data/`), imported and trained on with our
 pipeline (plain imitation, as they did), evaluated on the same tests. Every figure comes from the
 synthesis API's reports (what the commands print with --json); the table goes to
@@ -38,8 +39,9 @@ def train(dataset: Path, model: Path, workers: int, plain: bool = False) -> dict
     return train_model(job).to_json()
 
 
-def evaluate(model: Path, out: Path, tests: int, direct: bool = True) -> dict:
-    return evaluate_model(EvalJob(str(model), str(out), tests, direct=direct, force=True), recorder=Recorder).to_json()
+def evaluate(model: Path, out: Path, tests: int, direct: bool = True, guard: bool = True) -> dict:
+    return evaluate_model(EvalJob(str(model), str(out), tests, direct=direct, force=True, guard=guard),
+                          recorder=Recorder).to_json()
 
 
 def row(case: str, variant: str, ds: dict | None, tr: dict | None, ev: dict) -> str:
@@ -49,7 +51,10 @@ def row(case: str, variant: str, ds: dict | None, tr: dict | None, ev: dict) -> 
             f"{ev['rnn_safety_violations']} | {ev['rnn_mean_robustness_agm_unshifted']:.4f} | "
             f"{f(ev.get('dataset_mean_robustness_agm_unshifted'), '.4f')} | {1e3 * ev['rnn_step_median_seconds']:.3f} | "
             f"{1e3 * ev['rnn_trajectory_median_seconds']:.1f} | "
-            f"{f(ev.get('direct_success_rate') and 100 * ev['direct_success_rate'], '.1f')} |")
+            f"{f(ev.get('direct_success_rate') and 100 * ev['direct_success_rate'], '.1f')} | "
+            f"{f(ev.get('guarded_success_rate') and 100 * ev['guarded_success_rate'], '.1f')} | "
+            f"{f(ev.get('guarded_handover_tests'), 'd')} | "
+            f"{f(ev.get('guarded_trajectory_median_seconds') and 1e3 * ev['guarded_trajectory_median_seconds'], '.1f')} |")
 
 
 def main() -> None:
@@ -68,8 +73,9 @@ def main() -> None:
              "normalised unshifted AGM (the paper's figure). Times: one robot at a time (RNN step: the network "
              "alone; trajectory: 20 or 10 steps with the CBF filter). Paper: Mac, 2.6 GHz i7.", "",
              "| case | variant | trajectories | dataset (s) | training (s) | RNN success | unsafe | RNN robustness "
-             "| dataset robustness | RNN step (ms) | trajectory with CBF (ms) | direct success on the same tests |",
-             "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]
+             "| dataset robustness | RNN step (ms) | trajectory with CBF (ms) | direct success on the same tests "
+             "| guarded RNN success | tests handed over | guarded trajectory (ms) |",
+             "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]
     for case in args.cases.split(","):
         config = SynthConfig.from_files(ROOT / "specs" / f"{case}.stl")
         n = 500 if case == "cs1" else 1000
@@ -80,19 +86,19 @@ def main() -> None:
         lines.append(row(case, "ours: consistent + 5 DAgger rounds", ds, tr, ev))
         print(lines[-1], flush=True)
         tr0 = train(d / "dataset", d / "plain.pt", args.workers, plain=True)
-        ev0 = evaluate(d / "plain.pt", d / "eval-plain", args.tests, direct=False)
+        ev0 = evaluate(d / "plain.pt", d / "eval-plain", args.tests, direct=False, guard=False)
         lines.append(row(case, "ours: plain imitation (as the paper)", ds, tr0, ev0))
         print(lines[-1], flush=True)
         if case == "cs1" and (AUTHORS / "Q_case1.npy").exists():
             ida = import_dataset(ImportJob(config, str(AUTHORS / "Q_case1.npy"), str(AUTHORS / "U_case1.npy"),
                                            str(d / "authors"), (0.5, 1 / 6))).to_json()
             tra = train(d / "authors", d / "authors.pt", args.workers, plain=True)
-            eva = evaluate(d / "authors.pt", d / "eval-authors", args.tests, direct=False)
+            eva = evaluate(d / "authors.pt", d / "eval-authors", args.tests, direct=False, guard=False)
             lines.append(row(case, "authors' dataset, plain imitation", {"trajectories": ida["trajectories"]}, tra, eva))
             print(lines[-1], flush=True)
         p = PAPER[case]
         lines.append(f"| {case} | paper | {n} | {p['dataset']} | about 120 | {p['success']} | | {p['robustness']} | | "
-                     f"{p['step']} | {p['trajectory']} | |")
+                     f"{p['step']} | {p['trajectory']} | | | | |")
     lines += ["", f"Outputs (datasets, models, MCAP episodes, reports): {out}"]
     text = "\n".join(lines) + "\n"
     Path(args.output).write_text(text, encoding="utf-8")

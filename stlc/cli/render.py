@@ -83,11 +83,14 @@ def episodes_table(report: Any):
 
 
 def eval_table(report: dict[str, Any]):
-    """The RNN+CBF against the direct solution, from an evaluation's JSON."""
+    """The RNN+CBF (and the guarded RNN+CBF) against the direct solution, from an evaluation's JSON."""
     from rich.table import Table
 
-    table = Table(title=f"{report.get('spec', '')}: RNN+CBF vs direct solution on {report['tests']} random tests")
-    for name, justify in (("", "left"), ("direct solution", "right"), ("RNN solution", "right")):
+    guarded = "guarded_success_rate" in report
+    title = "RNN+CBF" + (", guarded RNN+CBF" if guarded else "")
+    table = Table(title=f"{report.get('spec', '')}: {title} vs direct solution on {report['tests']} random tests")
+    columns = [("", "left"), ("direct solution", "right"), ("RNN solution", "right")]
+    for name, justify in columns + ([("guarded RNN", "right")] if guarded else []):
         table.add_column(name, justify=justify)
 
     def pct(v: float | None) -> str:
@@ -97,18 +100,26 @@ def eval_table(report: dict[str, Any]):
         return "-" if v is None else format(v, f)
 
     get = report.get
-    table.add_row("success rate (safe and satisfying)", pct(get("direct_success_rate")), pct(report["rnn_success_rate"]))
-    table.add_row("safety violations", str(get("direct_safety_violations", "-")), str(report["rnn_safety_violations"]))
-    table.add_row("mean robustness, agm-unshifted (paper's)", num(get("direct_mean_robustness_agm_unshifted")),
-                  num(report["rnn_mean_robustness_agm_unshifted"]))
-    table.add_row("mean robustness, agm", num(get("direct_mean_robustness_agm")), num(report["rnn_mean_robustness_agm"]))
+
+    def row(name: str, direct: str, rnn: str, keeper: str = "") -> None:
+        table.add_row(name, direct, rnn, *([keeper] if guarded else []))
+
+    row("success rate (safe and satisfying)", pct(get("direct_success_rate")), pct(report["rnn_success_rate"]),
+        pct(get("guarded_success_rate")))
+    row("safety violations", str(get("direct_safety_violations", "-")), str(report["rnn_safety_violations"]),
+        str(get("guarded_safety_violations", "-")))
+    row("mean robustness, agm-unshifted (paper's)", num(get("direct_mean_robustness_agm_unshifted")),
+        num(report["rnn_mean_robustness_agm_unshifted"]), num(get("guarded_mean_robustness_agm_unshifted")))
+    row("mean robustness, agm", num(get("direct_mean_robustness_agm")), num(report["rnn_mean_robustness_agm"]),
+        num(get("guarded_mean_robustness_agm")))
     if "dataset_mean_robustness_agm_unshifted" in report:
-        table.add_row("dataset mean robustness (agm-unshifted / agm)",
-                      f"{report['dataset_mean_robustness_agm_unshifted']:.4f} / {report['dataset_mean_robustness_agm']:.4f}",
-                      "")
-    table.add_row("one step (reference solve / RNN)",
-                  num(get("direct_reference_solve_median_seconds_batched"), ".2e") + " s*",
-                  f"{report['rnn_step_median_seconds']:.2e} s")
-    table.add_row("whole trajectory with the CBF", num(get("direct_episode_median_seconds_batched"), ".3f") + " s*",
-                  f"{report['rnn_trajectory_median_seconds']:.4f} s")
+        row("dataset mean robustness (agm-unshifted / agm)",
+            f"{report['dataset_mean_robustness_agm_unshifted']:.4f} / {report['dataset_mean_robustness_agm']:.4f}", "")
+    if guarded:
+        row("tests with a hand-over (steps)", "", "",
+            f"{report['guarded_handover_tests']} ({report['guarded_handover_steps']})")
+    row("one step (reference solve / RNN)", num(get("direct_reference_solve_median_seconds_batched"), ".2e") + " s*",
+        f"{report['rnn_step_median_seconds']:.2e} s")
+    row("whole trajectory with the CBF", num(get("direct_episode_median_seconds_batched"), ".3f") + " s*",
+        f"{report['rnn_trajectory_median_seconds']:.4f} s", num(get("guarded_trajectory_median_seconds"), ".4f") + " s")
     return table

@@ -222,16 +222,19 @@ def train_command(dataset_dir: str, model_file: str | None, epochs: int, hidden:
 @click.option("--tests", type=click.IntRange(min=1), default=1000, show_default=True)
 @click.option("--seed", type=int, default=1, show_default=True, help="Seed of the tests (use one the dataset did not).")
 @click.option("--direct/--no-direct", default=True, show_default=True, help="Also run the direct solution on the tests.")
+@click.option("--guard/--no-guard", default=True, show_default=True,
+              help="Also run the monitor-guarded RNN+CBF (hands steps to the planner when its look-ahead fails); "
+                   "the exit code is then its result.")
 @click.option("--out", "out_dir", default=None, metavar="DIR", help="Default: the model's folder.")
 @click.option("--force", is_flag=True)
 @click.option("--json", "as_json", is_flag=True)
-def eval_command(model_file: str, tests: int, seed: int, direct: bool, out_dir: str | None, force: bool,
+def eval_command(model_file: str, tests: int, seed: int, direct: bool, guard: bool, out_dir: str | None, force: bool,
                  as_json: bool) -> None:
     """Test the RNN+CBF controller on random tests with obstacles it never saw (and the direct solution)."""
     from ..record import Recorder
     from ..synth import EvalJob, evaluate_model
 
-    job = EvalJob(model_file, out_dir, tests, seed, direct, force)
+    job = EvalJob(model_file, out_dir, tests, seed, direct, force, guard)
     with ProgressView("tests") as view:
         report = evaluate_model(job, recorder=Recorder, progress=view)
     _show_evaluation(report, str(job.out_dir()), as_json,

@@ -68,6 +68,14 @@ def monitor_schema() -> dict[str, Any]:
                    ["episode", "step", "time", "lower", "upper", "verdict"])
 
 
+def guard_schema() -> dict[str, Any]:
+    """The monitor-guarded controller's decision at a step: who made the reference control, and the
+    look-ahead robustness it was decided on."""
+    return _schema("stlc.Guard", {**_HEAD, "controller": {"enum": ["rnn", "planner"]},
+                                  "lookahead": {"type": ["number", "null"], "description": "null: not computed"}},
+                   ["episode", "step", "time", "controller", "lookahead"])
+
+
 def episode_schema() -> dict[str, Any]:
     circle = {"type": "object", "properties": {"center": {"type": "array", "items": _NUMBER, "minItems": 2,
                                                            "maxItems": 2}, "radius": _NUMBER},

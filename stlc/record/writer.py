@@ -203,8 +203,10 @@ class EpisodeRecord:
         return {n: _finite(v, f"episode {self.id}: {what} '{n}'", path) for n, v in zip(names, values)}
 
     def step(self, k: int | None = None, *, state, control=None, reference=None, cbf=None,
-             cbf_changed: bool = False, monitor: tuple[float | None, float | None, str] | None = None) -> None:
-        """Record step ``k`` (default: the next one): the state at k, the controls applied at k."""
+             cbf_changed: bool = False, monitor: tuple[float | None, float | None, str] | None = None,
+             guard: tuple[str, float | None] | None = None) -> None:
+        """Record step ``k`` (default: the next one): the state at k, the controls applied at k;
+        ``guard``: (``rnn`` or ``planner``, the look-ahead robustness) of a guarded controller."""
         rec = self.recorder
         k = self._last_step + 1 if k is None else int(k)
         if k <= self._last_step:
@@ -236,6 +238,13 @@ class EpisodeRecord:
                 raise _record_error(f"episode {self.id}: unknown verdict '{verdict}'", rec.path)
             rec._write("/stlc/monitor", t, {**head, "lower": _bound(lower), "upper": _bound(upper),
                                             "verdict": verdict})
+        if guard is not None:
+            controller, lookahead = guard
+            if controller not in ("rnn", "planner"):
+                raise _record_error(f"episode {self.id}: unknown controller '{controller}'", rec.path)
+            if "/stlc/guard" not in rec._channels:  # only files of a guarded controller have the topic
+                rec._register("/stlc/guard", schemas.guard_schema())
+            rec._write("/stlc/guard", t, {**head, "controller": controller, "lookahead": _bound(lookahead)})
         if rec.pose is not None:
             self._scene(t, named_state, first=(k == 0 or not self._path))
 

@@ -334,8 +334,10 @@ def train_model(job: TrainJob, *, progress: Progress | None = None) -> TrainRepo
 @dataclass(frozen=True)
 class EvalJob:
     """``tests`` random tests (seed ``seed``, one the dataset did not use) of a model under the
-    RNN+CBF controller and, with ``direct``, the direct solution; ``out`` defaults to the model's
-    folder and gets ``rnn_episodes.mcap`` and ``report.json``."""
+    RNN+CBF controller (the paper's), with ``guard`` the monitor-guarded controller (RNN+CBF that
+    hands steps to the planner when its look-ahead fails) and with ``direct`` the direct solution;
+    ``out`` defaults to the model's folder and gets ``rnn_episodes.mcap``, ``guarded_episodes.mcap``
+    (with the guard's decisions on ``/stlc/guard``) and ``report.json``."""
 
     model: str
     out: str | None = None
@@ -343,6 +345,7 @@ class EvalJob:
     seed: int = 1
     direct: bool = True
     force: bool = False
+    guard: bool = True
 
     def out_dir(self) -> Path:
         return Path(self.out) if self.out else Path(self.model).resolve().parent
@@ -356,10 +359,14 @@ class EvalReport:
     rnn_results: list = field(repr=False)
     recording: str | None
     report: str
+    guarded_results: list = field(default_factory=list, repr=False)
 
     @property
     def success(self) -> bool:
-        return self.figures["rnn_success_rate"] == 1.0
+        """Every test safe and satisfying under the controller delivered: the guarded one when it
+        was evaluated, else the plain RNN+CBF."""
+        key = "guarded_success_rate" if "guarded_success_rate" in self.figures else "rnn_success_rate"
+        return self.figures[key] == 1.0
 
     def to_json(self) -> dict[str, Any]:
         return dict(self.figures)
@@ -377,7 +384,8 @@ def evaluate_model(job: EvalJob, *, recorder: RecorderFactory | None = None,
     require_info(info, job.model)
     synth = SynthConfig.from_json(info, method=None).build()  # input errors before any output exists
     out = job.out_dir()
-    mcap_path, report_path = output_files(out, ["rnn_episodes.mcap", "report.json"], job.force)
+    names = ["rnn_episodes.mcap", "report.json"] + (["guarded_episodes.mcap"] if job.guard else [])
+    mcap_path, report_path, *guarded_path = output_files(out, names, job.force)
     if tuple(info["state_names"]) != synth.dynamics.state_names:
         raise input_error(f"the model's states {info['state_names']} are not the dynamics' "
                           f"{list(synth.dynamics.state_names)}", job.model)
@@ -385,29 +393,28 @@ def evaluate_model(job: EvalJob, *, recorder: RecorderFactory | None = None,
         dataset = load_dataset(info["dataset"])
     except (StlError, KeyError):  # the dataset may have moved: its figures are then left out
         dataset = None
-    total = job.tests * (2 if job.direct else 1)
-    counts = {"rnn": 0.0, "direct": 0.0}
+    total = job.tests * (1 + job.direct + job.guard)
+    counts = {"rnn": 0.0, "guarded": 0.0, "direct": 0.0}
 
     def on_progress(kind: str, n: int) -> None:
-        if kind == "rnn":
-            counts["rnn"] = n
-        else:
-            counts["direct"] += n / synth.K
+        counts[kind] = counts[kind] + n / synth.K if kind == "direct" else n
         if progress is not None:
-            progress("evaluation", counts["rnn"] + counts["direct"], total)
+            progress("evaluation", sum(counts.values()), total)
 
-    figures, rnn, _ = evaluate(policy, synth, tests=job.tests, seed=job.seed, direct=job.direct, dataset=dataset,
-                               on_progress=on_progress)
+    figures, rnn, guarded, _ = evaluate(policy, synth, tests=job.tests, seed=job.seed, direct=job.direct,
+                                        guard=job.guard, dataset=dataset, on_progress=on_progress)
     if recorder is not None:
-        with recorder(mcap_path, state=synth.dynamics.state_names, control=synth.dynamics.control_names,
-                      spec_text=info["spec_text"], spec_name=info["spec_name"], scenario=synth.scenario.as_json(),
-                      force=job.force) as rec:
-            for r in rnn:
-                synth.record(rec, r)
+        for path, results in ((mcap_path, rnn), *((p, guarded) for p in guarded_path)):
+            with recorder(path, state=synth.dynamics.state_names, control=synth.dynamics.control_names,
+                          spec_text=info["spec_text"], spec_name=info["spec_name"],
+                          scenario=synth.scenario.as_json(), force=job.force) as rec:
+                for r in results:
+                    synth.record(rec, r)
     figures.update({"model": str(job.model), "recording": str(mcap_path) if recorder is not None else None,
+                    "guarded_recording": str(guarded_path[0]) if recorder is not None and guarded_path else None,
                     "report": str(report_path), "spec": info["spec_name"], "dynamics": info["dynamics"]})
     write_json(report_path, figures)
-    return EvalReport(figures, rnn, figures["recording"], str(report_path))
+    return EvalReport(figures, rnn, figures["recording"], str(report_path), guarded)
 
 
 # ----------------------------------------------------------------------------- the whole pipeline
@@ -456,7 +463,7 @@ def run_pipeline(job: PipelineJob, *, recorder: RecorderFactory | None = None, p
     say = log or (lambda line: None)
     out = job.out_dir()
     job.synth.build()  # input errors before any output exists
-    output_files(out, ["report.json", "model.pt", "rnn_episodes.mcap"], job.force)
+    output_files(out, ["report.json", "model.pt", "rnn_episodes.mcap", "guarded_episodes.mcap"], job.force)
     say(f"[1/3] dataset: {job.trajectories} satisfying trajectories -> {out / 'dataset'}")
     ds = make_dataset(DatasetJob(job.synth, str(out / "dataset"), job.trajectories, job.seed, 50, job.workers),
                       progress=progress)

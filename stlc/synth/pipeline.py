@@ -39,27 +39,38 @@ def _robustness_stats(results: list[EpisodeResult], prefix: str) -> dict[str, fl
     return out
 
 
-def evaluate(policy: LstmPolicy, synth: Synthesizer, *, tests: int = 1000, seed: int = 1, batch: int = 1000,
-             timing_tests: int = 50, direct: bool = True, direct_batch: int = 50, dataset: Dataset | None = None,
-             on_progress=None) -> tuple[dict[str, Any], list[EpisodeResult], list[EpisodeResult]]:
-    """Test the RNN+CBF controller (and the direct solution) on ``tests`` random tests."""
-    torch.set_num_threads(1)
-    controller = RnnController(policy, synth)
-    rnn: list[EpisodeResult] = []
+def _run_tests(controller: RnnController, tests: int, seed: int, batch: int, on_progress, kind: str
+               ) -> tuple[list[EpisodeResult], float]:
+    """Every test under ``controller``, ``batch`` in lockstep; the results and the seconds they took."""
+    results: list[EpisodeResult] = []
     t0 = time.perf_counter()
     for start in range(0, tests, batch):
-        rnn.extend(controller.run_batch(list(range(start, min(start + batch, tests))), seed))
+        results.extend(controller.run_batch(list(range(start, min(start + batch, tests))), seed))
         if on_progress is not None:
-            on_progress("rnn", len(rnn))
-    rnn_seconds = time.perf_counter() - t0
-    # latencies: one test at a time (the controller as it would run on a robot)
+            on_progress(kind, len(results))
+    return results, time.perf_counter() - t0
+
+
+def _latencies(controller: RnnController, tests: int, seed: int) -> tuple[list[EpisodeResult], list[float]]:
+    """Tests run one at a time (the controller as it would run on a robot): results and per-step times."""
     controller.run_batch([0], seed)  # warm-up
-    step_times, trajectory_times, cbf_times = [], [], []
-    for i in range(min(timing_tests, tests)):
-        r = controller.run_batch([i], seed)[0]
-        step_times.extend(r.reference_seconds)
-        cbf_times.extend(r.cbf_seconds)
-        trajectory_times.append(r.episode_seconds)
+    results = [controller.run_batch([i], seed)[0] for i in range(tests)]
+    return results, [t for r in results for t in r.reference_seconds]
+
+
+def evaluate(policy: LstmPolicy, synth: Synthesizer, *, tests: int = 1000, seed: int = 1, batch: int = 1000,
+             timing_tests: int = 50, direct: bool = True, direct_batch: int = 50, guard: bool = True,
+             dataset: Dataset | None = None, on_progress=None
+             ) -> tuple[dict[str, Any], list[EpisodeResult], list[EpisodeResult], list[EpisodeResult]]:
+    """Test the RNN+CBF controller (the paper's), the monitor-guarded one (``guard``) and the
+    direct solution (``direct``) on the same ``tests`` random tests; the figures and the results
+    of each (empty lists for what was not run)."""
+    torch.set_num_threads(1)
+    controller = RnnController(policy, synth)
+    rnn, rnn_seconds = _run_tests(controller, tests, seed, batch, on_progress, "rnn")
+    timed, step_times = _latencies(controller, min(timing_tests, tests), seed)
+    cbf_times = [t for r in timed for t in r.cbf_seconds]
+    trajectory_times = [r.episode_seconds for r in timed]
     report: dict[str, Any] = {
         "tests": tests, "test_seed": seed,
         "rnn_success_rate": sum(r.success for r in rnn) / tests,
@@ -73,6 +84,26 @@ def evaluate(policy: LstmPolicy, synth: Synthesizer, *, tests: int = 1000, seed:
         "rnn_batched_seconds_per_test": rnn_seconds / tests,
         "rnn_failed_tests": [r.index for r in rnn if not r.success][:100],
     }
+    guarded: list[EpisodeResult] = []
+    if guard:
+        keeper = RnnController(policy, synth, guard=True)
+        guarded, guarded_seconds = _run_tests(keeper, tests, seed, batch, on_progress, "guarded")
+        timed, _ = _latencies(keeper, min(timing_tests, tests), seed)
+        handed = [r for r in guarded if r.handovers.any()]
+        timed_handed = [r.episode_seconds for r in timed if r.handovers.any()]
+        report.update({
+            "guarded_success_rate": sum(r.success for r in guarded) / tests,
+            "guarded_satisfied_rate": sum(r.satisfied for r in guarded) / tests,
+            "guarded_safety_violations": sum(not r.safe for r in guarded),
+            **_robustness_stats(guarded, "guarded"),
+            "guarded_handover_tests": len(handed),
+            "guarded_handover_steps": int(sum(r.handovers.sum() for r in guarded)),
+            "guarded_trajectory_median_seconds": float(np.median([r.episode_seconds for r in timed])),
+            "guarded_trajectory_with_handover_median_seconds": float(np.median(timed_handed)) if timed_handed
+            else None,
+            "guarded_batched_seconds_per_test": guarded_seconds / tests,
+            "guarded_failed_tests": [r.index for r in guarded if not r.success][:100],
+        })
     if dataset is not None:
         for s in REPORTED_SEMANTICS:
             report[f"dataset_mean_robustness_{s.replace('-', '_')}"] = float(np.mean(dataset.robustness[s]))
@@ -89,7 +120,7 @@ def evaluate(policy: LstmPolicy, synth: Synthesizer, *, tests: int = 1000, seed:
             "direct_reference_solve_median_seconds_batched": summary.median_reference_solve_seconds,
             "direct_batch": direct_batch,
         })
-    return report, rnn, direct_results
+    return report, rnn, guarded, direct_results
 
 
 def authors_arrays(Q: np.ndarray, U: np.ndarray, control_scale: tuple[float, ...], synth: Synthesizer) -> tuple[

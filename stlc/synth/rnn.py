@@ -255,28 +255,96 @@ def require_info(info: dict[str, Any], name: str) -> None:
 
 
 class RnnController:
-    """The RNN+CBF feedback controller over a synthesizer's dynamics, barriers and draws."""
+    """The RNN+CBF feedback controller over a synthesizer's dynamics, barriers and draws.
 
-    def __init__(self, policy: LstmPolicy, synth):
+    ``guard=True`` makes it the monitor-guarded controller (beyond the paper): at every step the
+    RNN's proposal is checked by a look-ahead, a rollout of the RNN+CBF loop itself from the current
+    state to the end of the horizon on the nominal model (no disturbance: the controller does not
+    know it), scored with the scenario's semantics on the whole trajectory, the executed past
+    included. Where the look-ahead's robustness is at most ``margin`` the spec is about to be
+    lost, and that step's reference control comes from the synthesizer's planner instead (the direct
+    solution's re-plan from the current state with the past fixed, warm-started from the rollout's
+    controls); the CBF filters it as it filters the RNN's. The RNN keeps reading the states, so it
+    takes the next step back as soon as its own look-ahead satisfies again.
+    """
+
+    def __init__(self, policy: LstmPolicy, synth, *, guard: bool = False, margin: float = 0.0):
         self.policy = policy
         self.synth = synth
+        self.guard = guard
+        self.margin = float(margin)
 
     def run_batch(self, indices: list[int], seed: int):
         """Episodes ``indices`` (draws of ``synth`` for ``seed``) under the RNN+CBF controller.
 
-        ``reference_seconds`` of the results are the network's time per step.
+        ``reference_seconds`` of the results are the network's time per step (with the guard: the
+        look-ahead and any re-plan too).
         """
         from .runner import EpisodeBatch
 
         batch = EpisodeBatch(self.synth, indices, seed)
-        alone = self.policy.stepper() if len(indices) == 1 else None  # one robot: numpy, no torch overhead
+        K = self.synth.K
+        if self.guard:
+            batch.handovers = torch.zeros(len(indices), K, dtype=torch.bool)
+            batch.predicted = torch.full((len(indices), K), math.nan, dtype=torch.float64)
+        alone = self.policy.stepper() if len(indices) == 1 and not self.guard else None  # numpy, no torch overhead
         hidden = None
-        for k in range(self.synth.K):
+        for k in range(K):
             t0 = time.perf_counter()
             if alone is not None:
                 u_ref = torch.from_numpy(alone(batch.states[0, k].cpu().numpy())).to(batch.states)[None]
             else:
                 with torch.no_grad():
                     u_ref, hidden = self.policy.step(batch.states[:, k], hidden)
+                if self.guard:
+                    u_ref = self._guarded(batch, k, u_ref, hidden)
             batch.step(k, u_ref, t0, time.perf_counter())
         return batch.results()
+
+    def lookahead(self, batch, k: int, u_first: torch.Tensor, hidden) -> tuple[torch.Tensor, torch.Tensor]:
+        """The RNN+CBF loop rolled out from step ``k`` (first control ``u_first``, the LSTM state
+        after reading ``q_k``) on the nominal model: its robustness on the whole trajectory ``(E,)``
+        and its reference controls ``(E, K - k, m)``."""
+        synth, dyn, K = self.synth, self.synth.dynamics, self.synth.K
+        with torch.no_grad():
+            states = batch.states.clone()
+            controls = []
+            u = u_first
+            for j in range(k, K):
+                if j > k:
+                    u, hidden = self.policy.step(states[:, j], hidden)
+                controls.append(u)
+                if synth.cbf is not None:
+                    applied = synth.cbf(states[:, j], u, batch.barrier).control
+                else:
+                    lo, hi = dyn.bounds(u)
+                    applied = torch.minimum(torch.maximum(u, lo), hi)
+                states[:, j + 1] = dyn.step(states[:, j], applied)
+            semantics = synth.scenario.semantics if synth.scenario.semantics in synth.final else "standard"
+            robustness = synth.final[semantics](synth.to_spec(states))
+        return robustness, torch.stack(controls, dim=1)
+
+    def _guarded(self, batch, k: int, u_rnn: torch.Tensor, hidden) -> torch.Tensor:
+        """The reference control of step ``k``: the RNN's, or the planner's where the look-ahead fails."""
+        synth = self.synth
+        predicted, rollout = self.lookahead(batch, k, u_rnn, hidden)
+        batch.predicted[:, k] = predicted.cpu().double()
+        risky = (predicted <= self.margin).nonzero().squeeze(-1)
+        if risky.numel() == 0:
+            return u_rnn
+        rows = risky.tolist()
+        planner = synth.planner
+        warm = _fit(rollout[risky], planner.problem.steps(k)) if hasattr(planner, "problem") else None
+        plan = planner.plan(batch.states[risky, : k + 1], k, warm, [batch.draws[r] for r in rows])
+        u = u_rnn.clone()
+        u[risky] = plan.controls[:, 0].to(u)
+        batch.handovers[risky.cpu(), k] = True
+        batch.planned[risky.cpu(), k] = plan.robustness.cpu().to(batch.planned.dtype)
+        return u
+
+
+def _fit(controls: torch.Tensor, steps: int) -> torch.Tensor:
+    """Controls ``(E, S, m)`` cut or padded (with the last) to ``steps`` steps: a planner's warm start."""
+    if controls.shape[1] >= steps:
+        return controls[:, :steps]
+    return torch.cat([controls, controls[:, -1:].expand(-1, steps - controls.shape[1], -1)], dim=1)

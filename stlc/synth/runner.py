@@ -74,6 +74,8 @@ class EpisodeResult:
     reference_seconds: list[float] = field(default_factory=list)  # per step, amortised over the batch
     cbf_seconds: list[float] = field(default_factory=list)
     episode_seconds: float = 0.0  # the controller's time: solves, filter and steps (not monitor, recording)
+    handovers: np.ndarray | None = None  # (K,) bool: the guard gave step k to the planner (guarded RNN only)
+    predicted: np.ndarray | None = None  # (K,): the guard's look-ahead robustness at step k
 
     @property
     def success(self) -> bool:
@@ -143,6 +145,8 @@ class EpisodeBatch:
         self.feasible = torch.ones(E, K, dtype=torch.bool)
         self.planned = torch.zeros(E, K, dtype=dtype)
         self.rescues = torch.zeros(E, dtype=torch.long)
+        self.handovers: torch.Tensor | None = None  # (E, K) bool, set by a guarded controller
+        self.predicted: torch.Tensor | None = None  # (E, K)
         self.reference_seconds: list[float] = []
         self.cbf_seconds: list[float] = []
         self.control_seconds = 0.0  # what the controller costs: solves, filter, steps (not the monitor)
@@ -196,7 +200,9 @@ class EpisodeBatch:
                 robustness={s: float(v[e]) for s, v in rob.items()}, planned_robustness=self.planned[e].numpy(),
                 rescues=int(self.rescues[e]), monitor=self.intervals[e], safe=bool((b_values[e] > 0).all()),
                 satisfied=bool(rob[sem][e] > 0), reference_seconds=list(self.reference_seconds),
-                cbf_seconds=list(self.cbf_seconds), episode_seconds=self.control_seconds / E))
+                cbf_seconds=list(self.cbf_seconds), episode_seconds=self.control_seconds / E,
+                handovers=None if self.handovers is None else self.handovers[e].numpy(),
+                predicted=None if self.predicted is None else self.predicted[e].numpy()))
         return out
 
 class Synthesizer:
@@ -366,9 +372,11 @@ class Synthesizer:
             lower, upper, verdict = r.monitor[k]
             cbf = {n: float(v) for n, v in zip(r.barrier_names, r.barriers[k])} if r.barrier_names else None
             if k < K:
+                guard = (None if r.handovers is None else
+                         ("planner" if r.handovers[k] else "rnn", float(r.predicted[k])))
                 ep.step(k, state=r.states[k].tolist(), control=r.applied[k].tolist(),
                         reference=r.reference[k].tolist(), cbf=cbf, cbf_changed=bool(r.cbf_changed[k]),
-                        monitor=(lower, upper, verdict))
+                        monitor=(lower, upper, verdict), guard=guard)
             else:
                 ep.step(k, state=r.states[k].tolist(), cbf=cbf, monitor=(lower, upper, verdict))
         ep.finish(robustness=r.robustness, success=r.success,

@@ -69,20 +69,24 @@ def test_cli_pipeline_end_to_end_small(tmp_path: Path) -> None:
     r = run("synth", str(CS2), "--trajectories", "6", "--epochs", "3", "--dagger-rounds", "1", "--tests", "4",
             "--workers", "1", "--out", str(out), "--json")
     report = json.loads(r.stdout)
-    # exit 0 exactly when every test is safe and satisfying (the tiny model may or may not manage it)
-    assert r.exit_code == (EXIT_OK if report["rnn_success_rate"] == 1.0 else EXIT_VIOLATED), r.output
+    # exit 0 exactly when every test is safe and satisfying under the controller delivered, the
+    # guarded one (the tiny model alone may or may not manage it)
+    assert r.exit_code == (EXIT_OK if report["guarded_success_rate"] == 1.0 else EXIT_VIOLATED), r.output
     assert json.loads((out / "report.json").read_text()) == report
     for key in ("rnn_success_rate", "direct_success_rate", "dataset_seconds", "rnn_step_median_seconds",
                 "rnn_trajectory_median_seconds", "rnn_mean_robustness_agm_unshifted",
-                "dataset_mean_robustness_agm_unshifted", "train_seconds"):
+                "dataset_mean_robustness_agm_unshifted", "train_seconds", "guarded_success_rate",
+                "guarded_handover_tests", "guarded_trajectory_median_seconds"):
         assert key in report, key
-    assert report["rnn_safety_violations"] == 0 and report["tests"] == 4
-    for name in ("dataset/meta.json", "model.pt", "rnn_episodes.mcap", "report.json", "rnn_episodes.png"):
+    assert report["rnn_safety_violations"] == 0 and report["guarded_safety_violations"] == 0 and report["tests"] == 4
+    for name in ("dataset/meta.json", "model.pt", "rnn_episodes.mcap", "guarded_episodes.mcap", "report.json",
+                 "rnn_episodes.png"):
         assert (out / name).exists(), name
     again = run("synth", str(CS2), "--trajectories", "6", "--out", str(out))
     assert again.exit_code == EXIT_INPUT and "--force" in again.output
-    evaluated = run("eval", str(out / "model.pt"), "--tests", "3", "--no-direct", "--out", str(tmp_path / "ev"),
-                    "--json")
+    evaluated = run("eval", str(out / "model.pt"), "--tests", "3", "--no-direct", "--no-guard", "--out",
+                    str(tmp_path / "ev"), "--json")
     figures = json.loads(evaluated.stdout)
-    assert figures["tests"] == 3 and "direct_success_rate" not in figures
+    assert figures["tests"] == 3 and "direct_success_rate" not in figures and "guarded_success_rate" not in figures
+    assert not (tmp_path / "ev" / "guarded_episodes.mcap").exists()
     assert evaluated.exit_code == (EXIT_OK if figures["rnn_success_rate"] == 1.0 else EXIT_VIOLATED)

@@ -60,7 +60,7 @@ def test_every_message_is_valid_against_its_channel_schema(tmp_path: Path) -> No
     record(path, episodes=2)
     rec = read_recording(path)
     assert set(rec.schemas) == {"/stlc/state", "/stlc/control", "/stlc/cbf", "/stlc/monitor", "/stlc/episode",
-                                "/stlc/scene"}
+                                "/stlc/scene", "/stlc/guard"}
     assert rec.schemas["/stlc/scene"][0] == "foxglove.SceneUpdate"
     for topic, (name, schema) in rec.schemas.items():
         jsonschema.Draft202012Validator.check_schema(schema)

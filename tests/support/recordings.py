@@ -30,6 +30,7 @@ def record(path: Path, episodes: int = 3, finish_last: bool = True, **options) -
             for k in range(21):
                 ep.step(state=STATES[e, :, k], control=[0.5, 0.1 * k / 20], reference=[0.6, -0.1],
                         cbf=[1.0 + k, 2.5], cbf_changed=k % 3 == 0,
-                        monitor=(-math.inf if k < 20 else 0.05, math.inf if k < 3 else 0.2, "undecided"))
+                        monitor=(-math.inf if k < 20 else 0.05, math.inf if k < 3 else 0.2, "undecided"),
+                        guard=("planner" if k % 4 == 0 else "rnn", 0.01 * k))
             if e < episodes - 1 or finish_last:
                 ep.finish(robustness={"standard": 0.08, "agm": 0.05}, success=True, timings={"seconds": 0.01})

@@ -62,3 +62,29 @@ def test_rnn_controller_is_safe_even_untrained() -> None:
     assert np.allclose(one.states, results[4].states, atol=1e-5)
 
 
+
+
+def test_the_guard_hands_over_when_its_lookahead_fails_and_the_plan_satisfies(tmp_path: Path) -> None:
+    """An untrained network fails case study 1; the guarded controller hands the failing steps to
+    the planner and satisfies, safely. Its look-ahead is the RNN+CBF loop itself: at step 0 it
+    predicts exactly the plain controller's final robustness (no disturbance in case study 1)."""
+    from stlc.record import Recorder, read_recording
+
+    synth = Synthesizer(stlc.load(CS1), load_scenario(CS1.with_suffix(".toml")))
+    torch.manual_seed(0)
+    policy = LstmPolicy(3, 2, synth.dynamics.u_low, synth.dynamics.u_high, np.full(3, 5.0), np.full(3, 3.0), 8, 1, 0.0)
+    tests = [0, 1, 2]
+    plain = RnnController(policy, synth).run_batch(tests, seed=2)
+    guarded = RnnController(policy, synth, guard=True).run_batch(tests, seed=2)
+    assert not any(r.success for r in plain)
+    for p, g in zip(plain, guarded):
+        assert g.predicted[0] == p.robustness["agm-unshifted"]
+        assert g.handovers[0] and g.success and (g.barriers > 0).all()
+        assert not g.handovers.all()  # the network takes steps back once its own look-ahead satisfies
+        taken = g.handovers.nonzero()[0]
+        assert (g.predicted[taken] <= 0).all() and (g.predicted[~g.handovers] > 0).all()
+    path = tmp_path / "guarded.mcap"
+    with Recorder(path, state=synth.dynamics.state_names, control=synth.dynamics.control_names) as rec:
+        synth.record(rec, guarded[0])
+    decisions = [m["controller"] for m in read_recording(path).steps("/stlc/guard", 0)]
+    assert decisions == ["planner" if h else "rnn" for h in guarded[0].handovers]
