@@ -289,6 +289,7 @@ class RnnController:
             batch.predicted = torch.full((len(indices), K), math.nan, dtype=torch.float64)
         alone = self.policy.stepper() if len(indices) == 1 and not self.guard else None  # numpy, no torch overhead
         hidden = None
+        forecast = None  # the last look-ahead: its states (E, K + 1, n) and robustness (E,)
         for k in range(K):
             t0 = time.perf_counter()
             if alone is not None:
@@ -297,14 +298,15 @@ class RnnController:
                 with torch.no_grad():
                     u_ref, hidden = self.policy.step(batch.states[:, k], hidden)
                 if self.guard:
-                    u_ref = self._guarded(batch, k, u_ref, hidden)
+                    u_ref, forecast = self._guarded(batch, k, u_ref, hidden, forecast)
             batch.step(k, u_ref, t0, time.perf_counter())
         return batch.results()
 
-    def lookahead(self, batch, k: int, u_first: torch.Tensor, hidden) -> tuple[torch.Tensor, torch.Tensor]:
+    def lookahead(self, batch, k: int, u_first: torch.Tensor, hidden
+                  ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """The RNN+CBF loop rolled out from step ``k`` (first control ``u_first``, the LSTM state
-        after reading ``q_k``) on the nominal model: its robustness on the whole trajectory ``(E,)``
-        and its reference controls ``(E, K - k, m)``."""
+        after reading ``q_k``) on the nominal model: its robustness on the whole trajectory ``(E,)``,
+        its reference controls ``(E, K - k, m)`` and its states ``(E, K + 1, n)``."""
         synth, dyn, K = self.synth, self.synth.dynamics, self.synth.K
         with torch.no_grad():
             states = batch.states.clone()
@@ -322,16 +324,29 @@ class RnnController:
                 states[:, j + 1] = dyn.step(states[:, j], applied)
             semantics = synth.scenario.semantics if synth.scenario.semantics in synth.final else "standard"
             robustness = synth.final[semantics](synth.to_spec(states))
-        return robustness, torch.stack(controls, dim=1)
+        return robustness, torch.stack(controls, dim=1), states
 
-    def _guarded(self, batch, k: int, u_rnn: torch.Tensor, hidden) -> torch.Tensor:
-        """The reference control of step ``k``: the RNN's, or the planner's where the look-ahead fails."""
+    def _guarded(self, batch, k: int, u_rnn: torch.Tensor, hidden, forecast):
+        """The reference control of step ``k`` (the RNN's, or the planner's where the look-ahead
+        fails) and the look-ahead it was decided on.
+
+        When every state so far is exactly what the last look-ahead predicted (no disturbance, no
+        hand-over since), the look-ahead from here is that same computation (the same network state,
+        filter and model on the same numbers), so its result is reused instead of rolled out again.
+        """
         synth = self.synth
-        predicted, rollout = self.lookahead(batch, k, u_rnn, hidden)
+        if forecast is not None and torch.equal(forecast[0][:, : k + 1], batch.states[:, : k + 1]):
+            predicted = forecast[1]
+            risky = (predicted <= self.margin).nonzero().squeeze(-1)
+            if risky.numel() == 0:
+                batch.predicted[:, k] = predicted.cpu().double()
+                return u_rnn, forecast
+        predicted, rollout, states = self.lookahead(batch, k, u_rnn, hidden)
+        forecast = (states, predicted)
         batch.predicted[:, k] = predicted.cpu().double()
         risky = (predicted <= self.margin).nonzero().squeeze(-1)
         if risky.numel() == 0:
-            return u_rnn
+            return u_rnn, forecast
         rows = risky.tolist()
         planner = synth.planner
         warm = _fit(rollout[risky], planner.problem.steps(k)) if hasattr(planner, "problem") else None
@@ -340,7 +355,7 @@ class RnnController:
         u[risky] = plan.controls[:, 0].to(u)
         batch.handovers[risky.cpu(), k] = True
         batch.planned[risky.cpu(), k] = plan.robustness.cpu().to(batch.planned.dtype)
-        return u
+        return u, forecast
 
 
 def _fit(controls: torch.Tensor, steps: int) -> torch.Tensor:

@@ -88,3 +88,22 @@ def test_the_guard_hands_over_when_its_lookahead_fails_and_the_plan_satisfies(tm
         synth.record(rec, guarded[0])
     decisions = [m["controller"] for m in read_recording(path).steps("/stlc/guard", 0)]
     assert decisions == ["planner" if h else "rnn" for h in guarded[0].handovers]
+
+
+def test_the_guards_reused_lookahead_is_the_one_it_would_compute() -> None:
+    """While the states are what the last look-ahead predicted, the guard reuses it; with the reuse
+    switched off every result is the same, bit for bit."""
+    synth = Synthesizer(stlc.load(CS1), load_scenario(CS1.with_suffix(".toml")))
+    torch.manual_seed(0)
+    policy = LstmPolicy(3, 2, synth.dynamics.u_low, synth.dynamics.u_high, np.full(3, 5.0), np.full(3, 3.0), 8, 1, 0.0)
+
+    class Recomputing(RnnController):
+        def _guarded(self, batch, k, u_rnn, hidden, forecast):
+            return super()._guarded(batch, k, u_rnn, hidden, None)
+
+    reused = RnnController(policy, synth, guard=True).run_batch([3, 4], seed=2)
+    fresh = Recomputing(policy, synth, guard=True).run_batch([3, 4], seed=2)
+    for a, b in zip(reused, fresh):
+        assert np.array_equal(a.states, b.states) and np.array_equal(a.handovers, b.handovers)
+        assert np.array_equal(a.predicted, b.predicted)
+    assert not all(a.handovers.all() for a in reused)  # some steps were the network's: the reuse was exercised
