@@ -206,7 +206,7 @@ class McapScan:
     # -- reading by the index
 
     def _summary(self, f, size: int):
-        """(footer offset, summary records, summary start) of a sound summary, else None (with a note)."""
+        """(summary records, summary start) of a sound summary, else None (with a note)."""
         footer_at = size - 8 - _FOOTER_SIZE
         if footer_at < 8:
             return None
@@ -243,9 +243,9 @@ class McapScan:
             return None
         if not any(isinstance(r, ChunkIndex) for r in records):
             return None  # an index without chunks: the walk from the start is as good
-        return footer_at, records, summary_start
+        return records, summary_start
 
-    def _indexed(self, f, footer_at: int, summary: list, data_end: int) -> list | None:
+    def _indexed(self, f, summary: list, data_end: int) -> list | None:
         """The records the index names, each checked; None when the index misses messages (then the
         walk from the start reads them)."""
         out = [r for r in summary if isinstance(r, (Schema, Channel))]
