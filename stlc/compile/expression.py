@@ -2,11 +2,14 @@
 
 The synthesizer's barrier functions are written in the spec language (``def b = 1 - (x-2)^2 - ...``);
 ``Expression`` evaluates such a resolved expression on states ``(..., n)`` whose last dimension is
-ordered like ``signal_names``, with gradients.
+ordered like ``signal_names``, with gradients. ``Expression.float_gradient()`` generates the same
+expression as straight-line Python on floats with its exact gradient (forward mode), for the CBF
+filter's one-robot fast path, where torch's per-call overhead would dominate.
 """
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable, Sequence
 
 import torch
@@ -15,10 +18,39 @@ from ..parse import ast
 from ..parse.analysis import signals_used
 from ..parse.format import format_node
 
-__all__ = ["Expression", "evaluate_expression"]
+__all__ = ["Expression", "evaluate_expression", "FLOAT_FUNCTIONS", "float_pow", "float_div", "float_gradient"]
 
 _UNARY = {"abs": torch.abs, "sqrt": torch.sqrt, "exp": torch.exp, "log": torch.log, "sin": torch.sin,
           "cos": torch.cos}
+
+
+def float_pow(a: float, b: float) -> float:
+    """``a ** b`` on floats as torch and numpy compute it: NaN or an infinity where math would raise."""
+    try:
+        return math.pow(a, b)
+    except (ValueError, ZeroDivisionError):
+        return math.nan
+    except OverflowError:
+        return math.inf
+
+
+def float_div(a: float, b: float) -> float:
+    """``a / b`` on floats with IEEE results for ``b = 0`` (Python raises)."""
+    try:
+        return a / b
+    except ZeroDivisionError:
+        return math.nan if a == 0 or a != a else math.copysign(math.inf, a) * math.copysign(1.0, b)
+
+
+#: The built-in functions on floats, as numpy computes them: NaN or an infinity where math would raise,
+#: so that the float and the array backends agree.
+FLOAT_FUNCTIONS: dict[str, Callable[..., float]] = {
+    "abs": abs, "sin": lambda v: math.sin(v) if math.isfinite(v) else math.nan,
+    "cos": lambda v: math.cos(v) if math.isfinite(v) else math.nan, "hypot": math.hypot, "min": min, "max": max,
+    "sqrt": lambda v: math.sqrt(v) if v >= 0 else math.nan,
+    "exp": lambda v: math.exp(v) if v < 709.7 else math.inf,
+    "log": lambda v: math.log(v) if v > 0 else (-math.inf if v == 0 else math.nan),
+}
 
 
 class Expression:
@@ -40,6 +72,12 @@ class Expression:
         out = evaluate_expression(self.node, lambda name: states[..., index[name]],
                                   lambda value: torch.tensor(value, dtype=states.dtype, device=states.device))
         return out.expand(states.shape[:-1]) if out.dim() < states.dim() - 1 else out
+
+    def float_gradient(self) -> Callable[[Sequence[float]], tuple[float, tuple[float, ...]]]:
+        """``f(q) -> (value, gradient)`` for one state (a sequence of ``n`` floats), generated code."""
+        if not hasattr(self, "_float_gradient"):
+            self._float_gradient = float_gradient(self.node, self.signal_names)
+        return self._float_gradient
 
 
 def evaluate_expression(node: ast.Node, signal: Callable[[str], torch.Tensor],
@@ -81,3 +119,90 @@ def evaluate_expression(node: ast.Node, signal: Callable[[str], torch.Tensor],
         raise TypeError(f"not a resolved arithmetic expression node: {type(n).__name__}")
 
     return ev(node)
+
+
+def float_gradient(node: ast.Node, signal_names: Sequence[str]
+                   ) -> Callable[[Sequence[float]], tuple[float, tuple[float, ...]]]:
+    """Generate ``f(s) -> (value, (d value / d s_0, ..., d value / d s_{n-1}))`` for a resolved
+    expression: one assignment per operation (any depth), forward-mode derivatives with the ones
+    known to be zero left out. At a kink the derivative is a one-sided one: ``abs'(0) = 0``, and
+    ``min``/``max`` take the derivative of the earliest of tied arguments."""
+    n = len(signal_names)
+    index = {s: i for i, s in enumerate(signal_names)}
+    lines: list[str] = []
+    Part = tuple[str, tuple["str | None", ...]]  # (value source, derivative sources; None: zero)
+
+    def emit(text: str) -> str:
+        name = f"_v{len(lines)}"
+        lines.append(f"{name} = {text}")
+        return name
+
+    def combine(d1, d2, f: Callable[[str | None, str | None], str | None]) -> tuple[str | None, ...]:
+        return tuple(f(a, b) for a, b in zip(d1, d2))
+
+    def scaled(d: tuple[str | None, ...], factor: str) -> tuple[str | None, ...]:
+        return tuple(None if a is None else emit(f"{factor} * {a}") for a in d)
+
+    def plus(a: str | None, b: str | None, sign: str = "+") -> str | None:
+        if a is None and b is None:
+            return None
+        if b is None:
+            return a
+        if a is None:
+            return emit(f"-{b}") if sign == "-" else b
+        return emit(f"{a} {sign} {b}")
+
+    zero: tuple[str | None, ...] = (None,) * n
+
+    def step(node: ast.Node, parts: list[Part]) -> Part:
+        if isinstance(node, (ast.Number, ast.Constant)):
+            return repr(float(node.value)), zero
+        if isinstance(node, ast.Signal):
+            i = index[node.name]
+            return f"s[{i}]", tuple("1.0" if j == i else None for j in range(n))
+        if isinstance(node, ast.Ref):
+            return parts[-1]
+        if isinstance(node, ast.Neg):
+            (a, da), = parts
+            return emit(f"-{a}"), tuple(None if d is None else emit(f"-{d}") for d in da)
+        if isinstance(node, ast.BinOp):
+            (a, da), (b, db) = parts
+            if node.op in "+-":
+                return emit(f"{a} {node.op} {b}"), combine(da, db, lambda x, y: plus(x, y, node.op))
+            if node.op == "*":
+                return emit(f"{a} * {b}"), combine(scaled(da, b), scaled(db, a), plus)
+            if node.op == "/":
+                v = emit(f"_div({a}, {b})")
+                return v, combine(scaled(da, emit(f"_div(1.0, {b})")), scaled(db, emit(f"-_div({v}, {b})")), plus)
+            v = emit(f"_pow({a}, {b})")
+            if all(d is None for d in db):  # a constant exponent: b a^(b - 1), defined at a = 0
+                return v, scaled(da, emit(f"{b} * _pow({a}, {b} - 1.0)"))
+            return v, combine(scaled(da, emit(f"{b} * _pow({a}, {b} - 1.0)")),
+                              scaled(db, emit(f"{v} * _log({a})")), plus)
+        if isinstance(node, ast.Builtin):
+            f = node.func
+            if f in ("min", "max"):
+                (v, dv), rest = parts[0], parts[1:]
+                for b, db in rest:  # pairwise; ties keep the earlier argument, as torch's gradient does not
+                    pick = emit(f"{b} {'<' if f == 'min' else '>'} {v}")
+                    v = emit(f"{b} if {pick} else {v}")
+                    dv = tuple(None if x is None and y is None else emit(f"({y or '0.0'}) if {pick} else ({x or '0.0'})")
+                               for x, y in zip(dv, db))
+                return v, dv
+            if f == "hypot":
+                (a, da), (b, db) = parts
+                v = emit(f"_hypot({a}, {b})")
+                return v, combine(scaled(da, emit(f"_div({a}, {v})")), scaled(db, emit(f"_div({b}, {v})")), plus)
+            (a, da), = parts
+            v = emit(f"_{f}({a})")
+            factor = {"abs": f"(1.0 if {a} > 0 else (-1.0 if {a} < 0 else 0.0))", "sqrt": f"_div(0.5, {v})",
+                      "exp": v, "log": f"_div(1.0, {a})", "sin": f"_cos({a})", "cos": f"-_sin({a})"}[f]
+            return v, scaled(da, emit(factor))
+        raise TypeError(f"not a resolved arithmetic expression node: {type(node).__name__}")
+
+    value, grads = ast.fold(node, step)
+    body = "\n".join(f"    {line}" for line in lines)
+    source = (f"def _gradient(s):\n{body}\n    return {value}, ({''.join(f'{g or 0.0}, ' for g in grads)})\n")
+    env: dict[str, object] = {"_pow": float_pow, "_div": float_div, **{f"_{k}": v for k, v in FLOAT_FUNCTIONS.items()}}
+    exec(compile(source, "<stlc expression gradient>", "exec"), env)  # noqa: S102 - our own generated code
+    return env["_gradient"]  # type: ignore[return-value]

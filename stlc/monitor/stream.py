@@ -20,6 +20,7 @@ from typing import Any, Callable
 
 import numpy as np
 
+from ..compile.expression import FLOAT_FUNCTIONS, float_pow
 from ..compile.semantics import MinMonoid, make_semantics
 from ..parse import ast
 
@@ -76,22 +77,7 @@ class _FloatOps:
     def const(v, like):
         return v
 
-    functions = {
-        # as numpy does: NaN or an infinity where math would raise, so that both backends agree
-        "abs": abs, "sin": math.sin, "cos": math.cos, "hypot": math.hypot, "min": min, "max": max,
-        "sqrt": lambda v: math.sqrt(v) if v >= 0 else math.nan,
-        "exp": lambda v: math.exp(v) if v < 709.7 else math.inf,
-        "log": lambda v: math.log(v) if v > 0 else (-math.inf if v == 0 else math.nan),
-    }
-
-
-def float_pow(a: float, b: float) -> float:
-    try:
-        return math.pow(a, b)
-    except (ValueError, ZeroDivisionError):
-        return math.nan
-    except OverflowError:
-        return math.inf
+    functions = FLOAT_FUNCTIONS
 
 
 class _ArrayOps:

@@ -17,6 +17,13 @@ are cut back so the iterates stay safe and never get costlier). The cheapest tru
 wins; when no candidate is safe (no safe control was found), the least-violating lattice point is
 applied and the instance is flagged infeasible. A control that is not verified safe is never
 reported safe.
+
+One robot (``CbfFilter.one``, and a batch of one on the CPU in float64) takes a fast path first:
+the same SQP from the clipped reference on Python floats, with the model's exact Jacobian
+(``Dynamics.float_step``) and the barriers' generated gradients (``BarrierSet.floats``), and the QP
+solved in closed form; its answer is used when it is verified safe on the true constraint, and the
+multi-start SQP above runs only when it is not. The fast path costs tens of microseconds, where
+torch's per-call overhead makes the batched program cost milliseconds for one robot.
 """
 
 from __future__ import annotations
@@ -28,9 +35,11 @@ from dataclasses import dataclass
 
 import torch
 
+from ..compile.expression import Expression
 from .dynamics import Dynamics
 
-__all__ = ["CbfFilter", "CbfResult", "solve_box_qp", "circle_barriers", "BarrierFn"]
+__all__ = ["CbfFilter", "CbfResult", "OneResult", "BarrierSet", "FloatBarriers", "solve_box_qp", "solve_qp_2d",
+           "circle_barriers", "BarrierFn"]
 
 #: ``barrier(q, rows)`` maps states ``(R, G, n)`` of the instances ``rows`` (indices into the batch;
 #: ``None``: all of them, in order) to barrier values ``(R, G, L)``: each instance may have its own
@@ -51,24 +60,119 @@ class CbfResult:
     fallback: torch.Tensor  # (B,) bool: the lattice fallback decided the control
 
 
+@dataclass(frozen=True)
+class OneResult:
+    """The filter's answer for one robot, on floats (``CbfFilter.one``)."""
+
+    control: list[float]
+    changed: bool
+    feasible: bool
+    barrier: list[float]
+    constraint: list[float]
+    iterations: int
+    fallback: bool
+
+
+class BarrierSet:
+    """The barriers of a batch of instances: circles of each instance's own (``centers (B, L, 2)``,
+    ``radii (B, L)``), then expressions of the state shared by all, each less ``margin``.
+
+    Called as a ``BarrierFn`` (torch, batched). ``floats(row)`` gives instance ``row``'s barriers on
+    Python floats with their gradients, for the filter's one-robot fast path.
+    """
+
+    def __init__(self, centers: torch.Tensor | None = None, radii: torch.Tensor | None = None, *,
+                 position: tuple[int, int] = (0, 1), inside: bool = False,
+                 expressions: Sequence[Expression] = (), margin: float = 0.0):
+        self.centers, self.radii = centers, radii
+        self.position, self.sign = position, -1.0 if inside else 1.0
+        self.expressions = tuple(expressions)
+        self.margin = float(margin)
+        self._floats: dict[int, FloatBarriers] = {}
+
+    def __call__(self, q: torch.Tensor, rows: torch.Tensor | None = None) -> torch.Tensor:
+        parts = []
+        if self.centers is not None and self.centers.shape[1]:
+            ix, iy = self.position
+            c, r = self.centers.to(q), self.radii.to(q)
+            if rows is not None:
+                c, r = c[rows], r[rows]
+            dx = q[..., ix, None] - c[:, None, :, 0]
+            dy = q[..., iy, None] - c[:, None, :, 1]
+            parts.append(self.sign * (dx * dx + dy * dy - r[:, None, :] ** 2))
+        parts.extend(e(q).unsqueeze(-1) for e in self.expressions)
+        if not parts:
+            return q.new_zeros((*q.shape[:-1], 0))
+        values = torch.cat(parts, dim=-1) if len(parts) > 1 else parts[0]
+        return values - self.margin if self.margin else values
+
+    def floats(self, row: int) -> "FloatBarriers":
+        """Instance ``row``'s barriers on floats (made once per instance)."""
+        if row not in self._floats:
+            circles = []
+            if self.centers is not None:
+                circles = [(float(c[0]), float(c[1]), float(r) * float(r))
+                           for c, r in zip(self.centers[row].tolist(), self.radii[row].tolist())]
+            self._floats[row] = FloatBarriers(circles, self.sign, self.position,
+                                              [e.float_gradient() for e in self.expressions], self.margin,
+                                              self, row)
+        return self._floats[row]
+
+
+class FloatBarriers:
+    """One instance's barriers on Python floats: ``values(q)`` and ``with_gradients(q, n)``."""
+
+    def __init__(self, circles: list[tuple[float, float, float]], sign: float, position: tuple[int, int],
+                 gradients: list[Callable], margin: float, parent: BarrierSet, row: int):
+        self.circles, self.sign, self.position = circles, sign, position
+        self.gradients, self.margin = gradients, margin
+        self.parent, self.row = parent, row
+
+    def __len__(self) -> int:
+        return len(self.circles) + len(self.gradients)
+
+    def values(self, q: Sequence[float]) -> list[float]:
+        ix, iy = self.position
+        x, y, sign, margin = q[ix], q[iy], self.sign, self.margin
+        out = [sign * ((x - xo) * (x - xo) + (y - yo) * (y - yo) - r2) - margin for xo, yo, r2 in self.circles]
+        out.extend(g(q)[0] - margin for g in self.gradients)
+        return out
+
+    def with_gradients(self, q: Sequence[float]) -> tuple[list[float], list[list[float]]]:
+        """Values ``(L,)`` and gradients in the state, ``L`` rows of ``n``."""
+        ix, iy = self.position
+        n = len(q)
+        x, y, sign, margin = q[ix], q[iy], self.sign, self.margin
+        values, grads = [], []
+        for xo, yo, r2 in self.circles:
+            dx, dy = x - xo, y - yo
+            values.append(sign * (dx * dx + dy * dy - r2) - margin)
+            row = [0.0] * n
+            row[ix], row[iy] = 2.0 * sign * dx, 2.0 * sign * dy
+            grads.append(row)
+        for g in self.gradients:
+            v, d = g(q)
+            values.append(v - margin)
+            grads.append(list(d))
+        return values, grads
+
+    def torch(self) -> BarrierFn:
+        """This instance alone as a batched ``BarrierFn`` (the multi-start fallback)."""
+        parent, index = self.parent, torch.tensor([self.row])
+
+        def barrier(q: torch.Tensor, rows: torch.Tensor | None = None) -> torch.Tensor:
+            return parent(q, index if rows is None else index[rows.cpu()].to(rows.device))
+
+        return barrier
+
+
 def circle_barriers(centers: torch.Tensor, radii: torch.Tensor, position: tuple[int, int] = (0, 1),
-                    inside: bool = False) -> BarrierFn:
+                    inside: bool = False) -> BarrierSet:
     """Barriers ``(x - xo)^2 + (y - yo)^2 - r^2`` (outside each circle) for obstacles ``(B, L, 2)``, ``(B, L)``.
 
     ``inside=True`` gives ``r^2 - (x - xo)^2 - (y - yo)^2`` (stay inside each disc).
     """
-    ix, iy = position
-    sign = -1.0 if inside else 1.0
-
-    def barrier(q: torch.Tensor, rows: torch.Tensor | None = None) -> torch.Tensor:
-        c, r = centers.to(q), radii.to(q)
-        if rows is not None:
-            c, r = c[rows], r[rows]
-        dx = q[..., ix, None] - c[:, None, :, 0]
-        dy = q[..., iy, None] - c[:, None, :, 1]
-        return sign * (dx * dx + dy * dy - r[:, None, :] ** 2)
-
-    return barrier
+    return BarrierSet(centers, radii, position=position, inside=inside)
 
 
 _SUBSETS: dict[tuple[int, int], list[torch.Tensor]] = {}
@@ -138,16 +242,116 @@ def solve_box_qp(target: torch.Tensor, weights: torch.Tensor, G: torch.Tensor, h
     return u, any_feasible
 
 
+def solve_qp_2d(target: Sequence[float], weights: Sequence[float], G: Sequence[Sequence[float]],
+                h: Sequence[float], tol: float = 1e-9, guess: tuple[int, ...] | None = None
+                ) -> tuple[list[float], bool, tuple[int, ...]]:
+    """``solve_box_qp`` for one instance with one or two controls, on Python floats.
+
+    The same enumeration in closed form: the target, its ``W``-projection onto each constraint's
+    line, and (two controls) each intersection of two independent lines; candidates whose KKT
+    multipliers are negative cannot be the optimum and are dropped, the rest are tried cheapest
+    first and the first feasible one is the optimum. ``guess``, an active set (indices of ``G``'s
+    rows, e.g. the last SQP iteration's), is tried first: a feasible candidate with non-negative
+    multipliers is a KKT point, the optimum of a strictly convex QP. Returns ``(u, feasible, active
+    set)``; with no feasible candidate, the least violating one.
+    """
+    m = len(target)
+    if m == 1:
+        G, target, weights = [(g[0], 0.0) for g in G], [target[0], 0.0], [weights[0], 1.0]
+    elif m != 2:
+        raise ValueError(f"solve_qp_2d takes one or two controls, got {m}")
+    t0, t1 = target
+    w0, w1 = weights
+    i0, i1 = 1.0 / w0, 1.0 / w1
+    rows = [(a, b, hj, a * a * i0 + b * b * i1, hj + tol * (1.0 + abs(hj))) for (a, b), hj in zip(G, h)]
+    out = (lambda u0, u1: [u0, u1]) if m == 2 else (lambda u0, u1: [u0])  # noqa: E731
+
+    def violation(u0: float, u1: float) -> float:
+        total = 0.0
+        for a, b, _, _, bound in rows:
+            slack = a * u0 + b * u1 - bound
+            if slack > 0:
+                total += slack
+        return total
+
+    def single(i: int) -> tuple[float, float, float] | None:
+        """The projection onto row i's line, where its multiplier is not negative: (cost, u)."""
+        a, b, hj, nj, _ = rows[i]
+        gap = a * t0 + b * t1 - hj
+        if nj > 0 and gap >= 0:
+            lam = gap / nj
+            return gap * lam, t0 - i0 * a * lam, t1 - i1 * b * lam
+        return None
+
+    def pair(i: int, j: int) -> tuple[float, float, float] | None:
+        """The intersection of rows i and j, where independent and both multipliers are not negative."""
+        a, b, hi_, ni, _ = rows[i]
+        c, d, hj, nj, _ = rows[j]
+        det = a * d - b * c
+        if det * det * i0 * i1 <= 1e-12 * ni * nj:  # (nearly) parallel: no point of its own
+            return None
+        u0, u1 = (hi_ * d - hj * b) / det, (a * hj - c * hi_) / det
+        r0, r1 = w0 * (t0 - u0), w1 * (t1 - u1)  # W (t - u) = mu_i g_i + mu_j g_j, mu >= 0
+        if (r0 * d - c * r1) / det >= 0 and (a * r1 - b * r0) / det >= 0:
+            return w0 * (u0 - t0) ** 2 + w1 * (u1 - t1) ** 2, u0, u1
+        return None
+
+    least, least_violation = (t0, t1), violation(t0, t1)
+    if least_violation == 0.0:
+        return list(target)[:m], True, ()
+    if guess:
+        found = single(guess[0]) if len(guess) == 1 else pair(*guess) if m == 2 and len(guess) == 2 else None
+        if found is not None and violation(found[1], found[2]) == 0.0:
+            return out(found[1], found[2]), True, guess
+    # one active constraint: the projection onto its line; its cost bounds every point of the line
+    bounds = []
+    for a, b, hj, nj, _ in rows:
+        gap = a * t0 + b * t1 - hj
+        bounds.append(gap * gap / nj if nj > 0 else math.inf)
+    best, best_cost, best_set = None, math.inf, ()
+    for i in sorted(range(len(rows)), key=bounds.__getitem__):
+        found = single(i)
+        if found is None:
+            continue
+        v = violation(found[1], found[2])
+        if v == 0.0:
+            best, best_cost, best_set = found[1:], found[0], (i,)
+            break
+        if v < least_violation:
+            least, least_violation = found[1:], v
+    if m == 2:  # two active constraints: a point no cheaper than either line's bound
+        pairs = []
+        for i in range(len(rows)):
+            if bounds[i] < best_cost:
+                for j in range(i + 1, len(rows)):
+                    if bounds[j] < best_cost:
+                        found = pair(i, j)
+                        if found is not None and found[0] < best_cost:
+                            pairs.append((found, (i, j)))
+        for found, ij in sorted(pairs):
+            v = violation(found[1], found[2])
+            if v == 0.0:
+                best, best_cost, best_set = found[1:], found[0], ij
+                break
+            if v < least_violation:
+                least, least_violation = found[1:], v
+    if best is not None:
+        return out(*best), True, best_set
+    return out(*least), False, ()
+
+
 class CbfFilter:
     """Makes reference controls safe for ``dynamics`` under barriers with rates ``alpha``.
 
     ``weights`` are the cost's diagonal (case study 1: ``(1, 0.03)``). ``alpha`` is one number or
     one per barrier. ``lattice`` is the number of points per control of the fallback lattice.
+    ``fast=False`` makes every batch take the batched multi-start SQP (as on CUDA).
     """
 
     def __init__(self, dynamics: Dynamics, *, alpha: float | Sequence[float], weights: Sequence[float] | None = None,
-                 max_iterations: int = 12, step_tol: float = 1e-10, lattice: int | None = None):
+                 max_iterations: int = 12, step_tol: float = 1e-10, lattice: int | None = None, fast: bool = True):
         self.dynamics = dynamics
+        self.fast = fast
         self.alpha = alpha
         self.weights = tuple(float(w) for w in (weights or [1.0] * dynamics.m))
         if len(self.weights) != dynamics.m or min(self.weights) <= 0:
@@ -158,6 +362,8 @@ class CbfFilter:
         self.max_iterations = max_iterations
         self.step_tol = step_tol
         self.lattice = lattice or max(3, int(round(4096 ** (1.0 / dynamics.m))))
+        self.coarse = max(3, int(round(81 ** (1.0 / dynamics.m))))  # the fast path's lattice: 9 x 9 for two controls
+        self._fractions = [0.5 ** i for i in range(11)]
         self._constants: dict[tuple, tuple[torch.Tensor, torch.Tensor, torch.Tensor]] = {}
 
     def _alpha(self, like: torch.Tensor, L: int) -> torch.Tensor | float:
@@ -165,7 +371,118 @@ class CbfFilter:
             return float(self.alpha)
         return torch.as_tensor(self.alpha, dtype=like.dtype, device=like.device)
 
+    def one(self, q: Sequence[float], u_ref: Sequence[float], barriers: FloatBarriers) -> OneResult:
+        """The filter for one robot on floats: the fast path (SQP from the clipped reference with
+        exact Jacobians and the closed-form QP), and the multi-start SQP where the fast path's
+        control fails the true constraint."""
+        dyn = self.dynamics
+        step = dyn.float_step
+        if step is None or dyn.m > 2:
+            raise ValueError(f"the one-robot filter needs a model with a float step and at most two controls "
+                             f"({dyn.name})")
+        lo, hi = dyn.u_low, dyn.u_high
+        L = len(barriers)
+        alphas = [float(self.alpha)] * L if isinstance(self.alpha, (int, float)) else [float(a) for a in self.alpha]
+        bq = barriers.values(q)
+        need = [(1.0 - a) * b for a, b in zip(alphas, bq)]
+        u_clip = [min(max(v, a), b) for v, a, b in zip(u_ref, lo, hi)]
+        c = [b - n for b, n in zip(barriers.values(step(q, u_clip)[0]), need)]
+        if all(ci >= 0 for ci in c):
+            return OneResult(u_clip, False, True, bq, c, 0, False)
+        # from the clipped reference (full steps); then, where a point of a coarse lattice over the
+        # box is safe and cheaper than that answer (or that answer is unsafe: near an obstacle the
+        # linearisation at the reference may have no feasible point), from the cheapest such point,
+        # with steps cut back so that the iterates stay safe and get no costlier. The answer is
+        # never costlier than a safe point of the lattice.
+        cost = lambda v: sum(wi * (a - t) ** 2 for wi, a, t in zip(self.weights, v, u_ref))  # noqa: E731
+        safe = lambda v: all(b >= n for b, n in zip(barriers.values(step(q, v)[0]), need))  # noqa: E731
+        u, iterations = self._float_sqp(q, u_clip, u_ref, need, barriers, False)
+        best, best_cost = (u, cost(u)) if safe(u) else (None, math.inf)
+        for _, point in self._coarse_cheaper(u_ref, best_cost):
+            if safe(point):
+                u, it = self._float_sqp(q, point, u_ref, need, barriers, True)
+                iterations += it
+                if cost(u) < best_cost and safe(u):
+                    best, best_cost = u, cost(u)
+                break
+        if best is not None:
+            c = [b - n for b, n in zip(barriers.values(step(q, best)[0]), need)]
+            changed = max(abs(a - b) for a, b in zip(best, u_clip)) > 1e-12
+            return OneResult(best, changed, True, bq, c, iterations, False)
+        # the fast path found no verified-safe control: the multi-start SQP on this instance
+        like = torch.float64
+        res = self._batched(torch.tensor([list(q)], dtype=like), torch.tensor([list(u_ref)], dtype=like),
+                            barriers.torch())
+        return OneResult(res.control[0].tolist(), bool(res.changed[0]), bool(res.feasible[0]), bq,
+                         res.constraint[0].tolist(), iterations + int(res.iterations[0]), bool(res.fallback[0]))
+
+    def _coarse_cheaper(self, u_ref: Sequence[float], bound: float) -> list[tuple[float, list[float]]]:
+        """The points of the fast path's lattice over the box (9 x 9 for two controls) that cost less
+        than ``bound``, cheapest first. The cost is a sum over the axes, so each axis is priced once."""
+        dyn, n = self.dynamics, self.coarse
+        axes = [[a + (b - a) * i / (n - 1) for i in range(n)] for a, b in zip(dyn.u_low, dyn.u_high)]
+        priced = [[(w * (v - t) ** 2, v) for v in axis] for axis, w, t in zip(axes, self.weights, u_ref)]
+        points = [(0.0, [])]
+        for axis in priced:
+            points = [(c + ca, [*p, v]) for c, p in points for ca, v in axis if c + ca < bound]
+        return sorted(points)
+
+    def _float_sqp(self, q, u, u_ref, need, barriers, descent: bool) -> tuple[list[float], int]:
+        """SQP on floats from ``u`` (``_sqp`` for one robot): the last iterate and the count."""
+        dyn = self.dynamics
+        step, m, lo, hi, w = dyn.float_step, dyn.m, dyn.u_low, dyn.u_high, self.weights
+        margin = [1e-9 * (1.0 + abs(n)) for n in need]
+        box_G = [[1.0 if i == j else 0.0 for j in range(m)] for i in range(m)]
+        box_G += [[-v for v in row] for row in box_G]
+        box_h = [*hi, *(-v for v in lo)]
+        cost = lambda v: sum(wi * (a - t) ** 2 for wi, a, t in zip(w, v, u_ref))  # noqa: E731
+        iterations, active = 0, None
+        for iterations in range(1, self.max_iterations + 1):
+            nxt, jf = step(q, u)
+            values, grads = barriers.with_gradients(nxt)
+            # c + J (u' - u) >= margin  <=>  -J u' <= c - J u - margin, with J = db/dq' dq'/du
+            J = [[sum(gk * jf[k][j] for k, gk in enumerate(g)) for j in range(m)] for g in grads]
+            G = [[-v for v in row] for row in J] + box_G
+            h = [v - n - sum(a * b for a, b in zip(row, u)) - mg for v, n, row, mg in zip(values, need, J, margin)]
+            u_new, ok, active = solve_qp_2d(u_ref, w, G, h + box_h, guess=active)
+            if not ok:
+                break
+            if descent:  # the first of 1, 1/2, ..., 1/1024 of the step that stays safe and no costlier
+                base_cost, accepted = cost(u) + 1e-15, None
+                for f in self._fractions:
+                    trial = [a + f * (b - a) for a, b in zip(u, u_new)]
+                    if cost(trial) <= base_cost and all(
+                            b >= n for b, n in zip(barriers.values(step(q, trial)[0]), need)):
+                        accepted = trial
+                        break
+                if accepted is None:
+                    break
+                u_new = accepted
+            moved = max(abs(a - b) for a, b in zip(u_new, u))
+            u = u_new
+            if moved <= self.step_tol * (1.0 + max(abs(v) for v in u)):
+                break
+        return [min(max(v, a), b) for v, a, b in zip(u, lo, hi)], iterations  # the QP meets the box to 1e-9
+
     def __call__(self, q: torch.Tensor, u_ref: torch.Tensor, barrier: BarrierFn) -> CbfResult:
+        """The filter for a batch. On the CPU in float64, with a model that has a float step and at
+        most two controls and a ``BarrierSet``, every instance takes ``one`` (so that an instance's
+        answer does not depend on the batch it is in); otherwise the batched multi-start SQP."""
+        if not self.takes_fast_path(u_ref, barrier):
+            return self._batched(q, u_ref, barrier)
+        out = [self.one(qi, ui, barrier.floats(i)) for i, (qi, ui) in enumerate(zip(q.tolist(), u_ref.tolist()))]
+        floats = lambda key: torch.tensor([getattr(r, key) for r in out], dtype=u_ref.dtype)  # noqa: E731
+        flags = lambda key: torch.tensor([getattr(r, key) for r in out], dtype=torch.bool)  # noqa: E731
+        return CbfResult(floats("control"), flags("changed"), flags("feasible"),
+                         floats("barrier").reshape(len(out), -1), floats("constraint").reshape(len(out), -1),
+                         torch.tensor([r.iterations for r in out], dtype=torch.long), flags("fallback"))
+
+    def takes_fast_path(self, u_ref: torch.Tensor, barrier: BarrierFn) -> bool:
+        """Whether ``__call__`` runs ``one`` on these inputs (CPU, float64, float model, ``BarrierSet``)."""
+        return (self.fast and isinstance(barrier, BarrierSet) and self.dynamics.float_step is not None
+                and self.dynamics.m <= 2 and u_ref.dtype == torch.float64 and u_ref.device.type == "cpu")
+
+    def _batched(self, q: torch.Tensor, u_ref: torch.Tensor, barrier: BarrierFn) -> CbfResult:
         dyn = self.dynamics
         B, m = u_ref.shape
         key = (u_ref.dtype, u_ref.device)

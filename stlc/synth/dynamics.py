@@ -32,6 +32,9 @@ def _error(message: str) -> StlDynamicsError:
 
 StepFn = Callable[[torch.Tensor, torch.Tensor], torch.Tensor]
 RolloutFn = Callable[[torch.Tensor, torch.Tensor], torch.Tensor]
+#: ``(q, u) -> (q', dq'/du)`` for one state and control as Python floats: the next state ``(n,)`` and
+#: its Jacobian in the controls, ``n`` rows of ``m`` (the CBF filter's one-robot fast path).
+FloatStepFn = Callable[[Sequence[float], Sequence[float]], tuple[list[float], list[list[float]]]]
 
 
 @dataclass(frozen=True)
@@ -40,7 +43,9 @@ class Dynamics:
 
     ``step(q, u)`` maps ``(B, n)``, ``(B, m)`` to ``(B, n)``. ``rollout(q0, u)`` maps ``(B, n)`` and
     ``(B, H, m)`` to the states ``(B, H + 1, n)`` including ``q0``. ``matrices`` holds ``(A, B)``
-    for linear models (the next state is then affine in ``u``).
+    for linear models (the next state is then affine in ``u``). ``float_step``, where a model has
+    one, is the same step for one robot on Python floats with its exact Jacobian in ``u``: a
+    controller for one robot runs on it without torch's per-call overhead.
     """
 
     name: str
@@ -53,6 +58,7 @@ class Dynamics:
     matrices: tuple[np.ndarray, np.ndarray] | None = field(default=None, repr=False, compare=False)
     dt: float = 1.0
     description: str = ""
+    float_step: FloatStepFn | None = field(default=None, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         m = len(self.control_names)
@@ -128,10 +134,31 @@ def _unicycle_rollout(q0: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
     return torch.stack([x, y, theta], dim=-1)
 
 
+def _unicycle_float_step(q: Sequence[float], u: Sequence[float]) -> tuple[list[float], list[list[float]]]:
+    """The unicycle step for one robot with its Jacobian in ``(v, omega)``.
+
+    ``s(h) = sin(h)/h`` at ``h = omega/2``; ``s'(h) = (h cos h - sin h)/h^2`` cancels for small
+    ``h``, where its series ``-h/3 + h^3/30 - h^5/840`` is used (exact to rounding below 0.01).
+    """
+    x, y, theta = q
+    v, omega = u
+    h = 0.5 * omega
+    if h == 0.0:
+        s, ds = 1.0, 0.0
+    else:
+        s = math.sin(h) / h
+        h2 = h * h
+        ds = (h * math.cos(h) - math.sin(h)) / h2 if abs(h) > 1e-2 else h * (h2 * (1.0 / 30.0 - h2 / 840.0) - 1.0 / 3.0)
+    c, sn = math.cos(theta + h), math.sin(theta + h)
+    nxt = [x + v * c * s, y + v * sn * s, theta + omega]
+    jac = [[c * s, 0.5 * v * (c * ds - sn * s)], [sn * s, 0.5 * v * (sn * ds + c * s)], [0.0, 1.0]]
+    return nxt, jac
+
+
 def unicycle(v: tuple[float, float] = (0.0, 1.0), omega: tuple[float, float] = (-0.5, 0.5)) -> Dynamics:
     """Case study 1's unicycle, ``q = (x, y, theta)``, ``u = (v, omega)``, time step 1."""
     return Dynamics("unicycle", ("x", "y", "theta"), ("v", "omega"), (v[0], omega[0]), (v[1], omega[1]),
-                    _unicycle_step, _unicycle_rollout,
+                    _unicycle_step, _unicycle_rollout, float_step=_unicycle_float_step,
                     description="x' = x + v/w (sin(th + w) - sin th), y' = y + v/w (cos th - cos(th + w)), th' = th + w")
 
 
@@ -193,7 +220,19 @@ def _linear(name: str, A, B, states: Sequence[str], controls: Sequence[str], low
         raise _error(f"{name}: A and B must be finite")
     step, rollout = _linear_functions(A, B)
     return Dynamics(name, tuple(states), tuple(controls), tuple(float(v) for v in low), tuple(float(v) for v in high),
-                    step, rollout, matrices=(A, B), dt=dt, description=description)
+                    step, rollout, matrices=(A, B), dt=dt, description=description,
+                    float_step=_linear_float_step(A, B))
+
+
+def _linear_float_step(A: np.ndarray, B: np.ndarray) -> FloatStepFn:
+    """``q' = A q + B u`` for one robot on floats; the Jacobian is ``B``."""
+    rows = [([float(a) for a in ar], [float(b) for b in br]) for ar, br in zip(A, B)]
+    jac = [[float(b) for b in br] for br in B]
+
+    def step(q: Sequence[float], u: Sequence[float]) -> tuple[list[float], list[list[float]]]:
+        return [sum(a * x for a, x in zip(ar, q)) + sum(b * v for b, v in zip(br, u)) for ar, br in rows], jac
+
+    return step
 
 
 def single_integrator(bound: float = 0.6, states: Sequence[str] = ("x", "y"),

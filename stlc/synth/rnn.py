@@ -84,6 +84,14 @@ class NumpyStepper:
         self.h = [np.zeros(self.hidden) for _ in self.W]
         self.c = [np.zeros(self.hidden) for _ in self.W]
 
+    def copy(self) -> "NumpyStepper":
+        """A stepper in the same state that runs on alone (the weights are shared, never written)."""
+        other = object.__new__(NumpyStepper)
+        other.__dict__.update(self.__dict__)
+        other.h, other.c = list(self.h), list(self.c)  # each step replaces the arrays, never writes them
+        return other
+
+
     def __call__(self, q: np.ndarray) -> np.ndarray:
         x = (q - self.mean) * self.inv_std
         H = self.hidden
@@ -93,6 +101,29 @@ class NumpyStepper:
             self.c[i] = gf * self.c[i] + gi * np.tanh(g[2 * H:3 * H])
             self.h[i] = x = go * np.tanh(self.c[i])
         return self.mid + self.half * np.tanh(self.head_W @ x + self.head_b)
+
+
+class _Steps:
+    """The policy in closed loop for a batch: ``steps(states (E, n)) -> controls (E, m)``, carrying the
+    LSTM's state; ``copy()`` continues from the same state on its own (a look-ahead)."""
+
+    def __init__(self, policy: LstmPolicy, one: bool):
+        self.policy = policy
+        self.numpy = policy.stepper() if one else None  # one robot: numpy, no torch overhead
+        self.hidden = None
+
+    def __call__(self, states: torch.Tensor) -> torch.Tensor:
+        if self.numpy is not None:
+            return torch.from_numpy(self.numpy(states[0].cpu().numpy())).to(states)[None]
+        with torch.no_grad():
+            u, self.hidden = self.policy.step(states, self.hidden)
+        return u
+
+    def copy(self) -> "_Steps":
+        other = object.__new__(_Steps)
+        other.policy, other.hidden = self.policy, self.hidden  # torch's LSTM never writes its state in place
+        other.numpy = self.numpy.copy() if self.numpy is not None else None
+        return other
 
 
 @dataclass(frozen=True)
@@ -287,46 +318,38 @@ class RnnController:
         if self.guard:
             batch.handovers = torch.zeros(len(indices), K, dtype=torch.bool)
             batch.predicted = torch.full((len(indices), K), math.nan, dtype=torch.float64)
-        alone = self.policy.stepper() if len(indices) == 1 and not self.guard else None  # numpy, no torch overhead
-        hidden = None
+        steps = _Steps(self.policy, one=len(indices) == 1)
         forecast = None  # the last look-ahead: its states (E, K + 1, n) and robustness (E,)
         for k in range(K):
             t0 = time.perf_counter()
-            if alone is not None:
-                u_ref = torch.from_numpy(alone(batch.states[0, k].cpu().numpy())).to(batch.states)[None]
-            else:
-                with torch.no_grad():
-                    u_ref, hidden = self.policy.step(batch.states[:, k], hidden)
-                if self.guard:
-                    u_ref, forecast = self._guarded(batch, k, u_ref, hidden, forecast)
+            u_ref = steps(batch.states[:, k])
+            if self.guard:
+                u_ref, forecast = self._guarded(batch, k, u_ref, steps, forecast)
             batch.step(k, u_ref, t0, time.perf_counter())
         return batch.results()
 
-    def lookahead(self, batch, k: int, u_first: torch.Tensor, hidden
+    def lookahead(self, batch, k: int, u_first: torch.Tensor, steps: _Steps
                   ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        """The RNN+CBF loop rolled out from step ``k`` (first control ``u_first``, the LSTM state
-        after reading ``q_k``) on the nominal model: its robustness on the whole trajectory ``(E,)``,
-        its reference controls ``(E, K - k, m)`` and its states ``(E, K + 1, n)``."""
+        """The RNN+CBF loop rolled out from step ``k`` (first control ``u_first``; ``steps``, the
+        policy after reading ``q_k``, is copied, not advanced) on the nominal model: its robustness
+        on the whole trajectory ``(E,)``, its reference controls ``(E, K - k, m)`` and its states
+        ``(E, K + 1, n)``. Each step is filtered and stepped exactly as ``EpisodeBatch.step`` does."""
         synth, dyn, K = self.synth, self.synth.dynamics, self.synth.K
+        steps = steps.copy()
         with torch.no_grad():
             states = batch.states.clone()
             controls = []
             u = u_first
             for j in range(k, K):
                 if j > k:
-                    u, hidden = self.policy.step(states[:, j], hidden)
+                    u = steps(states[:, j])
                 controls.append(u)
-                if synth.cbf is not None:
-                    applied = synth.cbf(states[:, j], u, batch.barrier).control
-                else:
-                    lo, hi = dyn.bounds(u)
-                    applied = torch.minimum(torch.maximum(u, lo), hi)
-                states[:, j + 1] = dyn.step(states[:, j], applied)
+                states[:, j + 1] = dyn.step(states[:, j], batch.safe_control(states[:, j], u)[0])
             semantics = synth.scenario.semantics if synth.scenario.semantics in synth.final else "standard"
             robustness = synth.final[semantics](synth.to_spec(states))
         return robustness, torch.stack(controls, dim=1), states
 
-    def _guarded(self, batch, k: int, u_rnn: torch.Tensor, hidden, forecast):
+    def _guarded(self, batch, k: int, u_rnn: torch.Tensor, steps: _Steps, forecast):
         """The reference control of step ``k`` (the RNN's, or the planner's where the look-ahead
         fails) and the look-ahead it was decided on.
 
@@ -341,7 +364,7 @@ class RnnController:
             if risky.numel() == 0:
                 batch.predicted[:, k] = predicted.cpu().double()
                 return u_rnn, forecast
-        predicted, rollout, states = self.lookahead(batch, k, u_rnn, hidden)
+        predicted, rollout, states = self.lookahead(batch, k, u_rnn, steps)
         forecast = (states, predicted)
         batch.predicted[:, k] = predicted.cpu().double()
         risky = (predicted <= self.margin).nonzero().squeeze(-1)

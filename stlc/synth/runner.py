@@ -26,7 +26,7 @@ from ..compile.expression import Expression
 from ..errors import StlDynamicsError
 from ..nesting import deep
 from ..parse.document import Document
-from .cbf import CbfFilter, circle_barriers
+from .cbf import BarrierSet, CbfFilter
 from .dynamics import Dynamics, make_dynamics
 from .methods import get_method
 from .reference import synth_error
@@ -150,7 +150,10 @@ class EpisodeBatch:
         self.reference_seconds: list[float] = []
         self.cbf_seconds: list[float] = []
         self.control_seconds = 0.0  # what the controller costs: solves, filter, steps (not the monitor)
-        self._monitor = PrefixMonitor(synth.spec, synth.scenario.semantics, batch=E)
+        self._monitor = synth.monitors.get(E)  # compiled once per batch size, reset for each batch
+        if self._monitor is None:
+            self._monitor = synth.monitors[E] = PrefixMonitor(synth.spec, synth.scenario.semantics, batch=E)
+        self._monitor.reset()
         self.intervals: list[list[tuple[float, float, str]]] = [[] for _ in range(E)]
         self._observe(0)
 
@@ -159,17 +162,28 @@ class EpisodeBatch:
         for e, out in enumerate(self.intervals):
             out.append((float(v.lower[e]), float(v.upper[e]), v.verdict[e]))
 
+    def safe_control(self, q: torch.Tensor, u_ref: torch.Tensor
+                     ) -> tuple[torch.Tensor, torch.Tensor | None, torch.Tensor | None]:
+        """The control to apply at states ``q`` for ``u_ref``: the CBF filter's (with its changed and
+        feasible flags) or, without barriers, ``u_ref`` clipped to the box (flags ``None``)."""
+        synth = self.synth
+        if synth.cbf is None:
+            lo, hi = synth.dynamics.bounds(u_ref)
+            return torch.minimum(torch.maximum(u_ref, lo), hi), None, None
+        if q.shape[0] == 1 and synth.cbf.takes_fast_path(u_ref, self.barrier):
+            # one robot: the filter on floats without building a batch's tensors
+            r = synth.cbf.one(q[0].tolist(), u_ref[0].tolist(), self.barrier.floats(0))
+            return torch.tensor([r.control], dtype=u_ref.dtype), torch.tensor([r.changed]), torch.tensor([r.feasible])
+        res = synth.cbf(q, u_ref, self.barrier)
+        return res.control.detach(), res.changed.cpu(), res.feasible.cpu()
+
     def step(self, k: int, u_ref: torch.Tensor, t0: float, t1: float) -> None:
         """Filter ``u_ref`` (made between ``t0`` and ``t1``), apply it, step; record everything."""
-        synth, dyn, E = self.synth, self.synth.dynamics, len(self.indices)
+        dyn, E = self.synth.dynamics, len(self.indices)
         self.reference[:, k] = u_ref
-        if synth.cbf is not None:
-            res = synth.cbf(self.states[:, k], u_ref, self.barrier)
-            u = res.control.detach()
-            self.changed[:, k], self.feasible[:, k] = res.changed.cpu(), res.feasible.cpu()
-        else:
-            lo, hi = dyn.bounds(u_ref)
-            u = torch.minimum(torch.maximum(u_ref, lo), hi)
+        u, changed, feasible = self.safe_control(self.states[:, k], u_ref)
+        if changed is not None:
+            self.changed[:, k], self.feasible[:, k] = changed, feasible
         t2 = time.perf_counter()
         self.applied[:, k] = u
         with torch.no_grad():
@@ -231,6 +245,7 @@ class Synthesizer:
         n_barriers = len(self.barrier_names)
         self.cbf = (CbfFilter(self.dynamics, alpha=scenario.alpha, weights=scenario.weights) if n_barriers else None)
         self.final = {s: compile_spec(self.spec, s, check_finite=False) for s in REPORTED_SEMANTICS}
+        self.monitors: dict[int, Any] = {}  # prefix monitors by batch size (EpisodeBatch)
 
     def _make_dynamics(self, name: str | None) -> Dynamics:
         """The named model with the scenario's options; errors point at the scenario's [dynamics]."""
@@ -285,7 +300,7 @@ class Synthesizer:
         generator = torch.Generator().manual_seed(int(rng.integers(0, 2**62)))
         return EpisodeDraw(q0, obstacles, w, generator)
 
-    def barrier_fn(self, draws: list[EpisodeDraw]) -> Callable[[torch.Tensor, torch.Tensor | None], torch.Tensor]:
+    def barrier_fn(self, draws: list[EpisodeDraw]) -> BarrierSet:
         """``b(q, rows) -> (..., L)``: every barrier of the episodes ``draws`` (obstacles, then the
         scenario's barrier expressions, less the CBF margin) at states ``q``."""
         n_obs = len(self.scenario.obstacles)
@@ -293,19 +308,7 @@ class Synthesizer:
                                dtype=self.dtype, device=self.device)
         radii = torch.tensor([[r for _, r in d.obstacles] for d in draws], dtype=self.dtype,
                              device=self.device).reshape(len(draws), n_obs)
-        circles = circle_barriers(centers, radii) if n_obs else None
-        exprs = self.barrier_exprs
-        margin = self.scenario.cbf_margin
-
-        def barrier(q: torch.Tensor, rows: torch.Tensor | None = None) -> torch.Tensor:
-            parts = []
-            if circles is not None:
-                parts.append(circles(q, rows))
-            parts.extend(e(q).unsqueeze(-1) for e in exprs)
-            values = torch.cat(parts, dim=-1)
-            return values - margin if margin else values
-
-        return barrier
+        return BarrierSet(centers, radii, expressions=self.barrier_exprs, margin=self.scenario.cbf_margin)
 
     # -- episodes
     def run_batch(self, indices: list[int], seed: int,

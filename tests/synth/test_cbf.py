@@ -11,7 +11,7 @@ import torch
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from stlc.synth.cbf import CbfFilter, circle_barriers, solve_box_qp
+from stlc.synth.cbf import CbfFilter, circle_barriers, solve_box_qp, solve_qp_2d
 from stlc.synth.dynamics import double_integrator, single_integrator, unicycle
 
 f64 = torch.float64
@@ -44,23 +44,81 @@ def _random_case(seed: int, B: int, dyn):
     return q[inside], u_ref[inside], circle_barriers(centers[inside], radii[inside])
 
 
+@pytest.mark.parametrize("fast", [False, True], ids=["multistart", "fast"])
 @pytest.mark.parametrize("make, weights, alpha", [(unicycle, (1.0, 0.03), 0.7),
                                                    (lambda: single_integrator(bound=0.6), (1.0, 1.0), 0.8)])
 @given(seed=st.integers(0, 2**31 - 1))
 @settings(max_examples=6, deadline=None)
-def test_never_unsafe_when_a_safe_control_exists_and_as_good_as_brute_force(make, weights, alpha, seed) -> None:
+def test_never_unsafe_when_a_safe_control_exists_and_as_good_as_brute_force(make, weights, alpha, fast, seed) -> None:
+    """Both paths are never unsafe when a safe control exists. The multi-start SQP is as good as a
+    201^2 lattice; the fast path (a local optimum) is as good as its own 9^2 lattice, and where the
+    multi-start found another local optimum, the two answers are both safe."""
     dyn = make()
     q, u_ref, barrier = _random_case(seed, 300, dyn)
-    res = CbfFilter(dyn, alpha=alpha, weights=weights)(q, u_ref, barrier)
-    exists, best = _lattice_best(dyn, q, u_ref, barrier, alpha, weights)
+    filt = CbfFilter(dyn, alpha=alpha, weights=weights, fast=fast)
+    res = filt(q, u_ref, barrier)
+    assert filt.takes_fast_path(u_ref, barrier) == fast
+    exists, best = _lattice_best(dyn, q, u_ref, barrier, alpha, weights, n=201 if not fast else filt.coarse)
     # the true constraint, recomputed here, at the returned control
     c = barrier(dyn.step(q[:, None], res.control[:, None]), None)[:, 0] - (1 - alpha) * barrier(q[:, None], None)[:, 0]
     lo, hi = dyn.bounds(q)
     assert ((res.control >= lo - 1e-12) & (res.control <= hi + 1e-12)).all()
     assert bool((res.feasible == (c >= 0).all(-1)).all()), "feasible must mean verified safe"
-    assert bool(res.feasible[exists].all()), "a safe control existed but the filter returned an unsafe one"
+    if not fast:
+        assert bool(res.feasible[exists].all()), "a safe control existed but the filter returned an unsafe one"
+    else:  # a safe control on the fine lattice: the fast path (or the multi-start it falls back to) finds one
+        fine, _ = _lattice_best(dyn, q, u_ref, barrier, alpha, weights)
+        assert bool(res.feasible[fine].all()), "a safe control existed but the filter returned an unsafe one"
     ours = ((res.control - u_ref) ** 2 * torch.tensor(weights, dtype=f64)).sum(-1)
-    assert bool((ours[exists] <= best[exists] + 1e-6).all()), "worse than a 201^2 lattice"
+    assert bool((ours[exists] <= best[exists] + 1e-6).all()), "worse than the lattice"
+
+
+def test_the_fast_path_is_the_multistart_answer_on_a_convex_problem() -> None:
+    """Case study 2's filter (stay in a disc, single integrator) is convex: one local optimum, so the
+    fast path and the multi-start SQP agree."""
+    dyn = single_integrator(bound=0.6)
+    rng = np.random.default_rng(9)
+    B = 200
+    r = np.sqrt(rng.uniform(0, 0.95, B))
+    ang = rng.uniform(0, 2 * np.pi, B)
+    q = torch.tensor(np.stack([2 + r * np.cos(ang), 2 + r * np.sin(ang)], -1))
+    u_ref = torch.tensor(rng.uniform(-0.8, 0.8, (B, 2)))
+    disc = circle_barriers(torch.tensor([[[2.0, 2.0]]] * B, dtype=f64), torch.ones(B, 1, dtype=f64), inside=True)
+    fast = CbfFilter(dyn, alpha=0.8)(q, u_ref, disc)
+    multi = CbfFilter(dyn, alpha=0.8, fast=False)(q, u_ref, disc)
+    assert bool(fast.feasible.all()) and bool(multi.feasible.all()) and bool(fast.changed.any())
+    cost = lambda r: ((r.control - u_ref) ** 2).sum(-1)  # noqa: E731
+    assert torch.allclose(cost(fast), cost(multi), rtol=1e-8, atol=1e-10)  # the optimum (its cost is flat near it)
+    assert torch.allclose(fast.control, multi.control, atol=1e-4)
+    assert torch.equal(fast.changed, multi.changed)
+
+
+def test_one_robot_alone_gets_the_answer_it_gets_in_a_batch() -> None:
+    dyn = unicycle()
+    q, u_ref, barrier = _random_case(11, 40, dyn)
+    filt = CbfFilter(dyn, alpha=0.7, weights=(1, 0.03))
+    batch = filt(q, u_ref, barrier)
+    for i in range(q.shape[0]):
+        alone = filt.one(q[i].tolist(), u_ref[i].tolist(), barrier.floats(i))
+        assert alone.control == batch.control[i].tolist() and alone.feasible == bool(batch.feasible[i])
+
+
+def test_the_closed_form_qp_is_the_batched_qp() -> None:
+    rng = np.random.default_rng(4)
+    for _ in range(300):
+        c = int(rng.integers(1, 9))
+        G, h = rng.normal(size=(c, 2)), rng.uniform(-0.5, 1.0, size=c)
+        target, w = rng.normal(scale=2, size=2), rng.uniform(0.01, 2, size=2)
+        u, ok, active = solve_qp_2d(target.tolist(), w.tolist(), G.tolist(), h.tolist())
+        ut, okt = solve_box_qp(torch.tensor(target[None]), torch.tensor(w), torch.tensor(G[None]), torch.tensor(h[None]))
+        assert ok == bool(okt[0])
+        if ok:
+            assert u == pytest.approx(ut[0].tolist(), abs=1e-9)
+            # the answer's active set as a guess gives the same answer; a wrong guess changes nothing
+            assert solve_qp_2d(target.tolist(), w.tolist(), G.tolist(), h.tolist(), guess=active)[0] == u
+            for wrong in [(0,), (0, c - 1)] if c > 1 else [(0,)]:
+                again, ok2, _ = solve_qp_2d(target.tolist(), w.tolist(), G.tolist(), h.tolist(), guess=wrong)
+                assert ok2 and again == pytest.approx(u, abs=1e-9)
 
 
 def test_a_safe_reference_is_returned_clipped_and_unchanged() -> None:

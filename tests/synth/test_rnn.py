@@ -101,9 +101,10 @@ def test_the_guards_reused_lookahead_is_the_one_it_would_compute() -> None:
         def _guarded(self, batch, k, u_rnn, hidden, forecast):
             return super()._guarded(batch, k, u_rnn, hidden, None)
 
-    reused = RnnController(policy, synth, guard=True).run_batch([3, 4], seed=2)
-    fresh = Recomputing(policy, synth, guard=True).run_batch([3, 4], seed=2)
-    for a, b in zip(reused, fresh):
-        assert np.array_equal(a.states, b.states) and np.array_equal(a.handovers, b.handovers)
-        assert np.array_equal(a.predicted, b.predicted)
-    assert not all(a.handovers.all() for a in reused)  # some steps were the network's: the reuse was exercised
+    for indices in ([3, 4], [3]):  # a batch, and one robot (numpy network, the filter's fast path)
+        reused = RnnController(policy, synth, guard=True).run_batch(indices, seed=2)
+        fresh = Recomputing(policy, synth, guard=True).run_batch(indices, seed=2)
+        for a, b in zip(reused, fresh):
+            assert np.array_equal(a.states, b.states) and np.array_equal(a.handovers, b.handovers)
+            assert np.array_equal(a.predicted, b.predicted)
+        assert not all(a.handovers.all() for a in reused)  # some steps were the network's: the reuse was exercised
