@@ -44,6 +44,15 @@ def _random_case(seed: int, B: int, dyn):
     return q[inside], u_ref[inside], circle_barriers(centers[inside], radii[inside])
 
 
+def _in_disc(seed: int, B: int, reach: float) -> tuple[torch.Tensor, torch.Tensor]:
+    """States uniform over most of case study 2's safe disc, references uniform in [-reach, reach]^2."""
+    rng = np.random.default_rng(seed)
+    r = np.sqrt(rng.uniform(0, 0.95, B))
+    ang = rng.uniform(0, 2 * np.pi, B)
+    q = torch.tensor(np.stack([2 + r * np.cos(ang), 2 + r * np.sin(ang)], -1))
+    return q, torch.tensor(rng.uniform(-reach, reach, (B, 2)))
+
+
 @pytest.mark.parametrize("fast", [False, True], ids=["multistart", "fast"])
 @pytest.mark.parametrize("make, weights, alpha", [(unicycle, (1.0, 0.03), 0.7),
                                                    (lambda: single_integrator(bound=0.6), (1.0, 1.0), 0.8)])
@@ -77,12 +86,8 @@ def test_the_fast_path_is_the_multistart_answer_on_a_convex_problem() -> None:
     """Case study 2's filter (stay in a disc, single integrator) is convex: one local optimum, so the
     fast path and the multi-start SQP agree."""
     dyn = single_integrator(bound=0.6)
-    rng = np.random.default_rng(9)
     B = 200
-    r = np.sqrt(rng.uniform(0, 0.95, B))
-    ang = rng.uniform(0, 2 * np.pi, B)
-    q = torch.tensor(np.stack([2 + r * np.cos(ang), 2 + r * np.sin(ang)], -1))
-    u_ref = torch.tensor(rng.uniform(-0.8, 0.8, (B, 2)))
+    q, u_ref = _in_disc(9, B, 0.8)
     disc = circle_barriers(torch.tensor([[[2.0, 2.0]]] * B, dtype=f64), torch.ones(B, 1, dtype=f64), inside=True)
     fast = CbfFilter(dyn, alpha=0.8)(q, u_ref, disc)
     multi = CbfFilter(dyn, alpha=0.8, fast=False)(q, u_ref, disc)
@@ -179,12 +184,8 @@ def test_box_qp_reports_an_empty_polytope() -> None:
 def test_convex_disc_barrier_matches_cvxpy_on_the_true_problem() -> None:
     """Case study 2's filter (single integrator, stay in a disc) is a convex QCQP: cvxpy solves it exactly."""
     dyn = single_integrator(bound=0.6)
-    rng = np.random.default_rng(5)
     B = 60
-    r = np.sqrt(rng.uniform(0, 0.95, B))
-    ang = rng.uniform(0, 2 * np.pi, B)
-    q = torch.tensor(np.stack([2 + r * np.cos(ang), 2 + r * np.sin(ang)], -1))
-    u_ref = torch.tensor(rng.uniform(-0.6, 0.6, (B, 2)))
+    q, u_ref = _in_disc(5, B, 0.6)
 
     def disc(states, rows=None):
         return (1 - (states[..., 0] - 2) ** 2 - (states[..., 1] - 2) ** 2).unsqueeze(-1)

@@ -114,3 +114,20 @@ def test_register_dynamics() -> None:
         del DYNAMICS["slow-integrator"]
     with pytest.raises(StlDynamicsError):
         register_dynamics("bad name", unicycle)
+
+
+@pytest.mark.parametrize("make", [unicycle, single_integrator, double_integrator])
+@given(seed=st.integers(0, 2**31 - 1))
+@settings(max_examples=40, deadline=None)
+def test_the_float_step_is_the_step_and_its_jacobian_is_autograds(make, seed) -> None:
+    dyn = make()
+    rng = np.random.default_rng(seed)
+    q = rng.uniform(-3, 3, dyn.n)
+    u = rng.uniform(dyn.u_low, dyn.u_high)
+    if dyn.name == "unicycle" and seed % 2:
+        u[1] = rng.choice([0.0, 1e-7, -3e-4, 0.0099, 0.0101])  # the small-angle series and its seam
+    nxt, jac = dyn.float_step(q.tolist(), u.tolist())
+    qt, ut = torch.tensor(q)[None], torch.tensor(u)
+    assert np.allclose(nxt, dyn.step(qt, ut[None])[0].numpy(), rtol=0, atol=1e-14)
+    want = torch.autograd.functional.jacobian(lambda v: dyn.step(qt, v[None])[0], ut).numpy()
+    assert np.allclose(jac, want, rtol=1e-9, atol=1e-10)  # torch's sinc gradient is the less exact near 0
