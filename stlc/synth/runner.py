@@ -143,6 +143,9 @@ class EpisodeBatch:
         self.applied = torch.zeros_like(self.reference)
         self.changed = torch.zeros(E, K, dtype=torch.bool)
         self.feasible = torch.ones(E, K, dtype=torch.bool)
+        self._changed, self._feasible = self.changed.numpy(), self.feasible.numpy()  # views, written per step
+        self._views = ((self.reference.numpy(), self.applied.numpy(), self.states.numpy())
+                       if self.states.device.type == "cpu" else None)
         self.planned = torch.zeros(E, K, dtype=dtype)
         self.rescues = torch.zeros(E, dtype=torch.long)
         self.handovers: torch.Tensor | None = None  # (E, K) bool, set by a guarded controller
@@ -162,10 +165,9 @@ class EpisodeBatch:
         for e, out in enumerate(self.intervals):
             out.append((float(v.lower[e]), float(v.upper[e]), v.verdict[e]))
 
-    def safe_control(self, q: torch.Tensor, u_ref: torch.Tensor
-                     ) -> tuple[torch.Tensor, torch.Tensor | None, torch.Tensor | None]:
-        """The control to apply at states ``q`` for ``u_ref``: the CBF filter's (with its changed and
-        feasible flags) or, without barriers, ``u_ref`` clipped to the box (flags ``None``)."""
+    def safe_control(self, q: torch.Tensor, u_ref: torch.Tensor) -> tuple[torch.Tensor, Any, Any]:
+        """The control to apply at states ``q`` for ``u_ref``: the CBF filter's, with its changed and
+        feasible flags (arrays ``(E,)``), or, without barriers, ``u_ref`` clipped to the box (flags ``None``)."""
         synth = self.synth
         if synth.cbf is None:
             lo, hi = synth.dynamics.bounds(u_ref)
@@ -173,21 +175,24 @@ class EpisodeBatch:
         if q.shape[0] == 1 and synth.cbf.takes_fast_path(u_ref, self.barrier):
             # one robot: the filter on floats without building a batch's tensors
             r = synth.cbf.one(q[0].tolist(), u_ref[0].tolist(), self.barrier.floats(0))
-            return torch.tensor([r.control], dtype=u_ref.dtype), torch.tensor([r.changed]), torch.tensor([r.feasible])
+            return torch.tensor([r.control], dtype=u_ref.dtype), r.changed, r.feasible
         res = synth.cbf(q, u_ref, self.barrier)
-        return res.control.detach(), res.changed.cpu(), res.feasible.cpu()
+        return res.control.detach(), res.changed.cpu().numpy(), res.feasible.cpu().numpy()
 
     def step(self, k: int, u_ref: torch.Tensor, t0: float, t1: float) -> None:
         """Filter ``u_ref`` (made between ``t0`` and ``t1``), apply it, step; record everything."""
         dyn, E = self.synth.dynamics, len(self.indices)
-        self.reference[:, k] = u_ref
         u, changed, feasible = self.safe_control(self.states[:, k], u_ref)
         if changed is not None:
-            self.changed[:, k], self.feasible[:, k] = changed, feasible
+            self._changed[:, k], self._feasible[:, k] = changed, feasible
         t2 = time.perf_counter()
-        self.applied[:, k] = u
         with torch.no_grad():
-            self.states[:, k + 1] = dyn.step(self.states[:, k], u) + self.w[:, k]
+            nxt = dyn.step(self.states[:, k], u) + self.w[:, k]
+        if self._views is not None:  # CPU: numpy views of the same memory, without torch's indexing overhead
+            reference, applied, states = self._views
+            reference[:, k], applied[:, k], states[:, k + 1] = u_ref.detach().numpy(), u.detach().numpy(), nxt.numpy()
+        else:
+            self.reference[:, k], self.applied[:, k], self.states[:, k + 1] = u_ref, u, nxt
         self.control_seconds += time.perf_counter() - t0
         self.reference_seconds.append((t1 - t0) / E)
         self.cbf_seconds.append((t2 - t1) / E)
