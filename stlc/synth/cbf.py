@@ -345,13 +345,17 @@ class CbfFilter:
 
     ``weights`` are the cost's diagonal (case study 1: ``(1, 0.03)``). ``alpha`` is one number or
     one per barrier. ``lattice`` is the number of points per control of the fallback lattice.
-    ``fast=False`` makes every batch take the batched multi-start SQP (as on CUDA).
+    ``fast=False`` makes every batch take the batched multi-start SQP (as on CUDA). ``step_tol`` and
+    ``fast_tol`` end the multi-start's and the fast path's SQP when a step moves the control less than
+    that (relative): the answer is verified on the true constraint either way, so the fast path's
+    looser default only leaves the control within about 1e-8 of the local optimum.
     """
 
     def __init__(self, dynamics: Dynamics, *, alpha: float | Sequence[float], weights: Sequence[float] | None = None,
-                 max_iterations: int = 12, step_tol: float = 1e-10, lattice: int | None = None, fast: bool = True):
+                 max_iterations: int = 12, step_tol: float = 1e-10, lattice: int | None = None, fast: bool = True,
+                 fast_tol: float = 1e-8):
         self.dynamics = dynamics
-        self.fast = fast
+        self.fast, self.fast_tol = fast, fast_tol
         self.alpha = alpha
         self.weights = tuple(float(w) for w in (weights or [1.0] * dynamics.m))
         if len(self.weights) != dynamics.m or min(self.weights) <= 0:
@@ -460,7 +464,7 @@ class CbfFilter:
                 u_new = accepted
             moved = max(abs(a - b) for a, b in zip(u_new, u))
             u = u_new
-            if moved <= self.step_tol * (1.0 + max(abs(v) for v in u)):
+            if moved <= self.fast_tol * (1.0 + max(abs(v) for v in u)):
                 break
         return [min(max(v, a), b) for v, a, b in zip(u, lo, hi)], iterations  # the QP meets the box to 1e-9
 
