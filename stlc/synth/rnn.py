@@ -338,13 +338,19 @@ class RnnController:
         steps = steps.copy()
         with torch.no_grad():
             states = batch.states.clone()
+            view = states.numpy() if states.device.type == "cpu" else None  # writes without torch's indexing
             controls = []
             u = u_first
             for j in range(k, K):
+                q = states[:, j]
                 if j > k:
-                    u = steps(states[:, j])
+                    u = steps(q)
                 controls.append(u)
-                states[:, j + 1] = dyn.step(states[:, j], batch.safe_control(states[:, j], u)[0])
+                nxt = dyn.step(q, batch.safe_control(q, u)[0])
+                if view is not None:
+                    view[:, j + 1] = nxt.numpy()
+                else:
+                    states[:, j + 1] = nxt
             semantics = synth.scenario.semantics if synth.scenario.semantics in synth.final else "standard"
             robustness = synth.final[semantics](synth.to_spec(states))
         return robustness, torch.stack(controls, dim=1), states
