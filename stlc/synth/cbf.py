@@ -18,12 +18,14 @@ wins; when no candidate is safe (no safe control was found), the least-violating
 applied and the instance is flagged infeasible. A control that is not verified safe is never
 reported safe.
 
-One robot (``CbfFilter.one``, and a batch of one on the CPU in float64) takes a fast path first:
-the same SQP from the clipped reference on Python floats, with the model's exact Jacobian
-(``Dynamics.float_step``) and the barriers' generated gradients (``BarrierSet.floats``), and the QP
-solved in closed form; its answer is used when it is verified safe on the true constraint, and the
-multi-start SQP above runs only when it is not. The fast path costs tens of microseconds, where
-torch's per-call overhead makes the batched program cost milliseconds for one robot.
+Every instance on the CPU in float64 (``CbfFilter.one``; a batch runs it per instance, so that an
+instance's answer does not depend on its batch) takes a fast path first: SQP from the clipped
+reference on Python floats, with the model's exact Jacobian (``Dynamics.float_step``), the
+barriers' exact gradients (``BarrierSet.floats``) and each QP in closed form (``solve_qp_2d``),
+then a second start from a coarse lattice where that is cheaper; its answer is used when it is
+verified safe on the true constraint, and the multi-start SQP above runs only when it is not. The
+fast path costs 0.01 ms on a safe step and a few tenths of a millisecond when it acts, where torch's
+per-call overhead makes the batched program cost milliseconds for one robot.
 """
 
 from __future__ import annotations
