@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
+from pathlib import Path
 
 import cvxpy as cp
 import numpy as np
@@ -11,8 +13,11 @@ import torch
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+import stlc
 from stlc.synth.cbf import CbfFilter, circle_barriers, solve_box_qp, solve_qp_2d
 from stlc.synth.dynamics import double_integrator, single_integrator, unicycle
+from stlc.synth.runner import Synthesizer
+from stlc.synth.scenario import load_scenario
 
 f64 = torch.float64
 
@@ -203,3 +208,26 @@ def test_convex_disc_barrier_matches_cvxpy_on_the_true_problem() -> None:
         ours = float(((res.control[i] - u_ref[i]) ** 2).sum())
         assert ours <= problem.value + 1e-7  # and ours is verified feasible (above)
         assert res.control[i].numpy() == pytest.approx(u.value, abs=1e-4)
+
+
+def test_float_barriers_are_the_torch_barriers_with_autograd_gradients() -> None:
+    """The synthesizer's barriers (case study 1's random circles; case study 2's expression barrier
+    with a CBF margin) on floats: the same values as the torch call, gradients as autograd's."""
+    specs = Path(__file__).resolve().parents[2] / "specs"
+    for name, margin in (("cs1", 0.0), ("cs2", 0.05)):
+        scenario = load_scenario(specs / f"{name}.toml")
+        if margin:
+            scenario = dataclasses.replace(scenario, cbf_margin=margin)
+        synth = Synthesizer(stlc.load(specs / f"{name}.stl"), scenario)
+        draws = [synth.draw(i, 3) for i in range(4)]
+        barriers = synth.barrier_fn(draws)
+        rng = np.random.default_rng(1)
+        for row in range(4):
+            q = torch.tensor(rng.uniform(0, 10 if name == "cs1" else 3, synth.dynamics.n), requires_grad=True)
+            want = barriers(q[None, None], torch.tensor([row]))[0, 0]
+            values, grads = barriers.floats(row).with_gradients(q.tolist())
+            assert values == pytest.approx(want.tolist(), rel=1e-13, abs=1e-13)
+            assert barriers.floats(row).values(q.tolist()) == values
+            for i, g in enumerate(grads):
+                (auto,) = torch.autograd.grad(want[i], q, retain_graph=True)
+                assert g == pytest.approx(auto.tolist(), rel=1e-12, abs=1e-12)
