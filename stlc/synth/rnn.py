@@ -97,9 +97,9 @@ class NumpyStepper:
         H = self.hidden
         for i, (W, b) in enumerate(zip(self.W, self.b)):
             g = W @ np.concatenate([x, self.h[i]]) + b  # gates i, f, g, o (torch's order)
-            gi, gf, go = (1.0 / (1.0 + np.exp(-g[j * H:(j + 1) * H])) for j in (0, 1, 3))
-            self.c[i] = gf * self.c[i] + gi * np.tanh(g[2 * H:3 * H])
-            self.h[i] = x = go * np.tanh(self.c[i])
+            s = 1.0 / (1.0 + np.exp(-g))  # elementwise: the same numbers as gate by gate, in fewer calls
+            self.c[i] = s[H:2 * H] * self.c[i] + s[:H] * np.tanh(g[2 * H:3 * H])
+            self.h[i] = x = s[3 * H:] * np.tanh(self.c[i])
         return self.mid + self.half * np.tanh(self.head_W @ x + self.head_b)
 
 
