@@ -85,7 +85,8 @@ def compare(label: str, calls, fast: CbfFilter, multi: CbfFilter) -> str:
     n = len(calls)
     return (f"| {label} | {n} | {1e6 * statistics.median(t_fast):.0f} | {1e6 * statistics.median(t_multi):.0f} | "
             f"{statistics.median(t_multi) / statistics.median(t_fast):.0f}x | {costlier} ({100 * costlier / n:.1f} %) | "
-            f"{statistics.median(extra) if extra else 0:.4f} | {unsafe[0]} / {unsafe[1]} |")
+            f"{statistics.median(extra) if extra else 0:.4f} | {unsafe[0]} / {unsafe[1]} | "
+            f"{statistics.median(a.iterations for a in answers_fast):.0f} |")
 
 
 def closed_loop_calls(model: str):
@@ -147,8 +148,8 @@ def main() -> None:
               f"{1e3 * t_multi:.2f} | {t_multi / t_fast:.1f}x |")
     print("\n## Acting calls, one robot: time and answers of both paths\n")
     print("| calls | n | fast path median (us) | multi-start median (us) | ratio | fast path costlier | "
-          "median extra cost | unsafe (fast / multi) |")
-    print("|---|---:|---:|---:|---:|---:|---:|---:|")
+          "median extra cost | unsafe (fast / multi) | fast path SQP iterations (median) |")
+    print("|---|---:|---:|---:|---:|---:|---:|---:|---:|")
     qs, refs, bars = random_instances(3000, 1)
     calls = []
     for i in range(qs.shape[0]):

@@ -66,6 +66,7 @@ class Expression:
             raise ValueError(f"expression '{self.name}' reads {', '.join(missing)}, which is not among the "
                              f"states {', '.join(self.signal_names)}")
         self._index = {s: i for i, s in enumerate(self.signal_names)}
+        self._float_gradient: Callable[[Sequence[float]], tuple[float, tuple[float, ...]]] | None = None
 
     def __call__(self, states: torch.Tensor) -> torch.Tensor:
         index = self._index
@@ -75,7 +76,7 @@ class Expression:
 
     def float_gradient(self) -> Callable[[Sequence[float]], tuple[float, tuple[float, ...]]]:
         """``f(q) -> (value, gradient)`` for one state (a sequence of ``n`` floats), generated code."""
-        if not hasattr(self, "_float_gradient"):
+        if self._float_gradient is None:  # generated on first use: most expressions never need it
             self._float_gradient = float_gradient(self.node, self.signal_names)
         return self._float_gradient
 

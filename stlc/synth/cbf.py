@@ -369,6 +369,8 @@ class CbfFilter:
         self.step_tol = step_tol
         self.lattice = lattice or max(3, int(round(4096 ** (1.0 / dynamics.m))))
         self.coarse = max(3, int(round(81 ** (1.0 / dynamics.m))))  # the fast path's lattice: 9 x 9 for two controls
+        self._coarse_axes = [[a + (b - a) * i / (self.coarse - 1) for i in range(self.coarse)]
+                             for a, b in zip(dynamics.u_low, dynamics.u_high)]
         self._fractions = [0.5 ** i for i in range(11)]
         self._constants: dict[tuple, tuple[torch.Tensor, torch.Tensor, torch.Tensor]] = {}
 
@@ -425,9 +427,7 @@ class CbfFilter:
     def _coarse_cheaper(self, u_ref: Sequence[float], bound: float) -> list[tuple[float, list[float]]]:
         """The points of the fast path's lattice over the box (9 x 9 for two controls) that cost less
         than ``bound``, cheapest first. The cost is a sum over the axes, so each axis is priced once."""
-        dyn, n = self.dynamics, self.coarse
-        axes = [[a + (b - a) * i / (n - 1) for i in range(n)] for a, b in zip(dyn.u_low, dyn.u_high)]
-        priced = [[(w * (v - t) ** 2, v) for v in axis] for axis, w, t in zip(axes, self.weights, u_ref)]
+        priced = [[(w * (v - t) ** 2, v) for v in axis] for axis, w, t in zip(self._coarse_axes, self.weights, u_ref)]
         points = [(0.0, [])]
         for axis in priced:
             points = [(c + ca, [*p, v]) for c, p in points for ca, v in axis if c + ca < bound]
