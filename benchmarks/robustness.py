@@ -2,7 +2,15 @@
 
     python benchmarks/robustness.py            # full grid (T up to 10^6), about 10 minutes here
     python benchmarks/robustness.py --quick    # T up to 10^5
+    python benchmarks/robustness.py --small    # only the small-input, batch and busy-machine tables
     bash benchmarks/setup_peers.sh             # once: a venv with PyTeLo and stlcg++ (antlr4 4.13)
+
+The small-input tables (first) set stlc (its default: the fused numpy kernel below
+``FUSED_MAX_ELEMENTS``, the torch graph above) against the torch graph alone and against a plain
+numpy implementation of the same algorithms written here (``proxy``: doubling windows, a
+running-minimum until; the limit of what per-call overhead allows), and rtamt. The busy-machine
+table runs the same evaluations while a spinning process holds every core: stlc's thread policy
+against torch's default of one thread per core, each against the idle single-threaded time.
 
 Each peer runs in its own subprocess (``peers.py``) on traces rebuilt from the same seed; every
 time is the median of several runs after a warm-up, for the whole robustness signal (every t
@@ -33,6 +41,7 @@ sys.path.insert(0, str(ROOT))
 
 import stlc  # noqa: E402
 from stlc.parse import ast, horizon  # noqa: E402
+from stlc.compile.fused import FUSED_MAX_ELEMENTS  # noqa: E402
 from stlc.parse.check import const_value  # noqa: E402
 
 PEERS_PYTHON = HERE / ".peers" / "bin" / "python"
@@ -151,6 +160,155 @@ def run_peer(tool: str, python: str, job: dict, timeout: float) -> dict:
     return json.loads(proc.stdout.strip().splitlines()[-1])
 
 
+# ----------------------------------------------------------------------------- numpy proxy
+
+
+def _proxy_min(x: np.ndarray, w: int, op) -> np.ndarray:
+    n_out = x.shape[-1] - w + 1
+    m, k = x, 1
+    while 2 * k <= w:
+        m = op(m[..., :-k], m[..., k:])
+        k *= 2
+    return op(m[..., :n_out], m[..., w - k : w - k + n_out])
+
+
+def proxy(node: dict, x: np.ndarray) -> np.ndarray:
+    """The standard robustness signal of a peer tree on ``x`` ``(batch, T, n)``, plain numpy."""
+    op = node["op"]
+    if op == "pred":
+        out = np.full(x.shape[:2], node["const"])
+        for i, c in enumerate(node["coef"]):
+            if c:
+                out = out + c * x[..., i]
+        return out
+    if op == "not":
+        return -proxy(node["child"], x)
+    if op in ("and", "or"):
+        parts = [proxy(c, x) for c in node["children"]]
+        n = min(p.shape[-1] for p in parts)
+        reduce = np.minimum if op == "and" else np.maximum
+        out = parts[0][..., :n]
+        for p in parts[1:]:
+            out = reduce(out, p[..., :n])
+        return out
+    if op in ("always", "eventually"):
+        child = proxy(node["child"], x)[..., node["a"]:]
+        w = node["b"] - node["a"] + 1
+        return child if w == 1 else _proxy_min(child, w, np.minimum if op == "always" else np.maximum)
+    left, right = proxy(node["left"], x), proxy(node["right"], x)
+    n = min(left.shape[-1], right.shape[-1])
+    left, right = left[..., :n], right[..., :n]
+    a, b = node["a"], node["b"]
+    n_out = n - b
+    # max over k in [a, b] of min(right[t + k], left[t .. t + k - 1])
+    reach = None if a == 0 else _proxy_min(left, a, np.minimum)[..., :n_out]
+    best = right[..., a : a + n_out] if reach is None else np.minimum(right[..., a : a + n_out], reach)
+    for k in range(a + 1, b + 1):
+        step = left[..., k - 1 : k - 1 + n_out]
+        reach = step if reach is None else np.minimum(reach, step)
+        best = np.maximum(best, np.minimum(right[..., k : k + n_out], reach))
+    return best
+
+
+SMALL = ["G[0,10]", "G[0,20](F[0,3]x & F[0,3]y)", "x U[1,5] y", "phi1 (case study 1)"]
+
+
+def median_time(fn, repeats: int) -> float:
+    fn()
+    times = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - start)
+    return statistics.median(times)
+
+
+def small_tables(args) -> list[str]:
+    """Short traces and a batch evaluated at t = 0: stlc, its torch graph, the numpy proxy, rtamt."""
+    lines = ["# Small inputs, median seconds (standard semantics, float64)", "",
+             f"stlc's default runs the fused kernel up to {FUSED_MAX_ELEMENTS} input elements. "
+             "Every stlc value is checked against the proxy's (to 1e-12: the proxy writes predicates as affine forms).", "",
+             "| formula | input | stlc | stlc graph | numpy proxy | stlc / proxy | rtamt | x rtamt |",
+             "|---|---|---|---|---|---|---|---|"]
+    print("\n".join(lines), flush=True)
+    for label in SMALL:
+        text, (low, high) = FORMULAS[label]
+        doc = stlc.loads(text)
+        spec = doc.spec()
+        names = list(doc.signals)
+        peer_tree = tree(spec.formula, names)
+        h = horizon(spec.formula)
+        ours, graph = stlc.compile(spec, "standard"), stlc.compile(spec, "standard", fused=False)
+        cases = [(f"T = {length:.0e}", traces(1, length, len(names), low, high, 1), False, length)
+                 for length in (10**3, 10**4, 10**5)]
+        cases.append(("1000 x 1001, t = 0", traces(1000, 1001, len(names), low, high, 2), True, None))
+        for what, data, first, length in cases:
+            x = torch.from_numpy(data)
+            run_ours = (lambda: ours(x)) if first else (lambda: ours.signal(x))
+            run_graph = (lambda: graph(x)) if first else (lambda: graph.signal(x))
+            head = data[:, : h + 1] if first else data
+            run_proxy = lambda: proxy(peer_tree, head)  # noqa: E731
+            want = run_proxy()[:, 0] if first else run_proxy()
+            if not np.allclose(run_ours().numpy(), want, rtol=0, atol=1e-12):  # its predicates: affine forms
+                raise AssertionError(f"{label} {what}: stlc and the numpy proxy disagree")
+            t_ours, t_graph, t_proxy = (median_time(f, args.repeats * 4) for f in (run_ours, run_graph, run_proxy))
+            rt_cell, rt_ratio = "-", "-"
+            if length is not None and length <= 10**4:
+                job = {"tree": peer_tree, "signals": names, "batch": 1, "length": length, "low": low, "high": high,
+                       "seed": 1, "horizon": h, "repeats": args.repeats}
+                result = run_peer("rtamt", args.rtamt_python, job, args.timeout)
+                if "error" not in result:
+                    rt_cell, rt_ratio = f"{result['seconds']:.3g}", f"{result['seconds'] / t_ours:.0f}x"
+            row = (f"| {label} | {what} | {t_ours:.3g} | {t_graph:.3g} | {t_proxy:.3g} | {t_ours / t_proxy:.2f} | "
+                   f"{rt_cell} | {rt_ratio} |")
+            lines.append(row)
+            print(row, flush=True)
+    return lines
+
+
+def busy_tables(args) -> list[str]:
+    """The same evaluations with every core held by a spinning process."""
+    import stlc.threads as policy
+
+    cores = policy.available_cores()
+    lines = ["", f"# A busy machine: {cores} spinning processes on {cores} cores, median seconds", "",
+             "idle 1 thread: the idle single-threaded time; policy: stlc's default; all cores: the torch graph "
+             "with one thread per core (torch's default, the policy's busy check off).", "",
+             "| formula | T | idle 1 thread | busy, policy | busy, all cores | policy / idle | all cores / idle |",
+             "|---|---|---|---|---|---|---|"]
+    print("\n".join(lines), flush=True)
+    setups = []
+    for label in SMALL[:3]:
+        text, (low, high) = FORMULAS[label]
+        spec = stlc.loads(text).spec()
+        for length in (10**5, 10**6):
+            x = torch.from_numpy(traces(1, length, len(spec.signals), low, high, 1))
+            setups.append((label, length, x, stlc.compile(spec, "standard", threads=1),
+                           stlc.compile(spec, "standard"), stlc.compile(spec, "standard", fused=False, threads=cores)))
+    reps = max(3, args.repeats)
+    idle = [median_time(lambda: one.signal(x), reps) for _, _, x, one, _, _ in setups]
+    spinners = [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(cores)]
+    try:
+        time.sleep(1.0)
+        busy = [median_time(lambda: default.signal(x), reps) for _, _, x, _, default, _ in setups]
+        real_busy = policy.busy_cores
+        policy.busy_cores = lambda: 0  # torch's default: every core, busy or not
+        try:
+            greedy = [median_time(lambda: allc.signal(x), reps) for _, _, x, _, _, allc in setups]
+        finally:
+            policy.busy_cores = real_busy
+    finally:
+        for p in spinners:
+            p.kill()
+            p.wait()
+    for (label, length, *_), t_idle, t_busy, t_greedy in zip(setups, idle, busy, greedy):
+        row = (f"| {label} | {length:.0e} | {t_idle:.3g} | {t_busy:.3g} | {t_greedy:.3g} | {t_busy / t_idle:.2f} | "
+               f"{t_greedy / t_idle:.1f} |")
+        lines.append(row)
+        print(row, flush=True)
+    return lines
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--quick", action="store_true", help="signals up to 10^5 samples")
@@ -160,8 +318,14 @@ def main() -> None:
     parser.add_argument("--rtamt-python", default=sys.executable, help="interpreter with rtamt")
     parser.add_argument("--timeout", type=float, default=120.0, help="seconds allowed to one peer run")
     parser.add_argument("--out", type=Path, help="also write the tables (markdown) to this file")
+    parser.add_argument("--small", action="store_true", help="only the small-input, batch and busy-machine tables")
     args = parser.parse_args()
     torch.set_num_threads(os.cpu_count() or 1)
+    small = small_tables(args) + busy_tables(args)
+    if args.small:
+        if args.out:
+            args.out.write_text("\n".join(small) + "\n")
+        return
     lengths = [10**3, 10**4, 10**5] + ([] if args.quick else [10**6])
     have_peers = Path(args.peers_python).exists()
     lines = [f"# Robustness signal, median seconds ({os.cpu_count()} CPU threads, float64 for stlc)", ""]
@@ -229,7 +393,7 @@ def main() -> None:
         lines.append(row)
         print(row, flush=True)
     if args.out:
-        args.out.write_text("\n".join(lines) + "\n")
+        args.out.write_text("\n".join(small + [""] + lines) + "\n")
 
 
 if __name__ == "__main__":

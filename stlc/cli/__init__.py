@@ -60,12 +60,20 @@ class _Group(click.Group):
 
 @click.group(cls=_Group, context_settings={"help_option_names": ["-h", "--help"]})
 @click.version_option(__version__, prog_name="stlc")
-def main() -> None:
+@click.option("--threads", type=click.IntRange(min=1), default=None,
+              help="Most threads (and default worker processes) to use; sets STLC_THREADS for the workers "
+                   "too. Default: STLC_THREADS, else the cores not busy with other work.")
+def main(threads: int | None) -> None:
     """stlc: Signal Temporal Logic specifications, robustness, monitoring and synthesis.
 
     Exit codes: 0 ok, 1 checked and violated (or not formatted, for fmt --check),
     2 error in the input, 3 internal error.
     """
+    from ..threads import ENV, configured_threads
+
+    if threads is not None:
+        os.environ[ENV] = str(threads)
+    configured_threads()  # a bad STLC_THREADS is an input error (exit 2) before any work
 
 
 from . import spec, synth, traces  # noqa: E402 - the commands register on ``main``

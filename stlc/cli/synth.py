@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-import os
 import sys
 
 import click
@@ -80,8 +79,9 @@ def _show_evaluation(report, out: str, as_json: bool, footer: str) -> None:
               help="rnn: DAgger rounds after imitation (0: the paper's plain imitation).")
 @click.option("--tests", type=click.IntRange(min=1), default=1000, show_default=True,
               help="rnn: random tests with unseen obstacles.")
-@click.option("--workers", type=click.IntRange(min=1), default=max(1, min(2, os.cpu_count() or 1)), show_default=True,
-              help="rnn: worker processes for the dataset and the DAgger labels.")
+@click.option("--workers", type=click.IntRange(min=1), default=None,
+              help="rnn: worker processes for the dataset and the DAgger labels. Default: the thread budget "
+                   "(--threads / STLC_THREADS, else the free cores), at most 2.")
 @click.option("--episodes", type=click.IntRange(min=1), default=20, show_default=True)
 @click.option("--seed", type=int, default=0, show_default=True, help="Episode i draws from seed (S, i).")
 @click.option("--batch", type=click.IntRange(min=1), default=32, show_default=True,
@@ -92,7 +92,7 @@ def _show_evaluation(report, out: str, as_json: bool, footer: str) -> None:
 @click.option("--device", default=None, metavar="DEV", help="torch device, e.g. cuda (default: cpu).")
 @click.option("--json", "as_json", is_flag=True, help="Print one JSON object on stdout.")
 def synth_command(spec_file: str, dynamics: str | None, method: str, reference: str | None, trajectories: int,
-                  epochs: int, dagger_rounds: int, tests: int, workers: int, scenario_file: str | None,
+                  epochs: int, dagger_rounds: int, tests: int, workers: int | None, scenario_file: str | None,
                   spec: str | None, episodes: int, seed: int, batch: int, out_dir: str | None, force: bool,
                   device: str | None, as_json: bool) -> None:
     """Synthesize a controller: the RNN+CBF pipeline (default), or episodes of one method.
@@ -110,6 +110,9 @@ def synth_command(spec_file: str, dynamics: str | None, method: str, reference: 
     from ..synth import EpisodesJob, PipelineJob, run_episodes, run_pipeline
 
     if method == "rnn":
+        from ..threads import thread_budget
+
+        workers = workers or min(2, thread_budget())
         job = PipelineJob(_config(spec_file, scenario_file, spec, dynamics, reference, device), out_dir, trajectories,
                           epochs, dagger_rounds, tests, workers, seed, force)
         with ProgressView("") as view:

@@ -42,6 +42,8 @@ def compile(  # noqa: A001 - the natural name; shadows the builtin only inside t
     normalize: bool = False,
     check_finite: bool = True,
     temperature: float = 10.0,
+    fused: bool = True,
+    threads: int | None = None,
 ) -> "Robustness":
     """The robustness function of ``spec`` (a ``Spec``, or a ``Document`` with one spec).
 
@@ -49,7 +51,10 @@ def compile(  # noqa: A001 - the natural name; shadows the builtin only inside t
     magnitude over the declared signal ranges, so that it lies in [-1, 1] (what AGM needs);
     without it, AGM warns about predicates that can leave [-1, 1]. ``temperature`` is the
     ``smooth`` semantics' sharpness. ``check_finite`` rejects NaN and infinite samples with an
-    error that names the signal and sample.
+    error that names the signal and sample. ``fused=False`` keeps small inputs on the torch graph
+    too (by default they run one generated numpy kernel: same values, less overhead). ``threads``
+    caps the torch threads of one evaluation (default: ``STLC_THREADS``, else the free cores;
+    inputs below ``stlc.threads.PARALLEL_MIN_ELEMENTS`` run on one).
     """
     import torch
 
@@ -61,7 +66,7 @@ def compile(  # noqa: A001 - the natural name; shadows the builtin only inside t
         spec = spec.spec()
     sem = semantics if isinstance(semantics, Semantics) else make_semantics(semantics, temperature=temperature)
     return Robustness(spec, sem, dtype=dtype or torch.float64, device=device, normalize=normalize,
-                      check_finite=check_finite)
+                      check_finite=check_finite, fused=fused, threads=threads)
 
 
 def __getattr__(name: str) -> Any:

@@ -11,14 +11,17 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable, Sequence
+from typing import Any
 
+import numpy as np
 import torch
 
 from ..parse import ast
 from ..parse.analysis import signals_used
 from ..parse.format import format_node
 
-__all__ = ["Expression", "evaluate_expression", "FLOAT_FUNCTIONS", "float_pow", "float_div", "float_gradient"]
+__all__ = ["Expression", "evaluate_expression", "FLOAT_FUNCTIONS", "ARRAY_FUNCTIONS", "float_pow", "float_div",
+           "float_gradient", "expression_code", "expression_source"]
 
 _UNARY = {"abs": torch.abs, "sqrt": torch.sqrt, "exp": torch.exp, "log": torch.log, "sin": torch.sin,
           "cos": torch.cos}
@@ -51,6 +54,11 @@ FLOAT_FUNCTIONS: dict[str, Callable[..., float]] = {
     "exp": lambda v: math.exp(v) if v < 709.7 else math.inf,
     "log": lambda v: math.log(v) if v > 0 else (-math.inf if v == 0 else math.nan),
 }
+
+#: The same built-ins on numpy arrays (the batched stream monitor and the fused kernels).
+ARRAY_FUNCTIONS: dict[str, Callable[..., Any]] = {
+    "abs": np.abs, "sqrt": np.sqrt, "exp": np.exp, "log": np.log, "sin": np.sin, "cos": np.cos,
+    "hypot": np.hypot, "min": np.minimum, "max": np.maximum}
 
 
 class Expression:
@@ -207,3 +215,62 @@ def float_gradient(node: ast.Node, signal_names: Sequence[str]
     env: dict[str, object] = {"_pow": float_pow, "_div": float_div, **{f"_{k}": v for k, v in FLOAT_FUNCTIONS.items()}}
     exec(compile(source, "<stlc expression gradient>", "exec"), env)  # noqa: S102 - our own generated code
     return env["_gradient"]  # type: ignore[return-value]
+
+
+# ----------------------------------------------------------------------------- generated source
+
+#: Expressions nested deeper than this are generated as a sequence of assignments (Python's
+#: parser refuses more than 200 nested parentheses); shallower ones as one expression.
+NESTED_EXPRESSION_DEPTH = 40
+
+
+def _operation(node: ast.Node, parts: list[str], index: dict[str, int], batched: bool) -> str:
+    """The source of one node given its children's sources (``parts``, in field order)."""
+    if isinstance(node, (ast.Number, ast.Constant)):
+        return repr(float(node.value))
+    if isinstance(node, ast.Signal):
+        i = index[node.name]
+        return f"s[:, {i}]" if batched else f"s[{i}]"
+    if isinstance(node, ast.Ref):
+        return parts[-1]  # the body (the arguments are already substituted into it)
+    if isinstance(node, ast.Neg):
+        return f"(-{parts[0]})"
+    if isinstance(node, ast.BinOp):
+        left, right = parts
+        return f"_pow({left}, {right})" if node.op == "^" else f"({left} {node.op} {right})"
+    if isinstance(node, ast.Builtin):
+        if node.func in ("min", "max") and len(parts) > 2:  # pairwise: numpy's minimum takes two
+            out = parts[0]
+            for a in parts[1:]:
+                out = f"_{node.func}({out}, {a})"
+            return out
+        return f"_{node.func}({', '.join(parts)})"
+    raise TypeError(f"not a resolved expression node: {type(node).__name__}")
+
+
+def expression_code(node: ast.Node, index: dict[str, int], batched: bool, stem: str = "_e") -> tuple[list[str], str]:
+    """``(statements, expression)``: Python source computing ``node`` from the sample ``s``. Shallow
+    expressions are one expression and no statement; deep ones (any depth) assign each operation to
+    a temporary ``{stem}N`` in order, so that no line nests."""
+    if ast.fold(node, lambda n, depths: 1 + max(depths, default=0)) <= NESTED_EXPRESSION_DEPTH:
+        return [], expression_source(node, index, batched)
+    lines: list[str] = []
+
+    def step(n: ast.Node, parts: list[str]) -> str:
+        text = _operation(n, parts, index, batched)
+        if isinstance(n, (ast.Number, ast.Constant, ast.Signal, ast.Ref)):
+            return text
+        name = f"{stem}{len(lines)}"
+        lines.append(f"{name} = {text}")
+        return name
+
+    return lines, ast.fold(node, step)
+
+
+def expression_source(node: ast.Node, index: dict[str, int], batched: bool) -> str:
+    """Python source of a resolved arithmetic expression of the sample ``s``: floats ``s[i]`` for
+    one stream, columns ``s[:, i]`` for many (numpy: ``s`` of shape ``(B, n)`` or ``(B, n, T)``); functions are the namespace's ``_name``. One nested
+    expression (``expression_code`` for any depth)."""
+    if isinstance(node, ast.Ref):
+        return expression_source(node.body, index, batched)
+    return _operation(node, [expression_source(c, index, batched) for c in ast.children(node)], index, batched)

@@ -31,9 +31,12 @@ from ..parse.analysis import horizon, past_depth, signals_used, value_range
 from ..parse.check import Spec
 from ..errors import Diagnostic, StlError, StlTraceError, StlWarning, trace_error
 from ..nesting import deep
+from ..threads import limited, threads_for
 from ..parse.format import format_node
 from .expression import evaluate_expression
 from .semantics import Agm, Semantics
+from .fused import FUSED_MAX_ELEMENTS, Kernel, NotFused, fused_kernel
+from .windows import past_window_bounds
 
 __all__ = ["Robustness", "StlTraceError", "StlWarning"]
 
@@ -48,7 +51,8 @@ class Robustness(torch.nn.Module):
     """
 
     def __init__(self, spec: Spec, semantics: Semantics, *, dtype: torch.dtype = torch.float64,
-                 device: torch.device | str | None = None, normalize: bool = False, check_finite: bool = True):
+                 device: torch.device | str | None = None, normalize: bool = False, check_finite: bool = True,
+                 fused: bool = True, threads: int | None = None):
         super().__init__()
         if not isinstance(spec, Spec):
             raise TypeError(f"expected a checked Spec (doc.spec(name)), got {type(spec).__name__}")
@@ -68,6 +72,11 @@ class Robustness(torch.nn.Module):
         self.warnings: list[str] = []
         self.predicate_scale: dict[int, float] = {}
         self._numbers: dict[tuple[float, torch.dtype, torch.device], torch.Tensor] = {}
+        #: Whether small float64 CPU inputs without autograd may run the fused numpy kernel (``fused``).
+        self.fused = fused
+        self._kernel: Kernel | None | bool = False  # False: not generated yet; None: the formula is not fused
+        #: The most torch threads one evaluation uses (None: ``STLC_THREADS`` or the free cores; ``stlc.threads``).
+        self.threads = threads
         if normalize:
             self._normalise()
         elif isinstance(semantics, Agm):
@@ -158,12 +167,14 @@ class Robustness(torch.nn.Module):
             if x.shape[-1] != len(self.signal_names):
                 raise trace_error(f"the trace has {x.shape[-1]} channels but the spec declares "
                                    f"{len(self.signal_names)} signals ({', '.join(self.signal_names)})")
-            x = x[..., :samples, :] if samples is not None else x
-            x = x.to(dtype=self.dtype, device=self.device or x.device)
+            if samples is not None and samples < x.shape[-2]:
+                x = x[..., :samples, :]
+            if x.dtype != self.dtype or (self.device is not None and x.device != self.device):
+                x = x.to(dtype=self.dtype, device=self.device or x.device)
         unbatched = x.dim() == 2
         if unbatched:
             x = x.unsqueeze(0)
-        if self.check_finite and not bool(torch.isfinite(x).all()):
+        if self.check_finite and not _all_finite(x):
             used_idx = [self.signal_index[s] for s in self.used]
             part = x[..., used_idx]
             bad = ~torch.isfinite(part)
@@ -184,6 +195,9 @@ class Robustness(torch.nn.Module):
 
         Only the first ``horizon + 1`` samples are read (and checked).
         """
+        fast = self._fused_signal(trace, self.horizon + 1)
+        if fast is not None:
+            return fast[..., 0]
         x, unbatched = self._as_tensor(trace, samples=self.horizon + 1)
         self._need(x, self.horizon + 1, "the robustness at time 0")
         out = self._evaluate(x)[:, 0]
@@ -191,6 +205,9 @@ class Robustness(torch.nn.Module):
 
     def signal(self, trace: Any) -> torch.Tensor:
         """Robustness at every time where the horizon fits: ``(batch, T - horizon)``."""
+        fast = self._fused_signal(trace, None)
+        if fast is not None:
+            return fast
         x, unbatched = self._as_tensor(trace)
         self._need(x, self.horizon + 1, "the robustness signal")
         out = self._evaluate(x)
@@ -205,6 +222,33 @@ class Robustness(torch.nn.Module):
         out = self._evaluate(x)[:, t]
         return out[0] if unbatched else out
 
+    def _fused_signal(self, trace: Any, samples: int | None) -> torch.Tensor | None:
+        """The robustness signal of the first ``samples`` samples by the fused kernel, where the trace
+        is a float64 CPU tensor that passes every input check at a glance; None for anything else
+        (the general path then checks it and says what is wrong). Saves the general path's ~10 us."""
+        if type(trace) is not torch.Tensor or trace.dtype != torch.float64 or trace.requires_grad:
+            return None
+        unbatched = trace.dim() == 2
+        if unbatched:
+            trace = trace[None]
+        if trace.dim() != 3 or trace.shape[2] != len(self.signal_names) or trace.device.type != "cpu":
+            return None
+        if samples is not None and samples < trace.shape[1]:
+            trace = trace[:, :samples]
+        if trace.shape[1] < self.horizon + 1 or self.device not in (None, trace.device):
+            return None
+        kernel = self.fused_kernel(trace)
+        if kernel is None:
+            return None
+        values = trace.numpy()
+        with np.errstate(all="ignore"):
+            if self.check_finite and not np.isfinite(values.sum()):
+                return None
+            out = kernel(values.transpose(0, 2, 1))
+            if self.check_finite and np.isnan(out.sum()):
+                return None
+        return torch.from_numpy(out[0] if unbatched else out)
+
     #: Traces are evaluated in groups of about this many samples, so that intermediate results
     #: stay in cache (measured: 3-10 times faster than one pass over a large batch).
     chunk_samples = 1 << 20
@@ -215,16 +259,54 @@ class Robustness(torch.nn.Module):
             out = self.evaluate_unchecked(x)
         else:
             out = torch.cat([self.evaluate_unchecked(part) for part in x.split(per_chunk)], dim=0)
-        if self.check_finite and bool(torch.isnan(out).any()):
+        if self.check_finite and _any_nan(out):
             b, t = (int(v) for v in torch.isnan(out).nonzero()[0][-2:])
             raise trace_error(f"the robustness at time {t}" + (f" of trace {b}" if out.shape[-2] > 1 else "")
                                + " is undefined (NaN): an expression of the spec is undefined on the trace (sqrt or "
                                "log of a negative number, a negative base to a fractional power, ...)")
         return out
 
-    @deep
     def evaluate_unchecked(self, x: torch.Tensor) -> torch.Tensor:
         """The robustness signal of ``x`` ``(batch, T, n)``, without the input and NaN checks."""
+        kernel = self.fused_kernel(x)
+        if kernel is not None:
+            with np.errstate(all="ignore"):  # as torch: 0/0 is NaN (reported by the caller), not a warning
+                # channels as a strided view: a copy would cost more than the strided reads (page faults)
+                return torch.from_numpy(kernel(x.detach().numpy().transpose(0, 2, 1)))
+        if x.device.type != "cpu":
+            return self._evaluate_graph(x)
+        with limited(threads_for(x.numel(), self.threads)):
+            return self._evaluate_graph(x)
+
+    def fused_kernel(self, x: torch.Tensor) -> Kernel | None:
+        """The generated numpy kernel (``fused.py``) where it may evaluate ``x``: float64 on the CPU,
+        no autograd, at most ``FUSED_MAX_ELEMENTS`` elements, a formula it covers, and this class's
+        own extension hooks (a subclass that changes what flows through the formula gets the graph)."""
+        if not (self.fused and x.dtype == torch.float64 and x.device.type == "cpu" and x.numel() <= FUSED_MAX_ELEMENTS
+                and not (x.requires_grad and torch.is_grad_enabled())):
+            return None
+        if self._kernel is False:
+            self._kernel = self._generate_kernel()
+        return self._kernel  # type: ignore[return-value]
+
+    def _generate_kernel(self) -> Kernel | None:
+        if any(getattr(type(self), hook) is not getattr(Robustness, hook) for hook in _HOOKS):
+            return None
+        try:
+            kernel, _ = fused_kernel(self.spec.formula, self.semantics, self.signal_index, self.predicate_scale,
+                                     self._torch_predicate)
+        except NotFused:
+            return None
+        return kernel
+
+    def _torch_predicate(self, node: ast.Predicate, s: np.ndarray) -> np.ndarray:
+        """A predicate by torch, on the graph's layout: torch's vectorized ``sin`` and the like may
+        round differently on strided inputs, so the channels are made contiguous first."""
+        return self.predicate_values(node, torch.from_numpy(np.ascontiguousarray(s))).numpy()
+
+    @deep
+    def _evaluate_graph(self, x: torch.Tensor) -> torch.Tensor:
+        """The torch graph's robustness signal (differentiable, any device and dtype)."""
         channels = x.transpose(1, 2).contiguous()  # (batch, n, T): each signal contiguous in time
         memo: dict[int, torch.Tensor] = {}
         out = self._formula(self.spec.formula, channels, memo)
@@ -340,13 +422,28 @@ def _caller_level() -> int:
 
 
 def _past_window(interval: ast.Interval, length: int) -> tuple[int | None, int | None]:
-    """A past window ``[lo, hi]`` cut to a signal of ``length`` samples: at sample t only t
-    samples lie behind, so a longer window is the same window cut (and costs the trace, not the
-    bound). ``(None, None)`` when even ``lo`` reaches before the start at every sample."""
-    lo, hi = interval.lo, interval.hi
-    if lo > length - 1:
-        return None, None
-    return lo, (None if hi is None else min(hi, length - 1))
+    return past_window_bounds(interval.lo, interval.hi, length)
+
+
+#: What a subclass may override to change the values flowing through the formula (then: no fused kernel).
+_HOOKS = ("predicate_values", "constant", "negate", "_formula", "_formula_uncached", "_expr", "_evaluate_graph")
+
+
+def _all_finite(x: torch.Tensor) -> bool:
+    """Every sample finite; numpy on small CPU inputs (a torch call costs more than the scan)."""
+    if x.device.type == "cpu" and x.numel() <= FUSED_MAX_ELEMENTS and x.dtype in (torch.float64, torch.float32):
+        values = x.detach().numpy()
+        with np.errstate(all="ignore"):  # the sum is finite when every value is, unless it overflows
+            return bool(np.isfinite(values.sum())) or bool(np.isfinite(values).all())
+    return bool(torch.isfinite(x).all())
+
+
+def _any_nan(x: torch.Tensor) -> bool:
+    if x.device.type == "cpu" and x.numel() <= FUSED_MAX_ELEMENTS and x.dtype in (torch.float64, torch.float32):
+        values = x.detach().numpy()
+        with np.errstate(all="ignore"):  # a NaN makes the sum NaN (so may +inf and -inf: then look)
+            return bool(np.isnan(values.sum())) and bool(np.isnan(values).any())
+    return bool(torch.isnan(x).any())
 
 
 def _align(a: torch.Tensor, b: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:

@@ -19,7 +19,7 @@ import torch.nn.functional as F
 
 __all__ = [
     "sliding_max", "sliding_min", "sliding_sum", "sliding_logsumexp", "suffix_clamp_scan",
-    "until_max_min", "SMALL_WINDOW",
+    "until_max_min", "past_window_bounds", "SMALL_WINDOW", "DOUBLING_WINDOW", "DIRECT_UNTIL_WINDOW",
 ]
 
 #: Windows up to this length use ``unfold`` directly.
@@ -187,3 +187,12 @@ def until_max_min(left: torch.Tensor, right: torch.Tensor, w: int) -> torch.Tens
     later = torch.minimum(suffix_min[..., :n_out], reach[..., w : w + n_out])
     aligned = (torch.arange(n_out, device=left.device) % size) == 0
     return torch.where(aligned, a, torch.maximum(a, later))
+
+
+def past_window_bounds(lo: int, hi: int | None, length: int) -> tuple[int | None, int | None]:
+    """A past window ``[lo, hi]`` cut to a signal of ``length`` samples: at sample t only t
+    samples lie behind, so a longer window is the same window cut (and costs the trace, not the
+    bound). ``(None, None)`` when even ``lo`` reaches before the start at every sample."""
+    if lo > length - 1:
+        return None, None
+    return lo, (None if hi is None else min(hi, length - 1))

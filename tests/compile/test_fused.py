@@ -1,0 +1,139 @@
+"""The fused numpy kernels (stlc/compile/fused.py) against the torch graph they stand in for:
+equal values under the standard semantics, within 1e-12 under AGM; and the rules that decide
+which of the two runs."""
+
+from __future__ import annotations
+
+import warnings
+
+import numpy as np
+import pytest
+import torch
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+import stlc
+from stlc.compile.fused import FUSED_MAX_ELEMENTS, fused_kernel
+from stlc.compile.module import Robustness
+from tests.support.reference import reference, rho
+from tests.support.strategies import HEADER, formulas, signals
+
+FUSED_SEMANTICS = ["standard", "agm", "agm-unshifted"]
+
+
+def _compile(formula: str, semantics: str, **options) -> Robustness:
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # AGM's off-unit-range warning: beside the point here
+        return stlc.compile(stlc.loads(HEADER + f"spec s = {formula}\n").spec(), semantics, **options)
+
+
+def _agree(fused: np.ndarray, graph: np.ndarray, semantics: str) -> bool:
+    if semantics == "standard":
+        return np.array_equal(fused, graph)
+    return fused.shape == graph.shape and bool(np.all(np.abs(fused - graph) <= 1e-12))
+
+
+@settings(max_examples=400, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(formulas, st.sampled_from(FUSED_SEMANTICS), st.integers(1, 12), st.integers(0, 2**32 - 1))
+def test_fused_equals_the_graph_on_random_formulas(formula: str, semantics: str, extra: int, seed: int) -> None:
+    f = _compile(formula, semantics)
+    x = torch.from_numpy(signals(f.horizon + extra, np.random.default_rng(seed)))
+    graph = _compile(formula, semantics, fused=False).signal(x).numpy()
+    assert _agree(f.signal(x).numpy(), graph, semantics), formula
+
+
+LONG = [
+    "always[0, 5000] x > 0",  # van Herk blocks (over DOUBLING_WINDOW)
+    "eventually[3, 450] (x > 0 and y < 0.2)",  # doubling
+    "always[2, 20] eventually[0, 100] x > 0",  # blocked sums for AGM
+    "x > 0 until[0, 32] y > 0",
+    "x > 0 until[5, 30] (eventually[0, 9] y > 0)",
+    "historically[3, 40] x > 0",
+    "once[0, 5000] x > 0",
+    "(x > 0) since[2, 30] (y > 0)",
+    "historically x > 0 and once[2, 7] y > 0.5",
+    "once[4, 9] (x^2 > 0.3) or always[0, 30] sin(x) > 0.1",  # predicates torch evaluates
+    "prev (x > 0) or next (y > 0) -> (z > 0 <-> true)",
+]
+
+
+@pytest.mark.parametrize("semantics", FUSED_SEMANTICS)
+@pytest.mark.parametrize("formula", LONG)
+def test_fused_equals_the_graph_on_long_windows(formula: str, semantics: str) -> None:
+    f, g = _compile(formula, semantics), _compile(formula, semantics, fused=False)
+    for length in (f.horizon + 1, f.horizon + 9, 9000):
+        x = torch.from_numpy(np.random.default_rng(length).uniform(-1, 1, (3, length, 3)))
+        if semantics == "standard" or "until" not in formula and "since" not in formula:
+            assert f.fused_kernel(x) is not None, formula
+        assert _agree(f.signal(x).numpy(), g.signal(x).numpy(), semantics), (formula, length)
+
+
+def test_fused_matches_the_brute_force_reference() -> None:
+    rng = np.random.default_rng(3)
+    for formula in ["always[1, 3] (x > 0 or eventually[0, 2] y < 0.25)", "x > 0 until[1, 4] (y > 0 and z < 0.5)",
+                    "historically[0, 2] x > -0.3 and once y > 0.5"]:
+        for semantics in ("standard", "agm"):
+            f = _compile(formula, semantics)
+            trace = rng.uniform(-1, 1, (1, f.horizon + 6, 3))
+            x = torch.from_numpy(trace)
+            assert f.fused_kernel(x) is not None or "until" in formula
+            got = f.signal(x)[0].numpy()
+            sig = {n: trace[0, :, i] for i, n in enumerate("xyz")}
+            spec = stlc.loads(HEADER + f"spec s = {formula}\n").spec()
+            want = [rho(spec.formula, sig, t, reference(semantics)) for t in range(got.shape[0])]
+            assert np.allclose(got, want, atol=1e-12), (formula, semantics)
+
+
+@pytest.mark.parametrize("formula, semantics, why", [
+    ("always[0, 3] x > 0", "smooth", "smooth"),
+    ("x > 0 until[0, 3] y > 0", "agm", "until"),
+    ("x > 0 until[0, 40] y > 0", "standard", "longer than"),
+    ("x > 0 since y > 0", "standard", "longer than"),
+])
+def test_what_is_not_fused_stays_on_the_graph(formula: str, semantics: str, why: str) -> None:
+    f = _compile(formula, semantics)
+    x = torch.from_numpy(np.random.default_rng(0).uniform(-1, 1, (2, f.horizon + 5, 3)))
+    assert f.fused_kernel(x) is None
+    from stlc.compile.fused import NotFused
+    with pytest.raises(NotFused, match=why):
+        fused_kernel(f.spec.formula, f.semantics, f.signal_index)
+    assert torch.equal(f.signal(x), _compile(formula, semantics, fused=False).signal(x))
+
+
+def test_the_graph_runs_for_autograd_other_dtypes_large_inputs_and_subclasses() -> None:
+    f = _compile("always[0, 4] x > 0.2", "agm")
+    small = torch.from_numpy(np.random.default_rng(1).uniform(-1, 1, (2, 10, 3)))
+    assert f.fused_kernel(small) is not None
+    wanting = small.clone().requires_grad_(True)
+    assert f.fused_kernel(wanting) is None
+    f(wanting).sum().backward()
+    assert wanting.grad is not None and bool(torch.isfinite(wanting.grad).all())
+    with torch.no_grad():
+        assert f.fused_kernel(wanting) is not None  # no graph to build: the kernel may run
+    assert f.fused_kernel(small.float()) is None
+    large = torch.zeros(1, FUSED_MAX_ELEMENTS // 3 + 1, 3, dtype=torch.float64)
+    assert f.fused_kernel(large) is None
+
+    class Shifted(Robustness):  # changes what flows through the formula: the kernel would be wrong
+        def predicate_values(self, node, x):
+            return super().predicate_values(node, x) + 1.0
+
+    shifted = Shifted(f.spec, f.semantics)
+    assert shifted.fused_kernel(small) is None
+    assert torch.allclose(shifted(small), stlc.compile(f.spec, "agm", fused=False)(small + 1.0), atol=1e-12)
+
+
+def test_undefined_values_are_still_reported_from_the_kernel() -> None:
+    f = _compile("always[0, 2] x / y > 0", "standard")
+    x = torch.zeros(1, 5, 3, dtype=torch.float64)
+    assert f.fused_kernel(x) is not None
+    with pytest.raises(stlc.StlTraceError, match="undefined"):
+        f.signal(x)
+
+
+def test_kernel_output_is_a_fresh_array() -> None:
+    f = _compile("true", "standard")
+    x = torch.zeros(2, 4, 3, dtype=torch.float64)
+    out = f.signal(x)
+    out += 1.0  # writable, owned: no warning, no aliasing of the input
+    assert out.shape == (2, 4) and bool((x == 0).all())
