@@ -32,6 +32,7 @@ from ..nesting import deep
 from .expression import ARRAY_FUNCTIONS, expression_code
 from .semantics import Agm, AgmUnshifted, Semantics, Standard
 from .windows import DIRECT_UNTIL_WINDOW, DOUBLING_WINDOW, SMALL_WINDOW, past_window_bounds
+from .windows import _doubling  # slicing and ``op`` only: the same code serves numpy arrays
 
 __all__ = ["fused_kernel", "NotFused", "FUSED_MAX_ELEMENTS", "EXACT_FUNCTIONS"]
 
@@ -56,15 +57,6 @@ class NotFused(Exception):
 
 
 # ----------------------------------------------------------------------------- numpy kernels
-
-
-def _doubling(x: np.ndarray, w: int, op) -> np.ndarray:
-    n_out = x.shape[-1] - w + 1
-    m, k = x, 1
-    while 2 * k <= w:
-        m = op(m[..., :-k], m[..., k:])
-        k *= 2
-    return op(m[..., :n_out], m[..., w - k : w - k + n_out])
 
 
 def _blocks(x: np.ndarray, w: int, fill: float) -> np.ndarray:
