@@ -78,6 +78,13 @@ def test_each_evaluation_runs_under_the_policy(monkeypatch) -> None:
     assert torch.get_num_threads() == before
 
 
+@pytest.mark.parametrize("bad", [0, -1, 1.5, True, "2"])
+def test_a_bad_threads_argument_is_refused(bad) -> None:
+    spec = stlc.loads("signal x\nspec s = x > 0").spec()
+    with pytest.raises(ValueError, match="threads must be a positive number"):
+        stlc.compile(spec, threads=bad)
+
+
 def test_cli_threads_option_and_a_bad_environment(tmp_path, monkeypatch) -> None:
     monkeypatch.setenv(threads.ENV, "auto")  # restored after the test: the CLI writes the variable
     spec = tmp_path / "s.stl"

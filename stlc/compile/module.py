@@ -75,6 +75,8 @@ class Robustness(torch.nn.Module):
         #: Whether small float64 CPU inputs without autograd may run the fused numpy kernel (``fused``).
         self.fused = fused
         self._kernel: Kernel | None | bool = False  # False: not generated yet; None: the formula is not fused
+        if threads is not None and (isinstance(threads, bool) or not isinstance(threads, int) or threads < 1):
+            raise ValueError(f"threads must be a positive number of threads or None, got {threads!r}")
         #: The most torch threads one evaluation uses (None: ``STLC_THREADS`` or the free cores; ``stlc.threads``).
         self.threads = threads
         if normalize:
