@@ -266,6 +266,40 @@ def small_tables(args) -> list[str]:
     return lines
 
 
+def crossover_tables(args) -> list[str]:
+    """Where the defaults come from: the fused kernel forced at every size against the graph on one
+    thread and on every core, by input elements (batch x time x channels)."""
+    from stlc.compile.fused import fused_kernel
+    from stlc.threads import PARALLEL_MIN_ELEMENTS, available_cores, limited
+
+    cores = available_cores()
+    lines = ["", f"# Fused kernel and threads by input size (idle; FUSED_MAX_ELEMENTS = {FUSED_MAX_ELEMENTS}, "
+             f"PARALLEL_MIN_ELEMENTS = {PARALLEL_MIN_ELEMENTS}), median seconds", "",
+             f"| formula | semantics | elements | fused | graph, 1 thread | graph, {cores} threads |",
+             "|---|---|---|---|---|---|"]
+    print("\n".join(lines), flush=True)
+    for label, semantics in (("G[0,10]", "standard"), ("phi1 (case study 1)", "standard"), ("G[0,10]", "agm")):
+        text, (low, high) = FORMULAS[label]
+        spec = stlc.loads(text).spec()
+        n = len(spec.signals)
+        f = stlc.compile(spec, semantics, fused=False)
+        kernel, _ = fused_kernel(spec.formula, f.semantics, f.signal_index, f.predicate_scale)
+        for exponent in range(14, 22, 2):
+            length = max(horizon(spec.formula) + 1, (1 << exponent) // n)
+            data = traces(1, length, n, low, high, 3)
+            channels, x = data.transpose(0, 2, 1), torch.from_numpy(data)
+            with np.errstate(all="ignore"):
+                t_fused = median_time(lambda: kernel(channels), args.repeats * 2)
+            times = []
+            for threads in (1, cores):  # the graph itself, without the policy's choice
+                with limited(threads):
+                    times.append(median_time(lambda: f._evaluate_graph(x), args.repeats * 2))
+            row = f"| {label} | {semantics} | {length * n} | {t_fused:.3g} | {times[0]:.3g} | {times[1]:.3g} |"
+            lines.append(row)
+            print(row, flush=True)
+    return lines
+
+
 def busy_tables(args) -> list[str]:
     """The same evaluations with every core held by a spinning process."""
     import stlc.threads as policy
@@ -321,7 +355,7 @@ def main() -> None:
     parser.add_argument("--small", action="store_true", help="only the small-input, batch and busy-machine tables")
     args = parser.parse_args()
     torch.set_num_threads(os.cpu_count() or 1)
-    small = small_tables(args) + busy_tables(args)
+    small = small_tables(args) + crossover_tables(args) + busy_tables(args)
     if args.small:
         if args.out:
             args.out.write_text("\n".join(small) + "\n")

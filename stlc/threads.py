@@ -2,8 +2,9 @@
 
 Torch's default (one intra-op thread per core) is right for large work on an idle machine and
 wrong elsewhere: small inputs pay for waking the threads, and on a busy machine a thread that the
-scheduler parks stalls the others at every barrier (measured: the same evaluation 50-80 times
-slower with two threads on two cores busy with other work than with one). So each evaluation asks
+scheduler parks stalls the others at every barrier (measured with a spinning process on each
+core: 6.6-85 times the idle single-threaded time; ``python benchmarks/robustness.py --small``).
+So each evaluation asks
 ``threads_for(elements)``:
 
 * below ``PARALLEL_MIN_ELEMENTS`` input elements: one thread;
@@ -31,8 +32,8 @@ __all__ = ["ENV", "PARALLEL_MIN_ELEMENTS", "configured_threads", "available_core
            "limited", "thread_budget"]
 
 ENV = "STLC_THREADS"
-#: Inputs below this many elements run on one thread (measured in benchmarks/robustness.py: below
-#: it a second thread costs more than it saves on these CPUs).
+#: Inputs below this many elements run on one thread: below it a second thread saves nothing on these
+#: CPUs (the threads table of ``python benchmarks/robustness.py --small``).
 PARALLEL_MIN_ELEMENTS = 1 << 17
 #: How long a sample of the machine's load is reused.
 SAMPLE_SECONDS = 0.25
@@ -91,21 +92,21 @@ def busy_cores() -> int:
     return busy
 
 
+def _free_cores() -> int:
+    return max(1, available_cores() - busy_cores())
+
+
 def thread_budget(requested: int | None = None) -> int:
-    """The most threads (or worker processes) stlc uses: ``requested``, else ``STLC_THREADS``, else
-    the free cores; never more than the cores available."""
-    cap = requested or configured_threads()
-    free = max(1, available_cores() - busy_cores())
-    return max(1, min(cap or free, available_cores()))
+    """The most threads (or worker processes) stlc uses: ``requested``, else ``STLC_THREADS`` (a cap
+    the user set stands on a busy machine), else the free cores; never more than the cores available."""
+    return min(requested or configured_threads() or _free_cores(), available_cores())
 
 
 def threads_for(elements: int, requested: int | None = None) -> int:
     """Threads for one evaluation over ``elements`` input elements (see the module docstring)."""
     if elements < PARALLEL_MIN_ELEMENTS:
         return 1
-    cap = requested or configured_threads()
-    free = max(1, available_cores() - busy_cores())
-    return max(1, min(free, cap or free))
+    return min(_free_cores(), requested or configured_threads() or available_cores())
 
 
 @contextmanager

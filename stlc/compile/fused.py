@@ -20,6 +20,7 @@ monitors use.
 
 from __future__ import annotations
 
+import itertools
 import math
 from collections.abc import Callable, Mapping
 from typing import Any
@@ -237,9 +238,10 @@ class _Codegen:
             "_past": past_standard, "_agm": self.agm, "_output": _output,
         }
         self.memo: dict[int, tuple[str, int]] = {}
+        self.names = itertools.count()
 
     def fresh(self, stem: str = "v") -> str:
-        return f"{stem}{len(self.lines)}_{len(self.memo)}"
+        return f"{stem}{next(self.names)}"
 
     def assign(self, text: str) -> str:
         name = self.fresh()

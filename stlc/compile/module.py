@@ -226,28 +226,25 @@ class Robustness(torch.nn.Module):
 
     def _fused_signal(self, trace: Any, samples: int | None) -> torch.Tensor | None:
         """The robustness signal of the first ``samples`` samples by the fused kernel, where the trace
-        is a float64 CPU tensor that passes every input check at a glance; None for anything else
-        (the general path then checks it and says what is wrong). Saves the general path's ~10 us."""
-        if type(trace) is not torch.Tensor or trace.dtype != torch.float64 or trace.requires_grad:
+        is a CPU tensor of this module's float64 that passes every input check at a glance; None for
+        anything else (the general path then checks it and says what is wrong). Saves ~10 us a call."""
+        if type(trace) is not torch.Tensor or trace.dim() not in (2, 3) or trace.shape[-1] != len(self.signal_names):
             return None
         unbatched = trace.dim() == 2
-        if unbatched:
-            trace = trace[None]
-        if trace.dim() != 3 or trace.shape[2] != len(self.signal_names) or trace.device.type != "cpu":
+        x = trace[None] if unbatched else trace
+        if samples is not None and samples < x.shape[1]:
+            x = x[:, :samples]
+        if x.shape[1] < self.horizon + 1 or self.device not in (None, x.device):
             return None
-        if samples is not None and samples < trace.shape[1]:
-            trace = trace[:, :samples]
-        if trace.shape[1] < self.horizon + 1 or self.device not in (None, trace.device):
-            return None
-        kernel = self.fused_kernel(trace)
+        kernel = self.fused_kernel(x)
         if kernel is None:
             return None
-        values = trace.numpy()
-        with np.errstate(all="ignore"):
-            if self.check_finite and not np.isfinite(values.sum()):
+        values = x.detach().numpy()
+        with np.errstate(all="ignore"):  # one context for the checks and the kernel: this path is hot
+            if self.check_finite and not _finite(values):
                 return None
             out = kernel(values.transpose(0, 2, 1))
-            if self.check_finite and np.isnan(out.sum()):
+            if self.check_finite and _has_nan(out):
                 return None
         return torch.from_numpy(out[0] if unbatched else out)
 
@@ -272,19 +269,18 @@ class Robustness(torch.nn.Module):
         """The robustness signal of ``x`` ``(batch, T, n)``, without the input and NaN checks."""
         kernel = self.fused_kernel(x)
         if kernel is not None:
-            with np.errstate(all="ignore"):  # as torch: 0/0 is NaN (reported by the caller), not a warning
-                # channels as a strided view: a copy would cost more than the strided reads (page faults)
-                return torch.from_numpy(kernel(x.detach().numpy().transpose(0, 2, 1)))
+            return torch.from_numpy(_run_kernel(kernel, x))
         if x.device.type != "cpu":
             return self._evaluate_graph(x)
         with limited(threads_for(x.numel(), self.threads)):
             return self._evaluate_graph(x)
 
     def fused_kernel(self, x: torch.Tensor) -> Kernel | None:
-        """The generated numpy kernel (``fused.py``) where it may evaluate ``x``: float64 on the CPU,
+        """The generated numpy kernel (``fused.py``) where it may evaluate ``x``: a float64 module and input on the CPU,
         no autograd, at most ``FUSED_MAX_ELEMENTS`` elements, a formula it covers, and this class's
         own extension hooks (a subclass that changes what flows through the formula gets the graph)."""
-        if not (self.fused and x.dtype == torch.float64 and x.device.type == "cpu" and x.numel() <= FUSED_MAX_ELEMENTS
+        if not (self.fused and self.dtype == x.dtype == torch.float64 and x.device.type == "cpu"
+                and x.numel() <= FUSED_MAX_ELEMENTS
                 and not (x.requires_grad and torch.is_grad_enabled())):
             return None
         if self._kernel is False:
@@ -374,7 +370,7 @@ class Robustness(torch.nn.Module):
         if isinstance(node, (ast.Historically, ast.Once)):
             child = f(node.operand)
             conj = isinstance(node, ast.Historically)
-            lo, hi = _past_window(node.interval, child.shape[-1])
+            lo, hi = past_window_bounds(node.interval.lo, node.interval.hi, child.shape[-1])
             if lo is None:  # the window starts before the trace does, at every sample
                 return self.constant(sem.top if conj else sem.bottom, x)[..., : child.shape[-1]]
             return sem.past_window_conj(child, lo, hi) if conj else sem.past_window_disj(child, lo, hi)
@@ -389,7 +385,7 @@ class Robustness(torch.nn.Module):
             return sem.until(left, right, node.interval.lo, node.interval.hi)
         if isinstance(node, ast.Since):
             left, right = _align(f(node.left), f(node.right))
-            lo, hi = _past_window(node.interval, left.shape[-1])
+            lo, hi = past_window_bounds(node.interval.lo, node.interval.hi, left.shape[-1])
             if lo is None:
                 return self.constant(sem.bottom, x)[..., : left.shape[-1]]
             return sem.since(left, right, lo, hi)
@@ -423,29 +419,48 @@ def _caller_level() -> int:
     return level
 
 
-def _past_window(interval: ast.Interval, length: int) -> tuple[int | None, int | None]:
-    return past_window_bounds(interval.lo, interval.hi, length)
-
-
 #: What a subclass may override to change the values flowing through the formula (then: no fused kernel).
 _HOOKS = ("predicate_values", "constant", "negate", "_formula", "_formula_uncached", "_expr", "_evaluate_graph")
 
 
-def _all_finite(x: torch.Tensor) -> bool:
-    """Every sample finite; numpy on small CPU inputs (a torch call costs more than the scan)."""
+def _small_cpu_values(x: torch.Tensor) -> np.ndarray | None:
+    """``x`` as a numpy view where numpy scans it faster than a torch call would (small, CPU)."""
     if x.device.type == "cpu" and x.numel() <= FUSED_MAX_ELEMENTS and x.dtype in (torch.float64, torch.float32):
-        values = x.detach().numpy()
-        with np.errstate(all="ignore"):  # the sum is finite when every value is, unless it overflows
-            return bool(np.isfinite(values.sum())) or bool(np.isfinite(values).all())
-    return bool(torch.isfinite(x).all())
+        return x.detach().numpy()
+    return None
+
+
+def _finite(values: np.ndarray) -> bool:
+    """Every value finite: the sum is, unless it overflows (then look at each). Call under errstate."""
+    return bool(np.isfinite(values.sum())) or bool(np.isfinite(values).all())
+
+
+def _has_nan(values: np.ndarray) -> bool:
+    """Some value NaN: then the sum is (so it may be for +inf and -inf: then look). Call under errstate."""
+    return bool(np.isnan(values.sum())) and bool(np.isnan(values).any())
+
+
+def _all_finite(x: torch.Tensor) -> bool:
+    values = _small_cpu_values(x)
+    if values is None:
+        return bool(torch.isfinite(x).all())
+    with np.errstate(all="ignore"):
+        return _finite(values)
 
 
 def _any_nan(x: torch.Tensor) -> bool:
-    if x.device.type == "cpu" and x.numel() <= FUSED_MAX_ELEMENTS and x.dtype in (torch.float64, torch.float32):
-        values = x.detach().numpy()
-        with np.errstate(all="ignore"):  # a NaN makes the sum NaN (so may +inf and -inf: then look)
-            return bool(np.isnan(values.sum())) and bool(np.isnan(values).any())
-    return bool(torch.isnan(x).any())
+    values = _small_cpu_values(x)
+    if values is None:
+        return bool(torch.isnan(x).any())
+    with np.errstate(all="ignore"):
+        return _has_nan(values)
+
+
+def _run_kernel(kernel: Kernel, x: torch.Tensor) -> np.ndarray:
+    """The kernel on ``x`` ``(batch, T, n)``: the channels as a strided view (a copy costs more than
+    the strided reads: page faults), and, as torch, 0/0 is NaN (reported by the caller), not a warning."""
+    with np.errstate(all="ignore"):
+        return kernel(x.detach().numpy().transpose(0, 2, 1))
 
 
 def _align(a: torch.Tensor, b: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:

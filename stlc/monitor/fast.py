@@ -16,7 +16,8 @@ from collections import deque
 from typing import Callable
 
 from ..parse import ast
-from .stream import FLOAT_OPS, SHORT_WINDOW, SlidingAggregate, expression_code, float_pow
+from ..compile.expression import expression_code, float_pow
+from .stream import FLOAT_OPS, SHORT_WINDOW, SlidingAggregate
 
 __all__ = ["compile_standard_monitor"]
 

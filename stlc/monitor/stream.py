@@ -20,12 +20,11 @@ from typing import Any, Callable
 
 import numpy as np
 
-from ..compile.expression import ARRAY_FUNCTIONS, FLOAT_FUNCTIONS, expression_code, expression_source, float_pow
+from ..compile.expression import ARRAY_FUNCTIONS, FLOAT_FUNCTIONS, expression_code, float_pow
 from ..compile.semantics import MinMonoid, make_semantics
 from ..parse import ast
 
-__all__ = ["StreamGraph", "FLOAT_OPS", "ARRAY_OPS", "float_pow", "SlidingAggregate", "SHORT_WINDOW", "expression_source",
-           "expression_code"]
+__all__ = ["StreamGraph", "FLOAT_OPS", "ARRAY_OPS", "SlidingAggregate", "SHORT_WINDOW"]
 
 
 # ----------------------------------------------------------------------------- arithmetic backends

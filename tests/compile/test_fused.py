@@ -111,6 +111,8 @@ def test_the_graph_runs_for_autograd_other_dtypes_large_inputs_and_subclasses() 
     with torch.no_grad():
         assert f.fused_kernel(wanting) is not None  # no graph to build: the kernel may run
     assert f.fused_kernel(small.float()) is None
+    single = _compile("always[0, 4] x > 0.2", "agm", dtype=torch.float32)
+    assert single.fused_kernel(small) is None and single(small).dtype == torch.float32  # float64 in, float32 asked
     large = torch.zeros(1, FUSED_MAX_ELEMENTS // 3 + 1, 3, dtype=torch.float64)
     assert f.fused_kernel(large) is None
 
