@@ -3,7 +3,7 @@
 Torch's default (one intra-op thread per core) is right for large work on an idle machine and
 wrong elsewhere: small inputs pay for waking the threads, and on a busy machine a thread that the
 scheduler parks stalls the others at every barrier (measured with a spinning process on each
-core: 6.6-85 times the idle single-threaded time; ``python benchmarks/robustness.py --small``).
+core: 5-133 times the idle single-threaded time; ``python benchmarks/robustness.py --small``).
 So each evaluation asks
 ``threads_for(elements)``:
 
@@ -32,8 +32,8 @@ __all__ = ["ENV", "PARALLEL_MIN_ELEMENTS", "configured_threads", "available_core
            "limited", "thread_budget"]
 
 ENV = "STLC_THREADS"
-#: Inputs below this many elements run on one thread: below it a second thread saves nothing on these
-#: CPUs (the threads table of ``python benchmarks/robustness.py --small``).
+#: Inputs below this many elements run on one thread: below it a second thread gains at most ~1.25x on
+#: these CPUs (the threads table of ``python benchmarks/robustness.py --small``).
 PARALLEL_MIN_ELEMENTS = 1 << 17
 #: How long a sample of the machine's load is reused.
 SAMPLE_SECONDS = 0.25
