@@ -9,6 +9,7 @@ from pathlib import Path
 import click
 
 from ..compile.names import SEMANTICS_NAMES
+from ..bindings import TIME_SOURCES
 from .render import command
 
 
@@ -35,20 +36,30 @@ def _semantics_options(f):
               help="The step at which to evaluate the robustness.")
 @click.option("--topic", default=None, metavar="TOPIC", help="MCAP: the topic whose messages carry the signals.")
 @click.option("--episode", type=int, default=None, metavar="ID", help="MCAP: check only this episode.")
+@click.option("--signal", "bindings", multiple=True, metavar="NAME=TOPIC:FIELD",
+              help="MCAP: read signal NAME from FIELD (a dotted path, FIELD[i] for arrays) of TOPIC; repeatable. "
+                   "Overrides the spec file's 'signal NAME from \"TOPIC:FIELD\"'.")
+@click.option("--time", "time_source", type=click.Choice(TIME_SOURCES), default=None,
+              help="MCAP: time stamps from the log time (default), the publish time, or each message's header.")
+@click.option("--rate", type=click.FloatRange(min=0, min_open=True), default=None, metavar="HZ",
+              help="MCAP: resample the signals onto a uniform grid of HZ samples per second (zero-order hold).")
 @click.option("--json", "as_json", is_flag=True, help="Print one JSON object.")
 def check_command(spec_file: str, trace_file: str, spec: str | None, semantics: str, temperature: float,
-                  normalize: bool, at: int, topic: str | None, episode: int | None, as_json: bool) -> None:
+                  normalize: bool, at: int, topic: str | None, episode: int | None, bindings: tuple[str, ...],
+                  time_source: str | None, rate: float | None, as_json: bool) -> None:
     """Evaluate the robustness of a spec on recorded traces.
 
     TRACE is a CSV file (a header of signal names and an optional t/time column, then one row per
-    step) or an MCAP file (JSON messages whose fields carry the signals; every finished episode,
-    or --episode ID). Exit 0 when satisfied (robustness > 0; for several episodes: all of them),
+    step) or an MCAP file: an stlc recording (every finished episode, or --episode ID), or any
+    recording with ROS 2, protobuf, ROS 1 or JSON messages. Each signal reads the field its binding
+    names, else the one field named like it; signals from topics at different rates are aligned
+    by zero-order hold. Exit 0 when satisfied (robustness > 0; for several episodes: all of them),
     1 when violated, 2 for an input error.
     """
     from ..monitor.files import CheckJob, check_file
 
-    report = check_file(CheckJob(spec_file, trace_file, spec, semantics, temperature, normalize, at, topic, episode),
-                        warn=_warn)
+    report = check_file(CheckJob(spec_file, trace_file, spec, semantics, temperature, normalize, at, topic, episode,
+                                 bindings, time_source, rate), warn=_warn)
     click.echo(json.dumps(report.to_json()) if as_json else report.text())
     sys.exit(0 if report.satisfied else 1)
 

@@ -15,6 +15,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from ..bindings import Binding, BindingError, parse_binding
 from ..compile import compile as compile_spec
 from ..errors import StlWarning, input_error, trace_error
 from ..files import json_number
@@ -41,6 +42,9 @@ class CheckJob:
     at: int = 0
     topic: str | None = None
     episode: int | None = None
+    bindings: tuple[str, ...] = ()  # ``NAME=TOPIC:FIELD.PATH`` (``--signal``), over the spec file's own
+    time: str | None = None  # MCAP: where a sample's time comes from (``topics.TIME_SOURCES``); None: log time
+    rate: float | None = None  # MCAP: resample onto a uniform grid of this many samples per second
 
 
 @dataclass(frozen=True)
@@ -114,6 +118,38 @@ def _built(build: Callable[[], Any], spec, warn: Warn) -> Any:
     return built
 
 
+def _recording_options(job: CheckJob, doc, used: tuple[str, ...]) -> dict[str, Any]:
+    """The MCAP reader's bindings, time source and rate: the spec file's ``from`` bindings of the
+    signals the spec reads, replaced by ``--signal`` where both bind one signal. For a CSV trace
+    the spec's bindings do not apply and the options are an error."""
+    cli: dict[str, Binding] = {}
+    for text in job.bindings:
+        try:
+            binding = parse_binding(text)
+        except BindingError as exc:
+            raise input_error(str(exc), "--signal") from None
+        if binding.signal not in doc.signals:
+            raise input_error(f"'{text}' binds '{binding.signal}', which is not a signal of {doc.filename} (its "
+                              f"signals: {', '.join(doc.signals) or 'none'})", "--signal")
+        cli[binding.signal] = binding
+    if Path(job.trace_file).suffix.lower() != ".mcap":
+        given = [o for o, v in (("--signal", job.bindings), ("--time", job.time), ("--rate", job.rate)) if v]
+        if given:
+            raise input_error(f"{' and '.join(given)} apply to MCAP recordings; {job.trace_file} is not one "
+                              "(a CSV file's columns are its signals)", given[0])
+        return {}
+    spec_bindings = {n: doc.signal_info[n].source for n in used if doc.signal_info[n].source is not None}
+    bindings = {**spec_bindings, **{n: b for n, b in cli.items() if n in used}}
+    out: dict[str, Any] = {}
+    if bindings:
+        out["bindings"] = bindings
+    if job.time is not None:
+        out["time"] = job.time
+    if job.rate is not None:
+        out["rate"] = job.rate
+    return out
+
+
 def check_file(job: CheckJob, *, warn: Warn = lambda note: None) -> CheckReport:
     """Evaluate the job's spec on every trace of its file."""
     doc = load(Path(job.spec_file))
@@ -124,6 +160,7 @@ def check_file(job: CheckJob, *, warn: Warn = lambda note: None) -> CheckReport:
         options["topic"] = job.topic
     if job.episode is not None:
         options["episode"] = job.episode
+    options.update(_recording_options(job, doc, used))
     traces = read_traces(job.trace_file, **options)
     for trace in traces:
         for note in trace.warnings:

@@ -268,10 +268,13 @@ def is_formula(node: Node) -> bool:
 
 @dataclass(frozen=True)
 class SignalDecl(Node):
-    """``signal x, y in [lo, hi]``; ``bounds`` is ``None`` when no range is given."""
+    """``signal x, y in [lo, hi] from "TOPIC:FIELD"``; ``bounds`` is ``None`` when no range is given,
+    ``source`` (the text between the quotes) when the recording's field is not named."""
 
     names: tuple[str, ...]
     bounds: tuple[Node, Node] | None = None
+    source: str | None = None
+    source_span: Span | None = field(default=None, compare=False)
 
 
 @dataclass(frozen=True)

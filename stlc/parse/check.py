@@ -10,9 +10,10 @@ from __future__ import annotations
 
 import difflib
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 from . import ast
+from ..bindings import Binding, BindingError, parse_source
 from ..errors import Diagnostic, Span, StlCheckError, diagnostic_at
 from ..nesting import deep
 
@@ -32,6 +33,7 @@ class SignalInfo:
     lower: float | None
     upper: float | None
     span: Span | None = field(default=None, compare=False)
+    source: Binding | None = None  # ``from "TOPIC:FIELD"``: where a recording holds it
 
     @property
     def bounded(self) -> bool:
@@ -212,7 +214,7 @@ class _Declarations:
                     continue
                 self.decls[name] = stmt
                 if isinstance(stmt, ast.SignalDecl):
-                    self.signals[name] = SignalInfo(name, index, None, None, stmt.span)
+                    self.signals[name] = SignalInfo(name, index, None, None, stmt.span, self.source(stmt, name))
                     index += 1
             if isinstance(stmt, ast.DefDecl):
                 seen: set[str] = set()
@@ -224,6 +226,26 @@ class _Declarations:
                                    stmt.span)
                     seen.add(p)
 
+
+    def source(self, stmt: ast.SignalDecl, name: str) -> Binding | None:
+        """The binding of ``from "TOPIC[:FIELD]"`` for ``name``; a malformed one is an error at the string."""
+        if stmt.source is None:
+            return None
+        span = stmt.source_span or stmt.span
+        origin = f"{span.file}:{span.line}:{span.column}"
+        try:
+            binding = parse_source(name, stmt.source, origin)
+        except BindingError as exc:
+            if name == stmt.names[0]:
+                self.error("binding", str(exc), span)
+            return None
+        if binding.path is not None and len(stmt.names) > 1:
+            if name == stmt.names[0]:
+                self.error("binding", f"'{stmt.source}' names one field, but {len(stmt.names)} signals are declared "
+                           "here; declare each signal with its own field, or name only the topic (each signal then "
+                           "reads the field named like it)", span)
+            return None
+        return binding
 
     def signal_range(self, stmt: ast.SignalDecl) -> None:
         assert stmt.bounds is not None
@@ -240,7 +262,7 @@ class _Declarations:
             for name in stmt.names:
                 info = self.signals.get(name)
                 if info is not None and self.decls.get(name) is stmt:
-                    self.signals[name] = SignalInfo(name, info.index, lo, hi, info.span)
+                    self.signals[name] = replace(info, lower=lo, upper=hi)
 
 
     def require_constant(self, node: ast.Node, kind: str, raw: ast.Node, what: str,

@@ -140,6 +140,8 @@ def format_statement(stmt: ast.Node) -> list[str]:
         text = "signal " + ", ".join(stmt.names)
         if stmt.bounds is not None:
             text += f" in [{format_node(stmt.bounds[0])}, {format_node(stmt.bounds[1])}]"
+        if stmt.source is not None:
+            text += f' from "{stmt.source}"'
         return [text]
     body = stmt.value if isinstance(stmt, ast.ConstDecl) else (
         stmt.body if isinstance(stmt, ast.DefDecl) else stmt.formula)  # type: ignore[attr-defined]

@@ -23,7 +23,7 @@ __all__ = ["parse_module", "grammar_path", "grammar_text", "RESERVED_WORDS", "OP
 
 #: Words that can never be names.
 RESERVED_WORDS = frozenset(
-    "signal const def spec in true false and or not implies iff until since "
+    "signal const def spec in from true false and or not implies iff until since "
     "always eventually next historically once prev".split()
 )
 #: Single letters that are operators where an operator can stand, and names elsewhere.
@@ -99,9 +99,12 @@ class _ToAst(Transformer):
 
     @v_args(meta=True)
     def signal_decl(self, meta, items):
-        names = tuple(str(t) for t in items if isinstance(t, Token))
+        names = tuple(str(t) for t in items if isinstance(t, Token) and t.type == "NAME")
         bounds = next((i for i in items if isinstance(i, tuple)), None)
-        return ast.SignalDecl(names, bounds, span=self._span(meta))
+        string = next((t for t in items if isinstance(t, Token) and t.type == "STRING"), None)
+        source = None if string is None else str(string)[1:-1]
+        source_span = None if string is None else self._tok_span(string)
+        return ast.SignalDecl(names, bounds, source, source_span, span=self._span(meta))
 
     def signal_range(self, items):
         return (items[0], items[1])

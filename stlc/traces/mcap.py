@@ -1,4 +1,8 @@
-"""Reading MCAP files: stlc's own recorded episodes and any file with JSON messages.
+"""Reading MCAP files: stlc's own recorded episodes, and signals from the topics of any other file.
+
+``read_mcap_traces`` reads stlc's recordings (and JSON files whose signals lie on one topic) by
+episode, here; everything else (ROS 2, protobuf, ROS 1, signals on several topics, bindings)
+goes to ``topics.read_topics``.
 
 The records come from ``mcapscan``, which checks every checksum: a file cut short (a killed run, a
 partial copy) is read up to its last whole record, and a damaged chunk or attachment is left out;
@@ -22,6 +26,8 @@ from mcap.records import Attachment, Channel, Message, Metadata, Schema
 
 from ..errors import Diagnostic, StlTraceFileError
 from .mcapscan import Damage, McapScan, NotMcap
+from ..bindings import Binding
+from .topics import read_topics
 from .trace import Trace
 
 __all__ = ["Recording", "read_recording", "read_mcap_traces", "flatten", "mcap_error", "STATE_TOPIC"]
@@ -248,18 +254,50 @@ def _spans(rec: Recording, groups: dict[Any, list], finished: dict[int, dict[str
 
 
 def read_mcap_traces(path: str | os.PathLike[str], *, topic: str | None = None, episode: int | None = None,
-                     signals: tuple[str, ...] | None = None) -> list[Trace]:
-    """Traces of the signals in an MCAP file, one per episode.
+                     signals: tuple[str, ...] | None = None, bindings: dict[str, Binding] | None = None,
+                     time: str | None = None, rate: float | None = None) -> list[Trace]:
+    """Traces of the signals in an MCAP file: one per episode of an stlc recording, else one.
 
-    ``topic`` picks the channel; by default stlc's ``/stlc/state``, else the JSON topic whose
-    messages carry the most of ``signals``. Messages with an ``episode`` field are grouped by it
-    (stlc files: unfinished episodes are left out with a warning); ``episode`` keeps one.
+    stlc's own recordings, and files whose JSON messages on one topic carry every signal, are
+    read by episode: ``topic`` picks the channel (by default stlc's ``/stlc/state``, else the JSON
+    topic whose messages carry the most of ``signals``); messages with an ``episode`` field are
+    grouped by it (stlc files: unfinished episodes are left out with a warning); ``episode``
+    keeps one. Any other file, and any read with ``bindings``, ``time`` or ``rate``, goes through
+    ``topics.read_topics``: every encoding stlc decodes, signals bound to fields of several
+    topics, aligned by zero-order hold.
     """
+    wanted = list(signals or ())
+    source = os.fspath(path)
+    if bindings or time is not None or rate is not None:
+        if episode is not None:
+            raise mcap_error("--episode picks an episode of an stlc recording; it cannot be combined with signal "
+                             "bindings, --time or --rate", source)
+        return [read_topics(source, tuple(wanted), bindings, topic=topic, time=time or "log", rate=rate)]
     rec = read_recording(path)
-    source = rec.path
+    if not rec.is_stlc and episode is None and not _one_json_topic(rec, topic, wanted):
+        return [read_topics(source, tuple(wanted), topic=topic)]
     if not rec.raw:
         raise _file_error(rec, "the file holds no JSON messages")
-    wanted = list(signals or ())
+    return _episode_traces(rec, topic, episode, wanted)
+
+
+def _one_json_topic(rec: Recording, topic: str | None, wanted: list[str]) -> bool:
+    """Whether one JSON topic (``topic``, when given) carries every wanted signal in its first message."""
+    for t, messages in rec.raw.items():
+        if topic is not None and t != topic:
+            continue
+        try:
+            fields = sorted(flatten(json.loads(messages[0][1])))
+        except (ValueError, AttributeError):
+            continue
+        if len(_resolve_fields(fields, wanted)) == len(wanted):
+            return True
+    return False
+
+
+def _episode_traces(rec: Recording, topic: str | None, episode: int | None, wanted: list[str]) -> list[Trace]:
+    """The traces of ``rec`` by episode (``read_mcap_traces`` gives the rules)."""
+    source = rec.path
 
     def first_fields(t: str) -> list[str]:
         try:

@@ -1,0 +1,389 @@
+"""Signals from the topics of any MCAP file: bindings, streaming decode, zero-order-hold alignment.
+
+A signal is read from one field of one topic. A **binding** names it: ``x=/robot/pose:pose.position.x``
+(``--signal``), or ``signal x from "/robot/pose:pose.position.x"`` in the spec file. A signal
+without one takes the unique numeric field, on any topic (or on ``topic`` when one is given),
+whose path is the signal's name or ends in ``.name``; several such fields are an error that
+lists them.
+
+The file is read once, record by record (``mcapscan``, every checksum checked). A channel is
+decoded only when its first message holds a field that some signal may read; of those messages
+only the bound numbers and their time stamps are kept, so memory grows with the samples of the
+signals, not with the file.
+
+Alignment (zero-order hold): every signal keeps its last value until its next sample. The trace
+starts at the first time at which every signal has a value, and has one sample at every time
+stamp of any bound topic from then on (several at one time stamp: the last one read holds), or,
+with ``rate``, one every ``1/rate`` seconds from that start to the last time stamp. Time comes
+from the log time, the publish time, or the message's own ``header.stamp`` (ROS) or
+``timestamp`` (Foxglove's protobuf schemas).
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from array import array
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from mcap.records import Channel, Message, Schema
+
+from ..errors import Diagnostic, StlTraceFileError
+from ..bindings import TIME_SOURCES, Binding, FieldPath
+from .decoding import ENCODINGS, decoder_factories, fast_getter, field_value, numeric_leaves
+from .mcapscan import McapScan, NotMcap
+from .trace import Trace
+
+__all__ = ["read_topics", "header_time", "TIME_SOURCES"]
+
+
+def _error(message: str, path: str) -> StlTraceFileError:
+    return StlTraceFileError(Diagnostic("mcap", message, path, 1, 1))
+
+
+def _seconds(ns: int) -> str:
+    return f"{ns / 1e9:.9g} s"
+
+
+def header_time(message: Any) -> int | None:
+    """The message's own time stamp in ns: ROS 2 ``header.stamp.sec/nanosec``, ROS 1
+    ``header.stamp.secs/nsecs``, protobuf ``timestamp.seconds/nanos``; None when it has none."""
+    for outer, inner, whole, part in (("header", "stamp", "sec", "nanosec"), ("header", "stamp", "secs", "nsecs"),
+                                      (None, "timestamp", "seconds", "nanos")):
+        try:
+            value = message
+            for step in (outer, inner):
+                if step is not None:
+                    value = value[step] if isinstance(value, dict) else getattr(value, step)
+            get = (lambda k: value[k]) if isinstance(value, dict) else (lambda k: getattr(value, k))
+            seconds, nanos = get(whole), get(part)
+        except (AttributeError, KeyError, TypeError):
+            continue
+        if isinstance(seconds, int) and isinstance(nanos, int):
+            return seconds * 1_000_000_000 + nanos
+    return None
+
+
+@dataclass
+class _Column:
+    """One field of one channel that a signal may read, and its samples so far."""
+
+    path: FieldPath
+    get: Any
+    values: array = field(default_factory=lambda: array("d"))
+    broken: str | None = None  # the first message that lacked it: where and why
+
+
+@dataclass
+class _Channel:
+    """What the read keeps of one channel."""
+
+    topic: str
+    encoding: str
+    schema: str
+    decode: Any = None
+    problem: str | None = None  # why its messages are not read (no decoder, schema or first message broken)
+    fields: dict[str, float] | None = None  # its first message's numeric fields
+    arrays: dict[str, int] = field(default_factory=dict)
+    columns: list[_Column] = field(default_factory=list)
+    times: array = field(default_factory=lambda: array("q"))
+    log_times: array = field(default_factory=lambda: array("q"))
+    messages: int = 0
+
+
+def _matches(path: str, name: str) -> bool:
+    return path == name or path.endswith("." + name)
+
+
+def _listing(ch: _Channel, limit: int = 12) -> str:
+    """The numeric fields (and arrays) of a channel, for errors."""
+    names = list(ch.fields or {}) + [f"{a}[0..{n - 1}]" for a, n in ch.arrays.items() if n]
+    shown = ", ".join(names[:limit]) + (f", ... ({len(names)} in all)" if len(names) > limit else "")
+    return shown or "no numeric fields"
+
+
+def read_topics(path: str | os.PathLike[str], signals: tuple[str, ...], bindings: dict[str, Binding] | None = None,
+                *, topic: str | None = None, time: str = "log", rate: float | None = None) -> Trace:
+    """One trace of ``signals`` from the file's topics (the module docstring gives the rules)."""
+    source = os.fspath(path)
+    bindings = dict(bindings or {})
+    if time not in TIME_SOURCES:
+        raise ValueError(f"time must be one of {', '.join(TIME_SOURCES)}, not {time!r}")
+    if rate is not None and not (math.isfinite(rate) and rate > 0):
+        raise ValueError(f"rate must be a positive number of samples per second, not {rate!r}")
+    if not os.path.isfile(source):
+        raise _error("no such file" if not os.path.exists(source) else "not a file", source)
+    unbound = [s for s in signals if s not in bindings]
+    bound_topics = {b.topic for b in bindings.values()}
+    factories = decoder_factories()
+    schemas: dict[int, Schema] = {}
+    channels: dict[int, _Channel] = {}
+    records: dict[int, Channel] = {}
+    scan = McapScan(source)
+    orphans = 0
+    try:
+        for record in scan.records():
+            if isinstance(record, Message):
+                ch = channels.get(record.channel_id)
+                if ch is None:
+                    if record.channel_id not in records:
+                        orphans += 1
+                        continue
+                    ch = channels[record.channel_id] = _open(records[record.channel_id], schemas, factories)
+                if ch.problem is not None or (ch.fields is not None and not ch.columns):
+                    ch.messages += 1
+                    continue
+                _take(ch, record, time, bindings, unbound, topic, bound_topics, source)
+            elif isinstance(record, Channel):
+                records[record.id] = record
+            elif isinstance(record, Schema):
+                schemas[record.id] = record
+    except NotMcap as exc:
+        raise _error(f"not a readable MCAP file: {exc}", source) from None
+    except OSError as exc:
+        raise _error(f"cannot read the file: {exc.strerror or exc}", source) from None
+    warnings = [f"{source}: {note}" for note in scan.notes]
+    if orphans:
+        warnings.append(f"{source}: {orphans} messages belong to channels the file never defines; left out")
+    for record in records.values():  # channels without messages still name their topic in errors
+        channels.setdefault(record.id, _Channel(record.topic, record.message_encoding, ""))
+    columns = _resolve(source, signals, bindings, unbound, topic, channels)
+    series = {}
+    for name, (ch, col) in columns.items():
+        if col.broken is not None:
+            raise _error(f"signal '{name}' ({ch.topic}:{col.path.text}): {col.broken}", source)
+        n = len(col.values)
+        series[name] = (ch, col, np.frombuffer(ch.times, dtype=np.int64)[:n].copy(),
+                        np.frombuffer(ch.log_times, dtype=np.int64)[:n].copy(),
+                        np.frombuffer(col.values, dtype=np.float64).copy())
+    used = {id(ch) for ch, *_ in series.values()}
+    used_ids = {cid for cid, ch in channels.items() if id(ch) in used}
+    cut = None
+    for damage in scan.damage:
+        if damage.cut:
+            warnings.append(f"{source}: {damage.text()}; read what came before it")
+        elif damage.start_ns is not None and (damage.channels is None or damage.channels & used_ids):
+            cut = damage.start_ns if cut is None else min(cut, damage.start_ns)
+            warnings.append(f"{source}: {damage.text()}; the signals are read up to log time "
+                            f"{_seconds(damage.start_ns)}, where it begins")
+        elif damage.start_ns is None:
+            warnings.append(f"{source}: {damage.text()}; left out")
+    if not scan.complete and not any(d.cut for d in scan.damage):
+        warnings.append(f"{source}: the file has no footer: the writer did not finish; read the messages it holds")
+    for name, (ch, col, times, logs, values) in list(series.items()):
+        if cut is not None:
+            keep = logs < cut
+            times, values = times[keep], values[keep]
+        if times.size == 0:
+            raise _error(f"signal '{name}' ({ch.topic}:{col.path.text}) has no sample before the damaged part of "
+                         "the file" if cut is not None else f"topic '{ch.topic}' has no messages", source)
+        bad = np.flatnonzero(~np.isfinite(values))
+        if bad.size:
+            k = int(bad[0])
+            raise _error(f"signal '{name}' ({ch.topic}:{col.path.text}) is {values[k]} at {time} time "
+                         f"{_seconds(int(times[k]))} (message {k + 1} of the topic); only finite numbers can be "
+                         "checked", source)
+        order = np.argsort(times, kind="stable")
+        if np.any(order != np.arange(order.size)):
+            times, values = times[order], values[order]
+        series[name] = (ch, col, times, logs, values)
+    return _align(source, series, signals, rate, time, warnings)
+
+
+def _open(record: Channel, schemas: dict[int, Schema], factories) -> _Channel:
+    """A channel's decoder, or the reason it has none."""
+    schema = schemas.get(record.schema_id) if record.schema_id else None
+    ch = _Channel(record.topic, record.message_encoding, schema.name if schema else "")
+    if record.schema_id and schema is None:
+        ch.problem = f"its schema (id {record.schema_id}) is not in the file"
+        return ch
+    for factory in factories:
+        try:
+            decode = factory.decoder_for(record.message_encoding, schema)
+        except Exception as exc:  # a schema the library cannot parse: only this channel is unreadable
+            ch.problem = f"its schema '{ch.schema}' cannot be read ({exc})"
+            return ch
+        if decode is not None:
+            ch.decode = decode
+            return ch
+    ch.problem = (f"stlc cannot decode its encoding '{record.message_encoding}'"
+                  + (f" with a '{schema.encoding}' schema" if schema is not None else "")
+                  + f" (it reads {', '.join(ENCODINGS)})")
+    return ch
+
+
+def _decode(ch: _Channel, record: Message) -> Any:
+    try:
+        return ch.decode(bytes(record.data))
+    except Exception as exc:  # the decoders raise many kinds on bad bytes
+        return _Undecodable(f"{type(exc).__name__}: {exc}")
+
+
+@dataclass(frozen=True)
+class _Undecodable:
+    reason: str
+
+
+def _take(ch: _Channel, record: Message, time: str, bindings: dict[str, Binding], unbound: list[str],
+          topic: str | None, bound_topics: set[str], source: str) -> None:
+    """Decode one message of a channel that may hold signals and keep the numbers that may be read."""
+    message = _decode(ch, record)
+    at = f"log time {_seconds(record.log_time)}"
+    if isinstance(message, _Undecodable) or message is None:
+        why = message.reason if isinstance(message, _Undecodable) else "not valid JSON"
+        if ch.fields is None:
+            ch.problem = f"its first message ({at}) cannot be decoded: {why}"
+            return
+        raise _error(f"topic '{ch.topic}': the message at {at} cannot be decoded as '{ch.schema or ch.encoding}': "
+                     f"{why}", source)
+    if ch.fields is None:  # the first message: which of its fields may be read
+        ch.fields, ch.arrays = numeric_leaves(message)
+        wanted: list[FieldPath] = []
+        for b in bindings.values():
+            if b.topic == ch.topic and b.path is not None:
+                wanted.append(b.path)
+            elif b.topic == ch.topic:
+                wanted.extend(FieldPath.parse(p) for p in ch.fields if _matches(p, b.signal))
+        if topic is None or topic == ch.topic:
+            wanted.extend(FieldPath.parse(p) for p in ch.fields for s in unbound if _matches(p, s))
+        seen: set[str] = set()
+        for p in wanted:
+            if p.text not in seen:
+                seen.add(p.text)
+                ch.columns.append(_Column(p, fast_getter(p)))
+        if not ch.columns:
+            ch.messages += 1
+            return
+    if time == "log":
+        stamp = record.log_time
+    elif time == "publish":
+        stamp = record.publish_time
+    else:
+        stamp = header_time(message)
+        if stamp is None:
+            raise _error(f"topic '{ch.topic}': the message at {at} has no time stamp of its own (header.stamp or "
+                         "timestamp); use --time log or --time publish", source)
+    k = ch.messages
+    ch.messages += 1
+    ch.times.append(stamp)
+    ch.log_times.append(record.log_time)
+    for col in ch.columns:
+        if col.broken is not None:
+            continue
+        try:
+            value = col.get(message)
+            if type(value) is not float and type(value) is not int:
+                value = field_value(message, col.path)
+        except (KeyError, AttributeError, IndexError, TypeError):
+            try:
+                value = field_value(message, col.path)
+            except KeyError as exc:
+                col.broken = f"message {k + 1} of the topic ({at}): {exc.args[0]}"
+                continue
+        if type(value) is not float:
+            try:
+                value = float(value)
+            except OverflowError:  # an integer beyond float range: refused as not finite below
+                value = math.inf if value > 0 else -math.inf
+        col.values.append(value)
+
+
+def _candidates(channels: dict[int, _Channel], name: str, topic: str | None) -> list[tuple[_Channel, str]]:
+    """The (channel, field) pairs a signal without a binding may read."""
+    return [(ch, p) for ch in channels.values() if ch.fields and (topic is None or ch.topic == topic)
+            for p in ch.fields if _matches(p, name)]
+
+
+def _resolve(source: str, signals: tuple[str, ...], bindings: dict[str, Binding], unbound: list[str],
+             topic: str | None, channels: dict[int, _Channel]) -> dict[str, tuple[_Channel, _Column]]:
+    """Each signal's channel and column, or an error that says what is missing or ambiguous."""
+    topics: dict[str, list[_Channel]] = {}
+    for ch in channels.values():
+        topics.setdefault(ch.topic, []).append(ch)
+
+    def inventory(only: str | None = None) -> str:
+        parts = []
+        for t, chs in sorted(topics.items()):
+            if only is not None and t != only:
+                continue
+            ch = next((c for c in chs if c.fields is not None), chs[0])
+            if ch.problem:
+                parts.append(f"{t} (not read: {ch.problem})")
+            elif ch.fields is None:
+                parts.append(f"{t} (no messages)")
+            else:
+                parts.append(f"{t} ({ch.schema or ch.encoding}): {_listing(ch)}")
+        return "; ".join(parts) or "no topics"
+
+    def column(ch: _Channel, path: str) -> _Column:
+        return next(c for c in ch.columns if c.path.text == path)
+
+    if topic is not None and topic not in topics:
+        raise _error(f"no topic '{topic}' in the file; it has: {inventory()}", source)
+    out: dict[str, tuple[_Channel, _Column]] = {}
+    for name in signals:
+        b = bindings.get(name)
+        if b is not None:
+            where = f"signal '{name}' is bound to {b.text()} ({b.origin})"
+            if b.topic not in topics:
+                raise _error(f"{where}, but the file has no topic '{b.topic}'; it has: {inventory()}", source)
+            chs = topics[b.topic]
+            readable = [c for c in chs if c.fields is not None]
+            if not readable:
+                why = chs[0].problem or "it has no messages"
+                raise _error(f"{where}, but topic '{b.topic}' cannot be read: {why}", source)
+            ch = readable[0]
+            if b.path is not None:
+                col = column(ch, b.path.text)
+                if not col.values and col.broken:
+                    raise _error(f"{where}, but its messages have no number at {b.path.text} "
+                                 f"({col.broken.split(': ', 1)[-1]}); topic '{b.topic}' has: {_listing(ch)}", source)
+                out[name] = (ch, col)
+                continue
+            found = [p for p in (ch.fields or {}) if _matches(p, name)]
+        else:
+            found = [f"{ch.topic}:{p}" for ch, p in _candidates(channels, name, topic)]
+            where = f"signal '{name}'"
+        if len(found) == 1:
+            if b is not None:
+                out[name] = (ch, column(ch, found[0]))
+            else:
+                ((ch, p),) = _candidates(channels, name, topic)
+                out[name] = (ch, column(ch, p))
+            continue
+        hint = (f"bind it with --signal {name}=TOPIC:FIELD.PATH, or in the spec file: "
+                f"signal {name} from \"TOPIC:FIELD.PATH\"")
+        if found:
+            raise _error(f"{where} matches {len(found)} fields: {', '.join(found)}; {hint}", source)
+        scope = b.topic if b is not None else topic
+        raise _error(f"{where}: no numeric field named '{name}' on "
+                     f"{f'topic {scope!r}' if scope else 'any topic'}; {hint}. The file has: {inventory(scope)}",
+                     source)
+    return out
+
+
+def _align(source: str, series: dict, signals: tuple[str, ...], rate: float | None, time: str,
+           warnings: list[str]) -> Trace:
+    """The signals on one time line by zero-order hold (the module docstring gives the rule)."""
+    firsts = {name: int(s[2][0]) for name, s in series.items()}
+    start = max(firsts.values())
+    end = max(int(s[2][-1]) for s in series.values())
+    if len({ch.topic for ch, *_ in series.values()}) > 1 and len(set(firsts.values())) > 1:
+        late = max(firsts, key=firsts.get)
+        warnings.append(f"{source}: the trace starts at {time} time {_seconds(start)}, when every signal has a "
+                        f"value (the last to begin is '{late}' from {series[late][0].topic}); earlier samples are "
+                        "not checked")
+    if rate is not None:
+        step = 1e9 / rate
+        count = int(math.floor((end - start) / step + 1e-9)) + 1
+        timeline = start + np.round(np.arange(count) * step).astype(np.int64)
+    else:
+        stamps = np.concatenate([s[2] for s in series.values()])
+        timeline = np.unique(stamps[stamps >= start])
+    values = np.empty((timeline.size, len(signals)), dtype=np.float64)
+    for j, name in enumerate(signals):
+        _, _, times, _, vals = series[name]
+        values[:, j] = vals[np.searchsorted(times, timeline, side="right") - 1]
+    return Trace(source, tuple(signals), values, timeline.astype(np.float64) / 1e9, None, tuple(warnings))
