@@ -10,6 +10,7 @@ import click
 from ..errors import StlError
 from ..files import write_atomic
 from ..parse import horizon, load_input, read_source
+from ..parse.analysis import unbounded_future
 from ..parse.format import format_text
 from ..parse.parser import parse_module
 from ..parse.tree import document_summary, json_text, node_to_json, summary_text, tree_lines
@@ -73,12 +74,14 @@ def parse_command(file: str, spec: str | None, raw: bool, as_json: bool) -> None
     names = list(doc.specs) if spec is None else [doc.spec(spec).name]
     if as_json:
         click.echo(json_text({"file": doc.filename, "signals": doc.signals, "specs": {
-            n: {"horizon": horizon(doc.specs[n].formula), "formula": node_to_json(doc.specs[n].formula)}
+            n: {"horizon": None if unbounded_future(doc.specs[n].formula) else horizon(doc.specs[n].formula),
+                "formula": node_to_json(doc.specs[n].formula)}
             for n in names}}))
         return
     for n in names:
         s = doc.specs[n]
-        click.echo(f"spec {n} (line {s.span.line if s.span else '?'}, horizon {horizon(s.formula)})")
+        reach = "unbounded" if unbounded_future(s.formula) else horizon(s.formula)
+        click.echo(f"spec {n} (line {s.span.line if s.span else '?'}, horizon {reach})")
         click.echo("\n".join(tree_lines(s.formula, 1)))
 
 

@@ -27,7 +27,7 @@ import numpy as np
 import torch
 
 from ..parse import ast
-from ..parse.analysis import horizon, past_depth, signals_used, value_range
+from ..parse.analysis import horizon, past_depth, signals_used, unbounded_future, value_range
 from ..parse.check import Spec
 from ..errors import Diagnostic, StlError, StlTraceError, StlWarning, trace_error
 from ..nesting import deep
@@ -64,6 +64,9 @@ class Robustness(torch.nn.Module):
         self.device = None if device is None else torch.device(device)
         self.check_finite = check_finite
         self.horizon = horizon(spec.formula)
+        #: Whether a future operator reaches to the end of the trace (``always p``): then the value at
+        #: t reads every later sample, and ``horizon`` is only the least number it needs.
+        self.unbounded = unbounded_future(spec.formula)
         self.past_depth = past_depth(spec.formula)
         self.signal_names: tuple[str, ...] = tuple(s.name for s in spec.signals)
         self.used: tuple[str, ...] = signals_used(spec.formula)
@@ -195,12 +198,14 @@ class Robustness(torch.nn.Module):
     def forward(self, trace: Any) -> torch.Tensor:
         """Robustness at time 0: ``(batch,)``, or a scalar for an unbatched trace.
 
-        Only the first ``horizon + 1`` samples are read (and checked).
+        Only the first ``horizon + 1`` samples are read (and checked), or all of them when the spec
+        has an unbounded future operator.
         """
-        fast = self._fused_signal(trace, self.horizon + 1)
+        reads = None if self.unbounded else self.horizon + 1
+        fast = self._fused_signal(trace, reads)
         if fast is not None:
             return fast[..., 0]
-        x, unbatched = self._as_tensor(trace, samples=self.horizon + 1)
+        x, unbatched = self._as_tensor(trace, samples=reads)
         self._need(x, self.horizon + 1, "the robustness at time 0")
         out = self._evaluate(x)[:, 0]
         return out[0] if unbatched else out
@@ -219,7 +224,7 @@ class Robustness(torch.nn.Module):
         """Robustness at time ``t`` (past operators see samples 0..t)."""
         if t < 0:
             raise trace_error(f"time {t} is negative")
-        x, unbatched = self._as_tensor(trace, samples=t + self.horizon + 1)
+        x, unbatched = self._as_tensor(trace, samples=None if self.unbounded else t + self.horizon + 1)
         self._need(x, t + self.horizon + 1, f"the robustness at time {t}")
         out = self._evaluate(x)[:, t]
         return out[0] if unbatched else out
@@ -365,6 +370,8 @@ class Robustness(torch.nn.Module):
             child = f(node.operand)
             lo, hi = node.interval.lo, node.interval.hi
             shifted = child[..., lo:]
+            if hi is None:  # to the end of the trace
+                return sem.suffix_conj(shifted) if isinstance(node, ast.Always) else sem.suffix_disj(shifted)
             w = hi - lo + 1
             return sem.window_conj(shifted, w) if isinstance(node, ast.Always) else sem.window_disj(shifted, w)
         if isinstance(node, (ast.Historically, ast.Once)):
@@ -382,6 +389,8 @@ class Robustness(torch.nn.Module):
             return torch.cat([head, child[..., :-1]], dim=-1)
         if isinstance(node, ast.Until):
             left, right = _align(f(node.left), f(node.right))
+            if node.interval.hi is None:
+                return sem.until_unbounded(left, right, node.interval.lo)
             return sem.until(left, right, node.interval.lo, node.interval.hi)
         if isinstance(node, ast.Since):
             left, right = _align(f(node.left), f(node.right))

@@ -174,6 +174,19 @@ class Semantics(ABC):
     def past_window_disj(self, x: torch.Tensor, a: int, b: int | None) -> torch.Tensor:
         return -self.past_window_conj(-x, a, b)
 
+    # -- unbounded future windows over a finite trace: out[t] = conj(x[t:]), past windows on reversed time
+    def suffix_conj(self, x: torch.Tensor) -> torch.Tensor:
+        return self.past_window_conj(x.flip(-1), 0, None).flip(-1)
+
+    def suffix_disj(self, x: torch.Tensor) -> torch.Tensor:
+        return -self.suffix_conj(-x)
+
+    def until_unbounded(self, left: torch.Tensor, right: torch.Tensor, a: int) -> torch.Tensor:
+        """``until[a, inf)`` to the end of a finite trace, for t in [0, L - a): ``since[a, inf)`` on
+        reversed time (the ``left`` samples between t and t' are the same set either way round)."""
+        out = self.since(left.flip(-1), right.flip(-1), a, None).flip(-1)
+        return out[..., : left.shape[-1] - a]
+
     # -- until over [a, b]: out[t] = disj over t' of conj(right[t'], conj(left[t .. t'-1]))
     def until(self, left: torch.Tensor, right: torch.Tensor, a: int, b: int) -> torch.Tensor:
         """Generic definition: O(T * (b - a + 1)) time and memory."""

@@ -26,6 +26,7 @@ from ..compile import make_semantics
 from ..compile.module import Robustness
 from ..errors import StlTraceError, input_error, trace_error
 from ..nesting import deep
+from ..parse.analysis import unbounded_future
 from ..parse.check import Spec
 from ..parse.document import Document
 from .fast import compile_standard_monitor
@@ -160,6 +161,14 @@ class PrefixMonitor(_Monitor):
                                             check_finite=False)
         self._exact = Robustness(spec, sem, dtype=dtype, device=device, normalize=normalize, check_finite=False)
         self._dtype, self._device = dtype, self._interval.device
+        #: A future operator reaches to the end of the trace: the verdict waits for ``finish()`` unless
+        #: the samples so far decide it; the buffer keeps every sample.
+        self.unbounded = self._interval.unbounded
+        if self.unbounded and sem.name != "standard":
+            raise input_error(f"spec '{spec.name}' has a future operator without an upper bound: a prefix monitor "
+                              f"can bound its robustness only under 'standard' semantics (min and max do not depend "
+                              f"on how many samples are still to come; {sem.name} does); check the recorded trace "
+                              "offline (stlc check), or give the operator a bound", spec.filename)
         size = (batch or 1) * (self._interval.horizon + 1) * len(self._interval.signal_names) * dtype.itemsize
         if size > PREFIX_MEMORY_LIMIT:
             raise input_error(f"spec '{spec.name}' has horizon {self._interval.horizon:,}: a prefix monitor keeps "
@@ -170,7 +179,8 @@ class PrefixMonitor(_Monitor):
 
     def reset(self) -> None:
         super().reset()
-        self._buffer = torch.zeros(self.batch or 1, self.horizon + 1, len(self._interval.signal_names),
+        capacity = self.horizon + 1 + (64 if self.unbounded else 0)
+        self._buffer = torch.zeros(self.batch or 1, capacity, len(self._interval.signal_names),
                                    dtype=self._dtype, device=self._device)
         self._final: tuple[np.ndarray, np.ndarray] | None = None
 
@@ -178,6 +188,8 @@ class PrefixMonitor(_Monitor):
         """Take the next sample (signal order, or a mapping name -> value); the new interval."""
         values = self._sample(sample)
         self.t += 1
+        if self.unbounded:
+            return self._update_unbounded(values)
         if self._final is None:
             self._buffer[:, self.t] = torch.as_tensor(values, dtype=self._dtype, device=self._device).reshape(
                 self._buffer.shape[0], -1)
@@ -195,6 +207,39 @@ class PrefixMonitor(_Monitor):
             lower, upper = self._final
         return self._result(lower, upper)
 
+    def _update_unbounded(self, values: np.ndarray) -> Verdict | BatchVerdict:
+        """Every sample is kept; the interval is that of the samples so far followed by ``horizon + 1``
+        unknown ones (each predicate at its bounds). O(t) per sample: the whole prefix is evaluated."""
+        need = self.t + 1 + self.horizon + 1
+        if need > self._buffer.shape[1]:
+            grown = torch.zeros(self._buffer.shape[0], 2 * need, self._buffer.shape[2], dtype=self._dtype,
+                                device=self._device)
+            grown[:, : self._buffer.shape[1]] = self._buffer
+            self._buffer = grown
+        self._buffer[:, self.t] = torch.as_tensor(values, dtype=self._dtype, device=self._device).reshape(
+            self._buffer.shape[0], -1)
+        with torch.no_grad():
+            bounds = self._interval.bounds(self._buffer[:, :need], self.t + 1).cpu().numpy()
+        self._record(bounds[0], bounds[1], False)
+        return self._result(bounds[0], bounds[1])
+
+    def finish(self) -> Verdict | BatchVerdict:
+        """The trace has ended: the offline robustness of the samples given, for a spec whose future
+        operator reaches to the end of the trace (for any other spec: the verdict as it stands)."""
+        if not self.unbounded:
+            lower, upper = self._final if self._final is not None else (None, None)
+            if lower is None:
+                raise trace_error(f"the trace ended after {self.t + 1} samples; spec '{self.spec.name}' (horizon "
+                                  f"{self.horizon}) needs {self.horizon + 1}")
+            return self._result(lower, upper)
+        if self.t + 1 < self.horizon + 1:
+            raise trace_error(f"the trace ended after {self.t + 1} samples; spec '{self.spec.name}' reads at least "
+                              f"{self.horizon + 1}")
+        with torch.no_grad():
+            value = self._exact(self._buffer[:, : self.t + 1]).cpu().numpy()
+        self._record(value, value, True)
+        return self._result(value, value.copy())
+
     def _result(self, lower, upper, values=()):
         if self.batch is None:
             decided = int(self._decided[0])
@@ -211,6 +256,11 @@ class StreamMonitor(_Monitor):
     @deep
     def __init__(self, spec: Spec, semantics: str = "standard", *, batch: int | None = None,
                  normalize: bool = False, temperature: float = 10.0):
+        if unbounded_future(spec.formula):
+            raise input_error(f"spec '{spec.name}' has a future operator without an upper bound: stream mode emits "
+                              "rho(t) once the samples up to t + horizon are in, and this spec's value at t waits "
+                              "for the end of the stream; use prefix mode (--mode prefix), or give the operator a "
+                              "bound", spec.filename)
         super().__init__(spec, semantics, batch, normalize, temperature)
         self._normalize, self._temperature = normalize, temperature
         self._make_graph()

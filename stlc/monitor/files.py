@@ -65,12 +65,15 @@ class CheckReport:
     file: str
     trace: str
     semantics: str  # described: "agm", "smooth (temperature 10)", ...
-    horizon: int
+    horizon: int | None  # None: a future operator reaches to the end of the trace
     results: tuple[TraceResult, ...]
 
     @property
     def satisfied(self) -> bool:
         return all(r.satisfied for r in self.results)
+
+    def _horizon_text(self) -> str:
+        return "to the end of the trace" if self.horizon is None else f"horizon {self.horizon}"
 
     def text(self) -> str:
         """The verdicts for people: one line for one trace, a table of episodes for several."""
@@ -78,14 +81,14 @@ class CheckReport:
             r = self.results[0]
             label = f" ({r.label})" if r.label else ""
             return (f"{self.spec}{label}: {'satisfied' if r.satisfied else 'violated'}, robustness {r.robustness:.6g} "
-                    f"at step {self.job.at} ({self.semantics}, horizon {self.horizon}, {r.samples} samples)")
+                    f"at step {self.job.at} ({self.semantics}, {self._horizon_text()}, {r.samples} samples)")
         width = max(len(r.label or "-") for r in self.results)
         lines = [f"{'episode'.ljust(width)}  {'robustness':>12}  verdict"]
         lines += [f"{(r.label or '-').ljust(width)}  {r.robustness:>12.6g}  {'satisfied' if r.satisfied else 'violated'}"
                   for r in self.results]
         good = sum(r.satisfied for r in self.results)
-        lines.append(f"{self.spec}: {good} of {len(self.results)} episodes satisfied ({self.semantics}, horizon "
-                     f"{self.horizon})")
+        lines.append(f"{self.spec}: {good} of {len(self.results)} episodes satisfied ({self.semantics}, "
+                     f"{self._horizon_text()})")
         return "\n".join(lines)
 
     def to_json(self) -> dict[str, Any]:
@@ -179,13 +182,14 @@ def check_file(job: CheckJob, *, warn: Warn = lambda note: None) -> CheckReport:
         needed = job.at + robustness.horizon + 1
         if trace.samples < needed:
             step = f" at step {job.at}" if job.at else ""
-            raise input_error(f"spec '{chosen.name}' has horizon {robustness.horizon}, so its robustness{step} "
+            has = "reads at least" if robustness.unbounded else "has horizon"
+            raise input_error(f"spec '{chosen.name}' {has} {robustness.horizon}, so its robustness{step} "
                               f"needs at least {needed} samples; the trace has {trace.samples}", where)
         names = tuple(n for n in doc.signals if n in trace.names)
         value = float(robustness.at(trace.mapping(names), job.at))
         results.append(TraceResult(trace.label, value, trace.samples))
     return CheckReport(job, chosen.name, doc.filename, traces[0].source, robustness.semantics.describe(),
-                       robustness.horizon, tuple(results))
+                       None if robustness.unbounded else robustness.horizon, tuple(results))
 
 
 def verdict_text(verdict: Verdict) -> str:
@@ -227,6 +231,10 @@ def monitor_csv(spec, lines: Iterable[str], source: str, *, semantics: str = "st
     for _, values in rows:
         sample = [values[j] if j >= 0 else 0.0 for j in index]  # 0.0: a signal the spec does not read
         verdict = mon.update(sample)
+        yield verdict
+    if getattr(mon, "unbounded", False) and verdict is not None and verdict.t >= mon.horizon:
+        # The spec reads to the end of the trace: the end of the input decides, as stlc check would.
+        verdict = mon.finish()
         yield verdict
     if verdict is None or verdict.verdict == "undecided":
         seen = 0 if verdict is None else verdict.t + 1

@@ -7,7 +7,7 @@ import math
 from ..nesting import deep
 from . import ast
 
-__all__ = ["horizon", "past_depth", "signals_used"]
+__all__ = ["horizon", "past_depth", "signals_used", "unbounded_future", "unbounded_nodes"]
 
 
 def _operands(node: ast.Node, values: list) -> list:
@@ -19,7 +19,7 @@ def _horizon_step(node: ast.Node, values: list[int]) -> int:
     ops = _operands(node, values)
     deepest = max(ops, default=0)
     if isinstance(node, (ast.Always, ast.Eventually, ast.Until)):
-        return _hi(node.interval) + deepest
+        return _reach(node.interval) + deepest
     if isinstance(node, ast.Next):
         return 1 + deepest
     return deepest
@@ -29,8 +29,9 @@ def horizon(node: ast.Node) -> int:
     """The number of future samples needed to evaluate ``node`` at a time t (beyond t itself).
 
     Predicates need 0; ``G/F[a,b]`` add b; ``until[a,b]`` adds b over the larger side; ``next``
-    adds 1; past operators add nothing (they look back, not ahead). Linear in the size of the
-    formula's DAG, at any depth.
+    adds 1; past operators add nothing (they look back, not ahead). An unbounded future operator
+    (``G[a, inf)``) adds a: the least it reads; its value at t reads every later sample of the
+    trace (``unbounded_future``). Linear in the size of the formula's DAG, at any depth.
     """
     return ast.fold(node, _horizon_step)
 
@@ -53,9 +54,21 @@ def past_depth(node: ast.Node) -> float:
     return ast.fold(node, _past_step)
 
 
-def _hi(interval: ast.Interval | None) -> int:
-    assert interval is not None and interval.hi is not None, "future operators are bounded after checking"
-    return interval.hi
+def _reach(interval: ast.Interval | None) -> int:
+    """How far ahead a future operator must read: its upper bound, or its lower one when unbounded."""
+    assert interval is not None, "future operators have an interval after checking"
+    return interval.lo if interval.hi is None else interval.hi
+
+
+def unbounded_nodes(node: ast.Node) -> list[ast.Node]:
+    """The future operators of ``node`` without an upper bound (``always p``, ``p until[a, inf) q``)."""
+    return [n for n in ast.walk(node) if isinstance(n, (ast.Always, ast.Eventually, ast.Until))
+            and n.interval is not None and n.interval.hi is None]
+
+
+def unbounded_future(node: ast.Node) -> bool:
+    """Whether the value of ``node`` at t depends on every sample from t to the end of the trace."""
+    return bool(unbounded_nodes(node))
 
 
 def signals_used(node: ast.Node) -> tuple[str, ...]:

@@ -357,6 +357,8 @@ class _Names:
     def _unknown(self, name: str, span: Span | None, scope: _Scope) -> tuple[ast.Node, str]:
         close = difflib.get_close_matches(name, self._all_names(scope), n=1, cutoff=0.6)
         hint = f"; did you mean '{close[0]}'?" if close else ""
+        if name == "inf":
+            hint = "; 'inf' stands only as an interval's upper bound, as in always[2, inf)"
         self.error("unknown-name", f"unknown name '{name}'{hint}", span, scope)
         return ast.BoolConst(False, span=span), BAD
 
@@ -613,17 +615,16 @@ class _Formulas:
 
     def interval(self, interval: ast.Interval | None, word: str, future: bool, span: Span | None,
                  scope: _Scope) -> ast.Interval | None | bool:
-        """The resolved interval; ``False`` on error."""
+        """The resolved interval; ``False`` on error. No interval, or ``[a, inf)``, is unbounded
+        (``end`` None): a future one reaches to the end of a finite trace, a past one to its start."""
         if interval is None:
-            if future:
-                self.error("unbounded", f"'{word}' needs a bounded interval, e.g. {word}[0, 10]; only past "
-                           "operators may omit it", span, scope)
-                return False
             return ast.Interval(ast.Number(0.0, "0"), None, span=span)
         bounds: list[int | None] = []
         unknown = False
         for which, raw in (("lower", interval.start), ("upper", interval.end)):
-            assert raw is not None
+            if raw is None:
+                bounds.append(None)
+                continue
             res, kind = self.expr(raw, scope)
             if kind == NUMBER and _has_param(res):
                 unknown = True
@@ -648,7 +649,8 @@ class _Formulas:
             return False
         if unknown:
             return interval
-        return ast.Interval(ast.Number(float(lo), str(lo)), ast.Number(float(hi), str(hi)), span=interval.span)
+        end = None if hi is None else ast.Number(float(hi), str(hi))
+        return ast.Interval(ast.Number(float(lo), str(lo)), end, span=interval.span)
 
 
     def _unary_temporal(self, node, scope: _Scope, word: str, future: bool):

@@ -55,8 +55,8 @@ def _level(node: ast.Node) -> int:
 def _interval(interval: ast.Interval | None) -> str:
     if interval is None or interval.end is None and _is_zero(interval.start):
         return ""
-    if interval.end is None:  # unbounded past interval starting later than 0 cannot be written
-        raise ValueError("an unbounded interval that does not start at 0 has no textual form")
+    if interval.end is None:
+        return f"[{format_node(interval.start)}, inf)"
     return f"[{format_node(interval.start)}, {format_node(interval.end)}]"
 
 

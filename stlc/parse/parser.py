@@ -196,6 +196,10 @@ class _ToAst(Transformer):
         return ast.Interval(items[0], items[1], span=self._span(meta))
 
     @v_args(meta=True)
+    def unbounded_interval(self, meta, items):
+        return ast.Interval(items[0], None, span=self._span(meta))
+
+    @v_args(meta=True)
     def predicate(self, meta, items):
         return ast.Predicate(items[0], str(items[1]), items[2], span=self._span(meta))
 
@@ -355,12 +359,7 @@ def _syntax_error(text: str, filename: str, err: UnexpectedInput) -> StlSyntaxEr
         previous = (err.token_history or [None])[-1]
         if previous is not None and previous.type == "NAME" and previous.value in OPERATOR_LETTERS:
             letter = previous.value
-            if letter in "GF":
-                hint = f"an interval, e.g. {letter}[0, 5]"
-            elif letter in "HO":
-                word = "historically" if letter == "H" else "once"
-                hint = f"an interval, e.g. {letter}[0, 5]; write '{word}' for the unbounded past"
-            elif letter in "XY":
+            if letter in "GFHOXY":
                 hint = "a formula right after it"
             else:
                 hint = "a formula on each side"

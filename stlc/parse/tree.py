@@ -10,7 +10,7 @@ from typing import Any
 
 from ..nesting import deep
 from . import ast
-from .analysis import horizon, past_depth, signals_used
+from .analysis import horizon, past_depth, signals_used, unbounded_future
 from .document import Document
 from .format import format_node
 
@@ -113,12 +113,13 @@ def tree_lines(node: ast.Node, depth: int = 0) -> list[str]:
 
 def document_summary(doc: Document, names: list[str] | None = None) -> dict[str, Any]:
     """Signals with ranges, constants, definitions, and the specs ``names`` (default: all) with
-    horizon, past depth (None: unbounded), signals read, canonical formula and line."""
+    horizon and past depth (None: unbounded), signals read, canonical formula and line."""
     specs = []
     for n in (list(doc.specs) if names is None else names):
         s = doc.spec(n)
         pd = past_depth(s.formula)
-        specs.append({"name": n, "horizon": horizon(s.formula), "past_depth": None if math.isinf(pd) else int(pd),
+        h = None if unbounded_future(s.formula) else horizon(s.formula)
+        specs.append({"name": n, "horizon": h, "past_depth": None if math.isinf(pd) else int(pd),
                       "signals": list(signals_used(s.formula)), "formula": format_node(s.formula),
                       "line": s.span.line if s.span else None})
     return {
@@ -155,6 +156,7 @@ def summary_text(summary: dict[str, Any]) -> str:
     out.append("specs:")
     for s in summary["specs"]:
         pd = "unbounded" if s["past_depth"] is None else s["past_depth"]
-        out.append(f"  {s['name']}: horizon {s['horizon']}, past depth {pd}, reads {', '.join(s['signals']) or '-'}")
+        h = "unbounded (to the end of the trace)" if s["horizon"] is None else s["horizon"]
+        out.append(f"  {s['name']}: horizon {h}, past depth {pd}, reads {', '.join(s['signals']) or '-'}")
         out.append(f"    {s['formula']}")
     return "\n".join(out)

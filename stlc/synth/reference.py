@@ -21,7 +21,7 @@ from ..compile import compile as compile_spec
 from ..compile.module import Robustness
 from ..compile.semantics import make_semantics
 from ..parse import ast
-from ..parse.analysis import horizon
+from ..parse.analysis import horizon, unbounded_nodes
 from ..parse.check import Spec
 from ..errors import Diagnostic, StlSynthError
 from .dynamics import Dynamics
@@ -184,7 +184,18 @@ class TightenedRobustness(Robustness):
         return value - shift if sign > 0 else value + shift
 
 
+def require_bounded(spec: Spec) -> None:
+    """Synthesis plans over the spec's horizon: a future operator without an upper bound has none."""
+    nodes = unbounded_nodes(spec.formula)
+    if nodes:
+        span = nodes[0].span
+        raise synth_error(f"spec '{spec.name}' has a future operator without an upper bound: synthesis plans "
+                          "a trajectory of the spec's horizon, and this operator has none; give it a bound, e.g. "
+                          "always[0, 20]", spec.filename, *(span.line, span.column) if span is not None else (1, 1))
+
+
 def _robustness(spec: Spec, semantics: str, margin: float) -> Robustness:
+    require_bounded(spec)
     if margin:
         return TightenedRobustness(spec, semantics, margin)
     return compile_spec(spec, semantics, check_finite=False)

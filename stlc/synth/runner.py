@@ -29,7 +29,7 @@ from ..parse.document import Document
 from .cbf import BarrierSet, CbfFilter
 from .dynamics import Dynamics, make_dynamics
 from .methods import get_method
-from .reference import synth_error
+from .reference import require_bounded, synth_error
 from .scenario import Scenario
 
 __all__ = ["Synthesizer", "EpisodeBatch", "EpisodeDraw", "EpisodeResult", "RunSummary", "summarize",
@@ -235,6 +235,7 @@ class Synthesizer:
         self.document = document
         self.scenario = scenario
         self.spec = document.spec(scenario.spec)
+        require_bounded(self.spec)
         self.device = torch.device(device) if device is not None else torch.device("cpu")
         self.dtype = dtype
         self.dynamics = dynamics if isinstance(dynamics, Dynamics) else self._make_dynamics(dynamics)

@@ -117,10 +117,10 @@ def test_unknown_trace_format_and_missing_file(spec: str, tmp_path: Path) -> Non
 
 
 def test_spec_errors_are_reported_before_reading_the_trace(tmp_path: Path) -> None:
-    bad = write(tmp_path, "signal x\nspec s = always x > 0\n", "bad.stl")
+    bad = write(tmp_path, "signal x\nspec s = always[2, 1] x > 0\n", "bad.stl")
     r = run("check", bad, str(tmp_path / "missing.csv"), "--json")
     assert r.exit_code == EXIT_INPUT
-    assert json.loads(r.stdout)["errors"][0]["code"] == "unbounded"
+    assert json.loads(r.stdout)["errors"][0]["code"] == "interval"
 
 
 

@@ -238,3 +238,62 @@ def test_a_prefix_monitor_that_would_not_fit_in_memory_is_refused_clearly() -> N
         monitor(spec, "standard", "prefix")
     assert info.value.file == "huge.stl"
     assert monitor(spec, "standard", "stream").update([0.5]).verdict == "undecided"  # the stream monitor copes
+
+
+# ----------------------------------------------------------------------------- unbounded future operators
+
+unbounded = st.recursive(leaves, lambda c: compound(c, future_unbounded=True), max_leaves=5)
+
+
+@settings(max_examples=200, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(unbounded, st.integers(0, 2**32 - 1), st.integers(0, 3))
+def test_unbounded_prefix_intervals_contain_every_continuation(formula, seed, more) -> None:
+    """After each sample, the interval holds the offline robustness of the trace continued by any
+    number of samples in the declared ranges (here: 0 to 3 more, at random or at the bounds), and
+    ``finish()`` gives the offline robustness of the samples given."""
+    spec = loads(HEADER + f"spec s = {formula}").spec()
+    h = horizon(spec.formula)
+    rng = np.random.default_rng(seed)
+    trace = rng.uniform(-1, 1, size=(2, h + 4, 3))
+    offline = stlc.compile(spec, "standard")
+    mon = monitor(spec, "standard", "prefix", batch=2)
+    for k in range(trace.shape[1]):
+        v = mon.update(trace[:, k])
+        lower, upper = v.lower.numpy(), v.upper.numpy()
+        for tail in (rng.uniform(-1, 1, size=(2, more, 3)), np.full((2, more, 3), -1.0), np.full((2, more, 3), 1.0)):
+            continued = np.concatenate([trace[:, : k + 1], tail], axis=1)
+            if continued.shape[1] < h + 1:
+                continue
+            final = offline(torch.from_numpy(continued)).numpy()
+            assert np.all(lower <= final + 1e-12) and np.all(upper >= final - 1e-12), (formula, k, lower, upper, final)
+    done = mon.finish()
+    assert close(done.lower.numpy(), offline(torch.from_numpy(trace)).numpy(), 0.0)
+    assert done.lower.numpy().tolist() == done.upper.numpy().tolist()
+
+
+def test_an_unbounded_always_is_violated_at_the_first_bad_sample_and_never_satisfied_early() -> None:
+    spec = loads("signal x in [-1, 1]\nspec g = always x > 0\n").spec()
+    mon = monitor(spec, "standard", "prefix")
+    verdicts = [mon.update([v]) for v in (0.5, 0.2, -0.1, 0.4)]
+    assert [v.verdict for v in verdicts] == ["undecided", "undecided", "violated", "violated"]
+    assert (verdicts[1].lower, verdicts[1].upper) == (-1.0, 0.2)
+    assert verdicts[2].decided_at == 2 and mon.finish().lower == pytest.approx(-0.1)
+
+
+def test_unbounded_operators_are_refused_where_a_finite_horizon_is_needed() -> None:
+    spec = loads("signal x in [-1, 1]\nspec g = G x > 0\n", "u.stl").spec()
+    with pytest.raises(stlc.errors.StlError, match="stream mode emits rho\\(t\\) once the samples up to t \\+ horizon"):
+        monitor(spec, "standard", "stream")
+    with pytest.raises(stlc.errors.StlError, match="only under 'standard' semantics"):
+        monitor(spec, "agm", "prefix")
+
+
+def test_cli_monitor_of_an_unbounded_spec_ends_with_the_offline_value(tmp_path: Path) -> None:
+    path = tmp_path / "g.stl"
+    path.write_text("signal x in [-1, 1]\nspec g = always x > 0\n")
+    r = CliRunner().invoke(main, ["monitor", str(path), "-"], input="x\n0.5\n0.2\n0.4\n")
+    assert r.exit_code == EXIT_OK, r.output
+    assert r.output.splitlines() == ["0: [-1, 0.5] undecided", "1: [-1, 0.2] undecided", "2: [-1, 0.2] undecided",
+                                     "2: [0.2, 0.2] satisfied"]
+    r = CliRunner().invoke(main, ["monitor", str(path), "-", "--mode", "stream"], input="x\n0.5\n")
+    assert r.exit_code == EXIT_INPUT and "use prefix mode (--mode prefix)" in r.output

@@ -46,12 +46,9 @@ CORPUS = [
     ('interval-signal', 'signal x\nspec a = always[0, x] x > 1\n',
      'not-constant', 2, 20,
      "the upper bound of 'always' must be a constant expression, but it depends on signal 'x'"),
-    ('unbounded-future', 'signal x\nspec a = eventually x > 1\n',
-     'unbounded', 2, 10,
-     "'eventually' needs a bounded interval, e.g. eventually[0, 10]; only past operators may omit it"),
-    ('unbounded-until', 'signal x\nspec a = x > 0 until x > 1\n',
-     'unbounded', 2, 10,
-     "'until' needs a bounded interval, e.g. until[0, 10]; only past operators may omit it"),
+    ('inf-lower-bound', 'signal x\nspec a = always[inf, 3] x > 1\n',
+     'unknown-name', 2, 17,
+     "unknown name 'inf'; 'inf' stands only as an interval's upper bound, as in always[2, inf)"),
     ('unknown-name', 'signal x, speed\nspec a = always[0,5] sped > 0\n',
      'unknown-name', 2, 22,
      "unknown name 'sped'; did you mean 'speed'?"),
@@ -108,7 +105,7 @@ CORPUS = [
      'recursive constant: a -> b -> a'),
     ('truncated', 'signal x\nspec a = always[0,',
      'syntax', 2, 19,
-     'unexpected end of file; expected a formula or an expression'),
+     "unexpected end of file; expected a formula or an expression or 'inf'"),
     ('truncated-statement', 'signal x\nspec a =',
      'syntax', 2, 9,
      'unexpected end of file; expected a formula or an expression'),
@@ -130,9 +127,9 @@ CORPUS = [
     ('bad-character', 'signal x\nspec s = x > 1 @ 2\n',
      'syntax', 2, 16,
      "unexpected character '@'"),
-    ('operator-letter', 'signal x\nspec a = G x > 0\n',
+    ('operator-letter', 'signal x\nspec a = G 1 > x\n',
      'syntax', 2, 12,
-     "unexpected name 'x'; expected an operator or a new statement ('signal', 'const', 'def' or 'spec')"),
+     "unexpected number 1; expected an operator or a new statement ('signal', 'const', 'def' or 'spec')"),
     ('missing-equals', 'signal x\nspec a x > 0\n',
      'syntax', 2, 8,
      "unexpected name 'x'; expected '='"),
@@ -185,9 +182,9 @@ def test_exception_mirrors_the_first_diagnostic() -> None:
 
 def test_several_errors_are_reported_at_once_in_source_order() -> None:
     with pytest.raises(StlError) as info:
-        loads("signal x\nspec a = y > 0\nspec b = always x > 0\nspec c = x and x > 0\n", "m.stl")
+        loads("signal x\nspec a = y > 0\nspec b = always[3, 1] x > 0\nspec c = x and x > 0\n", "m.stl")
     codes = [(d.line, d.code) for d in info.value.diagnostics]
-    assert codes == [(2, "unknown-name"), (3, "unbounded"), (4, "type")]
+    assert codes == [(2, "unknown-name"), (3, "interval"), (4, "type")]
 
 
 def test_errors_in_an_expansion_name_the_definition() -> None:

@@ -5,6 +5,7 @@ from __future__ import annotations
 import pytest
 
 from stlc.parse import ast, loads, parse_module
+from stlc.parse.format import format_module
 from stlc.parse.ast import (
     Always,
     And,
@@ -177,3 +178,25 @@ def test_comments_are_collected() -> None:
     module = parse_module("# head\nsignal x  # tail\nspec a = x > 0 # end")
     assert [c.text for c in module.comments] == ["# head", "# tail", "# end"]
     assert [c.span.line for c in module.comments] == [1, 2, 3]
+
+
+def test_future_operators_without_an_upper_bound() -> None:
+    doc = loads("signal x, y\nspec a = always x > 0\nspec b = G (x > 0)\nspec c = F[2, inf) x > 0\n"
+                "spec d = x > 0 until[1, inf] y > 0\nspec e = !G !F x > 0\nspec f = H[2, inf) x > 0\n")
+    for name in "abcdef":
+        node = doc.spec(name).formula
+        while isinstance(node, ast.Not):
+            node = node.operand
+        assert node.interval.hi is None, name
+    assert doc.spec("c").formula.interval.lo == 2 and doc.spec("d").formula.interval.lo == 1
+    assert format_module(parse_module("spec c = F[2, inf] x > 0\nspec a = G x > 0\n")) == (
+        "spec c = eventually[2, inf) x > 0\nspec a = always x > 0\n")
+
+
+def test_a_signal_bound_to_a_recorded_field() -> None:
+    doc = loads('signal x in [0, 1] from "/robot/pose:pose.position.x"\nsignal y, z from "/odom"\nspec s = x > y\n')
+    x, y = doc.signal_info["x"], doc.signal_info["y"]
+    assert (x.lower, x.upper, x.source.topic, x.source.path.text) == (0.0, 1.0, "/robot/pose", "pose.position.x")
+    assert (y.source.topic, y.source.path, doc.signal_info["z"].source.signal) == ("/odom", None, "z")
+    text = 'signal x in [0, 1] from "/robot/pose:pose.position.x"\n'
+    assert format_module(parse_module(text)) == text

@@ -18,7 +18,7 @@ from stlc.parse.parser import RESERVED_WORDS, grammar_text
 
 # Names include the operator letters, which must stay usable as names wherever no operator can stand.
 NAMES = st.sampled_from(["x", "y", "speed", "A1", "_t", "G", "F", "H", "O", "X", "Y", "U", "S", "box"])
-CALL_NAMES = st.sampled_from(["f", "box", "hypot", "min", "G", "S", "U"])  # X(...) and Y(...) are next/prev
+CALL_NAMES = st.sampled_from(["f", "box", "hypot", "min", "S", "U"])  # G(...) F(...) H O X Y: operators
 
 numbers = st.one_of(
     st.integers(0, 10**6).map(float),

@@ -90,6 +90,21 @@ def expr_value(node: ast.Node, trace: dict[str, Values], t: int) -> float:
     raise TypeError(type(node).__name__)
 
 
+def _ahead(node: ast.Node) -> int:
+    """How many samples after t the value at t needs (an unbounded window: its lower bound)."""
+    if isinstance(node, ast.Ref):
+        return _ahead(node.body)
+    inner = max((_ahead(c) for c in ast.children(node) if not isinstance(c, ast.Interval)), default=0)
+    if isinstance(node, (ast.Always, ast.Eventually, ast.Until)):
+        return inner + (node.interval.lo if node.interval.hi is None else node.interval.hi)
+    return inner + 1 if isinstance(node, ast.Next) else inner
+
+
+def _last(node: ast.Node, trace: dict[str, Values]) -> int:
+    """The last time at which ``node`` is defined on ``trace``: what it needs ahead must fit."""
+    return len(next(iter(trace.values()))) - 1 - _ahead(node)
+
+
 def rho(node: ast.Node, trace: dict[str, Values], t: int, sem: RefSemantics, scale=None) -> float:
     """Robustness of ``node`` at time ``t`` (``scale``: optional predicate -> divisor)."""
     r = lambda n, u: rho(n, trace, u, sem, scale)  # noqa: E731
@@ -112,10 +127,11 @@ def rho(node: ast.Node, trace: dict[str, Values], t: int, sem: RefSemantics, sca
     if isinstance(node, ast.Iff):
         a, b = r(node.left, t), r(node.right, t)
         return sem.conj([sem.disj([-a, b]), sem.disj([-b, a])])
-    if isinstance(node, ast.Always):
-        return sem.conj([r(node.operand, t + k) for k in range(node.interval.lo, node.interval.hi + 1)])
-    if isinstance(node, ast.Eventually):
-        return sem.disj([r(node.operand, t + k) for k in range(node.interval.lo, node.interval.hi + 1)])
+    if isinstance(node, (ast.Always, ast.Eventually)):
+        # Unbounded: every later time at which the operand is defined (its horizon fits the trace).
+        hi = _last(node.operand, trace) - t if node.interval.hi is None else node.interval.hi
+        values = [r(node.operand, t + k) for k in range(node.interval.lo, hi + 1)]
+        return sem.conj(values) if isinstance(node, ast.Always) else sem.disj(values)
     if isinstance(node, (ast.Historically, ast.Once)):
         hi = t if node.interval.hi is None else node.interval.hi
         times = [t - k for k in range(node.interval.lo, min(hi, t) + 1)]  # the offsets that stay in the trace
@@ -128,7 +144,9 @@ def rho(node: ast.Node, trace: dict[str, Values], t: int, sem: RefSemantics, sca
         return sem.top if t == 0 else r(node.operand, t - 1)
     if isinstance(node, ast.Until):
         terms = []
-        for tp in range(t + node.interval.lo, t + node.interval.hi + 1):
+        end = (min(_last(node.left, trace), _last(node.right, trace)) if node.interval.hi is None
+               else t + node.interval.hi)
+        for tp in range(t + node.interval.lo, end + 1):
             right = r(node.right, tp)
             lefts = [r(node.left, u) for u in range(t, tp)]
             terms.append(sem.conj([right, sem.conj(lefts)]) if lefts else right)

@@ -22,16 +22,24 @@ def intervals(max_hi: int = 4):
     return st.tuples(st.integers(0, max_hi), st.integers(0, max_hi)).map(lambda p: f"[{min(p)}, {max(p)}]")
 
 
-def compound(children, past_unbounded: bool = True, iff: bool = True, consts: bool = True):
+def unbounded_intervals(max_lo: int = 3):
+    """No interval, ``[a, inf)`` or ``[a, inf]``: to the end of the trace."""
+    return st.one_of(st.just(""), st.integers(0, max_lo).map(lambda a: f"[{a}, inf)"),
+                     st.integers(0, max_lo).map(lambda a: f"[{a}, inf]"))
+
+
+def compound(children, past_unbounded: bool = True, iff: bool = True, consts: bool = True,
+             future_unbounded: bool = False):
     past_iv = st.one_of(st.just(""), intervals()) if past_unbounded else intervals()
+    future_iv = st.one_of(intervals(), unbounded_intervals()) if future_unbounded else intervals()
     options = [
         st.builds(lambda a: f"not ({a})", children),
         st.lists(children, min_size=2, max_size=3).map(lambda xs: " and ".join(f"({x})" for x in xs)),
         st.lists(children, min_size=2, max_size=3).map(lambda xs: " or ".join(f"({x})" for x in xs)),
         st.builds(lambda a, b: f"({a}) -> ({b})", children, children),
-        st.builds(lambda i, a: f"always{i} ({a})", intervals(), children),
-        st.builds(lambda i, a: f"eventually{i} ({a})", intervals(), children),
-        st.builds(lambda i, a, b: f"({a}) until{i} ({b})", intervals(), children, children),
+        st.builds(lambda i, a: f"always{i} ({a})", future_iv, children),
+        st.builds(lambda i, a: f"eventually{i} ({a})", future_iv, children),
+        st.builds(lambda i, a, b: f"({a}) until{i} ({b})", future_iv, children, children),
         st.builds(lambda i, a: f"historically{i} ({a})", past_iv, children),
         st.builds(lambda i, a: f"once{i} ({a})", past_iv, children),
         st.builds(lambda i, a, b: f"({a}) since{i} ({b})", past_iv, children, children),
@@ -46,6 +54,8 @@ def compound(children, past_unbounded: bool = True, iff: bool = True, consts: bo
 leaves = st.one_of(predicates, st.sampled_from(["true", "false"]))
 formulas = st.recursive(leaves, compound, max_leaves=6)
 rtamt_formulas = st.recursive(predicates, lambda c: compound(c, iff=False), max_leaves=6)
+#: Formulas with future operators that reach to the end of the trace.
+unbounded_formulas = st.recursive(leaves, lambda c: compound(c, future_unbounded=True), max_leaves=6)
 
 
 def signals(length: int, rng: np.random.Generator) -> np.ndarray:

@@ -123,3 +123,10 @@ def test_spec_signals_must_be_states() -> None:
     doc = stlc.loads("signal x, z in [0, 1]\nspec s = eventually[0, 3] z > 0.5\n", "z.stl")
     with pytest.raises(StlSynthError, match="reads signal 'z'"):
         Synthesizer(doc, dataclasses.replace(scenario, spec=None), dynamics="single-integrator")
+
+
+def test_synthesis_refuses_a_future_operator_without_a_bound() -> None:
+    spec = stlc.loads("signal x, y\nspec s = always (x > 0)\n", "u.stl").spec()
+    with pytest.raises(StlSynthError, match="has a future operator without an upper bound: synthesis plans") as info:
+        DirectProblem(spec, single_integrator())
+    assert (info.value.line, info.value.column) == (2, 10)
