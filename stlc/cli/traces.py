@@ -96,17 +96,43 @@ def monitor_command(spec_file: str, input_file: str, spec: str | None, semantics
 
 
 @command("plot")
-@click.argument("recording", metavar="EPISODES.mcap")
+@click.argument("recording", metavar="RECORDING")
 @click.option("-o", "--output", required=True, metavar="FIG.png", help="The figure to write (PNG, PDF or SVG).")
 @click.option("--episode", "episodes", type=int, multiple=True, metavar="ID", help="Plot only these episodes.")
+@click.option("--check", "spec_file", default=None, metavar="SPEC.stl",
+              help="Draw the signals this spec reads and its robustness signal under them (any recording or CSV "
+                   "trace; with the options of stlc check).")
+@click.option("--spec", "spec", default=None, metavar="NAME", help="With --check: the spec (default: the only one).")
+@_semantics_options
+@click.option("--topic", default=None, metavar="TOPIC", help="With --check, MCAP: the topic of unbound signals.")
+@click.option("--signal", "bindings", multiple=True, metavar="NAME=TOPIC:FIELD", help="With --check: as stlc check.")
+@click.option("--time", "time_source", type=click.Choice(TIME_SOURCES), default=None, help="With --check: as stlc check.")
+@click.option("--rate", type=click.FloatRange(min=0, min_open=True), default=None, metavar="HZ",
+              help="With --check: as stlc check.")
 @click.option("--force", is_flag=True, help="Overwrite an existing figure.")
-def plot_command(recording: str, output: str, episodes: tuple[int, ...], force: bool) -> None:
-    """Draw the episodes of a recording: paths with regions and obstacles, and the monitor
-    interval (or the final robustness) over time."""
-    from ..record.plot import plot_file
+def plot_command(recording: str, output: str, episodes: tuple[int, ...], spec_file: str | None, spec: str | None,
+                 semantics: str, temperature: float, normalize: bool, topic: str | None, bindings: tuple[str, ...],
+                 time_source: str | None, rate: float | None, force: bool) -> None:
+    """Draw a recording. An stlc recording: its episodes' paths with regions and obstacles, and
+    the monitor interval (or the final robustness) over time. With --check SPEC.stl, any
+    recording or CSV trace: the signals the spec reads over time, its robustness signal under
+    them, and the step that decides the verdict."""
+    if spec_file is None:
+        from ..record.plot import plot_file
 
-    drawn = plot_file(recording, output, episodes=episodes or None, force=force, warn=_warn)
-    click.echo(f"wrote {output} ({drawn} episodes)", err=True)
+        drawn = plot_file(recording, output, episodes=episodes or None, force=force, warn=_warn)
+        click.echo(f"wrote {output} ({drawn} episodes)", err=True)
+        return
+    from ..monitor.files import CheckJob, check_signals
+    from ..record.plot import plot_checked
+
+    if len(episodes) > 1:
+        raise click.UsageError("with --check, give at most one --episode")
+    job = CheckJob(spec_file, recording, spec, semantics, temperature, normalize, 0, topic,
+                   episodes[0] if episodes else None, bindings, time_source, rate)
+    report, checked = check_signals(job, warn=_warn)
+    drawn = plot_checked(report, checked, output, force=force)
+    click.echo(f"wrote {output} ({drawn} trace{'s' if drawn != 1 else ''})", err=True)
 
 
 COMMANDS = (check_command, monitor_command, plot_command)

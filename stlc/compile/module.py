@@ -315,6 +315,18 @@ class Robustness(torch.nn.Module):
         out = self._formula(self.spec.formula, channels, memo)
         return out.expand(*out.shape[:-2], x.shape[0], x.shape[1] - self.horizon)
 
+    def node_signals(self, trace: Any) -> tuple[dict[int, np.ndarray], np.ndarray]:
+        """The robustness signal of every sub-formula of one trace, by ``id(node)``, and the trace as
+        ``(T, n)`` floats: what ``explain`` walks to find where the robustness is attained."""
+        x, _ = self._as_tensor(trace)
+        x = x[:1]
+        self._need(x, self.horizon + 1, "the robustness signal")
+        memo: dict[int, torch.Tensor] = {}
+        with torch.no_grad():
+            self._formula(self.spec.formula, x.transpose(1, 2).contiguous(), memo)
+        return {k: v.detach().cpu().double().numpy().reshape(-1) for k, v in memo.items()}, \
+            x[0].detach().cpu().double().numpy()
+
     # -- extension hooks: what flows through the formula (overridden by the prefix monitor, the planner)
     def predicate_values(self, node: ast.Predicate, x: torch.Tensor) -> torch.Tensor:
         """The predicate's robustness at every sample: ``(batch, T)``."""

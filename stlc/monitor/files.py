@@ -15,16 +15,19 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from ..bindings import Binding, BindingError, parse_binding
 from ..compile import compile as compile_spec
+from ..compile.explain import Explanation, explain
 from ..errors import StlWarning, input_error, trace_error
 from ..files import json_number
 from ..parse.analysis import signals_used
 from ..parse.document import load
-from ..traces import TIME_COLUMNS, CsvRows, read_traces
+from ..traces import TIME_COLUMNS, CsvRows, Trace, read_traces
 from . import Verdict, monitor
 
-__all__ = ["CheckJob", "TraceResult", "CheckReport", "check_file", "monitor_csv", "verdict_text", "verdict_json"]
+__all__ = ["CheckJob", "TraceResult", "CheckReport", "CheckedTrace", "check_file", "check_signals", "monitor_csv", "verdict_text", "verdict_json"]
 
 Warn = Callable[[str], None]
 
@@ -52,10 +55,27 @@ class TraceResult:
     label: str | None
     robustness: float
     samples: int
+    explanation: Explanation | None = None  # standard semantics: the predicate and step that decide
+    time: float | None = None  # the time stamp (s) of the explanation's step, when the trace has them
 
     @property
     def satisfied(self) -> bool:
         return self.robustness > 0
+
+    def where(self) -> str:
+        """The explanation in one line: ``step 5 (t = 2.5 s): y >= 1.5 by -0.12 (y = 1.38), inside ...``."""
+        e = self.explanation
+        if e is None:
+            return ""
+        when = f"step {e.step}" + (f" (t = {self.time:.6g} s)" if self.time is not None else "")
+        values = ", ".join(f"{n} = {v:.6g}" for n, v in e.signals)
+        inside = f", inside {' > '.join(e.inside)}" if e.inside else ""
+        at = f" [line {e.line}]" if e.line is not None else ""
+        return f"{when}: {e.counted}{at} by {e.value:.6g}" + (f" ({values})" if values else "") + inside
+
+    def json_fields(self) -> dict[str, Any]:
+        return {"explanation": None if self.explanation is None else {
+            **self.explanation.to_json(), "value": json_number(self.explanation.value), "time": self.time}}
 
 
 @dataclass(frozen=True)
@@ -80,12 +100,14 @@ class CheckReport:
         if len(self.results) == 1:
             r = self.results[0]
             label = f" ({r.label})" if r.label else ""
-            return (f"{self.spec}{label}: {'satisfied' if r.satisfied else 'violated'}, robustness {r.robustness:.6g} "
+            line = (f"{self.spec}{label}: {'satisfied' if r.satisfied else 'violated'}, robustness {r.robustness:.6g} "
                     f"at step {self.job.at} ({self.semantics}, {self._horizon_text()}, {r.samples} samples)")
+            return line + (f"\n  decided at {r.where()}" if r.explanation is not None else "")
         width = max(len(r.label or "-") for r in self.results)
-        lines = [f"{'episode'.ljust(width)}  {'robustness':>12}  verdict"]
+        lines = [f"{'episode'.ljust(width)}  {'robustness':>12}  verdict" + ("    decided at" if any(
+            r.explanation for r in self.results) else "")]
         lines += [f"{(r.label or '-').ljust(width)}  {r.robustness:>12.6g}  {'satisfied' if r.satisfied else 'violated'}"
-                  for r in self.results]
+                  + (f"  {r.where()}" if r.explanation is not None else "") for r in self.results]
         good = sum(r.satisfied for r in self.results)
         lines.append(f"{self.spec}: {good} of {len(self.results)} episodes satisfied ({self.semantics}, "
                      f"{self._horizon_text()})")
@@ -100,10 +122,10 @@ class CheckReport:
         if len(self.results) == 1:
             r = self.results[0]
             return {**common, "robustness": json_number(r.robustness), "satisfied": r.satisfied,
-                    "samples": r.samples, **({"episode": r.label} if r.label else {})}
+                    "samples": r.samples, **({"episode": r.label} if r.label else {}), **r.json_fields()}
         return {**common, "satisfied": self.satisfied, "episodes": [
             {"episode": r.label, "robustness": json_number(r.robustness), "satisfied": r.satisfied,
-             "samples": r.samples} for r in self.results]}
+             "samples": r.samples, **r.json_fields()} for r in self.results]}
 
 
 def _built(build: Callable[[], Any], spec, warn: Warn) -> Any:
@@ -155,6 +177,25 @@ def _recording_options(job: CheckJob, doc, used: tuple[str, ...]) -> dict[str, A
 
 def check_file(job: CheckJob, *, warn: Warn = lambda note: None) -> CheckReport:
     """Evaluate the job's spec on every trace of its file."""
+    return _check(job, warn)[0]
+
+
+@dataclass(frozen=True)
+class CheckedTrace:
+    """One trace of a check with its robustness signal (every step where the horizon fits)."""
+
+    trace: Trace
+    signal: np.ndarray
+    result: TraceResult
+    reads: tuple[str, ...]  # the signals the spec reads, in declaration order
+
+
+def check_signals(job: CheckJob, *, warn: Warn = lambda note: None) -> tuple[CheckReport, list[CheckedTrace]]:
+    """``check_file``, with each trace and its whole robustness signal (what ``stlc plot`` draws)."""
+    return _check(job, warn, signals=True)
+
+
+def _check(job: CheckJob, warn: Warn, signals: bool = False) -> tuple[CheckReport, list[CheckedTrace]]:
     doc = load(Path(job.spec_file))
     chosen = doc.spec(job.spec)
     used = signals_used(chosen.formula)
@@ -170,7 +211,8 @@ def check_file(job: CheckJob, *, warn: Warn = lambda note: None) -> CheckReport:
             warn(note)
     robustness = _built(lambda: compile_spec(chosen, job.semantics, normalize=job.normalize,
                                              temperature=job.temperature), chosen, warn)
-    results = []
+    results: list[TraceResult] = []
+    checked: list[CheckedTrace] = []
     for trace in traces:
         where = f"{trace.source}" + (f" ({trace.label})" if trace.label else "")
         missing = [s for s in used if s not in trace.names]
@@ -187,9 +229,17 @@ def check_file(job: CheckJob, *, warn: Warn = lambda note: None) -> CheckReport:
                               f"needs at least {needed} samples; the trace has {trace.samples}", where)
         names = tuple(n for n in doc.signals if n in trace.names)
         value = float(robustness.at(trace.mapping(names), job.at))
-        results.append(TraceResult(trace.label, value, trace.samples))
-    return CheckReport(job, chosen.name, doc.filename, traces[0].source, robustness.semantics.describe(),
-                       None if robustness.unbounded else robustness.horizon, tuple(results))
+        why = explain(robustness, trace.mapping(names), job.at) if job.semantics == "standard" else None
+        stamp = None
+        if why is not None and trace.time is not None and why.step < len(trace.time):
+            stamp = float(trace.time[why.step] - trace.time[0])
+        results.append(TraceResult(trace.label, value, trace.samples, why, stamp))
+        if signals:
+            series = robustness.signal(trace.mapping(names)).detach().cpu().numpy().reshape(-1)
+            checked.append(CheckedTrace(trace, series, results[-1], tuple(n for n in names if n in used)))
+    report = CheckReport(job, chosen.name, doc.filename, traces[0].source, robustness.semantics.describe(),
+                         None if robustness.unbounded else robustness.horizon, tuple(results))
+    return report, checked
 
 
 def verdict_text(verdict: Verdict) -> str:

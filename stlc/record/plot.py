@@ -10,10 +10,13 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from ..errors import input_error
+from ..monitor.files import CheckedTrace, CheckReport
 from ..traces.mcap import Recording, mcap_error, read_recording
 
-__all__ = ["plot_recording", "plot_file", "workspace_of"]
+__all__ = ["plot_recording", "plot_file", "plot_checked", "workspace_of"]
 
 
 def _numbers(value: Any, count: int) -> list[float] | None:
@@ -92,8 +95,10 @@ def plot_recording(rec: Recording, output: Path, episodes: tuple[int, ...] | Non
                         if isinstance(m.get("episode"), int) and not isinstance(m.get("episode"), bool)})
     ids = [e for e in state_eps if episodes is None or e in episodes][:max_episodes]
     if not ids:
-        raise mcap_error("no episode to plot" + (f" among {', '.join(map(str, episodes))}" if episodes else ""),
-                     rec.path)
+        hint = "" if rec.is_stlc else ("; the file is not an stlc recording: to draw its signals with a spec's "
+                                       "robustness under them, give --check SPEC.stl")
+        raise mcap_error("no episode to plot" + (f" among {', '.join(map(str, episodes))}" if episodes else "")
+                         + hint, rec.path)
     fig, (ax, ax2) = plt.subplots(1, 2, figsize=(11, 5), gridspec_kw={"width_ratios": [1, 1.2]})
     for region in scenario["regions"]:
         x1, x2, y1, y2 = region["box"]
@@ -169,3 +174,51 @@ def plot_file(recording: str, output: str, *, episodes: tuple[int, ...] | None =
     for note in rec.warnings:
         warn(note)
     return plot_recording(rec, Path(output), episodes=episodes, warn=warn)
+
+
+def plot_checked(report: CheckReport, checked: list[CheckedTrace], output: str, *, force: bool = False) -> int:
+    """A trace without episodes (any recording, a CSV file): each signal the spec reads over time,
+    and under them the spec's robustness signal, with the step that decides the verdict marked.
+    Several traces (episodes) are drawn over each other. Returns the number of traces drawn."""
+    if Path(output).exists() and not force:
+        raise input_error("exists; pass --force to overwrite it", output)
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    names = list(checked[0].reads)
+    fig, axes = plt.subplots(len(names) + 1, 1, figsize=(9, 1.8 * (len(names) + 1) + 0.6), sharex=True,
+                             squeeze=False)
+    axes = axes[:, 0]
+    seconds = all(c.trace.time is not None for c in checked)
+    for c in checked:
+        trace = c.trace
+        t = trace.time - trace.time[0] if seconds else np.arange(trace.samples, dtype=np.float64)
+        label = c.result.label
+        for ax, name in zip(axes, names):
+            ax.plot(t, trace.column(name), lw=1.0, label=label)
+            ax.set_ylabel(name)
+        axes[-1].plot(t[: c.signal.size], c.signal, lw=1.2, marker="." if c.signal.size < 200 else None, label=label)
+        why = c.result.explanation
+        if why is not None and why.step < t.size:
+            for ax, name in zip(axes, names):
+                if name in dict(why.signals):
+                    ax.plot([t[why.step]], [dict(why.signals)[name]], "o", color="tab:red", ms=5)
+            axes[-1].axvline(t[why.step], color="tab:red", lw=0.8, ls=":")
+    axes[-1].axhline(0, color="k", lw=0.8)
+    axes[-1].set_ylabel(f"robustness\n({report.semantics})")
+    axes[-1].set_xlabel("time (s)" if seconds else "step")
+    first = checked[0].result
+    verdict = "satisfied" if report.satisfied else "violated"
+    title = f"{report.spec}: {verdict}, robustness {first.robustness:.4g}" if len(checked) == 1 else (
+        f"{report.spec}: {sum(c.result.satisfied for c in checked)} of {len(checked)} satisfied")
+    if len(checked) == 1 and first.explanation is not None:
+        title += f"; decided by {first.explanation.counted} (red)"
+    axes[0].set_title(title, fontsize=10)
+    if len(checked) > 1 and len(checked) <= 10:
+        axes[-1].legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(output, dpi=120)
+    plt.close(fig)
+    return len(checked)

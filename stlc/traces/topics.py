@@ -359,7 +359,7 @@ def _resolve(source: str, signals: tuple[str, ...], bindings: dict[str, Binding]
             raise _error(f"{where} matches {len(found)} fields: {', '.join(found)}; {hint}", source)
         scope = b.topic if b is not None else topic
         raise _error(f"{where}: no numeric field named '{name}' on "
-                     f"{f'topic {scope!r}' if scope else 'any topic'}; {hint}. The file has: {inventory(scope)}",
+                     f"{f'topic {scope!r}' if scope else 'any topic'}; {hint}. The file has: {inventory()}",
                      source)
     return out
 

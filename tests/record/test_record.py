@@ -177,8 +177,8 @@ def test_check_on_a_foreign_file(tmp_path: Path) -> None:
     assert r.output.startswith("phi1: satisfied, robustness 0.0885")
     r = CliRunner().invoke(main, ["check", str(CS1), str(path), "--topic", "/robot/battery"])
     assert r.exit_code == EXIT_INPUT
-    assert "topic '/robot/battery' lacks the field(s) x, y that the spec reads; its messages have: volts" in r.output
-    assert "topic '/robot/odom' has: pose.x, pose.y, seq, theta" in r.output
+    assert "signal 'x': no numeric field named 'x' on topic '/robot/battery'" in r.output
+    assert "/robot/battery (robot.Odometry): volts; /robot/odom (robot.Odometry): pose.x, pose.y, theta, seq" in r.output
 
 
 def test_check_all_episodes_and_one(tmp_path: Path) -> None:

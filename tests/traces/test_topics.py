@@ -199,3 +199,15 @@ def test_a_damaged_chunk_cuts_the_signals_where_it_begins(tmp_path: Path) -> Non
     cut = middle.message_start_time
     assert np.array_equal(trace.values[:, 0], [float(k) for k in range(60) if k * 100 * MS < cut])
     assert any("the signals are read up to log time" in w for w in trace.warnings)
+
+
+def test_plot_draws_a_recording_without_episodes_against_a_spec(poses, tmp_path: Path) -> None:
+    path, _, _ = poses
+    spec = _spec(tmp_path, 'signal x from "/robot/pose:pose.position.x"\nspec p = always (x > 0.5)\n')
+    figure = tmp_path / "fig.png"
+    r = run("plot", str(path), "-o", str(figure))
+    assert r.exit_code == EXIT_INPUT and "not an stlc recording" in r.output and "--check SPEC.stl" in r.output
+    r = run("plot", str(path), "-o", str(figure), "--check", spec)
+    assert r.exit_code == EXIT_OK and "wrote" in r.output and figure.stat().st_size > 10_000, r.output
+    r = run("plot", str(path), "-o", str(figure), "--check", spec)
+    assert r.exit_code == EXIT_INPUT and "exists; pass --force" in r.output
