@@ -11,6 +11,7 @@ from ..errors import StlError
 from ..files import write_atomic
 from ..parse import horizon, load_input, read_source
 from ..parse.analysis import unbounded_future
+from ..parse.timing import has_durations
 from ..parse.format import format_text
 from ..parse.parser import parse_module
 from ..parse.tree import document_summary, json_text, node_to_json, summary_text, tree_lines
@@ -55,6 +56,13 @@ def fmt_command(files: tuple[str, ...], check: bool, write: bool) -> None:
         sys.exit(1)
 
 
+def _steps_horizon(formula) -> int | None:
+    """The horizon in steps; None when unbounded or in seconds (``stlc info`` shows seconds)."""
+    if unbounded_future(formula) or has_durations(formula):
+        return None
+    return horizon(formula)
+
+
 @command("parse")
 @click.argument("file")
 @click.option("--spec", "spec", default=None, metavar="NAME", help="Show only this spec.")
@@ -74,13 +82,13 @@ def parse_command(file: str, spec: str | None, raw: bool, as_json: bool) -> None
     names = list(doc.specs) if spec is None else [doc.spec(spec).name]
     if as_json:
         click.echo(json_text({"file": doc.filename, "signals": doc.signals, "specs": {
-            n: {"horizon": None if unbounded_future(doc.specs[n].formula) else horizon(doc.specs[n].formula),
-                "formula": node_to_json(doc.specs[n].formula)}
+            n: {"horizon": _steps_horizon(doc.specs[n].formula), "formula": node_to_json(doc.specs[n].formula)}
             for n in names}}))
         return
     for n in names:
         s = doc.specs[n]
-        reach = "unbounded" if unbounded_future(s.formula) else horizon(s.formula)
+        reach = _steps_horizon(s.formula)
+        reach = ("unbounded" if unbounded_future(s.formula) else "in seconds (stlc info)") if reach is None else reach
         click.echo(f"spec {n} (line {s.span.line if s.span else '?'}, horizon {reach})")
         click.echo("\n".join(tree_lines(s.formula, 1)))
 

@@ -72,9 +72,11 @@ def check_command(spec_file: str, trace_file: str, spec: str | None, semantics: 
 @click.option("--mode", type=click.Choice(["prefix", "stream"]), default="prefix", show_default=True,
               help="prefix: an interval for the robustness at step 0 after every sample; stream: the "
                    "robustness at every step, as soon as it is known.")
+@click.option("--dt", type=click.FloatRange(min=0, min_open=True), default=None, metavar="SECONDS",
+              help="The stream's sampling period: turns intervals in seconds (always[0, 2s]) into steps.")
 @click.option("--json", "as_json", is_flag=True, help="Print one JSON object per sample (JSON lines).")
 def monitor_command(spec_file: str, input_file: str, spec: str | None, semantics: str, temperature: float,
-                    normalize: bool, mode: str, as_json: bool) -> None:
+                    normalize: bool, mode: str, dt: float | None, as_json: bool) -> None:
     """Monitor a CSV stream (a file, or '-' for standard input; header first) sample by sample.
 
     Prints one line per sample as it arrives. Exit 0 when the spec is satisfied at step 0, 1 when
@@ -89,7 +91,7 @@ def monitor_command(spec_file: str, input_file: str, spec: str | None, semantics
     with open_lines(input_file) as lines:
         for verdict in monitor_csv(chosen, lines, "<stdin>" if input_file == "-" else input_file,
                                    semantics=semantics, mode=mode, normalize=normalize, temperature=temperature,
-                                   warn=_warn):
+                                   dt=dt, warn=_warn):
             click.echo(json.dumps(verdict_json(verdict, mode == "stream")) if as_json else verdict_text(verdict))
             sys.stdout.flush()
     sys.exit(0 if verdict.verdict == "satisfied" else 1)

@@ -44,6 +44,7 @@ def compile(  # noqa: A001 - the natural name; shadows the builtin only inside t
     temperature: float = 10.0,
     fused: bool = True,
     threads: int | None = None,
+    dt: float | None = None,
 ) -> "Robustness":
     """The robustness function of ``spec`` (a ``Spec``, or a ``Document`` with one spec).
 
@@ -54,7 +55,9 @@ def compile(  # noqa: A001 - the natural name; shadows the builtin only inside t
     error that names the signal and sample. ``fused=False`` keeps small inputs on the torch graph
     too (by default they run one generated numpy kernel: same values, less overhead). ``threads``
     caps the torch threads of one evaluation (default: ``STLC_THREADS``, else the free cores;
-    inputs below ``stlc.threads.PARALLEL_MIN_ELEMENTS`` run on one).
+    inputs below ``stlc.threads.PARALLEL_MIN_ELEMENTS`` run on one). ``dt`` (seconds) turns
+    intervals written in seconds (``always[0, 2s]``) into steps of that sampling period
+    (``stlc.parse.timing``); a spec with such intervals needs it.
     """
     import torch
 
@@ -64,6 +67,10 @@ def compile(  # noqa: A001 - the natural name; shadows the builtin only inside t
 
     if isinstance(spec, Document):
         spec = spec.spec()
+    if dt is not None:
+        from ..parse.timing import resolve_durations
+
+        spec = resolve_durations(spec, dt)
     sem = semantics if isinstance(semantics, Semantics) else make_semantics(semantics, temperature=temperature)
     return Robustness(spec, sem, dtype=dtype or torch.float64, device=device, normalize=normalize,
                       check_finite=check_finite, fused=fused, threads=threads)

@@ -57,6 +57,9 @@ def _head(node: ast.Node) -> str:
     interval = getattr(node, "interval", None)
     if interval is None:
         return word
+    if interval.seconds is not None:  # written in seconds: shown so
+        lo_s, hi_s = interval.seconds
+        return f"{word}[{lo_s:g} s, " + ("inf)" if hi_s is None else f"{hi_s:g} s]")
     hi = "inf)" if interval.hi is None else f"{interval.hi}]"
     return f"{word}[{interval.lo}, {hi}"
 

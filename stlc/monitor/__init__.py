@@ -27,6 +27,7 @@ from ..compile.module import Robustness
 from ..errors import StlTraceError, input_error, trace_error
 from ..nesting import deep
 from ..parse.analysis import unbounded_future
+from ..parse.timing import has_durations, resolve_durations
 from ..parse.check import Spec
 from ..parse.document import Document
 from .fast import compile_standard_monitor
@@ -341,13 +342,20 @@ class StreamMonitor(_Monitor):
 
 
 def monitor(spec: Spec | Document, semantics: str = "standard", mode: str = "prefix", *, batch: int | None = None,
-            normalize: bool = False, temperature: float = 10.0, **options) -> PrefixMonitor | StreamMonitor:
+            normalize: bool = False, temperature: float = 10.0, dt: float | None = None,
+            **options) -> PrefixMonitor | StreamMonitor:
     """An online monitor of ``spec``: ``update(sample)`` after every sample, ``reset()`` to restart.
 
-    ``batch=B`` steps B streams at once (samples ``(B, n)``, results as tensors ``(B,)``).
+    ``batch=B`` steps B streams at once (samples ``(B, n)``, results as tensors ``(B,)``). ``dt``
+    is the stream's sampling period in seconds: it turns intervals written in seconds into steps.
     """
     if isinstance(spec, Document):
         spec = spec.spec()
+    if has_durations(spec.formula):
+        if dt is None:
+            raise input_error(f"spec '{spec.name}' has intervals in seconds: a monitor counts samples, so it needs "
+                              "the stream's sampling period (dt=SECONDS; stlc monitor --dt SECONDS)", spec.filename)
+        spec = resolve_durations(spec, dt)
     if mode == "prefix":
         return PrefixMonitor(spec, semantics, batch=batch, normalize=normalize, temperature=temperature, **options)
     if mode == "stream":

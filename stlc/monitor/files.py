@@ -24,6 +24,7 @@ from ..errors import StlWarning, input_error, trace_error
 from ..files import json_number
 from ..parse.analysis import signals_used
 from ..parse.document import load
+from ..parse.timing import has_durations, resolve_durations
 from ..traces import TIME_COLUMNS, CsvRows, Trace, read_traces
 from . import Verdict, monitor
 
@@ -209,8 +210,23 @@ def _check(job: CheckJob, warn: Warn, signals: bool = False) -> tuple[CheckRepor
     for trace in traces:
         for note in trace.warnings:
             warn(note)
-    robustness = _built(lambda: compile_spec(chosen, job.semantics, normalize=job.normalize,
-                                             temperature=job.temperature), chosen, warn)
+    timed = has_durations(chosen.formula)
+    compiled: dict[float | None, Any] = {}
+
+    def robustness_for(trace: Trace, where: str):
+        """The compiled spec; with intervals in seconds, in steps of this trace's sampling period."""
+        dt = None
+        if timed:
+            try:
+                dt = trace.period()
+            except ValueError as exc:
+                raise input_error(f"spec '{chosen.name}' has intervals in seconds, but {exc}", where) from None
+        if dt not in compiled:
+            spec = resolve_durations(chosen, dt) if dt is not None else chosen
+            compiled[dt] = _built(lambda: compile_spec(spec, job.semantics, normalize=job.normalize,
+                                                       temperature=job.temperature), chosen, warn)
+        return compiled[dt]
+
     results: list[TraceResult] = []
     checked: list[CheckedTrace] = []
     for trace in traces:
@@ -221,6 +237,7 @@ def _check(job: CheckJob, warn: Warn, signals: bool = False) -> tuple[CheckRepor
                               f"the trace has: {', '.join(trace.names) or 'no signal columns'}", where)
         for extra in (n for n in trace.names if n not in doc.signals):
             warn(f"{where}: ignoring column '{extra}', which is not a signal of {doc.filename}")
+        robustness = robustness_for(trace, where)
         needed = job.at + robustness.horizon + 1
         if trace.samples < needed:
             step = f" at step {job.at}" if job.at else ""
@@ -237,8 +254,9 @@ def _check(job: CheckJob, warn: Warn, signals: bool = False) -> tuple[CheckRepor
         if signals:
             series = robustness.signal(trace.mapping(names)).detach().cpu().numpy().reshape(-1)
             checked.append(CheckedTrace(trace, series, results[-1], tuple(n for n in names if n in used)))
+    bounded = not any(r.unbounded for r in compiled.values())
     report = CheckReport(job, chosen.name, doc.filename, traces[0].source, robustness.semantics.describe(),
-                         None if robustness.unbounded else robustness.horizon, tuple(results))
+                         max(r.horizon for r in compiled.values()) if bounded else None, tuple(results))
     return report, checked
 
 
@@ -258,14 +276,15 @@ def verdict_json(verdict: Verdict, stream: bool) -> dict[str, Any]:
 
 
 def monitor_csv(spec, lines: Iterable[str], source: str, *, semantics: str = "standard", mode: str = "prefix",
-                normalize: bool = False, temperature: float = 10.0,
+                normalize: bool = False, temperature: float = 10.0, dt: float | None = None,
                 warn: Warn = lambda note: None) -> Iterator[Verdict]:
     """One ``Verdict`` per CSV row of ``lines`` (header first) for ``spec`` (a checked Spec).
 
     Raises ``StlTraceFileError`` at the line of a bad row, and when the stream ends before the
     verdict is decided.
     """
-    mon = _built(lambda: monitor(spec, semantics, mode, normalize=normalize, temperature=temperature), spec, warn)
+    mon = _built(lambda: monitor(spec, semantics, mode, normalize=normalize, temperature=temperature, dt=dt), spec,
+                 warn)
     rows = CsvRows(lines, source)
     columns = rows.header()
     used = set(signals_used(spec.formula))
@@ -278,7 +297,16 @@ def monitor_csv(spec, lines: Iterable[str], source: str, *, semantics: str = "st
         warn(f"{source}: ignoring column '{extra}', which is not a signal")
     index = [columns.index(s) if s in columns else -1 for s in signals]
     verdict = None
-    for _, values in rows:
+    clock = next((columns.index(c) for c in columns if c in TIME_COLUMNS), None) if dt is not None else None
+    previous = None
+    for line, values in rows:
+        if clock is not None:  # intervals in seconds were turned into steps of dt: the stream must keep to it
+            now = float(values[clock])
+            if previous is not None and abs(now - previous - dt) > 1e-6 * dt:
+                raise trace_error(f"column '{columns[clock]}' steps by {now - previous:.9g} s here, not the "
+                                  f"sampling period --dt {dt:g} s that the spec's intervals in seconds were "
+                                  "turned into steps with", source, line)
+            previous = now
         sample = [values[j] if j >= 0 else 0.0 for j in index]  # 0.0: a signal the spec does not read
         verdict = mon.update(sample)
         yield verdict

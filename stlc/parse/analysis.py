@@ -63,7 +63,7 @@ def _reach(interval: ast.Interval | None) -> int:
 def unbounded_nodes(node: ast.Node) -> list[ast.Node]:
     """The future operators of ``node`` without an upper bound (``always p``, ``p until[a, inf) q``)."""
     return [n for n in ast.walk(node) if isinstance(n, (ast.Always, ast.Eventually, ast.Until))
-            and n.interval is not None and n.interval.hi is None]
+            and n.interval is not None and n.interval.end is None]
 
 
 def unbounded_future(node: ast.Node) -> bool:

@@ -56,6 +56,19 @@ class Number(Node):
     text: str | None = field(default=None, compare=False)
 
 
+#: Seconds per unit of a duration literal (``2s``, ``500ms``).
+TIME_UNITS = {"us": 1e-6, "ms": 1e-3, "s": 1.0, "min": 60.0}
+
+
+@dataclass(frozen=True)
+class Duration(Node):
+    """A length of time in seconds (``2s``, ``500ms``): an interval bound that a sampling period
+    turns into steps (``parse.timing``); ``text`` keeps its spelling."""
+
+    seconds: float
+    text: str | None = field(default=None, compare=False)
+
+
 @dataclass(frozen=True)
 class Name(Node):
     """An identifier before resolution: a signal, constant, parameter or definition."""
@@ -182,10 +195,14 @@ class Interval(Node):
 
     start: Node
     end: Node | None
+    #: For an interval written in seconds and resolved into steps: its bounds in seconds, for display.
+    seconds: tuple[float, float | None] | None = field(default=None, compare=False)
 
     @property
     def lo(self) -> int:
         """The resolved lower bound."""
+        if isinstance(self.start, Duration):
+            raise UnresolvedDuration(self)
         assert isinstance(self.start, Number), "interval is not resolved"
         return int(self.start.value)
 
@@ -194,8 +211,24 @@ class Interval(Node):
         """The resolved upper bound, or ``None`` when unbounded."""
         if self.end is None:
             return None
+        if isinstance(self.end, Duration):
+            raise UnresolvedDuration(self)
         assert isinstance(self.end, Number), "interval is not resolved"
         return int(self.end.value)
+
+    @property
+    def in_seconds(self) -> bool:
+        return isinstance(self.start, Duration) or isinstance(self.end, Duration)
+
+
+class UnresolvedDuration(ValueError):
+    """An interval in seconds read as steps before a sampling period was given (``parse.timing``)."""
+
+    def __init__(self, interval: "Interval"):
+        span = interval.span
+        where = f" (line {span.line}, column {span.column})" if span is not None else ""
+        super().__init__(f"the interval{where} is in seconds: it has a number of steps only for a sampling period; "
+                         "resolve the spec with stlc.parse.timing.resolve_durations(spec, dt), or compile it with dt=")
 
 
 @dataclass(frozen=True)

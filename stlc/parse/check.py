@@ -619,6 +619,8 @@ class _Formulas:
         (``end`` None): a future one reaches to the end of a finite trace, a past one to its start."""
         if interval is None:
             return ast.Interval(ast.Number(0.0, "0"), None, span=span)
+        if isinstance(interval.start, ast.Duration) or isinstance(interval.end, ast.Duration):
+            return self.interval_seconds(interval, word, scope)
         bounds: list[int | None] = []
         unknown = False
         for which, raw in (("lower", interval.start), ("upper", interval.end)):
@@ -652,6 +654,38 @@ class _Formulas:
         end = None if hi is None else ast.Number(float(hi), str(hi))
         return ast.Interval(ast.Number(float(lo), str(lo)), end, span=interval.span)
 
+
+    def interval_seconds(self, interval: ast.Interval, word: str, scope: _Scope) -> ast.Interval | bool:
+        """An interval in seconds (``[0, 2s]``, ``[500ms, inf)``): both bounds durations (a bare 0 is
+        0 s); it becomes steps when a sampling period is known (``parse.timing``)."""
+        seconds: list[float | None] = []
+        for which, raw in (("lower", interval.start), ("upper", interval.end)):
+            if raw is None:
+                seconds.append(None)
+            elif isinstance(raw, ast.Duration):
+                if not math.isfinite(raw.seconds):
+                    self.error("number", f"the {which} bound of '{word}' ({raw.text}) is too large", raw.span, scope)
+                    return False
+                seconds.append(raw.seconds)
+            elif isinstance(raw, ast.Number) and raw.value == 0:
+                seconds.append(0.0)
+            else:
+                self.error("interval", f"the interval of '{word}' mixes steps and seconds: write both bounds with a "
+                           "unit (us, ms, s, min), as in [0, 2s] or [500ms, 1.5s], or neither", raw.span, scope)
+                return False
+        lo, hi = seconds
+        assert lo is not None
+        if hi is not None and lo > hi:
+            self.error("interval", f"empty interval [{_fmt_num(lo)} s, {_fmt_num(hi)} s] of '{word}': the lower bound "
+                       "is above the upper bound", interval.span, scope)
+            return False
+        start = interval.start if isinstance(interval.start, ast.Duration) else ast.Duration(0.0, "0s")
+        return ast.Interval(start, interval.end, span=interval.span)
+
+    def _Duration(self, node: ast.Duration, scope: _Scope):
+        self.error("type", f"a duration ({node.text}) stands only as an interval bound, as in always[0, 2s]",
+                   node.span, scope)
+        return node, BAD
 
     def _unary_temporal(self, node, scope: _Scope, word: str, future: bool):
         interval = self.interval(node.interval, word, future, node.span, scope)

@@ -78,6 +78,8 @@ def _format(node: ast.Node) -> str:
     """Canonical text of one formula or expression, raw or resolved."""
     if isinstance(node, ast.Number):
         return format_number(node)
+    if isinstance(node, ast.Duration):
+        return node.text or f"{node.seconds:g}s"
     if isinstance(node, (ast.Name, ast.Signal, ast.Constant)):
         return node.name
     if isinstance(node, ast.BoolConst):

@@ -237,6 +237,13 @@ class _ToAst(Transformer):
         return ast.Number(float(tok), str(tok), span=self._tok_span(tok))
 
     @v_args(meta=True)
+    def duration(self, meta, items):
+        tok = items[0]
+        text = str(tok)
+        unit = next(u for u in ("us", "ms", "min", "s") if text.endswith(u))
+        return ast.Duration(float(text[: -len(unit)]) * ast.TIME_UNITS[unit], text, span=self._tok_span(tok))
+
+    @v_args(meta=True)
     def true(self, meta, items):
         return ast.BoolConst(True, span=self._span(meta))
 

@@ -11,6 +11,7 @@ from typing import Any
 from ..nesting import deep
 from . import ast
 from .analysis import horizon, past_depth, signals_used, unbounded_future
+from .timing import has_durations, horizon_seconds, past_seconds
 from .document import Document
 from .format import format_node
 
@@ -37,7 +38,7 @@ def _to_json(node: Any, seen: set[int]) -> Any:
                 out["body"], out["shared"] = None, True
                 continue
             out[f.name] = _to_json(getattr(node, f.name), seen)
-        if isinstance(node, ast.Interval) and isinstance(node.start, ast.Number):
+        if isinstance(node, ast.Interval) and isinstance(node.start, ast.Number) and not node.in_seconds:
             out["lo"], out["hi"] = node.lo, node.hi
         if node.span is not None:
             out["span"] = node.span.to_json()
@@ -80,6 +81,9 @@ def _label(node: ast.Node) -> str:
     name = type(node).__name__
     if isinstance(node, _TEMPORAL):
         iv = node.interval
+        if iv is not None and iv.in_seconds:
+            end = "inf" if iv.end is None else format_node(iv.end)
+            return f"{name} [{format_node(iv.start)}, {end}]"
         return f"{name} [{iv.lo}, {'inf' if iv.hi is None else iv.hi}]" if iv is not None else name
     if isinstance(node, (ast.Predicate, ast.Ref, ast.BoolConst)):
         return f"{name} {format_node(node)}"
@@ -113,13 +117,22 @@ def tree_lines(node: ast.Node, depth: int = 0) -> list[str]:
 
 def document_summary(doc: Document, names: list[str] | None = None) -> dict[str, Any]:
     """Signals with ranges, constants, definitions, and the specs ``names`` (default: all) with
-    horizon and past depth (None: unbounded), signals read, canonical formula and line."""
+    horizon and past depth (None: unbounded; for a spec with intervals in seconds, None and the
+    ``horizon_seconds`` / ``past_depth_seconds`` keys), signals read, canonical formula and line."""
     specs = []
     for n in (list(doc.specs) if names is None else names):
         s = doc.spec(n)
-        pd = past_depth(s.formula)
-        h = None if unbounded_future(s.formula) else horizon(s.formula)
-        specs.append({"name": n, "horizon": h, "past_depth": None if math.isinf(pd) else int(pd),
+        if has_durations(s.formula):  # intervals in seconds: their steps depend on the sampling period
+            hs, ps = horizon_seconds(s.formula), past_seconds(s.formula)
+            # seconds, "unbounded", or null where intervals in steps make it depend on the sampling period
+            seconds = {"horizon_seconds": "unbounded" if unbounded_future(s.formula) else hs,
+                       "past_depth_seconds": "unbounded" if ps is not None and math.isinf(ps) else ps}
+            h, pd = None, math.inf
+        else:
+            pd = past_depth(s.formula)
+            h = None if unbounded_future(s.formula) else horizon(s.formula)
+            seconds = {}
+        specs.append({"name": n, "horizon": h, **seconds, "past_depth": None if math.isinf(pd) else int(pd),
                       "signals": list(signals_used(s.formula)), "formula": format_node(s.formula),
                       "line": s.span.line if s.span else None})
     return {
@@ -157,6 +170,12 @@ def summary_text(summary: dict[str, Any]) -> str:
     for s in summary["specs"]:
         pd = "unbounded" if s["past_depth"] is None else s["past_depth"]
         h = "unbounded (to the end of the trace)" if s["horizon"] is None else s["horizon"]
+        if "horizon_seconds" in s:
+            unknown = "in steps of the sampling period"
+            shown = {None: unknown, "unbounded": "unbounded"}
+            hs, ps = s["horizon_seconds"], s["past_depth_seconds"]
+            h = shown[hs] if hs is None or isinstance(hs, str) else f"{hs:g} s"
+            pd = shown[ps] if ps is None or isinstance(ps, str) else f"{ps:g} s"
         out.append(f"  {s['name']}: horizon {h}, past depth {pd}, reads {', '.join(s['signals']) or '-'}")
         out.append(f"    {s['formula']}")
     return "\n".join(out)

@@ -26,6 +26,7 @@ from ..compile.expression import Expression
 from ..errors import StlDynamicsError
 from ..nesting import deep
 from ..parse.document import Document
+from ..parse.timing import resolve_durations
 from .cbf import BarrierSet, CbfFilter
 from .dynamics import Dynamics, make_dynamics
 from .methods import get_method
@@ -239,6 +240,7 @@ class Synthesizer:
         self.device = torch.device(device) if device is not None else torch.device("cpu")
         self.dtype = dtype
         self.dynamics = dynamics if isinstance(dynamics, Dynamics) else self._make_dynamics(dynamics)
+        self.spec = resolve_durations(self.spec, self.dynamics.dt)  # intervals in seconds: steps of dt
         self.method = method or scenario.method
         line, column = scenario.where("", "method") if method is None else (0, 0)
         self.planner = get_method(self.method, scenario.path if method is None else "--method", line,

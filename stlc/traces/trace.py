@@ -27,6 +27,23 @@ class Trace:
     def column(self, name: str) -> np.ndarray:
         return self.values[:, self.names.index(name)]
 
+    def period(self) -> float:
+        """The sampling period in seconds of a uniformly sampled trace (every step within 1e-6 of
+        the mean, relatively); ``ValueError`` saying why when there is none."""
+        if self.time is None:
+            raise ValueError("the trace has no time stamps (a CSV file needs a t or time column in seconds)")
+        steps = np.diff(self.time)
+        if steps.size == 0:
+            raise ValueError("the trace has one sample: no sampling period")
+        mean = float(self.time[-1] - self.time[0]) / steps.size
+        off = np.flatnonzero(np.abs(steps - mean) > 1e-6 * abs(mean))
+        if not mean > 0 or off.size:
+            k = int(off[0]) if off.size else 0
+            raise ValueError(f"its time stamps are not uniformly spaced (the step after sample {k} is "
+                             f"{float(steps[k]):.9g} s, the mean {mean:.9g} s); intervals in seconds need a "
+                             "uniform trace: resample it (stlc check --rate HZ for MCAP files)")
+        return mean
+
     def mapping(self, names: tuple[str, ...] | None = None) -> dict[str, np.ndarray]:
         """``name -> (samples,)`` for ``names`` (default: all columns)."""
         return {n: self.column(n) for n in (names or self.names)}
