@@ -265,7 +265,7 @@ class _ToAst(Transformer):
 # ----------------------------------------------------------------------------- errors
 
 _OPERAND_START = {
-    "NAME", "NUMBER", "LPAR", "TRUE", "FALSE", "NOT", "BANG", "ALWAYS", "EVENTUALLY", "NEXT",
+    "NAME", "NUMBER", "DURATION", "LPAR", "TRUE", "FALSE", "NOT", "BANG", "ALWAYS", "EVENTUALLY", "NEXT",
     "HISTORICALLY", "ONCE", "PREV", "_G_OP", "_F_OP", "_H_OP", "_O_OP", "_X_OP", "_Y_OP",
 }
 _BINARY_OPERATORS = {

@@ -9,6 +9,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 from mcap.writer import Writer
 
 from stlc.bindings import parse_binding
@@ -211,3 +213,35 @@ def test_plot_draws_a_recording_without_episodes_against_a_spec(poses, tmp_path:
     assert r.exit_code == EXIT_OK and "wrote" in r.output and figure.stat().st_size > 10_000, r.output
     r = run("plot", str(path), "-o", str(figure), "--check", spec)
     assert r.exit_code == EXIT_INPUT and "exists; pass --force" in r.output
+
+
+@pytest.fixture(scope="module")
+def small_bag(tmp_path_factory) -> Path:
+    path = tmp_path_factory.mktemp("bag") / "bag.mcap"
+    write_ros2(path, {"/robot/pose": [(k * 100 * MS, pose(k * 100 * MS, 0.1 * k, 1.0)) for k in range(40)]},
+               chunk_size=1500)
+    return path
+
+
+@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(flips=st.lists(st.tuples(st.floats(0, 1, exclude_max=True), st.sampled_from([1 << b for b in range(8)])),
+                      min_size=1, max_size=3), cut=st.floats(0.2, 1.0))
+def test_a_damaged_ros2_bag_never_changes_a_trace_silently(small_bag: Path, tmp_path: Path, flips, cut) -> None:
+    """Flipped bytes anywhere and a cut anywhere: the read either fails with a clear error, or gives
+    the samples as written (a prefix of them, with a warning, when damage cut it short)."""
+    data = bytearray(small_bag.read_bytes())
+    for where, mask in flips:
+        data[8 + int(where * (len(data) - 8))] ^= mask
+    data = data[: max(9, int(cut * len(data)))]
+    bad = tmp_path / "bad.mcap"
+    bad.write_bytes(bytes(data))
+    binding = {"x": parse_binding("x=/robot/pose:pose.position.x")}
+    whole = read_topics(small_bag, ("x",), binding).values[:, 0]
+    try:
+        trace = read_topics(bad, ("x",), binding)
+    except StlError:
+        return
+    got = trace.values[:, 0]
+    assert np.array_equal(got, whole[: got.size]), (flips, cut, trace.warnings)
+    if got.size < whole.size:
+        assert trace.warnings, (flips, cut)
