@@ -12,6 +12,10 @@ byte either changes the data silently or makes the whole file unreadable. This w
   summary) from the start, record by record: a chunk whose checksum fails is skipped and reported,
   and at a record whose framing is broken the walk stops, as at a cut, with what came before;
 - checks the data section's checksum, which covers the records no index names.
+
+Records are yielded as they are read, one chunk at a time, so memory stays that of one chunk
+whatever the file's size (messages outside chunks, which no index names, are read after the
+indexed ones by a walk from the start).
 """
 
 from __future__ import annotations
@@ -180,10 +184,10 @@ class McapScan:
                 raise NotMcap("it does not start with the MCAP magic bytes")
             summary = self._summary(f, size)
             if summary is not None:
-                records = self._indexed(f, *summary)
-                if records is not None:
-                    yield from records
-                    return
+                outside = yield from self._indexed(f, *summary)
+                if outside:  # messages outside every chunk, which no index names: walk for them
+                    yield from self._sequential(f, size, chunks=False)
+                return
             yield from self._sequential(f, size)
 
     # -- the record layer
@@ -245,10 +249,10 @@ class McapScan:
             return None  # an index without chunks: the walk from the start is as good
         return records, summary_start
 
-    def _indexed(self, f, summary: list, data_end: int) -> list | None:
-        """The records the index names, each checked; None when the index misses messages (then the
-        walk from the start reads them)."""
-        out = [r for r in summary if isinstance(r, (Schema, Channel))]
+    def _indexed(self, f, summary: list, data_end: int) -> Iterator:
+        """The records the index names, each checked, chunk by chunk (memory: one chunk); returns
+        True when the file holds messages outside its chunks (the walk from the start reads them)."""
+        yield from (r for r in summary if isinstance(r, (Schema, Channel)))
         chunks = sorted((r for r in summary if isinstance(r, ChunkIndex)), key=lambda r: r.chunk_start_offset)
         stats = next((r for r in summary if isinstance(r, Statistics)), None)
         lost = 0
@@ -267,7 +271,7 @@ class McapScan:
                 continue
             for record in records:
                 self._count(record)
-            out.extend(records)
+                yield record
         for index in sorted((r for r in summary if isinstance(r, (AttachmentIndex, MetadataIndex))),
                             key=lambda r: r.offset):
             what = ("attachment" if isinstance(index, AttachmentIndex) else "metadata") + f" '{index.name}'"
@@ -284,16 +288,13 @@ class McapScan:
             except _Broken as exc:
                 self.damage.append(Damage(what, index.offset, str(exc)))
                 continue
-            out.append(record)
-        if stats is not None and not lost and stats.message_count != self.messages:
-            # messages outside chunks, which no index names: read the file from the start instead
-            self.damage.clear()
-            self.messages, self.last_ns = 0, None
-            return None
+            yield record
         self.complete = True
+        if stats is not None and not lost and stats.message_count != self.messages:
+            return True  # messages outside chunks; the walk from the start checks the data section
         if not self.damage:
             self._check_data_section(f, data_end)
-        return out
+        return False
 
     def _check_data_section(self, f, data_end: int) -> None:
         """Compare the data-end record's checksum with the data section's bytes (records outside chunks)."""
@@ -319,7 +320,9 @@ class McapScan:
 
     # -- reading from the start
 
-    def _sequential(self, f, size: int) -> Iterator:
+    def _sequential(self, f, size: int, chunks: bool = True) -> Iterator:
+        """Every record from the start; ``chunks=False``: only the schemas, channels and messages
+        outside chunks (after the index gave the rest)."""
         offset, crc = 8, zlib.crc32(MAGIC)
         while True:
             if offset == size:
@@ -354,6 +357,8 @@ class McapScan:
             if opcode == Opcode.ATTACHMENT and not _attachment_crc_ok(body):
                 self.damage.append(Damage(f"attachment '{record.name}'", offset, "checksum mismatch"))
                 record = None
+            elif isinstance(record, Chunk) and not chunks:
+                record = None
             elif isinstance(record, Chunk):
                 try:
                     records = _chunk_records(record)
@@ -371,7 +376,8 @@ class McapScan:
                 if f.read(8) != MAGIC:
                     self.notes.append(f"{self.path}: the file does not end with the MCAP magic bytes")
                 return
-            if isinstance(record, (Schema, Channel, Message, Attachment, Metadata)):
+            if isinstance(record, (Schema, Channel, Message) if not chunks else
+                          (Schema, Channel, Message, Attachment, Metadata)):
                 self._count(record)
                 yield record
             offset += 9 + len(body)

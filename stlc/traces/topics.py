@@ -154,10 +154,9 @@ def read_topics(path: str | os.PathLike[str], signals: tuple[str, ...], bindings
     for name, (ch, col) in columns.items():
         if col.broken is not None:
             raise _error(f"signal '{name}' ({ch.topic}:{col.path.text}): {col.broken}", source)
-        n = len(col.values)
-        series[name] = (ch, col, np.frombuffer(ch.times, dtype=np.int64)[:n].copy(),
-                        np.frombuffer(ch.log_times, dtype=np.int64)[:n].copy(),
-                        np.frombuffer(col.values, dtype=np.float64).copy())
+        n = len(col.values)  # views of the read buffers, not copies: the read is over
+        series[name] = (ch, col, np.frombuffer(ch.times, dtype=np.int64)[:n],
+                        np.frombuffer(ch.log_times, dtype=np.int64)[:n], np.frombuffer(col.values, dtype=np.float64))
     used = {id(ch) for ch, *_ in series.values()}
     used_ids = {cid for cid, ch in channels.items() if id(ch) in used}
     cut = None
