@@ -268,6 +268,14 @@ def read_mcap_traces(path: str | os.PathLike[str], *, topic: str | None = None, 
     """
     wanted = list(signals or ())
     source = os.fspath(path)
+    given = [o for o, v in (("--signal", any(b.origin == "--signal" for b in (bindings or {}).values())),
+                            ("--time", time is not None), ("--rate", rate is not None)) if v]
+    if bindings and _stlc_summary(source):
+        if given:  # an stlc recording's episodes are read by episode, from /stlc/state's named fields
+            raise mcap_error(f"{' and '.join(given)} {'is' if len(given) == 1 else 'are'} for other tools' "
+                             "recordings; this is an stlc recording, whose episodes are checked from /stlc/state by "
+                             "signal name (drop it)", source)
+        bindings = None  # a spec's 'from' bindings are for other tools' recordings
     if bindings or time is not None or rate is not None:
         if episode is not None:
             raise mcap_error("--episode picks an episode of an stlc recording; it cannot be combined with signal "
@@ -279,6 +287,19 @@ def read_mcap_traces(path: str | os.PathLike[str], *, topic: str | None = None, 
     if not rec.raw:
         raise _file_error(rec, "the file holds no JSON messages")
     return _episode_traces(rec, topic, episode, wanted)
+
+
+def _stlc_summary(path: str) -> bool:
+    """Whether the file's summary names stlc's metadata record (an stlc recording); False when it
+    has no readable summary (the full read then decides)."""
+    from mcap.reader import make_reader
+
+    try:
+        with open(path, "rb") as f:
+            summary = make_reader(f).get_summary()
+    except Exception:  # no summary, damage, not MCAP: the readers report it
+        return False
+    return summary is not None and any(m.name == "stlc" for m in summary.metadata_indexes)
 
 
 def _one_json_topic(rec: Recording, topic: str | None, wanted: list[str]) -> bool:

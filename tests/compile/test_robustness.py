@@ -36,6 +36,11 @@ def _brute(spec: stlc.parse.Spec, trace: np.ndarray, sem: str, temperature: floa
 @settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(formulas, st.sampled_from(SEMANTICS), st.integers(1, 6), st.integers(0, 2**32 - 1))
 def test_matches_brute_force_reference(formula: str, semantics: str, extra: int, seed: int) -> None:
+    check_against_reference(formula, semantics, extra, seed)
+
+
+def check_against_reference(formula: str, semantics: str, extra: int, seed: int) -> None:
+    """The compiled signal, value at 0 and value at the last step against the brute-force reference."""
     spec = loads(HEADER + f"spec s = {formula}").spec()
     trace = signals(horizon(spec.formula) + extra, np.random.default_rng(seed))
     with warnings.catch_warnings():
@@ -46,6 +51,7 @@ def test_matches_brute_force_reference(formula: str, semantics: str, extra: int,
     assert got.shape == want.shape
     assert close(got, want), (formula, semantics, got, want)
     assert close(f(torch.from_numpy(trace)).numpy(), want[:, 0])
+    assert close(f.at(torch.from_numpy(trace), got.shape[-1] - 1).numpy(), want[:, -1])
 
 
 def _rtamt_text(node: ast.Node) -> str:
@@ -79,10 +85,18 @@ def _rtamt_text(node: ast.Node) -> str:
 @settings(max_examples=200, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(rtamt_formulas, st.integers(2, 6), st.integers(0, 2**32 - 1))  # rtamt fails on 1 sample
 def test_standard_matches_rtamt_discrete_time_offline(formula: str, extra: int, seed: int) -> None:
-    import rtamt  # a test-only dependency, installed by the dev extra
     spec = loads(HEADER + f"spec s = {formula}").spec()
     h = horizon(spec.formula)
     trace = signals(h + extra, np.random.default_rng(seed))[0]
+    want = rtamt_signal(spec, trace)[: trace.shape[0] - h]
+    got = stlc.compile(spec, "standard").signal(torch.from_numpy(trace)).numpy()
+    assert close(got, want, 1e-12), (formula, got, want)
+
+
+def rtamt_signal(spec, trace: np.ndarray) -> np.ndarray:
+    """rtamt's discrete-time offline robustness of ``spec`` on ``trace`` ``(T, 3)`` (signals x, y, z)."""
+    import rtamt  # a test-only dependency, installed by the dev extra
+
     peer = rtamt.StlDiscreteTimeSpecification()
     for name in "xyz":
         peer.declare_var(name, "float")
@@ -90,9 +104,7 @@ def test_standard_matches_rtamt_discrete_time_offline(formula: str, extra: int, 
     peer.parse()
     data = {"time": list(range(trace.shape[0]))}
     data.update({name: trace[:, i].tolist() for i, name in enumerate("xyz")})
-    want = np.array([v for _, v in peer.evaluate(data)])[: trace.shape[0] - h]
-    got = stlc.compile(spec, "standard").signal(torch.from_numpy(trace)).numpy()
-    assert close(got, want, 1e-12), (formula, got, want)
+    return np.array([v for _, v in peer.evaluate(data)])
 
 
 # ----------------------------------------------------------------------------- hand-computed cases

@@ -4,7 +4,6 @@ semantics, against rtamt's discrete-time offline monitor, and by hand."""
 
 from __future__ import annotations
 
-import warnings
 
 import numpy as np
 import pytest
@@ -13,10 +12,9 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 import stlc
-from stlc.errors import StlWarning
 from stlc.parse import loads
-from stlc.parse.analysis import horizon, unbounded_future
-from tests.compile.test_robustness import SEMANTICS, _brute, _rtamt_text
+from stlc.parse.analysis import unbounded_future
+from tests.compile.test_robustness import SEMANTICS, check_against_reference, rtamt_signal
 from tests.support.strategies import HEADER, close, signals, unbounded_formulas
 
 
@@ -24,17 +22,7 @@ from tests.support.strategies import HEADER, close, signals, unbounded_formulas
 @given(unbounded_formulas, st.sampled_from(SEMANTICS), st.integers(1, 7), st.integers(0, 2**32 - 1))
 def test_unbounded_operators_match_the_brute_force_reference(formula: str, semantics: str, extra: int,
                                                              seed: int) -> None:
-    spec = loads(HEADER + f"spec s = {formula}").spec()
-    trace = signals(horizon(spec.formula) + extra, np.random.default_rng(seed))
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", StlWarning)
-        f = stlc.compile(spec, semantics)
-    got = f.signal(torch.from_numpy(trace)).numpy()
-    want = _brute(spec, trace, semantics)
-    assert got.shape == want.shape
-    assert close(got, want), (formula, semantics, got, want)
-    assert close(f(torch.from_numpy(trace)).numpy(), want[:, 0])
-    assert close(f.at(torch.from_numpy(trace), got.shape[-1] - 1).numpy(), want[:, -1])
+    check_against_reference(formula, semantics, extra, seed)
 
 
 @pytest.mark.parametrize("formula", [
@@ -44,19 +32,10 @@ def test_unbounded_operators_match_the_brute_force_reference(formula: str, seman
 ])
 @pytest.mark.parametrize("seed", range(5))
 def test_unbounded_operators_match_rtamt(formula: str, seed: int) -> None:
-    import rtamt
-
     spec = loads(HEADER + f"spec s = {formula}").spec()
     assert unbounded_future(spec.formula)
     trace = signals(12, np.random.default_rng(seed))[0]
-    peer = rtamt.StlDiscreteTimeSpecification()
-    for name in "xyz":
-        peer.declare_var(name, "float")
-    peer.spec = _rtamt_text(spec.formula)
-    peer.parse()
-    data = {"time": list(range(trace.shape[0]))}
-    data.update({name: trace[:, i].tolist() for i, name in enumerate("xyz")})
-    want = np.array([v for _, v in peer.evaluate(data)])
+    want = rtamt_signal(spec, trace)
     got = stlc.compile(spec, "standard").signal(torch.from_numpy(trace)).numpy()
     assert close(got, want, 1e-12), (formula, got, want)
 

@@ -245,3 +245,15 @@ def test_a_damaged_ros2_bag_never_changes_a_trace_silently(small_bag: Path, tmp_
     assert np.array_equal(got, whole[: got.size]), (flips, cut, trace.warnings)
     if got.size < whole.size:
         assert trace.warnings, (flips, cut)
+
+
+def test_an_stlc_recording_is_read_by_episode_whatever_the_spec_binds(tmp_path: Path) -> None:
+    from tests.support.recordings import record
+
+    path = tmp_path / "run.mcap"
+    record(path, episodes=2)
+    spec = _spec(tmp_path, 'signal x from "/robot/pose:pose.position.x"\nspec s = always[0, 3] x > -100\n')
+    r = run("check", spec, str(path))
+    assert r.exit_code == EXIT_OK and "2 of 2 episodes satisfied" in r.output, r.output
+    r = run("check", spec, str(path), "--signal", "x=/stlc/state:x")
+    assert r.exit_code == EXIT_INPUT and "--signal is for other tools' recordings; this is an stlc recording" in r.output
