@@ -116,7 +116,6 @@ def read_topics(path: str | os.PathLike[str], signals: tuple[str, ...], bindings
     if not os.path.isfile(source):
         raise _error("no such file" if not os.path.exists(source) else "not a file", source)
     unbound = [s for s in signals if s not in bindings]
-    bound_topics = {b.topic for b in bindings.values()}
     factories = decoder_factories()
     schemas: dict[int, Schema] = {}
     channels: dict[int, _Channel] = {}
@@ -135,7 +134,7 @@ def read_topics(path: str | os.PathLike[str], signals: tuple[str, ...], bindings
                 if ch.problem is not None or (ch.fields is not None and not ch.columns):
                     ch.messages += 1
                     continue
-                _take(ch, record, time, bindings, unbound, topic, bound_topics, source)
+                _take(ch, record, time, bindings, unbound, topic, source)
             elif isinstance(record, Channel):
                 records[record.id] = record
             elif isinstance(record, Schema):
@@ -226,7 +225,7 @@ class _Undecodable:
 
 
 def _take(ch: _Channel, record: Message, time: str, bindings: dict[str, Binding], unbound: list[str],
-          topic: str | None, bound_topics: set[str], source: str) -> None:
+          topic: str | None, source: str) -> None:
     """Decode one message of a channel that may hold signals and keep the numbers that may be read."""
     message = _decode(ch, record)
     at = f"log time {_seconds(record.log_time)}"
@@ -235,8 +234,12 @@ def _take(ch: _Channel, record: Message, time: str, bindings: dict[str, Binding]
         if ch.fields is None:
             ch.problem = f"its first message ({at}) cannot be decoded: {why}"
             return
-        raise _error(f"topic '{ch.topic}': the message at {at} cannot be decoded as '{ch.schema or ch.encoding}': "
-                     f"{why}", source)
+        # A later message that does not decode: an error if a signal reads this channel, else nothing.
+        for col in ch.columns:
+            col.broken = col.broken or (f"message {ch.messages + 1} of the topic ({at}) cannot be decoded as "
+                                        f"'{ch.schema or ch.encoding}': {why}")
+        ch.problem = f"its message at {at} cannot be decoded: {why}"
+        return
     if ch.fields is None:  # the first message: which of its fields may be read
         ch.fields, ch.arrays = numeric_leaves(message)
         wanted: list[FieldPath] = []

@@ -257,3 +257,20 @@ def test_an_stlc_recording_is_read_by_episode_whatever_the_spec_binds(tmp_path: 
     assert r.exit_code == EXIT_OK and "2 of 2 episodes satisfied" in r.output, r.output
     r = run("check", spec, str(path), "--signal", "x=/stlc/state:x")
     assert r.exit_code == EXIT_INPUT and "--signal is for other tools' recordings; this is an stlc recording" in r.output
+
+
+def test_a_message_that_does_not_decode_is_an_error_only_for_the_signals_that_read_it(tmp_path: Path) -> None:
+    path = tmp_path / "mixed.mcap"
+    with open(path, "wb") as f:
+        writer = Writer(f)
+        writer.start()
+        a = writer.register_channel("/a", "json", writer.register_schema("a", "jsonschema", b"{}"))
+        b = writer.register_channel("/b", "json", writer.register_schema("b", "jsonschema", b"{}"))
+        for k in range(6):
+            writer.add_message(a, log_time=k * MS, publish_time=k * MS, data=b'{"x": 1.0}')
+            writer.add_message(b, log_time=k * MS, publish_time=k * MS, data=b'{"y": 2.0}' if k != 3 else b"{oops")
+        writer.finish()
+    assert read_topics(path, ("x",)).samples == 6
+    with pytest.raises(StlError, match=r"signal 'y' \(/b:y\): message 4 of the topic \(log time 0.003 s\) cannot be "
+                                       r"decoded as 'b': not valid JSON"):
+        read_topics(path, ("x", "y"))
