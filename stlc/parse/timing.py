@@ -29,7 +29,18 @@ def has_durations(node: ast.Node) -> bool:
     return any(isinstance(n, ast.Interval) and n.in_seconds for n in ast.walk(node))
 
 
+#: The most steps a bound may become (as for numbers in the language: integers stay exact).
+MAX_STEPS = 2**53
+
+
 def _steps(interval: ast.Interval, dt: float, filename: str) -> ast.Interval:
+    span = interval.span
+    for bound in (interval.start, interval.end):
+        if isinstance(bound, ast.Duration) and not bound.seconds / dt <= MAX_STEPS:
+            raise StlInputError(Diagnostic(
+                "interval", f"the bound {bound.text} is {bound.seconds / dt:g} sampling periods of {dt:g} s: more "
+                f"steps than stlc counts exactly (2^53); is the sampling period right?", filename,
+                span.line if span else 1, span.column if span else 1))
     lo_s = interval.start.seconds if isinstance(interval.start, ast.Duration) else 0.0
     lo = math.ceil(lo_s / dt - TOLERANCE * max(1.0, lo_s / dt))
     end = None
@@ -37,7 +48,6 @@ def _steps(interval: ast.Interval, dt: float, filename: str) -> ast.Interval:
         hi_s = interval.end.seconds
         hi = math.floor(hi_s / dt + TOLERANCE * max(1.0, hi_s / dt))
         if hi < lo:
-            span = interval.span
             raise StlInputError(Diagnostic(
                 "interval", f"the interval [{interval.start.text or lo_s}, {interval.end.text}] holds no sample at a "
                 f"sampling period of {dt:g} s (its bounds are {lo_s / dt:g} and {hi_s / dt:g} periods)",

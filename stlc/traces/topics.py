@@ -36,7 +36,11 @@ from .decoding import ENCODINGS, decoder_factories, fast_getter, field_value, nu
 from .mcapscan import McapScan, NotMcap
 from .trace import Trace
 
-__all__ = ["read_topics", "header_time", "TIME_SOURCES"]
+__all__ = ["read_topics", "header_time", "TIME_SOURCES", "MAX_RESAMPLED"]
+
+#: The most samples ``rate`` may make (8 bytes a signal each): a typo such as --rate 1e9 is an error,
+#: not an allocation of tens of gigabytes.
+MAX_RESAMPLED = 50_000_000
 
 
 def _error(message: str, path: str) -> StlTraceFileError:
@@ -380,6 +384,10 @@ def _align(source: str, series: dict, signals: tuple[str, ...], rate: float | No
     if rate is not None:
         step = 1e9 / rate
         count = int(math.floor((end - start) / step + 1e-9)) + 1
+        if count > MAX_RESAMPLED:
+            raise _error(f"--rate {rate:g} over the {(end - start) / 1e9:g} s the signals span gives {count:,} "
+                         f"samples, more than the {MAX_RESAMPLED:,} a resampled trace may have; choose a lower rate",
+                         source)
         timeline = start + np.round(np.arange(count) * step).astype(np.int64)
     else:
         stamps = np.concatenate([s[2] for s in series.values()])

@@ -61,6 +61,8 @@ def test_bounds_between_samples_take_the_samples_inside() -> None:
         resolve_durations(doc.spec("c"), 0.1)
     with pytest.raises(ValueError, match="is in seconds"):
         stlc.compile(doc.spec("a"))
+    with pytest.raises(StlError, match=r"the bound 0.25s is 2.5e\+299 sampling periods of 1e-300 s: more steps"):
+        resolve_durations(doc.spec("a"), 1e-300)
 
 
 @pytest.mark.parametrize("text, message", [

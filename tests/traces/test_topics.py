@@ -124,6 +124,8 @@ def test_two_topics_at_different_rates_are_aligned_by_zero_order_hold(tmp_path: 
     trace = read_topics(path, ("x", "y"))
     assert np.array_equal(trace.time * 1e3, [150, 200, 300, 350, 400])
     assert np.array_equal(trace.values, [[2, 10], [3, 10], [4, 10], [4, 20], [5, 20]])
+    with pytest.raises(StlError, match=r"--rate 1e\+09 over the 0.25 s the signals span gives 250,000,001 samples"):
+        read_topics(path, ("x", "y"), rate=1e9)
     grid = read_topics(path, ("x", "y"), rate=10.0)  # every 100 ms from 150 ms to the last stamp
     assert np.array_equal(grid.time * 1e3, [150, 250, 350])
     assert np.array_equal(grid.values, [[2, 10], [3, 10], [4, 20]])
