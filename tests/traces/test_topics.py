@@ -276,3 +276,33 @@ def test_a_message_that_does_not_decode_is_an_error_only_for_the_signals_that_re
     with pytest.raises(StlError, match=r"signal 'y' \(/b:y\): message 4 of the topic \(log time 0.003 s\) cannot be "
                                        r"decoded as 'b': not valid JSON"):
         read_topics(path, ("x", "y"))
+
+
+def test_the_example_robot_bag_against_numpy_on_the_mcap_readers_own_decoding() -> None:
+    """specs/robot_bag.stl on examples/robot_bag.mcap, against the same values computed here from the
+    messages as the mcap library itself decodes them (its reader, not stlc's)."""
+    from mcap.reader import make_reader
+    from mcap_ros2.decoder import DecoderFactory
+
+    from tests.support import ROOT
+
+    bag, spec = ROOT / "examples" / "robot_bag.mcap", ROOT / "specs" / "robot_bag.stl"
+    stamps, x, y, vt, v = [], [], [], [], []
+    with open(bag, "rb") as f:
+        for _, channel, message, decoded in make_reader(f, decoder_factories=[DecoderFactory()]).iter_decoded_messages():
+            if channel.topic == "/robot/pose":
+                stamps.append(message.log_time)
+                x.append(decoded.pose.position.x)
+                y.append(decoded.pose.position.y)
+            else:
+                vt.append(message.log_time)
+                v.append(decoded.voltage)
+    x, y, v = np.array(x), np.array(y), np.array(v)
+    held = v[np.searchsorted(vt, stamps, side="right") - 1]  # zero-order hold onto the pose's stamps
+    corridor = float(np.min(np.minimum(0.5 - np.abs(y), held - 9.5)))
+    out = json.loads(run("check", str(spec), str(bag), "--spec", "corridor", "--json").stdout)
+    assert out["robustness"] == pytest.approx(corridor, abs=1e-12) and out["satisfied"]
+    # steady reads v alone: its trace is the 1 Hz battery topic; 10 s is 10 of its samples
+    steady = min(max(12 - v[t], float(np.min(v[t:t + 11] - 11.5))) for t in range(len(v) - 10))
+    r = run("check", str(spec), str(bag), "--spec", "steady", "--json")
+    assert r.exit_code == EXIT_VIOLATED and json.loads(r.stdout)["robustness"] == pytest.approx(steady, abs=1e-12)
