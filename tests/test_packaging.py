@@ -24,12 +24,15 @@ def test_every_shipped_spec_loads_and_needs_exactly_its_horizon(path: Path) -> N
 
     import stlc
     from stlc.errors import StlTraceError
+    from stlc.parse.analysis import horizon
+    from stlc.parse.timing import resolve_durations
 
     doc = load(path)
     assert doc.specs, f"{path.name} declares no spec"
     for name in doc.specs:
-        h = doc.horizon(name)
-        robustness = stlc.compile(doc.spec(name), "standard")
+        spec = resolve_durations(doc.spec(name), 0.1)  # intervals in seconds: steps of 0.1 s
+        h = horizon(spec.formula)
+        robustness = stlc.compile(spec, "standard")
         mid = [0.5 * (s.lower + s.upper) if s.bounded else 0.5 for s in doc.signal_info.values()]
         trace = torch.tensor(mid, dtype=torch.float64).expand(h + 1, -1)
         assert robustness(trace).shape == ()  # h + 1 samples are enough ...
