@@ -6,7 +6,8 @@ monitor (and stlrom where installed), on the same samples, in one script.
 Single stream: ``update`` called once per sample; median of repeated runs after a warm-up run, the
 garbage collector run before each, the same for rtamt. Batched: one monitor steps
 1000 streams with arrays (1000, n) per sample. Window lengths 10, 100 and 1000 show the cost flat
-in the window length; 10^4 and 10^5 samples flat in the stream's length.
+in the window length; 10^4 and 10^5 samples flat in the stream's length. Last, the prefix monitor
+of a spec with an unbounded ``always``, whose cost grows with the samples so far.
 """
 
 from __future__ import annotations
@@ -135,6 +136,23 @@ def ours_prefix_batched(text: str, xb: np.ndarray) -> float:
     return n * xb.shape[1] / (time.perf_counter() - start)
 
 
+def ours_prefix_unbounded(marks: tuple[int, ...], repeats: int = 20) -> dict[int, float]:
+    """Microseconds per sample of a prefix monitor of a spec with an unbounded ``always``, after
+    ``marks`` samples (it keeps every sample and evaluates the whole prefix: O(t) per sample)."""
+    doc = stlc.loads("signal x, y in [-1, 1]\nspec s = always (x > 0.5 -> eventually[0, 5] y > -0.99)\n")
+    mon = monitor(doc.spec(), "standard", "prefix")
+    rng = np.random.default_rng(1)
+    out = {}
+    for k in range(max(marks) + 1):
+        mon.update(rng.uniform(-0.9, 1, size=2).tolist())
+        if k in marks:
+            start = time.perf_counter()
+            for _ in range(repeats):
+                mon.update([0.0, 0.0])
+            out[k] = (time.perf_counter() - start) / repeats * 1e6
+    return out
+
+
 def stlrom_single(formula: str, n: int, python: str) -> str:
     try:
         proc = subprocess.run([python, "-c", STLROM_SNIPPET, formula, str(n)], capture_output=True, text=True,
@@ -180,6 +198,11 @@ def main() -> None:
     for n in (10_000, 100_000):
         long = rng.uniform(-1, 1, size=(n, 2)).tolist()
         print(f"| {n} | {ours_single(FORMULAS['G[0,100]'][0], long):.2f} |", flush=True)
+    print()
+    print("| samples so far | prefix: stlc, always (x > 0.5 -> eventually[0, 5] y > -0.99), us/sample |")
+    print("|---|---|")
+    for k, us in ours_prefix_unbounded((1_000, 10_000)).items():
+        print(f"| {k} | {us:.0f} |", flush=True)
 
 
 if __name__ == "__main__":
