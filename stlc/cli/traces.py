@@ -42,7 +42,7 @@ def _semantics_options(f):
 @click.option("--time", "time_source", type=click.Choice(TIME_SOURCES), default=None,
               help="MCAP: time stamps from the log time (default), the publish time, or each message's header.")
 @click.option("--rate", type=click.FloatRange(min=0, min_open=True), default=None, metavar="HZ",
-              help="MCAP: resample the signals onto a uniform grid of HZ samples per second (zero-order hold).")
+              help="Resample the trace onto a uniform grid of HZ samples per second (zero-order hold; CSV: its t column).")
 @click.option("--json", "as_json", is_flag=True, help="Print one JSON object.")
 def check_command(spec_file: str, trace_file: str, spec: str | None, semantics: str, temperature: float,
                   normalize: bool, at: int, topic: str | None, episode: int | None, bindings: tuple[str, ...],

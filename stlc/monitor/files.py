@@ -159,11 +159,11 @@ def _recording_options(job: CheckJob, doc, used: tuple[str, ...]) -> dict[str, A
                               f"signals: {', '.join(doc.signals) or 'none'})", "--signal")
         cli[binding.signal] = binding
     if Path(job.trace_file).suffix.lower() != ".mcap":
-        given = [o for o, v in (("--signal", job.bindings), ("--time", job.time), ("--rate", job.rate)) if v]
+        given = [o for o, v in (("--signal", job.bindings), ("--time", job.time)) if v]
         if given:
             raise input_error(f"{' and '.join(given)} apply to MCAP recordings; {job.trace_file} is not one "
                               "(a CSV file's columns are its signals)", given[0])
-        return {}
+        return {}  # --rate resamples a CSV trace after reading (``_check``)
     spec_bindings = {n: doc.signal_info[n].source for n in used if doc.signal_info[n].source is not None}
     bindings = {**spec_bindings, **{n: b for n, b in cli.items() if n in used}}
     out: dict[str, Any] = {}
@@ -207,6 +207,11 @@ def _check(job: CheckJob, warn: Warn, signals: bool = False) -> tuple[CheckRepor
         options["episode"] = job.episode
     options.update(_recording_options(job, doc, used))
     traces = read_traces(job.trace_file, **options)
+    if job.rate is not None and "rate" not in options:  # a CSV trace: onto the grid by zero-order hold
+        try:
+            traces = [t.resampled(job.rate) for t in traces]
+        except ValueError as exc:
+            raise input_error(f"--rate: {exc}", job.trace_file) from None
     for trace in traces:
         for note in trace.warnings:
             warn(note)

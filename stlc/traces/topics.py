@@ -34,13 +34,9 @@ from ..errors import Diagnostic, StlTraceFileError
 from ..bindings import TIME_SOURCES, Binding, FieldPath
 from .decoding import ENCODINGS, decoder_factories, fast_getter, field_value, numeric_leaves
 from .mcapscan import McapScan, NotMcap
-from .trace import Trace
+from .trace import RESAMPLED_LIMIT, Trace
 
-__all__ = ["read_topics", "header_time", "TIME_SOURCES", "MAX_RESAMPLED"]
-
-#: The most samples ``rate`` may make (8 bytes a signal each): a typo such as --rate 1e9 is an error,
-#: not an allocation of tens of gigabytes.
-MAX_RESAMPLED = 50_000_000
+__all__ = ["read_topics", "header_time", "TIME_SOURCES"]
 
 
 def _error(message: str, path: str) -> StlTraceFileError:
@@ -384,9 +380,9 @@ def _align(source: str, series: dict, signals: tuple[str, ...], rate: float | No
     if rate is not None:
         step = 1e9 / rate
         count = int(math.floor((end - start) / step + 1e-9)) + 1
-        if count > MAX_RESAMPLED:
+        if count > RESAMPLED_LIMIT:
             raise _error(f"--rate {rate:g} over the {(end - start) / 1e9:g} s the signals span gives {count:,} "
-                         f"samples, more than the {MAX_RESAMPLED:,} a resampled trace may have; choose a lower rate",
+                         f"samples, more than the {RESAMPLED_LIMIT:,} a resampled trace may have; choose a lower rate",
                          source)
         timeline = start + np.round(np.arange(count) * step).astype(np.int64)
     else:

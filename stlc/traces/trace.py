@@ -6,7 +6,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-__all__ = ["Trace"]
+__all__ = ["Trace", "RESAMPLED_LIMIT"]
+
+#: The most samples resampling may make (``--rate``): a typo such as 1e9 is an error, not gigabytes.
+RESAMPLED_LIMIT = 50_000_000
 
 
 @dataclass(frozen=True)
@@ -41,8 +44,24 @@ class Trace:
             k = int(off[0]) if off.size else 0
             raise ValueError(f"its time stamps are not uniformly spaced (the step after sample {k} is "
                              f"{float(steps[k]):.9g} s, the mean {mean:.9g} s); intervals in seconds need a "
-                             "uniform trace: resample it (stlc check --rate HZ for MCAP files)")
+                             "uniform trace: resample it with --rate HZ")
         return mean
+
+    def resampled(self, rate: float) -> Trace:
+        """The trace on ``start, start + 1/rate, ...`` up to its last time stamp, each signal at its
+        last value at or before each grid time (zero-order hold, as MCAP topics are aligned)."""
+        if self.time is None:
+            raise ValueError("the trace has no time stamps to resample (a CSV file needs a t or time column in "
+                             "seconds)")
+        start, end = float(self.time[0]), float(self.time[-1])
+        count = int(np.floor((end - start) * rate + 1e-9)) + 1
+        if count > RESAMPLED_LIMIT:
+            raise ValueError(f"{rate:g} samples a second over {end - start:g} s gives {count:,} samples, more than "
+                             f"the {RESAMPLED_LIMIT:,} a resampled trace may have")
+        grid = start + np.arange(count) / rate
+        index = np.searchsorted(self.time, grid + 1e-9 * max(1.0, abs(end)), side="right") - 1
+        notes = tuple(w for w in self.warnings if "not uniformly spaced" not in w)  # no longer true
+        return Trace(self.source, self.names, self.values[index], grid, self.label, notes)
 
     def mapping(self, names: tuple[str, ...] | None = None) -> dict[str, np.ndarray]:
         """``name -> (samples,)`` for ``names`` (default: all columns)."""

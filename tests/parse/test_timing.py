@@ -95,6 +95,9 @@ def test_check_and_monitor_turn_seconds_into_steps_of_the_trace(tmp_path: Path) 
     bare = _write(tmp_path, "b.csv", "x,y\n1,1\n1,1\n1,1\n1,1\n")
     r = run("check", spec, bare, "--spec", "s")
     assert r.exit_code == 2 and "the trace has no time stamps" in r.output
+    r = run("check", spec, uneven, "--spec", "s", "--rate", "10", "--json")  # held: 0.2 s takes the 0.1 s row
+    assert r.exit_code == 0 and json.loads(r.stdout)["robustness"] == pytest.approx(0.2), r.output
+    assert "not uniformly spaced" not in r.output
     r = run("monitor", spec, trace, "--spec", "s")
     assert r.exit_code == 2 and "needs the stream's sampling period" in r.output
     r = run("monitor", spec, trace, "--spec", "s", "--dt", "0.1", "--json")
@@ -103,6 +106,16 @@ def test_check_and_monitor_turn_seconds_into_steps_of_the_trace(tmp_path: Path) 
     assert r.exit_code == 2 and "u.csv:4:1: error: column 't' steps by 0.15 s here" in r.output
     info = json.loads(run("info", spec, "--json").stdout)["specs"][0]
     assert info["horizon_seconds"] == pytest.approx(0.3) and info["past_depth_seconds"] == 0
+
+
+def test_a_csv_trace_resampled_by_zero_order_hold() -> None:
+    from stlc.traces import Trace
+
+    trace = Trace("t.csv", ("x",), np.array([[1.0], [2.0], [3.0], [4.0]]), np.array([0.0, 0.1, 0.25, 0.3]))
+    grid = trace.resampled(10)
+    assert np.allclose(grid.time, [0, 0.1, 0.2, 0.3]) and grid.values[:, 0].tolist() == [1, 2, 2, 4]
+    with pytest.raises(ValueError, match="more than the 50,000,000"):
+        trace.resampled(1e9)
 
 
 def test_a_recording_resampled_onto_a_grid_takes_intervals_in_seconds(tmp_path: Path) -> None:

@@ -168,8 +168,10 @@ def test_options_for_recordings_are_refused_for_csv(tmp_path: Path) -> None:
     trace.write_text("x\n1\n2\n3\n4\n")
     spec = _spec(tmp_path, 'signal x from "/a:b"\nspec p = always[0, 3] x > 0\n')
     assert run("check", spec, str(trace)).exit_code == EXIT_OK  # a spec's bindings are for recordings only
-    r = run("check", spec, str(trace), "--rate", "10")
-    assert r.exit_code == EXIT_INPUT and "--rate apply to MCAP recordings" in r.output
+    r = run("check", spec, str(trace), "--time", "header")
+    assert r.exit_code == EXIT_INPUT and "--time apply to MCAP recordings" in r.output
+    r = run("check", spec, str(trace), "--rate", "10")  # resampling needs time stamps
+    assert r.exit_code == EXIT_INPUT and "--rate: the trace has no time stamps to resample" in r.output
 
 
 def test_a_topic_stlc_cannot_decode_is_named_when_bound(tmp_path: Path) -> None:
