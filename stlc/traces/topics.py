@@ -150,13 +150,17 @@ def read_topics(path: str | os.PathLike[str], signals: tuple[str, ...], bindings
         channels.setdefault(record.id, _Channel(record.topic, record.message_encoding, ""))
     columns = _resolve(source, signals, bindings, unbound, topic, channels)
     series = {}
-    for name, (ch, col) in columns.items():
-        if col.broken is not None:
-            raise _error(f"signal '{name}' ({ch.topic}:{col.path.text}): {col.broken}", source)
-        n = len(col.values)  # views of the read buffers, not copies: the read is over
-        series[name] = (ch, col, np.frombuffer(ch.times, dtype=np.int64)[:n],
-                        np.frombuffer(ch.log_times, dtype=np.int64)[:n], np.frombuffer(col.values, dtype=np.float64))
-    used = {id(ch) for ch, *_ in series.values()}
+    for name, pieces in columns.items():
+        arrays = []
+        for ch, col in pieces:
+            if col.broken is not None:
+                raise _error(f"signal '{name}' ({ch.topic}:{col.path.text}): {col.broken}", source)
+            n = len(col.values)  # views of the read buffers, not copies: the read is over
+            arrays.append((np.frombuffer(ch.times, dtype=np.int64)[:n], np.frombuffer(ch.log_times, dtype=np.int64)[:n],
+                           np.frombuffer(col.values, dtype=np.float64)))
+        merged = arrays[0] if len(arrays) == 1 else tuple(np.concatenate(a) for a in zip(*arrays))
+        series[name] = (pieces[0][0], pieces[0][1], *merged)
+    used = {id(ch) for pieces in columns.values() for ch, _ in pieces}
     used_ids = {cid for cid, ch in channels.items() if id(ch) in used}
     cut = None
     for damage in scan.damage:
@@ -299,8 +303,9 @@ def _candidates(channels: dict[int, _Channel], name: str, topic: str | None) -> 
 
 
 def _resolve(source: str, signals: tuple[str, ...], bindings: dict[str, Binding], unbound: list[str],
-             topic: str | None, channels: dict[int, _Channel]) -> dict[str, tuple[_Channel, _Column]]:
-    """Each signal's channel and column, or an error that says what is missing or ambiguous."""
+             topic: str | None, channels: dict[int, _Channel]) -> dict[str, list[tuple[_Channel, _Column]]]:
+    """Each signal's column in every channel of its topic that holds it (a topic recorded from
+    several publishers has a channel for each), or an error that says what is missing or ambiguous."""
     topics: dict[str, list[_Channel]] = {}
     for ch in channels.values():
         topics.setdefault(ch.topic, []).append(ch)
@@ -322,9 +327,13 @@ def _resolve(source: str, signals: tuple[str, ...], bindings: dict[str, Binding]
     def column(ch: _Channel, path: str) -> _Column:
         return next(c for c in ch.columns if c.path.text == path)
 
+    def parts(name_of_topic: str, path: str) -> list[tuple[_Channel, _Column]]:
+        return [(c, column(c, path)) for c in topics[name_of_topic]
+                if c.fields is not None and any(col.path.text == path for col in c.columns)]
+
     if topic is not None and topic not in topics:
         raise _error(f"no topic '{topic}' in the file; it has: {inventory()}", source)
-    out: dict[str, tuple[_Channel, _Column]] = {}
+    out: dict[str, list[tuple[_Channel, _Column]]] = {}
     for name in signals:
         b = bindings.get(name)
         if b is not None:
@@ -336,24 +345,23 @@ def _resolve(source: str, signals: tuple[str, ...], bindings: dict[str, Binding]
             if not readable:
                 why = chs[0].problem or "it has no messages"
                 raise _error(f"{where}, but topic '{b.topic}' cannot be read: {why}", source)
-            ch = readable[0]
             if b.path is not None:
-                col = column(ch, b.path.text)
-                if not col.values and col.broken:
+                pieces = parts(b.topic, b.path.text)
+                if not any(col.values for _, col in pieces):
+                    ch, col = pieces[0]
                     raise _error(f"{where}, but its messages have no number at {b.path.text} "
-                                 f"({col.broken.split(': ', 1)[-1]}); topic '{b.topic}' has: {_listing(ch)}", source)
-                out[name] = (ch, col)
+                                 f"({(col.broken or 'no value').split(': ', 1)[-1]}); topic '{b.topic}' has: "
+                                 f"{_listing(ch)}", source)
+                out[name] = pieces
                 continue
-            found = [p for p in (ch.fields or {}) if _matches(p, name)]
+            found = list(dict.fromkeys(p for c in readable for p in (c.fields or {}) if _matches(p, name)))
+            pairs = [(b.topic, p) for p in found]
         else:
-            found = [f"{ch.topic}:{p}" for ch, p in _candidates(channels, name, topic)]
+            pairs = list(dict.fromkeys((ch.topic, p) for ch, p in _candidates(channels, name, topic)))
+            found = [f"{t}:{p}" for t, p in pairs]
             where = f"signal '{name}'"
         if len(found) == 1:
-            if b is not None:
-                out[name] = (ch, column(ch, found[0]))
-            else:
-                ((ch, p),) = _candidates(channels, name, topic)
-                out[name] = (ch, column(ch, p))
+            out[name] = parts(*pairs[0])
             continue
         hint = (f"bind it with --signal {name}=TOPIC:FIELD.PATH, or in the spec file: "
                 f"signal {name} from \"TOPIC:FIELD.PATH\"")

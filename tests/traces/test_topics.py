@@ -308,3 +308,21 @@ def test_the_example_robot_bag_against_numpy_on_the_mcap_readers_own_decoding() 
     steady = min(max(12 - v[t], float(np.min(v[t:t + 11] - 11.5))) for t in range(len(v) - 10))
     r = run("check", str(spec), str(bag), "--spec", "steady", "--json")
     assert r.exit_code == EXIT_VIOLATED and json.loads(r.stdout)["robustness"] == pytest.approx(steady, abs=1e-12)
+
+
+def test_a_topic_recorded_from_two_publishers_is_read_from_both_channels(tmp_path: Path) -> None:
+    """ROS 1 bags converted to MCAP have a channel per connection: one topic, several channels."""
+    path = tmp_path / "two.mcap"
+    with open(path, "wb") as f:
+        writer = Writer(f)
+        writer.start()
+        schema = writer.register_schema("p", "jsonschema", b"{}")
+        first, second = (writer.register_channel("/pose", "json", schema) for _ in range(2))
+        for k in range(6):
+            writer.add_message(first if k % 2 else second, log_time=k * MS, publish_time=k * MS,
+                               data=json.dumps({"x": float(k)}).encode())
+        writer.finish()
+    trace = read_topics(path, ("x",))
+    assert trace.values[:, 0].tolist() == [0, 1, 2, 3, 4, 5]
+    bound = read_topics(path, ("x",), {"x": parse_binding("x=/pose:x")})
+    assert bound.values[:, 0].tolist() == [0, 1, 2, 3, 4, 5]
