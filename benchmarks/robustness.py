@@ -42,6 +42,7 @@ sys.path.insert(0, str(ROOT))
 import stlc  # noqa: E402
 from stlc.parse import ast, horizon  # noqa: E402
 from stlc.compile.fused import FUSED_MAX_ELEMENTS  # noqa: E402
+from stlc.compile.windows import doubling_windows  # noqa: E402  (the proxy: the same numpy ops, no wrapper)
 from stlc.parse.check import const_value  # noqa: E402
 
 PEERS_PYTHON = HERE / ".peers" / "bin" / "python"
@@ -163,15 +164,6 @@ def run_peer(tool: str, python: str, job: dict, timeout: float) -> dict:
 # ----------------------------------------------------------------------------- numpy proxy
 
 
-def _proxy_min(x: np.ndarray, w: int, op) -> np.ndarray:
-    n_out = x.shape[-1] - w + 1
-    m, k = x, 1
-    while 2 * k <= w:
-        m = op(m[..., :-k], m[..., k:])
-        k *= 2
-    return op(m[..., :n_out], m[..., w - k : w - k + n_out])
-
-
 def proxy(node: dict, x: np.ndarray) -> np.ndarray:
     """The standard robustness signal of a peer tree on ``x`` ``(batch, T, n)``, plain numpy."""
     op = node["op"]
@@ -194,14 +186,14 @@ def proxy(node: dict, x: np.ndarray) -> np.ndarray:
     if op in ("always", "eventually"):
         child = proxy(node["child"], x)[..., node["a"]:]
         w = node["b"] - node["a"] + 1
-        return child if w == 1 else _proxy_min(child, w, np.minimum if op == "always" else np.maximum)
+        return child if w == 1 else doubling_windows(child, w, np.minimum if op == "always" else np.maximum)
     left, right = proxy(node["left"], x), proxy(node["right"], x)
     n = min(left.shape[-1], right.shape[-1])
     left, right = left[..., :n], right[..., :n]
     a, b = node["a"], node["b"]
     n_out = n - b
     # max over k in [a, b] of min(right[t + k], left[t .. t + k - 1])
-    reach = None if a == 0 else _proxy_min(left, a, np.minimum)[..., :n_out]
+    reach = None if a == 0 else doubling_windows(left, a, np.minimum)[..., :n_out]
     best = right[..., a : a + n_out] if reach is None else np.minimum(right[..., a : a + n_out], reach)
     for k in range(a + 1, b + 1):
         step = left[..., k - 1 : k - 1 + n_out]

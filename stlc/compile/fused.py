@@ -33,7 +33,7 @@ from ..nesting import deep
 from .expression import ARRAY_FUNCTIONS, expression_code
 from .semantics import Agm, AgmUnshifted, Semantics, Standard
 from .windows import DIRECT_UNTIL_WINDOW, DOUBLING_WINDOW, SMALL_WINDOW, past_window_bounds
-from .windows import _doubling  # slicing and ``op`` only: the same code serves numpy arrays
+from .windows import doubling_windows, until_running_min
 
 __all__ = ["fused_kernel", "NotFused", "FUSED_MAX_ELEMENTS", "EXACT_FUNCTIONS"]
 
@@ -82,14 +82,14 @@ def sliding_min(x: np.ndarray, w: int) -> np.ndarray:
     """``min(x[..., t : t + w])`` for every full window (the torch kernel's algorithm)."""
     if w == 1:
         return x
-    return _doubling(x, w, np.minimum) if w <= DOUBLING_WINDOW else _van_herk(x, w, np.minimum, math.inf)
+    return doubling_windows(x, w, np.minimum) if w <= DOUBLING_WINDOW else _van_herk(x, w, np.minimum, math.inf)
 
 
 def sliding_max(x: np.ndarray, w: int) -> np.ndarray:
     """``max(x[..., t : t + w])`` for every full window."""
     if w == 1:
         return x
-    return _doubling(x, w, np.maximum) if w <= DOUBLING_WINDOW else _van_herk(x, w, np.maximum, -math.inf)
+    return doubling_windows(x, w, np.maximum) if w <= DOUBLING_WINDOW else _van_herk(x, w, np.maximum, -math.inf)
 
 
 def sliding_sum(x: np.ndarray, w: int) -> np.ndarray:
@@ -122,15 +122,7 @@ def until_standard(left: np.ndarray, right: np.ndarray, a: int, b: int) -> np.nd
     n_out = left.shape[-1] - b
     w = b - a
     lft, rgt = left[..., a:], right[..., a:]
-    if w == 0:
-        rho = rgt
-    else:
-        rho = rgt[..., :n_out]
-        reach = lft[..., :n_out]
-        for k in range(1, w + 1):
-            rho = np.maximum(rho, np.minimum(rgt[..., k : k + n_out], reach))
-            if k < w:
-                reach = np.minimum(reach, lft[..., k : k + n_out])
+    rho = rgt if w == 0 else until_running_min(lft, rgt, w, np.maximum, np.minimum)
     if a == 0:
         return rho
     return np.minimum(sliding_min(left, a)[..., :n_out], rho)

@@ -461,20 +461,21 @@ def _has_nan(values: np.ndarray) -> bool:
     return bool(np.isnan(values.sum())) and bool(np.isnan(values).any())
 
 
-def _all_finite(x: torch.Tensor) -> bool:
+def _scan(x: torch.Tensor, on_tensor, on_values) -> bool:
+    """``on_values`` on a small CPU tensor's numpy view (cheaper than torch's reductions), else ``on_tensor``."""
     values = _small_cpu_values(x)
     if values is None:
-        return bool(torch.isfinite(x).all())
+        return bool(on_tensor(x))
     with np.errstate(all="ignore"):
-        return _finite(values)
+        return on_values(values)
+
+
+def _all_finite(x: torch.Tensor) -> bool:
+    return _scan(x, lambda t: torch.isfinite(t).all(), _finite)
 
 
 def _any_nan(x: torch.Tensor) -> bool:
-    values = _small_cpu_values(x)
-    if values is None:
-        return bool(torch.isnan(x).any())
-    with np.errstate(all="ignore"):
-        return _has_nan(values)
+    return _scan(x, lambda t: torch.isnan(t).any(), _has_nan)
 
 
 def _run_kernel(kernel: Kernel, x: torch.Tensor) -> np.ndarray:

@@ -64,9 +64,10 @@ def _combine(x: torch.Tensor, w: int, fill: float, prefix, suffix, join, aligned
     return torch.where(aligned, head, join(head, tail))
 
 
-def _doubling(x: torch.Tensor, w: int, op) -> torch.Tensor:
+def doubling_windows(x: torch.Tensor, w: int, op) -> torch.Tensor:
     """Sparse-table windows: after the loop ``m[i]`` reduces ``x[i : i + k]``, ``k`` the largest
-    power of two not above ``w``; two overlapping such windows cover ``x[i : i + w]``."""
+    power of two not above ``w``; two overlapping such windows cover ``x[i : i + w]``. Slicing and
+    ``op`` only, so the same code serves numpy arrays (``op`` = ``np.minimum``)."""
     n_out = x.shape[-1] - w + 1
     m, k = x, 1
     while 2 * k <= w:
@@ -84,7 +85,7 @@ def _sliding_extreme(x: torch.Tensor, w: int, largest: bool) -> torch.Tensor:
         return windows.amax(-1) if largest else windows.amin(-1)
     op = torch.maximum if largest else torch.minimum
     if w <= DOUBLING_WINDOW:
-        return _doubling(x, w, op)
+        return doubling_windows(x, w, op)
     scan = (lambda b: b.cummax(-1).values) if largest else (lambda b: b.cummin(-1).values)
     return _combine(x, w, -math.inf if largest else math.inf, scan,
                     lambda b: scan(b.flip(-1)).flip(-1), op, aligned_exact=True)
@@ -150,6 +151,19 @@ def suffix_clamp_scan(lo: torch.Tensor, hi: torch.Tensor) -> tuple[torch.Tensor,
     return lo, hi
 
 
+def until_running_min(left, right, w: int, maximum, minimum):
+    """``until_max_min`` for ``w >= 1`` by a running minimum of ``left``: 2w + 1 elementwise passes.
+    ``maximum``/``minimum`` are torch's or numpy's, so tensors and arrays share the code."""
+    n_out = left.shape[-1] - w
+    best = right[..., :n_out]
+    reach = left[..., :n_out]
+    for k in range(1, w + 1):
+        best = maximum(best, minimum(right[..., k : k + n_out], reach))
+        if k < w:
+            reach = minimum(reach, left[..., k : k + n_out])
+    return best
+
+
 def until_max_min(left: torch.Tensor, right: torch.Tensor, w: int) -> torch.Tensor:
     """``max over t' in [t, t+w] of min(right[t'], min(left[t .. t'-1]))`` for t in [0, L - w).
 
@@ -166,13 +180,7 @@ def until_max_min(left: torch.Tensor, right: torch.Tensor, w: int) -> torch.Tens
     if n_out < 1:
         raise ValueError(f"until over [0, {w}] needs more than {w} samples, got {length}")
     if w <= DIRECT_UNTIL_WINDOW:  # 2w + 1 elementwise passes: fastest for short windows
-        best = right[..., :n_out]
-        reach = left[..., :n_out]
-        for k in range(1, w + 1):
-            best = torch.maximum(best, torch.minimum(right[..., k : k + n_out], reach))
-            if k < w:
-                reach = torch.minimum(reach, left[..., k : k + n_out])
-        return best
+        return until_running_min(left, right, w, torch.maximum, torch.minimum)
     size = w + 1
     lb, nb = _blocks(left, size, math.inf)
     rb, _ = _blocks(right, size, -math.inf)

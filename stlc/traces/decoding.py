@@ -15,6 +15,7 @@ import math
 from collections.abc import Callable, Iterator
 from typing import Any
 
+import numpy as np
 from mcap.decoder import DecoderFactory
 from mcap.records import Schema
 
@@ -80,8 +81,7 @@ def _number(value: Any) -> float | None:
             return float(value)
         except OverflowError:
             return math.inf if value > 0 else -math.inf
-    if type(value).__name__ in ("float64", "float32", "int64", "int32", "uint32", "uint64", "int16", "uint16",
-                                "int8", "uint8"):
+    if isinstance(value, (np.integer, np.floating)):  # numpy scalars, as some decoders give arrays' items
         return float(value)
     return None
 
