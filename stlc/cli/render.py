@@ -4,6 +4,8 @@ from __future__ import annotations
 
 from typing import Any
 
+import numpy as np
+
 import click
 
 __all__ = ["command", "ProgressView", "episodes_table", "eval_table"]
@@ -64,8 +66,21 @@ def _rows_table(title: str, rows: list[tuple[str, str]]):
     return table
 
 
+def _certificate_rows(results: list) -> list[tuple[str, str]]:
+    """Method milp: how many solves the solver proved optimal, and the worst certified gap."""
+    certs = [r.certificate for r in results if r.certificate is not None]
+    if not certs:
+        return []
+    optimal = sum(c["status"] == "optimal" for c in certs)
+    gaps = [c["gap"] for c in certs if isinstance(c["gap"], (int, float))]
+    bounds = [c["bound"] for c in certs if isinstance(c["bound"], (int, float))]
+    return [("MILP solves proved optimal", f"{optimal} of {len(certs)}"),
+            ("largest certified gap (bound - achieved)", f"{max(gaps):.3g}" if gaps else "-"),
+            ("median bound on the best robustness", f"{float(np.median(bounds)):.4f}" if bounds else "-")]
+
+
 def episodes_table(report: Any):
-    """``stlc synth --method direct|mpc``'s table from an ``EpisodesReport``."""
+    """``stlc synth --method direct|mpc|milp``'s table from an ``EpisodesReport``."""
     s, job = report.summary, report.job
     rows = [
         ("success rate (safe and satisfying)", f"{s.success_rate:.1%}"),
@@ -77,6 +92,7 @@ def episodes_table(report: Any):
         ("median CBF solve", f"{s.median_cbf_solve_seconds * 1e3:.3f} ms"),
         ("median episode", f"{s.median_episode_seconds:.3f} s"),
         ("total", f"{s.total_seconds:.1f} s"),
+        *_certificate_rows(report.results),
     ]
     return _rows_table(f"{report.spec}: {report.method} solution, {job.episodes} episodes "
                        f"({report.dynamics}, {report.semantics}, seed {job.seed})", rows)

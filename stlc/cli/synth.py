@@ -69,7 +69,8 @@ def _show_evaluation(report, out: str, as_json: bool, footer: str) -> None:
 @click.argument("spec_file", metavar="SPEC.stl")
 @_problem_options
 @click.option("--method", type=click.Choice(["rnn", *_methods()]), default="rnn", show_default=True,
-              help="rnn: the whole pipeline (dataset, training, evaluation); direct: Pb. 2.A episodes; mpc: Pb. 2.B.")
+              help="rnn: the whole pipeline (dataset, training, evaluation); direct: Pb. 2.A episodes; mpc: Pb. 2.B; "
+                   "milp: exact plans of the standard robustness (linear models, affine predicates).")
 @click.option("--reference", type=click.Choice(_methods()), default=None,
               help="rnn: the solver that makes the dataset (default: the scenario's method).")
 @click.option("--trajectories", type=click.IntRange(min=2), default=500, show_default=True,
@@ -102,8 +103,8 @@ def synth_command(spec_file: str, dynamics: str | None, method: str, reference: 
     dataset/, model.pt, rnn_episodes.mcap, report.json and plots. Exit 0 when every test is safe
     and satisfying, 1 when some is not.
 
-    --method direct|mpc: run EPISODES episodes, record each to DIR/episodes.mcap, write
-    DIR/summary.json. Exit 0 when every episode is safe and satisfying, 1 when some is not.
+    --method direct|mpc|milp: run EPISODES episodes, record each to DIR/episodes.mcap, write
+    DIR/summary.json (milp: with each episode's certificate, the solver's bound and gap). Exit 0 when every episode is safe and satisfying, 1 when some is not.
     Exit 2 for an input error.
     """
     from ..record import Recorder

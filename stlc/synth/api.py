@@ -98,6 +98,8 @@ class EpisodesReport:
             "median_cbf_solve_seconds": s.median_cbf_solve_seconds,
             "median_episode_seconds": s.median_episode_seconds, "total_seconds": s.total_seconds,
             "failed_episodes": [r.index for r in self.results if not r.success],
+            **({"certificates": [r.certificate for r in self.results]}
+               if any(r.certificate is not None for r in self.results) else {}),
             "recording": self.recording, "summary": self.summary_path,
         }
 

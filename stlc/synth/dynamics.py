@@ -22,7 +22,7 @@ import torch
 from ..errors import Diagnostic, StlDynamicsError
 
 __all__ = ["Dynamics", "DYNAMICS", "register_dynamics", "make_dynamics", "unicycle", "single_integrator",
-           "double_integrator", "linear_system", "StlDynamicsError"]
+           "double_integrator", "double_integrator_euler", "linear_system", "StlDynamicsError"]
 
 
 def _error(message: str) -> StlDynamicsError:
@@ -103,6 +103,11 @@ class Dynamics:
 # ----------------------------------------------------------------------------- unicycle
 
 
+def _check_dt(name: str, dt: Any) -> None:
+    if not (isinstance(dt, (int, float)) and not isinstance(dt, bool) and math.isfinite(dt) and dt > 0):
+        raise _error(f"{name}: dt must be a positive number, got {dt!r}")
+
+
 def _unicycle_increments(theta: torch.Tensor, v: torch.Tensor, omega: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     """Exact position increments over one step of constant (v, omega).
 
@@ -155,11 +160,25 @@ def _unicycle_float_step(q: Sequence[float], u: Sequence[float]) -> tuple[list[f
     return nxt, jac
 
 
-def unicycle(v: tuple[float, float] = (0.0, 1.0), omega: tuple[float, float] = (-0.5, 0.5)) -> Dynamics:
-    """Case study 1's unicycle, ``q = (x, y, theta)``, ``u = (v, omega)``, time step 1."""
+def unicycle(v: tuple[float, float] = (0.0, 1.0), omega: tuple[float, float] = (-0.5, 0.5),
+             dt: float = 1.0) -> Dynamics:
+    """Case study 1's unicycle, ``q = (x, y, theta)``, ``u = (v, omega)``, time step ``dt`` (1 there;
+    stlpy's unicycle benchmark uses 0.1): the exact step of constant ``(v, omega)`` for ``dt``."""
+    _check_dt("unicycle", dt)
+    description = "x' = x + v/w (sin(th + w) - sin th), y' = y + v/w (cos th - cos(th + w)), th' = th + w"
+    if dt == 1.0:
+        return Dynamics("unicycle", ("x", "y", "theta"), ("v", "omega"), (v[0], omega[0]), (v[1], omega[1]),
+                        _unicycle_step, _unicycle_rollout, float_step=_unicycle_float_step, description=description)
+    h = float(dt)
+
+    def float_step(q: Sequence[float], u: Sequence[float]) -> tuple[list[float], list[list[float]]]:
+        nxt, jac = _unicycle_float_step(q, (h * u[0], h * u[1]))
+        return nxt, [[h * a for a in row] for row in jac]
+
     return Dynamics("unicycle", ("x", "y", "theta"), ("v", "omega"), (v[0], omega[0]), (v[1], omega[1]),
-                    _unicycle_step, _unicycle_rollout, float_step=_unicycle_float_step,
-                    description="x' = x + v/w (sin(th + w) - sin th), y' = y + v/w (cos th - cos(th + w)), th' = th + w")
+                    lambda q, u: _unicycle_step(q, h * u), lambda q0, u: _unicycle_rollout(q0, h * u), dt=h,
+                    float_step=float_step,
+                    description=f"{description}, with v dt and w dt for v and w (dt = {h:g})")
 
 
 # ----------------------------------------------------------------------------- linear systems
@@ -236,12 +255,13 @@ def _linear_float_step(A: np.ndarray, B: np.ndarray) -> FloatStepFn:
 
 
 def single_integrator(bound: float = 0.6, states: Sequence[str] = ("x", "y"),
-                      controls: Sequence[str] | None = None) -> Dynamics:
-    """``q' = q + u`` with ``u`` in ``[-bound, bound]^n`` (case study 2: two dimensions, bound 0.6)."""
+                      controls: Sequence[str] | None = None, dt: float = 1.0) -> Dynamics:
+    """``q' = q + dt u`` with ``u`` in ``[-bound, bound]^n`` (case study 2: two dimensions, bound 0.6, dt 1)."""
+    _check_dt("single-integrator", dt)
     n = len(states)
     controls = tuple(controls) if controls is not None else tuple(f"u{s}" for s in states)
-    return _linear("single-integrator", np.eye(n), np.eye(n), states, controls, [-bound] * n, [bound] * n, 1.0,
-                   "q' = q + u")
+    return _linear("single-integrator", np.eye(n), float(dt) * np.eye(n), states, controls, [-bound] * n, [bound] * n,
+                   float(dt), "q' = q + u" if dt == 1 else f"q' = q + {dt:g} u")
 
 
 def double_integrator(bound: float = 1.0, positions: Sequence[str] = ("x", "y"), dt: float = 1.0) -> Dynamics:
@@ -260,6 +280,23 @@ def double_integrator(bound: float = 1.0, positions: Sequence[str] = ("x", "y"),
     system = control.ss(A, B, np.eye(2 * k), np.zeros((2 * k, k)), states=states, inputs=controls)
     dyn = linear_system(system, dt=dt, low=[-bound] * k, high=[bound] * k)
     return replace(dyn, name="double-integrator", description="p' = p + dt v + dt^2/2 a, v' = v + dt a")
+
+
+def double_integrator_euler(bound: float = 1.0, positions: Sequence[str] = ("x", "y"), dt: float = 1.0) -> Dynamics:
+    """The textbook (forward-Euler) double integrator: ``p' = p + dt v``, ``v' = v + dt a``.
+
+    This is stlpy's ``DoubleIntegrator`` at ``dt = 1`` (the system of its planning benchmarks). It
+    differs from ``double_integrator``, the exact discretisation, by the ``dt^2/2 a`` term in the
+    position. States ``x, y, vx, vy``; controls ``ax, ay``.
+    """
+    k = len(positions)
+    _check_dt("double-integrator-euler", dt)
+    A = np.block([[np.eye(k), dt * np.eye(k)], [np.zeros((k, k)), np.eye(k)]])
+    B = np.vstack([np.zeros((k, k)), dt * np.eye(k)])
+    states = [*positions, *(f"v{p}" for p in positions)]
+    controls = [f"a{p}" for p in positions]
+    return _linear("double-integrator-euler", A, B, states, controls, [-bound] * k, [bound] * k, float(dt),
+                   "p' = p + dt v, v' = v + dt a (forward Euler)")
 
 
 def linear_system(system, *, dt: float | None = None, low: Sequence[float], high: Sequence[float],
@@ -290,6 +327,7 @@ DYNAMICS: dict[str, Callable[..., Dynamics]] = {
     "unicycle": unicycle,
     "single-integrator": single_integrator,
     "double-integrator": double_integrator,
+    "double-integrator-euler": double_integrator_euler,
 }
 
 

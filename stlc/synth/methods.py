@@ -8,7 +8,8 @@ new method (an exact MILP, a sampling planner) is one module with a factory and 
 ``METHODS``, and every command, scenario key and API that takes a method name takes it at once.
 
 Built in: ``direct`` (Pb. 2.A over the rest of the horizon) and ``mpc`` (Pb. 2.B over a window),
-both solved by batched gradient ascent (``stlc.synth.gradient``).
+both solved by batched gradient ascent (``stlc.synth.gradient``), and ``milp``, the exact
+mixed-integer program of the standard robustness for linear models (``stlc.synth.milp``).
 """
 
 from __future__ import annotations
@@ -84,6 +85,8 @@ METHODS: dict[str, Method] = {
                      "stlc.synth.gradient:direct_planner"),
     "mpc": Method("mpc", "Pb. 2.B: an MPC window for specs 'always[0, k1] psi'",
                   "stlc.synth.gradient:mpc_planner"),
+    "milp": Method("milp", "exact: the standard robustness as a MILP (linear dynamics and predicates; HiGHS)",
+                   "stlc.synth.milp:milp_planner"),
 }
 
 

@@ -15,6 +15,7 @@ from __future__ import annotations
 from collections.abc import Callable
 from dataclasses import dataclass, replace
 
+import numpy as np
 import torch
 
 from ..compile import compile as compile_spec
@@ -26,7 +27,7 @@ from ..parse.check import Spec
 from ..errors import Diagnostic, StlSynthError
 from .dynamics import Dynamics
 
-__all__ = ["PlanOptimizer", "Solution", "DirectProblem", "MpcProblem", "StlSynthError", "state_to_spec_index"]
+__all__ = ["PlanOptimizer", "Solution", "DirectProblem", "MpcProblem", "QuadraticCost", "StlSynthError", "state_to_spec_index"]
 
 
 def synth_error(message: str, file: str = "<scenario>", line: int = 1, column: int = 1) -> StlSynthError:
@@ -205,11 +206,33 @@ def _cost(u: torch.Tensor) -> torch.Tensor:
     return 0.5 * (u * u).sum(dim=(-1, -2))
 
 
+class QuadraticCost:
+    """``sum_t x_t' Q x_t + u_t' R u_t`` over a plan's states after the current one and its
+    controls (the scenario's ``[cost]``; stlpy's ``AddQuadraticCost`` has the same form)."""
+
+    def __init__(self, Q: "np.ndarray | None", R: "np.ndarray | None"):
+        self.Q, self.R = Q, R
+        self._cache: dict[tuple, tuple] = {}
+
+    def __call__(self, states: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
+        key = (states.dtype, states.device)
+        if key not in self._cache:
+            self._cache[key] = tuple(None if M is None else torch.as_tensor(M, dtype=states.dtype, device=states.device)
+                                     for M in (self.Q, self.R))
+        Q, R = self._cache[key]
+        total = torch.zeros(states.shape[0], dtype=states.dtype, device=states.device)
+        if Q is not None:
+            total = total + torch.einsum("bti,ij,btj->b", states, Q, states)
+        if R is not None:
+            total = total + torch.einsum("bti,ij,btj->b", u, R, u)
+        return total
+
+
 class DirectProblem:
     """Pb. 2.A: at step ``k``, plan ``u_k .. u_{K-1}`` with the history ``q_0 .. q_k`` fixed."""
 
     def __init__(self, spec: Spec, dynamics: Dynamics, *, semantics: str = "agm", lam: float = 0.0,
-                 horizon_steps: int | None = None, margin: float = 0.0):
+                 horizon_steps: int | None = None, margin: float = 0.0, quadratic: "QuadraticCost | None" = None):
         self.spec = spec
         self.dynamics = dynamics
         self.robustness = _robustness(spec, semantics, margin)
@@ -218,6 +241,7 @@ class DirectProblem:
             raise synth_error(f"the planning horizon K = {self.K} must be at least the spec's horizon "
                               f"{self.robustness.horizon} and at least 1")
         self.lam = lam
+        self.quadratic = quadratic
         self.index = state_to_spec_index(spec, dynamics, self.robustness.used)
         self._identity = bool((self.index == torch.arange(self.index.numel())).all())
 
@@ -238,11 +262,14 @@ class DirectProblem:
         q_now = history[:, k].repeat_interleave(starts, 0)
 
         def evaluate(u: torch.Tensor):
-            trace = torch.cat([past, self.to_spec(self.dynamics.rollout(q_now, u))], dim=1)
+            states = self.dynamics.rollout(q_now, u)
+            trace = torch.cat([past, self.to_spec(states)], dim=1)
             if isinstance(self.robustness, TightenedRobustness):
                 self.robustness.future_from = k + 1  # q_0 .. q_k are known: not tightened
             rho = self.robustness(trace)
             value = rho - self.lam * _cost(u) if self.lam else rho
+            if self.quadratic is not None:
+                value = value - self.quadratic(states[:, 1:], u)
             return value, rho, torch.ones_like(rho, dtype=torch.bool)
 
         return evaluate
@@ -265,7 +292,8 @@ class MpcProblem:
     """
 
     def __init__(self, spec: Spec, dynamics: Dynamics, *, semantics: str = "agm", lam: float = 0.0,
-                 h_p: int = 0, penalty: float = 10.0, margin: float = 0.0, constraint_margin: float = 1e-3):
+                 h_p: int = 0, penalty: float = 10.0, margin: float = 0.0, constraint_margin: float = 1e-3,
+                 quadratic: "QuadraticCost | None" = None):
         node = spec.formula
         while isinstance(node, ast.Ref):
             node = node.body
@@ -287,6 +315,7 @@ class MpcProblem:
         self.H = h_p + self.h
         self.K = self.k1 + self.h
         self.lam = lam
+        self.quadratic = quadratic
         self.penalty = penalty
         self.constraint_margin = constraint_margin
         self.index = state_to_spec_index(spec, dynamics, self.psi.used)
@@ -314,7 +343,8 @@ class MpcProblem:
 
 
         def evaluate(u: torch.Tensor):
-            trace = torch.cat([past, self.to_spec(self.dynamics.rollout(q_now, u))], dim=1)
+            states = self.dynamics.rollout(q_now, u)
+            trace = torch.cat([past, self.to_spec(states)], dim=1)
             if isinstance(self.psi, TightenedRobustness):
                 self.psi.future_from = k - first + 1  # q_first .. q_k are known: not tightened
             psi = self.psi.signal(trace)  # psi at windows first, first + 1, ...
@@ -324,6 +354,8 @@ class MpcProblem:
             else:
                 rho = sem.conj(cons.T, 0) if len(con_idx) > 1 else cons[:, 0]
             value = rho - self.lam * _cost(u) if self.lam else rho
+            if self.quadratic is not None:
+                value = value - self.quadratic(states[:, 1:], u)
             if cons is not None:
                 value = value + self.penalty * (cons - self.constraint_margin).clamp(max=0).sum(-1)
                 ok = (cons > 0).all(-1)

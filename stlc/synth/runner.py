@@ -14,6 +14,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import time
+import warnings
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
@@ -23,7 +24,7 @@ import torch
 
 from ..compile import compile as compile_spec
 from ..compile.expression import Expression
-from ..errors import StlDynamicsError
+from ..errors import StlDynamicsError, StlWarning
 from ..nesting import deep
 from ..parse.document import Document
 from ..parse.timing import resolve_durations
@@ -77,6 +78,7 @@ class EpisodeResult:
     episode_seconds: float = 0.0  # the controller's time: solves, filter and steps (not monitor, recording)
     handovers: np.ndarray | None = None  # (K,) bool: the guard gave step k to the planner (guarded RNN only)
     predicted: np.ndarray | None = None  # (K,): the guard's look-ahead robustness at step k
+    certificate: dict[str, Any] | None = None  # method milp: the last solve's bound, gap and status
 
     @property
     def success(self) -> bool:
@@ -239,7 +241,9 @@ class Synthesizer:
         require_bounded(self.spec)
         self.device = torch.device(device) if device is not None else torch.device("cpu")
         self.dtype = dtype
+        self._method = method
         self.dynamics = dynamics if isinstance(dynamics, Dynamics) else self._make_dynamics(dynamics)
+        self.dynamics = self._bounded_controls(self.dynamics)
         self.spec = resolve_durations(self.spec, self.dynamics.dt)  # intervals in seconds: steps of dt
         self.method = method or scenario.method
         line, column = scenario.where("", "method") if method is None else (0, 0)
@@ -252,8 +256,17 @@ class Synthesizer:
         self.barrier_names = tuple([*(f"obstacle{i}" for i in range(len(scenario.obstacles))), *scenario.barriers])
         n_barriers = len(self.barrier_names)
         self.cbf = (CbfFilter(self.dynamics, alpha=scenario.alpha, weights=scenario.weights) if n_barriers else None)
-        self.final = {s: compile_spec(self.spec, s, check_finite=False) for s in REPORTED_SEMANTICS}
+        self.final = {s: self._reported(s) for s in REPORTED_SEMANTICS}
         self.monitors: dict[int, Any] = {}  # prefix monitors by batch size (EpisodeBatch)
+
+    def _reported(self, semantics: str):
+        """A semantics the episodes are scored in; its warnings (AGM's predicate ranges) only when it
+        is the scenario's own: the others are reported for comparison, not asked for."""
+        if semantics == self.scenario.semantics:
+            return compile_spec(self.spec, semantics, check_finite=False)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", StlWarning)
+            return compile_spec(self.spec, semantics, check_finite=False)
 
     def _make_dynamics(self, name: str | None) -> Dynamics:
         """The named model with the scenario's options; errors point at the scenario's [dynamics]."""
@@ -268,6 +281,37 @@ class Synthesizer:
             line, column = sc.where("dynamics", "name") if sc.dynamics is not None else (0, 0)
             raise StlDynamicsError([dataclasses.replace(d, file=sc.path, line=line, column=column)
                                     for d in exc.diagnostics]) from None
+
+    def _bounded_controls(self, dyn: Dynamics) -> Dynamics:
+        """The model with the scenario's ``[bounds]`` on controls narrowing its control box; state
+        bounds are for planners that take them (milp), an error for the others."""
+        sc = self.scenario
+        method = self._method_name()
+        for name, (lo, hi) in sc.bounds.items():
+            where = sc.where("bounds", name)
+            if name in dyn.state_names:
+                if method != "milp":
+                    raise synth_error(f"[bounds] '{name}': bounds on states are enforced by method milp only; "
+                                      f"method {method} does not take them", sc.path, *where)
+            elif name not in dyn.control_names:
+                raise synth_error(f"[bounds] '{name}' is neither a state nor a control of the {dyn.name} dynamics "
+                                  f"(states: {', '.join(dyn.state_names)}; controls: {', '.join(dyn.control_names)})",
+                                  sc.path, *where)
+        if not any(n in dyn.control_names for n in sc.bounds):
+            return dyn
+        low, high = list(dyn.u_low), list(dyn.u_high)
+        for i, name in enumerate(dyn.control_names):
+            if name in sc.bounds:
+                lo, hi = max(low[i], sc.bounds[name][0]), min(high[i], sc.bounds[name][1])
+                if not lo < hi:
+                    raise synth_error(f"[bounds] '{name}' = [{sc.bounds[name][0]}, {sc.bounds[name][1]}] leaves no "
+                                      f"control inside the model's [{low[i]}, {high[i]}]", sc.path,
+                                      *sc.where("bounds", name))
+                low[i], high[i] = lo, hi
+        return dyn.with_bounds(low, high)
+
+    def _method_name(self) -> str:
+        return self._method or self.scenario.method
 
     def to_spec(self, states: torch.Tensor) -> torch.Tensor:
         """States ``(..., n)`` as the spec's signals, in the document's order."""
@@ -334,7 +378,13 @@ class Synthesizer:
             warm = self.planner.shift(plan.controls, k + 1) if k + 1 < self.K else None
             if on_step is not None:
                 on_step(len(indices))
-        return batch.results()
+        results = batch.results()
+        certificate = getattr(self.planner, "result", None)
+        if certificate is not None:
+            for r, d in zip(results, batch.draws):
+                got = certificate(d)
+                r.certificate = got.to_json() if got is not None else None
+        return results
 
     def relabel(self, states: np.ndarray, indices: list[int], seed: int) -> tuple[np.ndarray, np.ndarray]:
         """The expert's reference controls along given trajectories ``(E, K + 1, n)`` (DAgger).

@@ -21,7 +21,7 @@ from typing import Any
 
 from ..errors import Diagnostic, StlScenarioError
 
-__all__ = ["Scenario", "Obstacle", "SolverSettings", "load_scenario", "StlScenarioError"]
+__all__ = ["Scenario", "Obstacle", "SolverSettings", "MilpSettings", "load_scenario", "StlScenarioError"]
 
 
 @dataclass(frozen=True)
@@ -45,6 +45,21 @@ class SolverSettings:
     learning_rate: float = 0.15
     margin: float = 0.0  # predicates tightened by this much while planning (predicate units)
     patience: int = 0  # stop an episode's solve after this many iterations without gain (0: never)
+    #: seed the first solve (and rescues) with an exact MILP plan: "auto" where the model is linear and
+    #: every predicate affine (method direct), "on" (an error where it cannot), "off"
+    milp_guess: str = "auto"
+    milp_guess_seconds: float = 30.0  # the MILP's time limit for a guess (its best plan so far is used)
+
+
+@dataclass(frozen=True)
+class MilpSettings:
+    """Method ``milp``'s solver: a cvxpy MILP solver by name, its time limit (seconds) per solve,
+    its relative optimality gap, and the encoding (``fewer`` binaries, or the classic ``bigm``)."""
+
+    solver: str = "HIGHS"
+    time_limit: float = 300.0
+    gap: float = 1e-4
+    encoding: str = "fewer"
 
 
 @dataclass(frozen=True)
@@ -66,6 +81,12 @@ class Scenario:
     disturbance: dict[str, tuple[float, float]] = field(default_factory=dict)
     h_p: int = 0
     solver: SolverSettings = SolverSettings()
+    milp: MilpSettings = MilpSettings()
+    #: state or control name -> (low, high): hard bounds while planning (method milp) and on the control box
+    bounds: dict[str, tuple[float, float]] = field(default_factory=dict)
+    #: [cost] Q and R: a diagonal (n numbers) or a matrix (n rows), symmetric positive semidefinite
+    cost_q: tuple | None = None
+    cost_r: tuple | None = None
     scene: dict[str, Any] = field(default_factory=dict)
     text: str = ""
 
@@ -245,6 +266,43 @@ def _bounds(r: _Reader, table: str, key: str, v: Any) -> list:
     return v
 
 
+def _limits(r: _Reader, table: str, key: str, v: Any) -> tuple[float, float]:
+    """``[low, high]`` where either side may be -inf / inf (one-sided bounds), low < high."""
+    if not (isinstance(v, list) and len(v) == 2 and all(_is_number(x) for x in v)):
+        raise r.fail(table, key, f"expected [low, high] (two numbers; -inf or inf for no bound), got {v!r}")
+    lo, hi = float(v[0]), float(v[1])
+    if math.isnan(lo) or math.isnan(hi) or not lo < hi or lo == math.inf or hi == -math.inf:
+        raise r.fail(table, key, f"expected low < high, got [{lo}, {hi}]")
+    return lo, hi
+
+
+def _solver_name(r: _Reader, table: str, key: str, v: Any) -> str:
+    name = r.typed(table, key, v, str).upper()
+    from cvxpy.reductions.solvers.defines import INSTALLED_MI_SOLVERS
+
+    if name not in INSTALLED_MI_SOLVERS:
+        raise r.fail(table, key, f"'{v}' is not an installed cvxpy MILP solver; installed: "
+                     f"{', '.join(INSTALLED_MI_SOLVERS)}")
+    return name
+
+
+def _cost_matrix(r: _Reader, table: str, key: str, v: Any) -> tuple:
+    """A diagonal ``[q1, ..., qn]`` (numbers >= 0) or a symmetric PSD matrix ``[[...], ...]``."""
+    import numpy as np
+
+    if isinstance(v, list) and v and all(_is_number(x) for x in v):
+        if not all(math.isfinite(x) and x >= 0 for x in v):
+            raise r.fail(table, key, f"expected finite numbers >= 0 (a diagonal), got {v!r}")
+        return tuple(float(x) for x in v)
+    if (isinstance(v, list) and v and all(isinstance(row, list) and len(row) == len(v) for row in v)
+            and all(_is_number(x) and math.isfinite(x) for row in v for x in row)):
+        M = np.array(v, dtype=float)
+        if not np.allclose(M, M.T) or np.linalg.eigvalsh(M).min() < -1e-12:
+            raise r.fail(table, key, "expected a symmetric positive semidefinite matrix")
+        return tuple(tuple(float(x) for x in row) for row in v)
+    raise r.fail(table, key, f"expected n numbers >= 0 (a diagonal) or an n x n matrix, got {v!r}")
+
+
 def _method_names() -> tuple[str, ...]:
     from .methods import method_names
 
@@ -266,6 +324,9 @@ _FIELDS: dict[str, dict[str, tuple[str, FieldRead]]] = {
     "cbf": {"alpha": ("alpha", _number(0, 1)), "weights": ("weights", _weights),
             "barriers": ("barriers", _barrier_names), "margin": ("cbf_margin", _number(0))},
     "mpc": {"h_p": ("h_p", _integer(0))},
+    "cost": {"Q": ("cost_q", _cost_matrix), "R": ("cost_r", _cost_matrix)},
+    "milp": {"solver": ("solver", _solver_name), "time_limit": ("time_limit", _number(0, strictly=True)),
+             "gap": ("gap", _number(0, 1)), "encoding": ("encoding", _choice(lambda: ("fewer", "bigm"), True))},
     "dynamics": {"name": ("dynamics", _text)},
 }
 #: Options of ``[dynamics]`` passed to the model (``make_dynamics``), with their checks.
@@ -278,6 +339,8 @@ _PAIR_TABLES = {"initial": "initial", "disturbance": "disturbance"}  # table -> 
 
 
 def _solver_reader(f: dataclasses.Field) -> FieldRead:
+    if f.type in ("str", str):
+        return _choice(lambda: ("auto", "on", "off"), True)
     zero_ok = f.name in ("margin", "patience")
     if f.type in ("int", int):
         return _integer(0 if zero_ok else 1)
@@ -285,7 +348,7 @@ def _solver_reader(f: dataclasses.Field) -> FieldRead:
 
 
 _SOLVER_FIELDS = {f.name: _solver_reader(f) for f in dataclasses.fields(SolverSettings)}
-_TABLES = ("dynamics", "initial", "cbf", "disturbance", "mpc", "solver", "scene")
+_TABLES = ("dynamics", "initial", "cbf", "disturbance", "mpc", "milp", "bounds", "cost", "solver", "scene")
 
 
 def loads_scenario(text: str, name: str = "<scenario>") -> Scenario:
@@ -321,6 +384,18 @@ def _table(r: _Reader, table: str, body: dict[str, Any], values: dict[str, Any])
                      f"{', '.join('[' + k + ']' for k in _TABLES)} or [[obstacles]]")
     if table in _PAIR_TABLES:
         values[_PAIR_TABLES[table]] = {k: r.pair(table, k, v) for k, v in body.items()}
+        return
+    if table == "bounds":
+        values["bounds"] = {k: _limits(r, table, k, v) for k, v in body.items()}
+        return
+    if table == "milp":  # the settings' own fields, read into MilpSettings
+        known = _FIELDS["milp"]
+        collected_milp = {}
+        for key, value in body.items():
+            if key not in known:
+                raise r.fail(table, key, f"unknown key in [milp]; expected one of {', '.join(known)}")
+            collected_milp[known[key][0]] = known[key][1](r, table, key, value)
+        values["milp"] = MilpSettings(**collected_milp)
         return
     fields = _FIELDS.get(table, {})
     options = {"dynamics": _DYNAMICS_OPTIONS, "solver": _SOLVER_FIELDS, "scene": _SCENE_KEYS}.get(table, {})

@@ -90,3 +90,19 @@ def test_cli_pipeline_end_to_end_small(tmp_path: Path) -> None:
     assert figures["tests"] == 3 and "direct_success_rate" not in figures and "guarded_success_rate" not in figures
     assert not (tmp_path / "ev" / "guarded_episodes.mcap").exists()
     assert evaluated.exit_code == (EXIT_OK if figures["rnn_success_rate"] == 1.0 else EXIT_VIOLATED)
+
+
+def test_synth_milp_reports_certificates_and_refuses_a_nonlinear_model(tmp_path: Path) -> None:
+    spec = str(ROOT / "specs" / "stlpy" / "reach_avoid.stl")
+    r = run("synth", spec, "--method", "milp", "--episodes", "2", "--out", str(tmp_path / "m"), "--json")
+    assert r.exit_code == EXIT_OK, r.output
+    report = json.loads(r.stdout)
+    assert report["method"] == "milp" and report["success_rate"] == 1.0
+    for cert in report["certificates"]:
+        assert cert["status"] == "optimal" and cert["solver"] == "HIGHS"
+        assert cert["bound"] >= cert["robustness"] - 1e-9 and cert["gap"] <= 1e-4
+    table = run("synth", spec, "--method", "milp", "--episodes", "1", "--out", str(tmp_path / "t"))
+    assert table.exit_code == EXIT_OK and "MILP solves proved optimal" in table.stdout
+    refused = run("synth", CS1, "--method", "milp", "--out", str(tmp_path / "u"))
+    assert refused.exit_code == EXIT_INPUT and "needs linear dynamics" in refused.output
+    assert "cs1.toml" in refused.output and "Traceback" not in refused.output

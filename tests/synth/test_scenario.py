@@ -33,7 +33,7 @@ def test_case_study_scenarios_have_the_papers_numbers() -> None:
     ("name = 'x'\n[cbf]\nalpha = 1.5\n", "s.toml:3:1", "'cbf.alpha': expected a number in [0, 1], got 1.5"),
     ("name = 'x'\n[cbf]\nalfa = 0.5\n", "s.toml:3:1", "'cbf.alfa': unknown key in [cbf]"),
     ("methd = 'mpc'\n", "s.toml:1:1", "'methd': unknown key"),
-    ("method = 'rnn'\n", "s.toml:1:1", "'method': expected 'direct' or 'mpc', got 'rnn'"),
+    ("method = 'rnn'\n", "s.toml:1:1", "'method': expected 'direct' or 'mpc' or 'milp', got 'rnn'"),
     ("[initial]\nx = [2, 1]\n", "s.toml:2:1", "'initial.x': expected finite low <= high, got [2.0, 1.0]"),
     ("[solver]\nstarts = 'many'\n", "s.toml:2:1", "'solver.starts': expected an integer, got 'many'"),
     ("[[obstacles]]\ncenter = [1, 2]\nradius = -1\n", "s.toml:3:1", "expected a positive radius, got -1"),

@@ -1,0 +1,693 @@
+"""The exact planner (method ``milp``): the standard robustness as a mixed-integer linear program.
+
+For linear dynamics ``q' = A q + B u`` and predicates affine in the states, the plan that
+maximises the standard (min/max) robustness of the whole trajectory is the solution of a MILP.
+The formula is put in negation normal form on the fly (negations pushed to the predicates), so
+every operator is a monotone ``min`` or ``max`` of sub-formula values at given steps. Two encodings:
+
+- ``fewer`` (default; Kurtz & Lin, "Mixed-integer programming for signal temporal logic with
+  fewer binary variables", IEEE L-CSS 2022): since the objective maximises the robustness and
+  every operator is monotone, a value only needs upper bounds: a conjunction ``r <= c_i`` (no
+  binary), a disjunction ``r <= c_i + M_i (1 - z_i)``, ``sum z_i = 1`` (one binary per operand).
+  At the optimum the root value is the exact robustness of the plan.
+- ``bigm`` (Raman et al., "Model predictive control with signal temporal logic specifications",
+  CDC 2014): every min and max encoded exactly, both sides, one binary per operand.
+
+The big-M constants are not guesses: each value carries an interval computed from the reachable
+box of the states (interval arithmetic on ``A``, ``B`` and the control box, intersected with the
+scenario's ``[bounds]``), so ``M_i = hi(r) - lo(c_i)`` is exact for every feasible plan.
+Constants fold: values at steps already in the history are numbers, ``true``/``false`` and
+empty past windows are infinities that drop out of a min or max, and the running minimum of
+``until``'s left operand is shared between its candidate switching times (O(T) values, not O(T^2)).
+
+The problem is written with cvxpy and solved by HiGHS (open source, no licence) unless another
+installed cvxpy MILP solver is named. A result carries the achieved robustness (recomputed from
+the returned trajectory by the compiled standard semantics), the solver's upper bound on the best
+achievable robustness (the certificate), their gap and the solver's status.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import math
+import os
+import sys
+import time
+import warnings
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import torch
+
+from ..compile import compile as compile_spec
+from ..errors import Diagnostic, StlSynthError
+from ..parse import ast
+from ..parse.check import Spec
+from .dynamics import Dynamics
+from .methods import Plan
+from .reference import require_bounded, state_to_spec_index, synth_error
+from .scenario import MilpSettings, Scenario
+
+__all__ = ["MilpResult", "MilpPlanner", "milp_planner", "solve_milp", "check_milp", "affine_form", "reachable_boxes",
+           "dynamics_rollout", "ENCODINGS"]
+
+ENCODINGS = ("fewer", "bigm")
+#: How each solver takes a time limit (seconds) and a relative gap; others run without them.
+_SOLVER_OPTIONS = {
+    # (not HiGHS's 'threads': it can be set only before the first solve of a process)
+    "HIGHS": lambda limit, gap: {"time_limit": float(limit), "mip_rel_gap": float(gap), "random_seed": 0,
+                                 "output_flag": False},
+    "GUROBI": lambda limit, gap: {"TimeLimit": float(limit), "MIPGap": float(gap), "Threads": 1, "Seed": 0},
+    "SCIP": lambda limit, gap: {"scip_params": {"limits/time": float(limit), "limits/gap": float(gap)}},
+    "CBC": lambda limit, gap: {"maximumSeconds": int(math.ceil(limit)), "allowableFractionGap": float(gap)},
+    "CPLEX": lambda limit, gap: {"cplex_params": {"timelimit": float(limit), "mip.tolerances.mipgap": float(gap)}},
+}
+
+
+def _not_linear(node: ast.Node, spec: Spec, why: str) -> StlSynthError:
+    span = node.span
+    return StlSynthError(Diagnostic(
+        "synth", f"method milp needs predicates affine in the signals; {why} (use --method direct, which "
+        "takes any predicate)", span.file if span else spec.filename, span.line if span else 1,
+        span.column if span else 1))
+
+
+def affine_form(node: ast.Node, spec: Spec) -> tuple[dict[str, float], float]:
+    """``node`` (a resolved arithmetic expression) as ``(coefficients by signal, constant)``, or an
+    error naming the first part that is not affine."""
+    if isinstance(node, (ast.Number, ast.Constant)):
+        return {}, float(node.value)
+    if isinstance(node, ast.Signal):
+        return {node.name: 1.0}, 0.0
+    if isinstance(node, ast.Ref):
+        return affine_form(node.body, spec)
+    if isinstance(node, ast.Neg):
+        coef, const = affine_form(node.operand, spec)
+        return {k: -v for k, v in coef.items()}, -const
+    if isinstance(node, ast.BinOp):
+        (ca, ka), (cb, kb) = affine_form(node.left, spec), affine_form(node.right, spec)
+        if node.op in ("+", "-"):
+            s = 1.0 if node.op == "+" else -1.0
+            out = dict(ca)
+            for k, v in cb.items():
+                out[k] = out.get(k, 0.0) + s * v
+            return out, ka + s * kb
+        if node.op == "*":
+            if ca and cb:
+                raise _not_linear(node, spec, "a product of two signals is not")
+            scale, (coef, const) = (kb, (ca, ka)) if not cb else (ka, (cb, kb))
+            return {k: v * scale for k, v in coef.items()}, const * scale
+        if node.op == "/":
+            if cb:
+                raise _not_linear(node, spec, "a division by a signal is not")
+            return {k: v / kb for k, v in ca.items()}, ka / kb
+        if not ca and not cb:
+            return {}, float(ka ** kb)
+        raise _not_linear(node, spec, f"'{node.op}' of a signal is not")
+    if isinstance(node, ast.Builtin):
+        raise _not_linear(node, spec, f"{node.func}(...) is not")
+    raise _not_linear(node, spec, f"{type(node).__name__} is not an arithmetic expression")
+
+
+@dataclass(frozen=True)
+class MilpResult:
+    """One solve: the plan, what it achieves, and the solver's certificate.
+
+    ``robustness`` is the standard robustness of ``states`` (compiled semantics, not the solver's
+    number); ``objective`` the MILP's own value of it; ``bound`` an upper bound on the robustness
+    of any admissible plan (``inf`` when the solver gives none); ``gap = bound - robustness``.
+    """
+
+    states: np.ndarray  # (K + 1, n)
+    controls: np.ndarray  # (K, m); the first k are the history's when re-planned at step k
+    robustness: float
+    objective: float
+    bound: float
+    gap: float
+    status: str  # optimal | time_limit | infeasible | error
+    solver: str
+    seconds: float
+    binaries: int
+    variables: int
+    constraints: int
+    nodes: int | None = None
+
+    def to_json(self) -> dict[str, Any]:
+        num = lambda v: v if v is None or math.isfinite(v) else str(v)  # noqa: E731
+        return {"robustness": num(self.robustness), "objective": num(self.objective), "bound": num(self.bound),
+                "gap": num(self.gap), "status": self.status, "solver": self.solver, "seconds": self.seconds,
+                "binaries": self.binaries, "variables": self.variables, "constraints": self.constraints,
+                "nodes": self.nodes}
+
+
+@dataclass(frozen=True)
+class _Affine:
+    """``sum coefs[i] w_i + const`` over the program's continuous variables ``w``."""
+
+    coefs: dict[int, float]
+    const: float
+
+
+@dataclass
+class _Value:
+    """A sub-formula's value at one step: a number (``expr`` a float) or an affine form of the
+    variables, with bounds ``lo <= value <= hi`` valid for every admissible plan."""
+
+    expr: float | _Affine
+    lo: float
+    hi: float
+
+    @property
+    def constant(self) -> bool:
+        return not isinstance(self.expr, _Affine)
+
+
+class MilpProgram:
+    """A MILP in matrix form, built row by row: continuous variables ``w`` with bounds, binaries
+    ``z``, rows ``G_w w + G_z z <= h`` and ``E_w w + E_z z = e``, and an objective to maximise.
+
+    Built directly as sparse matrices (cvxpy then sees four matrix constraints instead of thousands
+    of scalar ones, which made its compilation cost more than the solve)."""
+
+    def __init__(self) -> None:
+        self.lower: list[float] = []
+        self.upper: list[float] = []
+        self.binaries = 0
+        self.rows: list[tuple[dict[int, float], dict[int, float], float]] = []
+        self.equalities: list[tuple[dict[int, float], dict[int, float], float]] = []
+
+    def continuous(self, count: int = 1, lower: float = -math.inf, upper: float = math.inf) -> int:
+        """The index of the first of ``count`` new continuous variables."""
+        first = len(self.lower)
+        self.lower += [lower] * count
+        self.upper += [upper] * count
+        return first
+
+    def binary(self, count: int) -> int:
+        first = self.binaries
+        self.binaries += count
+        return first
+
+    def leq(self, w: dict[int, float], z: dict[int, float], rhs: float) -> None:
+        self.rows.append((w, z, rhs))
+
+    def eq(self, w: dict[int, float], z: dict[int, float], rhs: float) -> None:
+        self.equalities.append((w, z, rhs))
+
+    @staticmethod
+    def _matrices(rows, n_w: int, n_z: int):
+        import scipy.sparse as sp
+
+        def build(which: int, width: int):
+            ri, ci, vals = [], [], []
+            for r, row in enumerate(rows):
+                for c, v in row[which].items():
+                    ri.append(r)
+                    ci.append(c)
+                    vals.append(v)
+            return sp.csr_matrix((vals, (ri, ci)), shape=(len(rows), width))
+
+        return build(0, n_w), build(1, max(n_z, 1)), np.array([r[2] for r in rows], dtype=float)
+
+    def solve(self, objective: _Affine | None, settings: MilpSettings) -> tuple[Any, np.ndarray | None, Any]:
+        """Maximise ``objective`` (None: feasibility); ``(cvxpy problem, w or None, solver info)``."""
+        import cvxpy as cp
+
+        n_w, n_z = len(self.lower), self.binaries
+        w = cp.Variable(n_w)
+        z = cp.Variable(max(n_z, 1), boolean=True)
+        constraints = []
+        for rows, make in ((self.rows, lambda a, b: a <= b), (self.equalities, lambda a, b: a == b)):
+            if rows:
+                Gw, Gz, h = self._matrices(rows, n_w, n_z)
+                constraints.append(make(Gw @ w + Gz @ z, h))
+        lower, upper = np.array(self.lower), np.array(self.upper)
+        for values, side in ((lower, 1), (upper, -1)):
+            idx = np.flatnonzero(np.isfinite(values))
+            if idx.size:
+                constraints.append(side * w[idx] >= side * values[idx])
+        if objective is None:
+            goal = cp.Minimize(0)
+        else:
+            c = np.zeros(n_w)
+            for i, v in objective.coefs.items():
+                c[i] += v
+            goal = cp.Maximize(c @ w + objective.const)
+        problem = cp.Problem(goal, constraints)
+        options = _SOLVER_OPTIONS.get(settings.solver, lambda limit, gap: {})(settings.time_limit, settings.gap)
+        try:
+            with _quiet_stdout(), warnings.catch_warnings():  # HiGHS prints a banner on stdout from C++
+                warnings.simplefilter("ignore", UserWarning)  # cvxpy's 'may be inaccurate': the status says it
+                problem.solve(solver=settings.solver, **options)
+        except cp.error.SolverError as exc:
+            raise synth_error(f"the MILP solver {settings.solver} failed: {exc}") from None
+        info = problem.solver_stats.extra_stats if problem.solver_stats is not None else None
+        return problem, (None if w.value is None else np.asarray(w.value, dtype=float)), info
+
+
+class _Encoder:
+    """The robustness of one spec at step 0 as rows of a ``MilpProgram``, over states that are
+    numbers up to step ``k`` (the history) and variables after it (``state_index(t, j)``)."""
+
+    def __init__(self, spec: Spec, signal_state: dict[str, int], program: MilpProgram, history: np.ndarray,
+                 state_index, boxes: np.ndarray, encoding: str):
+        self.spec = spec
+        self.signal_state = signal_state
+        self.program = program
+        self.history = history  # (k + 1, n): the states that are numbers
+        self.state_index = state_index  # (t, j) -> the variable of state j at step t > k
+        self.boxes = boxes  # (K + 1, n, 2): bounds of each state at each step
+        self.exact = encoding == "bigm"
+        self._memo: dict[tuple[int, int, bool], _Value] = {}
+        self._forms: dict[int, tuple[np.ndarray, float]] = {}
+
+    @property
+    def binaries(self) -> int:
+        return self.program.binaries
+
+    # -- predicates
+    def _form(self, node: ast.Predicate) -> tuple[np.ndarray, float]:
+        """The predicate's robustness ``a . q + c`` in the states."""
+        got = self._forms.get(id(node))
+        if got is None:
+            coef, const = affine_form(ast.BinOp("-", node.left, node.right), self.spec)
+            if node.op in ("<", "<="):
+                coef, const = {k: -v for k, v in coef.items()}, -const
+            a = np.zeros(self.boxes.shape[1])
+            for name, v in coef.items():
+                a[self.signal_state[name]] += v
+            got = self._forms[id(node)] = (a, const)
+        return got
+
+    def _predicate(self, node: ast.Predicate, t: int, neg: bool) -> _Value:
+        a, c = self._form(node)
+        if neg:
+            a, c = -a, -c
+        if t < self.history.shape[0]:
+            v = float(a @ self.history[t] + c)
+            return _Value(v, v, v)
+        nz = np.flatnonzero(a)
+        if nz.size == 0:
+            return _Value(c, c, c)
+        lo_box, hi_box = self.boxes[t, :, 0], self.boxes[t, :, 1]
+        lo = c + float(np.where(a > 0, a * lo_box, a * hi_box).sum())
+        hi = c + float(np.where(a > 0, a * hi_box, a * lo_box).sum())
+        return _Value(_Affine({self.state_index(t, int(j)): float(a[j]) for j in nz}, float(c)), lo, hi)
+
+    # -- min and max
+    def combine(self, kind: str, values: list[_Value]) -> _Value:
+        """``min`` or ``max`` of ``values``: constants folded, one variable otherwise."""
+        identity = math.inf if kind == "min" else -math.inf
+        pick = min if kind == "min" else max
+        consts = [v.expr for v in values if v.constant]
+        if -identity in consts:
+            return _Value(-identity, -identity, -identity)
+        keep = [v for v in values if not v.constant]
+        finite = [c for c in consts if c != identity]
+        if not keep:
+            c = pick(finite) if finite else identity
+            return _Value(c, c, c)
+        if finite:
+            c = pick(finite)
+            keep.append(_Value(c, c, c))
+        if len(keep) == 1:
+            return keep[0]
+        lo, hi = pick(v.lo for v in keep), pick(v.hi for v in keep)
+        prog = self.program
+        r = prog.continuous(1, lo, hi)
+
+        def parts(v: _Value, sign: float) -> tuple[dict[int, float], float]:
+            """``sign * v`` as (coefficients, constant)."""
+            if v.constant:
+                return {}, sign * float(v.expr)
+            return {i: sign * c for i, c in v.expr.coefs.items()}, sign * v.expr.const
+
+        def plus(coefs: dict[int, float], index: int, value: float) -> dict[int, float]:
+            out = dict(coefs)
+            out[index] = out.get(index, 0.0) + value
+            return out
+
+        if kind == "min":
+            for v in keep:  # r <= v
+                coefs, const = parts(v, -1.0)
+                prog.leq(plus(coefs, r, 1.0), {}, -const)
+            if self.exact:  # r >= v_i - (hi_i - lo) (1 - z_i), one z_i = 1
+                z = prog.binary(len(keep))
+                for i, v in enumerate(keep):
+                    M = v.hi - lo
+                    coefs, const = parts(v, 1.0)
+                    prog.leq(plus(coefs, r, -1.0), {z + i: M}, M - const)
+                prog.eq({}, {z + i: 1.0 for i in range(len(keep))}, 1.0)
+        else:
+            z = prog.binary(len(keep))
+            for i, v in enumerate(keep):  # r <= v_i + (hi - lo_i) (1 - z_i)
+                M = hi - v.lo
+                coefs, const = parts(v, -1.0)
+                prog.leq(plus(coefs, r, 1.0), {z + i: M}, M - const)
+            prog.eq({}, {z + i: 1.0 for i in range(len(keep))}, 1.0)
+            if self.exact:
+                for v in keep:  # r >= v
+                    coefs, const = parts(v, 1.0)
+                    prog.leq(plus(coefs, r, -1.0), {}, -const)
+        return _Value(_Affine({r: 1.0}, 0.0), lo, hi)
+
+    # -- formulas
+    def value(self, node: ast.Node, t: int, neg: bool = False) -> _Value:
+        """The robustness of ``node`` (of ``not node`` when ``neg``) at step ``t``."""
+        key = (id(node), t, neg)
+        got = self._memo.get(key)
+        if got is None:
+            got = self._memo[key] = self._value(node, t, neg)
+        return got
+
+    def _value(self, node: ast.Node, t: int, neg: bool) -> _Value:
+        conj, disj = ("max", "min") if neg else ("min", "max")
+        v = self.value
+        if isinstance(node, ast.Ref):
+            return v(node.body, t, neg)
+        if isinstance(node, ast.Predicate):
+            return self._predicate(node, t, neg)
+        if isinstance(node, ast.BoolConst):
+            top = math.inf if node.value != neg else -math.inf
+            return _Value(top, top, top)
+        if isinstance(node, ast.Not):
+            return v(node.operand, t, not neg)
+        if isinstance(node, ast.And):
+            return self.combine(conj, [v(o, t, neg) for o in node.operands])
+        if isinstance(node, ast.Or):
+            return self.combine(disj, [v(o, t, neg) for o in node.operands])
+        if isinstance(node, ast.Implies):
+            return self.combine(disj, [v(node.left, t, not neg), v(node.right, t, neg)])
+        if isinstance(node, ast.Iff):
+            a_b = self.combine(disj, [v(node.left, t, not neg), v(node.right, t, neg)])
+            b_a = self.combine(disj, [v(node.right, t, not neg), v(node.left, t, neg)])
+            return self.combine(conj, [a_b, b_a])
+        if isinstance(node, (ast.Always, ast.Eventually)):
+            kind = conj if isinstance(node, ast.Always) else disj
+            lo, hi = node.interval.lo, node.interval.hi
+            return self.combine(kind, [v(node.operand, t + j, neg) for j in range(lo, hi + 1)])
+        if isinstance(node, ast.Next):
+            return v(node.operand, t + 1, neg)
+        if isinstance(node, ast.Prev):
+            if t == 0:
+                top = -math.inf if neg else math.inf
+                return _Value(top, top, top)
+            return v(node.operand, t - 1, neg)
+        if isinstance(node, (ast.Historically, ast.Once)):
+            kind = conj if isinstance(node, ast.Historically) else disj
+            hi = t if node.interval.hi is None else min(node.interval.hi, t)
+            return self.combine(kind, [v(node.operand, t - j, neg) for j in range(node.interval.lo, hi + 1)])
+        if isinstance(node, ast.Until):
+            # max over switching times tp of min(right(tp), left(t .. tp-1)); the left's running
+            # minimum is shared between consecutive tp
+            lo, hi = node.interval.lo, node.interval.hi
+            top = math.inf if conj == "min" else -math.inf
+            running = _Value(top, top, top)
+            terms = []
+            for tp in range(t, t + hi + 1):
+                if tp >= t + lo:
+                    terms.append(self.combine(conj, [v(node.right, tp, neg), running]))
+                running = self.combine(conj, [running, v(node.left, tp, neg)])
+            return self.combine(disj, terms)
+        if isinstance(node, ast.Since):
+            hi = t if node.interval.hi is None else node.interval.hi
+            first = max(t - hi, 0)
+            top = math.inf if conj == "min" else -math.inf
+            running = _Value(top, top, top)
+            terms = []
+            for tp in range(t, first - 1, -1):  # tp from t down: the left's values after tp are shared
+                if tp <= t - node.interval.lo:
+                    terms.append(self.combine(conj, [v(node.right, tp, neg), running]))
+                running = self.combine(conj, [running, v(node.left, tp, neg)])
+            if not terms:
+                bottom = math.inf if neg else -math.inf
+                return _Value(bottom, bottom, bottom)
+            return self.combine(disj, terms)
+        raise TypeError(f"not a formula node: {type(node).__name__}")
+
+
+def reachable_boxes(A: np.ndarray, B: np.ndarray, history: np.ndarray, K: int, u_low: np.ndarray,
+                    u_high: np.ndarray, state_bounds: np.ndarray | None) -> np.ndarray:
+    """``(K + 1, n, 2)`` bounds of every state at every step: the history exactly, then interval
+    arithmetic on ``A q + B u`` over the control box, intersected with ``state_bounds (n, 2)``."""
+    n = A.shape[0]
+    k = history.shape[0] - 1
+    out = np.empty((K + 1, n, 2))
+    out[: k + 1, :, 0] = out[: k + 1, :, 1] = history
+    cu, ru = (u_high + u_low) / 2, (u_high - u_low) / 2
+    c, r = history[k].astype(float), np.zeros(n)
+    for t in range(k + 1, K + 1):
+        c, r = A @ c + B @ cu, np.abs(A) @ r + np.abs(B) @ ru
+        lo, hi = c - r, c + r
+        if state_bounds is not None:
+            lo, hi = np.maximum(lo, state_bounds[:, 0]), np.minimum(hi, state_bounds[:, 1])
+            hi = np.maximum(hi, lo)  # an empty box: the bounds make the problem infeasible anyway
+            c, r = (hi + lo) / 2, (hi - lo) / 2
+        out[t, :, 0], out[t, :, 1] = lo, hi
+    return out
+
+
+def _bounds_array(names: Sequence[str], bounds: dict[str, tuple[float, float]]) -> np.ndarray | None:
+    if not any(n in bounds for n in names):
+        return None
+    return np.array([bounds.get(n, (-math.inf, math.inf)) for n in names], dtype=float)
+
+
+def solve_milp(spec: Spec, dynamics: Dynamics, history: np.ndarray, *, settings: MilpSettings = MilpSettings(),
+               bounds: dict[str, tuple[float, float]] | None = None, horizon_steps: int | None = None,
+               history_controls: np.ndarray | None = None) -> MilpResult:
+    """The plan that maximises the standard robustness of ``spec`` at step 0, with the states
+    ``history (k + 1, n)`` fixed (``k = 0``: from one initial state).
+
+    ``bounds`` maps state and control names to ``(low, high)``: hard constraints on every planned
+    step. The returned controls are ``(K, m)``; the first ``k`` rows are ``history_controls`` (zeros
+    without them).
+    """
+    require_bounded(spec)
+    _require_linear(dynamics)
+    A, B = (np.asarray(M, dtype=float) for M in dynamics.matrices)
+    n, m = B.shape
+    robustness = compile_spec(spec, "standard", check_finite=False)
+    K = horizon_steps if horizon_steps is not None else max(robustness.horizon, 1)
+    history = np.atleast_2d(np.asarray(history, dtype=float))
+    k = history.shape[0] - 1
+    if history.shape[1] != n or not 0 <= k < K:
+        raise ValueError(f"history has shape {history.shape}; expected (k + 1, {n}) with k < K = {K}")
+    bounds = dict(bounds or {})
+    state_bounds = _bounds_array(dynamics.state_names, bounds)
+    u_low = np.array(dynamics.u_low, dtype=float)
+    u_high = np.array(dynamics.u_high, dtype=float)
+    control_bounds = _bounds_array(dynamics.control_names, bounds)
+    if control_bounds is not None:
+        u_low, u_high = np.maximum(u_low, control_bounds[:, 0]), np.minimum(u_high, control_bounds[:, 1])
+    index = state_to_spec_index(spec, dynamics, robustness.used).tolist()
+    signal_state = {s.name: i for s, i in zip(spec.signals, index) if i >= 0}
+
+    steps = K - k
+    program = MilpProgram()
+    x0 = program.continuous(steps * n)  # states k+1 .. K, row-major
+    u0 = program.continuous(steps * m)  # controls k .. K-1
+    for s_ in range(steps):
+        for j in range(m):
+            program.lower[u0 + s_ * m + j], program.upper[u0 + s_ * m + j] = u_low[j], u_high[j]
+        if state_bounds is not None:
+            for j in range(n):
+                program.lower[x0 + s_ * n + j], program.upper[x0 + s_ * n + j] = state_bounds[j]
+    for s_ in range(steps):  # x_{s+1} - A x_s - B u_s = 0, x_0 of the program being history[k]
+        for i in range(n):
+            row = {x0 + s_ * n + i: 1.0}
+            rhs = 0.0
+            for j in range(n):
+                if A[i, j]:
+                    if s_ == 0:
+                        rhs += A[i, j] * history[k, j]
+                    else:
+                        row[x0 + (s_ - 1) * n + j] = row.get(x0 + (s_ - 1) * n + j, 0.0) - A[i, j]
+            for j in range(m):
+                if B[i, j]:
+                    row[u0 + s_ * m + j] = -B[i, j]
+            program.eq(row, {}, rhs)
+    boxes = reachable_boxes(A, B, history, K, u_low, u_high, state_bounds)
+    encoder = _Encoder(spec, signal_state, program, history, lambda t, j: x0 + (t - k - 1) * n + j, boxes,
+                       settings.encoding)
+    root = encoder.value(spec.formula, 0)
+    t0 = time.perf_counter()
+    problem, w, info = program.solve(None if root.constant else root.expr, settings)
+    seconds = time.perf_counter() - t0
+    n_vars = len(program.lower) + program.binaries
+    n_cons = len(program.rows) + len(program.equalities)
+    nodes = getattr(info, "mip_node_count", None)
+    have = w is not None and (problem.status in ("optimal", "optimal_inaccurate") or (
+        problem.status == "user_limit" and getattr(info, "primal_solution_status", 0) == 2))
+    hist_u = (np.zeros((k, m)) if history_controls is None
+              else np.asarray(history_controls, dtype=float).reshape(k, m))
+    if not have:
+        status = "infeasible" if problem.status in ("infeasible", "infeasible_inaccurate") else (
+            "time_limit" if problem.status == "user_limit" else "error")
+        plan_u = np.clip(np.zeros((steps, m)), u_low, u_high)
+        traj = dynamics_rollout(A, B, history, plan_u)
+        rob = _standard(robustness, spec, dynamics, traj)
+        return MilpResult(traj, np.vstack([hist_u, plan_u]), rob, -math.inf, math.inf if status != "infeasible"
+                          else -math.inf, math.inf, status, settings.solver, seconds, program.binaries, n_vars,
+                          n_cons, nodes)
+    plan_u = np.clip(w[u0: u0 + steps * m].reshape(steps, m), u_low, u_high)  # solver tolerance only
+    traj = dynamics_rollout(A, B, history, plan_u)
+    rob = _standard(robustness, spec, dynamics, traj)
+    objective_value = float(root.expr) if root.constant else float(problem.value)
+    bound = _bound(problem, info, settings.solver, objective_value, root.constant)
+    status = "optimal" if problem.status == "optimal" else "time_limit"
+    return MilpResult(traj, np.vstack([hist_u, plan_u]), rob, objective_value, bound, bound - rob, status,
+                      settings.solver, seconds, program.binaries, n_vars, n_cons, nodes)
+
+
+@contextlib.contextmanager
+def _quiet_stdout():
+    """File descriptor 1 sent to the null device for the duration: a solver's C++ banner must not
+    reach stdout, where ``--json`` prints (the solver's outcome comes back through its status)."""
+    try:
+        fd = sys.stdout.fileno()
+    except (AttributeError, OSError, ValueError):  # captured or replaced stdout: nothing to guard
+        yield
+        return
+    sys.stdout.flush()
+    saved, null = os.dup(fd), os.open(os.devnull, os.O_WRONLY)
+    try:
+        os.dup2(null, fd)
+        yield
+    finally:
+        os.dup2(saved, fd)
+        os.close(saved)
+        os.close(null)
+
+
+def dynamics_rollout(A: np.ndarray, B: np.ndarray, history: np.ndarray, u: np.ndarray) -> np.ndarray:
+    """The history followed by the states that ``u`` leads to (exactly, in float64)."""
+    out = [*history]
+    for row in u:
+        out.append(A @ out[-1] + B @ row)
+    return np.array(out)
+
+
+def _standard(robustness, spec: Spec, dynamics: Dynamics, states: np.ndarray) -> float:
+    index = state_to_spec_index(spec, dynamics, robustness.used)
+    trace = torch.as_tensor(states, dtype=torch.float64)[:, index.clamp(min=0)]
+    trace = torch.where(index >= 0, trace, torch.zeros_like(trace))
+    with torch.no_grad():
+        return float(robustness(trace[None])[0])
+
+
+def _bound(problem, info, solver: str, value: float, constant: bool) -> float:
+    """The solver's upper bound on the objective (a maximisation), in the problem's units."""
+    if constant:
+        return value
+    if solver == "HIGHS" and info is not None and math.isfinite(getattr(info, "mip_dual_bound", math.nan)):
+        # HiGHS minimises -objective: its dual bound is below its objective by the absolute gap
+        return float(problem.value) + abs(float(info.objective_function_value) - float(info.mip_dual_bound))
+    if solver == "GUROBI" and info is not None and hasattr(info, "ObjBound"):
+        return float(problem.value) + abs(float(info.ObjVal) - float(info.ObjBound))
+    return value if problem.status == "optimal" else math.inf
+
+
+# ----------------------------------------------------------------------------- the planner
+
+
+@dataclass
+class _Cached:
+    states: np.ndarray
+    result: MilpResult
+
+
+class MilpPlanner:
+    """``Planner`` for method ``milp``: one MILP per episode at step 0; a re-plan (with the history
+    fixed) only at a step where the executed states left the plan (a disturbance, a CBF correction).
+
+    ``details[e]`` is the last solve's ``MilpResult`` for each episode of the batch last planned.
+    """
+
+    def __init__(self, spec: Spec, dynamics: Dynamics, scenario: Scenario, *, dtype: torch.dtype,
+                 device: torch.device):
+        require_bounded(spec)
+        _require_linear(dynamics, scenario.path, *(scenario.where("dynamics", "name") if scenario.dynamics
+                                                   else (1, 1)))
+        for key, table, present in (("lambda", "", scenario.lam > 0), ("Q", "cost", scenario.cost_q is not None),
+                                    ("R", "cost", scenario.cost_r is not None)):
+            if present:  # a cost the MILP would leave out is an error, not a silent difference
+                raise synth_error(f"method milp maximises the standard robustness alone; the scenario's "
+                                  f"{table + '.' if table else ''}{key} cost is for methods direct and mpc (remove it, "
+                                  "or bound the controls with [bounds])", scenario.path, *scenario.where(table, key))
+        self.spec, self.dynamics, self.scenario = spec, dynamics, scenario
+        self.settings = scenario.milp
+        self.bounds = dict(scenario.bounds)
+        self.dtype, self.device = dtype, device
+        robustness = compile_spec(spec, "standard", check_finite=False)
+        self.K = max(robustness.horizon, 1)
+        self.index = state_to_spec_index(spec, dynamics, robustness.used)
+        _check_affine(spec)
+        self._cache: dict[int, _Cached] = {}
+        self.solves = 0
+
+    def to_spec(self, states: torch.Tensor) -> torch.Tensor:
+        idx = self.index.to(states.device)
+        out = states[..., idx.clamp(min=0)]
+        return torch.where(idx >= 0, out, torch.zeros_like(out))
+
+    def plan(self, history: torch.Tensor, k: int, warm: torch.Tensor | None, draws: list[Any]) -> Plan:
+        hist = history.detach().cpu().numpy().astype(float)
+        E = hist.shape[0]
+        controls = np.zeros((E, self.K - k, self.dynamics.m))
+        rob = np.zeros(E)
+        rescued = np.zeros(E, dtype=bool)
+        for e in range(E):
+            key = id(draws[e]) if draws else e
+            cached = self._cache.get(key)
+            on_plan = (cached is not None and cached.states.shape[0] == self.K + 1
+                       and np.allclose(cached.states[: k + 1], hist[e], rtol=1e-9, atol=1e-9))
+            if not on_plan:
+                prev_u = cached.result.controls[:k] if cached is not None and k else None
+                result = solve_milp(self.spec, self.dynamics, hist[e], settings=self.settings, bounds=self.bounds,
+                                    horizon_steps=self.K, history_controls=prev_u)
+                self.solves += 1
+                cached = self._cache[key] = _Cached(result.states, result)
+                rescued[e] = k > 0
+            controls[e] = cached.result.controls[k:]
+            rob[e] = cached.result.robustness
+        as_t = lambda a: torch.as_tensor(a, dtype=self.dtype, device=self.device)  # noqa: E731
+        robustness = as_t(rob)
+        return Plan(as_t(controls), robustness, robustness > 0, torch.as_tensor(rescued))
+
+    def shift(self, controls: torch.Tensor, k_next: int) -> torch.Tensor:
+        return controls[:, 1:]
+
+    def result(self, draw: Any) -> MilpResult | None:
+        """The last solve for the episode of ``draw`` (the certificate the report shows)."""
+        cached = self._cache.get(id(draw))
+        return cached.result if cached is not None else None
+
+
+def check_milp(spec: Spec, dynamics: Dynamics) -> None:
+    """An error unless the MILP takes ``spec`` on ``dynamics``: linear model, affine predicates."""
+    require_bounded(spec)
+    _require_linear(dynamics)
+    _check_affine(spec)
+
+
+def _require_linear(dynamics: Dynamics, file: str = "<dynamics>", line: int = 1, column: int = 1) -> None:
+    if dynamics.matrices is None:
+        raise synth_error(f"method milp needs linear dynamics q' = A q + B u; the {dynamics.name} model is not "
+                          "linear (use method direct, which takes any model)", file, line, column)
+
+
+def _check_affine(spec: Spec) -> None:
+    """Every predicate affine, or an error at the first that is not (before any solve)."""
+    for node in ast.walk(spec.formula):
+        if isinstance(node, ast.Predicate):
+            affine_form(ast.BinOp("-", node.left, node.right, span=node.span), spec)
+
+
+def milp_planner(spec: Spec, dynamics: Dynamics, scenario: Scenario, *, dtype: torch.dtype,
+                 device: torch.device) -> MilpPlanner:
+    """The exact MILP planner (see the module's docstring)."""
+    return MilpPlanner(spec, dynamics, scenario, dtype=dtype, device=device)
+
