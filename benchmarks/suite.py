@@ -7,16 +7,17 @@ For each benchmark (our translation in ``specs/stlpy``, written by ``benchmarks/
   status, time and binaries;
 - ``milp`` episodes from noisy x0 (+-0.1 m, the scenario's ``[initial]``);
 - ``direct`` (the gradient planner at its defaults: AGM objective, the first solve seeded with
-  an exact MILP plan since these models are linear; state bounds are not given to it, it does
-  not take them) from the fixed x0 and from the noisy x0, and with the standard objective from
-  the noisy x0: success rate, median standard robustness against the MILP optimum, time per
-  episode, and how many episodes kept stlpy's state bounds anyway;
+  an exact MILP plan since these models are linear; without stlpy's state bounds unless
+  ``--direct-state-bounds``) from the fixed x0 and from the noisy x0, and with the standard
+  objective from the noisy x0: success rate, median standard robustness against the MILP optimum,
+  time per episode, and how many episodes kept stlpy's state bounds;
 - stlpy's own solver where it runs here (``ScipyGradientSolver``: SLSQP without control or state
   bounds; its MICP solvers need Gurobi or Drake), its plan re-evaluated by stlc with the bounds
   checked; and, with ``--check``, the translation against stlpy's robustness on random traces.
 
     python benchmarks/suite.py                       # everything (about an hour at the defaults)
     python benchmarks/suite.py --only reach_avoid --episodes 3 --time-limit 60
+    python benchmarks/suite.py --direct-only --direct-state-bounds --episodes 5 --out benchmarks/results/suite_direct_bounds.md
 
 Results: ``benchmarks/results/suite.md`` (and ``suite.json``).
 """
@@ -173,6 +174,11 @@ def stlpy_gradient(name: str) -> dict:
 def run(name: str, args) -> dict:
     out: dict = {"benchmark": name}
     linear = name in LINEAR
+    drop = not args.direct_state_bounds
+    if args.direct_only:
+        out["direct_noisy"] = episodes(_config(name, method="direct", semantics="agm", drop_state_bounds=drop),
+                                       args.episodes)
+        return out
     if linear:
         out["milp_fixed"] = [milp_fixed(name, enc, args.time_limit if enc == "fewer" else args.bigm_time_limit)
                              for enc in args.encodings]
@@ -183,11 +189,11 @@ def run(name: str, args) -> dict:
         except StlError as exc:
             out["milp_refused"] = str(exc).splitlines()[0]
     out["direct_fixed"] = episodes(_config(name, method="direct", semantics="agm", fixed=True,
-                                           drop_state_bounds=True), 1)
-    out["direct_noisy"] = episodes(_config(name, method="direct", semantics="agm", drop_state_bounds=True),
+                                           drop_state_bounds=drop), 1)
+    out["direct_noisy"] = episodes(_config(name, method="direct", semantics="agm", drop_state_bounds=drop),
                                    args.episodes)
     out["direct_standard_noisy"] = episodes(_config(name, method="direct", semantics="standard",
-                                                    drop_state_bounds=True), args.episodes)
+                                                    drop_state_bounds=drop), args.episodes)
     if args.stlpy:
         try:
             out["stlpy_gradient"] = stlpy_gradient(name)
@@ -200,6 +206,21 @@ def run(name: str, args) -> dict:
 
 def _f(v, fmt=".3f") -> str:
     return "-" if v is None or (isinstance(v, float) and math.isnan(v)) else format(v, fmt)
+
+
+def direct_table(rows: list[dict], args) -> str:
+    lines = ["# stlpy's planning benchmarks: stlc direct (AGM objective) with stlpy's state bounds", "",
+             f"`python benchmarks/suite.py {' '.join(sys.argv[1:])}` on this machine (2-core CPU); "
+             f"{args.episodes} episodes from the scenario's x0 +- 0.1 m; standard robustness of the executed "
+             "trajectories.", "",
+             "| benchmark | success | median robustness | smallest | s/episode | episodes within the state bounds |",
+             "|---|---|---|---|---|---|"]
+    for r in rows:
+        d = r["direct_noisy"]
+        lines.append(f"| {r['benchmark']} | {d['success_rate']:.0%} | {_f(d['median_standard_robustness'])} | "
+                     f"{_f(d['min_standard_robustness'])} | {_f(d['median_episode_seconds'], '.2f')} | "
+                     f"{_f(d['state_bounds_kept'], '.0%')} |")
+    return "\n".join(lines) + "\n"
 
 
 def table(rows: list[dict], args) -> str:
@@ -249,6 +270,10 @@ def main() -> None:
     parser.add_argument("--encodings", nargs="*", default=["fewer", "bigm"], choices=["fewer", "bigm"])
     parser.add_argument("--no-stlpy", dest="stlpy", action="store_false", help="skip stlpy's solver and the check")
     parser.add_argument("--check", action="store_true", help="compare the translation with stlpy's robustness")
+    parser.add_argument("--direct-state-bounds", action="store_true",
+                        help="give direct stlpy's state bounds (by default it runs without them, as stlpy's "
+                             "gradient solver does)")
+    parser.add_argument("--direct-only", action="store_true", help="only direct (AGM) from the noisy x0")
     parser.add_argument("--out", default=str(ROOT / "benchmarks" / "results" / "suite.md"))
     args = parser.parse_args()
     torch.set_num_threads(1)
@@ -264,7 +289,7 @@ def main() -> None:
         t0 = time.perf_counter()
         rows.append(run(name, args))
         print(f"{name}: {time.perf_counter() - t0:.0f} s", json.dumps(rows[-1]), flush=True)
-    text = table(rows, args)
+    text = direct_table(rows, args) if args.direct_only else table(rows, args)
     Path(args.out).write_text(text, encoding="utf-8")
     Path(args.out).with_suffix(".json").write_text(json.dumps(rows, indent=1), encoding="utf-8")
     print(text)

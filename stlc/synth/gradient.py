@@ -77,7 +77,8 @@ class GradientPlanner:
         hist = history.detach().cpu().numpy().astype(float)
         out = torch.zeros(hist.shape[0], steps, self.dynamics.m, dtype=self.dtype)
         for e in range(hist.shape[0]):
-            result = solve_milp(self.spec, self.dynamics, hist[e, : k + 1], settings=settings, horizon_steps=self.K)
+            result = solve_milp(self.spec, self.dynamics, hist[e, : k + 1], settings=settings, horizon_steps=self.K,
+                                bounds=self.scenario.bounds)
             if result.status in ("optimal", "time_limit") and math.isfinite(result.objective):
                 out[e] = torch.as_tensor(result.controls[k: k + steps], dtype=self.dtype)
         return out.to(self.device)
@@ -189,11 +190,19 @@ def quadratic_cost(scenario: Scenario, dynamics: Dynamics) -> QuadraticCost | No
     return QuadraticCost(*mats)
 
 
+def state_bounds(scenario: Scenario, dynamics: Dynamics) -> np.ndarray | None:
+    """The scenario's ``[bounds]`` on states as an ``(n, 2)`` array, or None without any."""
+    if not any(name in scenario.bounds for name in dynamics.state_names):
+        return None
+    return np.array([scenario.bounds.get(name, (-math.inf, math.inf)) for name in dynamics.state_names])
+
+
 def direct_planner(spec: Spec, dynamics: Dynamics, scenario: Scenario, *, dtype: torch.dtype,
                    device: torch.device) -> GradientPlanner:
     """Pb. 2.A: the rest of the horizon, re-planned at every step."""
     problem = DirectProblem(spec, dynamics, semantics=scenario.semantics, lam=scenario.lam,
-                            margin=scenario.solver.margin, quadratic=quadratic_cost(scenario, dynamics))
+                            margin=scenario.solver.margin, quadratic=quadratic_cost(scenario, dynamics),
+                            state_bounds=state_bounds(scenario, dynamics))
     return GradientPlanner(problem, spec, dynamics, scenario, dtype=dtype, device=device)
 
 

@@ -232,7 +232,8 @@ class DirectProblem:
     """Pb. 2.A: at step ``k``, plan ``u_k .. u_{K-1}`` with the history ``q_0 .. q_k`` fixed."""
 
     def __init__(self, spec: Spec, dynamics: Dynamics, *, semantics: str = "agm", lam: float = 0.0,
-                 horizon_steps: int | None = None, margin: float = 0.0, quadratic: "QuadraticCost | None" = None):
+                 horizon_steps: int | None = None, margin: float = 0.0, quadratic: "QuadraticCost | None" = None,
+                 state_bounds: "np.ndarray | None" = None, penalty: float = 10.0):
         self.spec = spec
         self.dynamics = dynamics
         self.robustness = _robustness(spec, semantics, margin)
@@ -242,6 +243,10 @@ class DirectProblem:
                               f"{self.robustness.horizon} and at least 1")
         self.lam = lam
         self.quadratic = quadratic
+        #: (n, 2) bounds on the planned states (-inf/inf where none): a plan outside them is infeasible
+        #: and pays ``penalty`` per unit of excess, so that the best start keeps them when any does
+        self.state_bounds = None if state_bounds is None else torch.as_tensor(state_bounds, dtype=torch.float64)
+        self.penalty = penalty
         self.index = state_to_spec_index(spec, dynamics, self.robustness.used)
         self._identity = bool((self.index == torch.arange(self.index.numel())).all())
 
@@ -270,12 +275,17 @@ class DirectProblem:
             value = rho - self.lam * _cost(u) if self.lam else rho
             if self.quadratic is not None:
                 value = value - self.quadratic(states[:, 1:], u)
-            return value, rho, torch.ones_like(rho, dtype=torch.bool)
+            if self.state_bounds is None:
+                return value, rho, torch.ones_like(rho, dtype=torch.bool)
+            bounds = self.state_bounds.to(dtype=states.dtype, device=states.device)
+            planned = states[:, 1:]
+            excess = ((bounds[:, 0] - planned).clamp(min=0) + (planned - bounds[:, 1]).clamp(min=0)).sum(dim=(1, 2))
+            return value - self.penalty * excess, rho, excess <= 1e-9
 
         return evaluate
 
     def satisfied(self, solution: Solution) -> torch.Tensor:
-        return solution.robustness > 0
+        return solution.feasible & (solution.robustness > 0)
 
 
 class MpcProblem:

@@ -284,14 +284,14 @@ class Synthesizer:
 
     def _bounded_controls(self, dyn: Dynamics) -> Dynamics:
         """The model with the scenario's ``[bounds]`` on controls narrowing its control box; state
-        bounds are for planners that take them (milp), an error for the others."""
+        bounds are for planners that take them (milp, direct), an error for the others."""
         sc = self.scenario
         method = self._method_name()
         for name, (lo, hi) in sc.bounds.items():
             where = sc.where("bounds", name)
             if name in dyn.state_names:
-                if method != "milp":
-                    raise synth_error(f"[bounds] '{name}': bounds on states are enforced by method milp only; "
+                if method not in ("milp", "direct"):
+                    raise synth_error(f"[bounds] '{name}': bounds on states are enforced by methods milp and direct; "
                                       f"method {method} does not take them", sc.path, *where)
             elif name not in dyn.control_names:
                 raise synth_error(f"[bounds] '{name}' is neither a state nor a control of the {dyn.name} dynamics "

@@ -211,8 +211,8 @@ def test_bounds_on_unknown_names_and_on_states_under_direct_are_errors(tmp_path:
     base = SCENARIO.replace("[bounds]\nvx = [-0.6, 0.6]\n", "")
     with pytest.raises(StlSynthError, match="neither a state nor a control"):
         SynthConfig.from_files(_write(tmp_path, SPEC, base + "[bounds]\nspeed = [0, 1]\n")).build()
-    with pytest.raises(StlSynthError, match="enforced by method milp only"):
-        SynthConfig.from_files(_write(tmp_path, SPEC, base.replace('"milp"', '"direct"')
+    with pytest.raises(StlSynthError, match="enforced by methods milp and direct"):
+        SynthConfig.from_files(_write(tmp_path, SPEC, base.replace('"milp"', '"mpc"')
                                       + "[bounds]\nx = [0, 1]\n")).build()
     narrowed = SynthConfig.from_files(_write(tmp_path, SPEC, base.replace('"milp"', '"direct"')
                                              + "[bounds]\nax = [-0.2, 0.3]\n")).build()
@@ -289,3 +289,16 @@ def test_quadratic_costs_enter_the_direct_objective_and_milp_refuses_costs(tmp_p
     with pytest.raises(StlSynthError, match="milp maximises the standard robustness alone.*lambda") as info:
         SynthConfig.from_files(_write(tmp_path, SPEC, "lambda = 0.1\n" + SCENARIO)).build()
     assert "p.toml:1:" in str(info.value)
+
+
+@pytest.mark.parametrize("guess", ["auto", "off"])
+def test_direct_keeps_state_bounds_on_its_plans(tmp_path: Path, guess: str) -> None:
+    bounded = DIRECT + "[bounds]\nvx = [-0.35, 0.35]\n" + f"[solver]\nmilp_guess = \"{guess}\"\n"
+    synth = SynthConfig.from_files(_write(tmp_path, SPEC, bounded)).build()
+    free = SynthConfig.from_files(_write(tmp_path, SPEC, DIRECT)).build()
+    results, summary = synth.run(3, seed=2)
+    assert summary.success_rate == 1.0
+    for r in results:
+        assert np.abs(r.states[:, 2]).max() <= 0.35 + 1e-9
+    unbounded, _ = free.run(3, seed=2)
+    assert max(np.abs(r.states[:, 2]).max() for r in unbounded) > 0.35  # the bound binds: it changed the plans
