@@ -4,8 +4,6 @@ from __future__ import annotations
 
 from typing import Any
 
-import numpy as np
-
 import click
 
 __all__ = ["command", "ProgressView", "episodes_table", "eval_table"]
@@ -71,6 +69,8 @@ def _certificate_rows(results: list) -> list[tuple[str, str]]:
     certs = [r.certificate for r in results if r.certificate is not None]
     if not certs:
         return []
+    import numpy as np
+
     optimal = sum(c["status"] == "optimal" for c in certs)
     gaps = [c["gap"] for c in certs if isinstance(c["gap"], (int, float))]
     bounds = [c["bound"] for c in certs if isinstance(c["bound"], (int, float))]
