@@ -21,7 +21,7 @@ from ..parse.check import Spec
 from .dynamics import Dynamics
 from .guesses import TourSteering, goals_of, tours_of
 from .methods import Plan
-from .milp import check_milp, solve_milp
+from .milp import bounds_array, check_milp, solve_milp
 from .reference import DirectProblem, MpcProblem, PlanOptimizer, QuadraticCost, Solution, synth_error
 from .scenario import MilpSettings, Scenario
 
@@ -190,19 +190,12 @@ def quadratic_cost(scenario: Scenario, dynamics: Dynamics) -> QuadraticCost | No
     return QuadraticCost(*mats)
 
 
-def state_bounds(scenario: Scenario, dynamics: Dynamics) -> np.ndarray | None:
-    """The scenario's ``[bounds]`` on states as an ``(n, 2)`` array, or None without any."""
-    if not any(name in scenario.bounds for name in dynamics.state_names):
-        return None
-    return np.array([scenario.bounds.get(name, (-math.inf, math.inf)) for name in dynamics.state_names])
-
-
 def direct_planner(spec: Spec, dynamics: Dynamics, scenario: Scenario, *, dtype: torch.dtype,
                    device: torch.device) -> GradientPlanner:
     """Pb. 2.A: the rest of the horizon, re-planned at every step."""
     problem = DirectProblem(spec, dynamics, semantics=scenario.semantics, lam=scenario.lam,
                             margin=scenario.solver.margin, quadratic=quadratic_cost(scenario, dynamics),
-                            state_bounds=state_bounds(scenario, dynamics))
+                            state_bounds=bounds_array(dynamics.state_names, scenario.bounds))
     return GradientPlanner(problem, spec, dynamics, scenario, dtype=dtype, device=device)
 
 

@@ -51,7 +51,7 @@ from .reference import require_bounded, state_to_spec_index, synth_error
 from .scenario import MilpSettings, Scenario
 
 __all__ = ["MilpResult", "MilpPlanner", "milp_planner", "solve_milp", "check_milp", "affine_form", "reachable_boxes",
-           "dynamics_rollout", "ENCODINGS"]
+           "dynamics_rollout", "bounds_array", "ENCODINGS"]
 
 ENCODINGS = ("fewer", "bigm")
 #: How each solver takes a time limit (seconds) and a relative gap; others run without them.
@@ -263,10 +263,6 @@ class _Encoder:
         self._memo: dict[tuple[int, int, bool], _Value] = {}
         self._forms: dict[int, tuple[np.ndarray, float]] = {}
 
-    @property
-    def binaries(self) -> int:
-        return self.program.binaries
-
     # -- predicates
     def _form(self, node: ast.Predicate) -> tuple[np.ndarray, float]:
         """The predicate's robustness ``a . q + c`` in the states."""
@@ -449,7 +445,7 @@ def reachable_boxes(A: np.ndarray, B: np.ndarray, history: np.ndarray, K: int, u
     return out
 
 
-def _bounds_array(names: Sequence[str], bounds: dict[str, tuple[float, float]]) -> np.ndarray | None:
+def bounds_array(names: Sequence[str], bounds: dict[str, tuple[float, float]]) -> np.ndarray | None:
     if not any(n in bounds for n in names):
         return None
     return np.array([bounds.get(n, (-math.inf, math.inf)) for n in names], dtype=float)
@@ -476,10 +472,10 @@ def solve_milp(spec: Spec, dynamics: Dynamics, history: np.ndarray, *, settings:
     if history.shape[1] != n or not 0 <= k < K:
         raise ValueError(f"history has shape {history.shape}; expected (k + 1, {n}) with k < K = {K}")
     bounds = dict(bounds or {})
-    state_bounds = _bounds_array(dynamics.state_names, bounds)
+    state_bounds = bounds_array(dynamics.state_names, bounds)
     u_low = np.array(dynamics.u_low, dtype=float)
     u_high = np.array(dynamics.u_high, dtype=float)
-    control_bounds = _bounds_array(dynamics.control_names, bounds)
+    control_bounds = bounds_array(dynamics.control_names, bounds)
     if control_bounds is not None:
         u_low, u_high = np.maximum(u_low, control_bounds[:, 0]), np.minimum(u_high, control_bounds[:, 1])
     index = state_to_spec_index(spec, dynamics, robustness.used).tolist()
@@ -593,17 +589,11 @@ def _bound(problem, info, solver: str, value: float, constant: bool) -> float:
 # ----------------------------------------------------------------------------- the planner
 
 
-@dataclass
-class _Cached:
-    states: np.ndarray
-    result: MilpResult
-
-
 class MilpPlanner:
     """``Planner`` for method ``milp``: one MILP per episode at step 0; a re-plan (with the history
     fixed) only at a step where the executed states left the plan (a disturbance, a CBF correction).
 
-    ``details[e]`` is the last solve's ``MilpResult`` for each episode of the batch last planned.
+    ``result(draw)`` is the last solve of the episode of ``draw``: its certificate.
     """
 
     def __init__(self, spec: Spec, dynamics: Dynamics, scenario: Scenario, *, dtype: torch.dtype,
@@ -625,7 +615,7 @@ class MilpPlanner:
         self.K = max(robustness.horizon, 1)
         self.index = state_to_spec_index(spec, dynamics, robustness.used)
         _check_affine(spec)
-        self._cache: dict[int, _Cached] = {}
+        self._cache: dict[int, MilpResult] = {}  # by episode (its draw), the last solve
         self.solves = 0
 
     def to_spec(self, states: torch.Tensor) -> torch.Tensor:
@@ -645,14 +635,14 @@ class MilpPlanner:
             on_plan = (cached is not None and cached.states.shape[0] == self.K + 1
                        and np.allclose(cached.states[: k + 1], hist[e], rtol=1e-9, atol=1e-9))
             if not on_plan:
-                prev_u = cached.result.controls[:k] if cached is not None and k else None
-                result = solve_milp(self.spec, self.dynamics, hist[e], settings=self.settings, bounds=self.bounds,
-                                    horizon_steps=self.K, history_controls=prev_u)
+                prev_u = cached.controls[:k] if cached is not None and k else None
+                cached = self._cache[key] = solve_milp(self.spec, self.dynamics, hist[e], settings=self.settings,
+                                                       bounds=self.bounds, horizon_steps=self.K,
+                                                       history_controls=prev_u)
                 self.solves += 1
-                cached = self._cache[key] = _Cached(result.states, result)
                 rescued[e] = k > 0
-            controls[e] = cached.result.controls[k:]
-            rob[e] = cached.result.robustness
+            controls[e] = cached.controls[k:]
+            rob[e] = cached.robustness
         as_t = lambda a: torch.as_tensor(a, dtype=self.dtype, device=self.device)  # noqa: E731
         robustness = as_t(rob)
         return Plan(as_t(controls), robustness, robustness > 0, torch.as_tensor(rescued))
@@ -662,8 +652,7 @@ class MilpPlanner:
 
     def result(self, draw: Any) -> MilpResult | None:
         """The last solve for the episode of ``draw`` (the certificate the report shows)."""
-        cached = self._cache.get(id(draw))
-        return cached.result if cached is not None else None
+        return self._cache.get(id(draw))
 
 
 def check_milp(spec: Spec, dynamics: Dynamics) -> None:

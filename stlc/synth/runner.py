@@ -241,11 +241,10 @@ class Synthesizer:
         require_bounded(self.spec)
         self.device = torch.device(device) if device is not None else torch.device("cpu")
         self.dtype = dtype
-        self._method = method
+        self.method = method or scenario.method
         self.dynamics = dynamics if isinstance(dynamics, Dynamics) else self._make_dynamics(dynamics)
         self.dynamics = self._bounded_controls(self.dynamics)
         self.spec = resolve_durations(self.spec, self.dynamics.dt)  # intervals in seconds: steps of dt
-        self.method = method or scenario.method
         line, column = scenario.where("", "method") if method is None else (0, 0)
         self.planner = get_method(self.method, scenario.path if method is None else "--method", line,
                                   column).planner(self.spec, self.dynamics, scenario, dtype=dtype, device=self.device)
@@ -286,7 +285,7 @@ class Synthesizer:
         """The model with the scenario's ``[bounds]`` on controls narrowing its control box; state
         bounds are for planners that take them (milp, direct), an error for the others."""
         sc = self.scenario
-        method = self._method_name()
+        method = self.method
         for name, (lo, hi) in sc.bounds.items():
             where = sc.where("bounds", name)
             if name in dyn.state_names:
@@ -309,9 +308,6 @@ class Synthesizer:
                                       *sc.where("bounds", name))
                 low[i], high[i] = lo, hi
         return dyn.with_bounds(low, high)
-
-    def _method_name(self) -> str:
-        return self._method or self.scenario.method
 
     def to_spec(self, states: torch.Tensor) -> torch.Tensor:
         """States ``(..., n)`` as the spec's signals, in the document's order."""
