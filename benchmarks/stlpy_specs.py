@@ -1,10 +1,16 @@
-"""Write stlpy's six planning benchmarks (and its nonlinear reach-avoid) as stlc specs and scenarios.
+"""Write stlpy's six planning benchmarks (and its nonlinear reach-avoid) as stlc specs and scenarios,
+and our unicycle variants of three of them.
 
 Our own translation, from stlpy 0.3.0's ``stlpy/benchmarks`` and ``examples`` (geometry, horizons,
 initial states, control and state bounds): ``specs/stlpy/NAME.stl`` and ``NAME.toml``. The random
 geometry of 'random multi-target' (seed 0) and 'stepping stones' (seed 1) is drawn with numpy's
 legacy generator in stlpy's order, so the numbers are the same as stlpy's. ``benchmarks/suite.py
 --check`` compares the translation with stlpy's own robustness on random trajectories.
+
+The variants ``unicycle_NAME`` (ours, not stlpy's) keep a benchmark's geometry, horizon and x0 and
+replace its double integrator with a unicycle (dt = 1, v in [0, 2] per step, omega in [-1.5, 1.5]
+rad per step, heading 0 at the start): the same long ``always`` constraints on a nonlinear model,
+where the exact MILP does not apply.
 
     python benchmarks/stlpy_specs.py            # (re)write specs/stlpy/
 """
@@ -166,6 +172,31 @@ workspace = [0, 10, 0, 10]
 """
 
 
+#: stlpy's benchmarks that get a unicycle variant (ours), with their scenarios' solver settings
+UNICYCLE_VARIANTS = {"either_or": "", "narrow_passage": "",
+                     "door_puzzle": "[solver]\nmilp_guess_seconds = 120   # the linearised MILPs need ~60-90 s here\n"}
+
+
+def write_unicycle(b: Benchmark, out: Path) -> None:
+    """Our variant of ``b``: its spec over ``x, y, theta`` and a unicycle scenario for method direct."""
+    text = (out / f"{b.name}.stl").read_text(encoding="utf-8")
+    body = text.split("\n\nsignal x, y, vx, vy\n", 1)[1]
+    (out / f"unicycle_{b.name}.stl").write_text(
+        f"# Our unicycle variant of stlpy's '{b.title}' benchmark (benchmarks/stlpy_specs.py): its geometry,\n"
+        "# horizon and x0 with a unicycle (x, y, theta) instead of the double integrator.\n\n"
+        f"signal x, y, theta\n{body}", encoding="utf-8")
+    x0 = dict(zip(("x", "y"), b.x0))
+    lines = [f"# Our unicycle variant of stlpy's '{b.title}': method direct (the model is not linear).",
+             f'name = "unicycle_{b.name}"', f'spec = "{b.name}"', 'method = "direct"', 'semantics = "agm"', "",
+             "[dynamics]", 'name = "unicycle"', "low = [0, -1.5]", "high = [2, 1.5]", "",
+             "[initial]", *(f"{k} = [{_num(v - 0.1)}, {_num(v + 0.1)}]" for k, v in x0.items()), "",
+             "[bounds]   # the workspace", *(f"{k} = [{_num(lo)}, {_num(hi)}]" for k, (lo, hi) in b.state_bounds.items()
+                                            if k in ("x", "y")), ""]
+    if UNICYCLE_VARIANTS[b.name]:
+        lines.append(UNICYCLE_VARIANTS[b.name])
+    (out / f"unicycle_{b.name}.toml").write_text("\n".join(lines).rstrip("\n") + "\n", encoding="utf-8")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--out", default=str(OUT))
@@ -174,9 +205,11 @@ def main() -> None:
     out.mkdir(parents=True, exist_ok=True)
     for b in benchmarks():
         write_linear(b, out)
+        if b.name in UNICYCLE_VARIANTS:
+            write_unicycle(b, out)
     (out / "nonlinear_reach_avoid.stl").write_text(NONLINEAR, encoding="utf-8")
     (out / "nonlinear_reach_avoid.toml").write_text(NONLINEAR_TOML, encoding="utf-8")
-    print(f"wrote {len(benchmarks()) + 1} specs and scenarios to {out}")
+    print(f"wrote {len(benchmarks()) + 1 + len(UNICYCLE_VARIANTS)} specs and scenarios to {out}")
 
 
 if __name__ == "__main__":

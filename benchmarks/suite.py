@@ -18,6 +18,11 @@ For each benchmark (our translation in ``specs/stlpy``, written by ``benchmarks/
     python benchmarks/suite.py                       # everything (about an hour at the defaults)
     python benchmarks/suite.py --only reach_avoid --episodes 3 --time-limit 60
     python benchmarks/suite.py --direct-only --direct-state-bounds --episodes 5 --out benchmarks/results/suite_direct_bounds.md
+    python benchmarks/suite.py --unicycle --episodes 5 --out benchmarks/results/suite_unicycle.md
+
+``--unicycle`` runs our unicycle variants (``specs/stlpy/unicycle_*``: stlpy's geometry on a
+nonlinear model) with direct, with and without its MILP seeds (``[solver] milp_guess``: for a
+nonlinear model, MILPs of its linearisation where a first solve's rescue fails).
 
 Results: ``benchmarks/results/suite.md`` (and ``suite.json``).
 """
@@ -46,10 +51,11 @@ from stlc.synth.milp import solve_milp  # noqa: E402
 SPECS = ROOT / "specs" / "stlpy"
 LINEAR = ("reach_avoid", "either_or", "narrow_passage", "random_multitarget", "door_puzzle", "stepping_stones")
 ALL = (*LINEAR, "nonlinear_reach_avoid")
+UNICYCLE = ("unicycle_either_or", "unicycle_narrow_passage", "unicycle_door_puzzle")  # ours: stlpy's geometry
 
 
 def _config(name: str, method: str | None = None, semantics: str | None = None, fixed: bool = False,
-            drop_state_bounds: bool = False, time_limit: float | None = None):
+            drop_state_bounds: bool = False, time_limit: float | None = None, milp_guess: str | None = None):
     """The benchmark's synthesizer: its scenario, optionally with x0 fixed at the centre of its
     range, another method or semantics, no state bounds, or another MILP time limit."""
     from stlc.synth.runner import Synthesizer
@@ -66,6 +72,8 @@ def _config(name: str, method: str | None = None, semantics: str | None = None, 
         changes["bounds"] = {k: v for k, v in base.bounds.items() if k not in states}
     if time_limit is not None:
         changes["milp"] = dataclasses.replace(base.milp, time_limit=time_limit)
+    if milp_guess is not None:
+        changes["solver"] = dataclasses.replace(base.solver, milp_guess=milp_guess)
     return Synthesizer(cfg.document(), dataclasses.replace(base, **changes), method=method)
 
 
@@ -85,7 +93,7 @@ def episodes(synth, count: int, seed: int = 0) -> dict:
     t0 = time.perf_counter()
     results, summary = synth.run(count, seed=seed, batch=min(count, 32))
     rob = [r.robustness["standard"] for r in results]
-    return {"episodes": count, "success_rate": summary.success_rate,
+    return {"episodes": count, "success_rate": summary.success_rate, "rescues": summary.rescues,
             "median_standard_robustness": float(np.median(rob)), "min_standard_robustness": float(np.min(rob)),
             "median_episode_seconds": summary.median_episode_seconds, "total_seconds": time.perf_counter() - t0,
             "state_bounds_kept": _bounds_kept(synth, results)}
@@ -204,6 +212,27 @@ def run(name: str, args) -> dict:
     return out
 
 
+def run_unicycle(name: str, args) -> dict:
+    return {"benchmark": name, "direct_noisy": episodes(_config(name), args.episodes),
+            "direct_noisy_without_seed": episodes(_config(name, milp_guess="off"), args.episodes)}
+
+
+def unicycle_table(rows: list[dict], args) -> str:
+    lines = ["# Our unicycle variants of stlpy's benchmarks: stlc direct with and without its MILP seeds", "",
+             f"`python benchmarks/suite.py {' '.join(sys.argv[1:])}` on this machine (2-core CPU); "
+             f"{args.episodes} episodes from the scenario's x0 +- 0.1 m; standard robustness of the executed "
+             "trajectories. 'seeded': the default `milp_guess = \"auto\"` (for this nonlinear model, MILPs of its "
+             "linearisation where a first solve's rescue fails); 'without': `milp_guess = \"off\"`.", "",
+             "| benchmark | seeded: success | median robustness | s/episode | without: success | median robustness "
+             "| s/episode |", "|---|---|---|---|---|---|---|"]
+    for r in rows:
+        a, b = r["direct_noisy"], r["direct_noisy_without_seed"]
+        lines.append(f"| {r['benchmark']} | {a['success_rate']:.0%} | {_f(a['median_standard_robustness'])} | "
+                     f"{_f(a['median_episode_seconds'], '.1f')} | {b['success_rate']:.0%} | "
+                     f"{_f(b['median_standard_robustness'])} | {_f(b['median_episode_seconds'], '.1f')} |")
+    return "\n".join(lines) + "\n"
+
+
 def _f(v, fmt=".3f") -> str:
     return "-" if v is None or (isinstance(v, float) and math.isnan(v)) else format(v, fmt)
 
@@ -263,7 +292,9 @@ def table(rows: list[dict], args) -> str:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--only", nargs="*", choices=ALL, default=None)
+    parser.add_argument("--only", nargs="*", choices=(*ALL, *UNICYCLE), default=None)
+    parser.add_argument("--unicycle", action="store_true", help="our unicycle variants: direct with and without "
+                                                                 "its MILP seeds")
     parser.add_argument("--episodes", type=int, default=10)
     parser.add_argument("--time-limit", type=float, default=300.0, help="seconds per MILP solve (fewer)")
     parser.add_argument("--bigm-time-limit", type=float, default=300.0, help="seconds per MILP solve (bigm)")
@@ -285,11 +316,12 @@ def main() -> None:
             print("stlpy is not installed (pip install stlpy): its solver and the check are skipped")
             args.stlpy = False
     rows = []
-    for name in args.only or ALL:
+    for name in args.only or (UNICYCLE if args.unicycle else ALL):
         t0 = time.perf_counter()
-        rows.append(run(name, args))
+        rows.append(run_unicycle(name, args) if args.unicycle else run(name, args))
         print(f"{name}: {time.perf_counter() - t0:.0f} s", json.dumps(rows[-1]), flush=True)
-    text = direct_table(rows, args) if args.direct_only else table(rows, args)
+    text = (unicycle_table(rows, args) if args.unicycle else direct_table(rows, args) if args.direct_only
+            else table(rows, args))
     Path(args.out).write_text(text, encoding="utf-8")
     Path(args.out).with_suffix(".json").write_text(json.dumps(rows, indent=1), encoding="utf-8")
     print(text)

@@ -21,7 +21,7 @@ from ..parse.check import Spec
 from .dynamics import Dynamics
 from .guesses import TourSteering, goals_of, tours_of
 from .methods import Plan
-from .milp import bounds_array, check_milp, solve_milp
+from .milp import bounds_array, check_milp, solve_linearised, solve_milp
 from .reference import DirectProblem, MpcProblem, PlanOptimizer, QuadraticCost, Solution, synth_error
 from .scenario import MilpSettings, Scenario
 
@@ -35,17 +35,21 @@ class GradientPlanner:
                  *, dtype: torch.dtype, device: torch.device):
         self.problem = problem
         self.spec, self.scenario = spec, scenario
-        self.milp_guess = isinstance(problem, DirectProblem) and _milp_guess_wanted(spec, dynamics, scenario)
+        #: "exact" (linear model: MILP plans seed the first solves and rescues), "linearised"
+        #: (nonlinear model: rescues start from MILPs of its linearisation along the best plan), or None
+        self.milp_seed = _milp_seed(spec, dynamics, scenario) if isinstance(problem, DirectProblem) else None
+        self.milp_guess = self.milp_seed == "exact"
         self.dynamics = dynamics
         self.settings = scenario.solver
         self.dtype, self.device = dtype, device
         self.K = problem.K
+        self.reads_controls = problem.signals.reads_controls  # the spec has predicates on inputs
         self.optimizer = PlanOptimizer(dynamics, lr=self.settings.learning_rate, patience=self.settings.patience)
-        self.tours = tours_of(goals_of(spec))
+        self.tours = tours_of(goals_of(spec, states=dynamics.state_names))
         self.steering = TourSteering(spec, dynamics, self.tours, problem.index)
 
-    def to_spec(self, states: torch.Tensor) -> torch.Tensor:
-        return self.problem.to_spec(states)
+    def to_spec(self, states: torch.Tensor, controls: torch.Tensor | None = None) -> torch.Tensor:
+        return self.problem.to_spec(states, controls)
 
     def guesses(self, history: torch.Tensor, k: int, steps: int, warm: torch.Tensor | None, draws: list,
                 total: int, exact: torch.Tensor | None = None) -> torch.Tensor:
@@ -69,25 +73,46 @@ class GradientPlanner:
             parts.append(lo + (hi - lo) * rand)
         return torch.cat(parts, dim=1)
 
-    def exact_guess(self, history: torch.Tensor, k: int, steps: int) -> torch.Tensor:
+    def exact_guess(self, history: torch.Tensor, k: int, steps: int, past_controls: torch.Tensor | None = None
+                    ) -> torch.Tensor:
         """``(E, steps, m)``: each episode's MILP plan of the standard robustness from its history,
         within the time limit for guesses (the solver's best plan so far; zeros where it has none)."""
         st = self.settings
         settings = MilpSettings(solver=self.scenario.milp.solver, time_limit=st.milp_guess_seconds, gap=1e-3)
         hist = history.detach().cpu().numpy().astype(float)
+        past = None if past_controls is None else past_controls[:, :k].detach().cpu().numpy().astype(float)
         out = torch.zeros(hist.shape[0], steps, self.dynamics.m, dtype=self.dtype)
         for e in range(hist.shape[0]):
             result = solve_milp(self.spec, self.dynamics, hist[e, : k + 1], settings=settings, horizon_steps=self.K,
-                                bounds=self.scenario.bounds)
+                                bounds=self.scenario.bounds, history_controls=None if past is None else past[e])
             if result.status in ("optimal", "time_limit") and math.isfinite(result.objective):
                 out[e] = torch.as_tensor(result.controls[k: k + steps], dtype=self.dtype)
         return out.to(self.device)
 
-    def _as_solution(self, history: torch.Tensor, k: int, controls: torch.Tensor) -> Solution:
+    def linearised_guess(self, history: torch.Tensor, k: int, nominal: torch.Tensor,
+                         past_controls: torch.Tensor | None = None) -> torch.Tensor:
+        """``(E, steps, m)``: each episode's plan from MILPs of the model linearised along its
+        ``nominal`` plan (``milp.solve_linearised``, within the time limit for guesses)."""
+        st = self.settings
+        settings = MilpSettings(solver=self.scenario.milp.solver, time_limit=st.milp_guess_seconds, gap=1e-3)
+        hist = history.detach().cpu().numpy().astype(float)
+        past = None if past_controls is None else past_controls[:, :k].detach().cpu().numpy().astype(float)
+        nominal_np = nominal.detach().cpu().numpy().astype(float)
+        out = torch.zeros_like(nominal, dtype=self.dtype, device=torch.device("cpu"))
+        for e in range(hist.shape[0]):
+            result = solve_linearised(self.spec, self.dynamics, hist[e, : k + 1], nominal_np[e], settings=settings,
+                                      bounds=self.scenario.bounds, horizon_steps=self.K,
+                                      history_controls=None if past is None else past[e],
+                                      budget_seconds=st.milp_guess_seconds)
+            out[e] = torch.as_tensor(result.controls[k:], dtype=self.dtype)
+        return out.to(self.device)
+
+    def _as_solution(self, history: torch.Tensor, k: int, controls: torch.Tensor,
+                     past_controls: torch.Tensor | None = None) -> Solution:
         """Plans ``(E, steps, m)`` evaluated as they are (an exact plan on the box's edge would be
         moved inside by the optimizer's reparametrisation; here it keeps its bang-bang controls)."""
         with torch.no_grad():
-            value, rob, ok = self.problem.evaluator(history, k, 1)(controls)
+            value, rob, ok = self.problem.evaluator(history, k, 1, past_controls)(controls)
         return Solution(controls, value, ok, rob)
 
     @staticmethod
@@ -105,40 +130,67 @@ class GradientPlanner:
         return Solution(pick(sol.controls, new.controls), pick(sol.value, new.value),
                         pick(sol.feasible, new.feasible), pick(sol.robustness, new.robustness))
 
-    def solve(self, history: torch.Tensor, k: int, warm: torch.Tensor | None, draws: list) -> tuple[Solution, torch.Tensor]:
+    def solve(self, history: torch.Tensor, k: int, warm: torch.Tensor | None, draws: list,
+              past_controls: torch.Tensor | None = None) -> tuple[Solution, torch.Tensor]:
         """The best plan of every episode, and which episodes needed a rescue solve."""
+        pc = past_controls
         st = self.settings
         steps = self.problem.steps(k)
         first = k == 0 or warm is None
-        exact = self.exact_guess(history, k, steps) if self.milp_guess and first else None
+        exact = self.exact_guess(history, k, steps, pc) if self.milp_guess and first else None
         guesses = self.guesses(history, k, steps, warm, draws, st.starts, exact)
         iters = st.iterations_first if first else st.iterations
-        sol = self.optimizer.maximize(self.problem.evaluator(history, k, guesses.shape[1]), guesses, iters)
+        sol = self.optimizer.maximize(self.problem.evaluator(history, k, guesses.shape[1], pc), guesses, iters)
         everyone = torch.arange(history.shape[0], device=sol.value.device)
         # an exact plan and its warm starts as they are: the optimizer starts guesses inside the box's
         # edge, which bends a bang-bang plan (only with exact seeds: the case studies stay as they were)
         for plan in (exact, warm if self.milp_guess else None):
             if plan is not None:
-                sol = self._better(sol, everyone, self._as_solution(history, k, plan))
+                sol = self._better(sol, everyone, self._as_solution(history, k, plan, pc))
         bad = ~self.problem.satisfied(sol)
         rescued = torch.zeros_like(bad)
         if bool(bad.any()):
             rows = bad.nonzero().squeeze(-1)
             sub_draws = [draws[i] for i in rows.tolist()]
             sub = history[rows]
+            sub_pc = None if pc is None else pc[rows]
             again_exact = (exact[rows] if exact is not None else
-                           self.exact_guess(sub, k, steps) if self.milp_guess else None)
+                           self.exact_guess(sub, k, steps, sub_pc) if self.milp_guess else None)
             again = self.guesses(sub, k, steps, sol.controls[rows], sub_draws, st.rescue_starts, again_exact)
-            extra = self.optimizer.maximize(self.problem.evaluator(sub, k, again.shape[1]), again,
+            extra = self.optimizer.maximize(self.problem.evaluator(sub, k, again.shape[1], sub_pc), again,
                                             st.rescue_iterations)
             if again_exact is not None:
-                extra = self._better(extra, torch.arange(len(rows)), self._as_solution(sub, k, again_exact))
+                extra = self._better(extra, torch.arange(len(rows)), self._as_solution(sub, k, again_exact, sub_pc))
+            if warm is not None and not self.milp_guess:  # the previous plan as it was (the ascent may bend
+                # a plan on the box's edge out of satisfaction; with exact seeds it was evaluated above)
+                extra = self._better(extra, torch.arange(len(rows)), self._as_solution(sub, k, warm[rows], sub_pc))
             sol = self._better(sol, rows, extra)
             rescued[rows] = True
+            if self.milp_seed == "linearised" and first:  # once an episode, as the exact seed
+                sol = self._linearised_rescue(sol, history, k, pc)
         return sol, rescued
 
-    def plan(self, history: torch.Tensor, k: int, warm: torch.Tensor | None, draws: list) -> Plan:
-        sol, rescued = self.solve(history, k, warm, draws)
+    def _linearised_rescue(self, sol: Solution, history: torch.Tensor, k: int,
+                           pc: torch.Tensor | None) -> Solution:
+        """For a nonlinear model, episodes whose first solve the rescue left unsatisfied: MILPs of
+        the model linearised along their best plan, then the ascent from that plan (the last resort,
+        so that the solves that already succeed cost nothing more; only in first solves, so that an
+        unsatisfiable history, as DAgger's and the guard's may be, does not pay it at every step)."""
+        bad = ~self.problem.satisfied(sol)
+        if not bool(bad.any()):
+            return sol
+        rows = bad.nonzero().squeeze(-1)
+        sub, sub_pc = history[rows], None if pc is None else pc[rows]
+        seed = self.linearised_guess(sub, k, sol.controls[rows], sub_pc)
+        starts = torch.stack([seed, sol.controls[rows]], dim=1)
+        extra = self.optimizer.maximize(self.problem.evaluator(sub, k, 2, sub_pc), starts,
+                                        self.settings.rescue_iterations)
+        extra = self._better(extra, torch.arange(len(rows)), self._as_solution(sub, k, seed, sub_pc))
+        return self._better(sol, rows, extra)
+
+    def plan(self, history: torch.Tensor, k: int, warm: torch.Tensor | None, draws: list,
+             past_controls: torch.Tensor | None = None) -> Plan:
+        sol, rescued = self.solve(history, k, warm, draws, past_controls)
         return Plan(sol.controls, sol.robustness, self.problem.satisfied(sol), rescued)
 
     def shift(self, controls: torch.Tensor, k_next: int) -> torch.Tensor:
@@ -151,21 +203,22 @@ class GradientPlanner:
         return torch.cat([rest, pad], dim=1)
 
 
-def _milp_guess_wanted(spec: Spec, dynamics: Dynamics, scenario: Scenario) -> bool:
-    """Whether the first solves start from an exact MILP plan ([solver] milp_guess)."""
+def _milp_seed(spec: Spec, dynamics: Dynamics, scenario: Scenario) -> str | None:
+    """Which MILP plans seed direct's solves ([solver] milp_guess): "exact" for a linear model,
+    "linearised" for another, None where the predicates are not affine or the choice is "off"."""
     choice = scenario.solver.milp_guess
     if choice == "off":
-        return False
+        return None
     try:
-        check_milp(spec, dynamics)
+        check_milp(spec, dynamics, linear_model=False)
     except StlSynthError as exc:
         if choice == "on":
             line, column = scenario.where("solver", "milp_guess")
             raise StlSynthError([dataclasses.replace(d, message=f"[solver] milp_guess = \"on\": {d.message}",
                                                      file=scenario.path, line=line, column=column)
                                  for d in exc.diagnostics]) from None
-        return False
-    return True
+        return None
+    return "exact" if dynamics.matrices is not None else "linearised"
 
 
 def quadratic_cost(scenario: Scenario, dynamics: Dynamics) -> QuadraticCost | None:

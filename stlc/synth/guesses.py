@@ -59,14 +59,17 @@ def _alternatives(node: ast.Node) -> list[ast.Node]:
     return [node]
 
 
-def _target(spec: Spec, node: ast.Node, points: int = 20000) -> Target | None:
-    """A state deep inside ``node`` (a formula without temporal operators), or None."""
+def _target(spec: Spec, node: ast.Node, points: int = 20000, states: tuple[str, ...] | None = None) -> Target | None:
+    """A state deep inside ``node`` (a formula without temporal operators), or None (also where
+    ``node`` reads a signal outside ``states``, the model's state names: a target on inputs is not a
+    place to steer to)."""
     if horizon(node) != 0 or any(isinstance(n, (ast.Historically, ast.Once, ast.Since, ast.Prev))
                                  for n in ast.walk(node)):
         return None
     used = signals_used(node)
     info = {s.name: s for s in spec.signals}
-    if not used or len(used) > 4 or any(not info[s].bounded for s in used):
+    if not used or len(used) > 4 or any(not info[s].bounded for s in used) or (
+            states is not None and any(s not in states for s in used)):
         return None
     per_axis = max(2, int(points ** (1.0 / len(used))))
     axes = [torch.linspace(info[s].lower, info[s].upper, per_axis, dtype=torch.float64) for s in used]
@@ -88,8 +91,9 @@ def _target(spec: Spec, node: ast.Node, points: int = 20000) -> Target | None:
     return Target(format_node(node), tuple(point), tuple(mask), alone)
 
 
-def goals_of(spec: Spec) -> list[Goal]:
-    """The visits a spec asks for, with absolute windows, in the order of their windows."""
+def goals_of(spec: Spec, states: tuple[str, ...] | None = None) -> list[Goal]:
+    """The visits a spec asks for, with absolute windows, in the order of their windows (only
+    targets over the signals ``states``, where given)."""
     goals: list[Goal] = []
 
     def visit(node: ast.Node, lo: int, hi: int, repeating: bool) -> None:
@@ -104,7 +108,7 @@ def goals_of(spec: Spec) -> list[Goal]:
         elif isinstance(node, (ast.Eventually, ast.Until)):
             a, b = node.interval.lo, node.interval.hi
             child = node.operand if isinstance(node, ast.Eventually) else node.right
-            alts = [t for t in (_target(spec, n) for n in _alternatives(child)) if t is not None]
+            alts = [t for t in (_target(spec, n, states=states) for n in _alternatives(child)) if t is not None]
             if alts:
                 goals.append(Goal(tuple(alts), lo + a, hi + b, repeating))
 

@@ -45,14 +45,18 @@ class Planner(Protocol):
     """What the synthesizer needs of a method, for one spec, dynamics and scenario."""
 
     K: int  #: the episode's length in steps
+    reads_controls: bool  #: whether the spec has predicates on inputs (then ``plan`` needs ``past_controls``)
 
-    def to_spec(self, states: "torch.Tensor") -> "torch.Tensor":
-        """States ``(..., n)`` as the spec's signals ``(..., len(spec.signals))``."""
+    def to_spec(self, states: "torch.Tensor", controls: "torch.Tensor | None" = None) -> "torch.Tensor":
+        """States ``(..., T, n)`` and, where the spec reads them, the controls ``(..., T or T - 1, m)``
+        applied at them (zero-order hold) as the spec's signals ``(..., T, len(spec.signals))``."""
 
-    def plan(self, history: "torch.Tensor", k: int, warm: "torch.Tensor | None", draws: list[Any]) -> Plan:
+    def plan(self, history: "torch.Tensor", k: int, warm: "torch.Tensor | None", draws: list[Any],
+             past_controls: "torch.Tensor | None" = None) -> Plan:
         """Plans for the episodes whose states so far are ``history (E, k + 1, n)``. ``warm`` is the
         previous step's plans moved on (``shift``), or None; ``draws`` are the episodes' random
-        draws (their ``generator`` seeds any randomness of the planner)."""
+        draws (their ``generator`` seeds any randomness of the planner); ``past_controls (E, k, m)``
+        are the controls applied so far, given where ``reads_controls``."""
 
     def shift(self, controls: "torch.Tensor", k_next: int) -> "torch.Tensor":
         """The plans made at step ``k_next - 1`` as a warm start for step ``k_next``."""

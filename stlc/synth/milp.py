@@ -1,6 +1,8 @@
 """The exact planner (method ``milp``): the standard robustness as a mixed-integer linear program.
 
-For linear dynamics ``q' = A q + B u`` and predicates affine in the states, the plan that
+For linear dynamics ``q' = A q + B u`` and predicates affine in the states and the controls
+(inputs, under the zero-order hold of ``reference.SignalMap``: the sample at step ``t`` is
+``u_t``, the last one holds ``u_{K-1}``), the plan that
 maximises the standard (min/max) robustness of the whole trajectory is the solution of a MILP.
 The formula is put in negation normal form on the fly (negations pushed to the predicates), so
 every operator is a monotone ``min`` or ``max`` of sub-formula values at given steps. Two encodings:
@@ -29,6 +31,7 @@ achievable robustness (the certificate), their gap and the solver's status.
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import math
 import os
 import sys
@@ -47,11 +50,11 @@ from ..parse import ast
 from ..parse.check import Spec
 from .dynamics import Dynamics
 from .methods import Plan
-from .reference import require_bounded, state_to_spec_index, synth_error
+from .reference import SignalMap, require_bounded, synth_error
 from .scenario import MilpSettings, Scenario
 
 __all__ = ["MilpResult", "MilpPlanner", "milp_planner", "solve_milp", "check_milp", "affine_form", "reachable_boxes",
-           "dynamics_rollout", "bounds_array", "ENCODINGS"]
+           "dynamics_rollout", "bounds_array", "linearisation", "solve_linearised", "ENCODINGS"]
 
 ENCODINGS = ("fewer", "bigm")
 #: How each solver takes a time limit (seconds) and a relative gap; others run without them.
@@ -247,50 +250,80 @@ class MilpProgram:
         return problem, (None if w.value is None else np.asarray(w.value, dtype=float)), info
 
 
-class _Encoder:
-    """The robustness of one spec at step 0 as rows of a ``MilpProgram``, over states that are
-    numbers up to step ``k`` (the history) and variables after it (``state_index(t, j)``)."""
+@dataclass(frozen=True)
+class _Samples:
+    """What a predicate reads at step ``t``: states that are numbers up to step ``k`` (the history)
+    and variables after it; controls that are numbers before ``k`` and variables from ``k`` to
+    ``K - 1`` (step ``K`` holds ``u_{K-1}``)."""
 
-    def __init__(self, spec: Spec, signal_state: dict[str, int], program: MilpProgram, history: np.ndarray,
-                 state_index, boxes: np.ndarray, encoding: str):
+    history: np.ndarray  # (k + 1, n)
+    history_controls: np.ndarray  # (k, m)
+    state_var: Any  # (t, j) -> the variable of state j at step t > k
+    control_var: Any  # (t, j) -> the variable of control j at step k <= t < K
+    boxes: np.ndarray  # (K + 1, n, 2): bounds of each state at each step
+    u_low: np.ndarray  # (m,)
+    u_high: np.ndarray
+    K: int
+
+
+class _Encoder:
+    """The robustness of one spec at step 0 as rows of a ``MilpProgram`` over ``_Samples``."""
+
+    def __init__(self, spec: Spec, signal_state: dict[str, int], signal_control: dict[str, int],
+                 program: MilpProgram, samples: _Samples, encoding: str):
         self.spec = spec
         self.signal_state = signal_state
+        self.signal_control = signal_control
         self.program = program
-        self.history = history  # (k + 1, n): the states that are numbers
-        self.state_index = state_index  # (t, j) -> the variable of state j at step t > k
-        self.boxes = boxes  # (K + 1, n, 2): bounds of each state at each step
+        self.samples = samples
         self.exact = encoding == "bigm"
         self._memo: dict[tuple[int, int, bool], _Value] = {}
         self._forms: dict[int, tuple[np.ndarray, float]] = {}
 
     # -- predicates
-    def _form(self, node: ast.Predicate) -> tuple[np.ndarray, float]:
-        """The predicate's robustness ``a . q + c`` in the states."""
+    def _form(self, node: ast.Predicate) -> tuple[np.ndarray, np.ndarray, float]:
+        """The predicate's robustness ``a . q + b . u + c`` in the states and controls."""
         got = self._forms.get(id(node))
         if got is None:
             coef, const = affine_form(ast.BinOp("-", node.left, node.right), self.spec)
             if node.op in ("<", "<="):
                 coef, const = {k: -v for k, v in coef.items()}, -const
-            a = np.zeros(self.boxes.shape[1])
+            a = np.zeros(self.samples.boxes.shape[1])
+            b = np.zeros(self.samples.u_low.shape[0])
             for name, v in coef.items():
-                a[self.signal_state[name]] += v
-            got = self._forms[id(node)] = (a, const)
+                if name in self.signal_state:
+                    a[self.signal_state[name]] += v
+                else:
+                    b[self.signal_control[name]] += v
+            got = self._forms[id(node)] = (a, b, const)
         return got
 
     def _predicate(self, node: ast.Predicate, t: int, neg: bool) -> _Value:
-        a, c = self._form(node)
+        a, b, c = self._form(node)
         if neg:
-            a, c = -a, -c
-        if t < self.history.shape[0]:
-            v = float(a @ self.history[t] + c)
-            return _Value(v, v, v)
-        nz = np.flatnonzero(a)
-        if nz.size == 0:
-            return _Value(c, c, c)
-        lo_box, hi_box = self.boxes[t, :, 0], self.boxes[t, :, 1]
-        lo = c + float(np.where(a > 0, a * lo_box, a * hi_box).sum())
-        hi = c + float(np.where(a > 0, a * hi_box, a * lo_box).sum())
-        return _Value(_Affine({self.state_index(t, int(j)): float(a[j]) for j in nz}, float(c)), lo, hi)
+            a, b, c = -a, -b, -c
+        S = self.samples
+        k = S.history.shape[0] - 1
+        tc = min(t, S.K - 1)  # the zero-order hold: the last sample holds the last control
+        const = float(c)
+        if t <= k:
+            const += float(a @ S.history[t])
+        if b.any() and tc < k:
+            const += float(b @ S.history_controls[tc])
+        coefs: dict[int, float] = {}
+        lo = hi = const
+        if t > k and a.any():
+            box_lo, box_hi = S.boxes[t, :, 0], S.boxes[t, :, 1]
+            lo += float(np.where(a > 0, a * box_lo, a * box_hi).sum())
+            hi += float(np.where(a > 0, a * box_hi, a * box_lo).sum())
+            coefs.update({S.state_var(t, int(j)): float(a[j]) for j in np.flatnonzero(a)})
+        if tc >= k and b.any():
+            lo += float(np.where(b > 0, b * S.u_low, b * S.u_high).sum())
+            hi += float(np.where(b > 0, b * S.u_high, b * S.u_low).sum())
+            coefs.update({S.control_var(tc, int(j)): float(b[j]) for j in np.flatnonzero(b)})
+        if not coefs:
+            return _Value(const, const, const)
+        return _Value(_Affine(coefs, const), lo, hi)
 
     # -- min and max
     def combine(self, kind: str, values: list[_Value]) -> _Value:
@@ -425,22 +458,29 @@ class _Encoder:
 
 
 def reachable_boxes(A: np.ndarray, B: np.ndarray, history: np.ndarray, K: int, u_low: np.ndarray,
-                    u_high: np.ndarray, state_bounds: np.ndarray | None) -> np.ndarray:
+                    u_high: np.ndarray, state_bounds: np.ndarray | None, c: np.ndarray | None = None) -> np.ndarray:
     """``(K + 1, n, 2)`` bounds of every state at every step: the history exactly, then interval
-    arithmetic on ``A q + B u`` over the control box, intersected with ``state_bounds (n, 2)``."""
-    n = A.shape[0]
+    arithmetic on ``A q + B u + c`` over the control box, intersected with ``state_bounds (n, 2)``.
+
+    ``A``, ``B``, ``c``, ``u_low`` and ``u_high`` are the same at every step, or given per planned
+    step (a leading axis of ``K - k``: a linearisation along a plan, with its trust region)."""
+    n = A.shape[-1]
     k = history.shape[0] - 1
+    steps = K - k
+    A, B = np.broadcast_to(A, (steps, n, n)), np.broadcast_to(B, (steps, n, B.shape[-1]))
+    c = np.zeros((steps, n)) if c is None else np.broadcast_to(c, (steps, n))
+    u_low, u_high = np.broadcast_to(u_low, (steps, B.shape[-1])), np.broadcast_to(u_high, (steps, B.shape[-1]))
     out = np.empty((K + 1, n, 2))
     out[: k + 1, :, 0] = out[: k + 1, :, 1] = history
-    cu, ru = (u_high + u_low) / 2, (u_high - u_low) / 2
-    c, r = history[k].astype(float), np.zeros(n)
-    for t in range(k + 1, K + 1):
-        c, r = A @ c + B @ cu, np.abs(A) @ r + np.abs(B) @ ru
-        lo, hi = c - r, c + r
+    mid, r = history[k].astype(float), np.zeros(n)
+    for s_, t in enumerate(range(k + 1, K + 1)):
+        cu, ru = (u_high[s_] + u_low[s_]) / 2, (u_high[s_] - u_low[s_]) / 2
+        mid, r = A[s_] @ mid + B[s_] @ cu + c[s_], np.abs(A[s_]) @ r + np.abs(B[s_]) @ ru
+        lo, hi = mid - r, mid + r
         if state_bounds is not None:
             lo, hi = np.maximum(lo, state_bounds[:, 0]), np.minimum(hi, state_bounds[:, 1])
             hi = np.maximum(hi, lo)  # an empty box: the bounds make the problem infeasible anyway
-            c, r = (hi + lo) / 2, (hi - lo) / 2
+            mid, r = (hi + lo) / 2, (hi - lo) / 2
         out[t, :, 0], out[t, :, 1] = lo, hi
     return out
 
@@ -451,6 +491,25 @@ def bounds_array(names: Sequence[str], bounds: dict[str, tuple[float, float]]) -
     return np.array([bounds.get(n, (-math.inf, math.inf)) for n in names], dtype=float)
 
 
+def _control_box(dynamics: Dynamics, bounds: dict[str, tuple[float, float]]) -> tuple[np.ndarray, np.ndarray]:
+    """The model's control box narrowed by the ``bounds`` on controls."""
+    u_low, u_high = np.array(dynamics.u_low, dtype=float), np.array(dynamics.u_high, dtype=float)
+    control_bounds = bounds_array(dynamics.control_names, bounds)
+    if control_bounds is not None:
+        u_low, u_high = np.maximum(u_low, control_bounds[:, 0]), np.minimum(u_high, control_bounds[:, 1])
+    return u_low, u_high
+
+
+def _horizon_and_history(robustness, dynamics: Dynamics, history: np.ndarray,
+                         horizon_steps: int | None) -> tuple[int, np.ndarray]:
+    K = horizon_steps if horizon_steps is not None else max(robustness.horizon, 1)
+    history = np.atleast_2d(np.asarray(history, dtype=float))
+    k = history.shape[0] - 1
+    if history.shape[1] != dynamics.n or not 0 <= k < K:
+        raise ValueError(f"history has shape {history.shape}; expected (k + 1, {dynamics.n}) with k < K = {K}")
+    return K, history
+
+
 def solve_milp(spec: Spec, dynamics: Dynamics, history: np.ndarray, *, settings: MilpSettings = MilpSettings(),
                bounds: dict[str, tuple[float, float]] | None = None, horizon_steps: int | None = None,
                history_controls: np.ndarray | None = None) -> MilpResult:
@@ -458,56 +517,74 @@ def solve_milp(spec: Spec, dynamics: Dynamics, history: np.ndarray, *, settings:
     ``history (k + 1, n)`` fixed (``k = 0``: from one initial state).
 
     ``bounds`` maps state and control names to ``(low, high)``: hard constraints on every planned
-    step. The returned controls are ``(K, m)``; the first ``k`` rows are ``history_controls`` (zeros
-    without them).
+    step. The returned controls are ``(K, m)``; the first ``k`` rows are ``history_controls``, the
+    controls applied so far (needed where the spec reads controls; zeros otherwise without them).
     """
     require_bounded(spec)
     _require_linear(dynamics)
     A, B = (np.asarray(M, dtype=float) for M in dynamics.matrices)
-    n, m = B.shape
     robustness = compile_spec(spec, "standard", check_finite=False)
-    K = horizon_steps if horizon_steps is not None else max(robustness.horizon, 1)
-    history = np.atleast_2d(np.asarray(history, dtype=float))
-    k = history.shape[0] - 1
-    if history.shape[1] != n or not 0 <= k < K:
-        raise ValueError(f"history has shape {history.shape}; expected (k + 1, {n}) with k < K = {K}")
+    K, history = _horizon_and_history(robustness, dynamics, history, horizon_steps)
     bounds = dict(bounds or {})
-    state_bounds = bounds_array(dynamics.state_names, bounds)
-    u_low = np.array(dynamics.u_low, dtype=float)
-    u_high = np.array(dynamics.u_high, dtype=float)
-    control_bounds = bounds_array(dynamics.control_names, bounds)
-    if control_bounds is not None:
-        u_low, u_high = np.maximum(u_low, control_bounds[:, 0]), np.minimum(u_high, control_bounds[:, 1])
-    index = state_to_spec_index(spec, dynamics, robustness.used).tolist()
-    signal_state = {s.name: i for s, i in zip(spec.signals, index) if i >= 0}
+    u_low, u_high = _control_box(dynamics, bounds)
+    return _solve(spec, dynamics, robustness, history, K, (A, B, None), u_low, u_high, bounds, settings,
+                  history_controls, lambda u: dynamics_rollout(A, B, history, u))
 
+
+def _solve(spec: Spec, dynamics: Dynamics, robustness, history: np.ndarray, K: int, system, u_low: np.ndarray,
+           u_high: np.ndarray, bounds: dict[str, tuple[float, float]], settings: MilpSettings,
+           history_controls: np.ndarray | None, rollout) -> MilpResult:
+    """The MILP over the affine model ``system = (A, B, c)`` (each the same at every planned step
+    or given per step; ``c`` None for none) and the control box ``u_low, u_high`` (``(m,)`` or per
+    step). ``rollout(u)`` is the true trajectory that the plan's controls lead to: the result's
+    states and robustness are of that trajectory."""
+    A, B, c = system
+    n, m = dynamics.n, dynamics.m
+    k = history.shape[0] - 1
     steps = K - k
+    A_t, B_t = np.broadcast_to(A, (steps, n, n)), np.broadcast_to(B, (steps, n, m))
+    c_t = np.zeros((steps, n)) if c is None else np.broadcast_to(c, (steps, n))
+    lo_t, hi_t = np.broadcast_to(u_low, (steps, m)), np.broadcast_to(u_high, (steps, m))
+    state_bounds = bounds_array(dynamics.state_names, bounds)
+    signals = SignalMap(spec, dynamics, robustness.used)
+    signal_state = {s.name: i for s, i in zip(spec.signals, signals.state.tolist()) if i >= 0}
+    signal_control = {s.name: i for s, i in zip(spec.signals, signals.control.tolist()) if i >= 0}
+    if history_controls is None:
+        if signals.reads_controls and k:
+            raise ValueError(f"the spec reads controls: a plan from step {k} needs the {k} controls applied so far")
+        hist_u = np.zeros((k, m))
+    else:
+        hist_u = np.asarray(history_controls, dtype=float).reshape(k, m)
+
     program = MilpProgram()
     x0 = program.continuous(steps * n)  # states k+1 .. K, row-major
     u0 = program.continuous(steps * m)  # controls k .. K-1
     for s_ in range(steps):
         for j in range(m):
-            program.lower[u0 + s_ * m + j], program.upper[u0 + s_ * m + j] = u_low[j], u_high[j]
+            program.lower[u0 + s_ * m + j], program.upper[u0 + s_ * m + j] = lo_t[s_, j], hi_t[s_, j]
         if state_bounds is not None:
             for j in range(n):
                 program.lower[x0 + s_ * n + j], program.upper[x0 + s_ * n + j] = state_bounds[j]
-    for s_ in range(steps):  # x_{s+1} - A x_s - B u_s = 0, x_0 of the program being history[k]
+    for s_ in range(steps):  # x_{s+1} - A_s x_s - B_s u_s = c_s, x_0 of the program being history[k]
+        As, Bs = A_t[s_], B_t[s_]
         for i in range(n):
             row = {x0 + s_ * n + i: 1.0}
-            rhs = 0.0
+            rhs = float(c_t[s_, i])
             for j in range(n):
-                if A[i, j]:
+                if As[i, j]:
                     if s_ == 0:
-                        rhs += A[i, j] * history[k, j]
+                        rhs += As[i, j] * history[k, j]
                     else:
-                        row[x0 + (s_ - 1) * n + j] = row.get(x0 + (s_ - 1) * n + j, 0.0) - A[i, j]
+                        row[x0 + (s_ - 1) * n + j] = row.get(x0 + (s_ - 1) * n + j, 0.0) - As[i, j]
             for j in range(m):
-                if B[i, j]:
-                    row[u0 + s_ * m + j] = -B[i, j]
+                if Bs[i, j]:
+                    row[u0 + s_ * m + j] = -Bs[i, j]
             program.eq(row, {}, rhs)
-    boxes = reachable_boxes(A, B, history, K, u_low, u_high, state_bounds)
-    encoder = _Encoder(spec, signal_state, program, history, lambda t, j: x0 + (t - k - 1) * n + j, boxes,
-                       settings.encoding)
+    boxes = reachable_boxes(A_t, B_t, history, K, lo_t, hi_t, state_bounds, c_t)
+    u_box_lo, u_box_hi = lo_t.min(axis=0), hi_t.max(axis=0)  # what a control predicate can read, any step
+    samples = _Samples(history, hist_u, lambda t, j: x0 + (t - k - 1) * n + j, lambda t, j: u0 + (t - k) * m + j,
+                       boxes, u_box_lo, u_box_hi, K)
+    encoder = _Encoder(spec, signal_state, signal_control, program, samples, settings.encoding)
     root = encoder.value(spec.formula, 0)
     t0 = time.perf_counter()
     problem, w, info = program.solve(None if root.constant else root.expr, settings)
@@ -517,25 +594,105 @@ def solve_milp(spec: Spec, dynamics: Dynamics, history: np.ndarray, *, settings:
     nodes = getattr(info, "mip_node_count", None)
     have = w is not None and (problem.status in ("optimal", "optimal_inaccurate") or (
         problem.status == "user_limit" and getattr(info, "primal_solution_status", 0) == 2))
-    hist_u = (np.zeros((k, m)) if history_controls is None
-              else np.asarray(history_controls, dtype=float).reshape(k, m))
     if not have:
         status = "infeasible" if problem.status in ("infeasible", "infeasible_inaccurate") else (
             "time_limit" if problem.status == "user_limit" else "error")
-        plan_u = np.clip(np.zeros((steps, m)), u_low, u_high)
-        traj = dynamics_rollout(A, B, history, plan_u)
-        rob = _standard(robustness, spec, dynamics, traj)
+        plan_u = np.clip(np.zeros((steps, m)), lo_t, hi_t)
+        traj = rollout(plan_u)
+        rob = _standard(robustness, signals, traj, np.vstack([hist_u, plan_u]))
         return MilpResult(traj, np.vstack([hist_u, plan_u]), rob, -math.inf, math.inf if status != "infeasible"
                           else -math.inf, math.inf, status, settings.solver, seconds, program.binaries, n_vars,
                           n_cons, nodes)
-    plan_u = np.clip(w[u0: u0 + steps * m].reshape(steps, m), u_low, u_high)  # solver tolerance only
-    traj = dynamics_rollout(A, B, history, plan_u)
-    rob = _standard(robustness, spec, dynamics, traj)
+    plan_u = np.clip(w[u0: u0 + steps * m].reshape(steps, m), lo_t, hi_t)  # solver tolerance only
+    traj = rollout(plan_u)
+    rob = _standard(robustness, signals, traj, np.vstack([hist_u, plan_u]))
     objective_value = float(root.expr) if root.constant else float(problem.value)
     bound = _bound(problem, info, settings.solver, objective_value, root.constant)
     status = "optimal" if problem.status == "optimal" else "time_limit"
     return MilpResult(traj, np.vstack([hist_u, plan_u]), rob, objective_value, bound, bound - rob, status,
                       settings.solver, seconds, program.binaries, n_vars, n_cons, nodes)
+
+
+def linearisation(dynamics: Dynamics, q0: np.ndarray, controls: np.ndarray) -> tuple[np.ndarray, ...]:
+    """The model along the plan ``controls (S, m)`` from ``q0``: its states ``(S + 1, n)`` and the
+    affine model ``q' ~ A_t q + B_t u + c_t`` of every step (``(S, n, n)``, ``(S, n, m)``,
+    ``(S, n)``: first-order Taylor terms at the plan's state and control, exact Jacobians by autograd)."""
+    u = torch.as_tensor(controls, dtype=torch.float64)[None]
+    with torch.no_grad():
+        states = dynamics.rollout(torch.as_tensor(q0, dtype=torch.float64)[None], u)[0]
+    q = states[:-1].clone().requires_grad_(True)
+    uu = u[0].clone().requires_grad_(True)
+    with torch.enable_grad():
+        nxt = dynamics.step(q, uu)  # (S, n): each row depends only on its own q_t, u_t
+        rows = [torch.autograd.grad(nxt[:, i].sum(), (q, uu), retain_graph=i + 1 < dynamics.n)
+                for i in range(dynamics.n)]
+    A = torch.stack([r[0] for r in rows], dim=1).numpy()  # (S, n, n)
+    B = torch.stack([r[1] for r in rows], dim=1).numpy()  # (S, n, m)
+    qn, un, fn = q.detach().numpy(), uu.detach().numpy(), nxt.detach().numpy()
+    c = fn - np.einsum("sij,sj->si", A, qn) - np.einsum("sij,sj->si", B, un)
+    return states.numpy(), A, B, c
+
+
+def solve_linearised(spec: Spec, dynamics: Dynamics, history: np.ndarray, nominal: np.ndarray, *,
+                     settings: MilpSettings = MilpSettings(), bounds: dict[str, tuple[float, float]] | None = None,
+                     horizon_steps: int | None = None, history_controls: np.ndarray | None = None,
+                     trust: float = 0.08, iterations: int = 40, budget_seconds: float = 30.0) -> MilpResult:
+    """A plan for a nonlinear model (predicates affine): MILPs of its linearisation along a plan,
+    sequentially (sequential convex programming with a mixed-integer subproblem).
+
+    From the planned controls ``nominal (K - k, m)``, each round linearises the model along the
+    current plan, solves the MILP of the standard robustness with the controls kept within
+    ``trust`` (a fraction of the control box) of it, and rolls the MILP's controls out on the true
+    model; the plan moves there when the true robustness improves (and the region doubles where
+    the true gain is at least half the linearised one), else the region halves.
+    Stops at the first satisfying plan, after ``iterations`` rounds or ``budget_seconds``. Returns
+    the best plan found (its ``robustness`` is the true model's; ``bound`` and ``gap`` are of the
+    last linearised problem, not a certificate for the nonlinear one)."""
+    require_bounded(spec)
+    _check_affine(spec)
+    robustness = compile_spec(spec, "standard", check_finite=False)
+    K, history = _horizon_and_history(robustness, dynamics, history, horizon_steps)
+    k = history.shape[0] - 1
+    bounds = dict(bounds or {})
+    u_low, u_high = _control_box(dynamics, bounds)
+    signals = SignalMap(spec, dynamics, robustness.used)
+    hist_u = (np.zeros((k, dynamics.m)) if history_controls is None
+              else np.asarray(history_controls, dtype=float).reshape(k, dynamics.m))
+    plan = np.clip(np.asarray(nominal, dtype=float).reshape(K - k, dynamics.m), u_low, u_high)
+
+    def true_rollout(u: np.ndarray) -> np.ndarray:
+        with torch.no_grad():
+            tail = dynamics.rollout(torch.as_tensor(history[k], dtype=torch.float64)[None],
+                                    torch.as_tensor(u, dtype=torch.float64)[None])[0].numpy()
+        return np.vstack([history[:k], tail])
+
+    traj = true_rollout(plan)
+    best_rob = _standard(robustness, signals, traj, np.vstack([hist_u, plan]))
+    best: MilpResult | None = None
+    radius = trust * (u_high - u_low)
+    start = time.perf_counter()
+    for _ in range(iterations):
+        left = budget_seconds - (time.perf_counter() - start)
+        if left <= 0.5 or best_rob > 0:
+            break
+        _, A, B, c = linearisation(dynamics, history[k], plan)
+        lo, hi = np.maximum(plan - radius, u_low), np.minimum(plan + radius, u_high)
+        got = _solve(spec, dynamics, robustness, history, K, (A, B, c), lo, hi, bounds,
+                     dataclasses.replace(settings, time_limit=min(settings.time_limit, left)), hist_u, true_rollout)
+        if got.status not in ("optimal", "time_limit") or not math.isfinite(got.objective):
+            radius = radius / 2
+            continue
+        predicted = got.objective - best_rob  # the linearised model's promise, against the true gain
+        if got.robustness > best_rob:
+            if got.robustness - best_rob >= 0.5 * predicted:  # the model is good this far: reach further
+                radius = np.minimum(2 * radius, 0.5 * (u_high - u_low))
+            best_rob, best, plan = got.robustness, got, got.controls[k:]
+        else:
+            radius = radius / 2
+    if best is None:  # no round improved: the nominal plan as it was
+        return MilpResult(traj, np.vstack([hist_u, plan]), best_rob, -math.inf, math.inf, math.inf, "error",
+                          settings.solver, time.perf_counter() - start, 0, 0, 0, None)
+    return dataclasses.replace(best, seconds=time.perf_counter() - start)
 
 
 @contextlib.contextmanager
@@ -566,10 +723,9 @@ def dynamics_rollout(A: np.ndarray, B: np.ndarray, history: np.ndarray, u: np.nd
     return np.array(out)
 
 
-def _standard(robustness, spec: Spec, dynamics: Dynamics, states: np.ndarray) -> float:
-    index = state_to_spec_index(spec, dynamics, robustness.used)
-    trace = torch.as_tensor(states, dtype=torch.float64)[:, index.clamp(min=0)]
-    trace = torch.where(index >= 0, trace, torch.zeros_like(trace))
+def _standard(robustness, signals: SignalMap, states: np.ndarray, controls: np.ndarray) -> float:
+    """The compiled standard robustness of the trajectory ``states (K + 1, n)`` under ``controls (K, m)``."""
+    trace = signals(torch.as_tensor(states, dtype=torch.float64), torch.as_tensor(controls, dtype=torch.float64))
     with torch.no_grad():
         return float(robustness(trace[None])[0])
 
@@ -613,18 +769,19 @@ class MilpPlanner:
         self.dtype, self.device = dtype, device
         robustness = compile_spec(spec, "standard", check_finite=False)
         self.K = max(robustness.horizon, 1)
-        self.index = state_to_spec_index(spec, dynamics, robustness.used)
+        self.signals = SignalMap(spec, dynamics, robustness.used)
+        self.reads_controls = self.signals.reads_controls
         _check_affine(spec)
         self._cache: dict[int, MilpResult] = {}  # by episode (its draw), the last solve
         self.solves = 0
 
-    def to_spec(self, states: torch.Tensor) -> torch.Tensor:
-        idx = self.index.to(states.device)
-        out = states[..., idx.clamp(min=0)]
-        return torch.where(idx >= 0, out, torch.zeros_like(out))
+    def to_spec(self, states: torch.Tensor, controls: torch.Tensor | None = None) -> torch.Tensor:
+        return self.signals(states, controls)
 
-    def plan(self, history: torch.Tensor, k: int, warm: torch.Tensor | None, draws: list[Any]) -> Plan:
+    def plan(self, history: torch.Tensor, k: int, warm: torch.Tensor | None, draws: list[Any],
+             past_controls: torch.Tensor | None = None) -> Plan:
         hist = history.detach().cpu().numpy().astype(float)
+        past = None if past_controls is None else past_controls[:, :k].detach().cpu().numpy().astype(float)
         E = hist.shape[0]
         controls = np.zeros((E, self.K - k, self.dynamics.m))
         rob = np.zeros(E)
@@ -633,9 +790,10 @@ class MilpPlanner:
             key = id(draws[e]) if draws else e
             cached = self._cache.get(key)
             on_plan = (cached is not None and cached.states.shape[0] == self.K + 1
-                       and np.allclose(cached.states[: k + 1], hist[e], rtol=1e-9, atol=1e-9))
+                       and np.allclose(cached.states[: k + 1], hist[e], rtol=1e-9, atol=1e-9)
+                       and (past is None or np.allclose(cached.controls[:k], past[e], rtol=1e-9, atol=1e-9)))
             if not on_plan:
-                prev_u = cached.controls[:k] if cached is not None and k else None
+                prev_u = past[e] if past is not None else cached.controls[:k] if cached is not None and k else None
                 cached = self._cache[key] = solve_milp(self.spec, self.dynamics, hist[e], settings=self.settings,
                                                        bounds=self.bounds, horizon_steps=self.K,
                                                        history_controls=prev_u)
@@ -655,11 +813,14 @@ class MilpPlanner:
         return self._cache.get(id(draw))
 
 
-def check_milp(spec: Spec, dynamics: Dynamics) -> None:
-    """An error unless the MILP takes ``spec`` on ``dynamics``: linear model, affine predicates."""
+def check_milp(spec: Spec, dynamics: Dynamics, linear_model: bool = True) -> None:
+    """An error unless the MILP takes ``spec`` on ``dynamics``: affine predicates over the model's
+    signals, and (``linear_model``) a linear model."""
     require_bounded(spec)
-    _require_linear(dynamics)
+    if linear_model:
+        _require_linear(dynamics)
     _check_affine(spec)
+    SignalMap(spec, dynamics, compile_spec(spec, "standard", check_finite=False).used)
 
 
 def _require_linear(dynamics: Dynamics, file: str = "<dynamics>", line: int = 1, column: int = 1) -> None:

@@ -145,7 +145,7 @@ def authors_arrays(Q: np.ndarray, U: np.ndarray, control_scale: tuple[float, ...
     states = np.ascontiguousarray(np.transpose(Q, (0, 2, 1)), dtype=np.float64)
     reference = np.ascontiguousarray(np.transpose(U, (0, 2, 1)) * np.asarray(control_scale), dtype=np.float64)
     with torch.no_grad():
-        trace = synth.to_spec(torch.as_tensor(states))
+        trace = synth.to_spec(torch.as_tensor(states), torch.as_tensor(reference))
         rob = {s: f(trace).numpy() for s, f in synth.final.items()}
     return states, reference, rob
 
@@ -158,9 +158,10 @@ def mode_labels(states: np.ndarray, synth: Synthesizer) -> np.ndarray:
     """
     from .guesses import StateRobustness, goals_of
 
-    goals = [g for g in goals_of(synth.spec) if len(g.alternatives) > 1]
+    goals = [g for g in goals_of(synth.spec, states=synth.dynamics.state_names) if len(g.alternatives) > 1]
     names = tuple(s.name for s in synth.spec.signals)
-    trace = synth.to_spec(torch.as_tensor(states)).numpy()
+    q = torch.as_tensor(states)
+    trace = synth.to_spec(q, q.new_zeros(*q.shape[:-1], synth.dynamics.m)).numpy()  # the goals read states only
     labels = np.full((states.shape[0], len(goals)), -1, dtype=np.int64)
     for j, goal in enumerate(goals):
         lo, hi = goal.lo, min(goal.hi, trace.shape[1] - 1)
@@ -197,17 +198,19 @@ def consistent_subset(states: np.ndarray, labels: np.ndarray, neighbours: int = 
     return keep
 
 
-def relabel(synth: Synthesizer, states: np.ndarray, indices: list[int], seed: int, *, batch: int = 50,
-            workers: int = 1, worker_config: SynthConfig | None = None) -> tuple[np.ndarray, np.ndarray]:
-    """``synth.relabel`` over many trajectories, in batches, on ``workers`` processes if asked
-    (``worker_config`` rebuilds ``synth`` in each)."""
-    chunks = [(states[i : i + batch], indices[i : i + batch]) for i in range(0, len(indices), batch)]
+def relabel(synth: Synthesizer, states: np.ndarray, indices: list[int], seed: int, *, applied: np.ndarray | None = None,
+            batch: int = 50, workers: int = 1, worker_config: SynthConfig | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """``synth.relabel`` over many trajectories (with the controls ``applied`` along them, which a
+    spec on inputs reads), in batches, on ``workers`` processes if asked (``worker_config`` rebuilds
+    ``synth`` in each)."""
+    chunks = [(states[i : i + batch], indices[i : i + batch], None if applied is None else applied[i : i + batch])
+              for i in range(0, len(indices), batch)]
     if workers <= 1 or worker_config is None or len(chunks) == 1:
-        parts = [synth.relabel(X, idx, seed) for X, idx in chunks]
+        parts = [synth.relabel(X, idx, seed, U) for X, idx, U in chunks]
     else:
         with process_pool(worker_config, workers) as pool:
-            parts = list(pool.map(relabel_chunk, [X for X, _ in chunks], [idx for _, idx in chunks],
-                                  [seed] * len(chunks)))
+            parts = list(pool.map(relabel_chunk, [c[0] for c in chunks], [c[1] for c in chunks],
+                                  [seed] * len(chunks), [c[2] for c in chunks]))
     return np.concatenate([p[0] for p in parts]), np.concatenate([p[1] for p in parts])
 
 
@@ -252,8 +255,10 @@ def fit_policy(dataset: Dataset, synth: Synthesizer, config, *, consistent: bool
         for start in range(0, dagger_size, 100):
             runs.extend(controller.run_batch(indices[start : start + 100], int(meta.get("seed") or 0)))
         X = np.stack([run.states for run in runs])
+        applied = np.stack([run.applied for run in runs])
         rnn_success = float(np.mean([run.success for run in runs]))
-        L, P = relabel(synth, X, indices, int(meta.get("seed") or 0), workers=workers, worker_config=worker_config)
+        L, P = relabel(synth, X, indices, int(meta.get("seed") or 0), applied=applied, workers=workers,
+                       worker_config=worker_config)
         good = (P > 0).all(1)
         states, reference = np.concatenate([states, X[good]]), np.concatenate([reference, L[good]])
         label_seconds = _time.perf_counter() - t1

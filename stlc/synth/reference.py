@@ -27,28 +27,71 @@ from ..parse.check import Spec
 from ..errors import Diagnostic, StlSynthError
 from .dynamics import Dynamics
 
-__all__ = ["PlanOptimizer", "Solution", "DirectProblem", "MpcProblem", "QuadraticCost", "StlSynthError", "state_to_spec_index"]
+__all__ = ["PlanOptimizer", "Solution", "DirectProblem", "MpcProblem", "QuadraticCost", "SignalMap", "StlSynthError"]
 
 
 def synth_error(message: str, file: str = "<scenario>", line: int = 1, column: int = 1) -> StlSynthError:
     return StlSynthError(Diagnostic("synth", message, file, line, column))
 
 
-def state_to_spec_index(spec: Spec, dynamics: Dynamics, used: tuple[str, ...]) -> torch.Tensor:
-    """For each spec signal, the index of the same-named state (-1 for signals the spec does not read)."""
-    index = []
-    for s in spec.signals:
-        if s.name in dynamics.state_names:
-            index.append(dynamics.state_names.index(s.name))
-        elif s.name in used:
-            where = s.span
-            raise StlSynthError(Diagnostic(
-                "synth", f"the spec reads signal '{s.name}', which the {dynamics.name} dynamics do not have "
-                f"(states: {', '.join(dynamics.state_names)})", where.file if where else spec.filename,
-                where.line if where else 1, where.column if where else 1))
-        else:
-            index.append(-1)
-    return torch.tensor(index, dtype=torch.long)
+class SignalMap:
+    """Where each of a spec's signals comes from: a state of the model, one of its controls, or
+    nowhere (a signal the spec declares but does not read, given zeros).
+
+    Controls are signals under a zero-order hold: the sample at step ``t`` is ``u_t``, the control
+    applied from ``t`` to ``t + 1``; the last sample of a trajectory (``t = K``, after which nothing is
+    applied) holds ``u_{K-1}``.
+    """
+
+    def __init__(self, spec: Spec, dynamics: Dynamics, used: tuple[str, ...]):
+        state, control = [], []
+        for s in spec.signals:
+            if s.name in dynamics.state_names:
+                state.append(dynamics.state_names.index(s.name))
+                control.append(-1)
+            elif s.name in dynamics.control_names and s.name in used:
+                state.append(-1)
+                control.append(dynamics.control_names.index(s.name))
+            elif s.name in used:
+                where = s.span
+                raise StlSynthError(Diagnostic(
+                    "synth", f"the spec reads signal '{s.name}', which the {dynamics.name} dynamics do not have "
+                    f"(states: {', '.join(dynamics.state_names)}; controls: {', '.join(dynamics.control_names)})",
+                    where.file if where else spec.filename, where.line if where else 1, where.column if where else 1))
+            else:
+                state.append(-1)
+                control.append(-1)
+        self.state = torch.tensor(state, dtype=torch.long)  #: index of each signal's state, -1 if none
+        self.control = torch.tensor(control, dtype=torch.long)  #: index of each signal's control, -1 if none
+        #: names of the controls the spec reads (their predicates are on inputs)
+        self.controls_read = tuple(s.name for s, c in zip(spec.signals, control) if c >= 0)
+        self._identity = not self.controls_read and bool((self.state == torch.arange(len(state))).all())
+
+    @property
+    def reads_controls(self) -> bool:
+        return bool(self.controls_read)
+
+    def __call__(self, states: torch.Tensor, controls: torch.Tensor | None = None) -> torch.Tensor:
+        """``states (..., T, n)`` and ``controls (..., T or T - 1, m)`` as the spec's signals
+        ``(..., T, len(spec.signals))``; ``controls`` may be left out when the spec reads none. A
+        single sample, ``(..., n)`` with ``(..., m)``, works the same."""
+        if self._identity and states.shape[-1] == self.state.numel():
+            return states  # the common case: the states are the spec's signals, in order
+        idx = self.state.to(states.device)
+        out = torch.where(idx >= 0, states[..., idx.clamp(min=0)], torch.zeros((), dtype=states.dtype,
+                                                                             device=states.device))
+        if not self.reads_controls:
+            return out
+        if controls is None:
+            raise ValueError(f"the spec reads the controls {', '.join(self.controls_read)}: pass the controls "
+                             "along with the states")
+        if controls.dim() == states.dim() and controls.dim() >= 2 and controls.shape[-2] == states.shape[-2] - 1:
+            controls = torch.cat([controls, controls[..., -1:, :]], dim=-2)  # the zero-order hold's last sample
+        if controls.shape[:-1] != states.shape[:-1]:
+            raise ValueError(f"controls of shape {tuple(controls.shape)} do not go with states of shape "
+                             f"{tuple(states.shape)}")
+        cidx = self.control.to(states.device)
+        return torch.where(cidx >= 0, controls.to(out.dtype)[..., cidx.clamp(min=0)], out)
 
 
 @dataclass(frozen=True)
@@ -247,28 +290,35 @@ class DirectProblem:
         #: and pays ``penalty`` per unit of excess, so that the best start keeps them when any does
         self.state_bounds = None if state_bounds is None else torch.as_tensor(state_bounds, dtype=torch.float64)
         self.penalty = penalty
-        self.index = state_to_spec_index(spec, dynamics, self.robustness.used)
-        self._identity = bool((self.index == torch.arange(self.index.numel())).all())
+        self.signals = SignalMap(spec, dynamics, self.robustness.used)
+        self.index = self.signals.state
 
-    def to_spec(self, states: torch.Tensor) -> torch.Tensor:
-        """States in the spec's signal order (zeros for signals the spec declares but does not read)."""
-        if self._identity and states.shape[-1] == self.index.numel():
-            return states  # the common case: the states are the spec's signals, in order
-        idx = self.index.to(states.device)
-        out = states[..., idx.clamp(min=0)]
-        return torch.where(idx >= 0, out, torch.zeros_like(out))
+    def to_spec(self, states: torch.Tensor, controls: torch.Tensor | None = None) -> torch.Tensor:
+        """States (and controls, where the spec reads them) in the spec's signal order."""
+        return self.signals(states, controls)
+
+    def _past(self, history: torch.Tensor, first: int, k: int, past_controls: torch.Tensor | None) -> torch.Tensor:
+        """The known samples ``first .. k - 1`` as the spec's signals."""
+        if not self.signals.reads_controls:
+            return self.to_spec(history[:, first:k])
+        if past_controls is None or past_controls.shape[1] < k:
+            if k > first:
+                raise ValueError(f"the spec reads controls: planning at step {k} needs the {k} controls applied so far")
+            past_controls = history.new_zeros(history.shape[0], k, self.dynamics.m)
+        return self.to_spec(history[:, first:k], past_controls[:, first:k])
 
     def steps(self, k: int) -> int:
         return self.K - k
 
-    def evaluator(self, history: torch.Tensor, k: int, starts: int):
-        """``evaluate(u)`` for ``starts`` plans per episode; ``history`` is ``(E, k + 1, n)``."""
-        past = self.to_spec(history[:, :k]).repeat_interleave(starts, 0)  # (E*S, k, ns)
+    def evaluator(self, history: torch.Tensor, k: int, starts: int, past_controls: torch.Tensor | None = None):
+        """``evaluate(u)`` for ``starts`` plans per episode; ``history`` is ``(E, k + 1, n)``, and
+        ``past_controls (E, k, m)`` the controls applied so far (needed where the spec reads controls)."""
+        past = self._past(history, 0, k, past_controls).repeat_interleave(starts, 0)  # (E*S, k, ns)
         q_now = history[:, k].repeat_interleave(starts, 0)
 
         def evaluate(u: torch.Tensor):
             states = self.dynamics.rollout(q_now, u)
-            trace = torch.cat([past, self.to_spec(states)], dim=1)
+            trace = torch.cat([past, self.to_spec(states, u)], dim=1)
             if isinstance(self.robustness, TightenedRobustness):
                 self.robustness.future_from = k + 1  # q_0 .. q_k are known: not tightened
             rho = self.robustness(trace)
@@ -328,10 +378,11 @@ class MpcProblem:
         self.quadratic = quadratic
         self.penalty = penalty
         self.constraint_margin = constraint_margin
-        self.index = state_to_spec_index(spec, dynamics, self.psi.used)
-        self._identity = bool((self.index == torch.arange(self.index.numel())).all())
+        self.signals = SignalMap(spec, dynamics, self.psi.used)
+        self.index = self.signals.state
 
     to_spec = DirectProblem.to_spec
+    _past = DirectProblem._past
 
     def steps(self, k: int) -> int:
         return max(1, min(self.H, self.K - k))
@@ -343,9 +394,9 @@ class MpcProblem:
         constrained = list(range(first, min(k - 1, self.k1) + 1))
         return first, objective, constrained
 
-    def evaluator(self, history: torch.Tensor, k: int, starts: int):
+    def evaluator(self, history: torch.Tensor, k: int, starts: int, past_controls: torch.Tensor | None = None):
         first, objective, constrained = self.windows(k)
-        past = self.to_spec(history[:, first:k]).repeat_interleave(starts, 0)
+        past = self._past(history, first, k, past_controls).repeat_interleave(starts, 0)
         q_now = history[:, k].repeat_interleave(starts, 0)
         obj_idx = [s - first for s in objective]
         con_idx = [s - first for s in constrained]
@@ -354,7 +405,7 @@ class MpcProblem:
 
         def evaluate(u: torch.Tensor):
             states = self.dynamics.rollout(q_now, u)
-            trace = torch.cat([past, self.to_spec(states)], dim=1)
+            trace = torch.cat([past, self.to_spec(states, u)], dim=1)
             if isinstance(self.psi, TightenedRobustness):
                 self.psi.future_from = k - first + 1  # q_first .. q_k are known: not tightened
             psi = self.psi.signal(trace)  # psi at windows first, first + 1, ...

@@ -339,20 +339,23 @@ class RnnController:
         with torch.no_grad():
             states = batch.states.clone()
             view = states.numpy() if states.device.type == "cpu" else None  # writes without torch's indexing
-            controls = []
+            controls, applied = [], []
             u = u_first
             for j in range(k, K):
                 q = states[:, j]
                 if j > k:
                     u = steps(q)
                 controls.append(u)
-                nxt = dyn.step(q, batch.safe_control(q, u)[0])
+                applied.append(batch.safe_control(q, u)[0])
+                nxt = dyn.step(q, applied[-1])
                 if view is not None:
                     view[:, j + 1] = nxt.numpy()
                 else:
                     states[:, j + 1] = nxt
             semantics = synth.scenario.semantics if synth.scenario.semantics in synth.final else "standard"
-            robustness = synth.final[semantics](synth.to_spec(states))
+            executed = (torch.cat([batch.applied[:, :k], torch.stack(applied, dim=1).to(batch.applied)], dim=1)
+                        if synth.reads_controls else None)
+            robustness = synth.final[semantics](synth.to_spec(states, executed))
         return robustness, torch.stack(controls, dim=1), states
 
     def _guarded(self, batch, k: int, u_rnn: torch.Tensor, steps: _Steps, forecast):
@@ -379,7 +382,7 @@ class RnnController:
         rows = risky.tolist()
         planner = synth.planner
         warm = _fit(rollout[risky], planner.problem.steps(k)) if hasattr(planner, "problem") else None
-        plan = planner.plan(batch.states[risky, : k + 1], k, warm, [batch.draws[r] for r in rows])
+        plan = synth.plan(batch.states[risky, : k + 1], k, warm, [batch.draws[r] for r in rows], batch.applied[risky])
         u = u_rnn.clone()
         u[risky] = plan.controls[:, 0].to(u)
         batch.handovers[risky.cpu(), k] = True

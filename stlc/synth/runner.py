@@ -30,7 +30,7 @@ from ..parse.document import Document
 from ..parse.timing import resolve_durations
 from .cbf import BarrierSet, CbfFilter
 from .dynamics import Dynamics, make_dynamics
-from .methods import get_method
+from .methods import Plan, get_method
 from .reference import require_bounded, synth_error
 from .scenario import Scenario
 
@@ -161,10 +161,13 @@ class EpisodeBatch:
             self._monitor = synth.monitors[E] = PrefixMonitor(synth.spec, synth.scenario.semantics, batch=E)
         self._monitor.reset()
         self.intervals: list[list[tuple[float, float, str]]] = [[] for _ in range(E)]
-        self._observe(0)
+        # a spec on inputs sees sample k once its control u_k is applied (the last sample holds u_{K-1})
+        self._deferred = synth.reads_controls
+        if not self._deferred:
+            self._observe(0)
 
-    def _observe(self, k: int) -> None:
-        v = self._monitor.update(self.synth.to_spec(self.states[:, k]).cpu())
+    def _observe(self, k: int, u: torch.Tensor | None = None) -> None:
+        v = self._monitor.update(self.synth.to_spec(self.states[:, k], u).cpu())
         for e, out in enumerate(self.intervals):
             out.append((float(v.lower[e]), float(v.upper[e]), v.verdict[e]))
 
@@ -189,6 +192,8 @@ class EpisodeBatch:
         if changed is not None:
             self._changed[:, k], self._feasible[:, k] = changed, feasible
         t2 = time.perf_counter()
+        if self._deferred:
+            self._observe(k, u)
         with torch.no_grad():
             nxt = dyn.step(self.states[:, k], u) + self.w[:, k]
         if self._views is not None:  # CPU: numpy views of the same memory, without torch's indexing overhead
@@ -199,13 +204,16 @@ class EpisodeBatch:
         self.control_seconds += time.perf_counter() - t0
         self.reference_seconds.append((t1 - t0) / E)
         self.cbf_seconds.append((t2 - t1) / E)
-        self._observe(k + 1)
+        if not self._deferred:
+            self._observe(k + 1)
+        elif k + 1 == self.synth.K:
+            self._observe(k + 1, u)
 
     def results(self) -> list[EpisodeResult]:
         """One ``EpisodeResult`` per episode: robustness of the executed trajectory, safety, timings."""
         synth, E, K = self.synth, len(self.indices), self.synth.K
         with torch.no_grad():
-            trace = synth.to_spec(self.states)
+            trace = synth.to_spec(self.states, self.applied)
             rob = {s: f(trace).cpu().numpy() for s, f in synth.final.items()}
             b_values = (self.barrier(self.states, None).cpu().numpy() if self.barrier is not None
                         else np.zeros((E, K + 1, 0)))
@@ -309,9 +317,28 @@ class Synthesizer:
                 low[i], high[i] = lo, hi
         return dyn.with_bounds(low, high)
 
-    def to_spec(self, states: torch.Tensor) -> torch.Tensor:
-        """States ``(..., n)`` as the spec's signals, in the document's order."""
-        return self.planner.to_spec(states)
+    def to_spec(self, states: torch.Tensor, controls: torch.Tensor | None = None) -> torch.Tensor:
+        """States ``(..., n)`` (and the controls ``(..., m)`` applied at them, where the spec reads
+        controls) as the spec's signals, in the document's order."""
+        if not self.reads_controls:  # (a registered planner may take the states alone)
+            return self.planner.to_spec(states)
+        return self.planner.to_spec(states, controls)
+
+    @property
+    def reads_controls(self) -> bool:
+        """Whether the spec has predicates on inputs (the model's controls)."""
+        return bool(getattr(self.planner, "reads_controls", False))
+
+    def plan(self, history: torch.Tensor, k: int, warm: torch.Tensor | None, draws: list,
+             applied: torch.Tensor | None) -> Plan:
+        """The planner's plans at step ``k``; ``applied (E, >= k, m)``, the controls applied so far,
+        go with them where the spec reads controls (a registered planner without predicates on
+        inputs may take the four arguments alone)."""
+        if not self.reads_controls:
+            return self.planner.plan(history, k, warm, draws)
+        if applied is None:
+            raise ValueError("the spec reads controls: planning needs the controls applied so far")
+        return self.planner.plan(history, k, warm, draws, applied[:, :k])
 
     # -- set-up checks
     def _check_scenario(self) -> None:
@@ -366,7 +393,7 @@ class Synthesizer:
         warm = None
         for k in range(self.K):
             t0 = time.perf_counter()
-            plan = self.planner.plan(batch.states[:, : k + 1], k, warm, batch.draws)
+            plan = self.plan(batch.states[:, : k + 1], k, warm, batch.draws, batch.applied)
             t1 = time.perf_counter()
             batch.planned[:, k] = plan.robustness.cpu()
             batch.rescues += plan.rescued.long().cpu()
@@ -382,8 +409,10 @@ class Synthesizer:
                 r.certificate = got.to_json() if got is not None else None
         return results
 
-    def relabel(self, states: np.ndarray, indices: list[int], seed: int) -> tuple[np.ndarray, np.ndarray]:
-        """The expert's reference controls along given trajectories ``(E, K + 1, n)`` (DAgger).
+    def relabel(self, states: np.ndarray, indices: list[int], seed: int,
+                applied: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """The expert's reference controls along given trajectories ``(E, K + 1, n)`` (DAgger), whose
+        applied controls ``(E, K, m)`` a spec on inputs reads as the history.
 
         At every step k the reference problem is solved with the given ``q_0 .. q_k`` as history,
         exactly as in an episode (warm start, aimed guesses, rescue). Returns the controls
@@ -391,12 +420,13 @@ class Synthesizer:
         """
         draws = [self.draw(i, seed) for i in indices]
         hist = torch.as_tensor(states, dtype=self.dtype, device=self.device)
+        past = None if applied is None else torch.as_tensor(applied, dtype=self.dtype, device=self.device)
         E, K = hist.shape[0], self.K
         controls = torch.zeros(E, K, self.dynamics.m, dtype=self.dtype)
         planned = torch.zeros(E, K, dtype=self.dtype)
         warm = None
         for k in range(K):
-            plan = self.planner.plan(hist[:, : k + 1], k, warm, draws)
+            plan = self.plan(hist[:, : k + 1], k, warm, draws, past)
             controls[:, k] = plan.controls[:, 0].cpu()
             planned[:, k] = torch.where(plan.satisfied, plan.robustness,
                                         torch.full_like(plan.robustness, -1.0)).cpu()

@@ -48,7 +48,7 @@ class SolverSettings:
     #: seed the first solve (and rescues) with an exact MILP plan: "auto" where the model is linear and
     #: every predicate affine (method direct), "on" (an error where it cannot), "off"
     milp_guess: str = "auto"
-    milp_guess_seconds: float = 30.0  # the MILP's time limit for a guess (its best plan so far is used)
+    milp_guess_seconds: float = 30.0  # the time limit of an exact seed, the budget of a linearised one (seconds)
 
 
 @dataclass(frozen=True)

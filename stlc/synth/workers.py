@@ -64,9 +64,10 @@ def run_shard(shard: int, batch: int, seed: int) -> dict[str, np.ndarray]:
     return pack(synthesizer().run_batch(list(range(shard * batch, (shard + 1) * batch)), seed))
 
 
-def relabel_chunk(states: np.ndarray, indices: list[int], seed: int) -> tuple[np.ndarray, np.ndarray]:
+def relabel_chunk(states: np.ndarray, indices: list[int], seed: int,
+                  applied: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """The expert's controls along ``states`` (``Synthesizer.relabel``)."""
-    return synthesizer().relabel(states, indices, seed)
+    return synthesizer().relabel(states, indices, seed, applied)
 
 
 def process_pool(config: SynthConfig, workers: int) -> ProcessPoolExecutor:

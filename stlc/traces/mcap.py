@@ -33,6 +33,7 @@ from .trace import Trace
 __all__ = ["Recording", "read_recording", "read_mcap_traces", "flatten", "mcap_error", "STATE_TOPIC"]
 
 STATE_TOPIC = "/stlc/state"
+CONTROL_TOPIC = "/stlc/control"
 
 
 @dataclass
@@ -316,6 +317,40 @@ def _one_json_topic(rec: Recording, topic: str | None, wanted: list[str]) -> boo
     return False
 
 
+def _applied_controls(rec: Recording, topic: str, names: list[str]) -> dict[str, dict[Any, list[tuple[int, float]]]]:
+    """For an stlc recording read from /stlc/state: the signals among ``names`` that are controls
+    (``applied.NAME`` on /stlc/control), as ``{name: {episode: [(step, value), ...]}}``, sorted by
+    step; empty otherwise. A control is a signal under a zero-order hold: the sample at step k is
+    the control applied from k on, and the last state (no control after it) holds the last one."""
+    if not names or not rec.is_stlc or topic != STATE_TOPIC or CONTROL_TOPIC not in rec.raw:
+        return {}
+    out: dict[str, dict[Any, list[tuple[int, float]]]] = {}
+    for _, message in rec.decoded(CONTROL_TOPIC):
+        flat = flatten(message)
+        step = message.get("step")
+        if not _integer(step):
+            continue
+        for n in names:
+            if f"applied.{n}" in flat:
+                out.setdefault(n, defaultdict(list))[_group_key(message.get("episode"))].append(
+                    (int(step), flat[f"applied.{n}"]))
+    for per_episode in out.values():
+        for values in per_episode.values():
+            values.sort()
+    return out
+
+
+def _held_at(held: dict[str, dict[Any, list[tuple[int, float]]]], episode: Any, step: int | None) -> dict[str, float]:
+    """The applied controls in force at ``step`` of ``episode`` (the last at or before it)."""
+    out = {}
+    for n, per_episode in held.items():
+        values = per_episode.get(episode, [])
+        before = [v for s, v in values if step is not None and s <= step]
+        if before:
+            out[f"applied.{n}"] = before[-1]
+    return out
+
+
 def _episode_traces(rec: Recording, topic: str | None, episode: int | None, wanted: list[str]) -> list[Trace]:
     """The traces of ``rec`` by episode (``read_mcap_traces`` gives the rules)."""
     source = rec.path
@@ -342,13 +377,16 @@ def _episode_traces(rec: Recording, topic: str | None, episode: int | None, want
     fields = sorted({f for _, fl, _, _ in flat for f in fl})
     resolved = _resolve_fields(fields, wanted) if wanted else {f: f for f in fields if f not in ("episode", "step")}
     missing = [n for n in wanted if n not in resolved]
+    held = _applied_controls(rec, topic, missing)  # a spec on inputs: stlc's applied controls, held
+    missing = [n for n in missing if n not in held]
     if missing:
         have = ", ".join(f for f in fields if not f.startswith("time.")) or "no numeric fields"
         others = {t: first_fields(t) for t in rec.raw if t != topic}
         hint = "".join(f"; topic '{t}' has: {', '.join(f)}" for t, f in others.items() if f)
         raise _file_error(rec, f"topic '{topic}' lacks the field(s) {', '.join(missing)} that the spec reads; "
                                f"its messages have: {have}{hint}")
-    names = tuple(resolved)
+    resolved.update({n: f"applied.{n}" for n in held})
+    names = tuple(n for n in (wanted or resolved) if n in resolved)
     groups: dict[Any, list] = defaultdict(list)
     for item in flat:
         groups[item[2]].append(item)
@@ -402,6 +440,8 @@ def _episode_traces(rec: Recording, topic: str | None, episode: int | None, want
         for ns, fl, _, step in items:
             where = f"step {step}" if step is not None else f"time {ns / 1e9:g} s"
             where = f"topic '{topic}', {where}" + (f" of episode {eid}" if eid is not None else "")
+            if held:
+                fl = {**fl, **_held_at(held, eid, step)}
             absent = [n for n in names if resolved[n] not in fl]
             if absent:
                 raise _file_error(rec, f"{where}: the message lacks a number for {', '.join(absent)}")

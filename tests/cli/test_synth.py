@@ -92,6 +92,23 @@ def test_cli_pipeline_end_to_end_small(tmp_path: Path) -> None:
     assert evaluated.exit_code == (EXIT_OK if figures["rnn_success_rate"] == 1.0 else EXIT_VIOLATED)
 
 
+def test_a_spec_on_inputs_is_synthesized_and_checked_on_its_own_recording(tmp_path: Path) -> None:
+    """Predicates on the controls: synth keeps them, and ``stlc check`` of the recording reads the
+    applied controls (held at the last state) and finds the robustness the synthesizer reported."""
+    (tmp_path / "u.stl").write_text("signal x, y, ux, uy\nspec s = always[0, 6] (ux <= 0.15 and ux >= -0.15) "
+                                    "and eventually[3, 6] (x >= 0.7)\n")
+    (tmp_path / "u.toml").write_text('method = "milp"\nsemantics = "standard"\n[dynamics]\n'
+                                     'name = "single-integrator"\nbound = 0.5\n[initial]\nx = [0, 0.2]\n')
+    made = run("synth", str(tmp_path / "u.stl"), "--method", "milp", "--episodes", "2", "--out", str(tmp_path / "o"),
+               "--json")
+    assert made.exit_code == EXIT_OK, made.output
+    checked = run("check", str(tmp_path / "u.stl"), str(tmp_path / "o" / "episodes.mcap"), "--json")
+    assert checked.exit_code == EXIT_OK, checked.output
+    got = sorted(r["robustness"] for r in json.loads(checked.stdout)["episodes"])
+    summary = json.loads((tmp_path / "o" / "summary.json").read_text())
+    assert got == pytest.approx(sorted(c["robustness"] for c in summary["certificates"]), abs=1e-9)
+
+
 def test_synth_milp_reports_certificates_and_refuses_a_nonlinear_model(tmp_path: Path) -> None:
     spec = str(ROOT / "specs" / "stlpy" / "reach_avoid.stl")
     r = run("synth", spec, "--method", "milp", "--episodes", "2", "--out", str(tmp_path / "m"), "--json")

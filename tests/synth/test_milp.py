@@ -18,7 +18,7 @@ from stlc.errors import StlSynthError
 from stlc.parse.analysis import horizon
 from stlc.synth.config import SynthConfig
 from stlc.synth.dynamics import double_integrator_euler, make_dynamics, single_integrator, unicycle
-from stlc.synth.milp import MilpProgram, _Encoder, solve_milp
+from stlc.synth.milp import MilpProgram, _Encoder, _Samples, linearisation, solve_linearised, solve_milp
 from stlc.synth.scenario import MilpSettings, StlScenarioError, loads_scenario
 from tests.support.reference import STANDARD, rho
 from tests.support.strategies import HEADER, compound
@@ -50,8 +50,10 @@ def _encoded_value(spec, trace: np.ndarray, encoding: str, fixed_upto: int) -> f
             i = first + (t - fixed_upto - 1) * 3 + j
             program.lower[i] = program.upper[i] = trace[t, j]
     boxes = np.stack([trace - 0.5, trace + 0.5], axis=-1)  # valid bounds: they contain the trace
-    enc = _Encoder(spec, {"x": 0, "y": 1, "z": 2}, program, trace[: fixed_upto + 1],
-                   lambda t, j: first + (t - fixed_upto - 1) * 3 + j, boxes, encoding)
+    samples = _Samples(trace[: fixed_upto + 1], np.zeros((max(fixed_upto, 0), 0)),
+                       lambda t, j: first + (t - fixed_upto - 1) * 3 + j,
+                       None, boxes, np.zeros(0), np.zeros(0), T - 1)
+    enc = _Encoder(spec, {"x": 0, "y": 1, "z": 2}, {}, program, samples, encoding)
     root = enc.value(spec.formula, 0)
     if root.constant:
         return float(root.expr)
@@ -260,7 +262,8 @@ def test_direct_seeded_by_the_milp_plan_keeps_its_margin_under_the_standard_obje
 def test_milp_guess_is_automatic_only_where_it_applies_and_on_is_refused_elsewhere(tmp_path: Path) -> None:
     assert SynthConfig.from_files(_write(tmp_path, SPEC, DIRECT)).build().planner.milp_guess  # linear, affine
     cs1 = SynthConfig.from_files(ROOT / "specs" / "cs1.stl", dynamics="unicycle").build()
-    assert not cs1.planner.milp_guess  # the unicycle is not linear: the case study runs as before
+    assert not cs1.planner.milp_guess  # the unicycle is not linear: no exact seed, the case study runs as before
+    assert cs1.planner.milp_seed == "linearised"  # (only where a first solve's rescue fails)
     spec = "signal x, y\nspec s = always[0, 4] (x <= 2) and eventually[2, 4] (x * x >= 1)\n"
     scenario = ('method = "direct"\nsemantics = "standard"\n[dynamics]\nname = "single-integrator"\n'
                 '[solver]\nmilp_guess = "on"\n')
@@ -302,3 +305,144 @@ def test_direct_keeps_state_bounds_on_its_plans(tmp_path: Path, guess: str) -> N
         assert np.abs(r.states[:, 2]).max() <= 0.35 + 1e-9
     unbounded, _ = free.run(3, seed=2)
     assert max(np.abs(r.states[:, 2]).max() for r in unbounded) > 0.35  # the bound binds: it changed the plans
+
+
+# ----------------------------------------------------------------------------- predicates on inputs
+
+INPUTS = "signal x, y, ux, uy\n"  # the single integrator's states and controls
+
+
+def _zoh_trace(states: np.ndarray, controls: np.ndarray) -> dict[str, list[float]]:
+    """Signals by name, written out by hand: states as they are, controls held (the last sample
+    holds the last control), the convention documented for predicates on inputs."""
+    held = np.vstack([controls, controls[-1:]])
+    return {"x": states[:, 0].tolist(), "y": states[:, 1].tolist(), "ux": held[:, 0].tolist(),
+            "uy": held[:, 1].tolist()}
+
+
+@pytest.mark.parametrize("formula", [
+    "always[0, 4] (ux <= 0.2 and ux + uy >= -0.3) and eventually[2, 4] (x >= 0.5 and y <= -0.4)",
+    "(ux >= 0.3) until[1, 3] (x >= 0.6) and always[0, 3] (uy <= 0.1 or y >= 0.2)",
+])
+@pytest.mark.parametrize("encoding", ["fewer", "bigm"])
+def test_predicates_on_inputs_are_exact_and_certified_against_brute_force(formula: str, encoding: str) -> None:
+    spec = stlc.loads(INPUTS + f"spec s = {formula}\n").spec("s")
+    dyn = single_integrator(bound=0.5)
+    x0 = np.array([0.1, -0.1])
+    result = solve_milp(spec, dyn, x0[None], settings=MilpSettings(encoding=encoding, gap=0.0))
+    assert result.status == "optimal" and result.robustness > 0
+    by_hand = rho(spec.formula, _zoh_trace(result.states, result.controls), 0, STANDARD)
+    assert result.robustness == pytest.approx(by_hand, abs=1e-9)  # compiled semantics, controls included
+    assert result.objective == pytest.approx(by_hand, abs=1e-7)  # the encoding reads the same samples
+    # brute force over a grid of plans, each scored by the independent evaluator
+    K = horizon(spec.formula)
+    axis = np.linspace(-0.5, 0.5, 5)
+    per_step = np.array(list(itertools.product(axis, axis)))
+    best = -math.inf
+    for plan in itertools.product(range(len(per_step)), repeat=K):
+        u = per_step[list(plan)]
+        q = np.vstack([x0, x0 + np.cumsum(u, axis=0)])
+        best = max(best, rho(spec.formula, _zoh_trace(q, u), 0, STANDARD))
+    assert result.bound >= best - 1e-7 and result.robustness >= best - 1e-7
+
+
+def test_a_replan_reads_the_controls_applied_so_far() -> None:
+    spec = stlc.loads(INPUTS + "spec s = always[0, 4] (ux <= 0.2) and eventually[0, 4] x >= 0.3\n").spec("s")
+    dyn = single_integrator(bound=0.5)
+    history = np.array([[0.0, 0.0], [0.1, 0.0], [0.25, 0.0]])
+    calm = solve_milp(spec, dyn, history, history_controls=np.array([[0.1, 0.0], [0.15, 0.0]]))
+    assert calm.status == "optimal" and calm.robustness == pytest.approx(0.05, abs=1e-7)  # ux = 0.15 was applied
+    rushed = solve_milp(spec, dyn, history, history_controls=np.array([[0.1, 0.0], [0.45, 0.0]]))
+    assert rushed.bound == pytest.approx(0.2 - 0.45, abs=1e-7)  # the past input already violates: certified
+    assert np.array_equal(rushed.controls[:2], [[0.1, 0.0], [0.45, 0.0]])
+    with pytest.raises(ValueError, match="controls applied so far"):
+        solve_milp(spec, dyn, history)
+
+
+INPUT_SCENARIO = """semantics = "standard"
+[dynamics]
+name = "single-integrator"
+bound = 0.5
+[initial]
+x = [0, 0.2]
+[disturbance]
+x = [-0.01, 0.01]
+"""
+
+
+@pytest.mark.parametrize("method", ["milp", "direct"])
+def test_episodes_keep_predicates_on_inputs_and_score_them_with_the_applied_controls(tmp_path: Path,
+                                                                                    method: str) -> None:
+    path = _write(tmp_path, INPUTS + "spec s = always[0, 6] (ux <= 0.15 and ux >= -0.15) and "
+                  "eventually[3, 6] (x >= 0.7)\n", f'method = "{method}"\n' + INPUT_SCENARIO)
+    synth = SynthConfig.from_files(path).build()
+    assert synth.reads_controls
+    results, summary = synth.run(3, seed=2)
+    assert summary.success_rate == 1.0
+    for r in results:
+        assert np.abs(r.applied[:, 0]).max() <= 0.15 + 1e-9  # the bound the spec puts on the input
+        want = rho(synth.spec.formula, _zoh_trace(r.states, r.applied), 0, STANDARD)
+        assert r.robustness["standard"] == pytest.approx(want, abs=1e-9)
+        lower, upper, verdict = r.monitor[-1]  # the online monitor saw the controls too
+        assert len(r.monitor) == synth.K + 1 and lower == pytest.approx(want, abs=1e-9) and verdict == "satisfied"
+
+
+# ----------------------------------------------------------------------------- nonlinear models: linearised MILPs
+
+
+def test_the_linearisation_is_the_models_first_order_term_and_exact_for_a_linear_model() -> None:
+    dyn = unicycle(v=(0.0, 2.0), omega=(-1.5, 1.5))
+    u = np.array([[1.0, 0.0], [1.5, 0.7], [0.5, -1.0]])  # omega = 0 included: no singular derivative
+    states, A, B, c = linearisation(dyn, np.array([0.0, 0.0, 0.3]), u)
+    step = lambda q, v: dyn.step(torch.as_tensor(q)[None], torch.as_tensor(v)[None])[0].numpy()  # noqa: E731
+    eps = 1e-6
+    for t in range(3):
+        fd_A = np.stack([(step(states[t] + eps * e, u[t]) - step(states[t] - eps * e, u[t])) / (2 * eps)
+                         for e in np.eye(3)], axis=1)
+        fd_B = np.stack([(step(states[t], u[t] + eps * e) - step(states[t], u[t] - eps * e)) / (2 * eps)
+                         for e in np.eye(2)], axis=1)
+        assert np.allclose(A[t], fd_A, atol=1e-8) and np.allclose(B[t], fd_B, atol=1e-8)
+        assert np.allclose(A[t] @ states[t] + B[t] @ u[t] + c[t], states[t + 1], atol=1e-12)  # exact at the plan
+    linear = double_integrator_euler()
+    _, A, B, c = linearisation(linear, np.array([1.0, 2.0, 0.0, 0.5]), np.full((4, 2), 0.3))
+    assert np.allclose(A, linear.matrices[0]) and np.allclose(B, linear.matrices[1]) and np.allclose(c, 0)
+
+
+def test_linearised_milps_turn_a_failing_plan_of_the_unicycle_into_a_satisfying_one() -> None:
+    spec = stlc.loads("signal x, y, theta\nspec s = eventually[0, 8] (x >= 2 and x <= 3 and y >= 2 and y <= 3) "
+                      "and always[0, 8] (x <= 1 or x >= 2 or y >= 1)\n").spec("s")
+    dyn = unicycle()
+    straight = np.tile([1.0, 0.0], (8, 1))  # never leaves y = 0: robustness -2
+    result = solve_linearised(spec, dyn, np.zeros((1, 3)), straight)
+    assert result.robustness > 0
+    with torch.no_grad():
+        states = dyn.rollout(torch.zeros(1, 3, dtype=torch.float64), torch.as_tensor(result.controls)[None])
+        assert np.allclose(states[0].numpy(), result.states, atol=1e-12)  # the true model's trajectory
+        assert result.robustness == pytest.approx(float(stlc.compile(spec, "standard")(states)[0]), abs=1e-12)
+    lo, hi = np.array(dyn.u_low), np.array(dyn.u_high)
+    assert (result.controls >= lo - 1e-9).all() and (result.controls <= hi + 1e-9).all()
+
+
+def test_direct_picks_its_milp_seed_from_the_model_and_the_predicates(tmp_path: Path) -> None:
+    base = '[dynamics]\nname = "{}"\n[initial]\nx = [0, 0.1]\n'
+    affine = "signal x, y, theta\nspec s = eventually[0, 6] (x >= 2 and y >= 1)\n"
+    disc = "signal x, y, theta\nspec s = eventually[0, 6] ((x - 2)^2 + (y - 1)^2 <= 0.25)\n"
+    for spec, model, want in ((affine, "unicycle", "linearised"), (disc, "unicycle", None),
+                              (affine.replace(", theta", ", vx, vy"), "double-integrator-euler", "exact")):
+        synth = SynthConfig.from_files(_write(tmp_path, spec, 'method = "direct"\n' + base.format(model))).build()
+        assert synth.planner.milp_seed == want, (model, spec)
+
+
+def test_mpc_keeps_a_predicate_on_inputs_inside_its_window(tmp_path: Path) -> None:
+    """With a prediction horizon (h_p = 2) MPC sees the input bound of the windows ahead; the paper's
+    h_p = 0 plans window 0 alone and may then need a control beyond the bound (a property of that
+    MPC, not of the inputs)."""
+    path = _write(tmp_path, INPUTS + "spec s = always[0, 5] ((ux <= 0.15 and ux >= -0.15) and "
+                  "eventually[0, 2] (x >= 0.2))\n", 'method = "mpc"\n' + INPUT_SCENARIO + "[mpc]\nh_p = 2\n")
+    synth = SynthConfig.from_files(path).build()
+    results, summary = synth.run(3, seed=3)
+    assert summary.success_rate == 1.0
+    for r in results:
+        assert np.abs(r.applied[:6, 0]).max() <= 0.15 + 1e-9  # u_0 .. u_5: the windows' inputs (u_6 is read by none)
+        want = rho(synth.spec.formula, _zoh_trace(r.states, r.applied), 0, STANDARD)
+        assert r.robustness["standard"] == pytest.approx(want, abs=1e-9)

@@ -15,6 +15,7 @@ from stlc.synth.reference import (
     DirectProblem,
     MpcProblem,
     PlanOptimizer,
+    SignalMap,
     StlSynthError,
     TightenedRobustness,
 )
@@ -125,8 +126,41 @@ def test_spec_signals_must_be_states() -> None:
         Synthesizer(doc, dataclasses.replace(scenario, spec=None), dynamics="single-integrator")
 
 
+def test_signals_map_states_and_held_controls_and_say_what_is_missing() -> None:
+    doc = stlc.loads("signal y, ux, x, w\nspec s = eventually[0, 2] (ux + x >= y)\n", "m.stl")
+    signals = SignalMap(doc.spec("s"), single_integrator(), ("ux", "x", "y"))
+    assert signals.reads_controls and signals.controls_read == ("ux",)
+    states = torch.arange(6, dtype=f64).reshape(1, 3, 2)  # x = 0, 2, 4; y = 1, 3, 5
+    controls = torch.tensor([[[10.0, 20.0], [11.0, 21.0]]], dtype=f64)
+    trace = signals(states, controls)
+    assert trace[0].tolist() == [[1, 10, 0, 0], [3, 11, 2, 0], [5, 11, 4, 0]]  # the last sample holds u_1
+    assert signals(states[:, 1], controls[:, 1])[0].tolist() == [3, 11, 2, 0]  # one sample
+    with pytest.raises(ValueError, match="reads the controls ux"):
+        signals(states)
+    with pytest.raises(StlSynthError, match=r"m.stl:1:\d+: .*reads signal 'w'.*controls: ux, uy"):
+        SignalMap(doc.spec("s"), single_integrator(), ("w",))
+
+
 def test_synthesis_refuses_a_future_operator_without_a_bound() -> None:
     spec = stlc.loads("signal x, y\nspec s = always (x > 0)\n", "u.stl").spec()
     with pytest.raises(StlSynthError, match="has a future operator without an upper bound: synthesis plans") as info:
         DirectProblem(spec, single_integrator())
     assert (info.value.line, info.value.column) == (2, 10)
+
+
+def test_a_rescue_keeps_the_previous_plan_that_the_ascent_bent_out_of_satisfaction(tmp_path: Path) -> None:
+    """Reaching x >= 1.999 in 4 steps of at most 0.5 needs every control within 2.5e-4 of the box's
+    edge; the ascent starts guesses 3 % inside the edge and, with few iterations, cannot climb back.
+    The previous plan, exactly on the edge, satisfies: the rescue must keep it as it is."""
+    from stlc.synth.config import SynthConfig
+
+    (tmp_path / "e.stl").write_text("signal x, y\nspec s = eventually[0, 4] x >= 1.999\n")
+    (tmp_path / "e.toml").write_text('method = "direct"\nsemantics = "standard"\n[dynamics]\nname = "single-integrator"\n'
+                                     'bound = 0.5\n[solver]\nmilp_guess = "off"\nstarts = 4\niterations = 3\n'
+                                     'rescue_starts = 4\nrescue_iterations = 3\n')
+    synth = SynthConfig.from_files(tmp_path / "e.stl").build()
+    edge = torch.tensor([[[0.5, 0.0]] * 3], dtype=f64)  # steps 1 .. 3, from x_1 = 0.5
+    history = torch.tensor([[[0.0, 0.0], [0.5, 0.0]]], dtype=f64)
+    plan = synth.planner.plan(history, 1, edge, [synth.draw(0, 0)])
+    assert bool(plan.satisfied[0]) and float(plan.robustness[0]) == pytest.approx(0.001, abs=1e-9)
+    assert torch.equal(plan.controls, edge)

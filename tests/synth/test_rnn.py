@@ -17,6 +17,7 @@ from stlc.synth.rnn import (
     save_policy,
     train_policy,
 )
+from stlc.synth.config import SynthConfig
 from stlc.synth.runner import Synthesizer
 from stlc.synth.scenario import load_scenario
 
@@ -88,6 +89,25 @@ def test_the_guard_hands_over_when_its_lookahead_fails_and_the_plan_satisfies(tm
         synth.record(rec, guarded[0])
     decisions = [m["controller"] for m in read_recording(path).steps("/stlc/guard", 0)]
     assert decisions == ["planner" if h else "rnn" for h in guarded[0].handovers]
+
+
+def test_the_guard_scores_a_spec_on_inputs_with_the_applied_controls(tmp_path: Path) -> None:
+    """A spec that bounds an input: the guard's look-ahead and the results read the controls the
+    loop applied (the plain controller's final robustness is the look-ahead's prediction at step 0),
+    and the guarded controller keeps the input bound the untrained network breaks."""
+    (tmp_path / "i.stl").write_text("signal x, y, ux, uy\n"
+                                    "spec s = always[0, 6] (ux <= 0.2 and ux >= -0.2) and eventually[3, 6] x >= 0.8\n")
+    (tmp_path / "i.toml").write_text('method = "direct"\n[dynamics]\nname = "single-integrator"\nbound = 0.5\n'
+                                     '[initial]\nx = [0, 0.1]\n')
+    synth = SynthConfig.from_files(tmp_path / "i.stl").build()
+    torch.manual_seed(1)
+    policy = LstmPolicy(2, 2, synth.dynamics.u_low, synth.dynamics.u_high, np.zeros(2), np.ones(2), 8, 1, 0.0)
+    plain = RnnController(policy, synth).run_batch([0, 1], seed=0)
+    guarded = RnnController(policy, synth, guard=True).run_batch([0, 1], seed=0)
+    for p, g in zip(plain, guarded):
+        assert g.predicted[0] == p.robustness[synth.scenario.semantics]
+        assert g.success and np.abs(g.applied[:, 0]).max() <= 0.2 + 1e-9
+    assert not all(p.success for p in plain)
 
 
 def test_the_guards_reused_lookahead_is_the_one_it_would_compute() -> None:
