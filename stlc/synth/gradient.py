@@ -73,14 +73,18 @@ class GradientPlanner:
             parts.append(lo + (hi - lo) * rand)
         return torch.cat(parts, dim=1)
 
+    def _seed_inputs(self, history: torch.Tensor, k: int, past_controls: torch.Tensor | None):
+        """What a MILP seed reads: its solver settings, the histories and the past controls, in numpy."""
+        settings = MilpSettings(solver=self.scenario.milp.solver, time_limit=self.settings.milp_guess_seconds, gap=1e-3)
+        hist = history.detach().cpu().numpy().astype(float)
+        past = None if past_controls is None else past_controls[:, :k].detach().cpu().numpy().astype(float)
+        return settings, hist, past
+
     def exact_guess(self, history: torch.Tensor, k: int, steps: int, past_controls: torch.Tensor | None = None
                     ) -> torch.Tensor:
         """``(E, steps, m)``: each episode's MILP plan of the standard robustness from its history,
         within the time limit for guesses (the solver's best plan so far; zeros where it has none)."""
-        st = self.settings
-        settings = MilpSettings(solver=self.scenario.milp.solver, time_limit=st.milp_guess_seconds, gap=1e-3)
-        hist = history.detach().cpu().numpy().astype(float)
-        past = None if past_controls is None else past_controls[:, :k].detach().cpu().numpy().astype(float)
+        settings, hist, past = self._seed_inputs(history, k, past_controls)
         out = torch.zeros(hist.shape[0], steps, self.dynamics.m, dtype=self.dtype)
         for e in range(hist.shape[0]):
             result = solve_milp(self.spec, self.dynamics, hist[e, : k + 1], settings=settings, horizon_steps=self.K,
@@ -92,18 +96,15 @@ class GradientPlanner:
     def linearised_guess(self, history: torch.Tensor, k: int, nominal: torch.Tensor,
                          past_controls: torch.Tensor | None = None) -> torch.Tensor:
         """``(E, steps, m)``: each episode's plan from MILPs of the model linearised along its
-        ``nominal`` plan (``milp.solve_linearised``, within the time limit for guesses)."""
-        st = self.settings
-        settings = MilpSettings(solver=self.scenario.milp.solver, time_limit=st.milp_guess_seconds, gap=1e-3)
-        hist = history.detach().cpu().numpy().astype(float)
-        past = None if past_controls is None else past_controls[:, :k].detach().cpu().numpy().astype(float)
+        ``nominal`` plan (``milp.solve_linearised``, within the budget for guesses)."""
+        settings, hist, past = self._seed_inputs(history, k, past_controls)
         nominal_np = nominal.detach().cpu().numpy().astype(float)
         out = torch.zeros_like(nominal, dtype=self.dtype, device=torch.device("cpu"))
         for e in range(hist.shape[0]):
             result = solve_linearised(self.spec, self.dynamics, hist[e, : k + 1], nominal_np[e], settings=settings,
                                       bounds=self.scenario.bounds, horizon_steps=self.K,
                                       history_controls=None if past is None else past[e],
-                                      budget_seconds=st.milp_guess_seconds)
+                                      budget_seconds=self.settings.milp_guess_seconds)
             out[e] = torch.as_tensor(result.controls[k:], dtype=self.dtype)
         return out.to(self.device)
 
