@@ -38,7 +38,6 @@ class GradientPlanner:
         #: "exact" (linear model: MILP plans seed the first solves and rescues), "linearised"
         #: (nonlinear model: rescues start from MILPs of its linearisation along the best plan), or None
         self.milp_seed = _milp_seed(spec, dynamics, scenario) if isinstance(problem, DirectProblem) else None
-        self.milp_guess = self.milp_seed == "exact"
         self.dynamics = dynamics
         self.settings = scenario.solver
         self.dtype, self.device = dtype, device
@@ -47,6 +46,11 @@ class GradientPlanner:
         self.optimizer = PlanOptimizer(dynamics, lr=self.settings.learning_rate, patience=self.settings.patience)
         self.tours = tours_of(goals_of(spec, states=dynamics.state_names))
         self.steering = TourSteering(spec, dynamics, self.tours, problem.index)
+
+    @property
+    def milp_guess(self) -> bool:
+        """Whether exact MILP plans seed the first solves (a linear model)."""
+        return self.milp_seed == "exact"
 
     def to_spec(self, states: torch.Tensor, controls: torch.Tensor | None = None) -> torch.Tensor:
         return self.problem.to_spec(states, controls)

@@ -549,12 +549,7 @@ def _solve(spec: Spec, dynamics: Dynamics, robustness, history: np.ndarray, K: i
     signals = SignalMap(spec, dynamics, robustness.used)
     signal_state = {s.name: i for s, i in zip(spec.signals, signals.state.tolist()) if i >= 0}
     signal_control = {s.name: i for s, i in zip(spec.signals, signals.control.tolist()) if i >= 0}
-    if history_controls is None:
-        if signals.reads_controls and k:
-            raise ValueError(f"the spec reads controls: a plan from step {k} needs the {k} controls applied so far")
-        hist_u = np.zeros((k, m))
-    else:
-        hist_u = np.asarray(history_controls, dtype=float).reshape(k, m)
+    hist_u = _history_controls(signals, k, m, history_controls)
 
     program = MilpProgram()
     x0 = program.continuous(steps * n)  # states k+1 .. K, row-major
@@ -613,6 +608,15 @@ def _solve(spec: Spec, dynamics: Dynamics, robustness, history: np.ndarray, K: i
                       settings.solver, seconds, program.binaries, n_vars, n_cons, nodes)
 
 
+def _history_controls(signals: SignalMap, k: int, m: int, given: np.ndarray | None) -> np.ndarray:
+    """The ``(k, m)`` controls applied before step ``k``: required where the spec reads controls."""
+    if given is None:
+        if signals.reads_controls and k:
+            raise ValueError(f"the spec reads controls: a plan from step {k} needs the {k} controls applied so far")
+        return np.zeros((k, m))
+    return np.asarray(given, dtype=float).reshape(k, m)
+
+
 def linearisation(dynamics: Dynamics, q0: np.ndarray, controls: np.ndarray) -> tuple[np.ndarray, ...]:
     """The model along the plan ``controls (S, m)`` from ``q0``: its states ``(S + 1, n)`` and the
     affine model ``q' ~ A_t q + B_t u + c_t`` of every step (``(S, n, n)``, ``(S, n, m)``,
@@ -647,7 +651,8 @@ def solve_linearised(spec: Spec, dynamics: Dynamics, history: np.ndarray, nomina
     the true gain is at least half the linearised one), else the region halves.
     Stops at the first satisfying plan, after ``iterations`` rounds or ``budget_seconds``. Returns
     the best plan found (its ``robustness`` is the true model's; ``bound`` and ``gap`` are of the
-    last linearised problem, not a certificate for the nonlinear one)."""
+    last linearised problem, not a certificate for the nonlinear one); where no round improved on
+    ``nominal``, that plan with status ``error``."""
     require_bounded(spec)
     _check_affine(spec)
     robustness = compile_spec(spec, "standard", check_finite=False)
@@ -656,8 +661,7 @@ def solve_linearised(spec: Spec, dynamics: Dynamics, history: np.ndarray, nomina
     bounds = dict(bounds or {})
     u_low, u_high = _control_box(dynamics, bounds)
     signals = SignalMap(spec, dynamics, robustness.used)
-    hist_u = (np.zeros((k, dynamics.m)) if history_controls is None
-              else np.asarray(history_controls, dtype=float).reshape(k, dynamics.m))
+    hist_u = _history_controls(signals, k, dynamics.m, history_controls)
     plan = np.clip(np.asarray(nominal, dtype=float).reshape(K - k, dynamics.m), u_low, u_high)
 
     def true_rollout(u: np.ndarray) -> np.ndarray:

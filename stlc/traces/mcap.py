@@ -13,6 +13,7 @@ channels are decoded; other encodings are skipped with a note.
 
 from __future__ import annotations
 
+import bisect
 import json
 import math
 import os
@@ -343,11 +344,13 @@ def _applied_controls(rec: Recording, topic: str, names: list[str]) -> dict[str,
 def _held_at(held: dict[str, dict[Any, list[tuple[int, float]]]], episode: Any, step: int | None) -> dict[str, float]:
     """The applied controls in force at ``step`` of ``episode`` (the last at or before it)."""
     out = {}
+    if step is None:
+        return out
     for n, per_episode in held.items():
         values = per_episode.get(episode, [])
-        before = [v for s, v in values if step is not None and s <= step]
-        if before:
-            out[f"applied.{n}"] = before[-1]
+        i = bisect.bisect_right(values, (step, math.inf))  # sorted by step: the last at or before it
+        if i:
+            out[f"applied.{n}"] = values[i - 1][1]
     return out
 
 

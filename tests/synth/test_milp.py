@@ -357,6 +357,8 @@ def test_a_replan_reads_the_controls_applied_so_far() -> None:
     assert np.array_equal(rushed.controls[:2], [[0.1, 0.0], [0.45, 0.0]])
     with pytest.raises(ValueError, match="controls applied so far"):
         solve_milp(spec, dyn, history)
+    with pytest.raises(ValueError, match="controls applied so far"):  # the linearised seed too
+        solve_linearised(spec, dyn, history, np.zeros((2, 2)))
 
 
 INPUT_SCENARIO = """semantics = "standard"
