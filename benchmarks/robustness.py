@@ -2,7 +2,8 @@
 
     python benchmarks/robustness.py            # full grid (T up to 10^6), about 10 minutes here
     python benchmarks/robustness.py --quick    # T up to 10^5
-    python benchmarks/robustness.py --small    # only the small-input, batch and busy-machine tables
+    python benchmarks/robustness.py --small    # only the small-input, batch, busy-machine and planner tables
+    python benchmarks/robustness.py --planner  # only the planner's objective: anchored kernel vs torch graph
     bash benchmarks/setup_peers.sh             # once: a venv with PyTeLo and stlcg++ (antlr4 4.13)
 
 The small-input tables (first) set stlc (its default: the fused numpy kernel below
@@ -215,9 +216,31 @@ def median_time(fn, repeats: int) -> float:
     return statistics.median(times)
 
 
+def median_times(fns, repeats: int, block_seconds: float = 0.005) -> list[float]:
+    """Per-call median seconds of each of ``fns``, measured side by side: each repeat times a block
+    of calls of every function in turn (blocks of at least ``block_seconds``, so that calls of tens
+    of microseconds are not lost in the timer's and the machine's noise, and a machine whose speed
+    drifts slows every function alike)."""
+    counts = []
+    for fn in fns:
+        fn()
+        start = time.perf_counter()
+        fn()
+        once = max(time.perf_counter() - start, 1e-7)
+        counts.append(max(1, math.ceil(block_seconds / once)))
+    samples: list[list[float]] = [[] for _ in fns]
+    for _ in range(repeats):
+        for fn, n, out in zip(fns, counts, samples):
+            start = time.perf_counter()
+            for _ in range(n):
+                fn()
+            out.append((time.perf_counter() - start) / n)
+    return [statistics.median(out) for out in samples]
+
+
 def small_tables(args) -> list[str]:
     """Short traces and a batch evaluated at t = 0: stlc, its torch graph, the numpy proxy, rtamt."""
-    lines = ["# Small inputs, median seconds (standard semantics, float64)", "",
+    lines = ["# Small inputs, median seconds (standard semantics, float64; blocks of calls, side by side)", "",
              f"stlc's default runs the fused kernel up to {FUSED_MAX_ELEMENTS} input elements. "
              "Every stlc value is checked against the proxy's (to 1e-12: the proxy writes predicates as affine forms).", "",
              "| formula | input | stlc | stlc graph | numpy proxy | stlc / proxy | rtamt | x rtamt |",
@@ -243,7 +266,7 @@ def small_tables(args) -> list[str]:
             want = run_proxy()[:, 0] if first else run_proxy()
             if not np.allclose(run_ours().numpy(), want, rtol=0, atol=1e-12):  # its predicates: affine forms
                 raise AssertionError(f"{label} {what}: stlc and the numpy proxy disagree")
-            t_ours, t_graph, t_proxy = (median_time(f, args.repeats * 4) for f in (run_ours, run_graph, run_proxy))
+            t_ours, t_graph, t_proxy = median_times((run_ours, run_graph, run_proxy), args.repeats * 4)
             rt_cell, rt_ratio = "-", "-"
             if length is not None and length <= 10**4:
                 job = {"tree": peer_tree, "signals": names, "batch": 1, "length": length, "low": low, "high": high,
@@ -335,6 +358,68 @@ def busy_tables(args) -> list[str]:
     return lines
 
 
+def planner_tables(args) -> list[str]:
+    """The planner's objective: case study 1's robustness at t = 0 and its gradient for batches of
+    candidate plans, by the anchored kernel (the planner's default on the CPU) and by the torch
+    graph, one torch thread; then a whole optimizer evaluation (rollout, objective, backward)."""
+    from stlc.compile.anchored import AnchoredKernel, anchored_robustness
+    from stlc.synth.dynamics import unicycle
+    from stlc.synth.reference import DirectProblem
+
+    torch.set_num_threads(1)
+    doc = stlc.load(ROOT / "specs" / "cs1.stl")
+    spec = doc.spec("phi1")
+    lines = ["", "# The planner's objective: phi1 at t = 0, value and gradient (one thread, float64), median seconds", "",
+             "| semantics | candidates | anchored kernel | torch graph | graph / kernel | max difference |",
+             "|---|---|---|---|---|---|"]
+    print("\n".join(lines), flush=True)
+    for semantics in ("agm-unshifted", "agm"):
+        f = stlc.compile(spec, semantics, check_finite=False)
+        kernel = AnchoredKernel(spec.formula, f.semantics, f.signal_index, 21, (0,), f.predicate_scale)
+        for n in (1, 16, 128, 800, 3200):
+            x = torch.from_numpy(traces(n, 21, 3, 0, 10, 3))
+
+            def by_kernel():
+                leaf = x.clone().requires_grad_(True)
+                value = anchored_robustness(kernel, leaf)[:, 0]
+                return value, torch.autograd.grad(value.sum(), leaf)[0]
+
+            def by_graph():
+                leaf = x.clone().requires_grad_(True)
+                value = f(leaf)
+                return value, torch.autograd.grad(value.sum(), leaf)[0]
+
+            (v1, g1), (v2, g2) = by_kernel(), by_graph()
+            diff = max(float((v1 - v2).abs().max()), float((g1 - g2).abs().max()))
+            reps = args.repeats * (8 if n <= 128 else 2)
+            t_kernel, t_graph = median_times((by_kernel, by_graph), reps)
+            row = f"| {semantics} | {n} | {t_kernel:.3g} | {t_graph:.3g} | {t_graph / t_kernel:.1f} | {diff:.1e} |"
+            lines.append(row)
+            print(row, flush=True)
+    problem = DirectProblem(spec, unicycle(), semantics="agm-unshifted")
+    history = torch.tensor([[[1.2, 1.4, 0.8]]], dtype=torch.float64)
+    evaluate = problem.evaluator(history, 0, 16)
+    u = torch.from_numpy(np.random.default_rng(4).uniform(0, 1, (16, 20, 2)))
+
+    def iteration():
+        leaf = u.clone().requires_grad_(True)
+        value, _, _ = evaluate(leaf)
+        torch.autograd.grad(value.sum(), leaf)
+
+    def graph_iteration():
+        problem.anchored.enabled = False
+        try:
+            iteration()
+        finally:
+            problem.anchored.enabled = True
+
+    times = dict(zip((True, False), median_times((iteration, graph_iteration), args.repeats * 4)))
+    extra = ["", "One optimizer evaluation of 16 candidate plans (unicycle rollout, objective, backward), median "
+             f"seconds: anchored {times[True]:.3g}, graph {times[False]:.3g} ({times[False] / times[True]:.1f}x).", ""]
+    print("\n".join(extra), flush=True)
+    return lines + extra
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--quick", action="store_true", help="signals up to 10^5 samples")
@@ -345,9 +430,15 @@ def main() -> None:
     parser.add_argument("--timeout", type=float, default=120.0, help="seconds allowed to one peer run")
     parser.add_argument("--out", type=Path, help="also write the tables (markdown) to this file")
     parser.add_argument("--small", action="store_true", help="only the small-input, batch and busy-machine tables")
+    parser.add_argument("--planner", action="store_true", help="only the planner's objective (anchored kernel) table")
     args = parser.parse_args()
+    if args.planner:
+        lines = planner_tables(args)
+        if args.out:
+            args.out.write_text("\n".join(lines) + "\n")
+        return
     torch.set_num_threads(os.cpu_count() or 1)
-    small = small_tables(args) + crossover_tables(args) + busy_tables(args)
+    small = small_tables(args) + crossover_tables(args) + busy_tables(args) + planner_tables(args)
     if args.small:
         if args.out:
             args.out.write_text("\n".join(small) + "\n")

@@ -21,7 +21,7 @@ from ..parse.analysis import signals_used
 from ..parse.format import format_node
 
 __all__ = ["Expression", "evaluate_expression", "FLOAT_FUNCTIONS", "ARRAY_FUNCTIONS", "float_pow", "float_div",
-           "float_gradient", "expression_code", "expression_source"]
+           "float_gradient", "expression_code", "expression_source", "affine_form", "NotAffine"]
 
 _UNARY = {"abs": torch.abs, "sqrt": torch.sqrt, "exp": torch.exp, "log": torch.log, "sin": torch.sin,
           "cos": torch.cos}
@@ -128,6 +128,52 @@ def evaluate_expression(node: ast.Node, signal: Callable[[str], torch.Tensor],
         raise TypeError(f"not a resolved arithmetic expression node: {type(n).__name__}")
 
     return ev(node)
+
+
+class NotAffine(ValueError):
+    """An expression that is not affine in the signals: ``node`` is its first such part, ``why`` says how."""
+
+    def __init__(self, node: ast.Node, why: str):
+        super().__init__(why)
+        self.node, self.why = node, why
+
+
+def affine_form(node: ast.Node) -> tuple[dict[str, float], float]:
+    """A resolved arithmetic expression as ``(coefficients by signal, constant)``; ``NotAffine``
+    names the first part that is not affine (the MILP encodes such forms, the planner's anchored
+    kernel differentiates them)."""
+    if isinstance(node, (ast.Number, ast.Constant)):
+        return {}, float(node.value)
+    if isinstance(node, ast.Signal):
+        return {node.name: 1.0}, 0.0
+    if isinstance(node, ast.Ref):
+        return affine_form(node.body)
+    if isinstance(node, ast.Neg):
+        coef, const = affine_form(node.operand)
+        return {k: -v for k, v in coef.items()}, -const
+    if isinstance(node, ast.BinOp):
+        (ca, ka), (cb, kb) = affine_form(node.left), affine_form(node.right)
+        if node.op in ("+", "-"):
+            s = 1.0 if node.op == "+" else -1.0
+            out = dict(ca)
+            for k, v in cb.items():
+                out[k] = out.get(k, 0.0) + s * v
+            return out, ka + s * kb
+        if node.op == "*":
+            if ca and cb:
+                raise NotAffine(node, "a product of two signals is not")
+            scale, (coef, const) = (kb, (ca, ka)) if not cb else (ka, (cb, kb))
+            return {k: v * scale for k, v in coef.items()}, const * scale
+        if node.op == "/":
+            if cb:
+                raise NotAffine(node, "a division by a signal is not")
+            return {k: v / kb for k, v in ca.items()}, ka / kb
+        if not ca and not cb:
+            return {}, float(ka ** kb)
+        raise NotAffine(node, f"'{node.op}' of a signal is not")
+    if isinstance(node, ast.Builtin):
+        raise NotAffine(node, f"{node.func}(...) is not")
+    raise NotAffine(node, f"{type(node).__name__} is not an arithmetic expression")
 
 
 def float_gradient(node: ast.Node, signal_names: Sequence[str]

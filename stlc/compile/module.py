@@ -202,9 +202,9 @@ class Robustness(torch.nn.Module):
         has an unbounded future operator.
         """
         reads = None if self.unbounded else self.horizon + 1
-        fast = self._fused_signal(trace, reads)
+        fast = self._fused_signal(trace, reads, first=True)
         if fast is not None:
-            return fast[..., 0]
+            return fast
         x, unbatched = self._as_tensor(trace, samples=reads)
         self._need(x, self.horizon + 1, "the robustness at time 0")
         out = self._evaluate(x)[:, 0]
@@ -229,29 +229,48 @@ class Robustness(torch.nn.Module):
         out = self._evaluate(x)[:, t]
         return out[0] if unbatched else out
 
-    def _fused_signal(self, trace: Any, samples: int | None) -> torch.Tensor | None:
-        """The robustness signal of the first ``samples`` samples by the fused kernel, where the trace
-        is a CPU tensor of this module's float64 that passes every input check at a glance; None for
-        anything else (the general path then checks it and says what is wrong). Saves ~10 us a call."""
-        if type(trace) is not torch.Tensor or trace.dim() not in (2, 3) or trace.shape[-1] != len(self.signal_names):
+    def _fused_signal(self, trace: Any, samples: int | None, first: bool = False) -> torch.Tensor | None:
+        """The robustness signal of the first ``samples`` samples (its first value where ``first``)
+        by the fused kernel, where the trace is a CPU tensor of this module's float64 that passes
+        every input check at a glance; None for anything else (the general path then checks it and
+        says what is wrong). This path is hot on small inputs: each step is the cheapest form of
+        its check (measured: ``benchmarks/robustness.py --small``)."""
+        if type(trace) is not torch.Tensor or not trace.is_cpu or trace.dtype is not torch.float64:
             return None
-        unbatched = trace.dim() == 2
-        x = trace[None] if unbatched else trace
-        if samples is not None and samples < x.shape[1]:
-            x = x[:, :samples]
-        if x.shape[1] < self.horizon + 1 or self.device not in (None, x.device):
+        shape = trace.shape
+        if len(shape) not in (2, 3) or shape[-1] != len(self.signal_names):
             return None
-        kernel = self.fused_kernel(x)
+        if trace.requires_grad:
+            if torch.is_grad_enabled():
+                return None
+            trace = trace.detach()
+        if not self.fused or self.dtype is not torch.float64 or self.device not in (None, _CPU):
+            return None
+        kernel = self._kernel if self._kernel is not False else self._fused_kernel_for_dtype()
         if kernel is None:
             return None
-        values = x.detach().numpy()
-        with np.errstate(all="ignore"):  # one context for the checks and the kernel: this path is hot
+        values = trace.numpy()
+        unbatched = len(shape) == 2
+        if unbatched:
+            values = values[None]
+        if samples is not None and samples < values.shape[1]:
+            values = values[:, :samples]
+        if values.shape[1] < self.horizon + 1 or values.size > FUSED_MAX_ELEMENTS:
+            return None
+        with np.errstate(all="ignore"):  # one context for the checks and the kernel
             if self.check_finite and not _finite(values):
                 return None
             out = kernel(values.transpose(0, 2, 1))
             if self.check_finite and _has_nan(out):
                 return None
-        return torch.from_numpy(out[0] if unbatched else out)
+        result = torch.from_numpy(out[:, 0] if first else out)
+        return result[0] if unbatched else result
+
+    def _fused_kernel_for_dtype(self) -> Kernel | None:
+        """The kernel, generated on first use (None where the formula is not fused)."""
+        if self._kernel is False:
+            self._kernel = self._generate_kernel()
+        return self._kernel  # type: ignore[return-value]
 
     #: Traces are evaluated in groups of about this many samples, so that intermediate results
     #: stay in cache (measured: 3-10 times faster than one pass over a large batch).
@@ -288,9 +307,7 @@ class Robustness(torch.nn.Module):
                 and x.numel() <= FUSED_MAX_ELEMENTS
                 and not (x.requires_grad and torch.is_grad_enabled())):
             return None
-        if self._kernel is False:
-            self._kernel = self._generate_kernel()
-        return self._kernel  # type: ignore[return-value]
+        return self._fused_kernel_for_dtype()
 
     def _generate_kernel(self) -> Kernel | None:
         if any(getattr(type(self), hook) is not getattr(Robustness, hook) for hook in _HOOKS):
@@ -440,6 +457,8 @@ def _caller_level() -> int:
     return level
 
 
+_CPU = torch.device("cpu")
+
 #: What a subclass may override to change the values flowing through the formula (then: no fused kernel).
 _HOOKS = ("predicate_values", "constant", "negate", "_formula", "_formula_uncached", "_expr", "_evaluate_graph")
 
@@ -451,14 +470,20 @@ def _small_cpu_values(x: torch.Tensor) -> np.ndarray | None:
     return None
 
 
+def _square_sum(values: np.ndarray) -> float:
+    """``sum(values ** 2)`` as one BLAS call: NaN iff some value is NaN, finite only if every value is."""
+    flat = values.reshape(-1)
+    return float(flat.dot(flat))
+
+
 def _finite(values: np.ndarray) -> bool:
-    """Every value finite: the sum is, unless it overflows (then look at each). Call under errstate."""
-    return bool(np.isfinite(values.sum())) or bool(np.isfinite(values).all())
+    """Every value finite: the sum of squares is, unless it overflows (then look at each). Call under errstate."""
+    return math.isfinite(_square_sum(values)) or bool(np.isfinite(values).all())
 
 
 def _has_nan(values: np.ndarray) -> bool:
-    """Some value NaN: then the sum is (so it may be for +inf and -inf: then look). Call under errstate."""
-    return bool(np.isnan(values.sum())) and bool(np.isnan(values).any())
+    """Some value NaN: exactly when the sum of squares is (every term is >= 0 or NaN). Call under errstate."""
+    return math.isnan(_square_sum(values))
 
 
 def _scan(x: torch.Tensor, on_tensor, on_values) -> bool:

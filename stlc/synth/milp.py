@@ -45,6 +45,7 @@ import numpy as np
 import torch
 
 from ..compile import compile as compile_spec
+from ..compile.expression import NotAffine, affine_form as expression_affine_form
 from ..errors import Diagnostic, StlSynthError
 from ..parse import ast
 from ..parse.check import Spec
@@ -80,38 +81,10 @@ def _not_linear(node: ast.Node, spec: Spec, why: str) -> StlSynthError:
 def affine_form(node: ast.Node, spec: Spec) -> tuple[dict[str, float], float]:
     """``node`` (a resolved arithmetic expression) as ``(coefficients by signal, constant)``, or an
     error naming the first part that is not affine."""
-    if isinstance(node, (ast.Number, ast.Constant)):
-        return {}, float(node.value)
-    if isinstance(node, ast.Signal):
-        return {node.name: 1.0}, 0.0
-    if isinstance(node, ast.Ref):
-        return affine_form(node.body, spec)
-    if isinstance(node, ast.Neg):
-        coef, const = affine_form(node.operand, spec)
-        return {k: -v for k, v in coef.items()}, -const
-    if isinstance(node, ast.BinOp):
-        (ca, ka), (cb, kb) = affine_form(node.left, spec), affine_form(node.right, spec)
-        if node.op in ("+", "-"):
-            s = 1.0 if node.op == "+" else -1.0
-            out = dict(ca)
-            for k, v in cb.items():
-                out[k] = out.get(k, 0.0) + s * v
-            return out, ka + s * kb
-        if node.op == "*":
-            if ca and cb:
-                raise _not_linear(node, spec, "a product of two signals is not")
-            scale, (coef, const) = (kb, (ca, ka)) if not cb else (ka, (cb, kb))
-            return {k: v * scale for k, v in coef.items()}, const * scale
-        if node.op == "/":
-            if cb:
-                raise _not_linear(node, spec, "a division by a signal is not")
-            return {k: v / kb for k, v in ca.items()}, ka / kb
-        if not ca and not cb:
-            return {}, float(ka ** kb)
-        raise _not_linear(node, spec, f"'{node.op}' of a signal is not")
-    if isinstance(node, ast.Builtin):
-        raise _not_linear(node, spec, f"{node.func}(...) is not")
-    raise _not_linear(node, spec, f"{type(node).__name__} is not an arithmetic expression")
+    try:
+        return expression_affine_form(node)
+    except NotAffine as exc:
+        raise _not_linear(exc.node, spec, exc.why) from None
 
 
 @dataclass(frozen=True)

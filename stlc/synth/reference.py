@@ -19,6 +19,7 @@ import numpy as np
 import torch
 
 from ..compile import compile as compile_spec
+from ..compile.anchored import MAX_ANCHORED_WORK, AnchoredKernel, NotAnchored, anchored_robustness
 from ..compile.module import Robustness
 from ..compile.semantics import make_semantics
 from ..parse import ast
@@ -212,9 +213,13 @@ class TightenedRobustness(Robustness):
         self._polarity = _polarities(spec.formula)
         self._shifts: dict[tuple, torch.Tensor] = {}
 
+    def polarity(self, node: ast.Predicate) -> int:
+        """+1: the predicate is shifted down (it must hold), -1: up (it must not), 0: not shifted."""
+        return self._polarity.get(id(node), 0)
+
     def predicate_values(self, node: ast.Predicate, x: torch.Tensor) -> torch.Tensor:
         value = super().predicate_values(node, x)
-        sign = self._polarity.get(id(node), 0)
+        sign = self.polarity(node)
         if not sign:
             return value
         if self.future_from <= 0:
@@ -226,6 +231,53 @@ class TightenedRobustness(Robustness):
             shift[self.future_from:] = self.margin
             self._shifts[key] = shift
         return value - shift if sign > 0 else value + shift
+
+
+class AnchoredObjective:
+    """The planner's robustness at given times by the anchored kernel (``compile/anchored.py``): the
+    value and its gradient as a few dozen numpy operations instead of the torch graph's hundreds
+    (measured: ``benchmarks/robustness.py --planner``). ``None`` where the kernel does not apply (a
+    formula or semantics it does not cover, a GPU or float32 trace, a batch above
+    ``MAX_ANCHORED_WORK``), and the caller evaluates the graph. A ``TightenedRobustness`` passes
+    its margins as the kernel's predicate offsets."""
+
+    def __init__(self, robustness: Robustness):
+        self.robustness = robustness
+        self.enabled = True  #: False: always the graph (for comparisons)
+        self._kernels: dict[tuple[int, tuple[int, ...]], AnchoredKernel | None] = {}
+        self._offsets: dict[tuple, np.ndarray | None] = {}
+
+    def kernel(self, length: int, anchors: tuple[int, ...]) -> AnchoredKernel | None:
+        key = (length, anchors)
+        if key not in self._kernels:
+            r = self.robustness
+            try:
+                self._kernels[key] = AnchoredKernel(r.spec.formula, r.semantics, r.signal_index, length, anchors,
+                                                    r.predicate_scale)
+            except NotAnchored:
+                self._kernels[key] = None
+        return self._kernels[key]
+
+    def _offset(self, kernel: AnchoredKernel) -> np.ndarray | None:
+        r = self.robustness
+        if not isinstance(r, TightenedRobustness) or not r.margin:
+            return None
+        key = (kernel.length, r.future_from, tuple(id(p) for p in kernel.predicates))
+        if key not in self._offsets:
+            signs = np.array([r.polarity(p) for p in kernel.predicates], dtype=float)
+            offset = np.zeros((kernel.length, len(kernel.predicates)))
+            offset[max(0, r.future_from):] = -signs * r.margin
+            self._offsets[key] = offset
+        return self._offsets[key]
+
+    def __call__(self, trace: torch.Tensor, anchors: tuple[int, ...]) -> torch.Tensor | None:
+        """``(N, len(anchors))`` robustness values at ``trace (N, T, n)``, or None (use the graph)."""
+        if not self.enabled or trace.device.type != "cpu" or trace.dtype != torch.float64 or self.robustness.dtype != torch.float64:
+            return None
+        kernel = self.kernel(trace.shape[1], anchors)
+        if kernel is None or trace.shape[0] * kernel.edges > MAX_ANCHORED_WORK:
+            return None
+        return anchored_robustness(kernel, trace, self._offset(kernel))
 
 
 def require_bounded(spec: Spec) -> None:
@@ -292,6 +344,7 @@ class DirectProblem:
         self.penalty = penalty
         self.signals = SignalMap(spec, dynamics, self.robustness.used)
         self.index = self.signals.state
+        self.anchored = AnchoredObjective(self.robustness)
 
     def to_spec(self, states: torch.Tensor, controls: torch.Tensor | None = None) -> torch.Tensor:
         """States (and controls, where the spec reads them) in the spec's signal order."""
@@ -321,7 +374,8 @@ class DirectProblem:
             trace = torch.cat([past, self.to_spec(states, u)], dim=1)
             if isinstance(self.robustness, TightenedRobustness):
                 self.robustness.future_from = k + 1  # q_0 .. q_k are known: not tightened
-            rho = self.robustness(trace)
+            fast = self.anchored(trace, (0,))
+            rho = self.robustness(trace) if fast is None else fast[:, 0]
             value = rho - self.lam * _cost(u) if self.lam else rho
             if self.quadratic is not None:
                 value = value - self.quadratic(states[:, 1:], u)
@@ -380,6 +434,7 @@ class MpcProblem:
         self.constraint_margin = constraint_margin
         self.signals = SignalMap(spec, dynamics, self.psi.used)
         self.index = self.signals.state
+        self.anchored = AnchoredObjective(self.psi)
 
     to_spec = DirectProblem.to_spec
     _past = DirectProblem._past
@@ -408,7 +463,9 @@ class MpcProblem:
             trace = torch.cat([past, self.to_spec(states, u)], dim=1)
             if isinstance(self.psi, TightenedRobustness):
                 self.psi.future_from = k - first + 1  # q_first .. q_k are known: not tightened
-            psi = self.psi.signal(trace)  # psi at windows first, first + 1, ...
+            psi = self.anchored(trace, tuple(range(trace.shape[1] - self.h)))  # psi at windows first, first + 1, ...
+            if psi is None:
+                psi = self.psi.signal(trace)
             cons = psi[:, con_idx] if con_idx else None
             if obj_idx:
                 rho = sem.conj(psi[:, obj_idx].T, 0) if len(obj_idx) > 1 else psi[:, obj_idx[0]]

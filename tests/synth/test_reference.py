@@ -76,6 +76,46 @@ def test_mpc_plan_keeps_earlier_windows_positive() -> None:
     assert float(psi[2]) == pytest.approx(float(sol.robustness[0]))  # the objective window
 
 
+def _objective_and_gradient(problem, history: torch.Tensor, k: int, u: torch.Tensor, anchored: bool):
+    problem.anchored.enabled = anchored
+    leaf = u.clone().requires_grad_(True)
+    value, rob, ok = problem.evaluator(history, k, u.shape[0] // history.shape[0])(leaf)
+    (grad,) = torch.autograd.grad(value.sum(), leaf)
+    return value.detach(), rob.detach(), ok, grad
+
+
+@pytest.mark.parametrize("semantics, margin", [("agm-unshifted", 0.0), ("agm", 0.02), ("standard", 0.01)])
+def test_the_anchored_objective_equals_the_graph_in_direct_and_mpc(semantics: str, margin: float) -> None:
+    """The planner's objective by the anchored kernel (the default on the CPU) and by the torch graph:
+    the same values (within 1e-12) and gradients, tightened predicates and the history included."""
+    g = torch.Generator().manual_seed(3)
+    direct = DirectProblem(CS1.spec("phi1"), unicycle(), semantics=semantics, margin=margin)
+    history = torch.tensor([[[1.2, 1.4, 0.8], [1.3, 1.5, 0.9], [1.4, 1.6, 0.9]]], dtype=f64).repeat(2, 1, 1)
+    u = torch.stack([torch.rand(16, 18, generator=g, dtype=f64), torch.rand(16, 18, generator=g, dtype=f64) - 0.5], -1)
+    mpc = MpcProblem(CS2.spec("phi2"), single_integrator(), semantics=semantics, margin=margin, h_p=1)
+    mpc_history = torch.tensor([[[2.5, 1.5], [2.1, 1.9], [1.6, 2.4]]], dtype=f64).repeat(2, 1, 1)
+    mpc_u = (torch.rand(16, mpc.steps(2), 2, generator=g, dtype=f64) - 0.5) * 1.2
+    for problem, hist, plans in ((direct, history, u), (mpc, mpc_history, mpc_u)):
+        fast = _objective_and_gradient(problem, hist, 2, plans, anchored=True)
+        assert [k for k in problem.anchored._kernels.values() if k is not None]  # the kernel ran
+        slow = _objective_and_gradient(problem, hist, 2, plans, anchored=False)
+        for a, b in zip(fast, slow):
+            assert torch.allclose(a.to(f64), b.to(f64), rtol=0, atol=1e-10), problem
+
+
+def test_the_anchored_objective_leaves_float32_large_batches_and_uncovered_formulas_to_the_graph() -> None:
+    from stlc.compile.anchored import MAX_ANCHORED_WORK
+
+    problem = DirectProblem(CS1.spec("phi1"), unicycle(), semantics="agm")
+    trace = torch.rand(4, 21, 3, dtype=f64)
+    assert problem.anchored(trace, (0,)) is not None
+    assert problem.anchored(trace.float(), (0,)) is None
+    edges = problem.anchored.kernel(21, (0,)).edges
+    assert problem.anchored(torch.rand(MAX_ANCHORED_WORK // edges + 1, 21, 3, dtype=f64), (0,)) is None
+    smooth = DirectProblem(CS1.spec("phi1"), unicycle(), semantics="smooth")
+    assert smooth.anchored(trace, (0,)) is None
+
+
 def test_tightened_robustness_shrinks_goals_and_grows_obstacles() -> None:
     spec = CS1.spec("phi1")
     loose, tight = stlc.compile(spec, "standard"), TightenedRobustness(spec, "standard", 0.01)

@@ -1,0 +1,336 @@
+"""The robustness at a few fixed times, with its gradient, for the planner's small batches.
+
+The reference solve maximises the robustness at time 0 (direct) or at a few window starts (MPC) of
+short traces (case study 1: 21 samples) for 1-1000 candidate plans at once. There the torch graph
+costs its dispatch, not its arithmetic: ~150 small operations forward and as many backward, 2.6-4.2
+ms an evaluation whatever the batch. ``AnchoredKernel`` unrolls the formula at those times (the
+"anchors") into a DAG of n-ary conjunctions over the predicates' samples: a disjunction is
+``-conj(-x)``, a negation a sign on an edge, ``G[a, b]`` at t the conjunction of its operand at
+``t + a .. t + b``, and so on, exactly as the semantics define them. Its gates are grouped by depth,
+and each level runs as a handful of numpy operations on index tables built once: gather the
+children, reduce per gate (``reduceat``), write the gates' values. The gradient is the reverse
+sweep over the same tables. The cost is a few dozen numpy calls for any batch.
+
+What it covers: the standard and both AGM semantics, predicates affine in the signals (their
+gradient is a constant matrix), every operator. Anything else (``smooth``, ``abs`` or ``x * y`` in a
+predicate, a formula that unrolls to more than ``MAX_ANCHORED_EDGES`` edges) raises ``NotAnchored``
+at construction, and the caller keeps the torch graph.
+
+Agreement with the torch graph: values within 1e-12 (sums in another order; predicates as
+``coefficients . signals + constant``); gradients are the graph's: AGM's by its formulas (a
+conjunction's non-positive branch passes ``1/m`` to every value ``<= 0``, as torch's ``clamp`` does),
+the standard semantics' to the minimum, split evenly among tied values as ``amin``'s.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from ..nesting import deep
+from ..parse import ast
+from ..parse.analysis import horizon
+from .expression import NotAffine, affine_form
+from .semantics import Agm, AgmUnshifted, Semantics, Standard
+from .windows import past_window_bounds
+
+__all__ = ["AnchoredKernel", "NotAnchored", "anchored_robustness", "MAX_ANCHORED_EDGES", "MAX_ANCHORED_WORK"]
+
+#: Unrolled formulas with more edges than this are not anchored (the tables would cost more than the graph).
+MAX_ANCHORED_EDGES = 1 << 18
+
+#: Batches whose traces times the kernel's edges exceed this run the torch graph, which is as fast
+#: or faster there (measured: ``benchmarks/robustness.py --planner``; case study 1 at 21 samples
+#: has 268 edges: the kernel up to about 2000 traces).
+MAX_ANCHORED_WORK = 1 << 19
+
+
+class NotAnchored(Exception):
+    """The formula (or semantics) is outside what the anchored kernel covers."""
+
+
+@dataclass(frozen=True)
+class _Level:
+    """The gates of one depth: ``children`` (edge -> slot), ``signs`` (edge -> +-1, None if all +1),
+    ``starts`` (gate -> its first edge), ``counts`` (gate -> its number of edges), ``gate_of``
+    (edge -> gate), and the slots ``first .. first + len(starts)`` the gates write."""
+
+    children: np.ndarray
+    signs: np.ndarray | None
+    starts: np.ndarray
+    counts: np.ndarray
+    gate_of: np.ndarray
+    first: int
+    unique: bool  # no slot read twice in this level: the gradient scatters with one indexed add
+
+
+class _Unroller:
+    """The formula at given times as slots: predicate samples first (slot ``t * P + p``), then
+    ``top`` and ``bottom``, then one slot per conjunction gate."""
+
+    def __init__(self, semantics: Semantics, predicates: dict[int, int], length: int):
+        self.sem = semantics
+        self.predicates = predicates  # id(node) -> predicate number
+        self.length = length
+        self.P = len(predicates)
+        self.top = length * self.P
+        self.bottom = self.top + 1
+        self.gates: list[list[tuple[int, int]]] = []  # children (slot, sign) of each gate, slot numbers before levelling
+        self.memo: dict[tuple[int, int], tuple[int, int]] = {}
+        self.edges = 0
+
+    def gate(self, children: list[tuple[int, int]], disj: bool) -> tuple[int, int]:
+        """A reference ``(slot, sign)`` to the conjunction (or disjunction) of ``children``."""
+        if len(children) == 1:
+            return children[0]
+        if disj:
+            children = [(slot, -sign) for slot, sign in children]
+        self.edges += len(children)
+        if self.edges > MAX_ANCHORED_EDGES:
+            raise NotAnchored(f"the formula unrolled at these times has more than {MAX_ANCHORED_EDGES} edges")
+        self.gates.append(children)
+        return self.bottom + len(self.gates), -1 if disj else 1
+
+    def constant(self, value: bool) -> tuple[int, int]:
+        return (self.top, 1) if value else (self.bottom, 1)
+
+    def at(self, node: ast.Node, t: int) -> tuple[int, int]:
+        key = (id(node), t)
+        ref = self.memo.get(key)
+        if ref is None:
+            ref = self.memo[key] = self._at(node, t)
+        return ref
+
+    def _held(self, right: ast.Node, t: int, left: list[tuple[int, int]]) -> tuple[int, int]:
+        """``right`` at ``t`` and the conjunction of ``left`` (one term of until and since)."""
+        here = self.at(right, t)
+        return self.gate([here, self.gate(left, disj=False)], disj=False) if left else here
+
+    def _at(self, node: ast.Node, t: int) -> tuple[int, int]:
+        f = self.at
+        if isinstance(node, ast.Ref):
+            return f(node.body, t)
+        if isinstance(node, ast.Predicate):
+            return t * self.P + self.predicates[id(node)], 1
+        if isinstance(node, ast.BoolConst):
+            return self.constant(node.value)
+        if isinstance(node, ast.Not):
+            slot, sign = f(node.operand, t)
+            return slot, -sign
+        if isinstance(node, (ast.And, ast.Or)):
+            return self.gate([f(o, t) for o in node.operands], isinstance(node, ast.Or))
+        if isinstance(node, ast.Implies):
+            slot, sign = f(node.left, t)
+            return self.gate([(slot, -sign), f(node.right, t)], disj=True)
+        if isinstance(node, ast.Iff):
+            (sa, ga), (sb, gb) = f(node.left, t), f(node.right, t)
+            one = self.gate([(sa, -ga), (sb, gb)], disj=True)
+            two = self.gate([(sb, -gb), (sa, ga)], disj=True)
+            return self.gate([one, two], disj=False)
+        if isinstance(node, (ast.Always, ast.Eventually)):
+            lo, hi = node.interval.lo, node.interval.hi
+            last = t + hi if hi is not None else self.length - 1 - horizon(node.operand)
+            return self.gate([f(node.operand, s) for s in range(t + lo, last + 1)], isinstance(node, ast.Eventually))
+        if isinstance(node, (ast.Historically, ast.Once)):
+            conj = isinstance(node, ast.Historically)
+            lo, hi = past_window_bounds(node.interval.lo, node.interval.hi, self.length - horizon(node.operand))
+            if lo is None or t - lo < 0:  # the window lies before the trace: the conjunction of nothing
+                return self.constant(conj)
+            start = 0 if hi is None else max(0, t - hi)
+            return self.gate([f(node.operand, s) for s in range(start, t - lo + 1)], not conj)
+        if isinstance(node, ast.Next):
+            return f(node.operand, t + 1)
+        if isinstance(node, ast.Prev):
+            return self.constant(True) if t == 0 else f(node.operand, t - 1)
+        if isinstance(node, ast.Until):  # right at t + k while left holds on t .. t + k - 1
+            lo, hi = node.interval.lo, node.interval.hi
+            if hi is None:  # to the end of the trace: as far as both sides are defined
+                hi = self.length - 1 - max(horizon(node.left), horizon(node.right)) - t
+            return self.gate([self._held(node.right, t + k, [f(node.left, s) for s in range(t, t + k)])
+                              for k in range(lo, hi + 1)], disj=True)
+        if isinstance(node, ast.Since):  # right at t - k while left has held on t - k + 1 .. t
+            width = self.length - max(horizon(node.left), horizon(node.right))
+            lo, hi = past_window_bounds(node.interval.lo, node.interval.hi, width)
+            last = t if hi is None else min(hi, t)
+            if lo is None or lo > last:  # no sample far enough back: the disjunction of nothing
+                return self.constant(False)
+            return self.gate([self._held(node.right, t - k, [f(node.left, s) for s in range(t - k + 1, t + 1)])
+                              for k in range(lo, last + 1)], disj=True)
+        raise NotAnchored(f"the operator {type(node).__name__}")
+
+
+class AnchoredKernel:
+    """``formula`` at the times ``anchors`` of traces of ``length`` samples: values and gradients.
+
+    ``forward(x)`` takes float64 traces ``(N, length, n)`` (channels in ``index``'s order) and an
+    optional ``offset (length, P)`` added to the predicates (the planner's tightening; ``predicates``
+    gives their order) and returns ``(values (N, len(anchors)), tape)``; ``backward(tape, g)`` the
+    gradient ``(N, length, n)`` of ``sum(g * values)``.
+    """
+
+    def __init__(self, formula: ast.Node, semantics: Semantics, index: Mapping[str, int], length: int,
+                 anchors: Sequence[int], scale: Mapping[int, float] | None = None):
+        if type(semantics) is Standard:
+            self.shift: float | None = None
+        elif type(semantics) in (Agm, AgmUnshifted):
+            self.shift = 1.0 if semantics.shifted else 0.0
+        else:
+            raise NotAnchored(f"the {semantics.describe()} semantics")
+        self.semantics = semantics
+        self.length = length
+        self.anchors = tuple(int(a) for a in anchors)
+        if any(a < 0 or a >= length - horizon(formula) for a in self.anchors):
+            raise ValueError(f"anchors {self.anchors} outside the {length - horizon(formula)} times a trace of "
+                             f"{length} samples has")
+        self.predicates, self.coefficients, self.constants = self._predicates(formula, index, scale or {})
+        self._build(formula)
+
+    @staticmethod
+    def _predicates(formula: ast.Node, index: Mapping[str, int], scale: Mapping[int, float]):
+        """The predicates in order, and their affine forms: ``value = coefficients[:, p] . x + constants[p]``."""
+        nodes: dict[int, ast.Predicate] = {}
+        for n in ast.walk(formula):
+            if isinstance(n, ast.Predicate):
+                nodes.setdefault(id(n), n)
+        coefficients = np.zeros((len(index), len(nodes)))
+        constants = np.zeros(len(nodes))
+        for p, node in enumerate(nodes.values()):
+            try:
+                coef, const = affine_form(ast.BinOp("-", node.left, node.right))
+            except NotAffine as exc:
+                raise NotAnchored(f"a predicate that is not affine ({exc.why})") from None
+            sign = 1.0 if node.op in (">=", ">") else -1.0
+            divide = scale.get(id(node), 1.0)
+            for name, c in coef.items():
+                coefficients[index[name], p] = sign * c / divide
+            constants[p] = sign * const / divide
+        return tuple(nodes.values()), coefficients, constants
+
+    @deep
+    def _build(self, formula: ast.Node) -> None:
+        order = {id(n): p for p, n in enumerate(self.predicates)}
+        u = _Unroller(self.semantics, order, self.length)
+        roots = [u.at(formula, t) for t in self.anchors]
+        leaves = u.bottom + 1
+        depth = np.zeros(leaves + len(u.gates), dtype=np.int64)
+        for g, children in enumerate(u.gates):  # gates are made after their children: one pass
+            depth[leaves + g] = 1 + max(depth[slot] for slot, _ in children)
+        order_gates = sorted(range(len(u.gates)), key=lambda g: depth[leaves + g])
+        renumber = np.arange(leaves + len(u.gates))
+        for new, g in enumerate(order_gates):
+            renumber[leaves + g] = leaves + new
+        self.slots = leaves + len(u.gates)
+        self.levels: list[_Level] = []
+        gate_depths = np.array([depth[leaves + g] for g in order_gates], dtype=np.int64)
+        position = 0
+        for d in range(1, int(depth.max(initial=0)) + 1):
+            gates = order_gates[position: int(np.searchsorted(gate_depths, d, side="right"))]
+            children = [c for g in gates for c in u.gates[g]]
+            counts = np.array([len(u.gates[g]) for g in gates], dtype=float)
+            slots = renumber[[c[0] for c in children]]
+            signs = np.array([c[1] for c in children], dtype=float)
+            self.levels.append(_Level(
+                children=slots, signs=None if (signs > 0).all() else signs,
+                starts=np.concatenate([[0], np.cumsum(counts[:-1])]).astype(np.int64), counts=counts,
+                gate_of=np.repeat(np.arange(len(gates)), counts.astype(np.int64)),
+                first=leaves + position, unique=len(np.unique(slots)) == len(slots)))
+            position += len(gates)
+        self.edges = u.edges  #: the unrolled formula's size: a forward pass reads this many values per trace
+        self.root_slots = renumber[[r[0] for r in roots]]
+        self.root_signs = np.array([r[1] for r in roots], dtype=float)
+        self.top, self.bottom = u.top, u.bottom
+
+    # -- evaluation
+    def forward(self, x: np.ndarray, offset: np.ndarray | None = None) -> tuple[np.ndarray, tuple]:
+        N = x.shape[0]
+        values = np.empty((N, self.slots))
+        leaves = x.reshape(N * self.length, -1).dot(self.coefficients).reshape(N, self.length, -1)  # (N, T, P)
+        leaves += self.constants
+        if offset is not None:
+            leaves += offset
+        values[:, : self.top] = leaves.reshape(N, -1)
+        values[:, self.top] = self.semantics.top
+        values[:, self.bottom] = self.semantics.bottom
+        tape = []
+        with np.errstate(all="ignore"):
+            for level in self.levels:
+                tape.append(self._level_forward(level, values))
+        out = values[:, self.root_slots] * self.root_signs
+        return out, (N, values, tape)
+
+    def _level_forward(self, level: _Level, values: np.ndarray):
+        """One level's gates written into ``values``; returns what its gradient needs."""
+        v = values[:, level.children]
+        if level.signs is not None:
+            v *= level.signs
+        end = level.first + len(level.starts)
+        if self.shift is None:
+            out = np.minimum.reduceat(v, level.starts, axis=1)
+            values[:, level.first:end] = out
+            return v, out
+        base = np.maximum(v, 0.0)
+        if self.shift:  # (prod (1 + r))^(1/m) - 1 by log1p and expm1, as the graph computes it
+            negative_part = np.add.reduceat(v - base, level.starts, axis=1) / level.counts
+            geometric = np.expm1(np.add.reduceat(np.log1p(base), level.starts, axis=1) / level.counts)
+            nonpositive = np.minimum.reduceat(v, level.starts, axis=1) <= 0
+            values[:, level.first:end] = np.where(nonpositive, negative_part, geometric)
+            return v, np.where(nonpositive, 0.0, geometric + 1.0)  # d/dr_i = this / (m (1 + r_i))
+        # (prod r)^(1/m) and (1/m) sum min(r, 0): log(0) = -inf makes the first 0 wherever some
+        # r <= 0, and the second is 0 wherever none is, so that their sum is the conjunction
+        negative_part = np.add.reduceat(v - base, level.starts, axis=1) / level.counts
+        geometric = np.exp(np.add.reduceat(np.log(base), level.starts, axis=1) / level.counts)
+        values[:, level.first:end] = negative_part + geometric
+        return v, geometric  # d/dr_i = this / (m r_i)
+
+    def backward(self, tape: tuple, g: np.ndarray) -> np.ndarray:
+        """The gradient ``(N, length, n)`` of ``sum(g * values)`` at the traces of ``tape``."""
+        N, values, levels = tape
+        grad = np.zeros((N, self.slots))
+        np.add.at(grad, (slice(None), self.root_slots), g * self.root_signs)
+        with np.errstate(all="ignore"):
+            for level, (v, saved) in zip(reversed(self.levels), reversed(levels)):
+                upstream = grad[:, level.first: level.first + len(level.starts)]
+                if self.shift is None:  # to the minimum, split evenly among ties (as torch's amin)
+                    tied = v == saved[:, level.gate_of]
+                    ties = np.add.reduceat(tied.astype(float), level.starts, axis=1)
+                    edge = np.where(tied, (upstream / ties)[:, level.gate_of], 0.0)
+                else:  # a positive r_i: scale / (m (shift + r_i)); r_i <= 0 (its gate's value is the
+                    # negative part): 1/m, as torch's clamp passes it
+                    upstream = upstream / level.counts
+                    edge = np.where(v > 0, (upstream * saved)[:, level.gate_of] / (v + self.shift if self.shift else v),
+                                    upstream[:, level.gate_of])
+                if level.signs is not None:
+                    edge *= level.signs
+                if level.unique:
+                    grad[:, level.children] += edge
+                else:
+                    np.add.at(grad, (slice(None), level.children), edge)
+        leaves = grad[:, : self.top].reshape(N * self.length, -1)
+        return leaves.dot(self.coefficients.T).reshape(N, self.length, -1)
+
+
+class _Anchored(torch.autograd.Function):
+    """The kernel as a torch function of the trace (CPU float64), differentiable once."""
+
+    @staticmethod
+    def forward(ctx, trace: torch.Tensor, kernel: AnchoredKernel, offset: np.ndarray | None) -> torch.Tensor:
+        values, tape = kernel.forward(trace.detach().numpy(), offset)
+        ctx.kernel, ctx.tape = kernel, tape
+        return torch.from_numpy(values)
+
+    @staticmethod
+    def backward(ctx, grad: torch.Tensor):
+        return torch.from_numpy(ctx.kernel.backward(ctx.tape, grad.detach().numpy())), None, None
+
+
+def anchored_robustness(kernel: AnchoredKernel, trace: torch.Tensor, offset: np.ndarray | None = None
+                        ) -> torch.Tensor:
+    """``(N, len(anchors))``: the kernel's values at a CPU float64 trace ``(N, length, n)``, with
+    torch gradients (a kernel evaluation forward, one reverse sweep backward)."""
+    if trace.requires_grad and torch.is_grad_enabled():
+        return _Anchored.apply(trace, kernel, offset)
+    values, _ = kernel.forward(trace.detach().numpy(), offset)
+    return torch.from_numpy(values)

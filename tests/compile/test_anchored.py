@@ -1,0 +1,148 @@
+"""The anchored kernel (stlc/compile/anchored.py) against the torch graph it stands in for: the
+robustness at fixed times within 1e-12, and its gradient equal to autograd's through the graph."""
+
+from __future__ import annotations
+
+import warnings
+
+import numpy as np
+import pytest
+import torch
+from hypothesis import HealthCheck, assume, given, settings
+from hypothesis import strategies as st
+
+import stlc
+from stlc.compile.anchored import AnchoredKernel, NotAnchored, anchored_robustness
+from stlc.compile.module import Robustness
+from tests.support.reference import reference, rho
+from tests.support.strategies import HEADER, formulas, signals, unbounded_formulas
+
+SEMANTICS = ["standard", "agm", "agm-unshifted"]
+
+
+def _compile(formula: str, semantics: str) -> Robustness:
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # AGM's off-unit-range warning: beside the point here
+        return stlc.compile(stlc.loads(HEADER + f"spec s = {formula}\n").spec(), semantics, check_finite=False)
+
+
+def _kernel(f: Robustness, length: int, anchors) -> AnchoredKernel:
+    return AnchoredKernel(f.spec.formula, f.semantics, f.signal_index, length, anchors, f.predicate_scale)
+
+
+def _graph(f: Robustness, x: torch.Tensor, anchors, weights: torch.Tensor):
+    """Values at ``anchors`` and the gradient of ``sum(weights * values)``, by the torch graph."""
+    leaf = x.clone().requires_grad_(True)
+    values = f.signal(leaf)[:, list(anchors)]
+    if not values.requires_grad:  # a formula without predicates: nothing depends on the trace
+        return values, torch.zeros_like(x)
+    (grad,) = torch.autograd.grad((values * weights).sum(), leaf, allow_unused=True)
+    return values.detach(), torch.zeros_like(x) if grad is None else grad
+
+
+def _anchored(kernel: AnchoredKernel, x: torch.Tensor, weights: torch.Tensor):
+    leaf = x.clone().requires_grad_(True)
+    values = anchored_robustness(kernel, leaf)
+    (grad,) = torch.autograd.grad((values * weights).sum(), leaf)
+    return values.detach(), grad
+
+
+def _close(a: torch.Tensor, b: torch.Tensor, tol: float) -> bool:
+    both_inf = torch.isinf(a) & (a == b)
+    return a.shape == b.shape and bool(((a - b).abs() <= tol)[~both_inf].all())
+
+
+@settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(st.one_of(formulas, unbounded_formulas), st.sampled_from(SEMANTICS), st.integers(1, 6),
+       st.integers(0, 2**32 - 1))
+def test_anchored_equals_the_graph_on_random_formulas(formula: str, semantics: str, extra: int, seed: int) -> None:
+    f = _compile(formula, semantics)
+    rng = np.random.default_rng(seed)
+    length = f.horizon + extra
+    anchors = sorted(set(rng.integers(0, extra, 3).tolist()))
+    try:
+        kernel = _kernel(f, length, anchors)
+    except NotAnchored:
+        assume(False)  # abs() among the predicates: the graph's
+    x = torch.from_numpy(signals(length, rng))
+    weights = torch.from_numpy(rng.uniform(-1, 1, (x.shape[0], len(anchors))))
+    want, want_grad = _graph(f, x, anchors, weights)
+    got, got_grad = _anchored(kernel, x, weights)
+    assert _close(got, want, 1e-12), formula
+    assert _close(got_grad, want_grad, 1e-9), formula
+
+
+CASES = [
+    "always[0, 4] (x > 0.2 and y < 0.5) or eventually[1, 3] z >= 0",
+    "(x > 0) until[1, 4] (y > 0.25 and eventually[0, 2] z < 0)",
+    "(x > 0) until (y > 0.25)",
+    "(x > -0.3) since[1, 3] (y > 0)",
+    "(x > -0.3) since (y > 0) and historically[0, 2] z < 0.5",
+    "once (x - y >= 0.1) -> prev (z > 0)",
+    "next (x > 0) <-> not (y > 0)",
+    "always[0, 3] (0.5 * x + y / 2 > 0) and true",
+]
+
+
+@pytest.mark.parametrize("semantics", SEMANTICS)
+@pytest.mark.parametrize("formula", CASES)
+def test_anchored_matches_the_brute_force_reference(formula: str, semantics: str) -> None:
+    f = _compile(formula, semantics)
+    length = f.horizon + 5
+    trace = np.random.default_rng(7).uniform(-1, 1, (1, length, 3))
+    kernel = _kernel(f, length, range(5))
+    got = anchored_robustness(kernel, torch.from_numpy(trace))[0].numpy()
+    sig = {n: trace[0, :, i] for i, n in enumerate("xyz")}
+    expected = [rho(f.spec.formula, sig, t, reference(semantics)) for t in range(5)]
+    np.testing.assert_allclose(got, expected, rtol=0, atol=1e-12)
+
+
+def test_anchored_gradient_matches_finite_differences() -> None:
+    f = _compile("eventually[1, 4] (x > 0.1 and y < 0.6) and always[0, 5] not (z > 0.7)", "agm-unshifted")
+    length = f.horizon + 1
+    kernel = _kernel(f, length, [0])
+    x = np.random.default_rng(11).uniform(0.15, 0.55, (1, length, 3))
+    x[..., 2] = -0.2
+    value, tape = kernel.forward(x)
+    grad = kernel.backward(tape, np.ones_like(value))
+    h = 1e-7
+    for index in np.ndindex(x.shape):
+        bumped = x.copy()
+        bumped[index] += h
+        estimate = (kernel.forward(bumped)[0] - value)[0, 0] / h
+        assert abs(estimate - grad[index]) < 1e-5, index
+
+
+def test_offsets_shift_the_predicates() -> None:
+    """A predicate offset is the same as that predicate written with a shifted constant."""
+    f = _compile("eventually[0, 3] x > 0.25", "agm")
+    g = _compile("eventually[0, 3] x > 0.35", "agm")
+    length = 6
+    x = torch.from_numpy(np.random.default_rng(2).uniform(-1, 1, (3, length, 3)))
+    offset = np.full((length, 1), -0.1)
+    got = anchored_robustness(_kernel(f, length, [0, 1]), x, offset)
+    np.testing.assert_allclose(got.numpy(), g.signal(x)[:, :2].numpy(), rtol=0, atol=1e-12)
+
+
+@pytest.mark.parametrize("formula,semantics", [("x > 0 and abs(y) < 0.5", "agm"), ("x * y > 0", "standard"),
+                                               ("always[0, 2] x > 0", "smooth")])
+def test_what_is_not_anchored(formula: str, semantics: str) -> None:
+    f = _compile(formula, semantics)
+    with pytest.raises(NotAnchored):
+        _kernel(f, f.horizon + 1, [0])
+
+
+def test_anchors_outside_the_trace_are_refused() -> None:
+    f = _compile("always[0, 3] x > 0", "standard")
+    with pytest.raises(ValueError, match="outside"):
+        _kernel(f, 5, [2])
+
+
+def test_without_autograd_no_tape_is_kept() -> None:
+    f = _compile("always[0, 3] x > 0", "agm")
+    x = torch.from_numpy(np.random.default_rng(0).uniform(-1, 1, (2, 4, 3)))
+    kernel = _kernel(f, 4, [0])
+    with torch.no_grad():
+        out = anchored_robustness(kernel, x.clone().requires_grad_(True))
+    assert not out.requires_grad
+    np.testing.assert_allclose(out[:, 0].numpy(), f(x).numpy(), rtol=0, atol=1e-12)
