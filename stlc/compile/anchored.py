@@ -247,7 +247,8 @@ class AnchoredKernel:
     def forward(self, x: np.ndarray, offset: np.ndarray | None = None) -> tuple[np.ndarray, tuple]:
         N = x.shape[0]
         values = np.empty((N, self.slots))
-        leaves = x.reshape(N * self.length, -1).dot(self.coefficients).reshape(N, self.length, -1)  # (N, T, P)
+        # einsum, not BLAS: BLAS's own threads would oversubscribe the synthesizer's worker processes
+        leaves = np.einsum("ntj,jp->ntp", x, self.coefficients)  # (N, T, P)
         leaves += self.constants
         if offset is not None:
             leaves += offset
@@ -308,8 +309,8 @@ class AnchoredKernel:
                     grad[:, level.children] += edge
                 else:
                     np.add.at(grad, (slice(None), level.children), edge)
-        leaves = grad[:, : self.top].reshape(N * self.length, -1)
-        return leaves.dot(self.coefficients.T).reshape(N, self.length, -1)
+        leaves = grad[:, : self.top].reshape(N, self.length, -1)
+        return np.einsum("ntp,jp->ntj", leaves, self.coefficients)
 
 
 class _Anchored(torch.autograd.Function):

@@ -470,20 +470,15 @@ def _small_cpu_values(x: torch.Tensor) -> np.ndarray | None:
     return None
 
 
-def _square_sum(values: np.ndarray) -> float:
-    """``sum(values ** 2)`` as one BLAS call: NaN iff some value is NaN, finite only if every value is."""
-    flat = values.reshape(-1)
-    return float(flat.dot(flat))
-
-
 def _finite(values: np.ndarray) -> bool:
-    """Every value finite: the sum of squares is, unless it overflows (then look at each). Call under errstate."""
-    return math.isfinite(_square_sum(values)) or bool(np.isfinite(values).all())
+    """Every value finite: the sum is, unless it overflows (then look at each). Call under errstate.
+    (numpy's own reductions, not BLAS: its threads would oversubscribe a busy machine.)"""
+    return math.isfinite(values.sum()) or bool(np.isfinite(values).all())
 
 
 def _has_nan(values: np.ndarray) -> bool:
-    """Some value NaN: exactly when the sum of squares is (every term is >= 0 or NaN). Call under errstate."""
-    return math.isnan(_square_sum(values))
+    """Some value NaN: then the sum is (so it is for +inf and -inf: then look). Call under errstate."""
+    return math.isnan(values.sum()) and bool(np.isnan(values).any())
 
 
 def _scan(x: torch.Tensor, on_tensor, on_values) -> bool:

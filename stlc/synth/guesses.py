@@ -265,8 +265,11 @@ class TourSteering:
         self.stage_target = [[targets.index(t) for t in tour.targets] for tour in tours]
         self.lattice = lattice
         self.lookahead = lookahead
+        self._identity = bool((state_to_spec == torch.arange(state_to_spec.numel())).all())
 
     def _spec_states(self, states: torch.Tensor) -> torch.Tensor:
+        if self._identity and states.shape[-1] == self.state_to_spec.numel():
+            return states  # the states are the spec's signals, in order (case study 1)
         idx = self.state_to_spec.clamp(min=0)
         out = states[..., idx]
         return torch.where(self.state_to_spec >= 0, out, torch.zeros_like(out))
@@ -314,16 +317,17 @@ class TourSteering:
                 for i in range(dyn.m)]
         grid = torch.stack(torch.meshgrid(*axes, indexing="ij"), dim=-1).reshape(-1, dyn.m)  # (C, m)
         C = grid.shape[0]
-        held = grid[:, None].expand(C, self.lookahead, dyn.m)
+        held = grid[:, None].expand(C, self.lookahead, dyn.m).repeat(N, 1, 1)  # the same at every step
         q = history[:, k].repeat_interleave(n_tours, dim=0)
         controls = []
         for t in range(k, k + steps):
             advance(inside(q), t)
             current = stage_ids[tour_of, stage.clamp(max=length - 1)]
             goal, weight = points[current], masks[current]  # (N, ns)
-            future = dyn.rollout(q.repeat_interleave(C, 0), held.repeat(N, 1, 1))[:, 1:]  # (N*C, L, n)
-            diff = (self._spec_states(future) - goal.repeat_interleave(C, 0)[:, None]) ** 2
-            dist = (diff * weight.repeat_interleave(C, 0)[:, None]).sum(-1).reshape(N, C, self.lookahead)
+            future = dyn.rollout(q.repeat_interleave(C, 0), held)[:, 1:]  # (N*C, L, n)
+            spec_future = self._spec_states(future).reshape(N, C, self.lookahead, -1)
+            diff = (spec_future - goal[:, None, None]) ** 2  # broadcast: the same numbers as repeating
+            dist = (diff * weight[:, None, None]).sum(-1)  # (N, C, L)
             score = dist.amin(-1) + 1e-3 * dist[..., 0]
             u = grid[score.argmin(-1)]
             controls.append(u)
