@@ -381,7 +381,7 @@ def planner_tables(args) -> list[str]:
 
             def by_kernel():
                 leaf = x.clone().requires_grad_(True)
-                value = anchored_robustness(kernel, leaf)[:, 0]
+                value = anchored_robustness(kernel, leaf, first=True)
                 return value, torch.autograd.grad(value.sum(), leaf)[0]
 
             def by_graph():

@@ -314,24 +314,30 @@ class AnchoredKernel:
 
 
 class _Anchored(torch.autograd.Function):
-    """The kernel as a torch function of the trace (CPU float64), differentiable once."""
+    """The kernel as a torch function of the trace (CPU float64), differentiable once; ``first``:
+    the values at the first anchor alone, ``(N,)`` (no select operation for torch to run and undo)."""
 
     @staticmethod
-    def forward(ctx, trace: torch.Tensor, kernel: AnchoredKernel, offset: np.ndarray | None) -> torch.Tensor:
+    def forward(ctx, trace: torch.Tensor, kernel: AnchoredKernel, offset: np.ndarray | None,
+                first: bool) -> torch.Tensor:
         values, tape = kernel.forward(trace.detach().numpy(), offset)
-        ctx.kernel, ctx.tape = kernel, tape
-        return torch.from_numpy(values)
+        ctx.kernel, ctx.tape, ctx.first = kernel, tape, first
+        return torch.from_numpy(values[:, 0] if first else values)
 
     @staticmethod
     def backward(ctx, grad: torch.Tensor):
-        return torch.from_numpy(ctx.kernel.backward(ctx.tape, grad.detach().numpy())), None, None
+        g = grad.detach().numpy()
+        if ctx.first:
+            g = np.pad(g[:, None], ((0, 0), (0, len(ctx.kernel.anchors) - 1)))
+        return torch.from_numpy(ctx.kernel.backward(ctx.tape, g)), None, None, None
 
 
-def anchored_robustness(kernel: AnchoredKernel, trace: torch.Tensor, offset: np.ndarray | None = None
-                        ) -> torch.Tensor:
-    """``(N, len(anchors))``: the kernel's values at a CPU float64 trace ``(N, length, n)``, with
-    torch gradients (a kernel evaluation forward, one reverse sweep backward)."""
+def anchored_robustness(kernel: AnchoredKernel, trace: torch.Tensor, offset: np.ndarray | None = None,
+                        first: bool = False) -> torch.Tensor:
+    """``(N, len(anchors))`` (``(N,)``, the first anchor's, where ``first``): the kernel's values at a
+    CPU float64 trace ``(N, length, n)``, with torch gradients (a kernel evaluation forward, one
+    reverse sweep backward)."""
     if trace.requires_grad and torch.is_grad_enabled():
-        return _Anchored.apply(trace, kernel, offset)
+        return _Anchored.apply(trace, kernel, offset, first)
     values, _ = kernel.forward(trace.detach().numpy(), offset)
-    return torch.from_numpy(values)
+    return torch.from_numpy(values[:, 0] if first else values)

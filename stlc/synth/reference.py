@@ -270,14 +270,15 @@ class AnchoredObjective:
             self._offsets[key] = offset
         return self._offsets[key]
 
-    def __call__(self, trace: torch.Tensor, anchors: tuple[int, ...]) -> torch.Tensor | None:
-        """``(N, len(anchors))`` robustness values at ``trace (N, T, n)``, or None (use the graph)."""
+    def __call__(self, trace: torch.Tensor, anchors: tuple[int, ...], first: bool = False) -> torch.Tensor | None:
+        """``(N, len(anchors))`` robustness values at ``trace (N, T, n)`` (``(N,)`` at the first
+        anchor where ``first``), or None (use the graph)."""
         if not self.enabled or trace.device.type != "cpu" or trace.dtype != torch.float64 or self.robustness.dtype != torch.float64:
             return None
         kernel = self.kernel(trace.shape[1], anchors)
         if kernel is None or trace.shape[0] * kernel.edges > MAX_ANCHORED_WORK:
             return None
-        return anchored_robustness(kernel, trace, self._offset(kernel))
+        return anchored_robustness(kernel, trace, self._offset(kernel), first)
 
 
 def require_bounded(spec: Spec) -> None:
@@ -374,8 +375,8 @@ class DirectProblem:
             trace = torch.cat([past, self.to_spec(states, u)], dim=1)
             if isinstance(self.robustness, TightenedRobustness):
                 self.robustness.future_from = k + 1  # q_0 .. q_k are known: not tightened
-            fast = self.anchored(trace, (0,))
-            rho = self.robustness(trace) if fast is None else fast[:, 0]
+            fast = self.anchored(trace, (0,), first=True)
+            rho = self.robustness(trace) if fast is None else fast
             value = rho - self.lam * _cost(u) if self.lam else rho
             if self.quadratic is not None:
                 value = value - self.quadratic(states[:, 1:], u)

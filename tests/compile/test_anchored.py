@@ -146,3 +146,16 @@ def test_without_autograd_no_tape_is_kept() -> None:
         out = anchored_robustness(kernel, x.clone().requires_grad_(True))
     assert not out.requires_grad
     np.testing.assert_allclose(out[:, 0].numpy(), f(x).numpy(), rtol=0, atol=1e-12)
+
+
+def test_the_first_anchor_alone_has_the_same_values_and_gradient() -> None:
+    f = _compile("eventually[0, 2] (x > 0.1 and not (y > 0.4))", "agm-unshifted")
+    kernel = _kernel(f, 6, [0, 2])
+    x = torch.from_numpy(np.random.default_rng(5).uniform(-1, 1, (3, 6, 3)))
+    weights = torch.tensor([[1.0, 0.0]] * 3, dtype=torch.float64)
+    want, want_grad = _anchored(kernel, x, weights)
+    leaf = x.clone().requires_grad_(True)
+    got = anchored_robustness(kernel, leaf, first=True)
+    (got_grad,) = torch.autograd.grad(got.sum(), leaf)
+    assert got.shape == (3,)
+    assert torch.equal(got.detach(), want[:, 0]) and torch.equal(got_grad, want_grad)

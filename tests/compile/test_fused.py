@@ -139,3 +139,22 @@ def test_kernel_output_is_a_fresh_array() -> None:
     out = f.signal(x)
     out += 1.0  # writable, owned: no warning, no aliasing of the input
     assert out.shape == (2, 4) and bool((x == 0).all())
+
+
+@pytest.mark.parametrize("scale", [1e-3, 1.0, 1e150, 1e200, 1e305])
+def test_inputs_near_overflow_give_the_graphs_values_without_warnings(scale: float) -> None:
+    for formula in ("always[0, 3] 1e10 * x - y > 0.5", "eventually[0, 2] x - y >= 0.1"):
+        f, g = _compile(formula, "standard"), _compile(formula, "standard", fused=False)
+        x = torch.from_numpy(np.random.default_rng(1).uniform(-1, 1, (2, 8, 3)) * scale)
+        with warnings.catch_warnings():
+            warnings.simplefilter("error")  # a RuntimeWarning from numpy would fail the test
+            got = f.signal(x)
+        assert torch.equal(got, g.signal(x)), (formula, scale)
+
+
+def test_a_nan_sample_is_still_reported_through_the_fused_path() -> None:
+    f = _compile("always[0, 3] x > 0.5", "standard")
+    x = torch.zeros(1, 6, 3, dtype=torch.float64)
+    x[0, 2, 0] = float("nan")
+    with pytest.raises(stlc.StlError, match="sample 2"):
+        f.signal(x)
