@@ -20,6 +20,7 @@ import itertools
 import math
 from dataclasses import dataclass, replace
 
+import numpy as np
 import torch
 
 from ..compile import compile as compile_spec
@@ -281,35 +282,33 @@ class TourSteering:
         dtype, device = history.dtype, history.device
         points = torch.tensor([t.point for t in self.targets], dtype=dtype, device=device)  # (P, ns)
         masks = torch.tensor([t.mask for t in self.targets], dtype=dtype, device=device)
+        # the tours' state machines in numpy: a few rows of integers, where torch would cost its dispatch
         length = max(len(s) for s in self.stage_target)
-        stage_ids = torch.tensor([s + [s[-1]] * (length - len(s)) for s in self.stage_target], device=device)
-        stage_len = torch.tensor([len(s) for s in self.stage_target], device=device)
-        earliest = torch.tensor([list(t.earliest) + [10**9] * (length - len(t.earliest)) for t in self.tours],
-                                device=device)
-        deadline = torch.tensor([list(t.deadline) + [10**9] * (length - len(t.deadline)) for t in self.tours],
-                                device=device)
-        cyclic = torch.tensor([t.cyclic for t in self.tours], device=device)
         N = E * n_tours
-        stage = torch.zeros(N, dtype=torch.long, device=device)
-        tour_of = torch.arange(n_tours, device=device).repeat(E)
+        tour_of = np.tile(np.arange(n_tours), E)
+        rows = np.arange(N)
+        stage_ids = np.array([s + [s[-1]] * (length - len(s)) for s in self.stage_target])[tour_of]
+        stage_len = np.array([len(s) for s in self.stage_target])[tour_of]
+        earliest = np.array([list(t.earliest) + [10**9] * (length - len(t.earliest)) for t in self.tours])[tour_of]
+        deadline = np.array([list(t.deadline) + [10**9] * (length - len(t.deadline)) for t in self.tours])[tour_of]
+        cyclic = np.array([t.cyclic for t in self.tours])[tour_of]
+        stage = np.zeros(N, dtype=np.int64)
 
-        def inside(q: torch.Tensor) -> torch.Tensor:
+        def inside(q: torch.Tensor) -> np.ndarray:
             """Whether each state ``(M, n)`` is inside each target: ``(M, P)``."""
             spec_q = self._spec_states(q)
-            return torch.stack([f(spec_q) > 0 for f in self.inside], dim=-1)
+            return torch.stack([f(spec_q) > 0 for f in self.inside], dim=-1).cpu().numpy()
 
-        def advance(arrived_all: torch.Tensor, t: int) -> None:
+        def advance(arrived_all: np.ndarray, t: int) -> None:
             nonlocal stage
-            s = stage.clamp(max=length - 1)
-            current = stage_ids[tour_of, s]
-            arrived = arrived_all.gather(1, current[:, None]).squeeze(1)
-            move = (arrived & (t >= earliest[tour_of, s])) | (t >= deadline[tour_of, s])
-            nxt = stage + move.long()
-            last = stage_len[tour_of]
-            stage = torch.where(cyclic[tour_of], nxt % last, torch.minimum(nxt, last - 1))
+            s = np.minimum(stage, length - 1)
+            arrived = arrived_all[rows, stage_ids[rows, s]]
+            move = (arrived & (t >= earliest[rows, s])) | (t >= deadline[rows, s])
+            nxt = stage + move
+            stage = np.where(cyclic, nxt % stage_len, np.minimum(nxt, stage_len - 1))
 
         if k:  # replay the history: which stage each tour is in at time k
-            seen = inside(history[:, :k].reshape(E * k, -1)).reshape(E, k, -1).repeat_interleave(n_tours, dim=0)
+            seen = inside(history[:, :k].reshape(E * k, -1)).reshape(E, k, -1).repeat(n_tours, axis=0)
             for t in range(k):
                 advance(seen[:, t], t)
         lo, hi = dyn.bounds(history)
@@ -322,7 +321,7 @@ class TourSteering:
         controls = []
         for t in range(k, k + steps):
             advance(inside(q), t)
-            current = stage_ids[tour_of, stage.clamp(max=length - 1)]
+            current = torch.from_numpy(stage_ids[rows, np.minimum(stage, length - 1)]).to(device)
             goal, weight = points[current], masks[current]  # (N, ns)
             future = dyn.rollout(q.repeat_interleave(C, 0), held)[:, 1:]  # (N*C, L, n)
             spec_future = self._spec_states(future).reshape(N, C, self.lookahead, -1)
