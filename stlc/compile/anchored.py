@@ -2,8 +2,8 @@
 
 The reference solve maximises the robustness at time 0 (direct) or at a few window starts (MPC) of
 short traces (case study 1: 21 samples) for 1-1000 candidate plans at once. There the torch graph
-costs its dispatch, not its arithmetic: ~150 small operations forward and as many backward, 2.6-4.2
-ms an evaluation whatever the batch. ``AnchoredKernel`` unrolls the formula at those times (the
+costs its dispatch, not its arithmetic: ~150 small operations forward and as many backward (2.6-4.2
+ms an evaluation for 1-128 candidates, measured before this kernel existed). ``AnchoredKernel`` unrolls the formula at those times (the
 "anchors") into a DAG of n-ary conjunctions over the predicates' samples: a disjunction is
 ``-conj(-x)``, a negation a sign on an edge, ``G[a, b]`` at t the conjunction of its operand at
 ``t + a .. t + b``, and so on, exactly as the semantics define them. Its gates are grouped by depth,

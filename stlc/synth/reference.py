@@ -273,7 +273,8 @@ class AnchoredObjective:
     def __call__(self, trace: torch.Tensor, anchors: tuple[int, ...], first: bool = False) -> torch.Tensor | None:
         """``(N, len(anchors))`` robustness values at ``trace (N, T, n)`` (``(N,)`` at the first
         anchor where ``first``), or None (use the graph)."""
-        if not self.enabled or trace.device.type != "cpu" or trace.dtype != torch.float64 or self.robustness.dtype != torch.float64:
+        if (not self.enabled or trace.device.type != "cpu" or trace.dtype != torch.float64
+                or self.robustness.dtype != torch.float64):
             return None
         kernel = self.kernel(trace.shape[1], anchors)
         if kernel is None or trace.shape[0] * kernel.edges > MAX_ANCHORED_WORK:
