@@ -28,7 +28,7 @@ from ..parse import ast
 from ..parse.analysis import horizon, signals_used
 from ..parse.check import Spec
 from ..parse.format import format_node
-from ..compile.expression import Expression
+from ..compile.expression import Expression, NotAffine, affine_form
 from .dynamics import Dynamics
 
 __all__ = ["Target", "Goal", "goals_of", "Tour", "tours_of", "TourSteering", "StateRobustness"]
@@ -197,32 +197,12 @@ class StateRobustness:
 
 
 def _affine(node: ast.Node, names: tuple[str, ...]) -> tuple[list[float], float] | None:
-    """``(coefficients, constant)`` of an affine expression of the signals, or None."""
-    if isinstance(node, (ast.Number, ast.Constant)):
-        return [0.0] * len(names), float(node.value)
-    if isinstance(node, ast.Signal):
-        coef = [0.0] * len(names)
-        coef[names.index(node.name)] = 1.0
-        return coef, 0.0
-    if isinstance(node, ast.Ref):
-        return _affine(node.body, names)
-    if isinstance(node, ast.Neg):
-        inner = _affine(node.operand, names)
-        return None if inner is None else ([-a for a in inner[0]], -inner[1])
-    if isinstance(node, ast.BinOp) and node.op in "+-*/":
-        a, b = _affine(node.left, names), _affine(node.right, names)
-        if a is None or b is None:
-            return None
-        if node.op in "+-":
-            sign = 1.0 if node.op == "+" else -1.0
-            return [x + sign * y for x, y in zip(a[0], b[0])], a[1] + sign * b[1]
-        a_const, b_const = not any(a[0]), not any(b[0])
-        if node.op == "*" and (a_const or b_const):
-            k, (coef, c) = (a[1], b) if a_const else (b[1], a)
-            return [k * x for x in coef], k * c
-        if node.op == "/" and b_const and b[1] != 0:
-            return [x / b[1] for x in a[0]], a[1] / b[1]
-    return None
+    """``(coefficients in the order of names, constant)`` of an affine expression of the signals, or None."""
+    try:
+        coef, const = affine_form(node)
+    except NotAffine:
+        return None
+    return [coef.get(name, 0.0) for name in names], const
 
 
 def _affine_conjunction(node: ast.Node, names: tuple[str, ...]) -> list[tuple[list[float], float]] | None:
