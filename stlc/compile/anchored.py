@@ -71,8 +71,7 @@ class _Unroller:
     """The formula at given times as slots: predicate samples first (slot ``t * P + p``), then
     ``top`` and ``bottom``, then one slot per conjunction gate."""
 
-    def __init__(self, semantics: Semantics, predicates: dict[int, int], length: int):
-        self.sem = semantics
+    def __init__(self, predicates: dict[int, int], length: int):
         self.predicates = predicates  # id(node) -> predicate number
         self.length = length
         self.P = len(predicates)
@@ -212,7 +211,7 @@ class AnchoredKernel:
     @deep
     def _build(self, formula: ast.Node) -> None:
         order = {id(n): p for p, n in enumerate(self.predicates)}
-        u = _Unroller(self.semantics, order, self.length)
+        u = _Unroller(order, self.length)
         roots = [u.at(formula, t) for t in self.anchors]
         leaves = u.bottom + 1
         depth = np.zeros(leaves + len(u.gates), dtype=np.int64)
