@@ -6,8 +6,9 @@ monitor (and stlrom where installed), on the same samples, in one script.
 Single stream: ``update`` called once per sample; median of repeated runs after a warm-up run, the
 garbage collector run before each, the same for rtamt. Batched: one monitor steps
 1000 streams with arrays (1000, n) per sample. Window lengths 10, 100 and 1000 show the cost flat
-in the window length; 10^4 and 10^5 samples flat in the stream's length. Last, the prefix monitor
-of a spec with an unbounded ``always``, whose cost grows with the samples so far.
+in the window length; 10^4 and 10^5 samples flat in the stream's length. The prefix monitor of one
+stream (the float monitor) beside its torch backend, on these formulas and the case studies. Last,
+the prefix monitor of a spec with an unbounded ``always``, whose cost grows with the samples so far.
 """
 
 from __future__ import annotations
@@ -113,16 +114,25 @@ def rtamt_single(text: str, xs: list[list[float]]) -> float | None:
     return _timed(setup, run, repeats=3) / len(xs) * 1e6
 
 
-def ours_prefix(text: str, xs: list[list[float]]) -> float:
+def ours_prefix(text: str, xs: list[list[float]], backend: str = "auto", header: str = "signal x, y") -> float:
     """Prefix mode, one stream: microseconds per sample over the first horizon + 1 samples (after
-    them the verdict is final and an update costs nothing)."""
-    doc = stlc.loads(f"signal x, y\nspec s = {text}")
-    mon = monitor(doc.spec(), mode="prefix")
+    them the verdict is final and an update costs nothing), one monitor reset for each trace (a
+    fresh monitor's first samples cost more: Python specialises its generated code). ``backend``: 'auto' (the float monitor
+    where it applies) or 'torch' (the vectorised pass over the horizon)."""
+    spec = stlc.loads(f"{header}\nspec s = {text}").spec() if "spec " not in text else stlc.loads(text).spec()
+    mon = monitor(spec, mode="prefix", backend=backend)  # built once, reset for each trace
     n = mon.horizon + 1
-    start = time.perf_counter()
-    for sample in xs[:n]:
-        mon.update(sample)
-    return (time.perf_counter() - start) / n * 1e6
+
+    def setup():
+        mon.reset()
+        return mon
+
+    def run(mon) -> None:
+        update = mon.update
+        for sample in xs[:n]:
+            update(sample)
+
+    return _timed(setup, run, repeats=5 if backend != "torch" else 3) / n * 1e6
 
 
 def ours_prefix_batched(text: str, xb: np.ndarray) -> float:
@@ -178,20 +188,30 @@ def main() -> None:
     print(f"# Stream monitoring, {args.samples} samples (microseconds per sample; batched: samples per second)")
     print()
     print("| formula | stream: stlc | rtamt online | x rtamt | stream: stlc, 1000 streams | prefix: stlc, first "
-          "h+1 samples | prefix: stlc, 1000 streams | prefix: stlrom (2000 samples) |")
-    print("|---|---|---|---|---|---|---|---|")
+          "h+1 samples | prefix: stlc torch backend | x torch | prefix: stlc, 1000 streams | prefix: stlrom "
+          "(2000 samples) |")
+    print("|---|---|---|---|---|---|---|---|---|---|")
     for label, (ours_text, rtamt_text, stlrom_text) in FORMULAS.items():
         ours = ours_single(ours_text, xs)
         theirs = rtamt_single(rtamt_text, xs)
         batched = ours_batched(ours_text, xb)
         prefix = ours_prefix(ours_text, xs)
+        prefix_torch = ours_prefix(ours_text, xs, "torch")
         prefix_many = ours_prefix_batched(ours_text, xb)
         rom = stlrom_single(stlrom_text, min(args.samples, 2000), args.peers_python) if Path(
             args.peers_python).exists() else "not installed"
         ratio = f"{theirs / ours:.1f}x" if theirs else "-"
         theirs_text = f"{theirs:.1f}" if theirs else "not installed"
-        print(f"| {label} | {ours:.2f} | {theirs_text} | {ratio} | {batched / 1e6:.2f} M/s | {prefix:.0f} | "
-              f"{prefix_many / 1e6:.2f} M/s | {rom} |", flush=True)
+        print(f"| {label} | {ours:.2f} | {theirs_text} | {ratio} | {batched / 1e6:.2f} M/s | {prefix:.1f} | "
+              f"{prefix_torch:.0f} | {prefix_torch / prefix:.0f}x | {prefix_many / 1e6:.2f} M/s | {rom} |", flush=True)
+    print()
+    print("| case study | prefix: stlc, first h+1 samples, us/sample | prefix: stlc torch backend | x torch |")
+    print("|---|---|---|---|")
+    for name, lo, hi in (("cs1", 0.0, 10.0), ("cs2", 1.0, 3.0)):
+        text = (HERE.parent / "specs" / f"{name}.stl").read_text()
+        states = rng.uniform(lo, hi, size=(200, 3 if name == "cs1" else 2)).tolist()
+        fast, slow = ours_prefix(text, states), ours_prefix(text, states, "torch")
+        print(f"| {name} | {fast:.1f} | {slow:.0f} | {slow / fast:.0f}x |", flush=True)
     print()
     print("| stream length | stlc G[0,100], us/sample |")
     print("|---|---|")

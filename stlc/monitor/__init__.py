@@ -32,6 +32,7 @@ from ..parse.check import Spec
 from ..parse.document import Document
 from .fast import compile_standard_monitor
 from .prefix import IntervalRobustness
+from .prefix_float import FloatPrefix, NotFloatPrefix
 from .stream import StreamGraph
 
 __all__ = ["monitor", "PrefixMonitor", "StreamMonitor", "Verdict", "BatchVerdict"]
@@ -156,7 +157,9 @@ class PrefixMonitor(_Monitor):
     @deep
     def __init__(self, spec: Spec, semantics: str = "standard", *, batch: int | None = None,
                  normalize: bool = False, temperature: float = 10.0, dtype: torch.dtype = torch.float64,
-                 device: torch.device | str | None = None):
+                 device: torch.device | str | None = None, backend: str = "auto"):
+        if backend not in ("auto", "float", "torch"):
+            raise ValueError(f"unknown prefix backend '{backend}'; choose 'auto', 'float' or 'torch'")
         sem = make_semantics(semantics, temperature=temperature)
         self._interval = IntervalRobustness(spec, sem, dtype=dtype, device=device, normalize=normalize,
                                             check_finite=False)
@@ -176,10 +179,32 @@ class PrefixMonitor(_Monitor):
                               f"that many samples ({size / 2**30:,.1f} GiB here, more than the "
                               f"{PREFIX_MEMORY_LIMIT / 2**30:g} GiB it allows); the stream monitor (--mode stream) "
                               "keeps only what its windows need", spec.filename)
+        #: One stream under max/min: the float monitor (prefix_float.py), None otherwise.
+        self._float: FloatPrefix | None = None
+        if (batch is None and sem.name == "standard" and not self.unbounded and dtype == torch.float64
+                and backend != "torch"):
+            try:
+                self._float = FloatPrefix(spec.formula, self._interval.horizon, self._interval._bounds,
+                                          self._interval.signal_index, self._interval.predicate_scale)
+            except NotFloatPrefix:
+                self._float = None
+        if backend == "float" and self._float is None:
+            raise ValueError("the float prefix monitor covers one stream in float64 under 'standard' semantics with "
+                             "bounded future operators and a moderate cost per sample; use backend='auto'")
         super().__init__(spec, semantics, batch, normalize, temperature)
+
+    @property
+    def backend(self) -> str:
+        """'float' (one stream, max/min: plain Python floats) or 'torch' (the vectorised pass)."""
+        return "float" if self._float is not None else "torch"
 
     def reset(self) -> None:
         super().reset()
+        if getattr(self, "_float", None) is not None:
+            self._float.reset()
+            self._final = None
+            self.update = self._float_update()  # an instance attribute: the per-sample hot path
+            return
         capacity = self.horizon + 1 + (64 if self.unbounded else 0)
         self._buffer = torch.zeros(self.batch or 1, capacity, len(self._interval.signal_names),
                                    dtype=self._dtype, device=self._device)
@@ -207,6 +232,44 @@ class PrefixMonitor(_Monitor):
         else:
             lower, upper = self._final
         return self._result(lower, upper)
+
+    def _float_update(self):
+        """``update`` for the float monitor: plain floats from the sample to the verdict."""
+        fp, n, horizon = self._float, self._n, self.horizon
+        step, predicate_values = fp.step, fp.predicate_values
+        check, isfinite, new, names = self._sample, math.isfinite, tuple.__new__, _NAMES
+        state = [None, None, 0]  # the final Verdict once the horizon is in, decided_at, verdict code
+
+        def update(sample: Any) -> Verdict:
+            try:
+                ok = type(sample) in (tuple, list) and len(sample) == n and isfinite(sum(sample))
+            except TypeError:
+                ok = False
+            if not ok:
+                sample = check(sample).tolist()  # checked, with a clear error for bad samples
+            k = self.t = self.t + 1
+            done, decided, last = state
+            if done is not None:
+                return new(Verdict, (k, done[1], done[2], done[3], done[4], ()))
+            values = predicate_values(sample)
+            if values is None:
+                raise _undefined(k)
+            lower, upper = step(k, values)
+            if k >= horizon:  # every sample is in: the offline value (lower == upper)
+                code = 1 if lower > 0 else -1
+            else:
+                code = 1 if lower > 0 else (-1 if upper < 0 else 0)
+            if code != last:  # the verdict arrays, read by finish(), follow the (rare) changes
+                state[2] = self._code[0] = code
+                if decided is None:
+                    state[1] = decided = self._decided[0] = k
+            verdict = new(Verdict, (k, lower, upper, names[code], decided, ()))
+            if k >= horizon:
+                state[0] = verdict
+                self._final = (np.array([lower]), np.array([upper]))
+            return verdict
+
+        return update
 
     def _update_unbounded(self, values: np.ndarray) -> Verdict | BatchVerdict:
         """Every sample is kept; the interval is that of the samples so far followed by ``horizon + 1``
