@@ -146,11 +146,12 @@ def ours_prefix_batched(text: str, xb: np.ndarray) -> float:
     return n * xb.shape[1] / (time.perf_counter() - start)
 
 
-def ours_prefix_unbounded(marks: tuple[int, ...], repeats: int = 20) -> dict[int, float]:
+def ours_prefix_unbounded(marks: tuple[int, ...], repeats: int = 20, backend: str = "auto") -> dict[int, float]:
     """Microseconds per sample of a prefix monitor of a spec with an unbounded ``always``, after
-    ``marks`` samples (it keeps every sample and evaluates the whole prefix: O(t) per sample)."""
+    ``marks`` samples. The float monitor grows its lists by one entry per sample (O(1) work); the
+    torch backend evaluates the whole prefix (O(t) per sample)."""
     doc = stlc.loads("signal x, y in [-1, 1]\nspec s = always (x > 0.5 -> eventually[0, 5] y > -0.99)\n")
-    mon = monitor(doc.spec(), "standard", "prefix")
+    mon = monitor(doc.spec(), "standard", "prefix", backend=backend)
     rng = np.random.default_rng(1)
     out = {}
     for k in range(max(marks) + 1):
@@ -219,10 +220,13 @@ def main() -> None:
         long = rng.uniform(-1, 1, size=(n, 2)).tolist()
         print(f"| {n} | {ours_single(FORMULAS['G[0,100]'][0], long):.2f} |", flush=True)
     print()
-    print("| samples so far | prefix: stlc, always (x > 0.5 -> eventually[0, 5] y > -0.99), us/sample |")
-    print("|---|---|")
-    for k, us in ours_prefix_unbounded((1_000, 10_000)).items():
-        print(f"| {k} | {us:.0f} |", flush=True)
+    print("| samples so far | prefix: stlc, always (x > 0.5 -> eventually[0, 5] y > -0.99), us/sample | "
+          "torch backend | x torch |")
+    print("|---|---|---|---|")
+    marks = (1_000, 10_000)
+    fast, slow = ours_prefix_unbounded(marks), ours_prefix_unbounded(marks, backend="torch")
+    for k in marks:
+        print(f"| {k} | {fast[k]:.1f} | {slow[k]:.0f} | {slow[k] / fast[k]:.0f}x |", flush=True)
 
 
 if __name__ == "__main__":

@@ -26,7 +26,7 @@ from ..compile import make_semantics
 from ..compile.module import Robustness
 from ..errors import StlTraceError, input_error, trace_error
 from ..nesting import deep
-from ..parse.analysis import unbounded_future
+from ..parse.analysis import past_lag, unbounded_future
 from ..parse.timing import has_durations, resolve_durations
 from ..parse.check import Spec
 from ..parse.document import Document
@@ -181,16 +181,16 @@ class PrefixMonitor(_Monitor):
                               "keeps only what its windows need", spec.filename)
         #: One stream under max/min: the float monitor (prefix_float.py), None otherwise.
         self._float: FloatPrefix | None = None
-        if (batch is None and sem.name == "standard" and not self.unbounded and dtype == torch.float64
-                and backend != "torch"):
+        if batch is None and sem.name == "standard" and dtype == torch.float64 and backend != "torch":
             try:
                 self._float = FloatPrefix(spec.formula, self._interval.horizon, self._interval._bounds,
                                           self._interval.signal_index, self._interval.predicate_scale)
             except NotFloatPrefix:
                 self._float = None
         if backend == "float" and self._float is None:
-            raise ValueError("the float prefix monitor covers one stream in float64 under 'standard' semantics with "
-                             "bounded future operators and a moderate cost per sample; use backend='auto'")
+            raise ValueError("the float prefix monitor covers one stream in float64 under 'standard' semantics, "
+                             "without unbounded until or unbounded operators nested in unbounded future ones, at a "
+                             "moderate cost per sample; use backend='auto'")
         super().__init__(spec, semantics, batch, normalize, temperature)
 
     @property
@@ -203,9 +203,13 @@ class PrefixMonitor(_Monitor):
         if getattr(self, "_float", None) is not None:
             self._float.reset()
             self._final = None
+            self._samples: list[list[float]] = []  # an unbounded spec's samples, for finish()
             self.update = self._float_update()  # an instance attribute: the per-sample hot path
             return
-        capacity = self.horizon + 1 + (64 if self.unbounded else 0)
+        #: An unbounded spec is evaluated on the samples so far and this many unknown ones: enough
+        #: for every window to read unknown samples only (more would change nothing under max/min).
+        self._tail = self.horizon + 1 + past_lag(self.spec.formula)
+        capacity = self.horizon + 1 + (64 + self._tail if self.unbounded else 0)
         self._buffer = torch.zeros(self.batch or 1, capacity, len(self._interval.signal_names),
                                    dtype=self._dtype, device=self._device)
         self._final: tuple[np.ndarray, np.ndarray] | None = None
@@ -235,10 +239,14 @@ class PrefixMonitor(_Monitor):
 
     def _float_update(self):
         """``update`` for the float monitor: plain floats from the sample to the verdict."""
-        fp, n, horizon = self._float, self._n, self.horizon
+        fp, n = self._float, self._n
+        horizon = math.inf if self.unbounded else self.horizon  # unbounded: decided early, or by finish()
+        keep = self._samples.append if self.unbounded else None
         step, predicate_values = fp.step, fp.predicate_values
         check, isfinite, new, names = self._sample, math.isfinite, tuple.__new__, _NAMES
-        state = [None, None, 0]  # the final Verdict once the horizon is in, decided_at, verdict code
+        # the final Verdict once the horizon is in, decided_at, the verdict code: Python values in the
+        # hot path, copied into the verdict arrays by finish()
+        state = self._float_state = [None, None, 0]
 
         def update(sample: Any) -> Verdict:
             try:
@@ -254,19 +262,21 @@ class PrefixMonitor(_Monitor):
             values = predicate_values(sample)
             if values is None:
                 raise _undefined(k)
+            if keep is not None:
+                keep(sample)
             lower, upper = step(k, values)
             if k >= horizon:  # every sample is in: the offline value (lower == upper)
                 code = 1 if lower > 0 else -1
             else:
                 code = 1 if lower > 0 else (-1 if upper < 0 else 0)
-            if code != last:  # the verdict arrays, read by finish(), follow the (rare) changes
-                state[2] = self._code[0] = code
+            if code != last:
+                state[2] = code
                 if decided is None:
-                    state[1] = decided = self._decided[0] = k
+                    state[1] = decided = k
             verdict = new(Verdict, (k, lower, upper, names[code], decided, ()))
             if k >= horizon:
                 state[0] = verdict
-                self._final = (np.array([lower]), np.array([upper]))
+                self._final = ([lower], [upper])
             return verdict
 
         return update
@@ -274,7 +284,7 @@ class PrefixMonitor(_Monitor):
     def _update_unbounded(self, values: np.ndarray) -> Verdict | BatchVerdict:
         """Every sample is kept; the interval is that of the samples so far followed by ``horizon + 1``
         unknown ones (each predicate at its bounds). O(t) per sample: the whole prefix is evaluated."""
-        need = self.t + 1 + self.horizon + 1
+        need = self.t + 1 + self._tail
         if need > self._buffer.shape[1]:
             grown = torch.zeros(self._buffer.shape[0], 2 * need, self._buffer.shape[2], dtype=self._dtype,
                                 device=self._device)
@@ -290,6 +300,9 @@ class PrefixMonitor(_Monitor):
     def finish(self) -> Verdict | BatchVerdict:
         """The trace has ended: the offline robustness of the samples given, for a spec whose future
         operator reaches to the end of the trace (for any other spec: the verdict as it stands)."""
+        if self._float is not None:  # the float monitor's verdict so far, into the verdict arrays
+            _, decided, code = self._float_state
+            self._decided[0], self._code[0] = (-1 if decided is None else decided), code
         if not self.unbounded:
             lower, upper = self._final if self._final is not None else (None, None)
             if lower is None:
@@ -299,8 +312,12 @@ class PrefixMonitor(_Monitor):
         if self.t + 1 < self.horizon + 1:
             raise trace_error(f"the trace ended after {self.t + 1} samples; spec '{self.spec.name}' reads at least "
                               f"{self.horizon + 1}")
+        if self._float is not None:
+            trace = torch.tensor([self._samples], dtype=self._dtype, device=self._device)
+        else:
+            trace = self._buffer[:, : self.t + 1]
         with torch.no_grad():
-            value = self._exact(self._buffer[:, : self.t + 1]).cpu().numpy()
+            value = self._exact(trace).cpu().numpy()
         self._record(value, value, True)
         return self._result(value, value.copy())
 

@@ -37,8 +37,9 @@ class IntervalRobustness(Robustness):
     def bounds(self, x: torch.Tensor, known: int) -> torch.Tensor:
         """``(2, batch)``: lower and upper bounds of the robustness at time 0 of ``x`` ``(batch,
         horizon + 1, n)``, of which the first ``known`` samples are real. For a spec with an
-        unbounded future operator, ``x`` is the samples so far and ``horizon + 1`` unknown ones
-        after them: under max/min, more unknown samples within the same bounds change nothing."""
+        unbounded future operator, ``x`` is the samples so far and ``horizon + 1 + past_lag``
+        unknown ones after them: under max/min, more unknown samples within the same bounds change
+        nothing."""
         self.known = known
         out = self.evaluate_unchecked(x if self.unbounded else x[:, : self.horizon + 1])
         return out[..., 0]

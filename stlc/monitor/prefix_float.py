@@ -59,6 +59,9 @@ class _Entry:
     dhi: int = 0
     lo: list[float] = field(default_factory=list)
     hi: list[float] = field(default_factory=list)
+    #: Under a future operator without an upper bound: the needed range has no end, so the lists
+    #: hold ``[n0, n1]`` at the start and grow by one entry (the untouched value) per sample.
+    open: bool = False
 
 
 def _interval(node) -> tuple[int, int | None]:
@@ -75,8 +78,13 @@ class FloatPrefix:
         self._entries: dict[int, _Entry] = {}
         self.root = self._build(formula)
         order = self._topological()
-        self._needed(order)
         self._reads(order[::-1])
+        finite = [abs(v) for e in order for v in (e.dlo, e.dhi) if abs(v) < _FAR]
+        self.margin = horizon + 2 + max(finite, default=0)  # how far ahead an open list reaches
+        self._needed(order)
+        for e in order:
+            if e.open and not (-_FAR < e.dlo and e.dhi < _FAR):
+                raise NotFloatPrefix("an unbounded window inside a future operator without an upper bound")
         work, build = self._work(order)
         if work > MAX_FLOAT_PREFIX_WORK or build > MAX_FLOAT_PREFIX_BUILD:
             raise NotFloatPrefix(f"about {work:,} operations per sample and {build:,} to start")
@@ -108,9 +116,6 @@ class FloatPrefix:
             e = _Entry(node, "implies" if isinstance(node, ast.Implies) else "iff",
                        [self._build(node.left), self._build(node.right)])
         elif isinstance(node, (ast.Always, ast.Eventually, ast.Historically, ast.Once)):
-            a, b = _interval(node)
-            if b is None and isinstance(node, (ast.Always, ast.Eventually)):
-                raise NotFloatPrefix("a future operator without an upper bound")
             e = _Entry(node, "window", [self._build(node.operand)])
         elif isinstance(node, (ast.Next, ast.Prev)):
             e = _Entry(node, "next" if isinstance(node, ast.Next) else "prev", [self._build(node.operand)])
@@ -141,11 +146,13 @@ class FloatPrefix:
         return post[::-1]
 
     def _needed(self, order: list[_Entry]) -> None:
-        """Each entry's needed range: the hull of what its parents read (root: time 0)."""
+        """Each entry's needed range: the hull of what its parents read (root: time 0). Below a
+        future operator without an upper bound the range is open; it starts ``margin`` long."""
         self.root.n0, self.root.n1 = 0, 0
 
-        def need(c: _Entry, lo: int, hi: int) -> None:
+        def need(c: _Entry, lo: int, hi: int, open_: bool = False) -> None:
             lo = max(lo, 0)
+            c.open = c.open or open_ or e.open
             if hi < lo:
                 return
             if c.n1 < c.n0:
@@ -160,7 +167,10 @@ class FloatPrefix:
             if e.kind == "window":
                 a, b = _interval(node)
                 if isinstance(node, (ast.Always, ast.Eventually)):
-                    need(e.children[0], n0 + a, n1 + b)
+                    if b is None:
+                        need(e.children[0], n0 + a, n1 + a + self.margin, True)
+                    else:
+                        need(e.children[0], n0 + a, n1 + b)
                 else:
                     need(e.children[0], 0 if b is None else n0 - b, n1 - a)
             elif e.kind == "next":
@@ -191,7 +201,7 @@ class FloatPrefix:
                 a, b = _interval(node)
                 c = cs[0]
                 if isinstance(node, (ast.Always, ast.Eventually)):
-                    e.dlo, e.dhi = a + c.dlo, b + c.dhi
+                    e.dlo, e.dhi = a + c.dlo, (_FAR if b is None else b + c.dhi)
                 else:
                     e.dlo, e.dhi = (-_FAR if b is None else c.dlo - b), c.dhi - a
             elif e.kind == "next":
@@ -208,7 +218,7 @@ class FloatPrefix:
                 e.dhi = max(cs[0].dhi, cs[1].dhi - a)
             else:
                 e.dlo, e.dhi = min(c.dlo for c in cs), max(c.dhi for c in cs)
-            e.dlo = max(e.dlo, -_FAR)
+            e.dlo, e.dhi = max(e.dlo, -_FAR), min(e.dhi, _FAR)
 
     def _work(self, order: list[_Entry]) -> tuple[int, int]:
         """Estimated element operations per sample (changing entries times what each reads) and
@@ -222,7 +232,7 @@ class FloatPrefix:
             if e.kind == "window":
                 a, b = _interval(e.node)
                 c = e.children[0]
-                width = (e.n1 + 1 if b is None else b - a + 1)
+                width = (c.n1 - c.n0 + 1 if b is None else b - a + 1)
                 total += changing * (2 + min(width, c.dhi - c.dlo + 1)) + min(size, width)
                 build += size * width
             elif e.kind in ("until", "since"):
@@ -257,14 +267,23 @@ class FloatPrefix:
             if len(values) > 1:
                 raise NotFloatPrefix("an operand's initial values vary in time")
             self._untouched[id(e)] = values.pop() if values else (math.nan, math.nan)
+        # an open list grows by its untouched value, which its last entries must already hold
+        self._tail: dict[int, tuple[float, float]] = {}
+        for e in order:
+            if e.open and e.n1 >= e.n0:
+                values = {(e.lo[s - e.n0], e.hi[s - e.n0]) for s in range(max(e.n0, 1 - e.dlo), e.n1 + 1)}
+                if len(values) != 1:
+                    raise NotFloatPrefix("an open operand's initial values vary in time")
+                self._tail[id(e)] = values.pop()
 
     def reset(self) -> None:
         """Back to no sample seen."""
         for e in self._entries.values():
             lo, hi = self._fresh[id(e)]
             e.lo[:], e.hi[:] = lo, hi
-        for lo, hi, fin, empty, first in self._aggregates:
-            lo[:] = hi[:] = [empty] * len(lo)
+        for lo, hi, fin, empty, first, size in self._aggregates:
+            lo[:] = [empty] * size
+            hi[:] = [empty] * size
             fin[0] = first
 
     # -- one sample: generated straight-line code, every constant inlined
@@ -274,7 +293,7 @@ class FloatPrefix:
         lines: list[str] = []
         #: Each window's running lower/upper min or max, next operand entry to fold, its empty value
         #: and first operand time: what ``reset`` restores.
-        self._aggregates: list[tuple[list, list, list, float, int]] = []
+        self._aggregates: list[tuple[list, list, list, float, int, int]] = []
 
         def lists(e: _Entry) -> tuple[str, str]:
             j = names.setdefault(id(e), len(names))
@@ -298,23 +317,32 @@ class FloatPrefix:
                 return "        "
             if e.dlo == e.dhi:  # one time: no loop
                 lines.append(f"    t = k - {e.dhi}" if e.dhi >= 0 else f"    t = k + {-e.dhi}")
-                lines.append(f"    if {first} <= t <= {e.n1}:")
+                lines.append(f"    if {first} <= t <= {_top(e)}:")
                 return "        "
             lo = f"k - {e.dhi}" if e.dhi >= 0 else f"k + {-e.dhi}"
             hi = f"k - {e.dlo}" if e.dlo >= 0 else f"k + {-e.dlo}"
-            lines.append(f"    for t in range(max({first}, {lo}), min({e.n1}, {hi}) + 1):")
+            lines.append(f"    for t in range(max({first}, {lo}), min({_top(e)}, {hi}) + 1):")
             return "        "
 
+        grow: list[str] = []  # open lists: one entry more per sample, first thing in the step
+        self._grow = grow
         instant = self._instants(children_first)
         read = {id(c) for e in children_first if id(e) not in instant for c in e.children} | {id(self.root)}
         for e in children_first:
-            if e.n1 < e.n0 or e.kind == "const":
+            if e.n1 < e.n0:
+                continue
+            if e.open:
+                L, H = lists(e)
+                j = names[id(e)]
+                env[f"TL{j}"], env[f"TH{j}"] = self._tail[id(e)]
+                grow.append(f"    {L}.append(TL{j}); {H}.append(TH{j})")
+            if e.kind == "const":
                 continue
             if id(e) in instant:
                 # no temporal operator below: its entry k changes once, at sample k, to the exact
                 # value of an expression of the predicates (only where a temporal parent reads it)
                 if id(e) in read:
-                    lines.append(f"    if {e.n0} <= k <= {e.n1}:")
+                    lines.append(f"    if {e.n0} <= k <= {_top(e)}:")
                     lines.append(f"        {at(e, 'k')[0]} = {at(e, 'k')[1]} = {self._instant_code(e)}")
                 continue
             L, H = lists(e)
@@ -355,6 +383,7 @@ class FloatPrefix:
                 env[f"E{j}"] = e
                 lines.append(f"{pad}{me[0]}, {me[1]} = _value(E{j}, t)")
         rl, rh = at(self.root, "0")
+        lines = grow + lines
         body = "\n".join(_tidy(line) for line in lines)
         # every list and constant a default argument: a local, not a global lookup, in the hot path
         bound = [name for name in env if name not in ("inf", "_value") and re.search(rf"\b{name}\b", body)]
@@ -398,7 +427,7 @@ class FloatPrefix:
         node, c = e.node, e.children[0]
         a, b = _interval(node)
         if isinstance(node, (ast.Always, ast.Eventually)):
-            wlo, whi = a, b
+            wlo, whi = a, (_FAR if b is None else b)
         else:
             wlo, whi = (-_FAR if b is None else -b), -a
         is_min = isinstance(node, (ast.Always, ast.Historically))
@@ -407,7 +436,9 @@ class FloatPrefix:
         j = len(self._aggregates)
         empty = math.inf if is_min else -math.inf
         agg = ([empty] * size, [empty] * size, [c.n0])
-        self._aggregates.append((*agg, empty, c.n0))
+        self._aggregates.append((*agg, empty, c.n0, size))
+        if e.open:  # one running value more per sample, as the entry lists
+            self._grow.append(f"    AL{j}.append({empty!r}); AH{j}.append({empty!r})")
         env[f"AL{j}"], env[f"AH{j}"], env[f"FIN{j}"] = agg
         ul, uh = self._untouched[id(e)]
         env[f"UL{j}"], env[f"UH{j}"] = ul, uh
@@ -422,7 +453,7 @@ class FloatPrefix:
             targets, fold_pad = [f"        if {e.n0 + wlo} <= s <= {e.n0 + whi}:"], "            "
             i = "0"
         else:
-            targets = [f"        for t in range(max({e.n0}, {fold_lo}), min({e.n1}, {fold_hi}) + 1):"]
+            targets = [f"        for t in range(max({e.n0}, {fold_lo}), min({_top(e)}, {fold_hi}) + 1):"]
             fold_pad = "            "
         fold = [f"{fold_pad}if vl {op} AL{j}[{i}]: AL{j}[{i}] = vl",
                 f"{fold_pad}if vh {op} AH{j}[{i}]: AH{j}[{i}] = vh"]
@@ -430,7 +461,7 @@ class FloatPrefix:
             # Each operand entry is final at the sample it changes, and the entries whose windows
             # hold it are exactly the changing ones: fold and recompute in one pass.
             lines += [f"    s = {last}",
-                      f"    if {c.n0} <= s <= {c.n1}:",
+                      f"    if {c.n0} <= s <= {_top(c)}:",
                       f"        vl = {cl}; vh = {ch}", *targets,
                       f"{fold_pad}l = AL{j}[{i}]; h = AH{j}[{i}]",
                       f"{fold_pad}if vl {op} l: l = AL{j}[{i}] = vl",
@@ -444,7 +475,7 @@ class FloatPrefix:
         else:
             lines += [
                 f"    s = FIN{j}[0]",
-                f"    last = min({c.n1}, {last})",
+                f"    last = min({_top(c)}, {last})",
                 "    while s <= last:",
                 f"        vl = {cl}; vh = {ch}",
                 *targets, *fold,
@@ -470,7 +501,7 @@ class FloatPrefix:
         if e.n0 == e.n1:
             header = [f"    t = {e.n0}", f"    if {_plus(e.n0 + e.dlo)} <= k <= {_plus(e.n0 + e.dhi)}:"]
         else:
-            header = [f"    for t in range(max({e.n0}, {lo_t}), min({e.n1}, {hi_t}) + 1):"]
+            header = [f"    for t in range(max({e.n0}, {lo_t}), min({_top(e)}, {hi_t}) + 1):"]
         lines += [
             f"    reach = {reach}",
             *header,
@@ -507,6 +538,11 @@ def _until_code(e: _Entry, at) -> list[str]:
     me = at(e, "t")
     out.append(f"{me[0]} = bl; {me[1]} = bh")
     return out
+
+
+def _top(e: _Entry) -> str:
+    """The last time of an entry's lists in generated code (an open entry: no end)."""
+    return str(_FAR if e.open else e.n1)
 
 
 def _shift(name: str, offset: int) -> str:
@@ -553,8 +589,8 @@ def _value(e: _Entry, t: int) -> tuple[float, float]:
         return (math.inf, math.inf) if t == 0 else _at(cs[0], t - 1)
     if kind == "window":
         a, b = _interval(node)
-        if isinstance(node, (ast.Always, ast.Eventually)):
-            s0, s1 = t + a, t + b
+        if isinstance(node, (ast.Always, ast.Eventually)):  # open: every materialised entry (then the tail)
+            s0, s1 = t + a, (cs[0].n1 if b is None else t + b)
         else:
             s0, s1 = (0 if b is None else max(0, t - b)), t - a
         f = min if isinstance(node, (ast.Always, ast.Historically)) else max

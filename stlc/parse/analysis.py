@@ -54,6 +54,24 @@ def past_depth(node: ast.Node) -> float:
     return ast.fold(node, _past_step)
 
 
+def _lag_step(node: ast.Node, values: list[float]) -> float:
+    deepest = max(_operands(node, values), default=0)
+    if isinstance(node, (ast.Historically, ast.Once, ast.Since)):
+        hi = node.interval.hi if node.interval is not None else None
+        lo = node.interval.lo if node.interval is not None else 0
+        return (lo if hi is None else hi) + deepest
+    if isinstance(node, ast.Prev):
+        return 1 + deepest
+    return deepest
+
+
+def past_lag(node: ast.Node) -> int:
+    """How many samples after it a sample can still first change the value at ``t`` through past
+    operators: ``past_depth``, except that an unbounded ``H/O/since[a, inf)`` adds its ``a`` (its
+    window reaches back to the start, so from ``a`` samples on it holds every later one)."""
+    return int(ast.fold(node, _lag_step))
+
+
 def _reach(interval: ast.Interval | None) -> int:
     """How far ahead a future operator must read: its upper bound, or its lower one when unbounded."""
     assert interval is not None, "future operators have an interval after checking"

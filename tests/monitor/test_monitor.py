@@ -297,3 +297,18 @@ def test_cli_monitor_of_an_unbounded_spec_ends_with_the_offline_value(tmp_path: 
                                      "2: [0.2, 0.2] satisfied"]
     r = CliRunner().invoke(main, ["monitor", str(path), "-", "--mode", "stream"], input="x\n0.5\n")
     assert r.exit_code == EXIT_INPUT and "use prefix mode (--mode prefix)" in r.output
+
+
+@pytest.mark.parametrize("backend", ["torch", "auto"])
+def test_a_past_lag_under_an_unbounded_always_keeps_the_interval_open(backend: str) -> None:
+    """``always (historically[1, 1] x > 0)`` after x = 0.5: the next sample reaches the value only
+    one step later, so nothing is decided yet (the continuation 0.5, -1, -1 has robustness -1).
+    The unknown tail is horizon + 1 + the past lag long; it was horizon + 1, and said 'satisfied'."""
+    spec = loads("signal x in [-1, 1]\nspec s = always (historically[1, 1] x > 0)\n").spec()
+    mon = monitor(spec, "standard", "prefix", backend=backend)
+    v = mon.update([0.5])
+    assert (v.lower, v.upper, v.verdict) == (-1.0, 0.5, "undecided")
+    offline = stlc.compile(spec, "standard")(torch.tensor([[[0.5], [-1.0], [-1.0]]], dtype=torch.float64))
+    assert v.lower <= float(offline) <= v.upper
+    v = mon.update([-1.0])  # x(1) = -1 is the value at t = 2: violated
+    assert (v.upper, v.verdict, v.decided_at) == (-1.0, "violated", 1)

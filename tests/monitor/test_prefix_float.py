@@ -15,7 +15,7 @@ from stlc.compile import StlTraceError
 from stlc.monitor import monitor
 from stlc.monitor.prefix_float import FloatPrefix, NotFloatPrefix
 from stlc.parse import horizon, loads
-from tests.support.strategies import HEADER, compound, leaves
+from tests.support.strategies import HEADER, compound, leaves, unbounded_formulas
 
 bounded = st.recursive(leaves, compound, max_leaves=7)
 # wider windows than the shared strategies, so that final, changing and untouched operand entries all occur
@@ -28,9 +28,9 @@ wide = st.recursive(leaves, lambda c: st.one_of(
     max_leaves=6)
 
 
-def _run_both(spec, trace: np.ndarray):
+def _run_both(spec, trace: np.ndarray, require_float: bool = True):
     fast, slow = monitor(spec, "standard", "prefix"), monitor(spec, "standard", "prefix", backend="torch")
-    assert fast.backend == "float" and slow.backend == "torch"
+    assert slow.backend == "torch" and (fast.backend == "float" or not require_float)
     for k in range(trace.shape[0]):
         a, b = fast.update(trace[k].tolist()), slow.update(trace[k].tolist())
         assert (a.t, a.verdict, a.decided_at) == (b.t, b.verdict, b.decided_at), (k, a, b)
@@ -53,6 +53,33 @@ def test_the_float_monitor_gives_the_torch_monitors_intervals_sample_by_sample(f
         trace = rng.choice([-1.0, 0.0, 0.25, 0.5, 1.0], size=(n, 3))
     fast, slow = _run_both(spec, trace)
     assert fast.finish() == slow.finish()
+
+
+@settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(unbounded_formulas, st.integers(0, 2**32 - 1), st.integers(0, 6))
+def test_unbounded_specs_give_the_torch_intervals_and_the_offline_value_at_the_end(formula, seed, extra) -> None:
+    """Future operators without an upper bound: the float monitor's lists grow by one entry per
+    sample; its intervals are the torch backend's (which evaluates the samples so far and horizon
+    + 1 unknown ones) and ``finish()`` the offline robustness. Unbounded until and unbounded
+    operators inside unbounded future ones run the torch backend."""
+    spec = loads(HEADER + f"spec s = {formula}").spec()
+    trace = np.random.default_rng(seed).choice([-1.0, -0.3, 0.0, 0.25, 0.5, 0.9, 1.0], size=(horizon(spec.formula)
+                                                                                          + 1 + extra, 3))
+    fast, slow = _run_both(spec, trace, require_float=False)
+    assert fast.finish() == slow.finish()
+
+
+def test_an_unbounded_always_grows_one_entry_per_sample_and_costs_the_same_late() -> None:
+    spec = loads("signal x, y in [-1, 1]\nspec s = always (x > 0.5 -> eventually[0, 5] y > -0.99)\n").spec()
+    mon = monitor(spec, "standard", "prefix")
+    assert mon.backend == "float"
+    trace = np.random.default_rng(3).uniform(-0.9, 1, size=(300, 2))
+    lengths = []
+    for k in range(300):
+        mon.update(trace[k].tolist())
+        lengths.append(sum(len(e.lo) for e in mon._float._entries.values()))
+    assert len(set(np.diff(lengths))) == 1  # the same growth every sample: the work does not grow with t
+    _run_both(spec, trace)
 
 
 def test_long_windows_cost_what_changes_not_the_window() -> None:
@@ -105,9 +132,10 @@ def test_undefined_predicates_and_bad_samples_are_reported() -> None:
 
 
 def test_where_the_float_monitor_does_not_apply_the_torch_one_runs() -> None:
-    doc = loads("signal x in [-1, 1]\nspec u = always x > 0\nspec b = always[0, 3] x > 0\n"
-                "spec big = always[0, 3000] eventually[0, 3000] x > 0\n")
-    assert monitor(doc.spec("u"), "standard", "prefix").backend == "torch"  # unbounded: O(t), kept in torch
+    doc = loads("signal x in [-1, 1]\nspec u = x > 0 until x < 0.5\nspec b = always[0, 3] x > 0\n"
+                "spec big = always[0, 3000] eventually[0, 3000] x > 0\nspec gf = always eventually x > 0\n")
+    assert monitor(doc.spec("u"), "standard", "prefix").backend == "torch"  # unbounded until
+    assert monitor(doc.spec("gf"), "standard", "prefix").backend == "torch"  # O(t) per sample either way
     assert monitor(doc.spec("b"), "agm", "prefix").backend == "torch"
     assert monitor(doc.spec("b"), "standard", "prefix", batch=2).backend == "torch"
     assert monitor(doc.spec("b"), "standard", "prefix", dtype=torch.float32).backend == "torch"
@@ -116,3 +144,5 @@ def test_where_the_float_monitor_does_not_apply_the_torch_one_runs() -> None:
         monitor(doc.spec("big"), "standard", "prefix", backend="float")
     with pytest.raises(NotFloatPrefix):
         FloatPrefix(doc.spec("u").formula, 0, {}, {"x": 0}, {})
+    with pytest.raises(NotFloatPrefix, match="unbounded window inside"):
+        FloatPrefix(doc.spec("gf").formula, 0, {}, {"x": 0}, {})
