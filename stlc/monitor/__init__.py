@@ -189,8 +189,8 @@ class PrefixMonitor(_Monitor):
                 self._float = None
         if backend == "float" and self._float is None:
             raise ValueError("the float prefix monitor covers one stream in float64 under 'standard' semantics, "
-                             "without unbounded until or unbounded operators nested in unbounded future ones, at a "
-                             "moderate cost per sample; use backend='auto'")
+                             "without unbounded operators nested in unbounded future ones, at a moderate cost per "
+                             "sample; use backend='auto'")
         super().__init__(spec, semantics, batch, normalize, temperature)
 
     @property

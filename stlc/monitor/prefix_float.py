@@ -120,8 +120,6 @@ class FloatPrefix:
         elif isinstance(node, (ast.Next, ast.Prev)):
             e = _Entry(node, "next" if isinstance(node, ast.Next) else "prev", [self._build(node.operand)])
         elif isinstance(node, (ast.Until, ast.Since)):
-            if isinstance(node, ast.Until) and _interval(node)[1] is None:
-                raise NotFloatPrefix("until without an upper bound")
             e = _Entry(node, "until" if isinstance(node, ast.Until) else "since",
                        [self._build(node.left), self._build(node.right)])
         else:
@@ -179,8 +177,12 @@ class FloatPrefix:
                 need(e.children[0], n0 - 1, n1 - 1)
             elif e.kind == "until":
                 a, b = _interval(node)
-                need(e.children[0], n0, n1 + b)
-                need(e.children[1], n0 + a, n1 + b)
+                if b is None:
+                    need(e.children[0], n0, n1 + a + self.margin, True)
+                    need(e.children[1], n0 + a, n1 + a + self.margin, True)
+                else:
+                    need(e.children[0], n0, n1 + b)
+                    need(e.children[1], n0 + a, n1 + b)
             elif e.kind == "since":
                 a, b = _interval(node)
                 need(e.children[0], 0 if b is None else n0 - b, n1)
@@ -211,7 +213,7 @@ class FloatPrefix:
             elif e.kind == "until":
                 a, b = _interval(node)
                 e.dlo = min(cs[0].dlo, a + cs[1].dlo)
-                e.dhi = b + max(cs[0].dhi, cs[1].dhi)
+                e.dhi = _FAR if b is None else b + max(cs[0].dhi, cs[1].dhi)
             elif e.kind == "since":
                 a, b = _interval(node)
                 e.dlo = -_FAR if b is None else min(cs[0].dlo, cs[1].dlo) - b
@@ -235,6 +237,12 @@ class FloatPrefix:
                 width = (c.n1 - c.n0 + 1 if b is None else b - a + 1)
                 total += changing * (2 + min(width, c.dhi - c.dlo + 1)) + min(size, width)
                 build += size * width
+            elif e.kind == "until" and _interval(e.node)[1] is None:  # the changing part of the window
+                a = _interval(e.node)[0]
+                l_, r_ = e.children
+                per = 3 * (a + 2 + max(l_.dhi, r_.dhi) - min(l_.dlo, r_.dlo))
+                total += changing * per
+                build += size * 3 * (max(l_.n1, r_.n1) - e.n0 + 1)
             elif e.kind in ("until", "since"):
                 a, b = _interval(e.node)
                 per = 3 * (e.n1 + 1 if b is None else b + 1)
@@ -281,6 +289,8 @@ class FloatPrefix:
         for e in self._entries.values():
             lo, hi = self._fresh[id(e)]
             e.lo[:], e.hi[:] = lo, hi
+        for until in self._open_untils:
+            until.reset()
         for lo, hi, fin, empty, first, size in self._aggregates:
             lo[:] = [empty] * size
             hi[:] = [empty] * size
@@ -324,6 +334,7 @@ class FloatPrefix:
             lines.append(f"    for t in range(max({first}, {lo}), min({_top(e)}, {hi}) + 1):")
             return "        "
 
+        self._open_untils: list[_OpenUntil] = []
         grow: list[str] = []  # open lists: one entry more per sample, first thing in the step
         self._grow = grow
         instant = self._instants(children_first)
@@ -376,6 +387,11 @@ class FloatPrefix:
                 (al, ah), (bl, bh) = at(cs[0], "t"), at(cs[1], "t")
                 lines.append(f"{pad}{me[0]} = min(max(-{ah}, {bl}), max(-{bh}, {al}))")
                 lines.append(f"{pad}{me[1]} = min(max(-{al}, {bh}), max(-{bl}, {ah}))")
+            elif e.kind == "until" and _interval(e.node)[1] is None:
+                j = names[id(e)]
+                env[f"OU{j}"] = _OpenUntil(e)
+                self._open_untils.append(env[f"OU{j}"])
+                lines.append(f"{pad}OU{j}(k, t)")
             elif e.kind == "until" and _interval(e.node)[1] <= UNROLL_UNTIL:
                 lines.extend(pad + line for line in _until_code(e, at))
             else:  # since, long until: the definition over the window
@@ -554,6 +570,62 @@ def _plus(value: int) -> str:
     return str(max(value, -_FAR))
 
 
+class _OpenUntil:
+    """``left until[a, inf) right`` at the times of one entry: pairs ``(left(s), right(s))`` fold
+    into a running reach (min of left) and best term once both are final; the rest is read from
+    the lists up to the first time both sides are untouched, whose term bounds every later one
+    (the reach only falls and the right side keeps its untouched value)."""
+
+    def __init__(self, e: _Entry):
+        self.e, self.left, self.right = e, *e.children
+        self.a = _interval(e.node)[0]
+        self.final = max(self.left.dhi, self.right.dhi)  # s is final once k >= s + final
+        self.fresh = min(self.left.dlo, self.right.dlo)  # s is untouched once s + fresh > k
+        self.reset()
+
+    def reset(self) -> None:
+        # per entry: next s to fold, reach (lower, upper), best (lower, upper)
+        self.state = [[t, math.inf, math.inf, -math.inf, -math.inf] for t in range(self.e.n0, self.e.n1 + 1)]
+
+    def __call__(self, k: int, t: int) -> None:
+        e, left, right, a = self.e, self.left, self.right, self.a
+        ll, lh, l0, rl, rh, r0 = left.lo, left.hi, left.n0, right.lo, right.hi, right.n0
+        st = self.state[t - e.n0]
+        s, reach_l, reach_h, best_l, best_h = st
+        first = t + a
+        while s + self.final <= k:  # fold the final pairs
+            if s >= first:
+                x = rl[s - r0]
+                x = x if x < reach_l else reach_l
+                best_l = x if x > best_l else best_l
+                x = rh[s - r0]
+                x = x if x < reach_h else reach_h
+                best_h = x if x > best_h else best_h
+            x = ll[s - l0]
+            reach_l = x if x < reach_l else reach_l
+            x = lh[s - l0]
+            reach_h = x if x < reach_h else reach_h
+            s += 1
+        st[:] = s, reach_l, reach_h, best_l, best_h
+        last = max(first, k - self.fresh + 1)  # the first term with both sides untouched
+        while True:
+            if s >= first:
+                x = rl[s - r0]
+                x = x if x < reach_l else reach_l
+                best_l = x if x > best_l else best_l
+                x = rh[s - r0]
+                x = x if x < reach_h else reach_h
+                best_h = x if x > best_h else best_h
+            if s >= last:
+                break
+            x = ll[s - l0]
+            reach_l = x if x < reach_l else reach_l
+            x = lh[s - l0]
+            reach_h = x if x < reach_h else reach_h
+            s += 1
+        e.lo[t - e.n0], e.hi[t - e.n0] = best_l, best_h
+
+
 def _tidy(line: str) -> str:
     """Drop the ``+ 0`` / ``- 0`` the templates leave (generated code is read when debugging)."""
     return re.sub(r" [-+] 0\b(?![.\d])", "", line)
@@ -602,6 +674,8 @@ def _value(e: _Entry, t: int) -> tuple[float, float]:
     if kind == "until":  # max over s in [t+a, t+b] of min(right(s), left over [t, s))
         a, b = _interval(node)
         left, right = cs
+        if b is None:  # to the end of the materialised lists, which end in the untouched value
+            b = min(left.n1 + 1, right.n1) - t
         out = []
         for side in (0, 1):
             best, reach = -math.inf, math.inf

@@ -60,8 +60,8 @@ def test_the_float_monitor_gives_the_torch_monitors_intervals_sample_by_sample(f
 def test_unbounded_specs_give_the_torch_intervals_and_the_offline_value_at_the_end(formula, seed, extra) -> None:
     """Future operators without an upper bound: the float monitor's lists grow by one entry per
     sample; its intervals are the torch backend's (which evaluates the samples so far and horizon
-    + 1 unknown ones) and ``finish()`` the offline robustness. Unbounded until and unbounded
-    operators inside unbounded future ones run the torch backend."""
+    + 1 + past lag unknown ones) and ``finish()`` the offline robustness. Unbounded operators
+    inside unbounded future ones run the torch backend."""
     spec = loads(HEADER + f"spec s = {formula}").spec()
     trace = np.random.default_rng(seed).choice([-1.0, -0.3, 0.0, 0.25, 0.5, 0.9, 1.0], size=(horizon(spec.formula)
                                                                                           + 1 + extra, 3))
@@ -80,6 +80,16 @@ def test_an_unbounded_always_grows_one_entry_per_sample_and_costs_the_same_late(
         lengths.append(sum(len(e.lo) for e in mon._float._entries.values()))
     assert len(set(np.diff(lengths))) == 1  # the same growth every sample: the work does not grow with t
     _run_both(spec, trace)
+
+
+def test_an_unbounded_until_is_folded_as_its_pairs_become_final() -> None:
+    doc = loads("signal x, y in [-1, 1]\nspec u = x > -0.5 until y > 0.5\n"
+                "spec v = always[0, 3] ((x > -0.9) until[2, inf) (eventually[0, 2] y > 0.8))\n")
+    for name in ("u", "v"):
+        for seed in range(5):
+            trace = np.random.default_rng(seed).uniform(-1, 1, size=(40, 2))
+            fast, slow = _run_both(doc.spec(name), trace)
+            assert fast.finish() == slow.finish()
 
 
 def test_long_windows_cost_what_changes_not_the_window() -> None:
@@ -132,9 +142,9 @@ def test_undefined_predicates_and_bad_samples_are_reported() -> None:
 
 
 def test_where_the_float_monitor_does_not_apply_the_torch_one_runs() -> None:
-    doc = loads("signal x in [-1, 1]\nspec u = x > 0 until x < 0.5\nspec b = always[0, 3] x > 0\n"
+    doc = loads("signal x in [-1, 1]\nspec u = always (x > 0 until x < 0.5)\nspec b = always[0, 3] x > 0\n"
                 "spec big = always[0, 3000] eventually[0, 3000] x > 0\nspec gf = always eventually x > 0\n")
-    assert monitor(doc.spec("u"), "standard", "prefix").backend == "torch"  # unbounded until
+    assert monitor(doc.spec("u"), "standard", "prefix").backend == "torch"  # unbounded until, nested
     assert monitor(doc.spec("gf"), "standard", "prefix").backend == "torch"  # O(t) per sample either way
     assert monitor(doc.spec("b"), "agm", "prefix").backend == "torch"
     assert monitor(doc.spec("b"), "standard", "prefix", batch=2).backend == "torch"
