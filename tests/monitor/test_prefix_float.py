@@ -15,6 +15,7 @@ from stlc.compile import StlTraceError
 from stlc.monitor import monitor
 from stlc.monitor.prefix_float import FloatPrefix, NotFloatPrefix
 from stlc.parse import horizon, loads
+from tests.support.reference import STANDARD, rho, rho_bounds
 from tests.support.strategies import HEADER, compound, leaves, unbounded_formulas
 
 bounded = st.recursive(leaves, compound, max_leaves=7)
@@ -67,6 +68,32 @@ def test_unbounded_specs_give_the_torch_intervals_and_the_offline_value_at_the_e
                                                                                           + 1 + extra, 3))
     fast, slow = _run_both(spec, trace, require_float=False)
     assert fast.finish() == slow.finish()
+
+
+@settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(st.one_of(bounded, unbounded_formulas), st.integers(0, 2**32 - 1))
+def test_intervals_equal_a_brute_force_interval_evaluation(formula, seed) -> None:
+    """Against tests/support/reference.py's interval evaluator, written from the definitions: the
+    known predicate values, then each predicate's bounds at unseen samples, on a trace long enough
+    for any continuation (unbounded specs: far more unknown samples than the monitor's tail)."""
+    spec = loads(HEADER + f"spec s = {formula}").spec()
+    mon = monitor(spec, "standard", "prefix")
+    h = horizon(spec.formula)
+    trace = np.random.default_rng(seed).choice([-1.0, -0.3, 0.0, 0.25, 0.5, 1.0], size=(h + 3, 3))
+    signals = {name: trace[:, i].tolist() for i, name in enumerate("xyz")}
+    bounds = mon._interval._bounds
+    length = h + 1 if not mon.unbounded else None
+    for k in range(trace.shape[0] if mon.unbounded else h + 1):  # bounded: up to the horizon (then exact)
+        v = mon.update(trace[k].tolist())
+
+        def predicate(p, u, k=k):
+            if u <= k:
+                value = rho(p, signals, u, STANDARD)
+                return value, value
+            return bounds[id(p)]
+
+        n = length if length is not None else k + 1 + 3 * (h + 8)
+        assert (v.lower, v.upper) == rho_bounds(spec.formula, predicate, 0, n), (formula, k)
 
 
 def test_an_unbounded_always_grows_one_entry_per_sample_and_costs_the_same_late() -> None:

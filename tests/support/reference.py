@@ -160,3 +160,63 @@ def rho(node: ast.Node, trace: dict[str, Values], t: int, sem: RefSemantics, sca
             terms.append(sem.conj([right, sem.conj(lefts)]) if lefts else right)
         return sem.disj(terms) if terms else sem.bottom
     raise TypeError(type(node).__name__)
+
+
+def rho_bounds(node: ast.Node, predicate: Callable[[ast.Predicate, int], tuple[float, float]], t: int,
+               length: int) -> tuple[float, float]:
+    """Lower and upper bounds of the standard robustness of ``node`` at ``t`` on a trace of
+    ``length`` samples whose predicate ``p`` at time ``u`` lies in ``predicate(p, u)``: interval
+    arithmetic through max/min, one time point at a time (negation swaps the bounds)."""
+    r = lambda n, u: rho_bounds(n, predicate, u, length)  # noqa: E731
+
+    def conj(pairs):
+        return (min(p[0] for p in pairs), min(p[1] for p in pairs)) if pairs else (math.inf, math.inf)
+
+    def disj(pairs):
+        return (max(p[0] for p in pairs), max(p[1] for p in pairs)) if pairs else (-math.inf, -math.inf)
+
+    def neg(pair):
+        return -pair[1], -pair[0]
+
+    if isinstance(node, ast.Ref):
+        return r(node.body, t)
+    if isinstance(node, ast.BoolConst):
+        v = math.inf if node.value else -math.inf
+        return v, v
+    if isinstance(node, ast.Predicate):
+        return predicate(node, t)
+    if isinstance(node, ast.Not):
+        return neg(r(node.operand, t))
+    if isinstance(node, ast.And):
+        return conj([r(o, t) for o in node.operands])
+    if isinstance(node, ast.Or):
+        return disj([r(o, t) for o in node.operands])
+    if isinstance(node, ast.Implies):
+        return disj([neg(r(node.left, t)), r(node.right, t)])
+    if isinstance(node, ast.Iff):
+        a, b = r(node.left, t), r(node.right, t)
+        return conj([disj([neg(a), b]), disj([neg(b), a])])
+    if isinstance(node, (ast.Always, ast.Eventually)):
+        hi = (length - 1 - _ahead(node.operand) - t) if node.interval.hi is None else node.interval.hi
+        pairs = [r(node.operand, t + k) for k in range(node.interval.lo, hi + 1)]
+        return conj(pairs) if isinstance(node, ast.Always) else disj(pairs)
+    if isinstance(node, (ast.Historically, ast.Once)):
+        hi = t if node.interval.hi is None else node.interval.hi
+        pairs = [r(node.operand, t - k) for k in range(node.interval.lo, min(hi, t) + 1)]
+        return conj(pairs) if isinstance(node, ast.Historically) else disj(pairs)
+    if isinstance(node, ast.Next):
+        return r(node.operand, t + 1)
+    if isinstance(node, ast.Prev):
+        return (math.inf, math.inf) if t == 0 else r(node.operand, t - 1)
+    if isinstance(node, ast.Until):
+        end = (length - 1 - max(_ahead(node.left), _ahead(node.right)) if node.interval.hi is None
+               else t + node.interval.hi)
+        terms = [conj([r(node.right, s)] + [r(node.left, u) for u in range(t, s)])
+                 for s in range(t + node.interval.lo, end + 1)]
+        return disj(terms)
+    if isinstance(node, ast.Since):
+        hi = t if node.interval.hi is None else node.interval.hi
+        terms = [conj([r(node.right, s)] + [r(node.left, u) for u in range(s + 1, t + 1)])
+                 for s in range(max(t - hi, 0), t - node.interval.lo + 1)]
+        return disj(terms)
+    raise TypeError(type(node).__name__)
