@@ -366,8 +366,9 @@ class _Since(_Node):
         super().__init__(graph)
         self.left, self.right, self.a, self.b = left, right, a, b
         self.queues = (deque(), deque())
-        self.lh: deque = deque(maxlen=None if b is None else b + 1)
-        self.rh: deque = deque(maxlen=None if b is None else b + 1)
+        # bounded: the last b + 1 values; unbounded: the last a + 1 (for the term of t - a)
+        self.lh: deque = deque(maxlen=(a if b is None else b) + 1)
+        self.rh: deque = deque(maxlen=(a if b is None else b) + 1)
         self.state = None
 
     def step(self):
@@ -377,9 +378,19 @@ class _Since(_Node):
         sem, ops, out = self.graph.sem, self.graph.ops, []
         while lq and rq:
             lv, rv = lq.popleft(), rq.popleft()
-            if self.b is None:  # standard only: S(t) = max(r(t), min(l(t), S(t - 1)))
-                self.state = rv if self.state is None else ops.maximum(rv, ops.minimum(lv, self.state))
-                out.append(self.state)
+            if self.b is None:
+                # standard only: S(t) = max(min(l(t), S(t - 1)), min(r(t - a), l over (t - a, t])),
+                # the second term once t >= a (for a = 0: max(r(t), min(l(t), S(t - 1))))
+                self.lh.append(lv)
+                self.rh.append(rv)
+                carried = None if self.state is None else ops.minimum(lv, self.state)
+                if len(self.rh) == self.a + 1:
+                    term = self.rh[0]
+                    for j in range(1, self.a + 1):
+                        term = ops.minimum(term, self.lh[j])
+                    carried = term if carried is None else ops.maximum(carried, term)
+                self.state = carried
+                out.append(ops.const(sem.bottom, self.graph.batch) if carried is None else carried)
                 continue
             self.lh.append(lv)
             self.rh.append(rv)

@@ -81,6 +81,8 @@ CASES = [
     "once (x - y >= 0.1) -> prev (z > 0)",
     "next (x > 0) <-> not (y > 0)",
     "always[0, 3] (0.5 * x + y / 2 > 0) and true",
+    "(x > -0.3) since[2, inf) (y > 0) or once[1, inf) (z > 0.5)",
+    "always[0, 2] (historically[2, inf) (y < 0.9) -> (x > 0) since[1, inf) (z > 0))",
 ]
 
 

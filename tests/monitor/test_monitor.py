@@ -312,3 +312,39 @@ def test_a_past_lag_under_an_unbounded_always_keeps_the_interval_open(backend: s
     assert v.lower <= float(offline) <= v.upper
     v = mon.update([-1.0])  # x(1) = -1 is the value at t = 2: violated
     assert (v.upper, v.verdict, v.decided_at) == (-1.0, "violated", 1)
+
+
+# past operators without an upper bound but with a lower one: `since[a, inf)`, `once[a, inf)`
+lagged_past = st.recursive(leaves, lambda c: st.one_of(
+    compound(c, past_unbounded=False),
+    st.builds(lambda a, x, y: f"({x}) since[{a}, inf) ({y})", st.integers(0, 3), c, c),
+    st.builds(lambda a, x: f"once[{a}, inf) ({x})", st.integers(0, 3), c),
+    st.builds(lambda a, x: f"historically[{a}, inf) ({x})", st.integers(0, 3), c)), max_leaves=5)
+
+
+@settings(max_examples=200, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(lagged_past, st.integers(0, 2**32 - 1), st.integers(1, 8))
+def test_unbounded_past_operators_with_a_lower_bound_in_every_monitor(formula, seed, extra) -> None:
+    """``since[a, inf)`` (and once/historically) with a > 0: the stream monitors (generated code
+    for one stream, the graph for two) give the offline signal bit for bit, the offline signal is
+    the brute-force reference, and the prefix monitor's backends agree. The stream monitors once
+    ignored ``a`` of an unbounded since."""
+    from tests.support.reference import STANDARD, rho
+
+    spec = loads(HEADER + f"spec s = {formula}").spec()
+    h = horizon(spec.formula)
+    length = h + extra
+    trace = np.random.default_rng(seed).uniform(-1, 1, size=(2, length, 3))
+    offline = stlc.compile(spec, "standard").signal(torch.from_numpy(trace)).numpy()
+    signals = {name: trace[0, :, i].tolist() for i, name in enumerate("xyz")}
+    ref = [rho(spec.formula, signals, t, STANDARD) for t in range(length - h)]
+    assert close(offline[0], np.array(ref), 0.0), (formula, offline[0], ref)
+    one, many = monitor(spec, "standard", "stream"), monitor(spec, "standard", "stream", batch=2)
+    got_one = [x for k in range(length) for _, x in one.update(trace[0, k].tolist()).values]
+    got_many = [x.numpy() for k in range(length) for _, x in many.update(trace[:, k]).values]
+    assert close(np.array(got_one), offline[0], 0.0), (formula, got_one, offline[0])
+    assert close(np.stack(got_many, 1), offline, 0.0)
+    fast, slow = monitor(spec, "standard", "prefix"), monitor(spec, "standard", "prefix", backend="torch")
+    for k in range(h + 1):
+        a, b = fast.update(trace[0, k].tolist()), slow.update(trace[0, k].tolist())
+        assert (a.lower, a.upper, a.verdict) == (b.lower, b.upper, b.verdict), (formula, k, a, b)
