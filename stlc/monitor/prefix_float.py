@@ -587,42 +587,38 @@ class _OpenUntil:
         # per entry: next s to fold, reach (lower, upper), best (lower, upper)
         self.state = [[t, math.inf, math.inf, -math.inf, -math.inf] for t in range(self.e.n0, self.e.n1 + 1)]
 
+    def _pairs(self, s: int, end: int, first: int, reach_l: float, reach_h: float, best_l: float,
+               best_h: float) -> tuple[float, float, float, float]:
+        """Take the pairs ``s .. end - 1``: each term (from ``first`` on), then its left side into the reach."""
+        ll, lh, l0 = self.left.lo, self.left.hi, self.left.n0
+        rl, rh, r0 = self.right.lo, self.right.hi, self.right.n0
+        for s in range(s, end):
+            if s >= first:
+                x = rl[s - r0]
+                x = x if x < reach_l else reach_l
+                best_l = x if x > best_l else best_l
+                x = rh[s - r0]
+                x = x if x < reach_h else reach_h
+                best_h = x if x > best_h else best_h
+            x = ll[s - l0]
+            reach_l = x if x < reach_l else reach_l
+            x = lh[s - l0]
+            reach_h = x if x < reach_h else reach_h
+        return reach_l, reach_h, best_l, best_h
+
     def __call__(self, k: int, t: int) -> None:
-        e, left, right, a = self.e, self.left, self.right, self.a
-        ll, lh, l0, rl, rh, r0 = left.lo, left.hi, left.n0, right.lo, right.hi, right.n0
+        e, right = self.e, self.right
         st = self.state[t - e.n0]
-        s, reach_l, reach_h, best_l, best_h = st
-        first = t + a
-        while s + self.final <= k:  # fold the final pairs
-            if s >= first:
-                x = rl[s - r0]
-                x = x if x < reach_l else reach_l
-                best_l = x if x > best_l else best_l
-                x = rh[s - r0]
-                x = x if x < reach_h else reach_h
-                best_h = x if x > best_h else best_h
-            x = ll[s - l0]
-            reach_l = x if x < reach_l else reach_l
-            x = lh[s - l0]
-            reach_h = x if x < reach_h else reach_h
-            s += 1
-        st[:] = s, reach_l, reach_h, best_l, best_h
-        last = max(first, k - self.fresh + 1)  # the first term with both sides untouched
-        while True:
-            if s >= first:
-                x = rl[s - r0]
-                x = x if x < reach_l else reach_l
-                best_l = x if x > best_l else best_l
-                x = rh[s - r0]
-                x = x if x < reach_h else reach_h
-                best_h = x if x > best_h else best_h
-            if s >= last:
-                break
-            x = ll[s - l0]
-            reach_l = x if x < reach_l else reach_l
-            x = lh[s - l0]
-            reach_h = x if x < reach_h else reach_h
-            s += 1
+        s, first = st[0], t + self.a
+        folded = k - self.final + 1  # pairs before this one are final
+        if folded > s:
+            st[1:] = self._pairs(s, folded, first, *st[1:])
+            st[0] = s = folded
+        last = max(first, k - self.fresh + 1, s)  # the first term with both sides untouched
+        reach_l, reach_h, best_l, best_h = self._pairs(s, last, first, *st[1:])
+        x, y = right.lo[last - right.n0], right.hi[last - right.n0]
+        best_l = max(best_l, x if x < reach_l else reach_l)
+        best_h = max(best_h, y if y < reach_h else reach_h)
         e.lo[t - e.n0], e.hi[t - e.n0] = best_l, best_h
 
 
