@@ -232,10 +232,17 @@ class PrefixMonitor(_Monitor):
                 else:
                     bounds = self._interval.bounds(self._buffer, self.t + 1).cpu().numpy()
                     lower, upper = bounds[0], bounds[1]
+            self._check_defined(lower, upper)
             self._record(lower, upper, complete)
         else:
             lower, upper = self._final
         return self._result(lower, upper)
+
+    def _check_defined(self, lower: np.ndarray, upper: np.ndarray) -> None:
+        """Under max/min a NaN bound comes only from an undefined predicate: an error naming the
+        sample, as in stream mode and the float monitor (AGM and smooth: as they come)."""
+        if self.semantics == "standard" and (np.isnan(lower).any() or np.isnan(upper).any()):
+            raise _undefined(self.t)
 
     def _float_update(self):
         """``update`` for the float monitor: plain floats from the sample to the verdict."""
@@ -294,6 +301,7 @@ class PrefixMonitor(_Monitor):
             self._buffer.shape[0], -1)
         with torch.no_grad():
             bounds = self._interval.bounds(self._buffer[:, :need], self.t + 1).cpu().numpy()
+        self._check_defined(bounds[0], bounds[1])
         self._record(bounds[0], bounds[1], False)
         return self._result(bounds[0], bounds[1])
 

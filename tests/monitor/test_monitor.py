@@ -207,9 +207,13 @@ def test_cli_header_must_carry_the_signals(spec_file: str, tmp_path: Path) -> No
     assert f"{path}:1:1: error: the header lacks signal(s) x that spec 'ev' reads; it has: y" in r.stderr
 
 
+@pytest.mark.parametrize("formula, mode", [("sqrt(x) > 1 and x ^ 0.5 > 0", "stream"),
+                                           ("always[0, 3] (sqrt(x) > 1 and x ^ 0.5 > 0)", "prefix")])
 @pytest.mark.parametrize("batch", [None, 2])
-def test_undefined_expressions_in_a_stream(batch) -> None:
-    mon = monitor(loads("signal x\nspec s = sqrt(x) > 1 and x ^ 0.5 > 0").spec(), mode="stream", batch=batch)
+def test_undefined_expressions_in_a_stream(batch, formula, mode) -> None:
+    """At the sample that makes a predicate undefined (prefix mode: the float monitor for one
+    stream, the torch backend for two)."""
+    mon = monitor(loads(f"signal x\nspec s = {formula}").spec(), mode=mode, batch=batch)
     good = [4.0] if batch is None else np.array([[4.0], [9.0]])
     bad = [-1.0] if batch is None else np.array([[4.0], [-9.0]])
     mon.update(good)
