@@ -37,6 +37,8 @@ def test_ten_thousand_levels_parse_check_evaluate_and_monitor(name: str) -> None
     assert stream.update([0.5]).values[0][1] == pytest.approx(value)
     batched = monitor(spec, "agm", "stream", batch=2)  # the numpy graph: no recursion per sample
     assert batched.update(np.full((2, 1), 0.5)).values[0][1].shape == (2,)
+    prefix = monitor(spec, "standard", "prefix")  # the float monitor: a statement per operation
+    assert prefix.backend == "float" and prefix.update([0.5]).lower == pytest.approx(value)
 
 
 def test_ten_thousand_temporal_levels_and_every_view_of_them() -> None:

@@ -29,16 +29,22 @@ from .stream import FLOAT_OPS
 
 __all__ = ["FloatPrefix", "NotFloatPrefix", "MAX_FLOAT_PREFIX_WORK", "MAX_FLOAT_PREFIX_BUILD"]
 
-#: The most estimated element operations per sample (and, times the horizon, at build) for which
-#: the float monitor is used; beyond, the torch monitor's vectorised pass over the horizon wins.
+#: The most estimated element operations per sample for which the float monitor is used; beyond,
+#: the torch monitor's vectorised pass over the horizon wins.
 MAX_FLOAT_PREFIX_WORK = 20_000
+#: What one torch operation costs in float operations of the generated code (its dispatch, about
+#: 5 us, against 0.05 us): a formula of many small nodes stays in floats beyond the limit above.
+TORCH_OP_WORK = 100
 #: The most element operations the start (every entry evaluated at the predicates' bounds) may take.
 MAX_FLOAT_PREFIX_BUILD = 5_000_000
 
-_FAR = 1 << 62  # a read range without a lower end (an unbounded past window)
+_FAR = 1 << 62  # a read range without an end (unbounded past or future windows)
 
 #: ``until`` windows up to this length are generated as straight-line code, longer ones loop.
 UNROLL_UNTIL = 8
+#: Instant sub-formulas (no temporal operator) up to this depth are one expression, deeper ones
+#: a statement per operation (Python's parser refuses deeply nested expressions).
+_SHALLOW_INSTANT = 16
 
 
 class NotFloatPrefix(Exception):
@@ -64,6 +70,15 @@ class _Entry:
     open: bool = False
 
 
+#: Formula node type -> the entry kind that evaluates it.
+_KINDS: dict[type, str] = {
+    ast.Predicate: "predicate", ast.BoolConst: "const", ast.Not: "not", ast.And: "and", ast.Or: "or",
+    ast.Implies: "implies", ast.Iff: "iff", ast.Always: "window", ast.Eventually: "window",
+    ast.Historically: "window", ast.Once: "window", ast.Next: "next", ast.Prev: "prev", ast.Until: "until",
+    ast.Since: "since",
+}
+
+
 def _interval(node) -> tuple[int, int | None]:
     return node.interval.lo, node.interval.hi
 
@@ -86,7 +101,8 @@ class FloatPrefix:
             if e.open and not (-_FAR < e.dlo and e.dhi < _FAR):
                 raise NotFloatPrefix("an unbounded window inside a future operator without an upper bound")
         work, build = self._work(order)
-        if work > MAX_FLOAT_PREFIX_WORK or build > MAX_FLOAT_PREFIX_BUILD:
+        # the torch pass pays a per-operation overhead of about TORCH_OP_WORK float operations a node
+        if work > max(MAX_FLOAT_PREFIX_WORK, TORCH_OP_WORK * len(order)) or build > MAX_FLOAT_PREFIX_BUILD:
             raise NotFloatPrefix(f"about {work:,} operations per sample and {build:,} to start")
         self.predicates = [e.node for e in order if e.kind == "predicate"]
         self._slot = {id(p): j for j, p in enumerate(self.predicates)}
@@ -97,50 +113,59 @@ class FloatPrefix:
         self.step = self._generate(order[::-1])
         self.reset()
 
-    # -- structure
-    def _build(self, node: ast.Node) -> _Entry:
+    # -- structure (iterative: specs nest far deeper than Python's stack)
+    @staticmethod
+    def _resolve(node: ast.Node) -> ast.Node:
         while isinstance(node, ast.Ref):
             node = node.body
-        key = id(node)
-        if key in self._entries:
-            return self._entries[key]
-        if isinstance(node, ast.Predicate):
-            e = _Entry(node, "predicate")
-        elif isinstance(node, ast.BoolConst):
-            e = _Entry(node, "const")
-        elif isinstance(node, ast.Not):
-            e = _Entry(node, "not", [self._build(node.operand)])
-        elif isinstance(node, (ast.And, ast.Or)):
-            e = _Entry(node, "and" if isinstance(node, ast.And) else "or", [self._build(o) for o in node.operands])
-        elif isinstance(node, (ast.Implies, ast.Iff)):
-            e = _Entry(node, "implies" if isinstance(node, ast.Implies) else "iff",
-                       [self._build(node.left), self._build(node.right)])
-        elif isinstance(node, (ast.Always, ast.Eventually, ast.Historically, ast.Once)):
-            e = _Entry(node, "window", [self._build(node.operand)])
-        elif isinstance(node, (ast.Next, ast.Prev)):
-            e = _Entry(node, "next" if isinstance(node, ast.Next) else "prev", [self._build(node.operand)])
-        elif isinstance(node, (ast.Until, ast.Since)):
-            e = _Entry(node, "until" if isinstance(node, ast.Until) else "since",
-                       [self._build(node.left), self._build(node.right)])
+        return node
+
+    @classmethod
+    def _operands(cls, node: ast.Node) -> list[ast.Node]:
+        """The formula operands of ``node``, definitions resolved."""
+        if isinstance(node, (ast.And, ast.Or)):
+            parts = list(node.operands)
+        elif isinstance(node, (ast.Implies, ast.Iff, ast.Until, ast.Since)):
+            parts = [node.left, node.right]
+        elif isinstance(node, (ast.Not, ast.Always, ast.Eventually, ast.Historically, ast.Once, ast.Next, ast.Prev)):
+            parts = [node.operand]
+        elif isinstance(node, (ast.Predicate, ast.BoolConst)):
+            parts = []
         else:
             raise NotFloatPrefix(f"node {type(node).__name__}")
-        self._entries[key] = e
-        return e
+        return [cls._resolve(p) for p in parts]
+
+    def _build(self, formula: ast.Node) -> _Entry:
+        """One entry per distinct sub-formula (shared definitions are one), children first."""
+        root = self._resolve(formula)
+        stack = [(root, False)]
+        while stack:
+            node, ready = stack.pop()
+            if id(node) in self._entries:
+                continue
+            operands = self._operands(node)
+            if not ready and operands:
+                stack.append((node, True))
+                stack.extend((c, False) for c in operands if id(c) not in self._entries)
+                continue
+            self._entries[id(node)] = _Entry(node, _KINDS[type(node)], [self._entries[id(c)] for c in operands])
+        return self._entries[id(root)]
 
     def _topological(self) -> list[_Entry]:
         """Parents before children."""
         post: list[_Entry] = []
         seen: set[int] = set()
-
-        def visit(e: _Entry) -> None:
+        stack = [(self.root, False)]
+        while stack:
+            e, ready = stack.pop()
+            if ready:
+                post.append(e)
+                continue
             if id(e) in seen:
-                return
+                continue
             seen.add(id(e))
-            for c in e.children:
-                visit(c)
-            post.append(e)
-
-        visit(self.root)
+            stack.append((e, True))
+            stack.extend((c, False) for c in e.children if id(c) not in seen)
         return post[::-1]
 
     def _needed(self, order: list[_Entry]) -> None:
@@ -336,6 +361,7 @@ class FloatPrefix:
 
         self._open_untils: list[_OpenUntil] = []
         grow: list[str] = []  # open lists: one entry more per sample, first thing in the step
+        self._temps = 0  # temporaries of deep instant expressions
         self._grow = grow
         instant = self._instants(children_first)
         read = {id(c) for e in children_first if id(e) not in instant for c in e.children} | {id(self.root)}
@@ -353,8 +379,10 @@ class FloatPrefix:
                 # no temporal operator below: its entry k changes once, at sample k, to the exact
                 # value of an expression of the predicates (only where a temporal parent reads it)
                 if id(e) in read:
+                    setup, value = self._instant_code(e)
                     lines.append(f"    if {e.n0} <= k <= {_top(e)}:")
-                    lines.append(f"        {at(e, 'k')[0]} = {at(e, 'k')[1]} = {self._instant_code(e)}")
+                    lines.extend(f"        {line}" for line in setup)
+                    lines.append(f"        {at(e, 'k')[0]} = {at(e, 'k')[1]} = {value}")
                 continue
             L, H = lists(e)
             me = at(e, "t")
@@ -402,7 +430,8 @@ class FloatPrefix:
         lines = grow + lines
         body = "\n".join(_tidy(line) for line in lines)
         # every list and constant a default argument: a local, not a global lookup, in the hot path
-        bound = [name for name in env if name not in ("inf", "_value") and re.search(rf"\b{name}\b", body)]
+        used = set(re.findall(r"\b[A-Z]+\d+\b", body))
+        bound = [name for name in env if name in used]
         source = (f"def step(k, values, {', '.join(f'{n}={n}' for n in bound)}):\n" + body
                   + ("\n" if lines else "") + f"    return {rl}, {rh}\n")
         self.source = source
@@ -419,22 +448,47 @@ class FloatPrefix:
                 out.add(id(e))
         return out
 
-    def _instant_code(self, e: _Entry) -> str:
-        """A Python expression of ``values`` for an instant entry's exact value (min, max, minus)."""
-        kind, cs = e.kind, e.children
-        if kind == "predicate":
-            return f"values[{self._slot[id(e.node)]}]"
-        if kind == "const":
-            return "inf" if e.node.value else "-inf"
-        parts = [self._instant_code(c) for c in cs]
-        if kind == "not":
-            return f"-({parts[0]})"
-        if kind in ("and", "or"):
-            return f"{'min' if kind == 'and' else 'max'}({', '.join(parts)})"
-        a, b = parts
-        if kind == "implies":
-            return f"max(-({a}), {b})"
-        return f"min(max(-({a}), {b}), max(-({b}), {a}))"
+    def _instant_code(self, e: _Entry) -> tuple[list[str], str]:
+        """``(statements, expression)`` of ``values`` for an instant entry's exact value (min, max,
+        minus): one expression where shallow; deep ones (any depth, without recursion) give each
+        operation a temporary ``_i{N}`` in order, so that no line nests."""
+        def combine(kind: str, node, parts: list[str]) -> str:
+            if kind == "predicate":
+                return f"values[{self._slot[id(node)]}]"
+            if kind == "const":
+                return "inf" if node.value else "-inf"
+            if kind == "not":
+                return f"-({parts[0]})"
+            if kind in ("and", "or"):
+                return f"{'min' if kind == 'and' else 'max'}({', '.join(parts)})"
+            a, b = parts
+            if kind == "implies":
+                return f"max(-({a}), {b})"
+            return f"min(max(-({a}), {b}), max(-({b}), {a}))"
+
+        order, depth, stack = [], {}, [(e, False)]  # postorder over the instant sub-DAG
+        while stack:
+            node, done = stack.pop()
+            if id(node) in depth:
+                continue
+            if done or not node.children:
+                depth[id(node)] = 1 + max((depth[id(c)] for c in node.children), default=0)
+                order.append(node)
+            else:
+                stack.append((node, True))
+                stack.extend((c, False) for c in node.children if id(c) not in depth)
+        shallow = depth[id(e)] <= _SHALLOW_INSTANT
+        code: dict[int, str] = {}
+        lines: list[str] = []
+        for node in order:
+            text = combine(node.kind, node.node, [code[id(c)] for c in node.children])
+            if shallow or not node.children:
+                code[id(node)] = text
+            else:
+                self._temps += 1
+                lines.append(f"_i{self._temps} = {text}")
+                code[id(node)] = f"_i{self._temps}"
+        return lines, code[id(e)]
 
     def _window_code(self, e: _Entry, lines: list[str], env: dict, lists, at) -> None:
         """always/eventually/historically/once: fold each operand entry, once final, into the
