@@ -6,8 +6,9 @@
     python benchmarks/robustness.py --planner  # only the planner's objective: anchored kernel vs torch graph
     bash benchmarks/setup_peers.sh             # once: a venv with PyTeLo and stlcg++ (antlr4 4.13)
 
-The small-input tables (first) set stlc (its default: the fused numpy kernel below
-``FUSED_MAX_ELEMENTS``, the torch graph above) against the torch graph alone and against a plain
+The small-input tables (first) set stlc (its default: the fused numpy kernel, in pieces of about
+``SEGMENT_ELEMENTS`` under the standard semantics at any size, up to ``FUSED_MAX_ELEMENTS`` under
+AGM; the torch graph otherwise) against the torch graph alone and against a plain
 numpy implementation of the same algorithms written here (``proxy``: doubling windows, a
 running-minimum until; the limit of what per-call overhead allows), and rtamt. The busy-machine
 table runs the same evaluations while a spinning process holds every core: stlc's thread policy
@@ -241,7 +242,7 @@ def median_times(fns, repeats: int, block_seconds: float = 0.005) -> list[float]
 def small_tables(args) -> list[str]:
     """Short traces and a batch evaluated at t = 0: stlc, its torch graph, the numpy proxy, rtamt."""
     lines = ["# Small inputs, median seconds (standard semantics, float64; blocks of calls, side by side)", "",
-             f"stlc's default runs the fused kernel up to {FUSED_MAX_ELEMENTS} input elements. "
+             "stlc's default runs the fused kernel (standard semantics: at every size, in pieces). "
              "Every stlc value is checked against the proxy's (to 1e-12: the proxy writes predicates as affine forms).", "",
              "| formula | input | stlc | stlc graph | numpy proxy | stlc / proxy | rtamt | x rtamt |",
              "|---|---|---|---|---|---|---|---|"]
@@ -284,14 +285,16 @@ def small_tables(args) -> list[str]:
 def crossover_tables(args) -> list[str]:
     """Where the defaults come from: the fused kernel forced at every size against the graph on one
     thread and on every core, by input elements (batch x time x channels)."""
-    from stlc.compile.fused import fused_kernel
+    from stlc.compile.fused import SEGMENT_ELEMENTS, fused_kernel, run_segmented
     from stlc.threads import PARALLEL_MIN_ELEMENTS, available_cores, limited
 
     cores = available_cores()
     lines = ["", f"# Fused kernel and threads by input size (idle; FUSED_MAX_ELEMENTS = {FUSED_MAX_ELEMENTS}, "
-             f"PARALLEL_MIN_ELEMENTS = {PARALLEL_MIN_ELEMENTS}), median seconds", "",
-             f"| formula | semantics | elements | fused | graph, 1 thread | graph, {cores} threads |",
-             "|---|---|---|---|---|---|"]
+             f"SEGMENT_ELEMENTS = {SEGMENT_ELEMENTS}, PARALLEL_MIN_ELEMENTS = {PARALLEL_MIN_ELEMENTS}), median seconds",
+             "", "fused, one call: the kernel on the whole input; in pieces: on pieces of about SEGMENT_ELEMENTS "
+             "(overlapping time segments), the standard semantics' default at every size.", "",
+             f"| formula | semantics | elements | fused, one call | fused, in pieces | graph, 1 thread | "
+             f"graph, {cores} threads |", "|---|---|---|---|---|---|---|"]
     print("\n".join(lines), flush=True)
     for label, semantics in (("G[0,10]", "standard"), ("phi1 (case study 1)", "standard"), ("G[0,10]", "agm")):
         text, (low, high) = FORMULAS[label]
@@ -299,17 +302,21 @@ def crossover_tables(args) -> list[str]:
         n = len(spec.signals)
         f = stlc.compile(spec, semantics, fused=False)
         kernel, _ = fused_kernel(spec.formula, f.semantics, f.signal_index, f.predicate_scale)
-        for exponent in range(14, 22, 2):
+        for exponent in range(14, 24, 2):
             length = max(horizon(spec.formula) + 1, (1 << exponent) // n)
             data = traces(1, length, n, low, high, 3)
             channels, x = data.transpose(0, 2, 1), torch.from_numpy(data)
             with np.errstate(all="ignore"):
                 t_fused = median_time(lambda: kernel(channels), args.repeats * 2)
+                pieces = "-"
+                if kernel.segmentable:
+                    pieces = f"{median_time(lambda: run_segmented(kernel, data, f.horizon, f.past_depth), args.repeats * 2):.3g}"
             times = []
             for threads in (1, cores):  # the graph itself, without the policy's choice
                 with limited(threads):
                     times.append(median_time(lambda: f._evaluate_graph(x), args.repeats * 2))
-            row = f"| {label} | {semantics} | {length * n} | {t_fused:.3g} | {times[0]:.3g} | {times[1]:.3g} |"
+            row = (f"| {label} | {semantics} | {length * n} | {t_fused:.3g} | {pieces} | {times[0]:.3g} | "
+                   f"{times[1]:.3g} |")
             lines.append(row)
             print(row, flush=True)
     return lines

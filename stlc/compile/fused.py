@@ -35,11 +35,14 @@ from .semantics import Agm, AgmUnshifted, Semantics, Standard
 from .windows import DIRECT_UNTIL_WINDOW, DOUBLING_WINDOW, SMALL_WINDOW, past_window_bounds
 from .windows import doubling_windows, until_running_min
 
-__all__ = ["fused_kernel", "NotFused", "FUSED_MAX_ELEMENTS", "EXACT_FUNCTIONS"]
+__all__ = ["fused_kernel", "run_segmented", "NotFused", "FUSED_MAX_ELEMENTS", "SEGMENT_ELEMENTS", "EXACT_FUNCTIONS"]
 
 #: Inputs up to this many elements (batch x time x channels) run the fused kernel; larger ones the
 #: torch graph, whose threads and cache-sized chunks win there (measured in benchmarks/robustness.py).
 FUSED_MAX_ELEMENTS = 1 << 18
+
+#: Windows up to this many samples are written out in the kernel (a few lines instead of two calls).
+INLINE_WINDOW = 64
 
 #: Formulas generating more lines than this stay on the graph (compiling huge functions costs more
 #: than it saves).
@@ -49,7 +52,9 @@ MAX_KERNEL_LINES = 4000
 #: evaluates predicates with others (and ``^``) through torch, so that values stay equal.
 EXACT_FUNCTIONS = frozenset({"abs", "min", "max"})
 
-Kernel = Callable[[np.ndarray], np.ndarray]
+#: ``kernel(s, check=False)``: the robustness signal of channels ``s``; with ``check``, None where a
+#: predicate value is not finite (only kernels whose ``checks_finite`` attribute is true take it).
+Kernel = Callable[..., np.ndarray | None]
 TorchPredicate = Callable[[ast.Predicate, np.ndarray], np.ndarray]
 
 
@@ -208,8 +213,19 @@ class AgmKernels:
 # ----------------------------------------------------------------------------- code generation
 
 
+Chain = tuple[float, ...]
+
+
 class _Codegen:
-    """The kernel's source, one assignment per formula node (shared nodes once)."""
+    """The kernel's source, one assignment per formula node (shared nodes once).
+
+    Under the standard semantics a value may stay *undivided*: ``(variable, horizon, chain)``
+    where the node's values are the variable divided by each positive constant of ``chain`` in
+    turn. A correctly rounded division by a positive constant is monotone, so min, max, negation,
+    the windows and until of divided values equal the same operations on undivided ones, divided
+    afterwards, bit for bit: ``(x - a) / W >= 0`` predicates combined by a formula cost one
+    division at the end instead of one per predicate. Children with different chains are divided
+    before they meet."""
 
     def __init__(self, semantics: Semantics, index: Mapping[str, int], scale: Mapping[int, float],
                  torch_predicate: TorchPredicate | None):
@@ -224,13 +240,23 @@ class _Codegen:
         self.torch_predicate = torch_predicate
         self.lines: list[str] = []
         self.env: dict[str, Any] = {
-            "np": np, "inf": math.inf, "_pow": np.power, "_full": np.full,
+            "np": np, "inf": math.inf, "_pow": np.power, "_full": np.full, "_isfinite": math.isfinite,
             **{f"_{k}": f for k, f in ARRAY_FUNCTIONS.items()},
             "_smin": sliding_min, "_smax": sliding_max, "_until": until_standard, "_since": since_standard,
             "_past": past_standard, "_agm": self.agm, "_output": _output,
         }
-        self.memo: dict[int, tuple[str, int]] = {}
+        self.memo: dict[int, tuple[str, int, Chain]] = {}
+        #: Predicates by structure (equal predicates written at two places are computed once).
+        self.predicates: dict[tuple, str] = {}
+        self.divided: dict[str, str] = {}
         self.names = itertools.count()
+        #: Predicate variables that read signals, and whether their values alone decide the input
+        #: and output checks (see ``_propagates``).
+        self.read_values: list[str] = []
+        self.proves_finite = type(semantics) is Standard
+        #: Whether no input can make numpy warn (predicates ``x - c``, divisions by at least 1; min,
+        #: max and slicing never warn): then no ``np.errstate`` is needed around the kernel.
+        self.quiet = type(semantics) is Standard
 
     def fresh(self, stem: str = "v") -> str:
         return f"{stem}{next(self.names)}"
@@ -240,16 +266,46 @@ class _Codegen:
         self.lines.append(f"{name} = {text}")
         return name
 
-    def node(self, node: ast.Node) -> tuple[str, int]:
-        """``(variable, horizon)``: the variable holds ``(batch, T - horizon)`` values."""
+    def node(self, node: ast.Node) -> tuple[str, int, Chain]:
+        """``(variable, horizon, chain)``: the variable holds ``(batch, T - horizon)`` values, to
+        be divided by ``chain``."""
         key = id(node)
         if key not in self.memo:
             self.memo[key] = self._node(node)
         return self.memo[key]
 
-    def aligned(self, parts: list[tuple[str, int]]) -> tuple[list[str], int]:
-        h = max(p[1] for p in parts)
-        return [v if hv == h else f"{v}[:, :n - {h}]" for v, hv in parts], h
+    def value(self, node: ast.Node) -> tuple[str, int]:
+        """``(variable, horizon)`` of the node's values themselves (its chain divided out)."""
+        v, h, chain = self.node(node)
+        return self.divide(v, chain), h
+
+    def divide(self, v: str, chain: Chain) -> str:
+        if not chain:
+            return v
+        key = f"{v}/{chain!r}"
+        if key not in self.divided:
+            self.divided[key] = self.assign(" / ".join([v, *map(repr, chain)]))
+        return self.divided[key]
+
+    def common(self, nodes: list[ast.Node]) -> tuple[list[str], int, Chain]:
+        """The children's variables (aligned to the longest horizon) over one shared chain: their own where
+        they agree (constants of ``true``/``false`` agree with any), none where they do not."""
+        parts = [self.node(o) for o in nodes]
+        chains = {c for v, h, c in parts if c is not None}
+        chain: Chain = chains.pop() if len(chains) == 1 else ()
+        values = [(v if c is None or c == chain else self.divide(v, c), h) for v, h, c in parts]
+        h = max(p[1] for p in values)
+        return [v if hv == h else f"{v}[:, :n - {h}]" for v, hv in values], h, chain
+
+    def doubling(self, v: str, w: int, op: str) -> str:
+        """``windows.doubling_windows`` written out: the same operations without its calls."""
+        m, k = v, 1
+        while 2 * k <= w:
+            m = self.assign(f"{op}({m}[:, :-{k}], {m}[:, {k}:])")
+            k *= 2
+        if w == 1:
+            return self.assign(f"{v}[:, :]")
+        return m if w == k else self.assign(f"{op}({m}[:, :-{w - k}], {m}[:, {w - k}:])")
 
     def conj(self, parts: list[str], disj: bool) -> str:
         if self.agm is not None:
@@ -259,30 +315,31 @@ class _Codegen:
             out = f"np.{'maximum' if disj else 'minimum'}({out}, {p})"
         return out
 
-    def _node(self, node: ast.Node) -> tuple[str, int]:
+    def _node(self, node: ast.Node) -> tuple[str, int, Chain]:
         sem = self.sem
         if isinstance(node, ast.Ref):
             return self.node(node.body)
         if isinstance(node, ast.Predicate):
-            return self.predicate(node), 0
-        if isinstance(node, ast.BoolConst):
-            return self.assign(f"_full((B, n), {float(sem.top if node.value else sem.bottom)!r})"), 0
+            return self.predicate(node)
+        if isinstance(node, ast.BoolConst):  # +-inf: any chain divides it to itself
+            chain = None if math.isinf(sem.top) else ()
+            return self.assign(f"_full((B, n), {float(sem.top if node.value else sem.bottom)!r})"), 0, chain
         if isinstance(node, ast.Not):
-            v, h = self.node(node.operand)
-            return self.assign(f"-{v}"), h
+            v, h, chain = self.node(node.operand)
+            return self.assign(f"-{v}"), h, chain
         if isinstance(node, (ast.And, ast.Or)):
-            parts, h = self.aligned([self.node(o) for o in node.operands])
-            return self.assign(self.conj(parts, isinstance(node, ast.Or))), h
+            parts, h, chain = self.common(list(node.operands))
+            return self.assign(self.conj(parts, isinstance(node, ast.Or))), h, chain
         if isinstance(node, ast.Implies):
-            (left, right), h = self.aligned([self.node(node.left), self.node(node.right)])
-            return self.assign(self.conj([f"-{left}", right], disj=True)), h
+            (left, right), h, chain = self.common([node.left, node.right])
+            return self.assign(self.conj([f"-{left}", right], disj=True)), h, chain
         if isinstance(node, ast.Iff):
-            (a, b), h = self.aligned([self.node(node.left), self.node(node.right)])
+            (a, b), h, chain = self.common([node.left, node.right])
             one = self.assign(self.conj([f"-{a}", b], disj=True))
             two = self.assign(self.conj([f"-{b}", a], disj=True))
-            return self.assign(self.conj([one, two], disj=False)), h
+            return self.assign(self.conj([one, two], disj=False)), h, chain
         if isinstance(node, (ast.Always, ast.Eventually)):
-            v, h = self.node(node.operand)
+            v, h, chain = self.node(node.operand)
             lo, hi = node.interval.lo, node.interval.hi
             if hi is None:
                 raise NotFused("an unbounded future window")
@@ -290,20 +347,25 @@ class _Codegen:
             shifted = f"{v}[:, {lo}:]" if lo else v
             w = hi - lo + 1
             if self.agm is not None:
-                return self.assign(f"_agm.window({shifted}, {w}, {conj})"), h + hi
-            return self.assign(f"{'_smin' if conj else '_smax'}({shifted}, {w})"), h + hi
+                return self.assign(f"_agm.window({shifted}, {w}, {conj})"), h + hi, chain
+            if w <= INLINE_WINDOW:
+                return self.doubling(shifted, w, "np.minimum" if conj else "np.maximum"), h + hi, chain
+            return self.assign(f"{'_smin' if conj else '_smax'}({shifted}, {w})"), h + hi, chain
         if isinstance(node, (ast.Historically, ast.Once)):
-            v, h = self.node(node.operand)
+            v, h, chain = self.node(node.operand)
             conj = isinstance(node, ast.Historically)
             lo, hi = node.interval.lo, node.interval.hi
             fn = "_agm.past" if self.agm is not None else "_past"
-            return self.assign(f"{fn}({v}, {lo}, {hi!r}, {conj})"), h
+            return self.assign(f"{fn}({v}, {lo}, {hi!r}, {conj})"), h, chain
         if isinstance(node, ast.Next):
-            v, h = self.node(node.operand)
-            return self.assign(f"{v}[:, 1:]"), h + 1
+            v, h, chain = self.node(node.operand)
+            return self.assign(f"{v}[:, 1:]"), h + 1, chain
         if isinstance(node, ast.Prev):
-            v, h = self.node(node.operand)
-            return self.assign(f"np.concatenate([_full((B, 1), {float(sem.prev_fill())!r}), {v}[:, :-1]], axis=1)"), h
+            fill = float(sem.prev_fill())
+            v, h, chain = self.node(node.operand)
+            if not math.isinf(fill):
+                v, chain = self.divide(v, chain), ()
+            return self.assign(f"np.concatenate([_full((B, 1), {fill!r}), {v}[:, :-1]], axis=1)"), h, chain
         if isinstance(node, (ast.Until, ast.Since)):
             lo, hi = node.interval.lo, node.interval.hi
             what = "until" if isinstance(node, ast.Until) else "since"
@@ -311,32 +373,123 @@ class _Codegen:
                 raise NotFused(f"'{what}' under {sem.describe()}")
             if hi is None or hi - lo > DIRECT_UNTIL_WINDOW:
                 raise NotFused(f"'{what}' over a window longer than {DIRECT_UNTIL_WINDOW} samples")
-            (left, right), h = self.aligned([self.node(node.left), self.node(node.right)])
+            (left, right), h, chain = self.common([node.left, node.right])
             if what == "until":
-                return self.assign(f"_until({left}, {right}, {lo}, {hi})"), h + hi
-            return self.assign(f"_since({left}, {right}, {lo}, {hi})"), h
+                return self.assign(f"_until({left}, {right}, {lo}, {hi})"), h + hi, chain
+            return self.assign(f"_since({left}, {right}, {lo}, {hi})"), h, chain
         raise NotFused(f"the node {type(node).__name__}")
 
-    def predicate(self, node: ast.Predicate) -> str:
+    def predicate(self, node: ast.Predicate) -> tuple[str, int, Chain]:
         inexact = any(isinstance(n, ast.BinOp) and n.op == "^" or isinstance(n, ast.Builtin)
                       and n.func not in EXACT_FUNCTIONS for n in ast.walk(node))
         if inexact and self.agm is None:  # equal values: torch's own arithmetic for this predicate
             if self.torch_predicate is None:
                 raise NotFused("a predicate with '^' or a transcendental function")
+            self.proves_finite = self.quiet = False
             name = self.fresh("_tp")
             self.env[name] = lambda s, _node=node, _f=self.torch_predicate: _f(_node, s)
-            return self.assign(f"{name}(s)")
-        stem = self.fresh("_e")
-        setup_left, left = expression_code(node.left, self.index, True, stem + "l")
-        setup_right, right = expression_code(node.right, self.index, True, stem + "r")
-        self.lines += setup_left + setup_right
-        body = f"({left}) - ({right})" if node.op in (">=", ">") else f"({right}) - ({left})"
+            return self.assign(f"{name}(s)"), 0, ()
+        first, second = (node.left, node.right) if node.op in (">=", ">") else (node.right, node.left)
+        chain: Chain = ()
         scale = self.scale.get(id(node))
-        if scale is not None:
-            body = f"({body}) / {scale!r}"
+        if self.agm is None and _is_positive_zero(second) and (scale is None or _positive(scale)):
+            # first - 0.0 is first, bit for bit; a positive divisor waits (see the class)
+            body, divisor = _unwrap(first), None
+            if isinstance(body, ast.BinOp) and body.op == "/" and _positive(_constant(body.right)):
+                body, divisor = body.left, _constant(body.right)
+            key = ("raw", body, divisor, scale)
+            chain = tuple(d for d in (divisor, scale) if d is not None)
+            parts: list[ast.Node] = [body]
+            self.quiet = self.quiet and _quiet(body) and all(1 <= d < math.inf for d in chain)
+        else:
+            key = ("full", node.left, node.op, node.right, scale)
+            parts = [first, second]
+            self.quiet = (self.quiet and _quiet(ast.BinOp("-", first, second))
+                          and (scale is None or 1 <= scale < math.inf))
+        if key in self.predicates:
+            return self.predicates[key], 0, chain
+        stem = self.fresh("_e")
+        sources = []
+        for i, part in enumerate(parts):
+            setup, text = expression_code(part, self.index, True, f"{stem}{i}")
+            self.lines += setup
+            sources.append(text)
+        text = sources[0] if len(sources) == 1 else f"({sources[0]}) - ({sources[1]})"
+        if len(parts) == 2 and scale is not None:
+            text = f"({text}) / {scale!r}"
         if not any(isinstance(n, ast.Signal) for n in ast.walk(node)):
-            body = f"_full((B, n), {body})"
-        return self.assign(body)
+            name = self.assign(f"_full((B, n), {text})")
+        else:
+            if not (_propagates(node.left) and _propagates(node.right)):
+                self.proves_finite = False
+            if isinstance(parts[0], ast.Signal) and len(parts) == 1:
+                text = f"{text} - 0.0"  # a new array (exactly the channel), not a view of the caller's
+            name = self.assign(text)
+            self.read_values.append(name)
+        self.predicates[key] = name
+        return name, 0, chain
+
+
+#: ``x - c`` cannot overflow where ``|c|`` is at most this (half an ulp of the largest doubles).
+QUIET_CONSTANT = 2.0**969
+
+
+def _quiet(node: ast.Node) -> bool:
+    """Whether ``node`` (an undivided predicate body) makes numpy warn on no input: a signal, its
+    negation, or a signal plus or minus a constant too small to overflow (inf - c is inf, NaN - c
+    NaN, neither warns)."""
+    node = _unwrap(node)
+    if isinstance(node, ast.Neg):
+        node = _unwrap(node.operand)
+    if isinstance(node, ast.Signal):
+        return True
+    if isinstance(node, ast.BinOp) and node.op in ("+", "-"):
+        left, right = _unwrap(node.left), _unwrap(node.right)
+        for a, b in ((left, right), (right, left)):
+            c = _constant(b)
+            if isinstance(a, ast.Signal) and c is not None and abs(c) <= QUIET_CONSTANT:
+                return True
+    return False
+
+
+def _unwrap(node: ast.Node) -> ast.Node:
+    while isinstance(node, ast.Ref):
+        node = node.body
+    return node
+
+
+def _constant(node: ast.Node) -> float | None:
+    node = _unwrap(node)
+    return float(node.value) if isinstance(node, (ast.Number, ast.Constant)) else None
+
+
+def _positive(value: float | None) -> bool:
+    return value is not None and 0 < value < math.inf
+
+
+def _is_positive_zero(node: ast.Node) -> bool:
+    value = _constant(node)
+    return value == 0 and math.copysign(1.0, value) > 0
+
+
+def _propagates(node: ast.Node) -> bool:
+    """Whether a non-finite value of any signal ``node`` reads makes ``node`` non-finite at that
+    sample (IEEE: ``+ - *``, negation, ``abs`` and division by a finite non-zero constant keep an
+    infinity or a NaN; ``min``, ``max``, ``^`` and a signal in a denominator can hide one)."""
+    node = _unwrap(node)
+    if isinstance(node, (ast.Signal, ast.Number, ast.Constant)):
+        return True
+    if isinstance(node, ast.Neg):
+        return _propagates(node.operand)
+    if isinstance(node, ast.Builtin):
+        return node.func == "abs" and all(_propagates(a) for a in node.args)
+    if isinstance(node, ast.BinOp):
+        if node.op in ("+", "-", "*"):
+            return _propagates(node.left) and _propagates(node.right)
+        if node.op == "/":
+            d = _constant(node.right)
+            return _propagates(node.left) and d is not None and math.isfinite(d) and d != 0
+    return False
 
 
 def _output(values: np.ndarray, batch: int, length: int) -> np.ndarray:
@@ -346,19 +499,75 @@ def _output(values: np.ndarray, batch: int, length: int) -> np.ndarray:
     return values
 
 
+#: Inputs over this many elements (rows x samples x channels) run in pieces of about this size, so
+#: that the kernel's intermediate arrays stay in cache (measured: ``benchmarks/robustness.py --small``).
+SEGMENT_ELEMENTS = 1 << 17
+
+
+def run_segmented(kernel: Kernel, values: np.ndarray, horizon: int, lookback: float, check: bool = False
+                  ) -> np.ndarray | None:
+    """``kernel`` on ``values`` ``(batch, T, n)`` in pieces of about ``SEGMENT_ELEMENTS``: groups of
+    rows, and rows too long for one piece in overlapping time segments, each reading ``lookback``
+    samples (the formula's past depth, finite) before the outputs it gives and ``horizon`` after.
+    Only for kernels whose values do not depend on where the trace is cut (``kernel.segmentable``:
+    min and max are exact, so the values equal one call's, bit for bit). None where a piece's
+    ``check`` fails."""
+    batch, length, channels = values.shape
+    if values.size <= SEGMENT_ELEMENTS:
+        return kernel(values.transpose(0, 2, 1), check)
+    n_out = length - horizon
+    out = np.empty((batch, n_out))
+    row = length * channels
+    if row <= SEGMENT_ELEMENTS or not math.isfinite(lookback):
+        rows = max(1, SEGMENT_ELEMENTS // row)
+        for i in range(0, batch, rows):
+            part = kernel(values[i : i + rows].transpose(0, 2, 1), check)
+            if part is None:
+                return None
+            out[i : i + rows] = part
+        return out
+    back = int(lookback)
+    step = max(SEGMENT_ELEMENTS // channels, 4 * (horizon + back), 1)
+    for i in range(batch):
+        for a in range(0, n_out, step):
+            b, start = min(n_out, a + step), max(0, a - back)
+            part = kernel(values[i : i + 1, start : b + horizon].transpose(0, 2, 1), check)
+            if part is None:
+                return None
+            out[i, a:b] = part[0, a - start : b - start]
+    return out
+
+
 @deep
 def fused_kernel(formula: ast.Node, semantics: Semantics, index: Mapping[str, int],
                  scale: Mapping[int, float] | None = None, torch_predicate: TorchPredicate | None = None
                  ) -> tuple[Kernel, str]:
     """``(kernel, source)``: ``kernel(s)`` maps float64 channels ``(batch, n, T)`` to the robustness
-    signal ``(batch, T - horizon)``. ``scale`` divides predicates (by node id); ``torch_predicate``
+    signal ``(batch, T - horizon)``. Where ``kernel.checks_finite`` (the standard semantics, predicates
+    that keep non-finite inputs non-finite, see ``_propagates``), ``kernel(s, check=True)`` returns None
+    unless every predicate value is finite: that one scan stands for the input check (of the channels
+    the spec reads) and the output's NaN check, since min, max and the windows make no NaN. ``scale`` divides predicates (by node id); ``torch_predicate``
     evaluates a predicate the standard semantics must not compute in numpy. Raises ``NotFused``."""
     gen = _Codegen(semantics, index, scale or {}, torch_predicate)
-    root, h = gen.node(formula)
+    root, h = gen.value(formula)
     if len(gen.lines) > MAX_KERNEL_LINES:
         raise NotFused(f"a formula of more than {MAX_KERNEL_LINES} operations")
     body = "\n".join(f"    {line}" for line in gen.lines)
-    source = (f"def _kernel(s):\n    B, n = s.shape[0], s.shape[2]\n{body}\n"
+    check = ""
+    # one scan per predicate against one of the input (every channel) and one of the output
+    gen.proves_finite = gen.proves_finite and len(gen.read_values) <= max(1, len(gen.index))
+    if gen.proves_finite:
+        if gen.quiet:  # min and max never warn (a sum may overflow)
+            scans = [f"-inf < {v}.min()" for v in gen.read_values] + [f"{v}.max() < inf" for v in gen.read_values]
+            test = " and ".join(scans) or "True"
+        else:
+            test = "_isfinite(" + (" + ".join(f"{v}.sum()" for v in gen.read_values) or "0.0") + ")"
+        check = f"    if check and not ({test}):\n        return None\n"
+    source = (f"def _kernel(s, check=False):\n    B, n = s.shape[0], s.shape[2]\n{body}\n{check}"
               f"    return _output({root}, B, n - {h})\n")
     exec(compile(source, "<stlc fused kernel>", "exec"), gen.env)  # noqa: S102 - our own generated code
-    return gen.env["_kernel"], source
+    kernel = gen.env["_kernel"]
+    kernel.checks_finite = gen.proves_finite
+    kernel.quiet = gen.quiet and gen.proves_finite
+    kernel.segmentable = type(semantics) is Standard
+    return kernel, source

@@ -35,7 +35,7 @@ from ..threads import limited, threads_for
 from ..parse.format import format_node
 from .expression import evaluate_expression
 from .semantics import Agm, Semantics
-from .fused import FUSED_MAX_ELEMENTS, Kernel, NotFused, fused_kernel
+from .fused import FUSED_MAX_ELEMENTS, SEGMENT_ELEMENTS, Kernel, NotFused, fused_kernel, run_segmented
 from .windows import past_window_bounds
 
 __all__ = ["Robustness", "StlTraceError", "StlWarning"]
@@ -255,16 +255,41 @@ class Robustness(torch.nn.Module):
             values = values[None]
         if samples is not None and samples < values.shape[1]:
             values = values[:, :samples]
-        if values.shape[1] < self.horizon + 1 or values.size > FUSED_MAX_ELEMENTS:
+        if values.shape[1] < self.horizon + 1 or values.size > FUSED_MAX_ELEMENTS and not self._segments(values):
             return None
+        if self.check_finite and kernel.quiet:  # type: ignore[attr-defined]
+            # warns on no input: no errstate to enter
+            out = run_segmented(kernel, values, self.horizon, self.past_depth, True)
+        else:
+            out = self._checked_kernel(kernel, values)
+        if out is None:
+            return None
+        if first:
+            out = out[:, 0]
+        if unbatched:  # numpy's indexing is cheaper than torch's; a 0-d array, not a numpy scalar
+            out = out.reshape(out.shape[1:])
+        return torch.from_numpy(out)
+
+    def _checked_kernel(self, kernel: Kernel, values: np.ndarray) -> np.ndarray | None:
+        """The kernel on ``values`` ``(batch, T, n)`` under numpy's silence, with the input and NaN
+        checks (by its predicate values where it can); None where a check fails."""
+        h, back = self.horizon, self.past_depth
         with np.errstate(all="ignore"):  # one context for the checks and the kernel
-            if self.check_finite and not _finite(values):
+            if not self.check_finite:
+                return run_segmented(kernel, values, h, back)
+            if kernel.checks_finite:  # type: ignore[attr-defined]
+                return run_segmented(kernel, values, h, back, True)  # its predicate values decide both checks
+            if not _finite(values):
                 return None
-            out = kernel(values.transpose(0, 2, 1))
-            if self.check_finite and _has_nan(out):
-                return None
-        result = torch.from_numpy(out[:, 0] if first else out)
-        return result[0] if unbatched else result
+            out = run_segmented(kernel, values, h, back)
+            return None if _has_nan(out) else out
+
+    def _segments(self, values: np.ndarray | tuple[int, ...]) -> bool:
+        """Whether an input over ``FUSED_MAX_ELEMENTS`` still runs the kernel, in pieces: under the
+        standard semantics (exact whatever the cuts) where a row fits one piece or the past depth is finite."""
+        shape = values.shape if isinstance(values, np.ndarray) else values
+        return self._kernel.segmentable and (  # type: ignore[union-attr]
+            shape[-2] * shape[-1] <= SEGMENT_ELEMENTS or math.isfinite(self.past_depth))
 
     def _fused_kernel_for_dtype(self) -> Kernel | None:
         """The kernel, generated on first use (None where the formula is not fused)."""
@@ -293,7 +318,8 @@ class Robustness(torch.nn.Module):
         """The robustness signal of ``x`` ``(batch, T, n)``, without the input and NaN checks."""
         kernel = self.fused_kernel(x)
         if kernel is not None:
-            return torch.from_numpy(_run_kernel(kernel, x))
+            with np.errstate(all="ignore"):  # as torch, 0/0 is NaN (reported by the caller), not a warning
+                return torch.from_numpy(run_segmented(kernel, x.detach().numpy(), self.horizon, self.past_depth))
         if x.device.type != "cpu":
             return self._evaluate_graph(x)
         with limited(threads_for(x.numel(), self.threads)):
@@ -301,13 +327,16 @@ class Robustness(torch.nn.Module):
 
     def fused_kernel(self, x: torch.Tensor) -> Kernel | None:
         """The generated numpy kernel (``fused.py``) where it may evaluate ``x``: a float64 module and input on the CPU,
-        no autograd, at most ``FUSED_MAX_ELEMENTS`` elements, a formula it covers, and this class's
-        own extension hooks (a subclass that changes what flows through the formula gets the graph)."""
+        no autograd, at most ``FUSED_MAX_ELEMENTS`` elements (or any number, in pieces: ``_segments``), a formula
+        it covers, and this class's own extension hooks (a subclass that changes what flows through the formula
+        gets the graph)."""
         if not (self.fused and self.dtype == x.dtype == torch.float64 and x.device.type == "cpu"
-                and x.numel() <= FUSED_MAX_ELEMENTS
                 and not (x.requires_grad and torch.is_grad_enabled())):
             return None
-        return self._fused_kernel_for_dtype()
+        kernel = self._fused_kernel_for_dtype()
+        if kernel is None or x.numel() > FUSED_MAX_ELEMENTS and not self._segments(x.shape[-3:]):
+            return None
+        return kernel
 
     def _generate_kernel(self) -> Kernel | None:
         if any(getattr(type(self), hook) is not getattr(Robustness, hook) for hook in _HOOKS):
@@ -496,13 +525,6 @@ def _all_finite(x: torch.Tensor) -> bool:
 
 def _any_nan(x: torch.Tensor) -> bool:
     return _scan(x, lambda t: torch.isnan(t).any(), _has_nan)
-
-
-def _run_kernel(kernel: Kernel, x: torch.Tensor) -> np.ndarray:
-    """The kernel on ``x`` ``(batch, T, n)``: the channels as a strided view (a copy costs more than
-    the strided reads: page faults), and, as torch, 0/0 is NaN (reported by the caller), not a warning."""
-    with np.errstate(all="ignore"):
-        return kernel(x.detach().numpy().transpose(0, 2, 1))
 
 
 def _align(a: torch.Tensor, b: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:

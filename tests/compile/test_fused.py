@@ -16,7 +16,7 @@ import stlc
 from stlc.compile.fused import FUSED_MAX_ELEMENTS, fused_kernel
 from stlc.compile.module import Robustness
 from tests.support.reference import reference, rho
-from tests.support.strategies import HEADER, formulas, signals
+from tests.support.strategies import HEADER, divided_formulas, formulas, signals
 
 FUSED_SEMANTICS = ["standard", "agm", "agm-unshifted"]
 
@@ -40,6 +40,60 @@ def test_fused_equals_the_graph_on_random_formulas(formula: str, semantics: str,
     x = torch.from_numpy(signals(f.horizon + extra, np.random.default_rng(seed)))
     graph = _compile(formula, semantics, fused=False).signal(x).numpy()
     assert _agree(f.signal(x).numpy(), graph, semantics), formula
+
+
+@settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(divided_formulas, st.booleans(), st.integers(1, 12), st.integers(0, 2**32 - 1))
+def test_divisions_after_the_formula_equal_the_graph(formula: str, normalize: bool, extra: int, seed: int) -> None:
+    """Predicates ``(x - a) / W >= 0`` stay undivided through min, max, windows and until, and are
+    divided once at the end: equal values, bit for bit (a positive division is monotone)."""
+    f = _compile(formula, "standard", normalize=normalize)
+    x = torch.from_numpy(signals(f.horizon + extra, np.random.default_rng(seed)) * 3.0)
+    graph = _compile(formula, "standard", normalize=normalize, fused=False).signal(x).numpy()
+    assert np.array_equal(f.signal(x).numpy(), graph), formula
+
+
+def test_one_division_for_a_formula_of_divided_predicates() -> None:
+    f = _compile("always[0, 3] ((x - 0.5) / 10 >= 0 and (1 - y) / 10 > 0) or eventually[1, 2] z / 10 > 0",
+                 "standard")
+    _, source = fused_kernel(f.spec.formula, f.semantics, f.signal_index)
+    assert source.count("/ 10.0") == 1 and "- (0.0)" not in source, source
+    mixed = _compile("(x - 0.5) / 10 >= 0 and y / 2 > 0", "standard")
+    _, source = fused_kernel(mixed.spec.formula, mixed.semantics, mixed.signal_index)
+    assert source.count("/ 10.0") == 1 and source.count("/ 2.0") == 1, source
+
+
+def test_equal_predicates_are_computed_once() -> None:
+    f = _compile("eventually[0, 3] (x - 1 >= 0 and y < 0.5) and always[0, 2] x - 1 >= 0", "standard")
+    _, source = fused_kernel(f.spec.formula, f.semantics, f.signal_index)
+    assert source.count("s[:, 0] - 1.0") == 1, source
+
+
+@pytest.mark.parametrize("formula", ["always[0, 3] x > 0.5", "always[0, 3] (x - 0.5) / 10 > 0",
+                                     "always[0, 3] min(x, 1) > 0", "eventually[0, 2] 1 / x > 0",
+                                     "always[0, 2] (x > 0 and y < 0.5)"])
+@pytest.mark.parametrize("bad", [float("inf"), -float("inf"), float("nan")])
+def test_a_non_finite_sample_the_min_hides_is_still_reported(formula: str, bad: float) -> None:
+    """An infinite input under a min (or behind 1/x, min(x, 1)) changes no output value; the
+    graph's input check reports it, and so must the kernel's path."""
+    f = _compile(formula, "standard")
+    x = torch.from_numpy(np.random.default_rng(4).uniform(-1, 1, (1, 9, 3)))
+    x[0, 2, 0] = bad
+    for module in (f, _compile(formula, "standard", fused=False)):
+        with pytest.raises(stlc.StlTraceError, match="sample 2"):
+            module.signal(x)
+    x[0, 2, 0] = 0.3
+    x[0, 5, 2] = bad  # z: a signal the spec does not read
+    assert torch.equal(f.signal(x), _compile(formula, "standard", fused=False).signal(x))
+
+
+def test_an_overflow_to_nan_in_a_predicate_is_reported_as_the_graph_does() -> None:
+    formula = "always[0, 2] 1e300 * x - 1e300 * y > 0"
+    x = torch.from_numpy(np.random.default_rng(5).uniform(-1, 1, (1, 6, 3)))
+    x[0, 3, 0], x[0, 3, 1] = 1e10, 1e10  # inf - inf
+    for module in (_compile(formula, "standard"), _compile(formula, "standard", fused=False)):
+        with pytest.raises(stlc.StlTraceError, match="undefined"):
+            module.signal(x)
 
 
 LONG = [
@@ -158,3 +212,40 @@ def test_a_nan_sample_is_still_reported_through_the_fused_path() -> None:
     x[0, 2, 0] = float("nan")
     with pytest.raises(stlc.StlError, match="sample 2"):
         f.signal(x)
+
+
+@settings(max_examples=200, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(st.one_of(formulas, divided_formulas), st.integers(1, 80), st.integers(1, 4), st.integers(0, 2**32 - 1))
+def test_pieces_give_one_calls_values(formula: str, extra: int, rows: int, seed: int) -> None:
+    """Rows in groups and long rows in overlapping time segments (a few elements each here): the
+    values of one call, bit for bit, wherever the cuts fall (the standard semantics)."""
+    from stlc.compile import fused
+    f = _compile(formula, "standard")
+    kernel = f.fused_kernel(torch.zeros(1, f.horizon + 1, 3, dtype=torch.float64))
+    if kernel is None:
+        return
+    values = signals(f.horizon + extra, np.random.default_rng(seed))[:1].repeat(rows, 0)
+    values[1:] += np.random.default_rng(seed + 1).uniform(-0.2, 0.2, values[1:].shape)
+    with np.errstate(all="ignore"):
+        whole = kernel(values.transpose(0, 2, 1))
+        for piece in (3, 3 * (f.horizon + 2), 3 * (f.horizon + extra)):
+            old, fused.SEGMENT_ELEMENTS = fused.SEGMENT_ELEMENTS, piece
+            try:
+                parts = fused.run_segmented(kernel, values, f.horizon, f.past_depth)
+            finally:
+                fused.SEGMENT_ELEMENTS = old
+            assert np.array_equal(parts, whole), (formula, piece)
+
+
+@pytest.mark.parametrize("formula", ["always[0, 10] x > 0.5", "eventually[1, 10] (x - 0.2) / 10 >= 0 and "
+                                     "historically[0, 4] y < 0.8", "prev (x > 0) or (x > 0 since[1, 6] y > 0.3)"])
+def test_inputs_over_the_fused_limit_run_the_kernel_in_pieces(formula: str) -> None:
+    f, g = _compile(formula, "standard"), _compile(formula, "standard", fused=False)
+    x = torch.from_numpy(np.random.default_rng(6).uniform(-1, 1, (2, FUSED_MAX_ELEMENTS // 2, 3)))
+    assert f.fused_kernel(x) is not None
+    assert torch.equal(f.signal(x), g.signal(x))
+    x[1, 100_000, 0] = float("inf")
+    with pytest.raises(stlc.StlTraceError, match="sample 100000 of trace 1"):
+        f.signal(x)
+    once = _compile("once x > 0.5", "standard")  # an unbounded past: no time segments for long rows
+    assert once.fused_kernel(x) is None and once.fused_kernel(x[:, :20_000]) is not None

@@ -51,7 +51,19 @@ def compound(children, past_unbounded: bool = True, iff: bool = True, consts: bo
     return st.one_of(options)
 
 
+#: Predicates divided by positive constants (the fused kernel divides them once, after the formula).
+divided_predicates = st.one_of(
+    st.builds(lambda s, a, w, op: f"({s} - {a}) / {w} {op} 0", st.sampled_from("xyz"), st.sampled_from(["0", "0.3", "-0.5"]),
+              st.sampled_from(["2", "10", "0.3"]), st.sampled_from([">", ">="])),
+    st.builds(lambda s, a, w: f"0 <= ({a} - {s}) / {w}", st.sampled_from("xyz"), st.sampled_from(["0.2", "1"]),
+              st.sampled_from(["2", "10"])),
+    st.builds(lambda s, w: f"{s} / {w} > 0", st.sampled_from("xyz"), st.sampled_from(["4", "10"])),
+    predicates,
+)
+
 leaves = st.one_of(predicates, st.sampled_from(["true", "false"]))
+divided_formulas = st.recursive(st.one_of(divided_predicates, st.sampled_from(["true", "false"])), compound,
+                                max_leaves=6)
 formulas = st.recursive(leaves, compound, max_leaves=6)
 rtamt_formulas = st.recursive(predicates, lambda c: compound(c, iff=False), max_leaves=6)
 #: Formulas with future operators that reach to the end of the trace.
