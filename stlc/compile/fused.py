@@ -243,7 +243,8 @@ class _Codegen:
             "np": np, "inf": math.inf, "_pow": np.power, "_full": np.full, "_isfinite": math.isfinite,
             **{f"_{k}": f for k, f in ARRAY_FUNCTIONS.items()},
             "_smin": sliding_min, "_smax": sliding_max, "_until": until_standard, "_since": since_standard,
-            "_past": past_standard, "_agm": self.agm, "_output": _output,
+            "_past": past_standard, "_agm": self.agm, "_output": _output, "_errstate": np.errstate,
+            "QUIET_SCAN": QUIET_SCAN,
         }
         self.memo: dict[int, tuple[str, int, Chain]] = {}
         #: Predicates by structure (equal predicates written at two places are computed once).
@@ -430,6 +431,10 @@ class _Codegen:
         return name, 0, chain
 
 
+#: Quiet kernels scan predicate values up to this many by min and max (two passes, no errstate to
+#: enter), longer ones by one sum under ``np.errstate`` (one pass; measured on ``G[0,10]``).
+QUIET_SCAN = 1 << 14
+
 #: ``x - c`` cannot overflow where ``|c|`` is at most this (half an ulp of the largest doubles).
 QUIET_CONSTANT = 2.0**969
 
@@ -513,7 +518,7 @@ def run_segmented(kernel: Kernel, values: np.ndarray, horizon: int, lookback: fl
     min and max are exact, so the values equal one call's, bit for bit). None where a piece's
     ``check`` fails."""
     batch, length, channels = values.shape
-    if values.size <= SEGMENT_ELEMENTS:
+    if values.size <= FUSED_MAX_ELEMENTS:
         return kernel(values.transpose(0, 2, 1), check)
     n_out = length - horizon
     out = np.empty((batch, n_out))
@@ -557,12 +562,15 @@ def fused_kernel(formula: ast.Node, semantics: Semantics, index: Mapping[str, in
     # one scan per predicate against one of the input (every channel) and one of the output
     gen.proves_finite = gen.proves_finite and len(gen.read_values) <= max(1, len(gen.index))
     if gen.proves_finite:
-        if gen.quiet:  # min and max never warn (a sum may overflow)
+        total = "_isfinite(" + (" + ".join(f"{v}.sum()" for v in gen.read_values) or "0.0") + ")"
+        if gen.quiet:  # the caller enters no errstate: min and max never warn; a sum may overflow
             scans = [f"-inf < {v}.min()" for v in gen.read_values] + [f"{v}.max() < inf" for v in gen.read_values]
-            test = " and ".join(scans) or "True"
+            check = (f"    if check:\n        if B * n <= QUIET_SCAN:\n"
+                     f"            if not ({' and '.join(scans) or 'True'}):\n                return None\n"
+                     f"        else:\n            with _errstate(all='ignore'):\n"
+                     f"                if not {total}:\n                    return None\n")
         else:
-            test = "_isfinite(" + (" + ".join(f"{v}.sum()" for v in gen.read_values) or "0.0") + ")"
-        check = f"    if check and not ({test}):\n        return None\n"
+            check = f"    if check and not {total}:\n        return None\n"
     source = (f"def _kernel(s, check=False):\n    B, n = s.shape[0], s.shape[2]\n{body}\n{check}"
               f"    return _output({root}, B, n - {h})\n")
     exec(compile(source, "<stlc fused kernel>", "exec"), gen.env)  # noqa: S102 - our own generated code

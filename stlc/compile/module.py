@@ -27,6 +27,7 @@ import numpy as np
 import torch
 
 from ..parse import ast
+from .. import allocator
 from ..parse.analysis import horizon, past_depth, signals_used, unbounded_future, value_range
 from ..parse.check import Spec
 from ..errors import Diagnostic, StlError, StlTraceError, StlWarning, trace_error
@@ -54,6 +55,7 @@ class Robustness(torch.nn.Module):
                  device: torch.device | str | None = None, normalize: bool = False, check_finite: bool = True,
                  fused: bool = True, threads: int | None = None):
         super().__init__()
+        allocator.tune()  # once per process: long traces' arrays reuse memory instead of faulting pages in
         if not isinstance(spec, Spec):
             raise TypeError(f"expected a checked Spec (doc.spec(name)), got {type(spec).__name__}")
         if dtype not in (torch.float64, torch.float32, torch.float16, torch.bfloat16):
@@ -250,23 +252,23 @@ class Robustness(torch.nn.Module):
         if kernel is None:
             return None
         values = trace.numpy()
-        unbatched = len(shape) == 2
-        if unbatched:
+        if len(shape) == 2:
             values = values[None]
         if samples is not None and samples < values.shape[1]:
             values = values[:, :samples]
-        if values.shape[1] < self.horizon + 1 or values.size > FUSED_MAX_ELEMENTS and not self._segments(values):
+        if values.shape[1] <= self.horizon:
             return None
-        if self.check_finite and kernel.quiet:  # type: ignore[attr-defined]
-            # warns on no input: no errstate to enter
-            out = run_segmented(kernel, values, self.horizon, self.past_depth, True)
+        if values.size <= FUSED_MAX_ELEMENTS and self.check_finite and kernel.quiet:  # type: ignore[attr-defined]
+            out = kernel(values.transpose(0, 2, 1), True)  # one call; it warns on no input: no errstate
+        elif values.size > FUSED_MAX_ELEMENTS and not self._segments(values):
+            return None
         else:
             out = self._checked_kernel(kernel, values)
         if out is None:
             return None
         if first:
             out = out[:, 0]
-        if unbatched:  # numpy's indexing is cheaper than torch's; a 0-d array, not a numpy scalar
+        if len(shape) == 2:  # numpy's indexing is cheaper than torch's; a 0-d array, not a numpy scalar
             out = out.reshape(out.shape[1:])
         return torch.from_numpy(out)
 
@@ -274,6 +276,8 @@ class Robustness(torch.nn.Module):
         """The kernel on ``values`` ``(batch, T, n)`` under numpy's silence, with the input and NaN
         checks (by its predicate values where it can); None where a check fails."""
         h, back = self.horizon, self.past_depth
+        if self.check_finite and kernel.quiet:  # type: ignore[attr-defined]
+            return run_segmented(kernel, values, h, back, True)  # it warns on no input: no errstate
         with np.errstate(all="ignore"):  # one context for the checks and the kernel
             if not self.check_finite:
                 return run_segmented(kernel, values, h, back)
