@@ -12,7 +12,7 @@ ROOT = Path(__file__).resolve().parents[1]
 PACKAGE = ROOT / "stlc"
 #: Each stage may import the stages of lower rank (and its own); monitor and synth share a rank,
 #: and synth runs the prefix monitor in its episodes, never the other way round.
-RANK = {"errors": 0, "files": 0, "nesting": 0, "threads": 0, "bindings": 0, "parse": 1, "traces": 1, "compile": 2, "monitor": 3, "synth": 4, "record": 5,
+RANK = {"errors": 0, "files": 0, "nesting": 0, "threads": 0, "allocator": 0, "bindings": 0, "parse": 1, "traces": 1, "compile": 2, "monitor": 3, "synth": 4, "record": 5,
         "cli": 6, "__main__": 7}
 
 
