@@ -48,6 +48,14 @@ MAX_ANCHORED_EDGES = 1 << 18
 MAX_ANCHORED_WORK = 1 << 19
 
 
+#: Levels whose gates all have this many edges or fewer, as many each, reduce by strided slices.
+UNROLL_FAN_IN = 8
+
+#: Products (traces x samples x channels x predicates) up to this size go to matmul: OpenBLAS runs
+#: a product of at most 65536 * 4 multiplications on the calling thread (interface/gemm.c).
+SMALL_PRODUCT = 1 << 18
+
+
 class NotAnchored(Exception):
     """The formula (or semantics) is outside what the anchored kernel covers."""
 
@@ -65,6 +73,25 @@ class _Level:
     gate_of: np.ndarray
     first: int
     unique: bool  # no slot read twice in this level: the gradient scatters with one indexed add
+    inverse: np.ndarray  # 1 / counts
+    uniform: int | None  # every gate's number of edges where they are equal and at most UNROLL_FAN_IN
+
+    @property
+    def end(self) -> int:
+        return self.first + len(self.starts)
+
+    def reduce(self, op: np.ufunc, edges: np.ndarray) -> np.ndarray:
+        """``op`` over each gate's edges (the last axis), in edge order: by strided slices where
+        the level's gates have a few edges each (``reduceat`` costs per gate and row), else ``reduceat``."""
+        c = self.uniform
+        if c is None:
+            return op.reduceat(edges, self.starts, axis=-1)
+        if c == 1:
+            return edges.copy()
+        out = op(edges[..., 0::c], edges[..., 1::c])
+        for k in range(2, c):
+            op(out, edges[..., k::c], out=out)
+        return out
 
 
 class _Unroller:
@@ -235,73 +262,99 @@ class AnchoredKernel:
                 children=slots, signs=None if (signs > 0).all() else signs,
                 starts=np.concatenate([[0], np.cumsum(counts[:-1])]).astype(np.int64), counts=counts,
                 gate_of=np.repeat(np.arange(len(gates)), counts.astype(np.int64)),
-                first=leaves + position, unique=len(np.unique(slots)) == len(slots)))
+                first=leaves + position, unique=len(np.unique(slots)) == len(slots), inverse=1.0 / counts,
+                uniform=int(counts[0]) if len(counts) and (counts == counts[0]).all()
+                and counts[0] <= UNROLL_FAN_IN else None))
             position += len(gates)
         self.edges = u.edges  #: the unrolled formula's size: a forward pass reads this many values per trace
         self.root_slots = renumber[[r[0] for r in roots]]
         self.root_signs = np.array([r[1] for r in roots], dtype=float)
+        self._unique_roots = len(set(self.root_slots.tolist())) == len(self.root_slots)
         self.top, self.bottom = u.top, u.bottom
 
     # -- evaluation
     def forward(self, x: np.ndarray, offset: np.ndarray | None = None) -> tuple[np.ndarray, tuple]:
         N = x.shape[0]
         values = np.empty((N, self.slots))
-        # einsum, not BLAS: BLAS's own threads would oversubscribe the synthesizer's worker processes
-        leaves = np.einsum("ntj,jp->ntp", x, self.coefficients)  # (N, T, P)
+        leaves = values[:, : self.top].reshape(N, self.length, -1)  # a view: the predicates' slots
+        self._leaves(x, leaves)
         leaves += self.constants
         if offset is not None:
             leaves += offset
-        values[:, : self.top] = leaves.reshape(N, -1)
         values[:, self.top] = self.semantics.top
         values[:, self.bottom] = self.semantics.bottom
-        tape = []
         with np.errstate(all="ignore"):
-            for level in self.levels:
-                tape.append(self._level_forward(level, values))
+            tape = [self._level_forward(level, values) for level in self.levels]
         out = values[:, self.root_slots] * self.root_signs
         return out, (N, values, tape)
 
+    def _leaves(self, x: np.ndarray, out: np.ndarray) -> None:
+        """``out (N, T, P) = x (N, T, n) . coefficients``: by matmul for small batches (products of
+        under ``SMALL_PRODUCT`` multiplications, which OpenBLAS runs on the calling thread; numpy's
+        einsum costs more than the arithmetic there), by einsum otherwise (BLAS's own threads would
+        oversubscribe the synthesizer's worker processes)."""
+        if x.size * self.coefficients.shape[1] <= SMALL_PRODUCT:
+            np.matmul(x, self.coefficients, out=out)
+        else:
+            np.einsum("ntj,jp->ntp", x, self.coefficients, out=out)
+
     def _level_forward(self, level: _Level, values: np.ndarray):
         """One level's gates written into ``values``; returns what its gradient needs."""
-        v = values[:, level.children]
+        v = values.take(level.children, axis=1)
         if level.signs is not None:
             v *= level.signs
-        end = level.first + len(level.starts)
+        gates = values[:, level.first:level.end]
         if self.shift is None:
-            out = np.minimum.reduceat(v, level.starts, axis=1)
-            values[:, level.first:end] = out
-            return v, out
-        base = np.maximum(v, 0.0)
+            gates[...] = level.reduce(np.minimum, v)
+            return v, gates  # a view: the level's slots are written once
+        # one reduction for the statistics of every gate: min(r, 0), log(max(r, 0)) (log1p where
+        # shifted) and, shifted, the count of r <= 0, stacked
+        stats = np.empty((3 if self.shift else 2, *v.shape))
+        np.minimum(v, 0.0, out=stats[0])
+        np.maximum(v, 0.0, out=stats[1])
         if self.shift:  # (prod (1 + r))^(1/m) - 1 by log1p and expm1, as the graph computes it
-            negative_part = np.add.reduceat(v - base, level.starts, axis=1) / level.counts
-            geometric = np.expm1(np.add.reduceat(np.log1p(base), level.starts, axis=1) / level.counts)
-            nonpositive = np.minimum.reduceat(v, level.starts, axis=1) <= 0
-            values[:, level.first:end] = np.where(nonpositive, negative_part, geometric)
-            return v, np.where(nonpositive, 0.0, geometric + 1.0)  # d/dr_i = this / (m (1 + r_i))
+            np.log1p(stats[1], out=stats[1])
+            np.less_equal(v, 0.0, out=stats[2])
+        else:
+            np.log(stats[1], out=stats[1])
+        sums = level.reduce(np.add, stats)
+        sums[:2] *= level.inverse
+        if self.shift:
+            geometric = np.expm1(sums[1])
+            nonpositive = sums[2] > 0
+            gates[...] = np.where(nonpositive, sums[0], geometric)
+            geometric += 1.0
+            geometric[nonpositive] = 0.0
+            return v, geometric  # d/dr_i = this / (m (1 + r_i))
         # (prod r)^(1/m) and (1/m) sum min(r, 0): log(0) = -inf makes the first 0 wherever some
         # r <= 0, and the second is 0 wherever none is, so that their sum is the conjunction
-        negative_part = np.add.reduceat(v - base, level.starts, axis=1) / level.counts
-        geometric = np.exp(np.add.reduceat(np.log(base), level.starts, axis=1) / level.counts)
-        values[:, level.first:end] = negative_part + geometric
+        geometric = np.exp(sums[1], out=sums[1])
+        np.add(sums[0], geometric, out=gates)
         return v, geometric  # d/dr_i = this / (m r_i)
 
     def backward(self, tape: tuple, g: np.ndarray) -> np.ndarray:
         """The gradient ``(N, length, n)`` of ``sum(g * values)`` at the traces of ``tape``."""
         N, values, levels = tape
         grad = np.zeros((N, self.slots))
-        np.add.at(grad, (slice(None), self.root_slots), g * self.root_signs)
+        if self._unique_roots:
+            grad[:, self.root_slots] = g * self.root_signs
+        else:
+            np.add.at(grad, (slice(None), self.root_slots), g * self.root_signs)
         with np.errstate(all="ignore"):
             for level, (v, saved) in zip(reversed(self.levels), reversed(levels)):
-                upstream = grad[:, level.first: level.first + len(level.starts)]
+                upstream = grad[:, level.first: level.end]
                 if self.shift is None:  # to the minimum, split evenly among ties (as torch's amin)
-                    tied = v == saved[:, level.gate_of]
-                    ties = np.add.reduceat(tied.astype(float), level.starts, axis=1)
-                    edge = np.where(tied, (upstream / ties)[:, level.gate_of], 0.0)
+                    tied = v == saved.take(level.gate_of, axis=1)
+                    ties = level.reduce(np.add, tied.astype(float))
+                    edge = np.where(tied, (upstream / ties).take(level.gate_of, axis=1), 0.0)
                 else:  # a positive r_i: scale / (m (shift + r_i)); r_i <= 0 (its gate's value is the
                     # negative part): 1/m, as torch's clamp passes it
-                    upstream = upstream / level.counts
-                    edge = np.where(v > 0, (upstream * saved)[:, level.gate_of] / (v + self.shift if self.shift else v),
-                                    upstream[:, level.gate_of])
+                    per_gate = np.empty((2, *upstream.shape))
+                    np.multiply(upstream, level.inverse, out=per_gate[1])
+                    np.multiply(per_gate[1], saved, out=per_gate[0])
+                    both = per_gate.take(level.gate_of, axis=2)
+                    edge = both[1]
+                    np.divide(both[0], v + self.shift if self.shift else v, out=edge, where=v > 0)
                 if level.signs is not None:
                     edge *= level.signs
                 if level.unique:
@@ -309,6 +362,8 @@ class AnchoredKernel:
                 else:
                     np.add.at(grad, (slice(None), level.children), edge)
         leaves = grad[:, : self.top].reshape(N, self.length, -1)
+        if leaves.size * self.coefficients.shape[0] <= SMALL_PRODUCT:
+            return np.matmul(leaves, self.coefficients.T)
         return np.einsum("ntp,jp->ntj", leaves, self.coefficients)
 
 
@@ -320,15 +375,20 @@ class _Anchored(torch.autograd.Function):
     def forward(ctx, trace: torch.Tensor, kernel: AnchoredKernel, offset: np.ndarray | None,
                 first: bool) -> torch.Tensor:
         values, tape = kernel.forward(trace.detach().numpy(), offset)
-        ctx.kernel, ctx.tape, ctx.first = kernel, tape, first
+        ctx.kernel, ctx.first = kernel, first
+        if first:  # one value per trace: its gradient now (the reverse sweep with g = 1), scaled later
+            g = np.zeros((values.shape[0], len(kernel.anchors)))
+            g[:, 0] = 1.0
+            ctx.jacobian = torch.from_numpy(kernel.backward(tape, g))
+        else:
+            ctx.tape = tape
         return torch.from_numpy(values[:, 0] if first else values)
 
     @staticmethod
     def backward(ctx, grad: torch.Tensor):
-        g = grad.detach().numpy()
         if ctx.first:
-            g = np.pad(g[:, None], ((0, 0), (0, len(ctx.kernel.anchors) - 1)))
-        return torch.from_numpy(ctx.kernel.backward(ctx.tape, g)), None, None, None
+            return ctx.jacobian * grad[:, None, None], None, None, None
+        return torch.from_numpy(ctx.kernel.backward(ctx.tape, grad.detach().numpy())), None, None, None
 
 
 def anchored_robustness(kernel: AnchoredKernel, trace: torch.Tensor, offset: np.ndarray | None = None,
