@@ -244,7 +244,7 @@ class _Codegen:
             **{f"_{k}": f for k, f in ARRAY_FUNCTIONS.items()},
             "_smin": sliding_min, "_smax": sliding_max, "_until": until_standard, "_since": since_standard,
             "_past": past_standard, "_agm": self.agm, "_output": _output, "_errstate": np.errstate,
-            "QUIET_SCAN": QUIET_SCAN,
+            "QUIET_SCAN": QUIET_SCAN, "_finite": np.isfinite,
         }
         self.memo: dict[int, tuple[str, int, Chain]] = {}
         #: Predicates by structure (equal predicates written at two places are computed once).
@@ -431,8 +431,8 @@ class _Codegen:
         return name, 0, chain
 
 
-#: Quiet kernels scan predicate values up to this many by min and max (two passes, no errstate to
-#: enter), longer ones by one sum under ``np.errstate`` (one pass; measured on ``G[0,10]``).
+#: Quiet kernels scan predicate values up to this many by ``isfinite`` (no errstate to enter), longer
+#: ones by one sum under ``np.errstate`` (one pass; measured on ``G[0,10]``).
 QUIET_SCAN = 1 << 14
 
 #: ``x - c`` cannot overflow where ``|c|`` is at most this (half an ulp of the largest doubles).
@@ -563,8 +563,8 @@ def fused_kernel(formula: ast.Node, semantics: Semantics, index: Mapping[str, in
     gen.proves_finite = gen.proves_finite and len(gen.read_values) <= max(1, len(gen.index))
     if gen.proves_finite:
         total = "_isfinite(" + (" + ".join(f"{v}.sum()" for v in gen.read_values) or "0.0") + ")"
-        if gen.quiet:  # the caller enters no errstate: min and max never warn; a sum may overflow
-            scans = [f"-inf < {v}.min()" for v in gen.read_values] + [f"{v}.max() < inf" for v in gen.read_values]
+        if gen.quiet:  # the caller enters no errstate: isfinite never warns; a sum may overflow
+            scans = [f"_finite({v}).all()" for v in gen.read_values]
             check = (f"    if check:\n        if B * n <= QUIET_SCAN:\n"
                      f"            if not ({' and '.join(scans) or 'True'}):\n                return None\n"
                      f"        else:\n            with _errstate(all='ignore'):\n"
