@@ -73,7 +73,6 @@ class _Level:
     gate_of: np.ndarray
     first: int
     unique: bool  # no slot read twice in this level: the gradient scatters with one indexed add
-    inverse: np.ndarray  # 1 / counts
     uniform: int | None  # every gate's number of edges where they are equal and at most UNROLL_FAN_IN
 
     @property
@@ -262,7 +261,7 @@ class AnchoredKernel:
                 children=slots, signs=None if (signs > 0).all() else signs,
                 starts=np.concatenate([[0], np.cumsum(counts[:-1])]).astype(np.int64), counts=counts,
                 gate_of=np.repeat(np.arange(len(gates)), counts.astype(np.int64)),
-                first=leaves + position, unique=len(np.unique(slots)) == len(slots), inverse=1.0 / counts,
+                first=leaves + position, unique=len(np.unique(slots)) == len(slots),
                 uniform=int(counts[0]) if len(counts) and (counts == counts[0]).all()
                 and counts[0] <= UNROLL_FAN_IN else None))
             position += len(gates)
@@ -318,7 +317,7 @@ class AnchoredKernel:
         else:
             np.log(stats[1], out=stats[1])
         sums = level.reduce(np.add, stats)
-        sums[:2] *= level.inverse
+        sums[:2] /= level.counts  # means, divided as the graph's
         if self.shift:
             geometric = np.expm1(sums[1])
             nonpositive = sums[2] > 0
@@ -350,7 +349,7 @@ class AnchoredKernel:
                 else:  # a positive r_i: scale / (m (shift + r_i)); r_i <= 0 (its gate's value is the
                     # negative part): 1/m, as torch's clamp passes it
                     per_gate = np.empty((2, *upstream.shape))
-                    np.multiply(upstream, level.inverse, out=per_gate[1])
+                    np.divide(upstream, level.counts, out=per_gate[1])
                     np.multiply(per_gate[1], saved, out=per_gate[0])
                     both = per_gate.take(level.gate_of, axis=2)
                     edge = both[1]
