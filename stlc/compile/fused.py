@@ -244,7 +244,7 @@ class _Codegen:
             **{f"_{k}": f for k, f in ARRAY_FUNCTIONS.items()},
             "_smin": sliding_min, "_smax": sliding_max, "_until": until_standard, "_since": since_standard,
             "_past": past_standard, "_agm": self.agm, "_output": _output, "_errstate": np.errstate,
-            "QUIET_SCAN": QUIET_SCAN, "_finite": np.isfinite,
+            "QUIET_SCAN": QUIET_SCAN, "_vdot": np.vdot,
         }
         self.memo: dict[int, tuple[str, int, Chain]] = {}
         #: Predicates by structure (equal predicates written at two places are computed once).
@@ -431,9 +431,10 @@ class _Codegen:
         return name, 0, chain
 
 
-#: Quiet kernels scan predicate values up to this many by ``isfinite`` (no errstate to enter), longer
-#: ones by one sum under ``np.errstate`` (one pass; measured on ``G[0,10]``).
-QUIET_SCAN = 1 << 14
+#: Quiet kernels scan predicate values up to this many by their sum of squares (``np.vdot``: one
+#: call, no errstate to enter; OpenBLAS runs dot products under 10000 elements on the calling
+#: thread), longer ones by one sum under ``np.errstate`` (measured on ``G[0,10]``).
+QUIET_SCAN = 1 << 13
 
 #: ``x - c`` cannot overflow where ``|c|`` is at most this (half an ulp of the largest doubles).
 QUIET_CONSTANT = 2.0**969
@@ -564,7 +565,9 @@ def fused_kernel(formula: ast.Node, semantics: Semantics, index: Mapping[str, in
     if gen.proves_finite:
         total = "_isfinite(" + (" + ".join(f"{v}.sum()" for v in gen.read_values) or "0.0") + ")"
         if gen.quiet:  # the caller enters no errstate: isfinite never warns; a sum may overflow
-            scans = [f"_finite({v}).all()" for v in gen.read_values]
+            # the sum of squares (BLAS's ddot): one pass, and numpy checks no floating-point flag after
+            # vdot, so an overflow only sends the input to the general path (tests hold numpy to it)
+            scans = [f"_isfinite(_vdot({v}, {v}))" for v in gen.read_values]
             check = (f"    if check:\n        if B * n <= QUIET_SCAN:\n"
                      f"            if not ({' and '.join(scans) or 'True'}):\n                return None\n"
                      f"        else:\n            with _errstate(all='ignore'):\n"

@@ -197,7 +197,8 @@ def test_kernel_output_is_a_fresh_array() -> None:
 
 @pytest.mark.parametrize("scale", [1e-3, 1.0, 1e150, 1e200, 1e305])
 def test_inputs_near_overflow_give_the_graphs_values_without_warnings(scale: float) -> None:
-    for formula in ("always[0, 3] 1e10 * x - y > 0.5", "eventually[0, 2] x - y >= 0.1"):
+    for formula in ("always[0, 3] 1e10 * x - y > 0.5", "eventually[0, 2] x - y >= 0.1",
+                    "always[0, 3] x > 0.5", "eventually[0, 2] (x - 0.5) / 10 >= 0 and y < 0.2"):  # the last two: quiet
         f, g = _compile(formula, "standard"), _compile(formula, "standard", fused=False)
         x = torch.from_numpy(np.random.default_rng(1).uniform(-1, 1, (2, 8, 3)) * scale)
         with warnings.catch_warnings():
@@ -249,3 +250,14 @@ def test_inputs_over_the_fused_limit_run_the_kernel_in_pieces(formula: str) -> N
         f.signal(x)
     once = _compile("once x > 0.5", "standard")  # an unbounded past: no time segments for long rows
     assert once.fused_kernel(x) is None and once.fused_kernel(x[:, :20_000]) is not None
+
+
+def test_numpy_checks_no_flag_after_vdot() -> None:
+    """Quiet kernels scan short predicate arrays by np.vdot outside any errstate: an overflow there
+    must stay silent (it only sends the input to the general path)."""
+    big = np.full(100, 1e200)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        assert np.vdot(big, big) == np.inf
+    f = _compile("always[0, 3] x > 0.5", "standard")
+    assert f.fused_kernel(torch.zeros(1, 8, 3, dtype=torch.float64)).quiet
