@@ -4,6 +4,7 @@
     python benchmarks/robustness.py --quick    # T up to 10^5
     python benchmarks/robustness.py --small    # only the small-input, batch, busy-machine and planner tables
     python benchmarks/robustness.py --planner  # only the planner's objective: anchored kernel vs torch graph
+    python benchmarks/robustness.py --grid     # only the peer grid and the batch table
     bash benchmarks/setup_peers.sh             # once: a venv with PyTeLo and stlcg++ (antlr4 4.13)
 
 The small-input tables (first) set stlc (its default: the fused numpy kernel, in pieces of about
@@ -142,13 +143,10 @@ def traces(batch: int, length: int, channels: int, low: float, high: float, seed
 
 
 def time_stlc(f, x: torch.Tensor, repeats: int) -> tuple[float, np.ndarray]:
+    """Median seconds of ``f.signal(x)`` over ``repeats`` blocks of calls (each block at least 5 ms,
+    so that calls of tens of microseconds are not one timer reading each), and its first values."""
     out = f.signal(x)
-    times = []
-    for _ in range(repeats):
-        start = time.perf_counter()
-        f.signal(x)
-        times.append(time.perf_counter() - start)
-    return statistics.median(times), out[0, :8].numpy()
+    return median_times((lambda: f.signal(x),), repeats)[0], out[0, :8].numpy()
 
 
 def run_peer(tool: str, python: str, job: dict, timeout: float) -> dict:
@@ -438,6 +436,7 @@ def main() -> None:
     parser.add_argument("--out", type=Path, help="also write the tables (markdown) to this file")
     parser.add_argument("--small", action="store_true", help="only the small-input, batch and busy-machine tables")
     parser.add_argument("--planner", action="store_true", help="only the planner's objective (anchored kernel) table")
+    parser.add_argument("--grid", action="store_true", help="only the peer grid and the batch table")
     args = parser.parse_args()
     if args.planner:
         lines = planner_tables(args)
@@ -445,7 +444,7 @@ def main() -> None:
             args.out.write_text("\n".join(lines) + "\n")
         return
     torch.set_num_threads(os.cpu_count() or 1)
-    small = small_tables(args) + crossover_tables(args) + busy_tables(args) + planner_tables(args)
+    small = [] if args.grid else small_tables(args) + crossover_tables(args) + busy_tables(args) + planner_tables(args)
     if args.small:
         if args.out:
             args.out.write_text("\n".join(small) + "\n")
