@@ -6,7 +6,11 @@ formula once as the source of one Python function of the channels ``s`` ``(batch
 assignment per node, in the order the torch evaluator runs them, calling numpy versions of the
 same kernels (doubling and van Herk windows, the running-minimum ``until``, AGM's sufficient
 statistics). ``Robustness`` runs it instead of the torch graph on the CPU, in float64, without
-autograd, below ``FUSED_MAX_ELEMENTS`` input elements (measured: ``benchmarks/robustness.py``).
+autograd: under the standard semantics at any size (in pieces above ``FUSED_MAX_ELEMENTS``), under
+AGM up to ``FUSED_MAX_ELEMENTS`` input elements (measured: ``benchmarks/robustness.py``). Beyond a
+plain transcription it divides predicates by positive constants once, after the formula (see
+``_Codegen``), computes equal predicates once, and scans the predicate values instead of the
+input and the output where that decides both checks (``fused_kernel``).
 
 Agreement with the torch evaluator: the standard semantics gives equal values (min, max, negation
 and the IEEE arithmetic of predicates are exact; predicates that call ``^`` or a transcendental
@@ -37,8 +41,9 @@ from .windows import doubling_windows, until_running_min
 
 __all__ = ["fused_kernel", "run_segmented", "NotFused", "FUSED_MAX_ELEMENTS", "SEGMENT_ELEMENTS", "EXACT_FUNCTIONS"]
 
-#: Inputs up to this many elements (batch x time x channels) run the fused kernel; larger ones the
-#: torch graph, whose threads and cache-sized chunks win there (measured in benchmarks/robustness.py).
+#: Inputs up to this many elements (batch x time x channels) run the fused kernel in one call; larger
+#: ones in pieces (``run_segmented``) under the standard semantics, and on the torch graph under AGM,
+#: whose threads win there (measured in benchmarks/robustness.py).
 FUSED_MAX_ELEMENTS = 1 << 18
 
 #: Windows up to this many samples are written out in the kernel (a few lines instead of two calls).
