@@ -5,6 +5,7 @@
     python benchmarks/robustness.py --small    # only the small-input, batch, busy-machine and planner tables
     python benchmarks/robustness.py --planner  # only the planner's objective: anchored kernel vs torch graph
     python benchmarks/robustness.py --grid     # only the peer grid and the batch table
+    python benchmarks/robustness.py --allocator  # phi1 in fresh processes, glibc's thresholds raised or not
     bash benchmarks/setup_peers.sh             # once: a venv with PyTeLo and stlcg++ (antlr4 4.13)
 
 The small-input tables (first) set stlc (its default: the fused numpy kernel, in pieces of about
@@ -363,6 +364,42 @@ def busy_tables(args) -> list[str]:
     return lines
 
 
+ALLOCATOR_PROBE = """
+import sys, time, statistics
+import numpy as np, torch, stlc
+text = open(sys.argv[1]).read()
+f = stlc.compile(stlc.loads(text).spec("phi1"), "standard")
+x = torch.from_numpy(np.random.default_rng(1).uniform(0, 10, (1, int(sys.argv[2]), 3)))
+f.signal(x)
+times = []
+for _ in range(int(sys.argv[3])):
+    start = time.perf_counter()
+    f.signal(x)
+    times.append(time.perf_counter() - start)
+print(statistics.median(times))
+"""
+
+
+def allocator_tables(args) -> list[str]:
+    """phi1's robustness signal in fresh processes, with glibc's thresholds raised (stlc's default)
+    and with the system's (``STLC_MALLOC=system``): the cost of faulting temporaries in on every call."""
+    lines = ["", "# The allocator: phi1's robustness signal in a fresh process, median seconds of 20 calls", "",
+             "| T | STLC_MALLOC=tuned (default) | STLC_MALLOC=system | system / tuned |", "|---|---|---|---|"]
+    print("\n".join(lines), flush=True)
+    spec = str(ROOT / "specs" / "cs1.stl")
+    for length in (10**4, 10**5, 10**6):
+        got = {}
+        for mode in ("tuned", "system"):
+            runs = [float(subprocess.run([sys.executable, "-c", ALLOCATOR_PROBE, spec, str(length), "20"],
+                                         capture_output=True, text=True, check=True,
+                                         env={**os.environ, "STLC_MALLOC": mode}).stdout) for _ in range(3)]
+            got[mode] = statistics.median(runs)
+        row = f"| {length:.0e} | {got['tuned']:.3g} | {got['system']:.3g} | {got['system'] / got['tuned']:.1f} |"
+        lines.append(row)
+        print(row, flush=True)
+    return lines
+
+
 def planner_tables(args) -> list[str]:
     """The planner's objective: case study 1's robustness at t = 0 and its gradient for batches of
     candidate plans, by the anchored kernel (the planner's default on the CPU) and by the torch
@@ -437,9 +474,10 @@ def main() -> None:
     parser.add_argument("--small", action="store_true", help="only the small-input, batch and busy-machine tables")
     parser.add_argument("--planner", action="store_true", help="only the planner's objective (anchored kernel) table")
     parser.add_argument("--grid", action="store_true", help="only the peer grid and the batch table")
+    parser.add_argument("--allocator", action="store_true", help="only the allocator table (fresh processes)")
     args = parser.parse_args()
-    if args.planner:
-        lines = planner_tables(args)
+    if args.planner or args.allocator:
+        lines = planner_tables(args) if args.planner else allocator_tables(args)
         if args.out:
             args.out.write_text("\n".join(lines) + "\n")
         return

@@ -3,9 +3,9 @@
 glibc serves an allocation over its mmap threshold (128 KiB at start) from fresh pages and hands
 freed memory at the top of its heap back to the system once over its trim threshold (twice the
 mmap threshold). An evaluation of a long trace makes and frees dozens of such arrays (numpy
-temporaries, torch tensors), so every call faults its pages in again: measured on these machines,
-the fused kernel of case study 1's ``phi1`` on 10^5 samples took 15-18 ms in a fresh process and
-4 ms with the thresholds below, and the numpy proxy of ``benchmarks/robustness.py`` gained as much.
+temporaries, torch tensors), so every call faults its pages in again: measured on these machines
+(``python benchmarks/robustness.py --allocator``), case study 1's ``phi1`` on 10^5 samples took
+15.6 ms in a fresh process with the system's thresholds and 4.0 ms with the ones below.
 ``tune()`` (run when the compile stage is imported) raises both once per process with ``mallopt``:
 allocations up to ``MMAP_THRESHOLD`` come from the heap and are reused, and up to ``TRIM_THRESHOLD``
 of free memory stays with the process. Set ``STLC_MALLOC=system`` to keep the system's settings;
