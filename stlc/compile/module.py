@@ -260,7 +260,7 @@ class Robustness(torch.nn.Module):
             return None
         if values.size <= FUSED_MAX_ELEMENTS and self.check_finite and kernel.quiet:  # type: ignore[attr-defined]
             out = kernel(values.transpose(0, 2, 1), True)  # one call; it warns on no input: no errstate
-        elif values.size > FUSED_MAX_ELEMENTS and not self._segments(values):
+        elif values.size > FUSED_MAX_ELEMENTS and not self._segments(values.shape):
             return None
         else:
             out = self._checked_kernel(kernel, values)
@@ -288,10 +288,10 @@ class Robustness(torch.nn.Module):
             out = run_segmented(kernel, values, h, back)
             return None if _has_nan(out) else out
 
-    def _segments(self, values: np.ndarray | tuple[int, ...]) -> bool:
-        """Whether an input over ``FUSED_MAX_ELEMENTS`` still runs the kernel, in pieces: under the
-        standard semantics (exact whatever the cuts) where a row fits one piece or the past depth is finite."""
-        shape = values.shape if isinstance(values, np.ndarray) else values
+    def _segments(self, shape: tuple[int, ...]) -> bool:
+        """Whether an input of ``shape`` ``(batch, T, n)`` over ``FUSED_MAX_ELEMENTS`` still runs the kernel, in
+        pieces: under the standard semantics (exact whatever the cuts) where a row fits one piece or the past
+        depth is finite."""
         return self._kernel.segmentable and (  # type: ignore[union-attr]
             shape[-2] * shape[-1] <= SEGMENT_ELEMENTS or math.isfinite(self.past_depth))
 
