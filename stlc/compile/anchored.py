@@ -288,14 +288,8 @@ class AnchoredKernel:
         return out, (N, values, tape)
 
     def _leaves(self, x: np.ndarray, out: np.ndarray) -> None:
-        """``out (N, T, P) = x (N, T, n) . coefficients``: by matmul for small batches (products of
-        under ``SMALL_PRODUCT`` multiplications, which OpenBLAS runs on the calling thread; numpy's
-        einsum costs more than the arithmetic there), by einsum otherwise (BLAS's own threads would
-        oversubscribe the synthesizer's worker processes)."""
-        if x.size * self.coefficients.shape[1] <= SMALL_PRODUCT:
-            np.matmul(x, self.coefficients, out=out)
-        else:
-            np.einsum("ntj,jp->ntp", x, self.coefficients, out=out)
+        """``out (N, T, P) = x (N, T, n) . coefficients``."""
+        _matmul_rows(x, self.coefficients, out)
 
     def _level_forward(self, level: _Level, values: np.ndarray):
         """One level's gates written into ``values``; returns what its gradient needs."""
@@ -361,9 +355,23 @@ class AnchoredKernel:
                 else:
                     np.add.at(grad, (slice(None), level.children), edge)
         leaves = grad[:, : self.top].reshape(N, self.length, -1)
-        if leaves.size * self.coefficients.shape[0] <= SMALL_PRODUCT:
-            return np.matmul(leaves, self.coefficients.T)
-        return np.einsum("ntp,jp->ntj", leaves, self.coefficients)
+        out = np.empty((N, self.length, self.coefficients.shape[0]))
+        _matmul_rows(leaves, self.coefficients.T, out)
+        return out
+
+
+def _matmul_rows(a: np.ndarray, b: np.ndarray, out: np.ndarray) -> None:
+    """``out = a @ b`` for ``a (N, T, k)``, in blocks of rows of under ``SMALL_PRODUCT``
+    multiplications each: OpenBLAS runs products that small on the calling thread (its own threads
+    would oversubscribe a busy machine and the synthesizer's worker processes), and matmul beats
+    numpy's einsum about 3x at these shapes."""
+    per_row = a.shape[1] * a.shape[2] * b.shape[1]
+    rows = max(1, SMALL_PRODUCT // max(per_row, 1))
+    if a.shape[0] <= rows:
+        np.matmul(a, b, out=out)
+        return
+    for start in range(0, a.shape[0], rows):
+        np.matmul(a[start:start + rows], b, out=out[start:start + rows])
 
 
 class _Anchored(torch.autograd.Function):

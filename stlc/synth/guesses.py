@@ -33,6 +33,10 @@ from .dynamics import Dynamics
 
 __all__ = ["Target", "Goal", "goals_of", "Tour", "tours_of", "TourSteering", "StateRobustness"]
 
+#: Steering looks for rows with the same state and target from this many (episode, tour) rows on;
+#: below it the search costs more than the rows it saves (a few torch calls a step).
+DISTINCT_ROWS_FROM = 32
+
 
 @dataclass(frozen=True)
 class Target:
@@ -248,6 +252,15 @@ class TourSteering:
         self.lookahead = lookahead
         self._identity = bool((state_to_spec == torch.arange(state_to_spec.numel())).all())
 
+    def _stacked_boxes(self, dtype: torch.dtype, device: torch.device) -> tuple[torch.Tensor, torch.Tensor] | None:
+        """Every target's affine rows stacked, ``(P * R, ns)`` and ``(P * R,)``, where every target is
+        a conjunction of ``R`` affine predicates (boxes, polytopes of one size); else None."""
+        parts = [f._affine for f in self.inside]
+        if any(p is None for p in parts) or len({p[0].shape[0] for p in parts}) != 1:
+            return None
+        return (torch.cat([p[0] for p in parts]).to(dtype=dtype, device=device),
+                torch.cat([p[1] for p in parts]).to(dtype=dtype, device=device))
+
     def _spec_states(self, states: torch.Tensor) -> torch.Tensor:
         if self._identity and states.shape[-1] == self.state_to_spec.numel():
             return states  # the states are the spec's signals, in order (case study 1)
@@ -274,9 +287,14 @@ class TourSteering:
         cyclic = np.array([t.cyclic for t in self.tours])[tour_of]
         stage = np.zeros(N, dtype=np.int64)
 
+        boxes = self._stacked_boxes(dtype, device)
+
         def inside(q: torch.Tensor) -> np.ndarray:
             """Whether each state ``(M, n)`` is inside each target: ``(M, P)``."""
             spec_q = self._spec_states(q)
+            if boxes is not None:  # every target a conjunction of as many affine rows: one product
+                A, c = boxes
+                return ((spec_q @ A.T + c).reshape(q.shape[0], len(self.inside), -1).amin(-1) > 0).cpu().numpy()
             return torch.stack([f(spec_q) > 0 for f in self.inside], dim=-1).cpu().numpy()
 
         def advance(arrived_all: np.ndarray, t: int) -> None:
@@ -295,20 +313,49 @@ class TourSteering:
         axes = [torch.linspace(float(lo[i]), float(hi[i]), self.lattice, dtype=dtype, device=device)
                 for i in range(dyn.m)]
         grid = torch.stack(torch.meshgrid(*axes, indexing="ij"), dim=-1).reshape(-1, dyn.m)  # (C, m)
-        C = grid.shape[0]
-        held = grid[:, None].expand(C, self.lookahead, dyn.m).repeat(N, 1, 1)  # the same at every step
+        C, L = grid.shape[0], self.lookahead
+        held = grid[:, None].expand(C, L, dyn.m).repeat(N, 1, 1)  # (N*C, L, m): the same at every step
+        # the score reads only the signals some target weighs; the others add exact zeros
+        weighed = [i for i in range(masks.shape[1]) if bool((masks[:, i] != 0).any())]
+        columns = [int(self.state_to_spec[i]) for i in weighed]
         q = history[:, k].repeat_interleave(n_tours, dim=0)
         controls = []
         for t in range(k, k + steps):
             advance(inside(q), t)
-            current = torch.from_numpy(stage_ids[rows, np.minimum(stage, length - 1)]).to(device)
-            goal, weight = points[current], masks[current]  # (N, ns)
-            future = dyn.rollout(q.repeat_interleave(C, 0), held)[:, 1:]  # (N*C, L, n)
-            spec_future = self._spec_states(future).reshape(N, C, self.lookahead, -1)
-            diff = (spec_future - goal[:, None, None]) ** 2  # broadcast: the same numbers as repeating
-            dist = (diff * weight[:, None, None]).sum(-1)  # (N, C, L)
+            current = stage_ids[rows, np.minimum(stage, length - 1)]
+            # rows with the same state and target get the same control (tours that share a target
+            # until their dwell times differ): each distinct row is scored once
+            if N >= DISTINCT_ROWS_FROM:
+                unique, inverse = _distinct_rows(q, current)
+                U = unique.shape[0]
+            else:
+                U = N
+            q_u = q[torch.from_numpy(unique).to(device)] if U < N else q
+            current_u = torch.from_numpy(current[unique] if U < N else current).to(device)
+            future = dyn.rollout(q_u.repeat_interleave(C, 0), held[: U * C]).reshape(U, C, L + 1, -1)
+            goal, weight = points[current_u][:, None, None], masks[current_u][:, None, None]  # (U, 1, 1, ns)
+            dist = None
+            for i, j in zip(weighed, columns):
+                term = (future[:, :, 1:, j] - goal[..., i]) ** 2 * weight[..., i]
+                dist = term if dist is None else dist + term
+            if dist is None:  # no target weighs a state: every control scores alike
+                dist = torch.zeros(U, C, L, dtype=dtype, device=device)
             score = dist.amin(-1) + 1e-3 * dist[..., 0]
             u = grid[score.argmin(-1)]
+            if U < N:
+                u = u[torch.from_numpy(inverse).to(device)]
             controls.append(u)
             q = dyn.step(q, u)
         return torch.stack(controls, dim=1).reshape(E, n_tours, steps, dyn.m)
+
+
+def _distinct_rows(q: torch.Tensor, label: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The first index of each distinct row of ``(q, label)`` (states compared bit for bit, so that
+    rows differing only in a signed zero stay apart) and, for every row, its distinct row's place
+    among them."""
+    values = q.detach().cpu().numpy()
+    bits = values.view(np.int64) if values.dtype == np.float64 and values.flags.c_contiguous else \
+        np.ascontiguousarray(values).view(np.uint8).reshape(values.shape[0], -1).astype(np.int64)
+    key = np.concatenate([bits, label[:, None].astype(np.int64)], axis=1)
+    _, first, inverse = np.unique(key, axis=0, return_index=True, return_inverse=True)
+    return first, inverse.reshape(-1)

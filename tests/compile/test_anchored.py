@@ -161,3 +161,19 @@ def test_the_first_anchor_alone_has_the_same_values_and_gradient() -> None:
     (got_grad,) = torch.autograd.grad(got.sum(), leaf)
     assert got.shape == (3,)
     assert torch.equal(got.detach(), want[:, 0]) and torch.equal(got_grad, want_grad)
+
+
+def test_products_in_blocks_of_rows_equal_one_product(monkeypatch) -> None:
+    """Leaf products go to matmul in blocks of rows (each small enough for the calling thread):
+    the blocks, their last one short, give one product's values."""
+    from stlc.compile import anchored
+
+    rng = np.random.default_rng(5)
+    a, b = rng.standard_normal((37, 21, 3)), rng.standard_normal((3, 12))
+    whole = np.empty((37, 21, 12))
+    anchored._matmul_rows(a, b, whole)
+    monkeypatch.setattr(anchored, "SMALL_PRODUCT", 5 * 21 * 3 * 12)  # blocks of 5 rows: 7 full, one of 2
+    blocks = np.full((37, 21, 12), np.nan)
+    anchored._matmul_rows(a, b, blocks)
+    np.testing.assert_allclose(blocks, a @ b, rtol=0, atol=1e-13)
+    np.testing.assert_allclose(whole, a @ b, rtol=0, atol=1e-13)

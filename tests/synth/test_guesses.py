@@ -4,10 +4,13 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import numpy as np
+import pytest
 import torch
 
 import stlc
-from stlc.synth.guesses import StateRobustness, goals_of, tours_of
+from stlc.synth import guesses
+from stlc.synth.guesses import StateRobustness, TourSteering, _distinct_rows, goals_of, tours_of
 from stlc.synth.runner import Synthesizer
 from stlc.synth.scenario import load_scenario
 
@@ -51,3 +54,38 @@ def test_state_robustness_of_a_box_is_the_standard_robustness() -> None:
     got = StateRobustness(spec.formula, ("x", "y"))(q)
     want = stlc.compile(spec, "standard")(q[:, None, :])
     assert torch.allclose(got, want, atol=1e-12)
+
+
+def _steering_histories(synth: Synthesizer, episodes: int, seed: int) -> torch.Tensor:
+    """States ``(E, K + 1, n)`` of real episodes (the CBF's detours, arrivals at every stage)."""
+    results, _ = synth.run(episodes, seed=seed, batch=episodes)
+    return torch.tensor(np.stack([r.states for r in results]), dtype=f64)
+
+
+@pytest.mark.parametrize("case", ["cs1", "cs2"])
+def test_steering_scores_each_distinct_row_once_with_the_same_controls(case: str, monkeypatch) -> None:
+    """Rows that share a state and a target are scored once: the guesses are bit for bit those of
+    scoring every row, at several steps of real episodes, and with the targets' rows stacked or not."""
+    synth = Synthesizer(CS1 if case == "cs1" else CS2, load_scenario(ROOT / "specs" / f"{case}.toml"))
+    steering = synth.planner.steering
+    history = _steering_histories(synth, 8, seed=11)
+    history = torch.cat([history, history[:2]])  # coinciding episodes: every row has a twin
+    for k in (0, 4, synth.K // 2):
+        steps = synth.planner.problem.steps(k)
+        fast = steering(history[:, : k + 1], k, steps)
+        monkeypatch.setattr(guesses, "DISTINCT_ROWS_FROM", 10**9)
+        monkeypatch.setattr(TourSteering, "_stacked_boxes", lambda self, dtype, device: None)
+        every_row = steering(history[:, : k + 1], k, steps)
+        monkeypatch.undo()
+        assert torch.equal(fast, every_row)
+        assert torch.equal(fast[-2:], fast[:2])
+
+
+def test_distinct_rows_compare_states_bit_for_bit() -> None:
+    q = torch.tensor([[0.0, 1.0], [-0.0, 1.0], [0.0, 1.0], [0.0, 1.0], [2.0, 3.0]], dtype=f64)
+    label = np.array([0, 0, 0, 1, 0])
+    first, inverse = _distinct_rows(q, label)
+    assert len(first) == 4  # the signed zero and the other label keep their rows apart
+    assert torch.equal(q[torch.from_numpy(first)][torch.from_numpy(inverse)], q)
+    assert (label[first][inverse] == label).all()
+    assert sorted(inverse[[0, 2]].tolist()) == [inverse[0]] * 2 and len(set(inverse[[0, 1, 3, 4]].tolist())) == 4
