@@ -42,6 +42,9 @@ SATISFIED, VIOLATED, UNDECIDED = "satisfied", "violated", "undecided"
 #: The most memory a prefix monitor's sample buffer may take (it keeps ``horizon + 1`` samples).
 PREFIX_MEMORY_LIMIT = 1 << 30
 
+#: ``PrefixMonitor.intervals`` bounds this many trace elements (prefixes x samples x signals) per pass.
+INTERVAL_BLOCK_ELEMENTS = 1 << 22
+
 
 class Verdict(NamedTuple):
     """The state of one stream after sample ``t`` (a named tuple: cheap to make per sample).
@@ -237,6 +240,48 @@ class PrefixMonitor(_Monitor):
         else:
             lower, upper = self._final
         return self._result(lower, upper)
+
+    def intervals(self, trace: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The interval after every sample of whole traces ``(B, T, n)`` (``T`` at least ``horizon +
+        1``), as ``update`` would give them sample by sample from a reset, in one vectorised pass:
+        lower and upper bounds ``(B, T)`` and verdict codes ``(B, T)`` (1 satisfied, -1 violated,
+        0 undecided). A recorder that keeps every step's interval calls this once per batch instead
+        of the monitor once per step. The monitor's own state is left as it was."""
+        if self.unbounded:
+            raise ValueError(f"spec '{self.spec.name}' has an unbounded future operator: its intervals depend on "
+                             "the trace's end; feed the samples to update() and call finish()")
+        values = np.asarray(_to_numpy(trace), dtype=np.float64)
+        if values.ndim != 3 or values.shape[2] != self._n or values.shape[1] < self.horizon + 1:
+            raise trace_error(f"expected traces (batch, at least {self.horizon + 1} samples, {self._n} signals: "
+                              f"{', '.join(self.signal_names)}), got shape {values.shape}")
+        used = [self._offline.signal_index[s] for s in self._offline.used]
+        bad = ~np.isfinite(values[..., used])
+        if bad.any():
+            where = np.argwhere(bad)
+            b, k, j = (int(i) for i in where[np.argmin(where[:, 1])])  # the earliest sample
+            raise trace_error(f"sample {k} of stream {b}: signal '{self._offline.used[j]}' is {values[b, k, used[j]]}")
+        B, T, H = values.shape[0], values.shape[1], self.horizon
+        x = torch.as_tensor(values[:, : H + 1], dtype=self._dtype, device=self._device)
+        lower, upper = np.empty((B, T)), np.empty((B, T))
+        with torch.no_grad():
+            final = self._exact(x).cpu().numpy()  # (B,): every sample in, the offline value
+            # the prefixes of 1 .. H samples, a row each, in blocks of rows of bounded memory
+            per_block = max(1, INTERVAL_BLOCK_ELEMENTS // max(1, (H + 1) * self._n * B))
+            for start in range(0, H, per_block):
+                ks = list(range(start, min(H, start + per_block)))
+                rows = x.repeat(len(ks), 1, 1)  # (len(ks) * B, H + 1, n): prefix k's rows together
+                known = torch.tensor(ks, device=self._device).repeat_interleave(B) + 1
+                bounds = self._interval.bounds(rows, known).cpu().numpy().reshape(2, len(ks), B)
+                lower[:, ks], upper[:, ks] = bounds[0].T, bounds[1].T
+        lower[:, H:] = final[:, None]
+        upper[:, H:] = final[:, None]
+        if self.semantics == "standard":
+            nan = np.isnan(lower) | np.isnan(upper)
+            if nan.any():
+                raise _undefined(int(np.argwhere(nan)[:, 1].min()))
+        codes = np.where(lower > 0, 1, np.where(upper < 0, -1, 0))
+        codes[:, H:] = np.where(lower[:, H:] > 0, 1, -1)
+        return lower, upper, codes
 
     def _check_defined(self, lower: np.ndarray, upper: np.ndarray) -> None:
         """Under max/min a NaN bound comes only from an undefined predicate: an error naming the

@@ -34,9 +34,10 @@ class IntervalRobustness(Robustness):
                 lo, hi = lo / scale, hi / scale
             self._bounds[id(p)] = (lo, hi)
 
-    def bounds(self, x: torch.Tensor, known: int) -> torch.Tensor:
+    def bounds(self, x: torch.Tensor, known: int | torch.Tensor) -> torch.Tensor:
         """``(2, batch)``: lower and upper bounds of the robustness at time 0 of ``x`` ``(batch,
-        horizon + 1, n)``, of which the first ``known`` samples are real. For a spec with an
+        horizon + 1, n)``, of which the first ``known`` samples are real (a number, or one per
+        trace: a tensor ``(batch,)``, which bounds many prefixes in one pass). For a spec with an
         unbounded future operator, ``x`` is the samples so far and ``horizon + 1 + past_lag``
         unknown ones after them: under max/min, more unknown samples within the same bounds change
         nothing."""
@@ -47,7 +48,8 @@ class IntervalRobustness(Robustness):
     def predicate_values(self, node: ast.Predicate, x: torch.Tensor) -> torch.Tensor:
         value = super().predicate_values(node, x)
         lo, hi = self._bounds[id(node)]
-        known = torch.arange(x.shape[2], device=x.device) < self.known
+        times = torch.arange(x.shape[2], device=x.device)
+        known = times < self.known if not isinstance(self.known, torch.Tensor) else times < self.known[:, None]
         lower = torch.where(known, value, torch.full_like(value, lo))
         upper = torch.where(known, value, torch.full_like(value, hi))
         return torch.stack([lower, upper])

@@ -156,20 +156,17 @@ class EpisodeBatch:
         self.reference_seconds: list[float] = []
         self.cbf_seconds: list[float] = []
         self.control_seconds = 0.0  # what the controller costs: solves, filter, steps (not the monitor)
-        self._monitor = synth.monitors.get(E)  # compiled once per batch size, reset for each batch
-        if self._monitor is None:
-            self._monitor = synth.monitors[E] = PrefixMonitor(synth.spec, synth.scenario.semantics, batch=E)
-        self._monitor.reset()
-        self.intervals: list[list[tuple[float, float, str]]] = [[] for _ in range(E)]
-        # a spec on inputs sees sample k once its control u_k is applied (the last sample holds u_{K-1})
-        self._deferred = synth.reads_controls
-        if not self._deferred:
-            self._observe(0)
+        if synth.monitor is None:  # compiled once, for every batch
+            synth.monitor = PrefixMonitor(synth.spec, synth.scenario.semantics, batch=1, backend="torch")
 
-    def _observe(self, k: int, u: torch.Tensor | None = None) -> None:
-        v = self._monitor.update(self.synth.to_spec(self.states[:, k], u).cpu())
-        for e, out in enumerate(self.intervals):
-            out.append((float(v.lower[e]), float(v.upper[e]), v.verdict[e]))
+    def intervals(self, trace: torch.Tensor) -> list[list[tuple[float, float, str]]]:
+        """The prefix monitor's interval and verdict after every sample of each episode's trace (a
+        spec on inputs sees sample k with its control u_k; the last sample holds u_{K-1}): what a
+        monitor fed step by step would say, computed once for the batch at its end."""
+        lower, upper, codes = self.synth.monitor.intervals(trace.cpu())
+        names = {1: "satisfied", -1: "violated", 0: "undecided"}
+        return [[(lo, hi, names[c]) for lo, hi, c in zip(lower[e].tolist(), upper[e].tolist(), codes[e].tolist())]
+                for e in range(trace.shape[0])]
 
     def safe_control(self, q: torch.Tensor, u_ref: torch.Tensor) -> tuple[torch.Tensor, Any, Any]:
         """The control to apply at states ``q`` for ``u_ref``: the CBF filter's, with its changed and
@@ -192,8 +189,6 @@ class EpisodeBatch:
         if changed is not None:
             self._changed[:, k], self._feasible[:, k] = changed, feasible
         t2 = time.perf_counter()
-        if self._deferred:
-            self._observe(k, u)
         with torch.no_grad():
             nxt = dyn.step(self.states[:, k], u) + self.w[:, k]
         if self._views is not None:  # CPU: numpy views of the same memory, without torch's indexing overhead
@@ -204,10 +199,6 @@ class EpisodeBatch:
         self.control_seconds += time.perf_counter() - t0
         self.reference_seconds.append((t1 - t0) / E)
         self.cbf_seconds.append((t2 - t1) / E)
-        if not self._deferred:
-            self._observe(k + 1)
-        elif k + 1 == self.synth.K:
-            self._observe(k + 1, u)
 
     def results(self) -> list[EpisodeResult]:
         """One ``EpisodeResult`` per episode: robustness of the executed trajectory, safety, timings."""
@@ -215,6 +206,7 @@ class EpisodeBatch:
         with torch.no_grad():
             trace = synth.to_spec(self.states, self.applied)
             rob = {s: f(trace).cpu().numpy() for s, f in synth.final.items()}
+            intervals = self.intervals(trace)
             b_values = (self.barrier(self.states, None).cpu().numpy() if self.barrier is not None
                         else np.zeros((E, K + 1, 0)))
         sem = synth.scenario.semantics if synth.scenario.semantics in rob else "standard"
@@ -228,7 +220,7 @@ class EpisodeBatch:
                 obstacles=[{"center": [float(c[0]), float(c[1])], "radius": float(r)}
                            for c, r in self.draws[e].obstacles],
                 robustness={s: float(v[e]) for s, v in rob.items()}, planned_robustness=self.planned[e].numpy(),
-                rescues=int(self.rescues[e]), monitor=self.intervals[e], safe=bool((b_values[e] > 0).all()),
+                rescues=int(self.rescues[e]), monitor=intervals[e], safe=bool((b_values[e] > 0).all()),
                 satisfied=bool(rob[sem][e] > 0), reference_seconds=list(self.reference_seconds),
                 cbf_seconds=list(self.cbf_seconds), episode_seconds=self.control_seconds / E,
                 handovers=None if self.handovers is None else self.handovers[e].numpy(),
@@ -264,7 +256,7 @@ class Synthesizer:
         n_barriers = len(self.barrier_names)
         self.cbf = (CbfFilter(self.dynamics, alpha=scenario.alpha, weights=scenario.weights) if n_barriers else None)
         self.final = {s: self._reported(s) for s in REPORTED_SEMANTICS}
-        self.monitors: dict[int, Any] = {}  # prefix monitors by batch size (EpisodeBatch)
+        self.monitor: Any = None  # the prefix monitor whose intervals every episode records (EpisodeBatch)
 
     def _reported(self, semantics: str):
         """A semantics the episodes are scored in; its warnings (AGM's predicate ranges) only when it

@@ -352,3 +352,46 @@ def test_unbounded_past_operators_with_a_lower_bound_in_every_monitor(formula, s
     for k in range(h + 1):
         a, b = fast.update(trace[0, k].tolist()), slow.update(trace[0, k].tolist())
         assert (a.lower, a.upper, a.verdict) == (b.lower, b.upper, b.verdict), (formula, k, a, b)
+
+
+@settings(max_examples=200, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(formulas, st.sampled_from(SEMANTICS), st.integers(0, 2**32 - 1), st.integers(0, 3), st.booleans())
+def test_intervals_of_whole_traces_are_the_sample_by_sample_ones(formula, semantics, seed, extra, blocks) -> None:
+    """``PrefixMonitor.intervals`` (every prefix in one pass, in blocks of rows or not) gives the
+    intervals and verdicts of ``update`` fed sample by sample, bit for bit under max/min and AGM,
+    samples outside the declared ranges and after the horizon included."""
+    import stlc.monitor as monitors
+
+    spec = loads(HEADER + f"spec s = {formula}").spec()
+    h = horizon(spec.formula)
+    trace = np.random.default_rng(seed).uniform(-1.5, 1.5, size=(3, h + 1 + extra, 3))
+    mon = monitor(spec, semantics, "prefix", batch=3)
+    limit = monitors.INTERVAL_BLOCK_ELEMENTS
+    monitors.INTERVAL_BLOCK_ELEMENTS = 2 * 3 * (h + 1) * 3 if blocks else limit  # two prefixes a block
+    try:
+        lower, upper, codes = mon.intervals(trace)
+    finally:
+        monitors.INTERVAL_BLOCK_ELEMENTS = limit
+    names = {1: "satisfied", -1: "violated", 0: "undecided"}
+    # smooth: torch's logsumexp rounds in the last bit by the batch's shape (seen: 1e-17)
+    tolerance = 1e-12 if semantics == "smooth" else 0.0
+    for k in range(trace.shape[1]):
+        v = mon.update(trace[:, k])
+        for got, want in ((v.lower.numpy(), lower[:, k]), (v.upper.numpy(), upper[:, k])):
+            assert np.allclose(got, want, rtol=0, atol=tolerance, equal_nan=True), (formula, k, got, want)
+        clear = (np.abs(lower[:, k]) > tolerance) & (np.abs(upper[:, k]) > tolerance)
+        assert [names[c] for c in codes[clear, k]] == [x for x, ok in zip(v.verdict, clear) if ok], (formula, k)
+
+
+def test_intervals_refuse_bad_traces_clearly() -> None:
+    spec = loads(HEADER + "spec s = always[0, 3] x > 0").spec()
+    mon = monitor(spec, "standard", "prefix", batch=2)
+    trace = np.zeros((2, 4, 3))
+    trace[1, 2, 0] = np.nan
+    with pytest.raises(StlTraceError, match="sample 2 of stream 1: signal 'x' is nan"):
+        mon.intervals(trace)
+    with pytest.raises(StlTraceError, match="at least 4 samples"):
+        mon.intervals(np.zeros((2, 3, 3)))
+    unbounded = monitor(loads(HEADER + "spec s = always x > 0").spec(), "standard", "prefix", batch=2)
+    with pytest.raises(ValueError, match="unbounded"):
+        unbounded.intervals(np.zeros((2, 4, 3)))
