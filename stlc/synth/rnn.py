@@ -305,11 +305,17 @@ class RnnController:
         self.guard = guard
         self.margin = float(margin)
 
+    #: Steps whose states are what the last look-ahead predicted replay its controls, filter
+    #: results, next states and network states (the same computation on the same numbers) instead
+    #: of running the network, the filter and the model again; False recomputes them (for tests).
+    replay = True
+
     def run_batch(self, indices: list[int], seed: int):
         """Episodes ``indices`` (draws of ``synth`` for ``seed``) under the RNN+CBF controller.
 
         ``reference_seconds`` of the results are the network's time per step (with the guard: the
-        look-ahead and any re-plan too).
+        look-ahead and any re-plan too; a replayed step's filter ran in the look-ahead, and its
+        time is counted there).
         """
         from .runner import EpisodeBatch
 
@@ -319,75 +325,106 @@ class RnnController:
             batch.handovers = torch.zeros(len(indices), K, dtype=torch.bool)
             batch.predicted = torch.full((len(indices), K), math.nan, dtype=torch.float64)
         steps = _Steps(self.policy, one=len(indices) == 1)
-        forecast = None  # the last look-ahead: its states (E, K + 1, n) and robustness (E,)
+        forecast: _Forecast | None = None  # the last look-ahead
         for k in range(K):
             t0 = time.perf_counter()
+            if self.guard and self.replay and forecast is not None and forecast.holds(batch, k, self.margin):
+                j = k - forecast.k
+                steps = forecast.steps[j - 1]
+                batch.predicted[:, k] = forecast.robustness.cpu().double()
+                batch.step(k, forecast.controls[:, j], t0, time.perf_counter(), safe=forecast.safe[j],
+                           nominal=forecast.states[:, k + 1])
+                continue
             u_ref = steps(batch.states[:, k])
+            safe = None
             if self.guard:
-                u_ref, forecast = self._guarded(batch, k, u_ref, steps, forecast)
-            batch.step(k, u_ref, t0, time.perf_counter())
+                u_ref, forecast, safe = self._guarded(batch, k, u_ref, steps, forecast)
+            batch.step(k, u_ref, t0, time.perf_counter(), safe=safe if self.replay else None)
         return batch.results()
 
-    def lookahead(self, batch, k: int, u_first: torch.Tensor, steps: _Steps
-                  ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    def lookahead(self, batch, k: int, u_first: torch.Tensor, steps: _Steps) -> "_Forecast":
         """The RNN+CBF loop rolled out from step ``k`` (first control ``u_first``; ``steps``, the
         policy after reading ``q_k``, is copied, not advanced) on the nominal model: its robustness
-        on the whole trajectory ``(E,)``, its reference controls ``(E, K - k, m)`` and its states
-        ``(E, K + 1, n)``. Each step is filtered and stepped exactly as ``EpisodeBatch.step`` does."""
+        on the whole trajectory ``(E,)``, its reference controls, filter results, network states
+        and states ``(E, K + 1, n)``. Each step is filtered and stepped exactly as
+        ``EpisodeBatch.step`` does."""
         synth, dyn, K = self.synth, self.synth.dynamics, self.synth.K
         steps = steps.copy()
+        after: list[_Steps] = []
         with torch.no_grad():
             states = batch.states.clone()
             view = states.numpy() if states.device.type == "cpu" else None  # writes without torch's indexing
-            controls, applied = [], []
+            controls, safe = [], []
             u = u_first
             for j in range(k, K):
                 q = states[:, j]
                 if j > k:
                     u = steps(q)
+                    after.append(steps.copy())
                 controls.append(u)
-                applied.append(batch.safe_control(q, u)[0])
-                nxt = dyn.step(q, applied[-1])
+                safe.append(batch.safe_control(q, u))
+                nxt = dyn.step(q, safe[-1][0])
                 if view is not None:
                     view[:, j + 1] = nxt.numpy()
                 else:
                     states[:, j + 1] = nxt
             semantics = synth.scenario.semantics if synth.scenario.semantics in synth.final else "standard"
-            executed = (torch.cat([batch.applied[:, :k], torch.stack(applied, dim=1).to(batch.applied)], dim=1)
-                        if synth.reads_controls else None)
+            executed = (torch.cat([batch.applied[:, :k], torch.stack([a for a, _, _ in safe], dim=1).to(batch.applied)],
+                                  dim=1) if synth.reads_controls else None)
             robustness = synth.final[semantics](synth.to_spec(states, executed))
-        return robustness, torch.stack(controls, dim=1), states
+        return _Forecast(k, states, robustness, torch.stack(controls, dim=1), safe, after)
 
-    def _guarded(self, batch, k: int, u_rnn: torch.Tensor, steps: _Steps, forecast):
+    def _guarded(self, batch, k: int, u_rnn: torch.Tensor, steps: _Steps, forecast: "_Forecast | None"):
         """The reference control of step ``k`` (the RNN's, or the planner's where the look-ahead
-        fails) and the look-ahead it was decided on.
+        fails), the look-ahead it was decided on, and the filter's result for that control where
+        the look-ahead already has it (else None).
 
         When every state so far is exactly what the last look-ahead predicted (no disturbance, no
         hand-over since), the look-ahead from here is that same computation (the same network state,
         filter and model on the same numbers), so its result is reused instead of rolled out again.
         """
         synth = self.synth
-        if forecast is not None and torch.equal(forecast[0][:, : k + 1], batch.states[:, : k + 1]):
-            predicted = forecast[1]
-            risky = (predicted <= self.margin).nonzero().squeeze(-1)
+        if forecast is not None and torch.equal(forecast.states[:, : k + 1], batch.states[:, : k + 1]):
+            risky = (forecast.robustness <= self.margin).nonzero().squeeze(-1)
             if risky.numel() == 0:
-                batch.predicted[:, k] = predicted.cpu().double()
-                return u_rnn, forecast
-        predicted, rollout, states = self.lookahead(batch, k, u_rnn, steps)
-        forecast = (states, predicted)
+                batch.predicted[:, k] = forecast.robustness.cpu().double()
+                return u_rnn, forecast, forecast.safe[k - forecast.k]
+        forecast = self.lookahead(batch, k, u_rnn, steps)
+        predicted = forecast.robustness
         batch.predicted[:, k] = predicted.cpu().double()
         risky = (predicted <= self.margin).nonzero().squeeze(-1)
         if risky.numel() == 0:
-            return u_rnn, forecast
+            return u_rnn, forecast, forecast.safe[0]
         rows = risky.tolist()
         planner = synth.planner
-        warm = _fit(rollout[risky], planner.problem.steps(k)) if hasattr(planner, "problem") else None
+        warm = _fit(forecast.controls[risky], planner.problem.steps(k)) if hasattr(planner, "problem") else None
         plan = synth.plan(batch.states[risky, : k + 1], k, warm, [batch.draws[r] for r in rows], batch.applied[risky])
         u = u_rnn.clone()
         u[risky] = plan.controls[:, 0].to(u)
         batch.handovers[risky.cpu(), k] = True
         batch.planned[risky.cpu(), k] = plan.robustness.cpu().to(batch.planned.dtype)
-        return u, forecast
+        return u, forecast, None
+
+
+@dataclass
+class _Forecast:
+    """A look-ahead from step ``k``: the nominal states ``(E, K + 1, n)``, the whole trajectory's
+    robustness ``(E,)``, and per step ``j >= k`` the reference controls ``controls[:, j - k]``, the
+    filter's ``safe[j - k]`` (applied control, changed, feasible) and, for ``j > k``, the network
+    after reading ``q_j`` (``steps[j - k - 1]``)."""
+
+    k: int
+    states: torch.Tensor
+    robustness: torch.Tensor
+    controls: torch.Tensor
+    safe: list
+    steps: list
+
+    def holds(self, batch, k: int, margin: float) -> bool:
+        """Whether step ``k`` is this look-ahead's own step: every state so far as it predicted, and
+        no episode's prediction at or below ``margin`` (which the guard would act on)."""
+        return (k > self.k and torch.equal(self.states[:, : k + 1], batch.states[:, : k + 1])
+                and not bool((self.robustness <= margin).any()))
 
 
 def _fit(controls: torch.Tensor, steps: int) -> torch.Tensor:

@@ -182,15 +182,19 @@ class EpisodeBatch:
         res = synth.cbf(q, u_ref, self.barrier)
         return res.control.detach(), res.changed.cpu().numpy(), res.feasible.cpu().numpy()
 
-    def step(self, k: int, u_ref: torch.Tensor, t0: float, t1: float) -> None:
-        """Filter ``u_ref`` (made between ``t0`` and ``t1``), apply it, step; record everything."""
+    def step(self, k: int, u_ref: torch.Tensor, t0: float, t1: float, safe: tuple | None = None,
+             nominal: torch.Tensor | None = None) -> None:
+        """Filter ``u_ref`` (made between ``t0`` and ``t1``), apply it, step; record everything.
+        ``safe``: the filter's result for ``u_ref`` at this state where the caller already has it
+        (``safe_control``'s three values), and ``nominal``: the model's next state under it (before
+        the disturbance), where known (a look-ahead computed both), else None."""
         dyn, E = self.synth.dynamics, len(self.indices)
-        u, changed, feasible = self.safe_control(self.states[:, k], u_ref)
+        u, changed, feasible = self.safe_control(self.states[:, k], u_ref) if safe is None else safe
         if changed is not None:
             self._changed[:, k], self._feasible[:, k] = changed, feasible
         t2 = time.perf_counter()
         with torch.no_grad():
-            nxt = dyn.step(self.states[:, k], u) + self.w[:, k]
+            nxt = (dyn.step(self.states[:, k], u) if nominal is None else nominal) + self.w[:, k]
         if self._views is not None:  # CPU: numpy views of the same memory, without torch's indexing overhead
             reference, applied, states = self._views
             reference[:, k], applied[:, k], states[:, k + 1] = u_ref.detach().numpy(), u.detach().numpy(), nxt.numpy()

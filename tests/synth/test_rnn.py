@@ -111,13 +111,16 @@ def test_the_guard_scores_a_spec_on_inputs_with_the_applied_controls(tmp_path: P
 
 
 def test_the_guards_reused_lookahead_is_the_one_it_would_compute() -> None:
-    """While the states are what the last look-ahead predicted, the guard reuses it; with the reuse
-    switched off every result is the same, bit for bit."""
+    """While the states are what the last look-ahead predicted, the guard reuses it and replays its
+    controls, filter results and network states; with both switched off every result is the same,
+    bit for bit."""
     synth = Synthesizer(stlc.load(CS1), load_scenario(CS1.with_suffix(".toml")))
     torch.manual_seed(0)
     policy = LstmPolicy(3, 2, synth.dynamics.u_low, synth.dynamics.u_high, np.full(3, 5.0), np.full(3, 3.0), 8, 1, 0.0)
 
     class Recomputing(RnnController):
+        replay = False  # every step's network and filter run again
+
         def _guarded(self, batch, k, u_rnn, hidden, forecast):
             return super()._guarded(batch, k, u_rnn, hidden, None)
 
@@ -126,5 +129,7 @@ def test_the_guards_reused_lookahead_is_the_one_it_would_compute() -> None:
         fresh = Recomputing(policy, synth, guard=True).run_batch(indices, seed=2)
         for a, b in zip(reused, fresh):
             assert np.array_equal(a.states, b.states) and np.array_equal(a.handovers, b.handovers)
-            assert np.array_equal(a.predicted, b.predicted)
+            assert np.array_equal(a.predicted, b.predicted) and np.array_equal(a.applied, b.applied)
+            assert np.array_equal(a.reference, b.reference) and np.array_equal(a.cbf_changed, b.cbf_changed)
+            assert np.array_equal(a.cbf_feasible, b.cbf_feasible) and a.monitor == b.monitor
         assert not all(a.handovers.all() for a in reused)  # some steps were the network's: the reuse was exercised
