@@ -129,6 +129,7 @@ class FloatBarriers:
         self.circles, self.sign, self.position = circles, sign, position
         self.gradients, self.margin = gradients, margin
         self.parent, self.row = parent, row
+        self._last_failed: int | None = None  # the barrier ``safe`` found violated last
 
     def __len__(self) -> int:
         return len(self.circles) + len(self.gradients)
@@ -139,6 +140,30 @@ class FloatBarriers:
         out = [sign * ((x - xo) * (x - xo) + (y - yo) * (y - yo) - r2) - margin for xo, yo, r2 in self.circles]
         out.extend(g(q)[0] - margin for g in self.gradients)
         return out
+
+    def safe(self, q: Sequence[float], need: Sequence[float]) -> bool:
+        """Whether every barrier value at ``q`` is at least its ``need`` (``values(q) >= need``
+        throughout), stopping at the first that is not, and trying first the one that failed last
+        time (a filter's candidates tend to fail on the same obstacle)."""
+        ix, iy = self.position
+        x, y, sign, margin = q[ix], q[iy], self.sign, self.margin
+        circles, first = self.circles, self._last_failed
+        if first is not None:
+            if first < len(circles):
+                xo, yo, r2 = circles[first]
+                if not sign * ((x - xo) * (x - xo) + (y - yo) * (y - yo) - r2) - margin >= need[first]:
+                    return False
+            elif not self.gradients[first - len(circles)](q)[0] - margin >= need[first]:
+                return False
+        for i, (xo, yo, r2) in enumerate(circles):
+            if not sign * ((x - xo) * (x - xo) + (y - yo) * (y - yo) - r2) - margin >= need[i]:
+                self._last_failed = i
+                return False
+        for j, g in enumerate(self.gradients):
+            if not g(q)[0] - margin >= need[len(circles) + j]:
+                self._last_failed = len(circles) + j
+                return False
+        return True
 
     def with_gradients(self, q: Sequence[float]) -> tuple[list[float], list[list[float]]]:
         """Values ``(L,)`` and gradients in the state, ``L`` rows of ``n``."""
@@ -403,7 +428,8 @@ class CbfFilter:
         # with steps cut back so that the iterates stay safe and get no costlier. The answer is
         # never costlier than a safe point of the lattice.
         cost = lambda v: sum(wi * (a - t) ** 2 for wi, a, t in zip(self.weights, v, u_ref))  # noqa: E731
-        safe = lambda v: all(b >= n for b, n in zip(barriers.values(step(q, v)[0]), need))  # noqa: E731
+        after = dyn.float_next or (lambda q, v: step(q, v)[0])
+        safe = lambda v: barriers.safe(after(q, v), need)  # noqa: E731
         u, iterations = self._float_sqp(q, u_clip, u_ref, need, barriers, False)
         best, best_cost = (u, cost(u)) if safe(u) else (None, math.inf)
         for _, point in self._coarse_cheaper(u_ref, best_cost):
@@ -437,6 +463,7 @@ class CbfFilter:
         """SQP on floats from ``u`` (``_sqp`` for one robot): the last iterate and the count."""
         dyn = self.dynamics
         step, m, lo, hi, w = dyn.float_step, dyn.m, dyn.u_low, dyn.u_high, self.weights
+        after = dyn.float_next or (lambda q, v: step(q, v)[0])
         margin = [1e-9 * (1.0 + abs(n)) for n in need]
         box_G = [[1.0 if i == j else 0.0 for j in range(m)] for i in range(m)]
         box_G += [[-v for v in row] for row in box_G]
@@ -457,8 +484,7 @@ class CbfFilter:
                 base_cost, accepted = cost(u) + 1e-15, None
                 for f in self._fractions:
                     trial = [a + f * (b - a) for a, b in zip(u, u_new)]
-                    if cost(trial) <= base_cost and all(
-                            b >= n for b, n in zip(barriers.values(step(q, trial)[0]), need)):
+                    if cost(trial) <= base_cost and barriers.safe(after(q, trial), need):
                         accepted = trial
                         break
                 if accepted is None:

@@ -59,6 +59,10 @@ class Dynamics:
     dt: float = 1.0
     description: str = ""
     float_step: FloatStepFn | None = field(default=None, repr=False, compare=False)
+    #: ``(q, u) -> q'`` on floats without the Jacobian, the same numbers as ``float_step``'s first
+    #: value (the filter's safety tests need no Jacobian); None: ``float_step`` serves.
+    float_next: Callable[[Sequence[float], Sequence[float]], list[float]] | None = field(
+        default=None, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         m = len(self.control_names)
@@ -160,6 +164,15 @@ def _unicycle_float_step(q: Sequence[float], u: Sequence[float]) -> tuple[list[f
     return nxt, jac
 
 
+def _unicycle_float_next(q: Sequence[float], u: Sequence[float]) -> list[float]:
+    """``_unicycle_float_step``'s next state alone: the same operations, so the same numbers."""
+    x, y, theta = q
+    v, omega = u
+    h = 0.5 * omega
+    s = 1.0 if h == 0.0 else math.sin(h) / h
+    return [x + v * math.cos(theta + h) * s, y + v * math.sin(theta + h) * s, theta + omega]
+
+
 def unicycle(v: tuple[float, float] = (0.0, 1.0), omega: tuple[float, float] = (-0.5, 0.5),
              dt: float = 1.0) -> Dynamics:
     """Case study 1's unicycle, ``q = (x, y, theta)``, ``u = (v, omega)``, time step ``dt`` (1 there;
@@ -168,7 +181,8 @@ def unicycle(v: tuple[float, float] = (0.0, 1.0), omega: tuple[float, float] = (
     description = "x' = x + v/w (sin(th + w) - sin th), y' = y + v/w (cos th - cos(th + w)), th' = th + w"
     if dt == 1.0:
         return Dynamics("unicycle", ("x", "y", "theta"), ("v", "omega"), (v[0], omega[0]), (v[1], omega[1]),
-                        _unicycle_step, _unicycle_rollout, float_step=_unicycle_float_step, description=description)
+                        _unicycle_step, _unicycle_rollout, float_step=_unicycle_float_step,
+                        float_next=_unicycle_float_next, description=description)
     h = float(dt)
 
     def float_step(q: Sequence[float], u: Sequence[float]) -> tuple[list[float], list[list[float]]]:
@@ -177,7 +191,7 @@ def unicycle(v: tuple[float, float] = (0.0, 1.0), omega: tuple[float, float] = (
 
     return Dynamics("unicycle", ("x", "y", "theta"), ("v", "omega"), (v[0], omega[0]), (v[1], omega[1]),
                     lambda q, u: _unicycle_step(q, h * u), lambda q0, u: _unicycle_rollout(q0, h * u), dt=h,
-                    float_step=float_step,
+                    float_step=float_step, float_next=lambda q, u: _unicycle_float_next(q, (h * u[0], h * u[1])),
                     description=f"{description}, with v dt and w dt for v and w (dt = {h:g})")
 
 

@@ -231,3 +231,20 @@ def test_float_barriers_are_the_torch_barriers_with_autograd_gradients() -> None
             for i, g in enumerate(grads):
                 (auto,) = torch.autograd.grad(want[i], q, retain_graph=True)
                 assert g == pytest.approx(auto.tolist(), rel=1e-12, abs=1e-12)
+
+
+def test_the_float_safety_test_is_every_value_at_least_its_need() -> None:
+    """``FloatBarriers.safe`` (early exit, the last violated barrier first) says what comparing every
+    value with its need says, for circles and expression barriers, whichever failed before."""
+    specs = Path(__file__).resolve().parents[2] / "specs"
+    rng = np.random.default_rng(4)
+    for name in ("cs1", "cs2"):
+        synth = Synthesizer(stlc.load(specs / f"{name}.stl"), load_scenario(specs / f"{name}.toml"))
+        barriers = synth.barrier_fn([synth.draw(i, 5) for i in range(3)])
+        for row in range(3):
+            floats = barriers.floats(row)
+            for _ in range(300):
+                q = rng.uniform(0, 10 if name == "cs1" else 3, synth.dynamics.n).tolist()
+                need = rng.uniform(-2, 2, len(floats)).tolist()
+                want = all(v >= n for v, n in zip(floats.values(q), need))
+                assert floats.safe(q, need) == want

@@ -127,7 +127,13 @@ def test_the_float_step_is_the_step_and_its_jacobian_is_autograds(make, seed) ->
     if dyn.name == "unicycle" and seed % 2:
         u[1] = rng.choice([0.0, 1e-7, -3e-4, 0.0099, 0.0101])  # the small-angle series and its seam
     nxt, jac = dyn.float_step(q.tolist(), u.tolist())
+    if dyn.float_next is not None:  # the next state alone: the same numbers, bit for bit
+        assert dyn.float_next(q.tolist(), u.tolist()) == nxt
+        slow = unicycle(dt=0.25)
+        assert slow.float_next(q.tolist(), u.tolist()) == slow.float_step(q.tolist(), u.tolist())[0]
     qt, ut = torch.tensor(q)[None], torch.tensor(u)
     assert np.allclose(nxt, dyn.step(qt, ut[None])[0].numpy(), rtol=0, atol=1e-14)
     want = torch.autograd.functional.jacobian(lambda v: dyn.step(qt, v[None])[0], ut).numpy()
-    assert np.allclose(jac, want, rtol=1e-9, atol=1e-10)  # torch's sinc gradient is the less exact near 0
+    # torch's sinc gradient is the less exact near 0: (cos(pi x) - sinc(x)) / x cancels (seen: 3.2e-10 at
+    # omega = 1e-7, v = 0.84)
+    assert np.allclose(jac, want, rtol=1e-9, atol=1e-9)
