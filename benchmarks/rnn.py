@@ -3,7 +3,7 @@
     python benchmarks/rnn.py [--out DIR] [--cases cs1,cs2] [--tests 1000] [--workers 2]
 
 Per case study: `stlc dataset` (500 trajectories for cs1, 1000 for cs2, as the paper), `stlc train`
-(300 epochs; with consistent demonstrations and 5 DAgger rounds, and again with plain imitation as
+(300 epochs; with consistent demonstrations and the default DAgger rounds, and again with plain imitation as
 the paper), `stlc eval` on 1000 random tests (with the direct solution and, for our model, the
 monitor-guarded controller on the same tests). For cs1
 also the authors' published dataset (`shared/reference-data/`), imported and trained on with our
@@ -23,6 +23,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from stlc.record import Recorder  # noqa: E402
+from stlc.synth.config import DAGGER_ROUNDS  # noqa: E402
 from stlc.synth import (DatasetJob, EvalJob, ImportJob, SynthConfig, TrainJob, evaluate_model,  # noqa: E402
                         import_dataset, make_dataset, train_model)
 AUTHORS = ROOT.parent / "shared" / "reference-data"
@@ -33,9 +34,10 @@ PAPER = {"cs1": {"success": "99.5 %", "robustness": "0.0425 (dataset 0.0423)", "
 
 
 def train(dataset: Path, model: Path, workers: int, plain: bool = False) -> dict:
-    """``stlc train``: ours (consistent subset, 5 DAgger rounds) or plain imitation, as the paper."""
-    job = TrainJob(str(dataset), str(model), consistent=not plain, dagger_rounds=0 if plain else 5, workers=workers,
-                   force=True)
+    """``stlc train``: ours (consistent subset, the default DAgger rounds, the stage kept by closed-loop
+    validation) or plain imitation, as the paper."""
+    job = TrainJob(str(dataset), str(model), consistent=not plain, dagger_rounds=0 if plain else DAGGER_ROUNDS,
+                   workers=workers, force=True)
     return train_model(job).to_json()
 
 
@@ -83,7 +85,7 @@ def main() -> None:
         ds = make_dataset(DatasetJob(config, str(d / "dataset"), n, workers=args.workers)).to_json()
         tr = train(d / "dataset", d / "model.pt", args.workers)
         ev = evaluate(d / "model.pt", d / "eval", args.tests)
-        lines.append(row(case, "ours: consistent + 5 DAgger rounds", ds, tr, ev))
+        lines.append(row(case, f"ours: consistent + {DAGGER_ROUNDS} DAgger rounds", ds, tr, ev))
         print(lines[-1], flush=True)
         tr0 = train(d / "dataset", d / "plain.pt", args.workers, plain=True)
         ev0 = evaluate(d / "plain.pt", d / "eval-plain", args.tests, direct=False, guard=False)

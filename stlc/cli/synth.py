@@ -8,6 +8,7 @@ import sys
 import click
 
 from ..errors import input_error
+from ..synth.config import DAGGER_ROUNDS, DAGGER_SIZE, VALIDATION_DRAWS
 from .render import ProgressView, command, episodes_table, eval_table
 
 
@@ -76,7 +77,7 @@ def _show_evaluation(report, out: str, as_json: bool, footer: str) -> None:
 @click.option("--trajectories", type=click.IntRange(min=2), default=500, show_default=True,
               help="rnn: satisfying trajectories in the dataset.")
 @click.option("--epochs", type=click.IntRange(min=1), default=300, show_default=True, help="rnn: training epochs.")
-@click.option("--dagger-rounds", type=click.IntRange(min=0), default=5, show_default=True,
+@click.option("--dagger-rounds", type=click.IntRange(min=0), default=DAGGER_ROUNDS, show_default=True,
               help="rnn: DAgger rounds after imitation (0: the paper's plain imitation).")
 @click.option("--tests", type=click.IntRange(min=1), default=1000, show_default=True,
               help="rnn: random tests with unseen obstacles.")
@@ -200,22 +201,26 @@ def dataset_command(spec_file: str, scenario_file: str | None, spec: str | None,
 @click.option("--seed", type=int, default=0, show_default=True)
 @click.option("--consistent/--no-consistent", default=True, show_default=True,
               help="Drop demonstrations whose choice of alternative disagrees with their neighbours'.")
-@click.option("--dagger-rounds", type=click.IntRange(min=0), default=5, show_default=True,
+@click.option("--dagger-rounds", type=click.IntRange(min=0), default=DAGGER_ROUNDS, show_default=True,
               help="Rounds of DAgger: the expert labels the states the RNN visits (0: plain imitation, as the paper).")
-@click.option("--dagger-size", type=click.IntRange(min=1), default=500, show_default=True,
+@click.option("--dagger-size", type=click.IntRange(min=1), default=DAGGER_SIZE, show_default=True,
               help="Trajectories run and labelled per DAgger round.")
+@click.option("--validation-draws", type=click.IntRange(min=0), default=VALIDATION_DRAWS, show_default=True,
+              help="Held-out draws on which each stage's RNN+CBF runs; the stage that succeeds most often is kept "
+                   "(0: the last stage).")
 @click.option("--workers", type=click.IntRange(min=1), default=1, show_default=True, help="Processes for labelling.")
 @click.option("--force", is_flag=True)
 @click.option("--json", "as_json", is_flag=True)
 def train_command(dataset_dir: str, model_file: str | None, epochs: int, hidden: int, layers: int, dropout: float,
                   learning_rate: float, batch: int, validation: float, seed: int, consistent: bool, dagger_rounds: int,
-                  dagger_size: int, workers: int, force: bool, as_json: bool) -> None:
+                  dagger_size: int, validation_draws: int, workers: int, force: bool, as_json: bool) -> None:
     """Train the LSTM policy on a dataset's reference controls (MSE over whole sequences)."""
     from ..synth import TrainConfig, TrainJob, train_model
 
     network = TrainConfig(epochs=epochs, hidden=hidden, layers=layers, dropout=dropout, learning_rate=learning_rate,
                           batch=batch, validation=validation, seed=seed)
-    job = TrainJob(dataset_dir, model_file, network, consistent, dagger_rounds, dagger_size, workers, force)
+    job = TrainJob(dataset_dir, model_file, network, consistent, dagger_rounds, dagger_size, workers, force,
+                   validation_draws)
     with ProgressView("epochs") as view:
         report = train_model(job, progress=view)
     click.echo(json.dumps(report.to_json()) if as_json else report.text())

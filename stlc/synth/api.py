@@ -24,7 +24,7 @@ import numpy as np
 
 from ..errors import StlError, input_error
 from ..files import json_number, output_files, write_json
-from .config import SynthConfig
+from .config import DAGGER_EPOCH_DIVISOR, DAGGER_ROUNDS, DAGGER_SIZE, VALIDATION_DRAWS, SynthConfig
 from .rnn import TrainConfig
 
 __all__ = [
@@ -240,17 +240,20 @@ def import_dataset(job: ImportJob) -> DatasetReport:
 @dataclass(frozen=True)
 class TrainJob:
     """Imitation on a dataset's reference controls, then ``dagger_rounds`` rounds of DAgger (the
-    expert labels ``dagger_size`` trajectories the RNN visits, on ``workers`` processes).
+    expert labels ``dagger_size`` trajectories the RNN visits, on ``workers`` processes); of these
+    stages, the one whose RNN+CBF succeeds most often on ``validation_draws`` held-out draws is kept.
     ``model`` defaults to ``model.pt`` beside the dataset's directory."""
 
     dataset: str
     model: str | None = None
     network: TrainConfig = TrainConfig()
     consistent: bool = True
-    dagger_rounds: int = 5
-    dagger_size: int = 500
+    dagger_rounds: int = DAGGER_ROUNDS
+    dagger_size: int = DAGGER_SIZE
     workers: int = 1
     force: bool = False
+    #: held-out draws each stage runs in closed loop; the best stage is kept (0: the last)
+    validation_draws: int = VALIDATION_DRAWS
 
     def model_path(self) -> Path:
         return Path(self.model) if self.model else Path(self.dataset).resolve().parent / "model.pt"
@@ -268,15 +271,18 @@ class TrainReport:
         lines = [f"  {st['stage']}: {st['trajectories']} trajectories, {st['seconds']:.1f} s, validation MSE "
                  f"{st['validation_loss']:.3g}" + (f", RNN success on new draws {st['rnn_success_on_new_draws']:.1%}"
                                                    if "rnn_success_on_new_draws" in st else "")
+                 + (f", closed-loop validation {st['validation_success']:.1%}" if "validation_success" in st else "")
                  for st in self.fit["stages"]]
-        return "\n".join([*lines, f"wrote {self.model}: {self.fit['train_seconds']:.1f} s in all"])
+        return "\n".join([*lines, f"kept {self.fit['kept_stage']}; wrote {self.model}: "
+                                  f"{self.fit['train_seconds']:.1f} s in all"])
 
     def to_json(self) -> dict[str, Any]:
         fit = self.fit
         return {"model": self.model, "train_seconds": fit["train_seconds"], "epochs": self.network.epochs,
                 "dataset_size": self.dataset_size, "consistent_size": fit["consistent_size"],
                 "final_size": fit["final_size"], "dagger_rounds": self.dagger_rounds, "stages": fit["stages"],
-                "validation_loss": fit["stages"][-1]["validation_loss"]}
+                "kept_stage": fit["kept_stage"],
+                "validation_loss": next(st for st in fit["stages"] if st["stage"] == fit["kept_stage"])["validation_loss"]}
 
 
 def _dataset_config(meta: dict[str, Any]) -> SynthConfig:
@@ -306,7 +312,7 @@ def train_model(job: TrainJob, *, progress: Progress | None = None) -> TrainRepo
     info = {**config.to_json(), "state_names": data.meta["state_names"], "control_names": data.meta["control_names"],
             "dataset": str(Path(job.dataset).resolve()), "dataset_size": data.size, "train": dataclasses.asdict(cfg)}
     info.pop("method")
-    per_round = max(1, cfg.epochs // 3)  # DAgger rounds continue from the current weights
+    per_round = max(1, cfg.epochs // DAGGER_EPOCH_DIVISOR)  # DAgger rounds continue from the current weights
     total = cfg.epochs + job.dagger_rounds * per_round
     where = {"offset": 0, "label": "imitation"}
 
@@ -321,7 +327,8 @@ def train_model(job: TrainJob, *, progress: Progress | None = None) -> TrainRepo
             progress("training", where["offset"] + e, total)
 
     policy, fit = fit_policy(data, synth, cfg, consistent=job.consistent, dagger_rounds=job.dagger_rounds,
-                             dagger_size=job.dagger_size, dagger_epochs=per_round, workers=job.workers,
+                             dagger_size=job.dagger_size, dagger_epochs=per_round,
+                             validation_draws=job.validation_draws if job.dagger_rounds else 0, workers=job.workers,
                              worker_config=config, on_stage=on_stage, on_epoch=on_epoch,
                              checkpoint=lambda pol, stages: save_policy(
                                  pol, model_path.with_suffix(".checkpoint.pt"), {**info, "stages": list(stages)}))
@@ -431,7 +438,7 @@ class PipelineJob:
     out: str | None = None
     trajectories: int = 500
     epochs: int = 300
-    dagger_rounds: int = 5
+    dagger_rounds: int = DAGGER_ROUNDS
     tests: int = 1000
     workers: int = 1
     seed: int = 0
@@ -474,7 +481,9 @@ def run_pipeline(job: PipelineJob, *, recorder: RecorderFactory | None = None, p
     say(f"[2/3] training: {job.epochs} epochs, {job.dagger_rounds} DAgger rounds -> {model}")
     tr = train_model(TrainJob(str(out / "dataset"), str(model), TrainConfig(epochs=job.epochs, seed=job.seed),
                               dagger_rounds=job.dagger_rounds, workers=job.workers, force=True), progress=progress)
-    say(f"      {tr.fit['train_seconds']:.1f} s")
+    kept = next(st for st in tr.fit["stages"] if st["stage"] == tr.fit["kept_stage"])
+    say(f"      {tr.fit['train_seconds']:.1f} s; kept {tr.fit['kept_stage']}"
+        + (f" (closed-loop validation {kept['validation_success']:.1%})" if "validation_success" in kept else ""))
     say(f"[3/3] evaluation: {job.tests} random tests (seed {job.seed + 1}) -> {out}")
     ev = evaluate_model(EvalJob(str(model), str(out), job.tests, job.seed + 1, True, True), recorder=recorder,
                         progress=progress)

@@ -21,7 +21,19 @@ from .scenario import Scenario, load_scenario, loads_scenario
 if TYPE_CHECKING:
     from .runner import Synthesizer
 
-__all__ = ["SynthConfig", "default_scenario"]
+__all__ = ["SynthConfig", "default_scenario", "DAGGER_ROUNDS", "DAGGER_SIZE", "DAGGER_EPOCH_DIVISOR",
+           "VALIDATION_DRAWS"]
+
+
+#: DAgger's defaults: rounds, trajectories the expert labels per round, and each round's epochs as
+#: the imitation's divided by this (a round continues from the current weights). Measured on case
+#: study 1 (docs/rnn.md): 8 rounds of 300 at 50 epochs reach the RNN success of 5 rounds of 500 at
+#: 100 epochs (or better) in three quarters of the training time.
+DAGGER_ROUNDS, DAGGER_SIZE, DAGGER_EPOCH_DIVISOR = 8, 300, 6
+#: Draws on which every stage's policy is run in closed loop to pick the one to keep (0: keep the
+#: last stage). They are the dataset seed's draws from ``VALIDATION_OFFSET``: no dataset episode,
+#: DAgger round or test uses them.
+VALIDATION_DRAWS, VALIDATION_OFFSET = 1000, 900_000_000
 
 _KEYS = ("spec_text", "spec_file", "spec_name", "scenario_text", "scenario_path", "dynamics", "method")
 

@@ -16,7 +16,8 @@ from typing import Any
 import numpy as np
 import torch
 
-from .config import SynthConfig
+from .config import (DAGGER_EPOCH_DIVISOR, DAGGER_ROUNDS, DAGGER_SIZE, VALIDATION_DRAWS, VALIDATION_OFFSET,
+                     SynthConfig)
 from .dataset import Dataset
 from .rnn import LstmPolicy, RnnController
 from .runner import REPORTED_SEMANTICS, EpisodeResult, Synthesizer
@@ -214,51 +215,75 @@ def relabel(synth: Synthesizer, states: np.ndarray, indices: list[int], seed: in
     return np.concatenate([p[0] for p in parts]), np.concatenate([p[1] for p in parts])
 
 
-def fit_policy(dataset: Dataset, synth: Synthesizer, config, *, consistent: bool = True, dagger_rounds: int = 5,
-               dagger_size: int = 500, dagger_epochs: int | None = None, workers: int = 1,
-               worker_config: SynthConfig | None = None, on_stage=None, on_epoch=None, checkpoint=None):
+def fit_policy(dataset: Dataset, synth: Synthesizer, config, *, consistent: bool = True,
+               dagger_rounds: int = DAGGER_ROUNDS, dagger_size: int = DAGGER_SIZE, dagger_epochs: int | None = None,
+               validation_draws: int = VALIDATION_DRAWS, workers: int = 1, worker_config: SynthConfig | None = None,
+               on_stage=None, on_epoch=None, checkpoint=None):
     """Train the LSTM on ``dataset`` (optionally its consistent subset), then ``dagger_rounds`` of DAgger.
 
-    Returns the policy and what was done (sizes, losses, seconds per stage). ``checkpoint(policy,
-    stages)`` is called after every stage, so an interrupted training keeps its last stage.
+    After every stage (the imitation, each round) the policy runs in closed loop (RNN+CBF) on the
+    same ``validation_draws`` held-out draws; the stage with the highest success is returned (the
+    later one on a tie; with ``validation_draws = 0`` the last stage). The imitation loss picks
+    each stage's epoch, but a lower loss is not always a better controller, and the rounds' success
+    goes up and down by a few tenths of a percent. Returns the policy and what was done (sizes,
+    losses, validation success, seconds per stage, the stage kept). ``checkpoint(policy, stages)`` is
+    called after every stage, so an interrupted training keeps its last stage.
     """
+    import copy
     import time as _time
 
     from .rnn import train_policy
 
     states, reference = dataset.states, dataset.reference
-    dagger_epochs = dagger_epochs or max(1, config.epochs // 3)
-    info: dict[str, Any] = {"dataset_size": dataset.size, "dagger_epochs": dagger_epochs}
+    dagger_epochs = dagger_epochs or max(1, config.epochs // DAGGER_EPOCH_DIVISOR)
+    info: dict[str, Any] = {"dataset_size": dataset.size, "dagger_epochs": dagger_epochs,
+                            "validation_draws": validation_draws}
     if consistent:
         keep = consistent_subset(states, mode_labels(states, synth))
         states, reference = states[keep], reference[keep]
     info["consistent_size"] = int(states.shape[0])
     meta = dataset.meta
+    seed = int(meta.get("seed") or 0)
     stages = []
+    best: tuple[float, int, LstmPolicy] | None = None
+    validation = list(range(VALIDATION_OFFSET, VALIDATION_OFFSET + validation_draws))
+
+    def closed_loop(policy: LstmPolicy, indices: list[int]) -> list[EpisodeResult]:
+        controller = RnnController(policy, synth)
+        return [run for start in range(0, len(indices), 100)
+                for run in controller.run_batch(indices[start : start + 100], seed)]
+
+    def validate(policy: LstmPolicy, stage: dict[str, Any]) -> None:
+        nonlocal best
+        if validation_draws:
+            t = _time.perf_counter()
+            success = float(np.mean([run.success for run in closed_loop(policy, validation)]))
+            stage.update({"validation_success": success, "validation_seconds": _time.perf_counter() - t})
+            if best is None or success >= best[0]:
+                best = (success, len(stages), copy.deepcopy(policy))
+        stages.append(stage)
+        if checkpoint is not None:
+            checkpoint(policy, stages)
+
     t0 = _time.perf_counter()
     if on_stage is not None:
         on_stage("train", 0)
     result = train_policy(states, reference, meta["u_low"], meta["u_high"], config, on_epoch=on_epoch)
-    stages.append({"stage": "imitation", "trajectories": int(states.shape[0]), "seconds": result.seconds,
-                   "validation_loss": result.validation_loss[result.best_epoch - 1], "best_epoch": result.best_epoch})
     policy = result.policy
-    if checkpoint is not None:
-        checkpoint(policy, stages)
+    validate(policy, {"stage": "imitation", "trajectories": int(states.shape[0]), "seconds": result.seconds,
+                      "validation_loss": result.validation_loss[result.best_epoch - 1],
+                      "best_epoch": result.best_epoch})
     for r in range(dagger_rounds):
         if on_stage is not None:
             on_stage("dagger", r + 1)
         t1 = _time.perf_counter()
-        controller = RnnController(policy, synth)
         offset = 1_000_000 * (r + 1)  # draws that no dataset episode and no test uses
         indices = list(range(offset, offset + dagger_size))
-        runs = []
-        for start in range(0, dagger_size, 100):
-            runs.extend(controller.run_batch(indices[start : start + 100], int(meta.get("seed") or 0)))
+        runs = closed_loop(policy, indices)
         X = np.stack([run.states for run in runs])
         applied = np.stack([run.applied for run in runs])
         rnn_success = float(np.mean([run.success for run in runs]))
-        L, P = relabel(synth, X, indices, int(meta.get("seed") or 0), applied=applied, workers=workers,
-                       worker_config=worker_config)
+        L, P = relabel(synth, X, indices, seed, applied=applied, workers=workers, worker_config=worker_config)
         good = (P > 0).all(1)
         states, reference = np.concatenate([states, X[good]]), np.concatenate([reference, L[good]])
         label_seconds = _time.perf_counter() - t1
@@ -267,13 +292,14 @@ def fit_policy(dataset: Dataset, synth: Synthesizer, config, *, consistent: bool
         result = train_policy(states, reference, meta["u_low"], meta["u_high"], config, on_epoch=on_epoch,
                               init=policy, epochs=dagger_epochs)
         policy = result.policy
-        stages.append({"stage": f"dagger {r + 1}", "rnn_success_on_new_draws": rnn_success,
-                       "labelled": int(good.sum()), "trajectories": int(states.shape[0]),
-                       "label_seconds": label_seconds, "seconds": result.seconds,
-                       "validation_loss": result.validation_loss[result.best_epoch - 1],
-                       "best_epoch": result.best_epoch})
-        if checkpoint is not None:
-            checkpoint(policy, stages)
+        validate(policy, {"stage": f"dagger {r + 1}", "rnn_success_on_new_draws": rnn_success,
+                          "labelled": int(good.sum()), "trajectories": int(states.shape[0]),
+                          "label_seconds": label_seconds, "seconds": result.seconds,
+                          "validation_loss": result.validation_loss[result.best_epoch - 1],
+                          "best_epoch": result.best_epoch})
+    kept = len(stages) - 1
+    if best is not None:
+        _, kept, policy = best
     info.update({"stages": stages, "train_seconds": _time.perf_counter() - t0, "final_size": int(states.shape[0]),
-                 "dagger_rounds": dagger_rounds, "consistent": consistent})
+                 "dagger_rounds": dagger_rounds, "consistent": consistent, "kept_stage": stages[kept]["stage"]})
     return policy, info

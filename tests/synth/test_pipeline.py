@@ -38,3 +38,38 @@ def test_authors_arrays_are_converted_to_our_units() -> None:
     assert (rob["agm-unshifted"] > 0).all()
     with pytest.raises(ValueError, match="2 factors"):
         authors_arrays(Q, U, (1.0,), synth)
+
+
+def test_training_keeps_the_stage_whose_rnn_succeeds_most_often_on_held_out_draws(tmp_path: Path) -> None:
+    """Every stage (the imitation, each DAgger round) runs in closed loop on the same held-out
+    draws; the policy returned is the stage with the most successes (the later one on a tie), and
+    without validation draws the last stage's."""
+    import copy
+
+    import torch
+
+    from stlc.synth import DatasetJob, SynthConfig, make_dataset
+    from stlc.synth.dataset import load_dataset
+    from stlc.synth.pipeline import fit_policy
+    from stlc.synth.rnn import TrainConfig
+
+    cs2 = ROOT / "specs" / "cs2.stl"
+    config = SynthConfig.from_files(cs2)
+    make_dataset(DatasetJob(config, str(tmp_path / "d"), 16, workers=1))
+    data, synth = load_dataset(tmp_path / "d"), config.build()
+    cfg = TrainConfig(epochs=12, hidden=16, layers=1, dropout=0.0, batch=8, seed=0)
+    snapshots: list = []
+    policy, info = fit_policy(data, synth, cfg, dagger_rounds=3, dagger_size=8, validation_draws=40,
+                              checkpoint=lambda pol, stages: snapshots.append(copy.deepcopy(pol)))
+    success = [st["validation_success"] for st in info["stages"]]
+    assert len(success) == 4 and len(snapshots) == 4
+    best = max(i for i, s in enumerate(success) if s == max(success))
+    assert best < 3, success  # this seeded case has a later round that does worse: the choice is exercised
+    assert info["kept_stage"] == info["stages"][best]["stage"]
+    x = torch.as_tensor(data.states[:3, :-1])
+    with torch.no_grad():
+        assert torch.equal(policy(x)[0], snapshots[best](x)[0])
+    last, info_last = fit_policy(data, synth, cfg, dagger_rounds=3, dagger_size=8, validation_draws=0)
+    assert info_last["kept_stage"] == "dagger 3" and "validation_success" not in info_last["stages"][0]
+    with torch.no_grad():
+        assert torch.equal(last(x)[0], snapshots[-1](x)[0])  # seeded: the same stages again
