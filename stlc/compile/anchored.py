@@ -363,15 +363,34 @@ class AnchoredKernel:
 def _matmul_rows(a: np.ndarray, b: np.ndarray, out: np.ndarray) -> None:
     """``out = a @ b`` for ``a (N, T, k)``, in blocks of rows of under ``SMALL_PRODUCT``
     multiplications each: OpenBLAS runs products that small on the calling thread (its own threads
-    would oversubscribe a busy machine and the synthesizer's worker processes), and matmul beats
-    numpy's einsum about 3x at these shapes."""
-    per_row = a.shape[1] * a.shape[2] * b.shape[1]
-    rows = max(1, SMALL_PRODUCT // max(per_row, 1))
-    if a.shape[0] <= rows:
-        np.matmul(a, b, out=out)
+    would oversubscribe a busy machine and the synthesizer's worker processes). Each block is one
+    product of ``(rows * T, k)`` by ``(k, P)``: a stacked product calls BLAS once per trace, which
+    costs more than the arithmetic at these sizes (about 3x for case study 2's 800 x 5 x 2 x 8), and
+    numpy's einsum about 3x more again."""
+    N, T, k = a.shape
+    P = b.shape[1]
+    if out.size == 0 or k == 0:  # no predicates, or predicates of no signal (constants): nothing to sum
+        out[...] = 0.0
         return
-    for start in range(0, a.shape[0], rows):
-        np.matmul(a[start:start + rows], b, out=out[start:start + rows])
+    rows = max(1, SMALL_PRODUCT // max(T * k * P, 1))
+    for start in range(0, N, rows):
+        block, target = a[start:start + rows], out[start:start + rows]
+        flat = _flat(target)
+        if flat is not None:
+            np.matmul(block.reshape(-1, k), b, out=flat)
+        else:  # a strided view (the kernel's predicate slots): written from a contiguous product
+            target[...] = (block.reshape(-1, k) @ b).reshape(target.shape)
+
+
+def _flat(x: np.ndarray) -> np.ndarray | None:
+    """``x (N, T, P)`` as an ``(N * T, P)`` view of the same memory, or None where its strides
+    do not allow one."""
+    view = x.view()
+    try:
+        view.shape = (-1, x.shape[-1])
+    except AttributeError:
+        return None
+    return view
 
 
 class _Anchored(torch.autograd.Function):

@@ -177,3 +177,8 @@ def test_products_in_blocks_of_rows_equal_one_product(monkeypatch) -> None:
     anchored._matmul_rows(a, b, blocks)
     np.testing.assert_allclose(blocks, a @ b, rtol=0, atol=1e-13)
     np.testing.assert_allclose(whole, a @ b, rtol=0, atol=1e-13)
+    # into a strided view, as the kernel's predicate slots are: the same numbers, nothing else written
+    values = np.full((37, 21 * 12 + 5), -7.0)
+    strided = values[:, : 21 * 12].reshape(37, 21, 12)
+    anchored._matmul_rows(a, b, strided)
+    assert np.array_equal(strided, blocks) and (values[:, 21 * 12:] == -7.0).all()
