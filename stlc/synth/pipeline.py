@@ -234,6 +234,9 @@ def fit_policy(dataset: Dataset, synth: Synthesizer, config, *, consistent: bool
 
     from .rnn import train_policy
 
+    if validation_draws < 0 or dagger_rounds < 0 or dagger_size < 1:
+        raise ValueError(f"fit_policy needs validation_draws >= 0, dagger_rounds >= 0 and dagger_size >= 1; got "
+                         f"{validation_draws}, {dagger_rounds} and {dagger_size}")
     states, reference = dataset.states, dataset.reference
     dagger_epochs = dagger_epochs or max(1, config.epochs // DAGGER_EPOCH_DIVISOR)
     info: dict[str, Any] = {"dataset_size": dataset.size, "dagger_epochs": dagger_epochs,

@@ -73,3 +73,5 @@ def test_training_keeps_the_stage_whose_rnn_succeeds_most_often_on_held_out_draw
     assert info_last["kept_stage"] == "dagger 3" and "validation_success" not in info_last["stages"][0]
     with torch.no_grad():
         assert torch.equal(last(x)[0], snapshots[-1](x)[0])  # seeded: the same stages again
+    with pytest.raises(ValueError, match="validation_draws >= 0"):
+        fit_policy(data, synth, cfg, dagger_rounds=1, dagger_size=8, validation_draws=-1)
