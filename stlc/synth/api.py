@@ -276,13 +276,18 @@ class TrainReport:
         return "\n".join([*lines, f"kept {self.fit['kept_stage']}; wrote {self.model}: "
                                   f"{self.fit['train_seconds']:.1f} s in all"])
 
+    @property
+    def kept(self) -> dict[str, Any]:
+        """The stage whose policy was kept (its losses, validation success, seconds)."""
+        return next(st for st in self.fit["stages"] if st["stage"] == self.fit["kept_stage"])
+
     def to_json(self) -> dict[str, Any]:
         fit = self.fit
         return {"model": self.model, "train_seconds": fit["train_seconds"], "epochs": self.network.epochs,
                 "dataset_size": self.dataset_size, "consistent_size": fit["consistent_size"],
                 "final_size": fit["final_size"], "dagger_rounds": self.dagger_rounds, "stages": fit["stages"],
                 "kept_stage": fit["kept_stage"],
-                "validation_loss": next(st for st in fit["stages"] if st["stage"] == fit["kept_stage"])["validation_loss"]}
+                "validation_loss": self.kept["validation_loss"]}
 
 
 def _dataset_config(meta: dict[str, Any]) -> SynthConfig:
@@ -481,7 +486,7 @@ def run_pipeline(job: PipelineJob, *, recorder: RecorderFactory | None = None, p
     say(f"[2/3] training: {job.epochs} epochs, {job.dagger_rounds} DAgger rounds -> {model}")
     tr = train_model(TrainJob(str(out / "dataset"), str(model), TrainConfig(epochs=job.epochs, seed=job.seed),
                               dagger_rounds=job.dagger_rounds, workers=job.workers, force=True), progress=progress)
-    kept = next(st for st in tr.fit["stages"] if st["stage"] == tr.fit["kept_stage"])
+    kept = tr.kept
     say(f"      {tr.fit['train_seconds']:.1f} s; kept {tr.fit['kept_stage']}"
         + (f" (closed-loop validation {kept['validation_success']:.1%})" if "validation_success" in kept else ""))
     say(f"[3/3] evaluation: {job.tests} random tests (seed {job.seed + 1}) -> {out}")

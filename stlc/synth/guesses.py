@@ -251,15 +251,18 @@ class TourSteering:
         self.lattice = lattice
         self.lookahead = lookahead
         self._identity = bool((state_to_spec == torch.arange(state_to_spec.numel())).all())
+        self._boxes: dict[tuple, tuple[torch.Tensor, torch.Tensor] | None] = {}  # _stacked_boxes, by dtype and device
 
     def _stacked_boxes(self, dtype: torch.dtype, device: torch.device) -> tuple[torch.Tensor, torch.Tensor] | None:
         """Every target's affine rows stacked, ``(P * R, ns)`` and ``(P * R,)``, where every target is
         a conjunction of ``R`` affine predicates (boxes, polytopes of one size); else None."""
-        parts = [f._affine for f in self.inside]
-        if any(p is None for p in parts) or len({p[0].shape[0] for p in parts}) != 1:
-            return None
-        return (torch.cat([p[0] for p in parts]).to(dtype=dtype, device=device),
-                torch.cat([p[1] for p in parts]).to(dtype=dtype, device=device))
+        key = (dtype, device)
+        if key not in self._boxes:
+            parts = [f._affine for f in self.inside]
+            self._boxes[key] = None if any(p is None for p in parts) or len({p[0].shape[0] for p in parts}) != 1 \
+                else (torch.cat([p[0] for p in parts]).to(dtype=dtype, device=device),
+                      torch.cat([p[1] for p in parts]).to(dtype=dtype, device=device))
+        return self._boxes[key]
 
     def _spec_states(self, states: torch.Tensor) -> torch.Tensor:
         if self._identity and states.shape[-1] == self.state_to_spec.numel():
