@@ -23,7 +23,7 @@ from typing import Any
 import numpy as np
 
 from ..errors import StlError, input_error
-from ..files import json_number, output_files, write_json
+from ..files import json_number, output_directory, output_files, write_json
 from .config import DAGGER_EPOCH_DIVISOR, DAGGER_ROUNDS, DAGGER_SIZE, VALIDATION_DRAWS, SynthConfig
 from .rnn import TrainConfig
 
@@ -305,6 +305,8 @@ def train_model(job: TrainJob, *, progress: Progress | None = None) -> TrainRepo
 
     _one_thread()
     model_path = job.model_path()
+    if model_path.is_dir():
+        raise input_error("is a directory; the model is a file (choose another --out)", str(model_path))
     if model_path.exists() and not job.force:
         raise input_error("exists; pass --force to overwrite it", str(model_path))
     data = load_dataset(job.dataset)
@@ -317,6 +319,7 @@ def train_model(job: TrainJob, *, progress: Progress | None = None) -> TrainRepo
     info = {**config.to_json(), "state_names": data.meta["state_names"], "control_names": data.meta["control_names"],
             "dataset": str(Path(job.dataset).resolve()), "dataset_size": data.size, "train": dataclasses.asdict(cfg)}
     info.pop("method")
+    output_directory(model_path.parent)  # before the training, not at its first checkpoint
     per_round = max(1, cfg.epochs // DAGGER_EPOCH_DIVISOR)  # DAgger rounds continue from the current weights
     total = cfg.epochs + job.dagger_rounds * per_round
     where = {"offset": 0, "label": "imitation"}

@@ -69,3 +69,20 @@ def test_malformed_dataset_metadata_is_an_input_error(tmp_path: Path) -> None:
         (data / "meta.json").write_text(json.dumps(meta))
         r = run("train", str(data), "--out", str(tmp_path / "m.pt"))
         assert r.exit_code == EXIT_INPUT and message in r.output, r.output
+
+
+def test_train_makes_the_models_folder_first_and_refuses_a_folder_as_the_model(tmp_path: Path) -> None:
+    """The model's folder is made before the training (it used to fail at the first checkpoint,
+    after the imitation's epochs); a directory given as the model fails before any work."""
+    data = tmp_path / "d"
+    assert run("dataset", str(CS2), "--trajectories", "4", "--batch", "4", "--out", str(data)).exit_code == EXIT_OK
+    small = ("--epochs", "2", "--hidden", "8", "--layers", "1", "--dagger-rounds", "0")
+    model = tmp_path / "new" / "nested" / "m.pt"
+    r = run("train", str(data), "--out", str(model), *small)
+    assert r.exit_code == EXIT_OK, r.output
+    assert model.is_file() and model.with_suffix(".checkpoint.pt").is_file()
+    folder = tmp_path / "a-folder"
+    folder.mkdir()
+    r = run("train", str(data), "--out", str(folder), "--force", *small)
+    assert r.exit_code == EXIT_INPUT and "is a directory" in r.output, r.output
+    assert list(folder.iterdir()) == []
