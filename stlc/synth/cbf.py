@@ -183,6 +183,27 @@ class FloatBarriers:
             grads.append(list(d))
         return values, grads
 
+    def linearised(self, q: Sequence[float], jf: Sequence[Sequence[float]]) -> tuple[list[float], list[list[float]]]:
+        """Values ``(L,)`` at ``q`` and their Jacobians in the control, ``L`` rows of ``m``: each
+        barrier's state gradient times ``jf = dq/du`` (``n`` rows of ``m``). A circle's gradient has
+        two entries, so its row is two products per control (the same numbers as the full product,
+        whose other terms are exact zeros)."""
+        ix, iy = self.position
+        x, y, sign, margin = q[ix], q[iy], self.sign, self.margin
+        fx, fy = jf[ix], jf[iy]
+        columns = range(len(fx))
+        values, J = [], []
+        for xo, yo, r2 in self.circles:
+            dx, dy = x - xo, y - yo
+            values.append(sign * (dx * dx + dy * dy - r2) - margin)
+            a, b = 2.0 * sign * dx, 2.0 * sign * dy
+            J.append([a * fx[j] + b * fy[j] for j in columns])
+        for g in self.gradients:
+            v, d = g(q)
+            values.append(v - margin)
+            J.append([sum(gk * jf[k][j] for k, gk in enumerate(d)) for j in columns])
+        return values, J
+
     def torch(self) -> BarrierFn:
         """This instance alone as a batched ``BarrierFn`` (the multi-start fallback)."""
         parent, index = self.parent, torch.tensor([self.row])
@@ -472,9 +493,8 @@ class CbfFilter:
         iterations, active = 0, None
         for iterations in range(1, self.max_iterations + 1):
             nxt, jf = step(q, u)
-            values, grads = barriers.with_gradients(nxt)
             # c + J (u' - u) >= margin  <=>  -J u' <= c - J u - margin, with J = db/dq' dq'/du
-            J = [[sum(gk * jf[k][j] for k, gk in enumerate(g)) for j in range(m)] for g in grads]
+            values, J = barriers.linearised(nxt, jf)
             G = [[-v for v in row] for row in J] + box_G
             h = [v - n - sum(a * b for a, b in zip(row, u)) - mg for v, n, row, mg in zip(values, need, J, margin)]
             u_new, ok, active = solve_qp_2d(u_ref, w, G, h + box_h, guess=active)

@@ -231,6 +231,12 @@ def test_float_barriers_are_the_torch_barriers_with_autograd_gradients() -> None
             for i, g in enumerate(grads):
                 (auto,) = torch.autograd.grad(want[i], q, retain_graph=True)
                 assert g == pytest.approx(auto.tolist(), rel=1e-12, abs=1e-12)
+            # the linearisation in the control: the full product of the gradients with dq/du, the same numbers
+            jf = rng.normal(size=(synth.dynamics.n, synth.dynamics.m)).tolist()
+            lin_values, J = barriers.floats(row).linearised(q.tolist(), jf)
+            assert lin_values == values
+            assert J == [[sum(gk * jf[k][j] for k, gk in enumerate(g)) for j in range(synth.dynamics.m)]
+                         for g in grads]
 
 
 def test_the_float_safety_test_is_every_value_at_least_its_need() -> None:
