@@ -12,7 +12,9 @@ pipeline (DAgger, the kept stage) then starts from there. Variants:
   previous defaults;
 - ``default``: specs/cs1.toml as it is (the first solve runs 100 iterations, no early stop);
 - ``first200``: 200 iterations for the first solve, no early stop;
-- ``later25``: the default with 25 iterations for every later solve.
+- ``later25``: the default with 25 iterations for every later solve;
+- ``patience10``: the default, stopped early once satisfied and improving by less than 1e-5 in 10
+  iterations (later solves, 6 iterations, never reach that).
 
 Every figure comes from the synthesis API's reports; the table goes to
 benchmarks/results/imitation.md.
@@ -35,7 +37,7 @@ from stlc.synth.scenario import load_scenario  # noqa: E402
 
 SPEC, SCENARIO = ROOT / "specs" / "cs1.stl", ROOT / "specs" / "cs1.toml"
 VARIANTS = {"before": {"iterations_first": 30, "patience": 3}, "default": {},
-            "first200": {"iterations_first": 200}, "later25": {"iterations": 25}}
+            "first200": {"iterations_first": 200}, "later25": {"iterations": 25}, "patience10": {"patience": 10}}
 
 
 def with_solver(text: str, settings: dict[str, int]) -> str:
