@@ -172,17 +172,30 @@ class AgmKernels:
         self.shifted = shifted
         self.top, self.bottom = Agm.top, Agm.bottom
 
-    def stats(self, x: np.ndarray, valid: np.ndarray | None = None):
+    def stats(self, x: np.ndarray, valid: np.ndarray | None = None, counted: bool = False) -> np.ndarray:
+        """What a conjunction sums, stacked on a new first axis so that one window or sum serves
+        all: the indicator of ``r <= 0``, ``log(r)`` of the positive values (``log1p(r)`` where
+        shifted; 0 elsewhere) and ``min(r, 0)``. With ``counted`` (or ``valid``, which zeroes the
+        invalid samples), a first row of ones counts the values; without, the caller knows the
+        count (a window's length, a conjunction's arity)."""
         positive = x > 0
-        one = np.ones_like(x)
-        nonpos = (~positive).astype(x.dtype)
-        log = np.log1p(np.where(positive, x, 0.0)) if self.shifted else np.log(np.where(positive, x, 1.0))
-        neg = np.minimum(x, 0.0)
+        first = int(counted or valid is not None)
+        out = np.empty((3 + first, *x.shape), dtype=x.dtype)
+        if first:
+            out[0] = 1.0
+        out[first] = ~positive
+        if self.shifted:
+            np.log1p(np.where(positive, x, 0.0), out=out[first + 1])
+        else:
+            np.log(np.where(positive, x, 1.0), out=out[first + 1])
+        np.minimum(x, 0.0, out=out[first + 2])
         if valid is not None:
-            one, nonpos, log, neg = (np.where(valid, v, 0.0) for v in (one, nonpos, log, neg))
-        return one, nonpos, log, neg
+            np.copyto(out, 0.0, where=~valid)
+        return out
 
     def combine(self, n, nonpos, log, neg) -> np.ndarray:
+        """The conjunction from the sums of ``stats``; ``n``, the count, may be one number."""
+        n = np.asarray(n, dtype=log.dtype)  # a count given as a number keeps the values' precision
         safe_n = np.maximum(n, 1.0)
         mean_log = log / safe_n
         gm = np.expm1(mean_log) if self.shifted else np.exp(mean_log)
@@ -190,7 +203,7 @@ class AgmKernels:
         return np.where(n > 0.5, value, self.top)
 
     def conj(self, parts: list[np.ndarray]) -> np.ndarray:
-        return self.combine(*(s.sum(0) for s in self.stats(np.stack(parts))))
+        return self.combine(float(len(parts)), *self.stats(np.stack(parts)).sum(1))
 
     def disj(self, parts: list[np.ndarray]) -> np.ndarray:
         return -self.conj([-p for p in parts])
@@ -198,7 +211,7 @@ class AgmKernels:
     def window(self, x: np.ndarray, w: int, conj: bool) -> np.ndarray:
         if not conj:
             return -self.window(-x, w, True)
-        return self.combine(*(sliding_sum(s, w) for s in self.stats(x)))
+        return self.combine(float(w), *sliding_sum(self.stats(x), w))
 
     def past(self, x: np.ndarray, lo: int, hi: int | None, conj: bool) -> np.ndarray:
         if not conj:
@@ -208,11 +221,11 @@ class AgmKernels:
         if lo_ is None:
             return np.full(x.shape, self.top)
         if hi_ is None:
-            return self.combine(*(shift_right(s.cumsum(-1), lo_, 0.0) for s in self.stats(x)))
+            return self.combine(*shift_right(self.stats(x, counted=True).cumsum(-1), lo_, 0.0))
         pad = (*x.shape[:-1], hi_)
         valid = np.concatenate([np.zeros(pad, dtype=bool), np.ones(x.shape, dtype=bool)], axis=-1)
         padded = np.concatenate([np.zeros(pad), x], axis=-1)
-        return self.combine(*(sliding_sum(s, hi_ - lo_ + 1)[..., :length] for s in self.stats(padded, valid)))
+        return self.combine(*sliding_sum(self.stats(padded, valid), hi_ - lo_ + 1)[..., :length])
 
 
 # ----------------------------------------------------------------------------- code generation
