@@ -122,7 +122,8 @@ class BarrierSet:
 
 
 class FloatBarriers:
-    """One instance's barriers on Python floats: ``values(q)`` and ``with_gradients(q, n)``."""
+    """One instance's barriers on Python floats: ``values(q)``, ``safe(q, need)`` and
+    ``linearised(q, dq/du)`` (values and Jacobians in the control)."""
 
     def __init__(self, circles: list[tuple[float, float, float]], sign: float, position: tuple[int, int],
                  gradients: list[Callable], margin: float, parent: BarrierSet, row: int):
@@ -165,29 +166,11 @@ class FloatBarriers:
                 return False
         return True
 
-    def with_gradients(self, q: Sequence[float]) -> tuple[list[float], list[list[float]]]:
-        """Values ``(L,)`` and gradients in the state, ``L`` rows of ``n``."""
-        ix, iy = self.position
-        n = len(q)
-        x, y, sign, margin = q[ix], q[iy], self.sign, self.margin
-        values, grads = [], []
-        for xo, yo, r2 in self.circles:
-            dx, dy = x - xo, y - yo
-            values.append(sign * (dx * dx + dy * dy - r2) - margin)
-            row = [0.0] * n
-            row[ix], row[iy] = 2.0 * sign * dx, 2.0 * sign * dy
-            grads.append(row)
-        for g in self.gradients:
-            v, d = g(q)
-            values.append(v - margin)
-            grads.append(list(d))
-        return values, grads
-
     def linearised(self, q: Sequence[float], jf: Sequence[Sequence[float]]) -> tuple[list[float], list[list[float]]]:
         """Values ``(L,)`` at ``q`` and their Jacobians in the control, ``L`` rows of ``m``: each
-        barrier's state gradient times ``jf = dq/du`` (``n`` rows of ``m``). A circle's gradient has
-        two entries, so its row is two products per control (the same numbers as the full product,
-        whose other terms are exact zeros)."""
+        barrier's state gradient times ``jf = dq/du`` (``n`` rows of ``m``; the identity gives the
+        state gradients). A circle's gradient has two entries, so its row is two products per
+        control (the same numbers as the full product, whose other terms are exact zeros)."""
         ix, iy = self.position
         x, y, sign, margin = q[ix], q[iy], self.sign, self.margin
         fx, fy = jf[ix], jf[iy]

@@ -225,18 +225,19 @@ def test_float_barriers_are_the_torch_barriers_with_autograd_gradients() -> None
         for row in range(4):
             q = torch.tensor(rng.uniform(0, 10 if name == "cs1" else 3, synth.dynamics.n), requires_grad=True)
             want = barriers(q[None, None], torch.tensor([row]))[0, 0]
-            values, grads = barriers.floats(row).with_gradients(q.tolist())
+            n, m = synth.dynamics.n, synth.dynamics.m
+            identity = [[float(i == j) for j in range(n)] for i in range(n)]
+            values, grads = barriers.floats(row).linearised(q.tolist(), identity)  # the state gradients
             assert values == pytest.approx(want.tolist(), rel=1e-13, abs=1e-13)
             assert barriers.floats(row).values(q.tolist()) == values
             for i, g in enumerate(grads):
                 (auto,) = torch.autograd.grad(want[i], q, retain_graph=True)
                 assert g == pytest.approx(auto.tolist(), rel=1e-12, abs=1e-12)
-            # the linearisation in the control: the full product of the gradients with dq/du, the same numbers
-            jf = rng.normal(size=(synth.dynamics.n, synth.dynamics.m)).tolist()
+            # in the control: the full product of the state gradients with dq/du, the same numbers
+            jf = rng.normal(size=(n, m)).tolist()
             lin_values, J = barriers.floats(row).linearised(q.tolist(), jf)
             assert lin_values == values
-            assert J == [[sum(gk * jf[k][j] for k, gk in enumerate(g)) for j in range(synth.dynamics.m)]
-                         for g in grads]
+            assert J == [[sum(gk * jf[k][j] for k, gk in enumerate(g)) for j in range(m)] for g in grads]
 
 
 def test_the_float_safety_test_is_every_value_at_least_its_need() -> None:
