@@ -402,26 +402,42 @@ def allocator_tables(args) -> list[str]:
 
 def planner_tables(args) -> list[str]:
     """The planner's objective: case study 1's robustness at t = 0 and its gradient for batches of
-    candidate plans, by the anchored kernel (the planner's default on the CPU) and by the torch
-    graph, one torch thread; then a whole optimizer evaluation (rollout, objective, backward)."""
+    candidate plans, by the anchored kernel (compiled sweeps, the planner's default on the CPU where
+    numba is installed; its numpy levels) and by the torch graph, one torch thread; then a whole
+    optimizer evaluation (rollout, objective, backward)."""
     from stlc.compile.anchored import AnchoredKernel, anchored_robustness
+    from stlc.compile.anchored_jit import jit_enabled
     from stlc.synth.dynamics import unicycle
     from stlc.synth.reference import DirectProblem
 
     torch.set_num_threads(1)
     doc = stlc.load(ROOT / "specs" / "cs1.stl")
     spec = doc.spec("phi1")
+    compiled = jit_enabled()
     lines = ["", "# The planner's objective: phi1 at t = 0, value and gradient (one thread, float64), median seconds", "",
-             "| semantics | candidates | anchored kernel | torch graph | graph / kernel | max difference |",
-             "|---|---|---|---|---|---|"]
+             "compiled: the anchored kernel's compiled sweeps (`stlc/compile/anchored_jit.py`, numba"
+             f"{'' if compiled else ': NOT AVAILABLE in this run, the numpy levels ran'}); kernel call: "
+             "`forward` and `backward` on numpy arrays; through torch: `anchored_robustness` and "
+             "`torch.autograd.grad` from a leaf tensor, as the planner calls it; numpy levels: the same "
+             "kernel without compiled sweeps (the fallback without numba), through torch.", "",
+             "| semantics | candidates | compiled, kernel call | compiled, through torch | numpy levels, through torch "
+             "| torch graph | levels / compiled | graph / compiled | max difference |",
+             "|---|---|---|---|---|---|---|---|---|"]
     print("\n".join(lines), flush=True)
     for semantics in ("agm-unshifted", "agm"):
         f = stlc.compile(spec, semantics, check_finite=False)
         kernel = AnchoredKernel(spec.formula, f.semantics, f.signal_index, 21, (0,), f.predicate_scale)
         for n in (1, 16, 128, 800, 3200):
             x = torch.from_numpy(traces(n, 21, 3, 0, 10, 3))
+            ones = np.ones((n, 1))
 
-            def by_kernel():
+            def by_call():
+                kernel.compiled = compiled
+                values, tape = kernel.forward(x.numpy())
+                return values, kernel.backward(tape, ones)
+
+            def through_torch(levels: bool = False):
+                kernel.compiled = compiled and not levels
                 leaf = x.clone().requires_grad_(True)
                 value = anchored_robustness(kernel, leaf, first=True)
                 return value, torch.autograd.grad(value.sum(), leaf)[0]
@@ -431,11 +447,15 @@ def planner_tables(args) -> list[str]:
                 value = f(leaf)
                 return value, torch.autograd.grad(value.sum(), leaf)[0]
 
-            (v1, g1), (v2, g2) = by_kernel(), by_graph()
-            diff = max(float((v1 - v2).abs().max()), float((g1 - g2).abs().max()))
+            (v1, g1), (v2, g2), (v3, g3) = through_torch(), by_graph(), through_torch(levels=True)
+            diff = max(float((v1 - v2).abs().max()), float((g1 - g2).abs().max()),
+                       float((v1 - v3).abs().max()), float((g1 - g3).abs().max()))
             reps = args.repeats * (8 if n <= 128 else 2)
-            t_kernel, t_graph = median_times((by_kernel, by_graph), reps)
-            row = f"| {semantics} | {n} | {t_kernel:.3g} | {t_graph:.3g} | {t_graph / t_kernel:.1f} | {diff:.1e} |"
+            t_call, t_kernel, t_levels, t_graph = median_times(
+                (by_call, through_torch, lambda: through_torch(levels=True), by_graph), reps)
+            kernel.compiled = compiled
+            row = (f"| {semantics} | {n} | {t_call:.3g} | {t_kernel:.3g} | {t_levels:.3g} | {t_graph:.3g} "
+                   f"| {t_levels / t_kernel:.1f} | {t_graph / t_kernel:.1f} | {diff:.1e} |")
             lines.append(row)
             print(row, flush=True)
     problem = DirectProblem(spec, unicycle(), semantics="agm-unshifted")
@@ -443,21 +463,20 @@ def planner_tables(args) -> list[str]:
     evaluate = problem.evaluator(history, 0, 16)
     u = torch.from_numpy(np.random.default_rng(4).uniform(0, 1, (16, 20, 2)))
 
-    def iteration():
-        leaf = u.clone().requires_grad_(True)
-        value, _, _ = evaluate(leaf)
-        torch.autograd.grad(value.sum(), leaf)
-
-    def graph_iteration():
-        problem.anchored.enabled = False
+    def iteration(enabled: bool = True, levels: bool = False):
+        problem.anchored.enabled, problem.anchored.numpy_levels = enabled, levels
         try:
-            iteration()
+            leaf = u.clone().requires_grad_(True)
+            value, _, _ = evaluate(leaf)
+            torch.autograd.grad(value.sum(), leaf)
         finally:
-            problem.anchored.enabled = True
+            problem.anchored.enabled, problem.anchored.numpy_levels = True, False
 
-    times = dict(zip((True, False), median_times((iteration, graph_iteration), args.repeats * 4)))
+    t_compiled, t_levels, t_graph = median_times(
+        (iteration, lambda: iteration(levels=True), lambda: iteration(enabled=False)), args.repeats * 4)
     extra = ["", "One optimizer evaluation of 16 candidate plans (unicycle rollout, objective, backward), median "
-             f"seconds: anchored {times[True]:.3g}, graph {times[False]:.3g} ({times[False] / times[True]:.1f}x).", ""]
+             f"seconds: compiled {t_compiled:.3g}, numpy levels {t_levels:.3g} ({t_levels / t_compiled:.1f}x), "
+             f"graph {t_graph:.3g} ({t_graph / t_compiled:.1f}x).", ""]
     print("\n".join(extra), flush=True)
     return lines + extra
 

@@ -9,7 +9,8 @@ ms an evaluation for 1-128 candidates, measured before this kernel existed). ``A
 ``t + a .. t + b``, and so on, exactly as the semantics define them. Its gates are grouped by depth,
 and each level runs as a handful of numpy operations on index tables built once: gather the
 children, reduce per gate (``reduceat``), write the gates' values. The gradient is the reverse
-sweep over the same tables. The cost is a few dozen numpy calls for any batch.
+sweep over the same tables. The cost is a few dozen numpy calls for any batch; where numba is
+installed, two compiled loops over the same tables (``anchored_jit``) replace them.
 
 What it covers: the standard and both AGM semantics, predicates affine in the signals (their
 gradient is a constant matrix), every operator. Anything else (``smooth``, ``abs`` or ``x * y`` in a
@@ -33,11 +34,13 @@ import torch
 from ..nesting import deep
 from ..parse import ast
 from ..parse.analysis import horizon
+from . import anchored_jit
 from .expression import NotAffine, affine_form
 from .semantics import Agm, AgmUnshifted, Semantics, Standard
 from .windows import past_window_bounds
 
-__all__ = ["AnchoredKernel", "NotAnchored", "anchored_robustness", "MAX_ANCHORED_EDGES", "MAX_ANCHORED_WORK"]
+__all__ = ["AnchoredKernel", "NotAnchored", "anchored_robustness", "MAX_ANCHORED_EDGES", "MAX_ANCHORED_WORK",
+           "MAX_COMPILED_WORK"]
 
 #: Unrolled formulas with more edges than this are not anchored (the tables would cost more than the graph).
 MAX_ANCHORED_EDGES = 1 << 18
@@ -47,6 +50,10 @@ MAX_ANCHORED_EDGES = 1 << 18
 #: has 268 edges: the kernel up to about 2000 traces).
 MAX_ANCHORED_WORK = 1 << 19
 
+#: The same limit for the compiled sweeps (``anchored_jit``), faster than the graph on every batch
+#: measured (case study 1: 1.8-2x at 3200 traces, ``benchmarks/robustness.py --planner``).
+MAX_COMPILED_WORK = 1 << 20
+
 
 #: Levels whose gates all have this many edges or fewer, as many each, reduce by strided slices.
 UNROLL_FAN_IN = 8
@@ -54,6 +61,9 @@ UNROLL_FAN_IN = 8
 #: Products (traces x samples x channels x predicates) up to this size go to matmul: OpenBLAS runs
 #: a product of at most 65536 * 4 multiplications on the calling thread (interface/gemm.c).
 SMALL_PRODUCT = 1 << 18
+
+
+_NO_OFFSET = np.zeros((0, 0))
 
 
 class NotAnchored(Exception):
@@ -270,11 +280,45 @@ class AnchoredKernel:
         self.root_signs = np.array([r[1] for r in roots], dtype=float)
         self._unique_roots = len(set(self.root_slots.tolist())) == len(self.root_slots)
         self.top, self.bottom = u.top, u.bottom
+        # the levels as one table for the compiled sweeps (anchored_jit): gates in slot order
+        self._gates = (
+            np.concatenate([lv.children for lv in self.levels]).astype(np.int64) if self.levels
+            else np.zeros(0, dtype=np.int64),
+            np.concatenate([np.ones(len(lv.children)) if lv.signs is None else lv.signs for lv in self.levels])
+            if self.levels else np.zeros(0),
+            np.concatenate([lv.starts + sum(len(p.children) for p in self.levels[:i])
+                            for i, lv in enumerate(self.levels)]).astype(np.int64) if self.levels
+            else np.zeros(0, dtype=np.int64),
+            np.concatenate([lv.counts for lv in self.levels]).astype(np.int64) if self.levels
+            else np.zeros(0, dtype=np.int64),
+            leaves,
+            np.array([lv.first - leaves for lv in self.levels] + [self.slots - leaves], dtype=np.int64),
+        )
+        self._mode = 0 if self.shift is None else (2 if self.shift else 1)
+        # the coefficients' nonzeros by predicate (the leaves) and by channel (their gradient)
+        chan, pred = np.nonzero(self.coefficients)
+        by_p = np.lexsort((chan, pred))
+        self._by_predicate = (np.searchsorted(pred[by_p], np.arange(self.coefficients.shape[1] + 1)).astype(np.int64),
+                              chan[by_p].astype(np.int64), self.coefficients[chan[by_p], pred[by_p]].copy())
+        by_c = np.lexsort((pred, chan))
+        self._by_channel = (np.searchsorted(chan[by_c], np.arange(self.coefficients.shape[0] + 1)).astype(np.int64),
+                            pred[by_c].astype(np.int64), self.coefficients[chan[by_c], pred[by_c]].copy())
+        #: whether forward and backward run the compiled sweeps (``STLC_JIT``, numba); else numpy levels
+        self.compiled = anchored_jit.jit_enabled()
 
     # -- evaluation
     def forward(self, x: np.ndarray, offset: np.ndarray | None = None) -> tuple[np.ndarray, tuple]:
         N = x.shape[0]
         values = np.empty((N, self.slots))
+        if self.compiled:
+            children, signs, starts, counts, first, _ = self._gates
+            saved = np.empty((N, len(starts)))
+            out = np.empty((N, len(self.anchors)))
+            anchored_jit.evaluate(np.ascontiguousarray(x, dtype=np.float64), self.coefficients, self.constants,
+                                  _NO_OFFSET if offset is None else np.ascontiguousarray(offset, dtype=np.float64),
+                                  *self._by_predicate, float(self.semantics.top), float(self.semantics.bottom), children, signs, starts,
+                                  counts, first, self.root_slots, self.root_signs, self._mode, values, saved, out)
+            return out, (N, values, saved)
         leaves = values[:, : self.top].reshape(N, self.length, -1)  # a view: the predicates' slots
         self._leaves(x, leaves)
         leaves += self.constants
@@ -328,6 +372,14 @@ class AnchoredKernel:
     def backward(self, tape: tuple, g: np.ndarray) -> np.ndarray:
         """The gradient ``(N, length, n)`` of ``sum(g * values)`` at the traces of ``tape``."""
         N, values, levels = tape
+        if isinstance(levels, np.ndarray):  # the compiled forward's saved factors: the compiled sweep
+            children, signs, starts, counts, first, bounds = self._gates
+            grad = np.empty((N, self.slots))
+            result = np.empty((N, self.length, self.coefficients.shape[0]))
+            anchored_jit.gradient(values, levels, np.ascontiguousarray(g, dtype=np.float64), self.coefficients,
+                                  *self._by_channel, children, signs, starts, counts, first, bounds, self.root_slots, self.root_signs,
+                                  self._mode, grad, result)
+            return result
         grad = np.zeros((N, self.slots))
         if self._unique_roots:
             grad[:, self.root_slots] = g * self.root_signs

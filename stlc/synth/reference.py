@@ -19,7 +19,8 @@ import numpy as np
 import torch
 
 from ..compile import compile as compile_spec
-from ..compile.anchored import MAX_ANCHORED_WORK, AnchoredKernel, NotAnchored, anchored_robustness
+from ..compile.anchored import MAX_ANCHORED_WORK, MAX_COMPILED_WORK, AnchoredKernel, NotAnchored, anchored_robustness
+from ..compile.anchored_jit import jit_enabled
 from ..compile.module import Robustness
 from ..compile.semantics import make_semantics
 from ..parse import ast
@@ -244,6 +245,7 @@ class AnchoredObjective:
     def __init__(self, robustness: Robustness):
         self.robustness = robustness
         self.enabled = True  #: False: always the graph (for comparisons)
+        self.numpy_levels = False  #: True: the kernel's numpy levels even where the compiled sweeps run (comparisons)
         self._kernels: dict[tuple[int, tuple[int, ...]], AnchoredKernel | None] = {}
         self._offsets: dict[tuple, np.ndarray | None] = {}
 
@@ -277,7 +279,10 @@ class AnchoredObjective:
                 or self.robustness.dtype != torch.float64):
             return None
         kernel = self.kernel(trace.shape[1], anchors)
-        if kernel is None or trace.shape[0] * kernel.edges > MAX_ANCHORED_WORK:
+        if kernel is None:
+            return None
+        kernel.compiled = jit_enabled() and not self.numpy_levels
+        if trace.shape[0] * kernel.edges > (MAX_COMPILED_WORK if kernel.compiled else MAX_ANCHORED_WORK):
             return None
         return anchored_robustness(kernel, trace, self._offset(kernel), first)
 

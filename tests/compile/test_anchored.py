@@ -1,5 +1,6 @@
 """The anchored kernel (stlc/compile/anchored.py) against the torch graph it stands in for: the
-robustness at fixed times within 1e-12, and its gradient equal to autograd's through the graph."""
+robustness at fixed times within 1e-12, and its gradient equal to autograd's through the graph;
+its compiled sweeps (stlc/compile/anchored_jit.py, numba) against its numpy levels."""
 
 from __future__ import annotations
 
@@ -12,6 +13,7 @@ from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 
 import stlc
+from stlc.compile import anchored_jit
 from stlc.compile.anchored import AnchoredKernel, NotAnchored, anchored_robustness
 from stlc.compile.module import Robustness
 from tests.support.reference import reference, rho
@@ -182,3 +184,109 @@ def test_products_in_blocks_of_rows_equal_one_product(monkeypatch) -> None:
     strided = values[:, : 21 * 12].reshape(37, 21, 12)
     anchored._matmul_rows(a, b, strided)
     assert np.array_equal(strided, blocks) and (values[:, 21 * 12:] == -7.0).all()
+
+
+needs_numba = pytest.mark.skipif(not anchored_jit.jit_enabled(), reason="numba not importable (or STLC_JIT=0)")
+
+
+def _both(kernel: AnchoredKernel, x: np.ndarray, weights: np.ndarray, offset: np.ndarray | None = None):
+    """Values and the gradient of ``sum(weights * values)`` by the compiled sweeps, then by the
+    numpy levels of the same kernel."""
+    out = []
+    for compiled in (True, False):
+        kernel.compiled = compiled
+        values, tape = kernel.forward(x, offset)
+        out.append((values, kernel.backward(tape, weights)))
+    kernel.compiled = True
+    return out
+
+
+def _same(a: np.ndarray, b: np.ndarray, tol: float) -> bool:
+    """Equal NaNs and infinities where either has them, within ``tol`` elsewhere."""
+    if a.shape != b.shape:
+        return False
+    special = ~np.isfinite(a) | ~np.isfinite(b)
+    return np.array_equal(a[special], b[special], equal_nan=True) and bool((np.abs(a[~special] - b[~special]) <= tol).all())
+
+
+@needs_numba
+@settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(st.one_of(formulas, unbounded_formulas), st.sampled_from(SEMANTICS), st.integers(1, 6),
+       st.integers(0, 2**32 - 1), st.booleans())
+def test_compiled_sweeps_equal_the_numpy_levels(formula: str, semantics: str, extra: int, seed: int,
+                                                shifted: bool) -> None:
+    f = _compile(formula, semantics)
+    rng = np.random.default_rng(seed)
+    length = f.horizon + extra
+    anchors = sorted(set(rng.integers(0, extra, 3).tolist()))
+    try:
+        kernel = _kernel(f, length, anchors)
+    except NotAnchored:
+        assume(False)
+    assert kernel.compiled
+    x = signals(length, rng)
+    weights = rng.uniform(-1, 1, (x.shape[0], len(anchors)))
+    offset = rng.uniform(-0.2, 0.2, (length, len(kernel.predicates))) if shifted else None
+    (v1, g1), (v2, g2) = _both(kernel, x, weights, offset)
+    assert _same(v1, v2, 1e-12), formula
+    assert _same(g1, g2, 1e-10), formula
+
+
+@needs_numba
+@pytest.mark.parametrize("semantics", SEMANTICS)
+def test_compiled_sweeps_keep_nan_and_infinities_where_the_numpy_levels_do(semantics: str) -> None:
+    """A NaN or an infinity in a sample, a predicate exactly 0, a gate of every sign: the same
+    values and gradients, NaN for NaN (0 * inf in the leaves' product included)."""
+    f = _compile("eventually[0, 2] (x > 0 and y < 0.5) and always[0, 3] not (z > 0.25) or x - y > 0", semantics)
+    length = f.horizon + 3
+    kernel = _kernel(f, length, [0, 1, 2])
+    x = np.random.default_rng(3).uniform(-1, 1, (8, length, 3))
+    x[1, 2, 0] = np.nan
+    x[2, 1, 1] = np.inf
+    x[3, 0, 2] = -np.inf
+    x[4, :, 0] = 0.0  # x > 0 exactly 0: log(0) in the AGM's sums
+    x[5, 3, 1] = 0.5
+    weights = np.random.default_rng(4).uniform(-1, 1, (8, 3))
+    (v1, g1), (v2, g2) = _both(kernel, x, weights)
+    assert not np.isfinite(v2).all()  # the case is what it says
+    assert semantics == "standard" or not np.isfinite(g2).all()  # (a minimum passes nothing to a NaN)
+    assert _same(v1, v2, 1e-12) and _same(g1, g2, 1e-10)
+
+
+@needs_numba
+def test_the_compiled_sweeps_on_the_planners_objective() -> None:
+    """Case study 1's phi1 at t = 0 for 40 candidate plans: the compiled value and gradient are the
+    numpy levels' within 1e-15 (sums in another order at most), and the torch function uses them."""
+    from pathlib import Path
+
+    spec = stlc.load(Path(__file__).parents[2] / "specs" / "cs1.stl").spec("phi1")
+    for semantics in ("agm-unshifted", "agm"):
+        f = stlc.compile(spec, semantics, check_finite=False)
+        kernel = _kernel(f, 21, [0])
+        x = np.random.default_rng(9).uniform(0, 10, (40, 21, 3))
+        (v1, g1), (v2, g2) = _both(kernel, x, np.ones((40, 1)))
+        assert np.abs(v1 - v2).max() <= 1e-15 and np.abs(g1 - g2).max() <= 1e-15
+        leaf = torch.from_numpy(x).requires_grad_(True)
+        value = anchored_robustness(kernel, leaf, first=True)
+        (grad,) = torch.autograd.grad(value.sum(), leaf)
+        assert np.array_equal(value.detach().numpy(), v1[:, 0]) and np.array_equal(grad.numpy(), g1)
+
+
+def test_stlc_jit_off_keeps_the_numpy_levels() -> None:
+    """STLC_JIT=0: no numba import, kernels on their numpy levels, the same values."""
+    import subprocess
+    import sys
+
+    code = ("import sys, numpy as np, stlc\n"
+            "from stlc.compile.anchored import AnchoredKernel\n"
+            "f = stlc.compile(stlc.loads('signal x\\nspec s = always[0, 2] x > 0.1').spec(), 'agm')\n"
+            "k = AnchoredKernel(f.spec.formula, f.semantics, f.signal_index, 3, [0], f.predicate_scale)\n"
+            "v, _ = k.forward(np.full((1, 3, 1), 0.5))\n"
+            "print(k.compiled, 'numba' in sys.modules, repr(float(v[0, 0])))\n")
+    import os
+
+    env = dict(os.environ, STLC_JIT="0")
+    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True).stdout
+    compiled, imported, value = out.split()
+    assert compiled == "False" and imported == "False"
+    assert abs(float(value) - 0.4) < 1e-12

@@ -104,13 +104,18 @@ def test_the_anchored_objective_equals_the_graph_in_direct_and_mpc(semantics: st
 
 
 def test_the_anchored_objective_leaves_float32_large_batches_and_uncovered_formulas_to_the_graph() -> None:
-    from stlc.compile.anchored import MAX_ANCHORED_WORK
+    from stlc.compile.anchored import MAX_ANCHORED_WORK, MAX_COMPILED_WORK
+    from stlc.compile.anchored_jit import jit_enabled
 
     problem = DirectProblem(CS1.spec("phi1"), unicycle(), semantics="agm")
     trace = torch.rand(4, 21, 3, dtype=f64)
     assert problem.anchored(trace, (0,)) is not None
     assert problem.anchored(trace.float(), (0,)) is None
     edges = problem.anchored.kernel(21, (0,)).edges
+    largest = (MAX_COMPILED_WORK if jit_enabled() else MAX_ANCHORED_WORK) // edges
+    assert problem.anchored(torch.rand(largest, 21, 3, dtype=f64), (0,)) is not None
+    assert problem.anchored(torch.rand(largest + 1, 21, 3, dtype=f64), (0,)) is None
+    problem.anchored.numpy_levels = True  # the numpy levels' own limit
     assert problem.anchored(torch.rand(MAX_ANCHORED_WORK // edges + 1, 21, 3, dtype=f64), (0,)) is None
     smooth = DirectProblem(CS1.spec("phi1"), unicycle(), semantics="smooth")
     assert smooth.anchored(trace, (0,)) is None
