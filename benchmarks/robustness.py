@@ -6,6 +6,7 @@
     python benchmarks/robustness.py --planner  # only the planner's objective: anchored kernel vs torch graph
     python benchmarks/robustness.py --grid     # only the peer grid and the batch table
     python benchmarks/robustness.py --allocator  # phi1 in fresh processes, glibc's thresholds raised or not
+    python benchmarks/robustness.py --busy     # only the busy-machine table (spinning processes on every core)
     bash benchmarks/setup_peers.sh             # once: a venv with PyTeLo and stlcg++ (antlr4 4.13)
 
 The small-input tables (first) set stlc (its default: the fused numpy kernel, in pieces of about
@@ -328,37 +329,51 @@ def busy_tables(args) -> list[str]:
     cores = policy.available_cores()
     lines = ["", f"# A busy machine: {cores} spinning processes on {cores} cores, median seconds", "",
              "idle 1 thread: the idle single-threaded time; policy: stlc's default; all cores: the torch graph "
-             "with one thread per core (torch's default, the policy's busy check off).", "",
-             "| formula | T | idle 1 thread | busy, policy | busy, all cores | policy / idle | all cores / idle |",
-             "|---|---|---|---|---|---|---|"]
+             "with one thread per core (torch's default, the policy's busy check off); numpy proxy: the same "
+             "algorithms in plain numpy (one thread), timed interleaved with stlc idle and busy: its busy / idle "
+             "is what the machine itself leaves one thread beside the spinners (with 3 runnable processes on 2 "
+             "cores, one has a core alone and two share one, and the scheduler moves them).", "",
+             "| formula | T | idle 1 thread | busy, policy | busy, all cores | policy / idle | all cores / idle "
+             "| proxy idle | proxy busy | proxy busy / idle | stlc / proxy, idle | stlc / proxy, busy |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|"]
     print("\n".join(lines), flush=True)
     setups = []
     for label in SMALL[:3]:
         text, (low, high) = FORMULAS[label]
-        spec = stlc.loads(text).spec()
+        doc = stlc.loads(text)
+        spec = doc.spec()
+        peer_tree = tree(spec.formula, list(doc.signals))
         for length in (10**5, 10**6):
-            x = torch.from_numpy(traces(1, length, len(spec.signals), low, high, 1))
+            data = traces(1, length, len(spec.signals), low, high, 1)
+            x = torch.from_numpy(data)
             setups.append((label, length, x, stlc.compile(spec, "standard", threads=1),
-                           stlc.compile(spec, "standard"), stlc.compile(spec, "standard", fused=False, threads=cores)))
+                           stlc.compile(spec, "standard"), stlc.compile(spec, "standard", fused=False, threads=cores),
+                           lambda t=peer_tree, d=data: proxy(t, d)))
     reps = max(3, args.repeats)
-    idle = [median_time(lambda: one.signal(x), reps) for _, _, x, one, _, _ in setups]
+    # stlc and the proxy side by side (interleaved blocks): with more runnable processes than cores,
+    # which of them shares a core and which has one alone changes as the scheduler moves them, and
+    # only interleaved runs see the same shares
+    idle, proxy_idle = zip(*[median_times((lambda: one.signal(x), run), reps) for _, _, x, one, _, _, run in setups])
     spinners = [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(cores)]
     try:
         time.sleep(1.0)
-        busy = [median_time(lambda: default.signal(x), reps) for _, _, x, _, default, _ in setups]
+        busy, proxy_busy = zip(*[median_times((lambda: default.signal(x), run), reps)
+                                 for _, _, x, _, default, _, run in setups])
         real_busy = policy.busy_cores
         policy.busy_cores = lambda: 0  # torch's default: every core, busy or not
         try:
-            greedy = [median_time(lambda: allc.signal(x), reps) for _, _, x, _, _, allc in setups]
+            greedy = [median_time(lambda: allc.signal(x), reps) for _, _, x, _, _, allc, _ in setups]
         finally:
             policy.busy_cores = real_busy
     finally:
         for p in spinners:
             p.kill()
             p.wait()
-    for (label, length, *_), t_idle, t_busy, t_greedy in zip(setups, idle, busy, greedy):
+    for (label, length, *_), t_idle, t_busy, t_greedy, p_idle, p_busy in zip(setups, idle, busy, greedy,
+                                                                             proxy_idle, proxy_busy):
         row = (f"| {label} | {length:.0e} | {t_idle:.3g} | {t_busy:.3g} | {t_greedy:.3g} | {t_busy / t_idle:.2f} | "
-               f"{t_greedy / t_idle:.1f} |")
+               f"{t_greedy / t_idle:.1f} | {p_idle:.3g} | {p_busy:.3g} | {p_busy / p_idle:.2f} | "
+               f"{t_idle / p_idle:.2f} | {t_busy / p_busy:.2f} |")
         lines.append(row)
         print(row, flush=True)
     return lines
@@ -494,9 +509,10 @@ def main() -> None:
     parser.add_argument("--planner", action="store_true", help="only the planner's objective (anchored kernel) table")
     parser.add_argument("--grid", action="store_true", help="only the peer grid and the batch table")
     parser.add_argument("--allocator", action="store_true", help="only the allocator table (fresh processes)")
+    parser.add_argument("--busy", action="store_true", help="only the busy-machine table")
     args = parser.parse_args()
-    if args.planner or args.allocator:
-        lines = planner_tables(args) if args.planner else allocator_tables(args)
+    if args.planner or args.allocator or args.busy:
+        lines = planner_tables(args) if args.planner else allocator_tables(args) if args.allocator else busy_tables(args)
         if args.out:
             args.out.write_text("\n".join(lines) + "\n")
         return
