@@ -8,7 +8,8 @@ For each case study (specs/cs1.* and specs/cs2.*, the geometry of shared/casestu
 - ours, alone: the first ``--single`` episodes one at a time (``--batch 1``: true latencies);
   with ``--graph``, again with the planner's objective on the torch graph instead of the anchored
   kernel (``stlc/compile/anchored.py``), side by side; with ``--numpy-levels``, with the kernel's
-  numpy levels instead of its compiled sweeps (``stlc/compile/anchored_jit.py``);
+  numpy levels instead of its compiled sweeps (``stlc/compile/anchored_jit.py``); with
+  ``--torch-loop``, with the optimizer's torch loop instead of its numpy loop (``stlc/synth/fastplan.py``);
 - naive: the first ``--naive`` episodes with the paper-style solver that the notes describe
   (scipy SLSQP with finite-difference gradients, a fixed initial guess of constant speed 0.5 and
   no turn (case study 1) or zero control (case study 2), up to 5 restarts uniform in the control
@@ -160,6 +161,8 @@ def main() -> None:
     parser.add_argument("--cases", default="cs1,cs2")
     parser.add_argument("--graph", action="store_true",
                         help="also run the single episodes with the objective on the torch graph (no anchored kernel)")
+    parser.add_argument("--torch-loop", action="store_true",
+                        help="also run the single episodes with the optimizer's torch loop (not stlc/synth/fastplan.py)")
     parser.add_argument("--numpy-levels", action="store_true",
                         help="also run the single episodes with the anchored kernel's numpy levels (not compiled)")
     parser.add_argument("--output", default=str(ROOT / "benchmarks" / "results" / "direct.md"))
@@ -168,7 +171,7 @@ def main() -> None:
     lines = [
         "# Direct solution: case studies 1 and 2", "",
         f"`python benchmarks/direct.py --episodes {args.episodes} --single {args.single} --naive {args.naive} "
-        f"--batch {args.batch} --seed {args.seed}{' --graph' if args.graph else ''}{' --numpy-levels' if args.numpy_levels else ''}`, one torch thread, float64, on this machine "
+        f"--batch {args.batch} --seed {args.seed}{' --graph' if args.graph else ''}{' --numpy-levels' if args.numpy_levels else ''}{' --torch-loop' if args.torch_loop else ''}`, one torch thread, float64, on this machine "
         "(2-core CPU). Success = safe at every step and robustness > 0. Paper: Mac, 2.6 GHz i7.", "",
         "| case | variant | episodes | success | satisfying | safe | median episode (s) | median reference solve (s) "
         "| trajectories / min | mean robustness of successes (agm / agm-unshifted) |",
@@ -190,6 +193,11 @@ def main() -> None:
             graph_single, sg = synth.run(args.single, seed=args.seed, batch=1)
             synth.planner.problem.anchored.enabled = True
             rows.append(("ours, one at a time, torch-graph objective", sg, graph_single))
+        if args.torch_loop:  # the same episodes with the optimizer's torch loop (autograd), not its numpy loop
+            synth.planner.problem.anchored.fused = False
+            torch_single, stl = synth.run(args.single, seed=args.seed, batch=1)
+            synth.planner.problem.anchored.fused = True
+            rows.append(("ours, one at a time, torch loop", stl, torch_single))
         if args.numpy_levels:  # the same episodes with the anchored kernel's numpy levels, not compiled
             synth.planner.problem.anchored.numpy_levels = True
             levels_single, sl = synth.run(args.single, seed=args.seed, batch=1)

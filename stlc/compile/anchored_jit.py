@@ -21,7 +21,7 @@ import os
 
 import numpy as np
 
-__all__ = ["ENV", "jit_enabled", "evaluate", "gradient"]
+__all__ = ["ENV", "jit_enabled", "evaluate", "gradient", "gates_forward", "gates_backward"]
 
 #: ``STLC_JIT=0`` (or off, false, no) keeps the numpy levels even where numba is installed.
 ENV = "STLC_JIT"
@@ -48,6 +48,16 @@ def jit_enabled() -> bool:
                 _leaves_forward, _leaves_backward = jit(_leaves_forward), jit(_leaves_backward)
                 _compiled = (jit(_evaluate), jit(_gradient))
     return _compiled is not None
+
+
+def gates_forward(*args) -> None:
+    """``_gates_forward`` compiled (``jit_enabled()`` must be true): a table of gates alone."""
+    _gates_forward(*args)
+
+
+def gates_backward(*args) -> None:
+    """``_gates_backward`` compiled (``jit_enabled()`` must be true)."""
+    _gates_backward(*args)
 
 
 def evaluate(*args) -> None:

@@ -63,6 +63,9 @@ class Dynamics:
     #: value (the filter's safety tests need no Jacobian); None: ``float_step`` serves.
     float_next: Callable[[Sequence[float], Sequence[float]], list[float]] | None = field(
         default=None, repr=False, compare=False)
+    #: the rollout the planner's numpy loop has compiled (``fastplan``): "unicycle" (``dt`` scales
+    #: the controls), "linear" (``matrices``), or None (the torch loop)
+    fused: str | None = field(default=None, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         m = len(self.control_names)
@@ -182,7 +185,7 @@ def unicycle(v: tuple[float, float] = (0.0, 1.0), omega: tuple[float, float] = (
     if dt == 1.0:
         return Dynamics("unicycle", ("x", "y", "theta"), ("v", "omega"), (v[0], omega[0]), (v[1], omega[1]),
                         _unicycle_step, _unicycle_rollout, float_step=_unicycle_float_step,
-                        float_next=_unicycle_float_next, description=description)
+                        float_next=_unicycle_float_next, description=description, fused="unicycle")
     h = float(dt)
 
     def float_step(q: Sequence[float], u: Sequence[float]) -> tuple[list[float], list[list[float]]]:
@@ -192,7 +195,7 @@ def unicycle(v: tuple[float, float] = (0.0, 1.0), omega: tuple[float, float] = (
     return Dynamics("unicycle", ("x", "y", "theta"), ("v", "omega"), (v[0], omega[0]), (v[1], omega[1]),
                     lambda q, u: _unicycle_step(q, h * u), lambda q0, u: _unicycle_rollout(q0, h * u), dt=h,
                     float_step=float_step, float_next=lambda q, u: _unicycle_float_next(q, (h * u[0], h * u[1])),
-                    description=f"{description}, with v dt and w dt for v and w (dt = {h:g})")
+                    description=f"{description}, with v dt and w dt for v and w (dt = {h:g})", fused="unicycle")
 
 
 # ----------------------------------------------------------------------------- linear systems
@@ -254,7 +257,7 @@ def _linear(name: str, A, B, states: Sequence[str], controls: Sequence[str], low
     step, rollout = _linear_functions(A, B)
     return Dynamics(name, tuple(states), tuple(controls), tuple(float(v) for v in low), tuple(float(v) for v in high),
                     step, rollout, matrices=(A, B), dt=dt, description=description,
-                    float_step=_linear_float_step(A, B))
+                    float_step=_linear_float_step(A, B), fused="linear")
 
 
 def _linear_float_step(A: np.ndarray, B: np.ndarray) -> FloatStepFn:

@@ -30,6 +30,7 @@ from ..parse.check import Spec
 from ..parse.format import format_node
 from ..compile.expression import Expression, NotAffine, affine_form
 from .dynamics import Dynamics
+from .fastplan import NumpyRollout
 
 __all__ = ["Target", "Goal", "goals_of", "Tour", "tours_of", "TourSteering", "StateRobustness"]
 
@@ -252,6 +253,7 @@ class TourSteering:
         self.lookahead = lookahead
         self._identity = bool((state_to_spec == torch.arange(state_to_spec.numel())).all())
         self._boxes: dict[tuple, tuple[torch.Tensor, torch.Tensor] | None] = {}  # _stacked_boxes, by dtype and device
+        self._tables: dict[int, tuple] = {}  # _numpy_tables, by number of episodes
 
     def _stacked_boxes(self, dtype: torch.dtype, device: torch.device) -> tuple[torch.Tensor, torch.Tensor] | None:
         """Every target's affine rows stacked, ``(P * R, ns)`` and ``(P * R,)``, where every target is
@@ -273,6 +275,11 @@ class TourSteering:
 
     def __call__(self, history: torch.Tensor, k: int, steps: int) -> torch.Tensor:
         """Controls ``(E, len(tours), steps, m)`` from states ``history`` ``(E, k + 1, n)`` at time ``k``."""
+        rollout = NumpyRollout.of(self.dynamics) if history.device.type == "cpu" and history.dtype == torch.float64 \
+            else None
+        boxes = self._stacked_boxes(torch.float64, torch.device("cpu")) if rollout is not None else None
+        if boxes is not None:  # the same steps on numpy arrays: a few microseconds a call, not torch's dispatch
+            return self._steer_numpy(history.numpy(), k, steps, rollout, boxes[0].numpy(), boxes[1].numpy())
         dyn = self.dynamics
         E, n_tours = history.shape[0], len(self.tours)
         dtype, device = history.dtype, history.device
@@ -352,11 +359,102 @@ class TourSteering:
         return torch.stack(controls, dim=1).reshape(E, n_tours, steps, dyn.m)
 
 
-def _distinct_rows(q: torch.Tensor, label: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def _numpy_tables(self, E: int) -> tuple:
+        """What ``_steer_numpy`` reads that depends only on the number of episodes: the targets,
+        the tours' state machines for ``E`` episodes, the lattice; made once per ``E``."""
+        cache = self._tables
+        if E not in cache:
+            dyn, n_tours = self.dynamics, len(self.tours)
+            points = np.array([t.point for t in self.targets], dtype=float)  # (P, ns)
+            masks = np.array([t.mask for t in self.targets], dtype=float)
+            length = max(len(s) for s in self.stage_target)
+            tour_of = np.tile(np.arange(n_tours), E)
+            stage_ids = np.array([s + [s[-1]] * (length - len(s)) for s in self.stage_target])[tour_of]
+            stage_len = np.array([len(s) for s in self.stage_target])[tour_of]
+            earliest = np.array([list(t.earliest) + [10**9] * (length - len(t.earliest)) for t in self.tours])[tour_of]
+            deadline = np.array([list(t.deadline) + [10**9] * (length - len(t.deadline)) for t in self.tours])[tour_of]
+            cyclic = np.array([t.cyclic for t in self.tours])[tour_of]
+            axes = [torch.linspace(dyn.u_low[i], dyn.u_high[i], self.lattice, dtype=torch.float64).numpy()
+                    for i in range(dyn.m)]  # torch's lattice, to the bit
+            grid = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, dyn.m)  # (C, m)
+            held = np.ascontiguousarray(np.broadcast_to(grid[:, None], (grid.shape[0], self.lookahead, dyn.m)))
+            weighed = [i for i in range(masks.shape[1]) if bool((masks[:, i] != 0).any())]
+            columns = [int(self.state_to_spec[i]) for i in weighed]
+            if len(cache) > 8:  # batch sizes vary little; keep the cache small
+                cache.clear()
+            cache[E] = (points, masks, length, np.arange(E * n_tours), stage_ids, stage_len, earliest, deadline,
+                        cyclic, grid, held, weighed, columns)
+        return cache[E]
+
+    def _steer_numpy(self, history: np.ndarray, k: int, steps: int, rollout: NumpyRollout, A: np.ndarray,
+                     c: np.ndarray) -> torch.Tensor:
+        """``__call__`` on numpy arrays, for a model with a numpy rollout (``fastplan``) and targets
+        that are conjunctions of as many affine rows (``A``, ``c``: ``_stacked_boxes``): the same
+        state machine, lattice, scores and choices, in the same order."""
+        dyn = self.dynamics
+        E, n_tours = history.shape[0], len(self.tours)
+        (points, masks, length, rows, stage_ids, stage_len, earliest, deadline, cyclic, grid, held, weighed,
+         columns) = self._numpy_tables(E)
+        N = E * n_tours
+        stage = np.zeros(N, dtype=np.int64)
+        index = self.state_to_spec.numpy()
+        P = len(self.inside)
+
+        def spec_states(q: np.ndarray) -> np.ndarray:
+            if self._identity and q.shape[-1] == index.size:
+                return q
+            return np.where(index >= 0, q[..., np.maximum(index, 0)], 0.0)
+
+        def inside(q: np.ndarray) -> np.ndarray:
+            return (spec_states(q) @ A.T + c).reshape(q.shape[0], P, -1).min(-1) > 0
+
+        def advance(arrived_all: np.ndarray, t: int) -> None:
+            nonlocal stage
+            s = np.minimum(stage, length - 1)
+            arrived = arrived_all[rows, stage_ids[rows, s]]
+            move = (arrived & (t >= earliest[rows, s])) | (t >= deadline[rows, s])
+            nxt = stage + move
+            stage = np.where(cyclic, nxt % stage_len, np.minimum(nxt, stage_len - 1))
+
+        if k:  # replay the history: which stage each tour is in at time k
+            seen = inside(history[:, :k].reshape(E * k, -1)).reshape(E, k, -1).repeat(n_tours, axis=0)
+            for t in range(k):
+                advance(seen[:, t], t)
+        C, L = grid.shape[0], self.lookahead
+        q = np.repeat(history[:, k], n_tours, axis=0)
+        controls = []
+        for t in range(k, k + steps):
+            advance(inside(q), t)
+            current = stage_ids[rows, np.minimum(stage, length - 1)]
+            if N >= DISTINCT_ROWS_FROM:
+                unique, inverse = _distinct_rows(q, current)
+                U = unique.shape[0]
+            else:
+                U = N
+            q_u = q[unique] if U < N else q
+            current_u = current[unique] if U < N else current
+            future = rollout(np.repeat(q_u, C, axis=0), np.tile(held, (U, 1, 1))).reshape(U, C, L + 1, -1)
+            goal, weight = points[current_u][:, None, None], masks[current_u][:, None, None]  # (U, 1, 1, ns)
+            dist = None
+            for i, j in zip(weighed, columns):
+                term = (future[:, :, 1:, j] - goal[..., i]) ** 2 * weight[..., i]
+                dist = term if dist is None else dist + term
+            if dist is None:  # no target weighs a state: every control scores alike
+                dist = np.zeros((U, C, L))
+            score = dist.min(-1) + 1e-3 * dist[..., 0]
+            u = grid[score.argmin(-1)]
+            if U < N:
+                u = u[inverse]
+            controls.append(u)
+            q = rollout(q, u[:, None])[:, 1]
+        return torch.from_numpy(np.stack(controls, axis=1).reshape(E, n_tours, steps, dyn.m))
+
+
+def _distinct_rows(q: torch.Tensor | np.ndarray, label: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """The first index of each distinct row of ``(q, label)`` (states compared bit for bit, so that
     rows differing only in a signed zero stay apart) and, for every row, its distinct row's place
     among them."""
-    values = q.detach().cpu().numpy()
+    values = q.detach().cpu().numpy() if isinstance(q, torch.Tensor) else q
     bits = values.view(np.int64) if values.dtype == np.float64 and values.flags.c_contiguous else \
         np.ascontiguousarray(values).view(np.uint8).reshape(values.shape[0], -1).astype(np.int64)
     key = np.concatenate([bits, label[:, None].astype(np.int64)], axis=1)

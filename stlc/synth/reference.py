@@ -28,6 +28,7 @@ from ..parse.analysis import horizon, unbounded_nodes
 from ..parse.check import Spec
 from ..errors import Diagnostic, StlSynthError
 from .dynamics import Dynamics
+from .fastplan import DirectObjective, MpcObjective, maximize_numpy
 
 __all__ = ["PlanOptimizer", "Solution", "DirectProblem", "MpcProblem", "QuadraticCost", "SignalMap", "StlSynthError"]
 
@@ -126,6 +127,14 @@ class PlanOptimizer:
         iterations; an episode's result never depends on the others in the batch.
         """
         E, S, H, m = guesses.shape
+        build = getattr(evaluate, "numpy_objective", None)
+        objective = build() if build is not None and guesses.dtype == torch.float64 \
+            and guesses.device.type == "cpu" else None
+        if objective is not None:  # the same loop on numpy arrays (fastplan)
+            plans, value, ok, rob = maximize_numpy(
+                objective, guesses.numpy(), iterations, np.array(self.dynamics.u_low), np.array(self.dynamics.u_high),
+                self.lr, self.betas, self.edge, self.patience, self.tolerance)
+            return Solution(torch.from_numpy(plans), torch.from_numpy(value), torch.from_numpy(ok), torch.from_numpy(rob))
         lo, hi = self.dynamics.bounds(guesses)
         mid, half = (hi + lo) / 2, (hi - lo) / 2
         z = torch.atanh(((guesses - mid) / half).clamp(-self.edge, self.edge)).reshape(E * S, H, m)
@@ -246,6 +255,7 @@ class AnchoredObjective:
         self.robustness = robustness
         self.enabled = True  #: False: always the graph (for comparisons)
         self.numpy_levels = False  #: True: the kernel's numpy levels even where the compiled sweeps run (comparisons)
+        self.fused = True  #: False: the optimizer's torch loop even where its numpy loop applies (comparisons)
         self._kernels: dict[tuple[int, tuple[int, ...]], AnchoredKernel | None] = {}
         self._offsets: dict[tuple, np.ndarray | None] = {}
 
@@ -393,6 +403,8 @@ class DirectProblem:
             excess = ((bounds[:, 0] - planned).clamp(min=0) + (planned - bounds[:, 1]).clamp(min=0)).sum(dim=(1, 2))
             return value - self.penalty * excess, rho, excess <= 1e-9
 
+        # the optimizer runs its loop on numpy where this objective is covered (fastplan)
+        evaluate.numpy_objective = lambda: DirectObjective.build(self, history, k, starts, past_controls)
         return evaluate
 
     def satisfied(self, solution: Solution) -> torch.Tensor:
@@ -488,6 +500,8 @@ class MpcProblem:
                 ok = torch.ones_like(rho, dtype=torch.bool)
             return value, rho, ok
 
+        # the optimizer runs its loop on numpy where this objective is covered (fastplan)
+        evaluate.numpy_objective = lambda: MpcObjective.build(self, history, k, starts, past_controls)
         return evaluate
 
     def satisfied(self, solution: Solution) -> torch.Tensor:
