@@ -32,7 +32,7 @@ from ..compile import anchored_jit
 from ..compile.anchored import MAX_ANCHORED_WORK, MAX_COMPILED_WORK, AnchoredKernel
 from .dynamics import Dynamics
 
-__all__ = ["DirectObjective", "MpcObjective", "NumpyRollout", "maximize_numpy", "unicycle_kernels"]
+__all__ = ["DirectObjective", "MpcObjective", "NumpyRollout", "maximize_numpy", "steer_kernel", "unicycle_kernels"]
 
 _unicycle: tuple[Callable, Callable] | None = None
 _loop: tuple[Callable, Callable] | None = None
@@ -58,6 +58,103 @@ def loop_kernels() -> tuple[Callable, Callable]:
         jit = numba.njit(cache=True, nogil=True, error_model="numpy")
         _loop = (jit(_adam_step), jit(_keep_best))
     return _loop
+
+
+_steer: Callable | None = None
+
+
+def steer_kernel() -> Callable | None:
+    """``_steer_unicycle`` compiled, or None without numba."""
+    global _steer
+    if _steer is None and anchored_jit.jit_enabled():
+        import numba
+
+        _steer = numba.njit(cache=True, nogil=True, error_model="numpy")(_steer_unicycle)
+    return _steer
+
+
+def _steer_unicycle(history, k, steps, h, stage, stage_ids, stage_len, earliest, deadline, cyclic, A, c, R,
+                    index, points, masks, weighed, columns, grid, L, out):
+    """``TourSteering`` for unicycle rows, one row (an episode's tour) at a time: the history's
+    replay through the tour's state machine, then at each step the lattice control (``grid (C, 2)``)
+    whose constant application for ``L`` steps comes closest to the current target, then that
+    step. ``history (N, k + 1, 3)``; targets are ``P`` conjunctions of ``R`` affine rows ``A (P R,
+    ns) . q + c``; ``index`` maps spec signals to states. The same operations in the same order
+    as ``_steer_numpy`` (its scores sum the weighed terms in order, its minima take the first)."""
+    N = history.shape[0]
+    P = points.shape[0]
+    C = grid.shape[0]
+    length = stage_ids.shape[1]
+    ns = index.shape[0]
+    future = np.empty((L + 1, 3))
+    spec_q = np.empty(ns)
+    arrived_at = np.empty(P, dtype=np.bool_)
+    q = np.empty(3)
+    for i in range(N):
+        st = stage[i]
+        for t in range(k + steps):
+            if t < k:
+                q[0], q[1], q[2] = history[i, t, 0], history[i, t, 1], history[i, t, 2]
+            elif t == k:
+                q[0], q[1], q[2] = history[i, k, 0], history[i, k, 1], history[i, k, 2]
+            # inside(q): every target's rows positive
+            for j in range(ns):
+                spec_q[j] = q[index[j]] if index[j] >= 0 else 0.0
+            for p in range(P):
+                lowest = np.inf
+                for r in range(R):
+                    row = p * R + r
+                    acc = 0.0
+                    for j in range(ns):
+                        acc += spec_q[j] * A[row, j]
+                    acc += c[row]
+                    if acc < lowest or acc != acc:
+                        lowest = acc
+                arrived_at[p] = lowest > 0
+            # advance
+            s = min(st, length - 1)
+            move = (arrived_at[stage_ids[i, s]] and t >= earliest[i, s]) or t >= deadline[i, s]
+            nxt = st + (1 if move else 0)
+            st = nxt % stage_len[i] if cyclic[i] else min(nxt, stage_len[i] - 1)
+            if t < k:
+                continue
+            current = stage_ids[i, min(st, length - 1)]
+            best, best_score = 0, np.inf
+            for cc in range(C):
+                v, omega = h * grid[cc, 0], h * grid[cc, 1]
+                half = 0.5 * omega
+                sc = 1.0 if half == 0.0 else np.sin(half) / half
+                x, y, theta = q[0], q[1], q[2]
+                future[0, 0], future[0, 1], future[0, 2] = x, y, theta
+                for l in range(L):
+                    mid = theta + half
+                    x += v * np.cos(mid) * sc
+                    y += v * np.sin(mid) * sc
+                    theta += omega
+                    future[l + 1, 0], future[l + 1, 1], future[l + 1, 2] = x, y, theta
+                closest = np.inf
+                first_dist = 0.0
+                for l in range(L):
+                    dist = 0.0
+                    for w in range(weighed.shape[0]):
+                        d = future[l + 1, columns[w]] - points[current, weighed[w]]
+                        term = d * d * masks[current, weighed[w]]
+                        dist = term if w == 0 else dist + term
+                    if l == 0:
+                        first_dist = dist
+                    if dist < closest or dist != dist:
+                        closest = dist
+                score = closest + 1e-3 * first_dist
+                if score < best_score:
+                    best, best_score = cc, score
+            out[i, t - k, 0], out[i, t - k, 1] = grid[best, 0], grid[best, 1]
+            v, omega = h * grid[best, 0], h * grid[best, 1]
+            half = 0.5 * omega
+            sc = 1.0 if half == 0.0 else np.sin(half) / half
+            mid = q[2] + half
+            q[0] += v * np.cos(mid) * sc
+            q[1] += v * np.sin(mid) * sc
+            q[2] += omega
 
 
 def _adam_step(z, tz, du, first, second, mid, half, running, starts, b1, b2, c1, c2, lr, u):

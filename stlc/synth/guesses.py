@@ -30,7 +30,7 @@ from ..parse.check import Spec
 from ..parse.format import format_node
 from ..compile.expression import Expression, NotAffine, affine_form
 from .dynamics import Dynamics
-from .fastplan import NumpyRollout
+from .fastplan import NumpyRollout, steer_kernel
 
 __all__ = ["Target", "Goal", "goals_of", "Tour", "tours_of", "TourSteering", "StateRobustness"]
 
@@ -399,6 +399,14 @@ class TourSteering:
         stage = np.zeros(N, dtype=np.int64)
         index = self.state_to_spec.numpy()
         P = len(self.inside)
+        kernel = steer_kernel() if dyn.fused == "unicycle" and N < DISTINCT_ROWS_FROM else None
+        if kernel is not None:  # a few rows (one episode's tours): each row's whole steering compiled
+            out = np.empty((N, steps, dyn.m))
+            kernel(np.ascontiguousarray(np.repeat(history, n_tours, axis=0)), k, steps, float(dyn.dt), stage,
+                   stage_ids, stage_len, earliest, deadline, cyclic, np.ascontiguousarray(A), np.ascontiguousarray(c),
+                   A.shape[0] // P, index.astype(np.int64), points, masks, np.array(weighed, dtype=np.int64),
+                   np.array(columns, dtype=np.int64), grid, self.lookahead, out)
+            return torch.from_numpy(out.reshape(E, n_tours, steps, dyn.m))
 
         def spec_states(q: np.ndarray) -> np.ndarray:
             if self._identity and q.shape[-1] == index.size:

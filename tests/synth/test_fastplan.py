@@ -128,12 +128,14 @@ def test_what_the_numpy_loop_leaves_to_the_torch_loop() -> None:
     assert DirectProblem(spec, plain, semantics="agm").evaluator(history, 0, 4).numpy_objective() is None
 
 
-@pytest.mark.parametrize("case", ["cs1", "cs2"])
-def test_numpy_steering_equals_the_torch_steering(case: str, monkeypatch) -> None:
-    """The aimed guesses from the histories of real episodes: bit for bit the torch steering's."""
+@pytest.mark.parametrize("case,episodes", [("cs1", 2), ("cs1", 6), ("cs2", 2)])
+def test_numpy_steering_equals_the_torch_steering(case: str, episodes: int, monkeypatch) -> None:
+    """The aimed guesses from the histories of real episodes: bit for bit the torch steering's
+    (case study 1: 2 episodes, 12 tours, take the compiled steering; 6 episodes, 36 tours, the
+    numpy steps with the distinct rows; case study 2, a linear model, the numpy steps)."""
     synth = Synthesizer(stlc.load(ROOT / "specs" / f"{case}.stl"), load_scenario(ROOT / "specs" / f"{case}.toml"))
     steering = synth.planner.steering
-    results, _ = synth.run(2, seed=5, batch=2)
+    results, _ = synth.run(episodes, seed=5, batch=episodes)
     states = torch.tensor(np.stack([r.states for r in results]))
     K = states.shape[1] - 1
     for k in (0, 3, K - 1):
