@@ -8,7 +8,8 @@ and, for both paths on the same random instances (states uniform over the worksp
 anywhere, references partly outside the box), how often the fast path's answer costs more than the
 multi-start's (a different local optimum of the non-convex problem) and how often either is unsafe.
 With ``--model``, also the filter calls of case study 1 closed loops (the model's RNN+CBF on 30
-tests, one robot at a time), replayed through both paths. One torch thread, float64, medians.
+tests, one robot at a time), replayed through both paths. Then the fast path compiled by numba
+against the same path on Python floats, on the same acting calls. One torch thread, float64, medians.
 """
 
 from __future__ import annotations
@@ -89,6 +90,31 @@ def compare(label: str, calls, fast: CbfFilter, multi: CbfFilter) -> str:
             f"{statistics.median(a.iterations for a in answers_fast):.0f} |")
 
 
+def compiled_rows(label: str, calls, dyn, alpha, weights) -> str:
+    """One row: the fast path compiled (``cbf_jit``) and on Python floats on the same acting calls,
+    timed call by call in turn (two passes, the second timed), and whether every answer is equal."""
+    compiled = CbfFilter(dyn, alpha=alpha, weights=weights)
+    floats = CbfFilter(dyn, alpha=alpha, weights=weights)
+    floats.compiled = False
+    t_c, t_p, equal = [], [], 0
+    for _ in range(2):
+        t_c.clear()
+        t_p.clear()
+        equal = 0
+        for q, u, barrier in calls:
+            t0 = time.perf_counter()
+            a = compiled.one(q, u, barrier.floats(0))
+            t1 = time.perf_counter()
+            b = floats.one(q, u, barrier.floats(0))
+            t2 = time.perf_counter()
+            t_c.append(t1 - t0)
+            t_p.append(t2 - t1)
+            equal += a == b
+    ran = "yes" if compiled._model is not None else "NO (numba missing)"
+    return (f"| {label} | {len(calls)} | {1e6 * statistics.median(t_c):.1f} | {1e6 * statistics.median(t_p):.1f} | "
+            f"{statistics.median(t_p) / statistics.median(t_c):.1f}x | {equal} of {len(calls)} | {ran} |")
+
+
 def closed_loop_calls(model: str):
     """The acting filter calls of 30 case study 1 tests under the model's RNN+CBF, one robot each."""
     from stlc.synth.config import SynthConfig
@@ -162,6 +188,12 @@ def main() -> None:
         print(compare("case study 1 closed loops (30 tests)", loop, CbfFilter(filt.dynamics, alpha=filt.alpha,
                                                                             weights=filt.weights),
                       CbfFilter(filt.dynamics, alpha=filt.alpha, weights=filt.weights, fast=False)))
+    print("\n## The fast path compiled (numba, stlc/synth/cbf_jit.py) and on Python floats, the same acting calls\n")
+    print("| calls | n | compiled median (us) | Python floats median (us) | ratio | answers equal | compiled ran |")
+    print("|---|---:|---:|---:|---:|---:|---|")
+    print(compiled_rows("random instances", calls, dyn, 0.7, (1.0, 0.03)))
+    if args.model:
+        print(compiled_rows("case study 1 closed loops (30 tests)", loop, filt.dynamics, filt.alpha, filt.weights))
 
 
 if __name__ == "__main__":

@@ -25,7 +25,8 @@ barriers' exact gradients (``BarrierSet.floats``) and each QP in closed form (``
 then a second start from a coarse lattice where that is cheaper; its answer is used when it is
 verified safe on the true constraint, and the multi-start SQP above runs only when it is not. The
 fast path costs 0.01 ms on a safe step and a few tenths of a millisecond when it acts, where torch's
-per-call overhead makes the batched program cost milliseconds for one robot.
+per-call overhead makes the batched program cost milliseconds for one robot; compiled by numba
+(``cbf_jit``) for circles and a compiled model step, the same answers in about 0.02 ms.
 """
 
 from __future__ import annotations
@@ -35,9 +36,11 @@ import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
+import numpy as np
 import torch
 
 from ..compile.expression import Expression
+from .cbf_jit import compiled_one
 from .dynamics import Dynamics
 
 __all__ = ["CbfFilter", "CbfResult", "OneResult", "BarrierSet", "FloatBarriers", "solve_box_qp", "solve_qp_2d",
@@ -131,9 +134,16 @@ class FloatBarriers:
         self.gradients, self.margin = gradients, margin
         self.parent, self.row = parent, row
         self._last_failed: int | None = None  # the barrier ``safe`` found violated last
+        self._array: np.ndarray | None = None
 
     def __len__(self) -> int:
         return len(self.circles) + len(self.gradients)
+
+    def array(self) -> np.ndarray:
+        """The circles as an ``(L, 3)`` array ``(xo, yo, r^2)`` (made once)."""
+        if self._array is None:
+            self._array = np.array(self.circles, dtype=float).reshape(len(self.circles), 3)
+        return self._array
 
     def values(self, q: Sequence[float]) -> list[float]:
         ix, iy = self.position
@@ -402,6 +412,11 @@ class CbfFilter:
                              for a, b in zip(dynamics.u_low, dynamics.u_high)]
         self._fractions = [0.5 ** i for i in range(11)]
         self._constants: dict[tuple, tuple[torch.Tensor, torch.Tensor, torch.Tensor]] = {}
+        #: the fast path compiled by numba (``cbf_jit``) where it covers the model and the barriers;
+        #: False: always the Python floats (comparisons)
+        self.compiled = True
+        self._model: tuple | None = None
+        self._box: tuple = ()
 
     def _alpha(self, like: torch.Tensor, L: int) -> torch.Tensor | float:
         if isinstance(self.alpha, (int, float)):
@@ -420,6 +435,17 @@ class CbfFilter:
         lo, hi = dyn.u_low, dyn.u_high
         L = len(barriers)
         alphas = [float(self.alpha)] * L if isinstance(self.alpha, (int, float)) else [float(a) for a in self.alpha]
+        compiled = self._compiled_one(barriers)
+        if compiled is not None:  # the same fast path compiled (cbf_jit); the Python path where it finds nothing
+            kernel, model = compiled
+            control, bq_, c_ = np.empty(2), np.empty(L), np.empty(L)
+            found, changed, iterations = kernel(*model, barriers.array(), float(barriers.sign), barriers.position[0],
+                                                barriers.position[1], float(barriers.margin), np.array(alphas),
+                                                np.array(q, dtype=float), np.array(u_ref, dtype=float),
+                                                *self._box, control, bq_, c_)
+            if found:
+                return OneResult(control.tolist(), bool(changed), True, bq_.tolist(), c_.tolist(), int(iterations),
+                                 False)
         bq = barriers.values(q)
         need = [(1.0 - a) * b for a, b in zip(alphas, bq)]
         u_clip = [min(max(v, a), b) for v, a, b in zip(u_ref, lo, hi)]
@@ -453,6 +479,28 @@ class CbfFilter:
                             barriers.torch())
         return OneResult(res.control[0].tolist(), bool(res.changed[0]), bool(res.feasible[0]), bq,
                          res.constraint[0].tolist(), iterations + int(res.iterations[0]), bool(res.fallback[0]))
+
+    def _compiled_one(self, barriers: "FloatBarriers") -> tuple[Callable, tuple] | None:
+        """The compiled fast path and the model's arguments, where it covers these barriers (circles
+        only) and this model (a compiled step, two controls); None otherwise."""
+        dyn = self.dynamics
+        if not self.compiled or barriers.gradients or dyn.m != 2 or dyn.fused not in ("unicycle", "linear"):
+            return None
+        if self._model is None:
+            kernel = compiled_one()
+            if kernel is None:
+                self.compiled = False
+                return None
+            if dyn.fused == "unicycle":
+                model = (0, float(dyn.dt), np.zeros((0, 0)), np.zeros((0, 0)))
+            else:
+                A, B = dyn.matrices
+                model = (1, 1.0, np.ascontiguousarray(A, dtype=float), np.ascontiguousarray(B, dtype=float))
+            self._model = (kernel, model)
+            self._box = (np.array(dyn.u_low, dtype=float), np.array(dyn.u_high, dtype=float),
+                         np.array(self.weights), np.array(self._coarse_axes), np.array(self._fractions),
+                         self.max_iterations, float(self.fast_tol))
+        return self._model
 
     def _coarse_cheaper(self, u_ref: Sequence[float], bound: float) -> list[tuple[float, list[float]]]:
         """The points of the fast path's lattice over the box (9 x 9 for two controls) that cost less

@@ -255,3 +255,35 @@ def test_the_float_safety_test_is_every_value_at_least_its_need() -> None:
                 need = rng.uniform(-2, 2, len(floats)).tolist()
                 want = all(v >= n for v, n in zip(floats.values(q), need))
                 assert floats.safe(q, need) == want
+
+
+@pytest.mark.skipif(not __import__("stlc.compile.anchored_jit", fromlist=["x"]).jit_enabled(),
+                    reason="numba not importable (or STLC_JIT=0)")
+@pytest.mark.parametrize("make,alpha", [(unicycle, 0.7), (unicycle, 0.3), (lambda: unicycle(dt=0.1), 0.7),
+                                        (double_integrator, 0.5), (single_integrator, 0.8)],
+                         ids=["unicycle-0.7", "unicycle-0.3", "unicycle-dt", "double-integrator", "single-integrator"])
+def test_the_compiled_fast_path_gives_the_python_fast_paths_answers(make, alpha) -> None:
+    """The fast path compiled (stlc/synth/cbf_jit.py) against the same path on Python floats: every
+    field of every answer equal, exactly (controls, flags, barrier and constraint values, iteration
+    counts), on random states beside four random circles, references inside and beyond the box,
+    about half of them acting; where the fast path finds nothing both end in the same fallback."""
+    dyn = make()
+    g = torch.Generator().manual_seed(17)
+    B = 400
+    q = torch.rand((B, dyn.n), generator=g, dtype=torch.float64) * 4
+    centres = q[:, None, :2] + (torch.rand((B, 4, 2), generator=g, dtype=torch.float64) - 0.5) * 3
+    radii = 0.2 + 0.6 * torch.rand((B, 4), generator=g, dtype=torch.float64)
+    keep = (circle_barriers(centres, radii)(q[:, None], None)[:, 0] > 0).all(-1)
+    lo, hi = dyn.bounds(q)
+    refs = lo + (hi - lo) * (1.4 * torch.rand((B, dyn.m), generator=g, dtype=torch.float64) - 0.2)
+    fast = CbfFilter(dyn, alpha=alpha, weights=[1.0, 0.03][: dyn.m])
+    slow = CbfFilter(dyn, alpha=alpha, weights=[1.0, 0.03][: dyn.m])
+    slow.compiled = False
+    acting = 0
+    for i in keep.nonzero().squeeze(-1).tolist():
+        a = fast.one(q[i].tolist(), refs[i].tolist(), circle_barriers(centres[i:i + 1], radii[i:i + 1]).floats(0))
+        b = slow.one(q[i].tolist(), refs[i].tolist(), circle_barriers(centres[i:i + 1], radii[i:i + 1]).floats(0))
+        assert a == b, i
+        acting += a.iterations > 0
+    assert acting >= 5, acting  # the case is what it says: calls that act
+    assert fast._model is not None  # and the compiled path ran
