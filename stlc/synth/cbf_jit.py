@@ -189,7 +189,14 @@ def _qp(t0, t1, w0, w1, G, h, guess, u):
     for r in range(R):
         gap = rows[r, 0] * t0 + rows[r, 1] * t1 - rows[r, 2]
         bounds[r] = gap * gap / rows[r, 3] if rows[r, 3] > 0 else np.inf
-    order = np.argsort(bounds, kind="mergesort")  # sorted(range(R), key=bounds): stable
+    order = np.arange(R)  # sorted(range(R), key=bounds): a stable insertion sort (a few rows)
+    for p in range(1, R):
+        r = order[p]
+        q = p - 1
+        while q >= 0 and bounds[r] < bounds[order[q]]:
+            order[q + 1] = order[q]
+            q -= 1
+        order[q + 1] = r
     have, best_cost, best0, best1, bi, bj, size = False, np.inf, 0.0, 0.0, -1, -1, 0
     for r in order:
         if not _single(rows, r, t0, t1, i0, i1, found):
