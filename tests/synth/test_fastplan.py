@@ -192,3 +192,26 @@ def test_the_numpy_loop_follows_the_torch_loop_on_case_study_2(k: int) -> None:
     np.testing.assert_allclose(value, want[0].numpy(), rtol=0, atol=1e-12)
     np.testing.assert_allclose(rob, want[1].numpy(), rtol=0, atol=1e-12)
     assert np.array_equal(ok, want[2].numpy())
+
+
+def test_stlc_jit_off_keeps_every_loop_on_torch_and_floats() -> None:
+    """STLC_JIT=0: no numba import; the direct and MPC problems keep the torch loop and the CBF its
+    Python floats, and an episode still runs."""
+    import os
+    import subprocess
+    import sys
+
+    code = ("import sys, torch, stlc\n"
+            "from pathlib import Path\n"
+            "from stlc.synth.runner import Synthesizer\n"
+            "from stlc.synth.scenario import load_scenario\n"
+            f"root = Path({str(ROOT)!r})\n"
+            "s = Synthesizer(stlc.load(root / 'specs/cs1.stl'), load_scenario(root / 'specs/cs1.toml'))\n"
+            "ev = s.planner.problem.evaluator(torch.tensor([[[1.2, 1.4, 0.8]]], dtype=torch.float64), 0, 4)\n"
+            "results, _ = s.run(1, seed=3, batch=1)\n"
+            "b = s.cbf\n"
+            "print(ev.numpy_objective() is None, b._model is None, results[0].safe, 'numba' in sys.modules)\n")
+    env = dict(os.environ, STLC_JIT="0")
+    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True,
+                         cwd=ROOT).stdout.split()
+    assert out == ["True", "True", "True", "False"], out
