@@ -21,6 +21,7 @@ from collections.abc import Callable
 import numpy as np
 
 from ..compile import anchored_jit
+from .fastplan import _sinc_and_slope
 
 __all__ = ["compiled_one"]
 
@@ -35,9 +36,9 @@ def compiled_one() -> Callable | None:
 
         jit = numba.njit(cache=True, nogil=True, error_model="numpy")
         g = globals()
-        for name in ("_step", "_values", "_safe", "_linearised", "_violation", "_single", "_pair", "_before", "_qp",
+        for name in ("_sinc_and_slope", "_step", "_values", "_safe", "_linearised", "_violation", "_single", "_pair", "_before", "_qp",
                      "_cost", "_sqp"):
-            g[name] = jit(g[name])
+            g[name] = jit(getattr(g[name], "py_func", g[name]))  # (a helper another module compiled: its function)
         _one = jit(_one_py)
     return _one
 
@@ -50,14 +51,8 @@ def _step(kind, h, A, B, q, u, nxt, jac):
     if kind == 0:
         x, y, theta = q[0], q[1], q[2]
         v, omega = h * u[0], h * u[1]
+        s, ds = _sinc_and_slope(0.5 * omega)
         half = 0.5 * omega
-        if half == 0.0:
-            s, ds = 1.0, 0.0
-        else:
-            s = math.sin(half) / half
-            h2 = half * half
-            ds = (half * math.cos(half) - math.sin(half)) / h2 if abs(half) > 1e-2 else \
-                half * (h2 * (1.0 / 30.0 - h2 / 840.0) - 1.0 / 3.0)
         c, sn = math.cos(theta + half), math.sin(theta + half)
         nxt[0] = x + v * c * s
         nxt[1] = y + v * sn * s

@@ -45,6 +45,7 @@ def unicycle_kernels() -> tuple[Callable, Callable] | None:
         import numba
 
         jit = numba.njit(cache=True, nogil=True, error_model="numpy")
+        globals()["_sinc_and_slope"] = jit(_sinc_and_slope)  # the adjoint calls it by this name
         _unicycle = (jit(_unicycle_rollout), jit(_unicycle_adjoint))
     return _unicycle
 
@@ -192,6 +193,19 @@ def _keep_best(score, rob, ok, u, running, starts, patience, best_score, best_ro
                     best_u[i, t, j] = u[i, t, j]
 
 
+def _sinc_and_slope(half):
+    """``sin(h)/h`` and its derivative at ``h`` (``dynamics._unicycle_float_step``'s): the
+    derivative's quotient cancels for small ``h``, where its series is used (exact to rounding
+    below 0.01)."""
+    if half == 0.0:
+        return 1.0, 0.0
+    s = math.sin(half) / half
+    h2 = half * half
+    if abs(half) > 1e-2:
+        return s, (half * math.cos(half) - math.sin(half)) / h2
+    return s, half * (h2 * (1.0 / 30.0 - h2 / 840.0) - 1.0 / 3.0)
+
+
 def _unicycle_rollout(q0, u, h, states):
     """``states (N, H + 1, 3)`` from ``q0 (N, 3)`` under ``u (N, H, 2)`` (``(v, omega)`` scaled by
     the time step ``h``): the exact step of constant ``(v, omega)``, as ``dynamics._unicycle_rollout``:
@@ -229,15 +243,7 @@ def _unicycle_adjoint(u, states, g, h, du):
             gth += g[i, j + 1, 2]
             v, omega = h * u[i, j, 0], h * u[i, j, 1]
             half = 0.5 * omega
-            if half == 0.0:
-                s, ds = 1.0, 0.0
-            else:
-                s = math.sin(half) / half
-                h2 = half * half
-                if abs(half) > 1e-2:
-                    ds = (half * math.cos(half) - math.sin(half)) / h2
-                else:  # the series: the quotient cancels for small arguments
-                    ds = half * (h2 * (1.0 / 30.0 - h2 / 840.0) - 1.0 / 3.0)
+            s, ds = _sinc_and_slope(half)
             mid = states[i, j, 2] + half
             c, sn = math.cos(mid), math.sin(mid)
             along = gx * c + gy * sn  # d/d(v s) of this step's increments
@@ -309,6 +315,27 @@ class NumpyRollout:
 _rollouts: dict[int, tuple[Dynamics, NumpyRollout]] = {}
 
 
+def _covered(problem, robustness, history: torch.Tensor) -> bool:
+    """Whether the numpy loop covers ``problem`` (a direct or MPC problem) at ``history``: a model
+    with a numpy rollout, no quadratic cost, no predicates on inputs, CPU float64, the anchored
+    kernel on (and the numpy loop not turned off for a comparison)."""
+    anchored = problem.anchored
+    return (problem.quadratic is None and not problem.signals.reads_controls
+            and history.device.type == "cpu" and history.dtype == torch.float64
+            and robustness.dtype == torch.float64 and anchored.enabled and anchored.fused
+            and NumpyRollout.of(problem.dynamics) is not None)
+
+
+def _kernel(anchored, length: int, anchors: tuple[int, ...], rows: int) -> AnchoredKernel | None:
+    """The anchored kernel for ``rows`` traces of ``length`` samples at ``anchors``, on its compiled
+    sweeps unless ``anchored.numpy_levels``; None where there is none or the batch is above its limit."""
+    kernel = anchored.kernel(length, anchors)
+    if kernel is None:
+        return None
+    kernel.compiled = not anchored.numpy_levels
+    return None if rows * kernel.edges > (MAX_COMPILED_WORK if kernel.compiled else MAX_ANCHORED_WORK) else kernel
+
+
 class DirectObjective:
     """``DirectProblem``'s objective at step ``k`` for ``starts`` plans per episode, on numpy
     arrays: ``value_and_gradient(u (N, H, m)) -> (value, robustness, gradient)`` and ``value(u)``."""
@@ -335,21 +362,12 @@ class DirectObjective:
               ) -> "DirectObjective | None":
         """The objective of ``problem.evaluator(history, k, starts)`` on numpy, or None where it is
         not covered (see the module docstring)."""
-        dyn = problem.dynamics
-        anchored = problem.anchored
-        if (dyn.fused not in ("unicycle", "linear") or problem.quadratic is not None
-                or problem.signals.reads_controls
-                or history.device.type != "cpu" or history.dtype != torch.float64
-                or problem.robustness.dtype != torch.float64 or not anchored.enabled or not anchored.fused
-                or NumpyRollout.of(dyn) is None):
+        if not _covered(problem, problem.robustness, history):
             return None
-        kernel = anchored.kernel(problem.K + 1, (0,))
-        N = history.shape[0] * starts
+        kernel = _kernel(problem.anchored, problem.K + 1, (0,), history.shape[0] * starts)
         if kernel is None:
             return None
-        kernel.compiled = not anchored.numpy_levels
-        if N * kernel.edges > (MAX_COMPILED_WORK if kernel.compiled else MAX_ANCHORED_WORK):
-            return None
+        anchored, dyn = problem.anchored, problem.dynamics
         robustness = problem.robustness
         if hasattr(robustness, "future_from"):
             robustness.future_from = k + 1  # q_0 .. q_k are known: not tightened
@@ -444,22 +462,14 @@ class MpcObjective(DirectObjective):
     @staticmethod
     def build(problem, history: torch.Tensor, k: int, starts: int, past_controls: torch.Tensor | None
               ) -> "MpcObjective | None":
-        dyn = problem.dynamics
-        anchored = problem.anchored
-        if (dyn.fused not in ("unicycle", "linear") or problem.quadratic is not None
-                or problem.signals.reads_controls
-                or history.device.type != "cpu" or history.dtype != torch.float64
-                or problem.psi.dtype != torch.float64 or not anchored.enabled or not anchored.fused
-                or NumpyRollout.of(dyn) is None):
+        if not _covered(problem, problem.psi, history):
             return None
         first, objective, constrained = problem.windows(k)
         length = (k - first) + problem.steps(k) + 1
-        kernel = anchored.kernel(length, tuple(range(length - problem.h)))
+        kernel = _kernel(problem.anchored, length, tuple(range(length - problem.h)), history.shape[0] * starts)
         if kernel is None:
             return None
-        kernel.compiled = not anchored.numpy_levels
-        if history.shape[0] * starts * kernel.edges > (MAX_COMPILED_WORK if kernel.compiled else MAX_ANCHORED_WORK):
-            return None
+        anchored, dyn = problem.anchored, problem.dynamics
         if hasattr(problem.psi, "future_from"):
             problem.psi.future_from = k - first + 1  # q_first .. q_k are known: not tightened
         past = problem._past(history, first, k, past_controls).repeat_interleave(starts, 0).numpy()

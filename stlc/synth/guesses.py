@@ -253,7 +253,8 @@ class TourSteering:
         self.lookahead = lookahead
         self._identity = bool((state_to_spec == torch.arange(state_to_spec.numel())).all())
         self._boxes: dict[tuple, tuple[torch.Tensor, torch.Tensor] | None] = {}  # _stacked_boxes, by dtype and device
-        self._tables: dict[int, tuple] = {}  # _numpy_tables, by number of episodes
+        self._tables: dict[int, tuple] = {}  # _machine's tables, by number of episodes
+        self._grid: tuple[np.ndarray, np.ndarray] | None = None  # _lattice
 
     def _stacked_boxes(self, dtype: torch.dtype, device: torch.device) -> tuple[torch.Tensor, torch.Tensor] | None:
         """Every target's affine rows stacked, ``(P * R, ns)`` and ``(P * R,)``, where every target is
@@ -283,19 +284,11 @@ class TourSteering:
         dyn = self.dynamics
         E, n_tours = history.shape[0], len(self.tours)
         dtype, device = history.dtype, history.device
-        points = torch.tensor([t.point for t in self.targets], dtype=dtype, device=device)  # (P, ns)
-        masks = torch.tensor([t.mask for t in self.targets], dtype=dtype, device=device)
         # the tours' state machines in numpy: a few rows of integers, where torch would cost its dispatch
-        length = max(len(s) for s in self.stage_target)
+        points_np, masks_np, tours, weighed, columns = self._machine(E)
+        points = torch.from_numpy(points_np).to(dtype=dtype, device=device)  # (P, ns)
+        masks = torch.from_numpy(masks_np).to(dtype=dtype, device=device)
         N = E * n_tours
-        tour_of = np.tile(np.arange(n_tours), E)
-        rows = np.arange(N)
-        stage_ids = np.array([s + [s[-1]] * (length - len(s)) for s in self.stage_target])[tour_of]
-        stage_len = np.array([len(s) for s in self.stage_target])[tour_of]
-        earliest = np.array([list(t.earliest) + [10**9] * (length - len(t.earliest)) for t in self.tours])[tour_of]
-        deadline = np.array([list(t.deadline) + [10**9] * (length - len(t.deadline)) for t in self.tours])[tour_of]
-        cyclic = np.array([t.cyclic for t in self.tours])[tour_of]
-        stage = np.zeros(N, dtype=np.int64)
 
         boxes = self._stacked_boxes(dtype, device)
 
@@ -307,47 +300,27 @@ class TourSteering:
                 return ((spec_q @ A.T + c).reshape(q.shape[0], len(self.inside), -1).amin(-1) > 0).cpu().numpy()
             return torch.stack([f(spec_q) > 0 for f in self.inside], dim=-1).cpu().numpy()
 
-        def advance(arrived_all: np.ndarray, t: int) -> None:
-            nonlocal stage
-            s = np.minimum(stage, length - 1)
-            arrived = arrived_all[rows, stage_ids[rows, s]]
-            move = (arrived & (t >= earliest[rows, s])) | (t >= deadline[rows, s])
-            nxt = stage + move
-            stage = np.where(cyclic, nxt % stage_len, np.minimum(nxt, stage_len - 1))
-
         if k:  # replay the history: which stage each tour is in at time k
-            seen = inside(history[:, :k].reshape(E * k, -1)).reshape(E, k, -1).repeat(n_tours, axis=0)
-            for t in range(k):
-                advance(seen[:, t], t)
+            tours.replay(inside(history[:, :k].reshape(E * k, -1)).reshape(E, k, -1).repeat(n_tours, axis=0))
         lo, hi = dyn.bounds(history)
         axes = [torch.linspace(float(lo[i]), float(hi[i]), self.lattice, dtype=dtype, device=device)
                 for i in range(dyn.m)]
         grid = torch.stack(torch.meshgrid(*axes, indexing="ij"), dim=-1).reshape(-1, dyn.m)  # (C, m)
         C, L = grid.shape[0], self.lookahead
         held = grid[:, None].expand(C, L, dyn.m).repeat(N, 1, 1)  # (N*C, L, m): the same at every step
-        # the score reads only the signals some target weighs; the others add exact zeros
-        weighed = [i for i in range(masks.shape[1]) if bool((masks[:, i] != 0).any())]
-        columns = [int(self.state_to_spec[i]) for i in weighed]
         q = history[:, k].repeat_interleave(n_tours, dim=0)
         controls = []
         for t in range(k, k + steps):
-            advance(inside(q), t)
-            current = stage_ids[rows, np.minimum(stage, length - 1)]
+            tours.advance(inside(q), t)
+            current = tours.current()
             # rows with the same state and target get the same control (tours that share a target
             # until their dwell times differ): each distinct row is scored once
-            if N >= DISTINCT_ROWS_FROM:
-                unique, inverse = _distinct_rows(q, current)
-                U = unique.shape[0]
-            else:
-                U = N
+            unique, inverse, U = _rows_to_score(q, current)
             q_u = q[torch.from_numpy(unique).to(device)] if U < N else q
             current_u = torch.from_numpy(current[unique] if U < N else current).to(device)
             future = dyn.rollout(q_u.repeat_interleave(C, 0), held[: U * C]).reshape(U, C, L + 1, -1)
             goal, weight = points[current_u][:, None, None], masks[current_u][:, None, None]  # (U, 1, 1, ns)
-            dist = None
-            for i, j in zip(weighed, columns):
-                term = (future[:, :, 1:, j] - goal[..., i]) ** 2 * weight[..., i]
-                dist = term if dist is None else dist + term
+            dist = _distances(future, goal, weight, weighed, columns)
             if dist is None:  # no target weighs a state: every control scores alike
                 dist = torch.zeros(U, C, L, dtype=dtype, device=device)
             score = dist.amin(-1) + 1e-3 * dist[..., 0]
@@ -358,33 +331,42 @@ class TourSteering:
             q = dyn.step(q, u)
         return torch.stack(controls, dim=1).reshape(E, n_tours, steps, dyn.m)
 
-
-    def _numpy_tables(self, E: int) -> tuple:
-        """What ``_steer_numpy`` reads that depends only on the number of episodes: the targets,
-        the tours' state machines for ``E`` episodes, the lattice; made once per ``E``."""
-        cache = self._tables
-        if E not in cache:
-            dyn, n_tours = self.dynamics, len(self.tours)
-            points = np.array([t.point for t in self.targets], dtype=float)  # (P, ns)
+    def _machine(self, E: int) -> tuple:
+        """``(points, masks, tours, weighed, columns)`` for ``E`` episodes: the targets' points and
+        weights ``(P, ns)`` as numpy, a fresh ``_Tours`` for their tours, and the signals some target
+        weighs with their state columns (the score reads only those; the others add exact zeros).
+        The tables are made once per ``E``."""
+        if E not in self._tables:
+            n_tours = len(self.tours)
+            points = np.array([t.point for t in self.targets], dtype=float)
             masks = np.array([t.mask for t in self.targets], dtype=float)
             length = max(len(s) for s in self.stage_target)
             tour_of = np.tile(np.arange(n_tours), E)
-            stage_ids = np.array([s + [s[-1]] * (length - len(s)) for s in self.stage_target])[tour_of]
-            stage_len = np.array([len(s) for s in self.stage_target])[tour_of]
-            earliest = np.array([list(t.earliest) + [10**9] * (length - len(t.earliest)) for t in self.tours])[tour_of]
-            deadline = np.array([list(t.deadline) + [10**9] * (length - len(t.deadline)) for t in self.tours])[tour_of]
-            cyclic = np.array([t.cyclic for t in self.tours])[tour_of]
-            axes = [torch.linspace(dyn.u_low[i], dyn.u_high[i], self.lattice, dtype=torch.float64).numpy()
-                    for i in range(dyn.m)]  # torch's lattice, to the bit
-            grid = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, dyn.m)  # (C, m)
-            held = np.ascontiguousarray(np.broadcast_to(grid[:, None], (grid.shape[0], self.lookahead, dyn.m)))
+            tables = (length, np.arange(E * n_tours),
+                      np.array([s + [s[-1]] * (length - len(s)) for s in self.stage_target])[tour_of],
+                      np.array([len(s) for s in self.stage_target])[tour_of],
+                      np.array([list(t.earliest) + [10**9] * (length - len(t.earliest)) for t in self.tours])[tour_of],
+                      np.array([list(t.deadline) + [10**9] * (length - len(t.deadline)) for t in self.tours])[tour_of],
+                      np.array([t.cyclic for t in self.tours])[tour_of])
             weighed = [i for i in range(masks.shape[1]) if bool((masks[:, i] != 0).any())]
             columns = [int(self.state_to_spec[i]) for i in weighed]
-            if len(cache) > 8:  # batch sizes vary little; keep the cache small
-                cache.clear()
-            cache[E] = (points, masks, length, np.arange(E * n_tours), stage_ids, stage_len, earliest, deadline,
-                        cyclic, grid, held, weighed, columns)
-        return cache[E]
+            if len(self._tables) > 8:  # batch sizes vary little; keep the cache small
+                self._tables.clear()
+            self._tables[E] = (points, masks, tables, weighed, columns)
+        points, masks, tables, weighed, columns = self._tables[E]
+        return points, masks, _Tours(*tables), weighed, columns
+
+    def _lattice(self) -> tuple[np.ndarray, np.ndarray]:
+        """The steering's lattice ``(C, m)`` (torch's ``linspace``, to the bit) and its controls held
+        for the look-ahead, ``(C, L, m)``."""
+        if self._grid is None:
+            dyn = self.dynamics
+            axes = [torch.linspace(dyn.u_low[i], dyn.u_high[i], self.lattice, dtype=torch.float64).numpy()
+                    for i in range(dyn.m)]
+            grid = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, dyn.m)
+            self._grid = (grid, np.ascontiguousarray(np.broadcast_to(grid[:, None], (grid.shape[0], self.lookahead,
+                                                                                     dyn.m))))
+        return self._grid
 
     def _steer_numpy(self, history: np.ndarray, k: int, steps: int, rollout: NumpyRollout, A: np.ndarray,
                      c: np.ndarray) -> torch.Tensor:
@@ -393,17 +375,17 @@ class TourSteering:
         state machine, lattice, scores and choices, in the same order."""
         dyn = self.dynamics
         E, n_tours = history.shape[0], len(self.tours)
-        (points, masks, length, rows, stage_ids, stage_len, earliest, deadline, cyclic, grid, held, weighed,
-         columns) = self._numpy_tables(E)
+        points, masks, tours, weighed, columns = self._machine(E)
+        grid, held = self._lattice()
         N = E * n_tours
-        stage = np.zeros(N, dtype=np.int64)
         index = self.state_to_spec.numpy()
         P = len(self.inside)
         kernel = steer_kernel() if dyn.fused == "unicycle" and N < DISTINCT_ROWS_FROM else None
         if kernel is not None:  # a few rows (one episode's tours): each row's whole steering compiled
             out = np.empty((N, steps, dyn.m))
-            kernel(np.ascontiguousarray(np.repeat(history, n_tours, axis=0)), k, steps, float(dyn.dt), stage,
-                   stage_ids, stage_len, earliest, deadline, cyclic, np.ascontiguousarray(A), np.ascontiguousarray(c),
+            kernel(np.ascontiguousarray(np.repeat(history, n_tours, axis=0)), k, steps, float(dyn.dt), tours.stage,
+                   tours.stage_ids, tours.stage_len, tours.earliest, tours.deadline, tours.cyclic,
+                   np.ascontiguousarray(A), np.ascontiguousarray(c),
                    A.shape[0] // P, index.astype(np.int64), points, masks, np.array(weighed, dtype=np.int64),
                    np.array(columns, dtype=np.int64), grid, self.lookahead, out)
             return torch.from_numpy(out.reshape(E, n_tours, steps, dyn.m))
@@ -416,37 +398,20 @@ class TourSteering:
         def inside(q: np.ndarray) -> np.ndarray:
             return (spec_states(q) @ A.T + c).reshape(q.shape[0], P, -1).min(-1) > 0
 
-        def advance(arrived_all: np.ndarray, t: int) -> None:
-            nonlocal stage
-            s = np.minimum(stage, length - 1)
-            arrived = arrived_all[rows, stage_ids[rows, s]]
-            move = (arrived & (t >= earliest[rows, s])) | (t >= deadline[rows, s])
-            nxt = stage + move
-            stage = np.where(cyclic, nxt % stage_len, np.minimum(nxt, stage_len - 1))
-
         if k:  # replay the history: which stage each tour is in at time k
-            seen = inside(history[:, :k].reshape(E * k, -1)).reshape(E, k, -1).repeat(n_tours, axis=0)
-            for t in range(k):
-                advance(seen[:, t], t)
+            tours.replay(inside(history[:, :k].reshape(E * k, -1)).reshape(E, k, -1).repeat(n_tours, axis=0))
         C, L = grid.shape[0], self.lookahead
         q = np.repeat(history[:, k], n_tours, axis=0)
         controls = []
         for t in range(k, k + steps):
-            advance(inside(q), t)
-            current = stage_ids[rows, np.minimum(stage, length - 1)]
-            if N >= DISTINCT_ROWS_FROM:
-                unique, inverse = _distinct_rows(q, current)
-                U = unique.shape[0]
-            else:
-                U = N
+            tours.advance(inside(q), t)
+            current = tours.current()
+            unique, inverse, U = _rows_to_score(q, current)
             q_u = q[unique] if U < N else q
             current_u = current[unique] if U < N else current
             future = rollout(np.repeat(q_u, C, axis=0), np.tile(held, (U, 1, 1))).reshape(U, C, L + 1, -1)
             goal, weight = points[current_u][:, None, None], masks[current_u][:, None, None]  # (U, 1, 1, ns)
-            dist = None
-            for i, j in zip(weighed, columns):
-                term = (future[:, :, 1:, j] - goal[..., i]) ** 2 * weight[..., i]
-                dist = term if dist is None else dist + term
+            dist = _distances(future, goal, weight, weighed, columns)
             if dist is None:  # no target weighs a state: every control scores alike
                 dist = np.zeros((U, C, L))
             score = dist.min(-1) + 1e-3 * dist[..., 0]
@@ -456,6 +421,56 @@ class TourSteering:
             controls.append(u)
             q = rollout(q, u[:, None])[:, 1]
         return torch.from_numpy(np.stack(controls, axis=1).reshape(E, n_tours, steps, dyn.m))
+
+
+def _rows_to_score(q, current: np.ndarray) -> tuple[np.ndarray | None, np.ndarray | None, int]:
+    """``(unique, inverse, U)``: from ``DISTINCT_ROWS_FROM`` rows on, the distinct rows of ``(q,
+    current target)`` and every row's place among them (``_distinct_rows``); below it every row
+    (``None, None, len(q)``)."""
+    if len(q) >= DISTINCT_ROWS_FROM:
+        unique, inverse = _distinct_rows(q, current)
+        return unique, inverse, unique.shape[0]
+    return None, None, len(q)
+
+
+def _distances(future, goal, weight, weighed: list[int], columns: list[int]):
+    """The weighted squared distances ``(U, C, L)`` of the look-ahead states ``future (U, C, L + 1,
+    n)`` (after the first) to each row's target, summed over the weighed signals in order (torch or
+    numpy arrays alike); None where no signal is weighed."""
+    dist = None
+    for i, j in zip(weighed, columns):
+        term = (future[:, :, 1:, j] - goal[..., i]) ** 2 * weight[..., i]
+        dist = term if dist is None else dist + term
+    return dist
+
+
+class _Tours:
+    """The tours' state machines of ``N`` rows (an episode's tours, episode after episode): each
+    row's stage, advanced on arrival (the stage's target reached at or after its earliest time) or
+    at its deadline, cyclically for repeated goals."""
+
+    def __init__(self, length: int, rows: np.ndarray, stage_ids: np.ndarray, stage_len: np.ndarray,
+                 earliest: np.ndarray, deadline: np.ndarray, cyclic: np.ndarray):
+        self.length, self.rows, self.stage_ids, self.stage_len = length, rows, stage_ids, stage_len
+        self.earliest, self.deadline, self.cyclic = earliest, deadline, cyclic
+        self.stage = np.zeros(len(rows), dtype=np.int64)
+
+    def advance(self, arrived_all: np.ndarray, t: int) -> None:
+        """One step at time ``t``; ``arrived_all (N, P)``: whether each row's state is in each target."""
+        rows, s = self.rows, np.minimum(self.stage, self.length - 1)
+        arrived = arrived_all[rows, self.stage_ids[rows, s]]
+        move = (arrived & (t >= self.earliest[rows, s])) | (t >= self.deadline[rows, s])
+        nxt = self.stage + move
+        self.stage = np.where(self.cyclic, nxt % self.stage_len, np.minimum(nxt, self.stage_len - 1))
+
+    def replay(self, seen: np.ndarray) -> None:
+        """The steps ``0 .. k - 1`` of a history, ``seen (N, k, P)`` (inside each target at each step)."""
+        for t in range(seen.shape[1]):
+            self.advance(seen[:, t], t)
+
+    def current(self) -> np.ndarray:
+        """Each row's current target."""
+        return self.stage_ids[self.rows, np.minimum(self.stage, self.length - 1)]
 
 
 def _distinct_rows(q: torch.Tensor | np.ndarray, label: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -32,6 +32,21 @@ def _kernel(f: Robustness, length: int, anchors) -> AnchoredKernel:
     return AnchoredKernel(f.spec.formula, f.semantics, f.signal_index, length, anchors, f.predicate_scale)
 
 
+def _random_case(formula: str, semantics: str, extra: int, seed: int):
+    """A random formula's kernel at up to 3 random anchors of a trace ``extra`` samples past its
+    horizon: ``(robustness, generator, length, anchors, kernel)``; formulas the kernel does not
+    cover (``abs()`` among the predicates) are skipped."""
+    f = _compile(formula, semantics)
+    rng = np.random.default_rng(seed)
+    length = f.horizon + extra
+    anchors = sorted(set(rng.integers(0, extra, 3).tolist()))
+    try:
+        kernel = _kernel(f, length, anchors)
+    except NotAnchored:
+        assume(False)
+    return f, rng, length, anchors, kernel
+
+
 def _graph(f: Robustness, x: torch.Tensor, anchors, weights: torch.Tensor):
     """Values at ``anchors`` and the gradient of ``sum(weights * values)``, by the torch graph."""
     leaf = x.clone().requires_grad_(True)
@@ -58,14 +73,7 @@ def _close(a: torch.Tensor, b: torch.Tensor, tol: float) -> bool:
 @given(st.one_of(formulas, unbounded_formulas), st.sampled_from(SEMANTICS), st.integers(1, 6),
        st.integers(0, 2**32 - 1))
 def test_anchored_equals_the_graph_on_random_formulas(formula: str, semantics: str, extra: int, seed: int) -> None:
-    f = _compile(formula, semantics)
-    rng = np.random.default_rng(seed)
-    length = f.horizon + extra
-    anchors = sorted(set(rng.integers(0, extra, 3).tolist()))
-    try:
-        kernel = _kernel(f, length, anchors)
-    except NotAnchored:
-        assume(False)  # abs() among the predicates: the graph's
+    f, rng, length, anchors, kernel = _random_case(formula, semantics, extra, seed)
     x = torch.from_numpy(signals(length, rng))
     weights = torch.from_numpy(rng.uniform(-1, 1, (x.shape[0], len(anchors))))
     want, want_grad = _graph(f, x, anchors, weights)
@@ -215,14 +223,7 @@ def _same(a: np.ndarray, b: np.ndarray, tol: float) -> bool:
        st.integers(0, 2**32 - 1), st.booleans())
 def test_compiled_sweeps_equal_the_numpy_levels(formula: str, semantics: str, extra: int, seed: int,
                                                 shifted: bool) -> None:
-    f = _compile(formula, semantics)
-    rng = np.random.default_rng(seed)
-    length = f.horizon + extra
-    anchors = sorted(set(rng.integers(0, extra, 3).tolist()))
-    try:
-        kernel = _kernel(f, length, anchors)
-    except NotAnchored:
-        assume(False)
+    f, rng, length, anchors, kernel = _random_case(formula, semantics, extra, seed)
     assert kernel.compiled
     x = signals(length, rng)
     weights = rng.uniform(-1, 1, (x.shape[0], len(anchors)))
