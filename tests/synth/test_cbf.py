@@ -14,6 +14,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 import stlc
+from stlc.compile import anchored_jit
 from stlc.synth.cbf import CbfFilter, circle_barriers, solve_box_qp, solve_qp_2d
 from stlc.synth.dynamics import double_integrator, single_integrator, unicycle
 from stlc.synth.runner import Synthesizer
@@ -257,8 +258,7 @@ def test_the_float_safety_test_is_every_value_at_least_its_need() -> None:
                 assert floats.safe(q, need) == want
 
 
-@pytest.mark.skipif(not __import__("stlc.compile.anchored_jit", fromlist=["x"]).jit_enabled(),
-                    reason="numba not importable (or STLC_JIT=0)")
+@pytest.mark.skipif(not anchored_jit.jit_enabled(), reason="numba not importable (or STLC_JIT=0)")
 @pytest.mark.parametrize("make,alpha", [(unicycle, 0.7), (unicycle, 0.3), (lambda: unicycle(dt=0.1), 0.7),
                                         (double_integrator, 0.5), (single_integrator, 0.8)],
                          ids=["unicycle-0.7", "unicycle-0.3", "unicycle-dt", "double-integrator", "single-integrator"])
