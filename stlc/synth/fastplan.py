@@ -338,7 +338,8 @@ def _kernel(anchored, length: int, anchors: tuple[int, ...], rows: int) -> Ancho
 
 class DirectObjective:
     """``DirectProblem``'s objective at step ``k`` for ``starts`` plans per episode, on numpy
-    arrays: ``value_and_gradient(u (N, H, m)) -> (value, robustness, gradient)`` and ``value(u)``."""
+    arrays: ``value_and_gradient(u (N, H, m)) -> (value, robustness, feasible, gradient)`` and
+    ``value(u) -> (value, robustness, feasible)``."""
 
     def __init__(self, kernel: AnchoredKernel, offset: np.ndarray | None, past: np.ndarray, q_now: np.ndarray,
                  state_of_signal: np.ndarray, dynamics: Dynamics, lam: float, bounds: np.ndarray | None = None,
