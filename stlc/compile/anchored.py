@@ -281,16 +281,13 @@ class AnchoredKernel:
         self._unique_roots = len(set(self.root_slots.tolist())) == len(self.root_slots)
         self.top, self.bottom = u.top, u.bottom
         # the levels as one table for the compiled sweeps (anchored_jit): gates in slot order
+        counts = np.concatenate([lv.counts for lv in self.levels] + [np.zeros(0)]).astype(np.int64)
         self._gates = (
-            np.concatenate([lv.children for lv in self.levels]).astype(np.int64) if self.levels
-            else np.zeros(0, dtype=np.int64),
-            np.concatenate([np.ones(len(lv.children)) if lv.signs is None else lv.signs for lv in self.levels])
-            if self.levels else np.zeros(0),
-            np.concatenate([lv.starts + sum(len(p.children) for p in self.levels[:i])
-                            for i, lv in enumerate(self.levels)]).astype(np.int64) if self.levels
-            else np.zeros(0, dtype=np.int64),
-            np.concatenate([lv.counts for lv in self.levels]).astype(np.int64) if self.levels
-            else np.zeros(0, dtype=np.int64),
+            np.concatenate([lv.children for lv in self.levels] + [np.zeros(0)]).astype(np.int64),
+            np.concatenate([np.ones(len(lv.children)) if lv.signs is None else lv.signs for lv in self.levels]
+                           + [np.zeros(0)]),
+            np.cumsum(counts) - counts,  # each gate's first edge: the gates' edges follow one another
+            counts,
             leaves,
             np.array([lv.first - leaves for lv in self.levels] + [self.slots - leaves], dtype=np.int64),
         )
