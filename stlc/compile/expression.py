@@ -229,6 +229,8 @@ def float_gradient(node: ast.Node, signal_names: Sequence[str]
             if node.op == "/":
                 v = emit(f"_div({a}, {b})")
                 return v, combine(scaled(da, emit(f"_div(1.0, {b})")), scaled(db, emit(f"-_div({v}, {b})")), plus)
+            if b == "2.0":  # a square as a product, as torch and numpy compute x ** 2 (and without a call)
+                return emit(f"{a} * {a}"), scaled(da, emit(f"2.0 * {a}"))
             v = emit(f"_pow({a}, {b})")
             if all(d is None for d in db):  # a constant exponent: b a^(b - 1), defined at a = 0
                 return v, scaled(da, emit(f"{b} * _pow({a}, {b} - 1.0)"))

@@ -417,6 +417,7 @@ class CbfFilter:
         self.compiled = True
         self._model: tuple | None = None
         self._box: tuple = ()
+        self._alphas: dict[int, list[float]] = {}
 
     def _alpha(self, like: torch.Tensor, L: int) -> torch.Tensor | float:
         if isinstance(self.alpha, (int, float)):
@@ -434,7 +435,10 @@ class CbfFilter:
                              f"({dyn.name})")
         lo, hi = dyn.u_low, dyn.u_high
         L = len(barriers)
-        alphas = [float(self.alpha)] * L if isinstance(self.alpha, (int, float)) else [float(a) for a in self.alpha]
+        alphas = self._alphas.get(L)
+        if alphas is None:  # made once per count of barriers: the filter runs at every step
+            alphas = self._alphas[L] = ([float(self.alpha)] * L if isinstance(self.alpha, (int, float))
+                                        else [float(a) for a in self.alpha])
         compiled = self._compiled_one(barriers)
         if compiled is not None:  # the same fast path compiled (cbf_jit); the Python path where it finds nothing
             kernel, model = compiled
@@ -449,7 +453,8 @@ class CbfFilter:
         bq = barriers.values(q)
         need = [(1.0 - a) * b for a, b in zip(alphas, bq)]
         u_clip = [min(max(v, a), b) for v, a, b in zip(u_ref, lo, hi)]
-        c = [b - n for b, n in zip(barriers.values(step(q, u_clip)[0]), need)]
+        after = dyn.float_next or (lambda q, v: step(q, v)[0])  # the same next state, without the Jacobian
+        c = [b - n for b, n in zip(barriers.values(after(q, u_clip)), need)]
         if all(ci >= 0 for ci in c):
             return OneResult(u_clip, False, True, bq, c, 0, False)
         # from the clipped reference (full steps); then, where a point of a coarse lattice over the
@@ -458,7 +463,6 @@ class CbfFilter:
         # with steps cut back so that the iterates stay safe and get no costlier. The answer is
         # never costlier than a safe point of the lattice.
         cost = lambda v: sum(wi * (a - t) ** 2 for wi, a, t in zip(self.weights, v, u_ref))  # noqa: E731
-        after = dyn.float_next or (lambda q, v: step(q, v)[0])
         safe = lambda v: barriers.safe(after(q, v), need)  # noqa: E731
         u, iterations = self._float_sqp(q, u_clip, u_ref, need, barriers, False)
         best, best_cost = (u, cost(u)) if safe(u) else (None, math.inf)

@@ -47,7 +47,7 @@ def compiled_one() -> Callable | None:
 
 def _step(kind, h, A, B, q, u, nxt, jac):
     """The next state into ``nxt`` and, where ``jac`` has rows, its Jacobian in ``u`` (as
-    ``dynamics._unicycle_float_step`` and ``_linear_float_step``)."""
+    ``dynamics._unicycle_float_step`` and ``_linear_float_functions``)."""
     if kind == 0:
         x, y, theta = q[0], q[1], q[2]
         v, omega = h * u[0], h * u[1]

@@ -255,20 +255,30 @@ def _linear(name: str, A, B, states: Sequence[str], controls: Sequence[str], low
     if not (np.isfinite(A).all() and np.isfinite(B).all()):
         raise _error(f"{name}: A and B must be finite")
     step, rollout = _linear_functions(A, B)
+    float_step, float_next = _linear_float_functions(A, B)
     return Dynamics(name, tuple(states), tuple(controls), tuple(float(v) for v in low), tuple(float(v) for v in high),
                     step, rollout, matrices=(A, B), dt=dt, description=description,
-                    float_step=_linear_float_step(A, B), fused="linear")
+                    float_step=float_step, float_next=float_next, fused="linear")
 
 
-def _linear_float_step(A: np.ndarray, B: np.ndarray) -> FloatStepFn:
-    """``q' = A q + B u`` for one robot on floats; the Jacobian is ``B``."""
-    rows = [([float(a) for a in ar], [float(b) for b in br]) for ar, br in zip(A, B)]
+def _linear_float_functions(A: np.ndarray, B: np.ndarray) -> tuple[FloatStepFn, Callable]:
+    """``float_step`` and ``float_next`` of ``q' = A q + B u`` for one robot on floats (the Jacobian
+    is ``B``): generated code, one sum per row over its nonzero terms (for finite values the same
+    sums as over every term: a zero term adds nothing), ``A``'s terms then ``B``'s, in column order."""
+    def terms(row: np.ndarray, name: str) -> str:
+        parts = [f"{name}[{j}]" if a == 1 else f"{float(a)!r} * {name}[{j}]" for j, a in enumerate(row) if a != 0]
+        return "(" + " + ".join(parts) + ")" if parts else "0.0"
+
+    rows = ", ".join(f"{terms(ar, 'q')} + {terms(br, 'u')}" for ar, br in zip(A, B))
+    namespace: dict[str, Any] = {}
+    exec(compile(f"def after(q, u):\n    return [{rows}]\n", "<stlc linear step>", "exec"), namespace)  # noqa: S102
+    after = namespace["after"]
     jac = [[float(b) for b in br] for br in B]
 
     def step(q: Sequence[float], u: Sequence[float]) -> tuple[list[float], list[list[float]]]:
-        return [sum(a * x for a, x in zip(ar, q)) + sum(b * v for b, v in zip(br, u)) for ar, br in rows], jac
+        return after(q, u), jac
 
-    return step
+    return step, after
 
 
 def single_integrator(bound: float = 0.6, states: Sequence[str] = ("x", "y"),

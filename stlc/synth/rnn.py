@@ -67,9 +67,12 @@ class LstmPolicy(nn.Module):
 
 
 class NumpyStepper:
-    """``u = stepper(q)`` for one state ``(n,)``, carrying the LSTM's state between calls."""
+    """``u = stepper(q)`` for one state ``(n,)``, carrying the LSTM's state between calls: one
+    compiled call a step (``rnn_jit``) where numba runs, else a few small numpy products."""
 
     def __init__(self, policy: LstmPolicy):
+        from .rnn_jit import compiled_step
+
         sd = {k: v.detach().double().cpu().numpy() for k, v in policy.state_dict().items()}
         layers = policy.config["layers"]
         self.W = [np.concatenate([sd[f"lstm.weight_ih_l{i}"], sd[f"lstm.weight_hh_l{i}"]], axis=1) for i in range(layers)]
@@ -78,28 +81,46 @@ class NumpyStepper:
         self.mean, self.inv_std = sd["mean"], 1.0 / sd["std"]
         self.mid, self.half = sd["u_mid"], sd["u_half"]
         self.hidden = policy.config["hidden"]
+        self._compiled = compiled_step()
+        if self._compiled is not None:  # the compiled step's layout: weights transposed, biases stacked
+            H = self.hidden
+            # a float32 network's weights stay float32 (exactly its values; half the memory to stream
+            # per step); the arithmetic is float64 either way
+            kind = np.float32 if policy.head.weight.dtype == torch.float32 else np.float64
+            self._weights = (np.ascontiguousarray(self.W[0].T, dtype=kind),
+                             np.ascontiguousarray(np.stack([W.T for W in self.W[1:]]) if layers > 1
+                                                  else np.zeros((0, 2 * H, 4 * H)), dtype=kind),
+                             np.ascontiguousarray(np.stack(self.b)), np.ascontiguousarray(self.head_W.T),
+                             self.head_b, self.mean, self.inv_std, self.mid, self.half)
+            self._gates = np.empty(4 * H)
         self.reset()
 
     def reset(self) -> None:
-        self.h = [np.zeros(self.hidden) for _ in self.W]
-        self.c = [np.zeros(self.hidden) for _ in self.W]
+        self.memory = np.zeros((2, len(self.W), self.hidden))  # the hidden states, then the cells, per layer
 
     def copy(self) -> "NumpyStepper":
         """A stepper in the same state that runs on alone (the weights are shared, never written)."""
         other = object.__new__(NumpyStepper)
-        other.__dict__.update(self.__dict__)
-        other.h, other.c = list(self.h), list(self.c)  # each step replaces the arrays, never writes them
-        return other
-
+        other.__dict__.update(self.__dict__)  # a step makes new state arrays, never writes them
+        return other  # (the gates' scratch is shared: a step uses it only while it runs)
 
     def __call__(self, q: np.ndarray) -> np.ndarray:
+        memory = np.empty_like(self.memory)
+        if self._compiled is not None:
+            u = np.empty(self.mid.shape[0])
+            self._compiled(*self._weights, q if q.dtype == np.float64 and q.flags.c_contiguous
+                           else np.ascontiguousarray(q, dtype=np.float64), self.memory, memory, self._gates, u)
+            self.memory = memory
+            return u
         x = (q - self.mean) * self.inv_std
         H = self.hidden
+        (h0, c0), (h, c) = self.memory, memory
         for i, (W, b) in enumerate(zip(self.W, self.b)):
-            g = W @ np.concatenate([x, self.h[i]]) + b  # gates i, f, g, o (torch's order)
+            g = W @ np.concatenate([x, h0[i]]) + b  # gates i, f, g, o (torch's order)
             s = 1.0 / (1.0 + np.exp(-g))  # elementwise: the same numbers as gate by gate, in fewer calls
-            self.c[i] = s[H:2 * H] * self.c[i] + s[:H] * np.tanh(g[2 * H:3 * H])
-            self.h[i] = x = s[3 * H:] * np.tanh(self.c[i])
+            c[i] = s[H:2 * H] * c0[i] + s[:H] * np.tanh(g[2 * H:3 * H])
+            h[i] = x = s[3 * H:] * np.tanh(c[i])
+        self.memory = memory
         return self.mid + self.half * np.tanh(self.head_W @ x + self.head_b)
 
 
@@ -339,7 +360,10 @@ class RnnController:
             safe = None
             if self.guard:
                 u_ref, forecast, safe = self._guarded(batch, k, u_ref, steps, forecast)
-            batch.step(k, u_ref, t0, time.perf_counter(), safe=safe if self.replay else None)
+            if safe is None or not self.replay:
+                batch.step(k, u_ref, t0, time.perf_counter())
+            else:  # the look-ahead stepped the model with this control from this state: its next state
+                batch.step(k, u_ref, t0, time.perf_counter(), safe=safe, nominal=forecast.states[:, k + 1])
         return batch.results()
 
     def lookahead(self, batch, k: int, u_first: torch.Tensor, steps: _Steps) -> "_Forecast":
@@ -349,6 +373,8 @@ class RnnController:
         and states ``(E, K + 1, n)``. Each step is filtered and stepped exactly as
         ``EpisodeBatch.step`` does."""
         synth, dyn, K = self.synth, self.synth.dynamics, self.synth.K
+        if self._floats(batch, steps):
+            return self._lookahead_one(batch, k, u_first, steps)
         steps = steps.copy()
         after: list[_Steps] = []
         with torch.no_grad():
@@ -368,11 +394,60 @@ class RnnController:
                     view[:, j + 1] = nxt.numpy()
                 else:
                     states[:, j + 1] = nxt
-            semantics = synth.scenario.semantics if synth.scenario.semantics in synth.final else "standard"
+            semantics = synth.scored_semantics
             executed = (torch.cat([batch.applied[:, :k], torch.stack([a for a, _, _ in safe], dim=1).to(batch.applied)],
                                   dim=1) if synth.reads_controls else None)
             robustness = synth.final[semantics](synth.to_spec(states, executed))
         return _Forecast(k, states, robustness, torch.stack(controls, dim=1), safe, after)
+
+    def _floats(self, batch, steps: _Steps) -> bool:
+        """Whether a look-ahead can run on floats (``_lookahead_one``): one robot on the CPU in
+        float64 with the numpy network, a model with a float step, the filter's one-robot path (or
+        no barriers), a spec on the states alone."""
+        synth = self.synth
+        return (steps.numpy is not None and batch.states.dtype == torch.float64 and batch.states.device.type == "cpu"
+                and synth.dynamics.float_step is not None and not synth.reads_controls
+                and (synth.cbf is None or synth.cbf.takes_fast_path(batch.states[:1, 0, : synth.dynamics.m],
+                                                                    batch.barrier)))
+
+    def _lookahead_one(self, batch, k: int, u_first: torch.Tensor, steps: _Steps) -> "_Forecast":
+        """``lookahead`` for one robot on floats: the numpy network, the filter's one-robot path
+        (``CbfFilter.one``, which ``EpisodeBatch.safe_control`` runs for one robot too), the model's
+        float step, and the whole trajectory's robustness by the anchored kernel where it covers the
+        spec (``Synthesizer.score_one``). The executed steps take their next states from the
+        look-ahead (``nominal``), so that the controller computes every step one way."""
+        synth, dyn, K = self.synth, self.synth.dynamics, self.synth.K
+        steps = steps.copy()
+        stepper = steps.numpy
+        after: list[_Steps] = []
+        states = batch.states[0].numpy().copy()
+        controls = np.empty((K - k, dyn.m))
+        applied = np.empty((K - k, dyn.m))
+        flags: list[tuple[Any, Any]] = []
+        nxt = dyn.float_next or (lambda q, v: dyn.float_step(q, v)[0])  # noqa: E731
+        cbf = synth.cbf
+        barriers = batch.barrier.floats(0) if cbf is not None else None
+        lo, hi = dyn.u_low, dyn.u_high
+        u = u_first[0].numpy()
+        for j in range(k, K):
+            q = states[j]
+            if j > k:
+                u = stepper(q)
+                after.append(steps.copy())
+            controls[j - k] = u
+            q_list = q.tolist()
+            if cbf is not None:
+                r = cbf.one(q_list, u.tolist(), barriers)
+                a, changed, feasible = r.control, r.changed, r.feasible
+            else:
+                a, changed, feasible = [min(max(v, l_), h_) for v, l_, h_ in zip(u.tolist(), lo, hi)], None, None
+            applied[j - k] = a
+            flags.append((changed, feasible))
+            states[j + 1] = nxt(q_list, a)
+        states_t = torch.from_numpy(states)[None]
+        robustness = synth.score_one(states_t)
+        safe = [(applied[i: i + 1], c, f) for i, (c, f) in enumerate(flags)]  # what EpisodeBatch._step_one reads
+        return _Forecast(k, states_t, robustness, torch.from_numpy(controls)[None], safe, after)
 
     def _guarded(self, batch, k: int, u_rnn: torch.Tensor, steps: _Steps, forecast: "_Forecast | None"):
         """The reference control of step ``k`` (the RNN's, or the planner's where the look-ahead

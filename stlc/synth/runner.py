@@ -23,6 +23,7 @@ import numpy as np
 import torch
 
 from ..compile import compile as compile_spec
+from ..compile.anchored import MAX_ANCHORED_WORK, MAX_COMPILED_WORK, AnchoredKernel, NotAnchored
 from ..compile.expression import Expression
 from ..errors import StlDynamicsError, StlWarning
 from ..nesting import deep
@@ -149,6 +150,11 @@ class EpisodeBatch:
         self._changed, self._feasible = self.changed.numpy(), self.feasible.numpy()  # views, written per step
         self._views = ((self.reference.numpy(), self.applied.numpy(), self.states.numpy())
                        if self.states.device.type == "cpu" else None)
+        self._w = self.w.numpy() if self._views is not None else None
+        #: one robot on the CPU in float64 with a float model and the filter's one-robot path (or no
+        #: barriers): ``step`` filters and steps on floats, without building tensors
+        self._one = (E == 1 and self._views is not None and dtype == torch.float64 and dyn.float_step is not None
+                     and (synth.cbf is None or synth.cbf.takes_fast_path(self.reference[:, 0], self.barrier)))
         self.planned = torch.zeros(E, K, dtype=dtype)
         self.rescues = torch.zeros(E, dtype=torch.long)
         self.handovers: torch.Tensor | None = None  # (E, K) bool, set by a guarded controller
@@ -189,6 +195,9 @@ class EpisodeBatch:
         (``safe_control``'s three values), and ``nominal``: the model's next state under it (before
         the disturbance), where known (a look-ahead computed both), else None."""
         dyn, E = self.synth.dynamics, len(self.indices)
+        if self._one:
+            self._step_one(k, u_ref, t0, t1, safe, nominal)
+            return
         u, changed, feasible = self.safe_control(self.states[:, k], u_ref) if safe is None else safe
         if changed is not None:
             self._changed[:, k], self._feasible[:, k] = changed, feasible
@@ -204,6 +213,35 @@ class EpisodeBatch:
         self.reference_seconds.append((t1 - t0) / E)
         self.cbf_seconds.append((t2 - t1) / E)
 
+    def _step_one(self, k: int, u_ref: torch.Tensor, t0: float, t1: float, safe: tuple | None,
+                  nominal: torch.Tensor | None) -> None:
+        """``step`` for one robot on floats: the filter's one-robot path (``CbfFilter.one``, what
+        ``safe_control`` runs for one robot) and the model's float step."""
+        synth, dyn = self.synth, self.synth.dynamics
+        reference, applied, states = self._views
+        q = states[0, k].tolist()
+        u_list = u_ref[0].tolist()
+        if safe is not None:
+            u, changed, feasible = safe[0][0].tolist(), safe[1], safe[2]
+        elif synth.cbf is not None:
+            r = synth.cbf.one(q, u_list, self.barrier.floats(0))
+            u, changed, feasible = r.control, r.changed, r.feasible
+        else:
+            u, changed, feasible = [min(max(v, a), b) for v, a, b in zip(u_list, dyn.u_low, dyn.u_high)], None, None
+        if changed is not None:
+            self._changed[0, k], self._feasible[0, k] = changed, feasible
+        t2 = time.perf_counter()
+        if nominal is not None:
+            nxt = nominal[0].numpy()
+        else:
+            nxt = dyn.float_next(q, u) if dyn.float_next is not None else dyn.float_step(q, u)[0]
+        reference[0, k], applied[0, k] = u_list, u
+        states[0, k + 1] = nxt
+        states[0, k + 1] += self._w[0, k]
+        self.control_seconds += time.perf_counter() - t0
+        self.reference_seconds.append(t1 - t0)
+        self.cbf_seconds.append(t2 - t1)
+
     def results(self) -> list[EpisodeResult]:
         """One ``EpisodeResult`` per episode: robustness of the executed trajectory, safety, timings."""
         synth, E, K = self.synth, len(self.indices), self.synth.K
@@ -213,7 +251,7 @@ class EpisodeBatch:
             intervals = self.intervals(trace)
             b_values = (self.barrier(self.states, None).cpu().numpy() if self.barrier is not None
                         else np.zeros((E, K + 1, 0)))
-        sem = synth.scenario.semantics if synth.scenario.semantics in rob else "standard"
+        sem = synth.scored_semantics
         out = []
         for e, index in enumerate(self.indices):
             out.append(EpisodeResult(
@@ -261,6 +299,7 @@ class Synthesizer:
         self.cbf = (CbfFilter(self.dynamics, alpha=scenario.alpha, weights=scenario.weights) if n_barriers else None)
         self.final = {s: self._reported(s) for s in REPORTED_SEMANTICS}
         self.monitor: Any = None  # the prefix monitor whose intervals every episode records (EpisodeBatch)
+        self._score_kernel: Any = False  # score_one's anchored kernel (None: it has none); made on first use
 
     def _reported(self, semantics: str):
         """A semantics the episodes are scored in; its warnings (AGM's predicate ranges) only when it
@@ -312,6 +351,32 @@ class Synthesizer:
                                       *sc.where("bounds", name))
                 low[i], high[i] = lo, hi
         return dyn.with_bounds(low, high)
+
+    @property
+    def scored_semantics(self) -> str:
+        """The semantics an episode is judged in: the scenario's, where it is reported, else standard."""
+        return self.scenario.semantics if self.scenario.semantics in self.final else "standard"
+
+    def score_one(self, states: torch.Tensor) -> torch.Tensor:
+        """The robustness ``(1,)`` of one whole trajectory ``(1, K + 1, n)`` (CPU float64, a spec on
+        the states) in ``scored_semantics``: by the anchored kernel's compiled sweeps where they
+        cover the spec (one call, a few microseconds; the values agree with ``final``'s to
+        rounding), else by ``final``. A guarded controller scores a look-ahead at every step."""
+        f = self.final[self.scored_semantics]
+        trace = self.to_spec(states)
+        if self._score_kernel is False:
+            try:  # the kernel runs its numpy levels where numba does not (still ahead of the graph)
+                kernel = AnchoredKernel(f.spec.formula, f.semantics, f.signal_index, self.K + 1, (0,),
+                                        f.predicate_scale)
+            except NotAnchored:
+                kernel = None
+            limit = MAX_COMPILED_WORK if kernel is not None and kernel.compiled else MAX_ANCHORED_WORK
+            self._score_kernel = kernel if kernel is not None and kernel.edges <= limit else None
+        kernel = self._score_kernel
+        if kernel is None or trace.shape[1] != kernel.length:
+            return f(trace)
+        values, _ = kernel.forward(np.ascontiguousarray(trace.numpy()))
+        return torch.from_numpy(values[:, 0])
 
     def to_spec(self, states: torch.Tensor, controls: torch.Tensor | None = None) -> torch.Tensor:
         """States ``(..., n)`` (and the controls ``(..., m)`` applied at them, where the spec reads

@@ -129,6 +129,7 @@ def test_the_float_step_is_the_step_and_its_jacobian_is_autograds(make, seed) ->
     nxt, jac = dyn.float_step(q.tolist(), u.tolist())
     if dyn.float_next is not None:  # the next state alone: the same numbers, bit for bit
         assert dyn.float_next(q.tolist(), u.tolist()) == nxt
+    if dyn.name == "unicycle":
         slow = unicycle(dt=0.25)
         assert slow.float_next(q.tolist(), u.tolist()) == slow.float_step(q.tolist(), u.tolist())[0]
     qt, ut = torch.tensor(q)[None], torch.tensor(u)
@@ -137,3 +138,21 @@ def test_the_float_step_is_the_step_and_its_jacobian_is_autograds(make, seed) ->
     # torch's sinc gradient is the less exact near 0: (cos(pi x) - sinc(x)) / x cancels (seen: 3.2e-10 at
     # omega = 1e-7, v = 0.84)
     assert np.allclose(jac, want, rtol=1e-9, atol=1e-9)
+
+
+@given(seed=st.integers(0, 2**31 - 1))
+@settings(max_examples=40, deadline=None)
+def test_the_generated_linear_float_step_sums_every_term(seed) -> None:
+    """A linear model's float step is generated code over the nonzero coefficients: the same
+    numbers as the sum over every term, for matrices with zeros, ones and general entries."""
+    from stlc.synth.dynamics import _linear_float_functions
+
+    rng = np.random.default_rng(seed)
+    n, m = int(rng.integers(1, 5)), int(rng.integers(1, 4))
+    A = rng.choice([0.0, 1.0, -1.0, 0.1, 2.5], (n, n)) * rng.uniform(0.5, 1.5, (n, n)) ** rng.integers(0, 2, (n, n))
+    B = rng.choice([0.0, 1.0, 0.3], (n, m))
+    step, after = _linear_float_functions(A, B)
+    q, u = rng.uniform(-3, 3, n).tolist(), rng.uniform(-1, 1, m).tolist()
+    want = [sum(float(a) * x for a, x in zip(ar, q)) + sum(float(b) * v for b, v in zip(br, u)) for ar, br in zip(A, B)]
+    assert after(q, u) == want and step(q, u)[0] == want
+    assert step(q, u)[1] == B.tolist()

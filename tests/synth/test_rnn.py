@@ -6,9 +6,11 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
+import pytest
 import torch
 
 import stlc
+from stlc.compile import anchored_jit
 from stlc.synth.rnn import (
     LstmPolicy,
     RnnController,
@@ -133,3 +135,77 @@ def test_the_guards_reused_lookahead_is_the_one_it_would_compute() -> None:
             assert np.array_equal(a.reference, b.reference) and np.array_equal(a.cbf_changed, b.cbf_changed)
             assert np.array_equal(a.cbf_feasible, b.cbf_feasible) and a.monitor == b.monitor
         assert not all(a.handovers.all() for a in reused)  # some steps were the network's: the reuse was exercised
+
+
+@pytest.mark.skipif(not anchored_jit.jit_enabled(), reason="numba not importable (or STLC_JIT=0)")
+@pytest.mark.parametrize("layers, dtype", [(1, torch.float32), (2, torch.float32), (3, torch.float64)])
+def test_the_compiled_step_is_the_numpy_step(layers: int, dtype: torch.dtype) -> None:
+    """The compiled LSTM step (rnn_jit) and the numpy one run the same network: the same controls
+    and memory to rounding, step after step; the torch network agrees to its own precision."""
+    torch.manual_seed(layers)
+    policy = LstmPolicy(3, 2, [-0.6, -1.0], [0.6, 1.0], np.array([1.0, 2.0, 0.0]), np.array([2.0, 1.0, 3.0]), 16,
+                        layers, 0.0)
+    policy.lstm.to(dtype)
+    policy.head.to(dtype)
+    compiled, plain = policy.stepper(), policy.stepper()
+    assert compiled._compiled is not None
+    plain._compiled = None
+    states = np.random.default_rng(layers).uniform(-3, 3, (12, 3))
+    fast = np.stack([compiled(q) for q in states])
+    slow = np.stack([plain(q) for q in states])
+    assert np.allclose(fast, slow, rtol=0, atol=1e-13)
+    assert np.allclose(compiled.memory, plain.memory, rtol=0, atol=1e-12)
+    with torch.no_grad():
+        full = policy(torch.as_tensor(states)[None])[0][0].numpy()
+    assert np.allclose(fast, full, atol=1e-5 if dtype == torch.float32 else 1e-12)
+    branch = compiled.copy()  # a copy runs on alone: the original's memory is not written
+    before = compiled.memory.copy()
+    branch(states[0])
+    assert np.array_equal(compiled.memory, before) and not np.array_equal(branch.memory, before)
+
+
+@pytest.mark.parametrize("case", ["cs1", "cs2"])
+def test_the_float_lookahead_is_the_tensor_lookahead(case: str) -> None:
+    """For one robot the guard's look-ahead runs on floats (the numpy network, the filter's
+    one-robot path, the float model, the anchored kernel's score): the same rollout as the tensor
+    look-ahead to rounding, the same filter decisions, and the score the reported semantics gives."""
+    path = CS1 if case == "cs1" else CS2
+    synth = Synthesizer(stlc.load(path), load_scenario(path.with_suffix(".toml")))
+    torch.manual_seed(3)
+    n, m = synth.dynamics.n, synth.dynamics.m
+    policy = LstmPolicy(n, m, synth.dynamics.u_low, synth.dynamics.u_high, np.full(n, 2.0), np.ones(n), 8, 1, 0.0)
+    controller = RnnController(policy, synth, guard=True)
+    from stlc.synth.rnn import _Steps
+    from stlc.synth.runner import EpisodeBatch
+
+    for index in range(3):
+        batch = EpisodeBatch(synth, [index], seed=5)
+        steps = _Steps(policy, one=True)
+        u0 = steps(batch.states[:, 0])
+        assert controller._floats(batch, steps)
+        fast = controller._lookahead_one(batch, 0, u0, steps)
+        controller._floats = lambda *_: False  # the tensor look-ahead
+        slow = controller.lookahead(batch, 0, u0, steps)
+        del controller._floats
+        assert torch.allclose(fast.states, slow.states, rtol=0, atol=1e-12)
+        assert torch.allclose(fast.controls, slow.controls, rtol=0, atol=1e-12)
+        assert [(c, f) for _, c, f in fast.safe] == [(c, f) for _, c, f in slow.safe]
+        want = synth.final[synth.scored_semantics](synth.to_spec(fast.states))
+        assert float(fast.robustness[0]) == pytest.approx(float(want[0]), rel=0, abs=1e-12)
+        assert float(fast.robustness[0]) == pytest.approx(float(slow.robustness[0]), rel=0, abs=1e-10)
+
+
+def test_one_robot_runs_the_batch_controller_on_floats() -> None:
+    """A guarded or plain run of one robot (floats throughout) and the same test in a batch
+    (tensors) agree: states to rounding, the same verdicts (case study 2, with its disturbance)."""
+    synth = Synthesizer(stlc.load(CS2), load_scenario(CS2.with_suffix(".toml")))
+    torch.manual_seed(0)
+    policy = LstmPolicy(2, 2, synth.dynamics.u_low, synth.dynamics.u_high, np.full(2, 2.0), np.ones(2), 8, 1, 0.0)
+    for guard in (False, True):
+        together = RnnController(policy, synth, guard=guard).run_batch([0, 1, 2], seed=4)
+        for r in together:
+            alone = RnnController(policy, synth, guard=guard).run_batch([r.index], seed=4)[0]
+            assert np.allclose(alone.states, r.states, rtol=0, atol=1e-5)  # the batch's network is float32
+            assert alone.safe == r.safe and alone.satisfied == r.satisfied
+            if guard:
+                assert np.array_equal(alone.handovers, r.handovers)
