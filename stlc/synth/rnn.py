@@ -330,6 +330,9 @@ class RnnController:
     #: results, next states and network states (the same computation on the same numbers) instead
     #: of running the network, the filter and the model again; False recomputes them (for tests).
     replay = True
+    #: One robot runs on floats (the numpy network, the filter's one-robot path, the float model, no
+    #: tensor per step); False runs it on tensors as a batch (for comparisons).
+    floats = True
 
     def run_batch(self, indices: list[int], seed: int):
         """Episodes ``indices`` (draws of ``synth`` for ``seed``) under the RNN+CBF controller.
@@ -346,17 +349,23 @@ class RnnController:
             batch.handovers = torch.zeros(len(indices), K, dtype=torch.bool)
             batch.predicted = torch.full((len(indices), K), math.nan, dtype=torch.float64)
         steps = _Steps(self.policy, one=len(indices) == 1)
+        if not self.floats:
+            batch.one_on_floats = False
+        floats = self._floats(batch, steps)  # one robot: numpy states and controls, no tensor per step
+        if floats and self.guard:
+            batch.predicted_view = batch.predicted.numpy()
+        states = batch.states.numpy() if floats else None
         forecast: _Forecast | None = None  # the last look-ahead
         for k in range(K):
             t0 = time.perf_counter()
             if self.guard and self.replay and forecast is not None and forecast.holds(batch, k, self.margin):
                 j = k - forecast.k
                 steps = forecast.steps[j - 1]
-                batch.predicted[:, k] = forecast.robustness.cpu().double()
+                forecast.predict(batch, k)
                 batch.step(k, forecast.controls[:, j], t0, time.perf_counter(), safe=forecast.safe[j],
                            nominal=forecast.states[:, k + 1])
                 continue
-            u_ref = steps(batch.states[:, k])
+            u_ref = steps.numpy(states[0, k])[None] if floats else steps(batch.states[:, k])
             safe = None
             if self.guard:
                 u_ref, forecast, safe = self._guarded(batch, k, u_ref, steps, forecast)
@@ -404,11 +413,7 @@ class RnnController:
         """Whether a look-ahead can run on floats (``_lookahead_one``): one robot on the CPU in
         float64 with the numpy network, a model with a float step, the filter's one-robot path (or
         no barriers), a spec on the states alone."""
-        synth = self.synth
-        return (steps.numpy is not None and batch.states.dtype == torch.float64 and batch.states.device.type == "cpu"
-                and synth.dynamics.float_step is not None and not synth.reads_controls
-                and (synth.cbf is None or synth.cbf.takes_fast_path(batch.states[:1, 0, : synth.dynamics.m],
-                                                                    batch.barrier)))
+        return batch.one_on_floats and steps.numpy is not None and not self.synth.reads_controls
 
     def _lookahead_one(self, batch, k: int, u_first: torch.Tensor, steps: _Steps) -> "_Forecast":
         """``lookahead`` for one robot on floats: the numpy network, the filter's one-robot path
@@ -428,7 +433,7 @@ class RnnController:
         cbf = synth.cbf
         barriers = batch.barrier.floats(0) if cbf is not None else None
         lo, hi = dyn.u_low, dyn.u_high
-        u = u_first[0].numpy()
+        u = u_first[0] if isinstance(u_first, np.ndarray) else u_first[0].numpy()
         for j in range(k, K):
             q = states[j]
             if j > k:
@@ -447,7 +452,7 @@ class RnnController:
         states_t = torch.from_numpy(states)[None]
         robustness = synth.score_one(states_t)
         safe = [(applied[i: i + 1], c, f) for i, (c, f) in enumerate(flags)]  # what EpisodeBatch._step_one reads
-        return _Forecast(k, states_t, robustness, torch.from_numpy(controls)[None], safe, after)
+        return _Forecast(k, states_t, robustness, torch.from_numpy(controls)[None], safe, after, float(robustness[0]))
 
     def _guarded(self, batch, k: int, u_rnn: torch.Tensor, steps: _Steps, forecast: "_Forecast | None"):
         """The reference control of step ``k`` (the RNN's, or the planner's where the look-ahead
@@ -459,17 +464,15 @@ class RnnController:
         filter and model on the same numbers), so its result is reused instead of rolled out again.
         """
         synth = self.synth
-        if forecast is not None and torch.equal(forecast.states[:, : k + 1], batch.states[:, : k + 1]):
-            risky = (forecast.robustness <= self.margin).nonzero().squeeze(-1)
-            if risky.numel() == 0:
-                batch.predicted[:, k] = forecast.robustness.cpu().double()
-                return u_rnn, forecast, forecast.safe[k - forecast.k]
+        if forecast is not None and forecast.follows(batch, k) and not forecast.at_risk(self.margin):
+            forecast.predict(batch, k)
+            return u_rnn, forecast, forecast.safe[k - forecast.k]
         forecast = self.lookahead(batch, k, u_rnn, steps)
-        predicted = forecast.robustness
-        batch.predicted[:, k] = predicted.cpu().double()
-        risky = (predicted <= self.margin).nonzero().squeeze(-1)
-        if risky.numel() == 0:
+        forecast.predict(batch, k)
+        if not forecast.at_risk(self.margin):
             return u_rnn, forecast, forecast.safe[0]
+        risky = (forecast.robustness <= self.margin).nonzero().squeeze(-1)
+        u_rnn = torch.as_tensor(u_rnn)  # (one robot's is an array)
         rows = risky.tolist()
         planner = synth.planner
         warm = _fit(forecast.controls[risky], planner.problem.steps(k)) if hasattr(planner, "problem") else None
@@ -494,12 +497,31 @@ class _Forecast:
     controls: torch.Tensor
     safe: list
     steps: list
+    value: float | None = None  #: one robot's robustness as a float (a look-ahead on floats), else None
 
     def holds(self, batch, k: int, margin: float) -> bool:
         """Whether step ``k`` is this look-ahead's own step: every state so far as it predicted, and
         no episode's prediction at or below ``margin`` (which the guard would act on)."""
-        return (k > self.k and torch.equal(self.states[:, : k + 1], batch.states[:, : k + 1])
-                and not bool((self.robustness <= margin).any()))
+        return k > self.k and not self.at_risk(margin) and self.follows(batch, k)
+
+    def follows(self, batch, k: int) -> bool:
+        """Whether every state up to step ``k`` is what this look-ahead predicted."""
+        if self.value is not None:  # one robot: the arrays, without torch's per-call overhead
+            return bool((self.states.numpy()[0, : k + 1] == batch.states.numpy()[0, : k + 1]).all())
+        return torch.equal(self.states[:, : k + 1], batch.states[:, : k + 1])
+
+    def at_risk(self, margin: float) -> bool:
+        """Whether some episode's predicted robustness is at most ``margin`` (NaN is not)."""
+        if self.value is not None:
+            return self.value <= margin
+        return bool((self.robustness <= margin).any())
+
+    def predict(self, batch, k: int) -> None:
+        """Record this look-ahead's prediction as step ``k``'s."""
+        if self.value is not None:
+            batch.predicted_view[0, k] = self.value
+        else:
+            batch.predicted[:, k] = self.robustness.cpu().double()
 
 
 def _fit(controls: torch.Tensor, steps: int) -> torch.Tensor:

@@ -153,12 +153,13 @@ class EpisodeBatch:
         self._w = self.w.numpy() if self._views is not None else None
         #: one robot on the CPU in float64 with a float model and the filter's one-robot path (or no
         #: barriers): ``step`` filters and steps on floats, without building tensors
-        self._one = (E == 1 and self._views is not None and dtype == torch.float64 and dyn.float_step is not None
+        self.one_on_floats = (E == 1 and self._views is not None and dtype == torch.float64 and dyn.float_step is not None
                      and (synth.cbf is None or synth.cbf.takes_fast_path(self.reference[:, 0], self.barrier)))
         self.planned = torch.zeros(E, K, dtype=dtype)
         self.rescues = torch.zeros(E, dtype=torch.long)
         self.handovers: torch.Tensor | None = None  # (E, K) bool, set by a guarded controller
         self.predicted: torch.Tensor | None = None  # (E, K)
+        self.predicted_view: np.ndarray | None = None  # its memory as an array (one robot on floats)
         self.reference_seconds: list[float] = []
         self.cbf_seconds: list[float] = []
         self.control_seconds = 0.0  # what the controller costs: solves, filter, steps (not the monitor)
@@ -195,7 +196,7 @@ class EpisodeBatch:
         (``safe_control``'s three values), and ``nominal``: the model's next state under it (before
         the disturbance), where known (a look-ahead computed both), else None."""
         dyn, E = self.synth.dynamics, len(self.indices)
-        if self._one:
+        if self.one_on_floats:
             self._step_one(k, u_ref, t0, t1, safe, nominal)
             return
         u, changed, feasible = self.safe_control(self.states[:, k], u_ref) if safe is None else safe
@@ -213,7 +214,7 @@ class EpisodeBatch:
         self.reference_seconds.append((t1 - t0) / E)
         self.cbf_seconds.append((t2 - t1) / E)
 
-    def _step_one(self, k: int, u_ref: torch.Tensor, t0: float, t1: float, safe: tuple | None,
+    def _step_one(self, k: int, u_ref: "torch.Tensor | np.ndarray", t0: float, t1: float, safe: tuple | None,
                   nominal: torch.Tensor | None) -> None:
         """``step`` for one robot on floats: the filter's one-robot path (``CbfFilter.one``, what
         ``safe_control`` runs for one robot) and the model's float step."""
