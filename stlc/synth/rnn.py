@@ -415,25 +415,42 @@ class RnnController:
         no barriers), a spec on the states alone."""
         return batch.one_on_floats and steps.numpy is not None and not self.synth.reads_controls
 
-    def _lookahead_one(self, batch, k: int, u_first: torch.Tensor, steps: _Steps) -> "_Forecast":
-        """``lookahead`` for one robot on floats: the numpy network, the filter's one-robot path
-        (``CbfFilter.one``, which ``EpisodeBatch.safe_control`` runs for one robot too), the model's
-        float step, and the whole trajectory's robustness by the anchored kernel where it covers the
-        spec (``Synthesizer.score_one``). The executed steps take their next states from the
-        look-ahead (``nominal``), so that the controller computes every step one way."""
+    def _lookahead_one(self, batch, k: int, u_first: "torch.Tensor | np.ndarray", steps: _Steps) -> "_Forecast":
+        """``lookahead`` for one robot on floats: the compiled loop while the filter does not act
+        (``lookahead_jit``) and the filter's one-robot path where it does (``CbfFilter.one``, which
+        ``EpisodeBatch`` runs for one robot too), else every step in Python; the whole trajectory's
+        robustness by the anchored kernel where it covers the spec (``Synthesizer.score_one``). The
+        executed steps take their next states from the look-ahead (``nominal``), so that the
+        controller computes every step one way."""
         synth, dyn, K = self.synth, self.synth.dynamics, self.synth.K
         steps = steps.copy()
-        stepper = steps.numpy
-        after: list[_Steps] = []
-        states = batch.states[0].numpy().copy()
+        states = batch.states.numpy()[0].copy()
         controls = np.empty((K - k, dyn.m))
         applied = np.empty((K - k, dyn.m))
         flags: list[tuple[Any, Any]] = []
+        u = u_first[0] if isinstance(u_first, np.ndarray) else u_first[0].numpy()
+        if not hasattr(batch, "rollout"):  # made once per batch: the barriers are the batch's
+            batch.rollout = self._compiled_rollout(batch, steps.numpy)
+        if batch.rollout is not None:
+            after = self._rollout(batch.rollout, batch, k, u, steps, states, controls, applied, flags)
+        else:
+            after = self._rollout_floats(batch, k, u, steps, states, controls, applied, flags)
+        states_t = torch.from_numpy(states)[None]
+        robustness = synth.score_one(states_t)
+        safe = [(applied[i: i + 1], c, f) for i, (c, f) in enumerate(flags)]  # what EpisodeBatch._step_one reads
+        return _Forecast(k, states_t, robustness, torch.from_numpy(controls)[None], safe, after, float(robustness[0]))
+
+    def _rollout_floats(self, batch, k: int, u: np.ndarray, steps: _Steps, states: np.ndarray, controls: np.ndarray,
+                        applied: np.ndarray, flags: list) -> list[_Steps]:
+        """The look-ahead's steps in Python: the network, ``CbfFilter.one`` (or the clip), the
+        float model; the network after each step, for replays."""
+        synth, dyn, K = self.synth, self.synth.dynamics, self.synth.K
+        stepper = steps.numpy
+        after: list[_Steps] = []
         nxt = dyn.float_next or (lambda q, v: dyn.float_step(q, v)[0])  # noqa: E731
         cbf = synth.cbf
         barriers = batch.barrier.floats(0) if cbf is not None else None
         lo, hi = dyn.u_low, dyn.u_high
-        u = u_first[0] if isinstance(u_first, np.ndarray) else u_first[0].numpy()
         for j in range(k, K):
             q = states[j]
             if j > k:
@@ -449,10 +466,80 @@ class RnnController:
             applied[j - k] = a
             flags.append((changed, feasible))
             states[j + 1] = nxt(q_list, a)
-        states_t = torch.from_numpy(states)[None]
-        robustness = synth.score_one(states_t)
-        safe = [(applied[i: i + 1], c, f) for i, (c, f) in enumerate(flags)]  # what EpisodeBatch._step_one reads
-        return _Forecast(k, states_t, robustness, torch.from_numpy(controls)[None], safe, after, float(robustness[0]))
+        return after
+
+    def _compiled_rollout(self, batch, stepper: NumpyStepper) -> tuple | None:
+        """The compiled look-ahead (``lookahead_jit``) and its arguments for this batch's barriers,
+        or None where it does not cover the network, the model or the barriers."""
+        synth, dyn = self.synth, self.synth.dynamics
+        if stepper._compiled is None or dyn.fused not in ("unicycle", "linear"):
+            return None
+        barriers = batch.barrier.floats(0) if synth.cbf is not None else None
+        expressions = batch.barrier.expressions if barriers is not None else ()
+        key = tuple(id(e) for e in expressions)
+        cache = self.__dict__.setdefault("_rollouts", {})
+        if key not in cache:  # per set of expression barriers (the synthesizer's, shared by every batch)
+            from .lookahead_jit import BarrierProgram, NotCompiled, compiled_rollout
+
+            fn = compiled_rollout()
+            try:
+                program = BarrierProgram([e.node for e in expressions], dyn.state_names) if fn is not None else None
+            except NotCompiled:
+                program = None
+            if program is None:
+                cache[key] = None
+            else:
+                model = ((0, float(dyn.dt), np.zeros((0, 0)), np.zeros((0, 0))) if dyn.fused == "unicycle" else
+                         (1, 1.0, np.ascontiguousarray(dyn.matrices[0], dtype=float),
+                          np.ascontiguousarray(dyn.matrices[1], dtype=float)))
+                cache[key] = (fn, model, np.array(dyn.u_low, dtype=float), np.array(dyn.u_high, dtype=float), program)
+        entry = cache[key]
+        if entry is None:
+            return None
+        fn, model, lo, hi, program = entry
+        L = len(barriers) if barriers is not None else 0
+        alpha = synth.cbf.alpha if synth.cbf is not None else 0.0
+        alphas = np.array([float(alpha)] * L if isinstance(alpha, (int, float)) else [float(a) for a in alpha])
+        if barriers is None:
+            fixed = (*model, lo, hi, np.zeros((0, 3)), 1.0, 0, 0, 0.0, alphas, program.ops, program.consts,
+                     program.roots)
+        else:
+            fixed = (*model, lo, hi, barriers.array(), float(barriers.sign), barriers.position[0],
+                     barriers.position[1], float(barriers.margin), alphas, program.ops, program.consts, program.roots)
+        scratch = np.empty((4, max(dyn.n, dyn.m, L, program.ops.shape[0], 1)))  # (the loop's work rows)
+        return fn, fixed, scratch, (False, True) if barriers is not None else (None, None)
+
+    def _rollout(self, compiled: tuple, batch, k: int, u: np.ndarray, steps: _Steps, states: np.ndarray,
+                 controls: np.ndarray, applied: np.ndarray, flags: list) -> "_NetworkStates":
+        """The look-ahead's steps by the compiled loop, and in Python (``CbfFilter.one``) each step
+        where the filter acts; the network's states after each step, for replays."""
+        fn, fixed, scratch, passed = compiled
+        synth, dyn, K = self.synth, self.synth.dynamics, self.synth.K
+        stepper = steps.numpy
+        memories = np.empty((max(K - k - 1, 0), *stepper.memory.shape))
+        memory = stepper.memory
+        nxt = dyn.float_next or (lambda q, v: dyn.float_step(q, v)[0])  # noqa: E731
+        barriers = batch.barrier.floats(0) if synth.cbf is not None else None
+        u_first = np.ascontiguousarray(u, dtype=np.float64)
+        j = k
+        while True:
+            stop = fn(*stepper._weights, memory, *fixed, states, k, j, K, u_first, controls, applied, memories,
+                      stepper._gates, scratch)
+            flags.extend([passed] * (stop - j))
+            if stop >= K:
+                break
+            # the filter acts at step `stop` (or its check was not finite): the Python filter there
+            q = states[stop].tolist()
+            r = synth.cbf.one(q, controls[stop - k].tolist(), barriers)
+            applied[stop - k] = r.control
+            flags.append((r.changed, r.feasible))
+            states[stop + 1] = nxt(q, r.control)
+            if stop > k:
+                memory = memories[stop - k - 1]
+            j = stop + 1
+            if j >= K:
+                break
+        return _NetworkStates(steps, memories)
 
     def _guarded(self, batch, k: int, u_rnn: torch.Tensor, steps: _Steps, forecast: "_Forecast | None"):
         """The reference control of step ``k`` (the RNN's, or the planner's where the look-ahead
@@ -482,6 +569,22 @@ class RnnController:
         batch.handovers[risky.cpu(), k] = True
         batch.planned[risky.cpu(), k] = plan.robustness.cpu().to(batch.planned.dtype)
         return u, forecast, None
+
+
+class _NetworkStates:
+    """The network after each look-ahead step ``j > k`` as ``_Steps`` (``[j - k - 1]``), made on
+    demand from the compiled look-ahead's memories."""
+
+    def __init__(self, steps: _Steps, memories: np.ndarray):
+        self.steps, self.memories = steps, memories
+
+    def __len__(self) -> int:
+        return self.memories.shape[0]
+
+    def __getitem__(self, i: int) -> _Steps:
+        other = self.steps.copy()
+        other.numpy.memory = self.memories[i]  # (a step never writes its memory: it makes a new one)
+        return other
 
 
 @dataclass

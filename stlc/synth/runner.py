@@ -363,21 +363,24 @@ class Synthesizer:
         the states) in ``scored_semantics``: by the anchored kernel's compiled sweeps where they
         cover the spec (one call, a few microseconds; the values agree with ``final``'s to
         rounding), else by ``final``. A guarded controller scores a look-ahead at every step."""
-        f = self.final[self.scored_semantics]
+        kernel = self._score_kernel if self._score_kernel is not False else self._make_score_kernel()
         trace = self.to_spec(states)
-        if self._score_kernel is False:
-            try:  # the kernel runs its numpy levels where numba does not (still ahead of the graph)
-                kernel = AnchoredKernel(f.spec.formula, f.semantics, f.signal_index, self.K + 1, (0,),
-                                        f.predicate_scale)
-            except NotAnchored:
-                kernel = None
-            limit = MAX_COMPILED_WORK if kernel is not None and kernel.compiled else MAX_ANCHORED_WORK
-            self._score_kernel = kernel if kernel is not None and kernel.edges <= limit else None
-        kernel = self._score_kernel
         if kernel is None or trace.shape[1] != kernel.length:
-            return f(trace)
-        values, _ = kernel.forward(np.ascontiguousarray(trace.numpy()))
+            return self.final[self.scored_semantics](trace)
+        values, _ = kernel.forward(trace.numpy())
         return torch.from_numpy(values[:, 0])
+
+    def _make_score_kernel(self) -> AnchoredKernel | None:
+        """``score_one``'s kernel (None where the anchored kernel does not cover the spec, or the
+        trace is above its limit): it runs its numpy levels where numba does not, still ahead of the graph."""
+        f = self.final[self.scored_semantics]
+        try:
+            kernel = AnchoredKernel(f.spec.formula, f.semantics, f.signal_index, self.K + 1, (0,), f.predicate_scale)
+        except NotAnchored:
+            kernel = None
+        limit = MAX_COMPILED_WORK if kernel is not None and kernel.compiled else MAX_ANCHORED_WORK
+        self._score_kernel = kernel if kernel is not None and kernel.edges <= limit else None
+        return self._score_kernel
 
     def to_spec(self, states: torch.Tensor, controls: torch.Tensor | None = None) -> torch.Tensor:
         """States ``(..., n)`` (and the controls ``(..., m)`` applied at them, where the spec reads

@@ -178,6 +178,7 @@ def test_the_float_lookahead_is_the_tensor_lookahead(case: str) -> None:
     from stlc.synth.rnn import _Steps
     from stlc.synth.runner import EpisodeBatch
 
+    compiled = 0
     for index in range(3):
         batch = EpisodeBatch(synth, [index], seed=5)
         steps = _Steps(policy, one=True)
@@ -193,6 +194,35 @@ def test_the_float_lookahead_is_the_tensor_lookahead(case: str) -> None:
         want = synth.final[synth.scored_semantics](synth.to_spec(fast.states))
         assert float(fast.robustness[0]) == pytest.approx(float(want[0]), rel=0, abs=1e-12)
         assert float(fast.robustness[0]) == pytest.approx(float(slow.robustness[0]), rel=0, abs=1e-10)
+        if batch.rollout is not None:  # the compiled loop (lookahead_jit) is the Python floats' loop, bit for bit
+            batch.rollout = None
+            python = controller._lookahead_one(batch, 0, u0, steps)
+            assert torch.equal(fast.states, python.states) and torch.equal(fast.controls, python.controls)
+            assert [(c, f) for _, c, f in fast.safe] == [(c, f) for _, c, f in python.safe]
+            assert all(np.array_equal(a.numpy.memory, b.numpy.memory) for a, b in zip(fast.steps, python.steps))
+            assert len(fast.steps) == len(python.steps) and fast.value == python.value
+            compiled += 1
+    assert compiled == (3 if anchored_jit.jit_enabled() else 0)
+
+
+@pytest.mark.skipif(not anchored_jit.jit_enabled(), reason="numba not importable (or STLC_JIT=0)")
+@pytest.mark.parametrize("text", ["1 - (x - 2)^2 - (y - 2)^2", "min(x, y, 0.5) - abs(x * y) / 3",
+                                  "x^3 - max(y, 1, x) + y^0.5", "-(x - y)^2.5 / (x - 1)", "(x - y) / (x - x)"])
+def test_the_barrier_program_is_the_float_code(text: str) -> None:
+    """The compiled look-ahead's register program computes an expression barrier with the float
+    code's operations: the same values, bit for bit (NaN and infinities included)."""
+    from stlc.compile.expression import Expression
+    from stlc.synth import lookahead_jit
+
+    doc = stlc.loads(f"signal x, y\ndef b = {text}\nspec s = b >= 0\n", "b.stl")
+    e = Expression(doc.expression("b"), ("x", "y"), "b")
+    program = lookahead_jit.BarrierProgram([e.node], ("x", "y"))
+    assert lookahead_jit.compiled_rollout() is not None
+    registers = np.empty(program.ops.shape[0])
+    for q in np.random.default_rng(0).uniform(-3, 3, (50, 2)).tolist() + [[1.0, 1.0], [2.0, 0.0]]:
+        lookahead_jit._run_program(program.ops, program.consts, np.array(q), registers)
+        got, want = registers[program.roots[0]], e.float_gradient()(q)[0]
+        assert got == want or (np.isnan(got) and np.isnan(want)), (q, got, want)
 
 
 def test_one_robot_runs_the_batch_controller_on_floats() -> None:
