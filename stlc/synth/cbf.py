@@ -40,7 +40,7 @@ import numpy as np
 import torch
 
 from ..compile.expression import Expression
-from .cbf_jit import compiled_one
+from .cbf_jit import compiled_one, model_arguments
 from .dynamics import Dynamics
 
 __all__ = ["CbfFilter", "CbfResult", "OneResult", "BarrierSet", "FloatBarriers", "solve_box_qp", "solve_qp_2d",
@@ -433,12 +433,8 @@ class CbfFilter:
         if step is None or dyn.m > 2:
             raise ValueError(f"the one-robot filter needs a model with a float step and at most two controls "
                              f"({dyn.name})")
-        lo, hi = dyn.u_low, dyn.u_high
         L = len(barriers)
-        alphas = self._alphas.get(L)
-        if alphas is None:  # made once per count of barriers: the filter runs at every step
-            alphas = self._alphas[L] = ([float(self.alpha)] * L if isinstance(self.alpha, (int, float))
-                                        else [float(a) for a in self.alpha])
+        alphas = self.alphas(L)
         compiled = self._compiled_one(barriers)
         if compiled is not None:  # the same fast path compiled (cbf_jit); the Python path where it finds nothing
             kernel, model = compiled
@@ -452,8 +448,8 @@ class CbfFilter:
                                  False)
         bq = barriers.values(q)
         need = [(1.0 - a) * b for a, b in zip(alphas, bq)]
-        u_clip = [min(max(v, a), b) for v, a, b in zip(u_ref, lo, hi)]
-        after = dyn.float_next or (lambda q, v: step(q, v)[0])  # the same next state, without the Jacobian
+        u_clip = dyn.clip_floats(u_ref)
+        after = dyn.next_floats  # the same next state, without the Jacobian
         c = [b - n for b, n in zip(barriers.values(after(q, u_clip)), need)]
         if all(ci >= 0 for ci in c):
             return OneResult(u_clip, False, True, bq, c, 0, False)
@@ -484,6 +480,14 @@ class CbfFilter:
         return OneResult(res.control[0].tolist(), bool(res.changed[0]), bool(res.feasible[0]), bq,
                          res.constraint[0].tolist(), iterations + int(res.iterations[0]), bool(res.fallback[0]))
 
+    def alphas(self, count: int) -> list[float]:
+        """The class-K factor of each of ``count`` barriers as floats (made once per count)."""
+        alphas = self._alphas.get(count)
+        if alphas is None:
+            alphas = self._alphas[count] = ([float(self.alpha)] * count if isinstance(self.alpha, (int, float))
+                                            else [float(a) for a in self.alpha])
+        return alphas
+
     def _compiled_one(self, barriers: "FloatBarriers") -> tuple[Callable, tuple] | None:
         """The compiled fast path and the model's arguments, where it covers these barriers (circles
         only) and this model (a compiled step, two controls); None otherwise."""
@@ -495,12 +499,7 @@ class CbfFilter:
             if kernel is None:
                 self.compiled = False
                 return None
-            if dyn.fused == "unicycle":
-                model = (0, float(dyn.dt), np.zeros((0, 0)), np.zeros((0, 0)))
-            else:
-                A, B = dyn.matrices
-                model = (1, 1.0, np.ascontiguousarray(A, dtype=float), np.ascontiguousarray(B, dtype=float))
-            self._model = (kernel, model)
+            self._model = (kernel, model_arguments(dyn))
             self._box = (np.array(dyn.u_low, dtype=float), np.array(dyn.u_high, dtype=float),
                          np.array(self.weights), np.array(self._coarse_axes), np.array(self._fractions),
                          self.max_iterations, float(self.fast_tol))
@@ -519,7 +518,7 @@ class CbfFilter:
         """SQP on floats from ``u`` (``_sqp`` for one robot): the last iterate and the count."""
         dyn = self.dynamics
         step, m, lo, hi, w = dyn.float_step, dyn.m, dyn.u_low, dyn.u_high, self.weights
-        after = dyn.float_next or (lambda q, v: step(q, v)[0])
+        after = dyn.next_floats
         margin = [1e-9 * (1.0 + abs(n)) for n in need]
         box_G = [[1.0 if i == j else 0.0 for j in range(m)] for i in range(m)]
         box_G += [[-v for v in row] for row in box_G]

@@ -23,7 +23,7 @@ import numpy as np
 from ..compile import anchored_jit
 from .fastplan import _sinc_and_slope
 
-__all__ = ["compiled_one"]
+__all__ = ["compiled_one", "model_arguments"]
 
 _one: Callable | None = None
 
@@ -44,6 +44,17 @@ def compiled_one() -> Callable | None:
 
 
 # -- the model: kind 0 the unicycle (``h`` scales the controls), 1 linear (A, B)
+
+def model_arguments(dyn) -> tuple | None:
+    """``(kind, h, A, B)``: what ``_step`` takes for a model with a compiled step
+    (``Dynamics.fused``), or None for any other model."""
+    if dyn.fused == "unicycle":
+        return 0, float(dyn.dt), np.zeros((0, 0)), np.zeros((0, 0))
+    if dyn.fused == "linear":
+        A, B = dyn.matrices
+        return 1, 1.0, np.ascontiguousarray(A, dtype=float), np.ascontiguousarray(B, dtype=float)
+    return None
+
 
 def _step(kind, h, A, B, q, u, nxt, jac):
     """The next state into ``nxt`` and, where ``jac`` has rows, its Jacobian in ``u`` (as

@@ -90,6 +90,14 @@ class Dynamics:
         hi = torch.tensor(self.u_high, dtype=like.dtype, device=like.device)
         return lo, hi
 
+    def next_floats(self, q: Sequence[float], u: Sequence[float]) -> list[float]:
+        """The next state of one robot on floats (``float_next``, else ``float_step``'s first value)."""
+        return self.float_next(q, u) if self.float_next is not None else self.float_step(q, u)[0]
+
+    def clip_floats(self, u: Sequence[float]) -> list[float]:
+        """Controls ``u`` clipped to the box on floats, as Python's ``min`` and ``max`` pick."""
+        return [min(max(v, a), b) for v, a, b in zip(u, self.u_low, self.u_high)]
+
     def with_bounds(self, low: Sequence[float], high: Sequence[float]) -> "Dynamics":
         """The same model with another control box."""
         return replace(self, u_low=tuple(float(v) for v in low), u_high=tuple(float(v) for v in high))

@@ -447,10 +447,8 @@ class RnnController:
         synth, dyn, K = self.synth, self.synth.dynamics, self.synth.K
         stepper = steps.numpy
         after: list[_Steps] = []
-        nxt = dyn.float_next or (lambda q, v: dyn.float_step(q, v)[0])  # noqa: E731
         cbf = synth.cbf
         barriers = batch.barrier.floats(0) if cbf is not None else None
-        lo, hi = dyn.u_low, dyn.u_high
         for j in range(k, K):
             q = states[j]
             if j > k:
@@ -462,17 +460,20 @@ class RnnController:
                 r = cbf.one(q_list, u.tolist(), barriers)
                 a, changed, feasible = r.control, r.changed, r.feasible
             else:
-                a, changed, feasible = [min(max(v, l_), h_) for v, l_, h_ in zip(u.tolist(), lo, hi)], None, None
+                a, changed, feasible = dyn.clip_floats(u.tolist()), None, None
             applied[j - k] = a
             flags.append((changed, feasible))
-            states[j + 1] = nxt(q_list, a)
+            states[j + 1] = dyn.next_floats(q_list, a)
         return after
 
     def _compiled_rollout(self, batch, stepper: NumpyStepper) -> tuple | None:
         """The compiled look-ahead (``lookahead_jit``) and its arguments for this batch's barriers,
         or None where it does not cover the network, the model or the barriers."""
         synth, dyn = self.synth, self.synth.dynamics
-        if stepper._compiled is None or dyn.fused not in ("unicycle", "linear"):
+        from .cbf_jit import model_arguments
+
+        model = model_arguments(dyn)
+        if stepper._compiled is None or model is None:
             return None
         barriers = batch.barrier.floats(0) if synth.cbf is not None else None
         expressions = batch.barrier.expressions if barriers is not None else ()
@@ -486,20 +487,13 @@ class RnnController:
                 program = BarrierProgram([e.node for e in expressions], dyn.state_names) if fn is not None else None
             except NotCompiled:
                 program = None
-            if program is None:
-                cache[key] = None
-            else:
-                model = ((0, float(dyn.dt), np.zeros((0, 0)), np.zeros((0, 0))) if dyn.fused == "unicycle" else
-                         (1, 1.0, np.ascontiguousarray(dyn.matrices[0], dtype=float),
-                          np.ascontiguousarray(dyn.matrices[1], dtype=float)))
-                cache[key] = (fn, model, np.array(dyn.u_low, dtype=float), np.array(dyn.u_high, dtype=float), program)
-        entry = cache[key]
-        if entry is None:
+            cache[key] = None if program is None else (fn, program)
+        if cache[key] is None:
             return None
-        fn, model, lo, hi, program = entry
+        fn, program = cache[key]
+        lo, hi = np.array(dyn.u_low, dtype=float), np.array(dyn.u_high, dtype=float)
         L = len(barriers) if barriers is not None else 0
-        alpha = synth.cbf.alpha if synth.cbf is not None else 0.0
-        alphas = np.array([float(alpha)] * L if isinstance(alpha, (int, float)) else [float(a) for a in alpha])
+        alphas = np.array(synth.cbf.alphas(L) if synth.cbf is not None else [], dtype=float)
         if barriers is None:
             fixed = (*model, lo, hi, np.zeros((0, 3)), 1.0, 0, 0, 0.0, alphas, program.ops, program.consts,
                      program.roots)
@@ -518,11 +512,10 @@ class RnnController:
         stepper = steps.numpy
         memories = np.empty((max(K - k - 1, 0), *stepper.memory.shape))
         memory = stepper.memory
-        nxt = dyn.float_next or (lambda q, v: dyn.float_step(q, v)[0])  # noqa: E731
         barriers = batch.barrier.floats(0) if synth.cbf is not None else None
         u_first = np.ascontiguousarray(u, dtype=np.float64)
         j = k
-        while True:
+        while j < K:
             stop = fn(*stepper._weights, memory, *fixed, states, k, j, K, u_first, controls, applied, memories,
                       stepper._gates, scratch)
             flags.extend([passed] * (stop - j))
@@ -533,12 +526,10 @@ class RnnController:
             r = synth.cbf.one(q, controls[stop - k].tolist(), barriers)
             applied[stop - k] = r.control
             flags.append((r.changed, r.feasible))
-            states[stop + 1] = nxt(q, r.control)
+            states[stop + 1] = dyn.next_floats(q, r.control)
             if stop > k:
                 memory = memories[stop - k - 1]
             j = stop + 1
-            if j >= K:
-                break
         return _NetworkStates(steps, memories)
 
     def _guarded(self, batch, k: int, u_rnn: torch.Tensor, steps: _Steps, forecast: "_Forecast | None"):

@@ -153,8 +153,9 @@ class EpisodeBatch:
         self._w = self.w.numpy() if self._views is not None else None
         #: one robot on the CPU in float64 with a float model and the filter's one-robot path (or no
         #: barriers): ``step`` filters and steps on floats, without building tensors
-        self.one_on_floats = (E == 1 and self._views is not None and dtype == torch.float64 and dyn.float_step is not None
-                     and (synth.cbf is None or synth.cbf.takes_fast_path(self.reference[:, 0], self.barrier)))
+        self.one_on_floats = (E == 1 and self._views is not None and dtype == torch.float64
+                              and dyn.float_step is not None
+                              and (synth.cbf is None or synth.cbf.takes_fast_path(self.reference[:, 0], self.barrier)))
         self.planned = torch.zeros(E, K, dtype=dtype)
         self.rescues = torch.zeros(E, dtype=torch.long)
         self.handovers: torch.Tensor | None = None  # (E, K) bool, set by a guarded controller
@@ -228,14 +229,14 @@ class EpisodeBatch:
             r = synth.cbf.one(q, u_list, self.barrier.floats(0))
             u, changed, feasible = r.control, r.changed, r.feasible
         else:
-            u, changed, feasible = [min(max(v, a), b) for v, a, b in zip(u_list, dyn.u_low, dyn.u_high)], None, None
+            u, changed, feasible = dyn.clip_floats(u_list), None, None
         if changed is not None:
             self._changed[0, k], self._feasible[0, k] = changed, feasible
         t2 = time.perf_counter()
         if nominal is not None:
             nxt = nominal[0].numpy()
         else:
-            nxt = dyn.float_next(q, u) if dyn.float_next is not None else dyn.float_step(q, u)[0]
+            nxt = dyn.next_floats(q, u)
         reference[0, k], applied[0, k] = u_list, u
         states[0, k + 1] = nxt
         states[0, k + 1] += self._w[0, k]
