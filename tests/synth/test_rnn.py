@@ -174,12 +174,15 @@ def test_the_float_lookahead_is_the_tensor_lookahead(case: str) -> None:
     torch.manual_seed(3)
     n, m = synth.dynamics.n, synth.dynamics.m
     policy = LstmPolicy(n, m, synth.dynamics.u_low, synth.dynamics.u_high, np.full(n, 2.0), np.ones(n), 8, 1, 0.0)
-    controller = RnnController(policy, synth, guard=True)
+    saturated = LstmPolicy(n, m, synth.dynamics.u_low, synth.dynamics.u_high, np.full(n, 2.0), np.ones(n), 8, 1, 0.0)
+    with torch.no_grad():
+        saturated.head.bias.fill_(2.0)  # near the box's corner: the filter acts on some steps
     from stlc.synth.rnn import _Steps
     from stlc.synth.runner import EpisodeBatch
 
-    compiled = 0
-    for index in range(3):
+    compiled = acted = 0
+    for index, policy in [(i, policy) for i in range(3)] + [(i, saturated) for i in range(3)]:
+        controller = RnnController(policy, synth, guard=True)
         batch = EpisodeBatch(synth, [index], seed=5)
         steps = _Steps(policy, one=True)
         u0 = steps(batch.states[:, 0])
@@ -202,7 +205,9 @@ def test_the_float_lookahead_is_the_tensor_lookahead(case: str) -> None:
             assert all(np.array_equal(a.numpy.memory, b.numpy.memory) for a, b in zip(fast.steps, python.steps))
             assert len(fast.steps) == len(python.steps) and fast.value == python.value
             compiled += 1
-    assert compiled == (3 if anchored_jit.jit_enabled() else 0)
+        acted += sum(bool(changed) for _, changed, _ in fast.safe)
+    assert compiled == (6 if anchored_jit.jit_enabled() else 0)
+    assert acted > 0  # the compiled loop stopped where the filter acts, and resumed after it
 
 
 @pytest.mark.skipif(not anchored_jit.jit_enabled(), reason="numba not importable (or STLC_JIT=0)")
