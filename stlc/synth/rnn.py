@@ -436,9 +436,14 @@ class RnnController:
         else:
             after = self._rollout_floats(batch, k, u, steps, states, controls, applied, flags)
         states_t = torch.from_numpy(states)[None]
-        robustness = synth.score_one(states_t)
+        value = synth.score_array(states)
+        if value is None:
+            robustness = synth.score_one(states_t)
+            value = float(robustness[0])
+        else:
+            robustness = torch.tensor([value], dtype=torch.float64)
         safe = [(applied[i: i + 1], c, f) for i, (c, f) in enumerate(flags)]  # what EpisodeBatch._step_one reads
-        return _Forecast(k, states_t, robustness, torch.from_numpy(controls)[None], safe, after, float(robustness[0]))
+        return _Forecast(k, states_t, robustness, torch.from_numpy(controls)[None], safe, after, value, states)
 
     def _rollout_floats(self, batch, k: int, u: np.ndarray, steps: _Steps, states: np.ndarray, controls: np.ndarray,
                         applied: np.ndarray, flags: list) -> list[_Steps]:
@@ -592,6 +597,7 @@ class _Forecast:
     safe: list
     steps: list
     value: float | None = None  #: one robot's robustness as a float (a look-ahead on floats), else None
+    array: np.ndarray | None = None  #: and its states ``(K + 1, n)`` as an array (the memory of ``states``)
 
     def holds(self, batch, k: int, margin: float) -> bool:
         """Whether step ``k`` is this look-ahead's own step: every state so far as it predicted, and
@@ -600,8 +606,9 @@ class _Forecast:
 
     def follows(self, batch, k: int) -> bool:
         """Whether every state up to step ``k`` is what this look-ahead predicted."""
-        if self.value is not None:  # one robot: the arrays, without torch's per-call overhead
-            return bool((self.states.numpy()[0, : k + 1] == batch.states.numpy()[0, : k + 1]).all())
+        if self.array is not None:  # one robot: its own predictions (the rows before were copied from
+            # the batch, which never rewrites a past state) as lists, without torch's or numpy's call overhead
+            return self.array[self.k + 1: k + 1].tolist() == batch.states_view[0, self.k + 1: k + 1].tolist()
         return torch.equal(self.states[:, : k + 1], batch.states[:, : k + 1])
 
     def at_risk(self, margin: float) -> bool:

@@ -151,6 +151,7 @@ class EpisodeBatch:
         self._views = ((self.reference.numpy(), self.applied.numpy(), self.states.numpy())
                        if self.states.device.type == "cpu" else None)
         self._w = self.w.numpy() if self._views is not None else None
+        self.states_view = self._views[2] if self._views is not None else None  #: ``states``' memory (CPU)
         #: one robot on the CPU in float64 with a float model and the filter's one-robot path (or no
         #: barriers): ``step`` filters and steps on floats, without building tensors
         self.one_on_floats = (E == 1 and self._views is not None and dtype == torch.float64
@@ -302,6 +303,7 @@ class Synthesizer:
         self.final = {s: self._reported(s) for s in REPORTED_SEMANTICS}
         self.monitor: Any = None  # the prefix monitor whose intervals every episode records (EpisodeBatch)
         self._score_kernel: Any = False  # score_one's anchored kernel (None: it has none); made on first use
+        self._states_are_signals: bool | None = None  # score_array's question, answered on first use
 
     def _reported(self, semantics: str):
         """A semantics the episodes are scored in; its warnings (AGM's predicate ranges) only when it
@@ -370,6 +372,21 @@ class Synthesizer:
             return self.final[self.scored_semantics](trace)
         values, _ = kernel.forward(trace.numpy())
         return torch.from_numpy(values[:, 0])
+
+    def score_array(self, states: np.ndarray) -> float | None:
+        """``score_one`` of one whole trajectory ``(K + 1, n)`` given as an array, as a float, by the
+        anchored kernel alone (no tensor); None where ``score_one`` has no kernel or the spec's signals
+        are not the states in order (then ``score_one`` serves)."""
+        kernel = self._score_kernel if self._score_kernel is not False else self._make_score_kernel()
+        if kernel is None or states.shape[0] != kernel.length:
+            return None
+        if self._states_are_signals is None:  # to_spec hands back its input where the states are the signals
+            probe = torch.zeros(1, 1, self.dynamics.n, dtype=torch.float64)
+            self._states_are_signals = self.to_spec(probe) is probe
+        if not self._states_are_signals:
+            return None
+        values, _ = kernel.forward(states[None])
+        return float(values[0, 0])
 
     def _make_score_kernel(self) -> AnchoredKernel | None:
         """``score_one``'s kernel (None where the anchored kernel does not cover the spec, or the
