@@ -429,7 +429,7 @@ class RnnController:
         applied = np.empty((K - k, dyn.m))
         flags: list[tuple[Any, Any]] = []
         u = u_first[0] if isinstance(u_first, np.ndarray) else u_first[0].numpy()
-        if not hasattr(batch, "rollout"):  # made once per batch: the barriers are the batch's
+        if batch.rollout is False:  # made once per batch: the barriers are the batch's
             batch.rollout = self._compiled_rollout(batch, steps.numpy)
         if batch.rollout is not None:
             after = self._rollout(batch.rollout, batch, k, u, steps, states, controls, applied, flags)

@@ -162,6 +162,9 @@ class EpisodeBatch:
         self.handovers: torch.Tensor | None = None  # (E, K) bool, set by a guarded controller
         self.predicted: torch.Tensor | None = None  # (E, K)
         self.predicted_view: np.ndarray | None = None  # its memory as an array (one robot on floats)
+        #: the guard's compiled look-ahead and its arguments for this batch's barriers (``RnnController``):
+        #: False until first asked, None where there is none
+        self.rollout: Any = False
         self.reference_seconds: list[float] = []
         self.cbf_seconds: list[float] = []
         self.control_seconds = 0.0  # what the controller costs: solves, filter, steps (not the monitor)
