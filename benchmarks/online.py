@@ -7,7 +7,8 @@ Single stream: ``update`` called once per sample; median of repeated runs after 
 garbage collector run before each, the same for rtamt. Batched: one monitor steps
 1000 streams with arrays (1000, n) per sample. Window lengths 10, 100 and 1000 show the cost flat
 in the window length; 10^4 and 10^5 samples flat in the stream's length. The prefix monitor of one
-stream (the float monitor) beside its torch backend, on these formulas and the case studies. Last,
+stream (the float monitor, its Python step and the step compiled by numba) beside its torch backend,
+on these formulas and the case studies, and the seconds a compiled monitor takes to build. Last,
 the prefix monitor of a spec with an unbounded ``always``, whose cost grows with the samples so far.
 """
 
@@ -15,9 +16,11 @@ from __future__ import annotations
 
 import argparse
 import gc
+import os
 import statistics
 import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -114,25 +117,44 @@ def rtamt_single(text: str, xs: list[list[float]]) -> float | None:
     return _timed(setup, run, repeats=3) / len(xs) * 1e6
 
 
-def ours_prefix(text: str, xs: list[list[float]], backend: str = "auto", header: str = "signal x, y") -> float:
-    """Prefix mode, one stream: microseconds per sample over the first horizon + 1 samples (after
-    them the verdict is final and an update costs nothing), one monitor reset for each trace (a
-    fresh monitor's first samples cost more: Python specialises its generated code). ``backend``: 'auto' (the float monitor
-    where it applies) or 'torch' (the vectorised pass over the horizon)."""
+#: Samples per timed run of the prefix monitor of one stream (in traces of horizon + 1 samples).
+PREFIX_SAMPLES = 2000
+
+
+def ours_prefix(text: str, xs: list[list[float]], backend: str = "float", header: str = "signal x, y") -> float:
+    """Prefix mode, one stream: microseconds per sample over traces of horizon + 1 samples (after
+    them the verdict is final and an update costs nothing), one monitor reset for each trace
+    (timed), about PREFIX_SAMPLES samples a run (the torch backend: one trace). ``backend``:
+    'float' (the float monitor's Python step), 'compiled' (its step compiled by numba) or 'torch'
+    (the vectorised pass over the horizon)."""
+    return _prefix(text, xs, backend, header)[0]
+
+
+def _prefix(text: str, xs: list[list[float]], backend: str, header: str = "signal x, y") -> tuple[float, float]:
+    """``ours_prefix`` and the seconds the monitor took to build (compiled: numba's compile)."""
     spec = stlc.loads(f"{header}\nspec s = {text}").spec() if "spec " not in text else stlc.loads(text).spec()
+    start = time.perf_counter()
     mon = monitor(spec, mode="prefix", backend=backend)  # built once, reset for each trace
+    build = time.perf_counter() - start
     n = mon.horizon + 1
+    # traces of h + 1 samples back to back, each after a reset (timed with it), enough of them for
+    # PREFIX_SAMPLES samples a run: a single short trace would time mostly the first call after the
+    # collector (which evicts the caches: some 40-70 us here, whatever the backend)
+    traces = 1 if backend == "torch" else max(1, -(-PREFIX_SAMPLES // n))
+    chunks = [[xs[(i * n + j) % len(xs)] for j in range(n)] for i in range(traces)]
 
     def setup():
         mon.reset()
         return mon
 
     def run(mon) -> None:
-        update = mon.update
-        for sample in xs[:n]:
-            update(sample)
+        for trace in chunks:
+            mon.reset()
+            update = mon.update
+            for sample in trace:
+                update(sample)
 
-    return _timed(setup, run, repeats=5 if backend != "torch" else 3) / n * 1e6
+    return _timed(setup, run, repeats=5 if backend != "torch" else 3) / (n * traces) * 1e6, build
 
 
 def ours_prefix_batched(text: str, xb: np.ndarray) -> float:
@@ -146,10 +168,10 @@ def ours_prefix_batched(text: str, xb: np.ndarray) -> float:
     return n * xb.shape[1] / (time.perf_counter() - start)
 
 
-def ours_prefix_unbounded(marks: tuple[int, ...], repeats: int = 20, backend: str = "auto") -> dict[int, float]:
+def ours_prefix_unbounded(marks: tuple[int, ...], repeats: int = 20, backend: str = "float") -> dict[int, float]:
     """Microseconds per sample of a prefix monitor of a spec with an unbounded ``always``, after
     ``marks`` samples. The float monitor grows its lists by one entry per sample (O(1) work); the
-    torch backend evaluates the whole prefix (O(t) per sample)."""
+    torch backend evaluates the whole prefix (O(t) per sample). (Not compiled: its lists grow.)"""
     doc = stlc.loads("signal x, y in [-1, 1]\nspec s = always (x > 0.5 -> eventually[0, 5] y > -0.99)\n")
     mon = monitor(doc.spec(), "standard", "prefix", backend=backend)
     rng = np.random.default_rng(1)
@@ -186,17 +208,21 @@ def main() -> None:
     rng = np.random.default_rng(0)
     xs = rng.uniform(-1, 1, size=(args.samples, 2)).tolist()
     xb = rng.uniform(-1, 1, size=(2000, 1000, 2))
+    builds: list[float] = []
+    os.environ["STLC_CACHE_DIR"] = tempfile.mkdtemp(prefix="stlc-bench-cache-")  # every compile measured cold
     print(f"# Stream monitoring, {args.samples} samples (microseconds per sample; batched: samples per second)")
     print()
-    print("| formula | stream: stlc | rtamt online | x rtamt | stream: stlc, 1000 streams | prefix: stlc, first "
-          "h+1 samples | prefix: stlc torch backend | x torch | prefix: stlc, 1000 streams | prefix: stlrom "
-          "(2000 samples) |")
-    print("|---|---|---|---|---|---|---|---|---|---|")
+    print("| formula | stream: stlc | rtamt online | x rtamt | stream: stlc, 1000 streams | prefix: stlc float "
+          "(Python step), traces of h+1 samples | prefix: stlc compiled | float / compiled | prefix: stlc torch "
+          "backend | torch / float | prefix: stlc, 1000 streams | prefix: stlrom (2000 samples) |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|")
     for label, (ours_text, rtamt_text, stlrom_text) in FORMULAS.items():
         ours = ours_single(ours_text, xs)
         theirs = rtamt_single(rtamt_text, xs)
         batched = ours_batched(ours_text, xb)
         prefix = ours_prefix(ours_text, xs)
+        compiled, built = _prefix(ours_text, xs, "compiled")
+        builds.append(built)
         prefix_torch = ours_prefix(ours_text, xs, "torch")
         prefix_many = ours_prefix_batched(ours_text, xb)
         rom = stlrom_single(stlrom_text, min(args.samples, 2000), args.peers_python) if Path(
@@ -204,15 +230,22 @@ def main() -> None:
         ratio = f"{theirs / ours:.1f}x" if theirs else "-"
         theirs_text = f"{theirs:.1f}" if theirs else "not installed"
         print(f"| {label} | {ours:.2f} | {theirs_text} | {ratio} | {batched / 1e6:.2f} M/s | {prefix:.1f} | "
-              f"{prefix_torch:.0f} | {prefix_torch / prefix:.0f}x | {prefix_many / 1e6:.2f} M/s | {rom} |", flush=True)
+              f"{compiled:.1f} | {prefix / compiled:.1f}x | {prefix_torch:.0f} | {prefix_torch / prefix:.0f}x | {prefix_many / 1e6:.2f} M/s | {rom} |", flush=True)
     print()
-    print("| case study | prefix: stlc, first h+1 samples, us/sample | prefix: stlc torch backend | x torch |")
-    print("|---|---|---|---|")
+    print("| case study | prefix: stlc float (Python step), traces of h+1 samples, us/sample | prefix: stlc "
+          "compiled | float / compiled | prefix: stlc torch backend | torch / float |")
+    print("|---|---|---|---|---|---|")
     for name, lo, hi in (("cs1", 0.0, 10.0), ("cs2", 1.0, 3.0)):
         text = (HERE.parent / "specs" / f"{name}.stl").read_text()
         states = rng.uniform(lo, hi, size=(200, 3 if name == "cs1" else 2)).tolist()
         fast, slow = ours_prefix(text, states), ours_prefix(text, states, "torch")
-        print(f"| {name} | {fast:.1f} | {slow:.0f} | {slow / fast:.0f}x |", flush=True)
+        compiled, built = _prefix(text, states, "compiled")
+        builds.append(built)
+        print(f"| {name} | {fast:.1f} | {compiled:.1f} | {fast / compiled:.1f}x | {slow:.0f} | {slow / fast:.0f}x |",
+              flush=True)
+    print()
+    print(f"Compiled monitors built in {min(builds):.2f}-{max(builds):.2f} s each (numba's compile, the cache "
+          f"directory {os.environ['STLC_CACHE_DIR']} empty at the start; the first also imports numba).")
     print()
     print("| stream length | stlc G[0,100], us/sample |")
     print("|---|---|")

@@ -273,7 +273,9 @@ NESTED_EXPRESSION_DEPTH = 40
 
 
 def _operation(node: ast.Node, parts: list[str], index: dict[str, int], batched: bool) -> str:
-    """The source of one node given its children's sources (``parts``, in field order)."""
+    """The source of one node given its children's sources (``parts``, in field order). Float
+    code (``batched`` false) divides by anything but a nonzero number with ``_div``
+    (``float_div``): its namespace must hold it."""
     if isinstance(node, (ast.Number, ast.Constant)):
         return repr(float(node.value))
     if isinstance(node, ast.Signal):
@@ -285,7 +287,11 @@ def _operation(node: ast.Node, parts: list[str], index: dict[str, int], batched:
         return f"(-{parts[0]})"
     if isinstance(node, ast.BinOp):
         left, right = parts
-        return f"_pow({left}, {right})" if node.op == "^" else f"({left} {node.op} {right})"
+        if node.op == "^":
+            return f"_pow({left}, {right})"
+        if node.op == "/" and not batched and not _nonzero_constant(node.right):
+            return f"_div({left}, {right})"  # IEEE x / 0 (inf or NaN) where Python would raise
+        return f"({left} {node.op} {right})"
     if isinstance(node, ast.Builtin):
         if node.func in ("min", "max") and len(parts) > 2:  # pairwise: numpy's minimum takes two
             out = parts[0]
@@ -294,6 +300,13 @@ def _operation(node: ast.Node, parts: list[str], index: dict[str, int], batched:
             return out
         return f"_{node.func}({', '.join(parts)})"
     raise TypeError(f"not a resolved expression node: {type(node).__name__}")
+
+
+def _nonzero_constant(node: ast.Node) -> bool:
+    """A number (or a definition of one) other than zero: dividing by it never raises."""
+    while isinstance(node, ast.Ref):
+        node = node.body
+    return isinstance(node, (ast.Number, ast.Constant)) and float(node.value) != 0.0
 
 
 def expression_code(node: ast.Node, index: dict[str, int], batched: bool, stem: str = "_e") -> tuple[list[str], str]:

@@ -33,6 +33,7 @@ from ..parse.document import Document
 from .fast import compile_standard_monitor
 from .prefix import IntervalRobustness
 from .prefix_float import FloatPrefix, NotFloatPrefix
+from .prefix_jit import NotCompiled
 from .stream import StreamGraph
 
 __all__ = ["monitor", "PrefixMonitor", "StreamMonitor", "Verdict", "BatchVerdict"]
@@ -41,6 +42,13 @@ SATISFIED, VIOLATED, UNDECIDED = "satisfied", "violated", "undecided"
 
 #: The most memory a prefix monitor's sample buffer may take (it keeps ``horizon + 1`` samples).
 PREFIX_MEMORY_LIMIT = 1 << 30
+#: One stream's float prefix monitor compiles its step (numba) after this many samples over all its
+#: traces: compiling costs 1-4 s (about 1 s where numba's cache has it), the compiled step saves
+#: some 5-10 us a sample (``benchmarks/online.py``).
+COMPILE_AFTER = 200_000
+#: ... and when its estimated work per sample is at least this: below, numba's call (about 1 us)
+#: costs what the Python step does (``always[0, 10] x > 0``: work 5).
+COMPILE_WORK = 30
 
 #: ``PrefixMonitor.intervals`` bounds this many trace elements (prefixes x samples x signals) per pass.
 INTERVAL_BLOCK_ELEMENTS = 1 << 22
@@ -160,9 +168,10 @@ class PrefixMonitor(_Monitor):
     @deep
     def __init__(self, spec: Spec, semantics: str = "standard", *, batch: int | None = None,
                  normalize: bool = False, temperature: float = 10.0, dtype: torch.dtype = torch.float64,
-                 device: torch.device | str | None = None, backend: str = "auto"):
-        if backend not in ("auto", "float", "torch"):
-            raise ValueError(f"unknown prefix backend '{backend}'; choose 'auto', 'float' or 'torch'")
+                 device: torch.device | str | None = None, backend: str = "auto",
+                 compile_after: int | None = COMPILE_AFTER):
+        if backend not in ("auto", "float", "compiled", "torch"):
+            raise ValueError(f"unknown prefix backend '{backend}'; choose 'auto', 'float', 'compiled' or 'torch'")
         sem = make_semantics(semantics, temperature=temperature)
         self._interval = IntervalRobustness(spec, sem, dtype=dtype, device=device, normalize=normalize,
                                             check_finite=False)
@@ -190,16 +199,42 @@ class PrefixMonitor(_Monitor):
                                           self._interval.signal_index, self._interval.predicate_scale)
             except NotFloatPrefix:
                 self._float = None
-        if backend == "float" and self._float is None:
+        if backend in ("float", "compiled") and self._float is None:
             raise ValueError("the float prefix monitor covers one stream in float64 under 'standard' semantics, "
                              "without unbounded operators nested in unbounded future ones, at a moderate cost per "
                              "sample; use backend='auto'")
+        #: Samples (over every trace) after which the float monitor's step is compiled (numba,
+        #: ``prefix_jit.py``): a list shared by the update functions of successive resets.
+        self._countdown = [-1]
+        if self._float is not None and backend != "float" and compile_after is not None:
+            if backend == "compiled" or compile_after <= 0:
+                try:
+                    self._float.compile()
+                except NotCompiled as e:
+                    if backend == "compiled":
+                        raise ValueError(f"the prefix monitor of spec '{spec.name}' cannot be compiled: {e}; use "
+                                         "backend='auto' or 'float'") from None
+            elif self._float.work >= COMPILE_WORK:  # numba is imported only then (a short stream never pays)
+                self._countdown[0] = compile_after
+        elif backend == "compiled":
+            raise ValueError("backend='compiled' needs compile_after (None turns compiling off)")
         super().__init__(spec, semantics, batch, normalize, temperature)
 
     @property
     def backend(self) -> str:
-        """'float' (one stream, max/min: plain Python floats) or 'torch' (the vectorised pass)."""
-        return "float" if self._float is not None else "torch"
+        """'float' (one stream, max/min: plain Python floats), 'compiled' (the float monitor's step
+        compiled by numba) or 'torch' (the vectorised pass)."""
+        if self._float is None:
+            return "torch"
+        return "compiled" if self._float.compiled else "float"
+
+    def _compile_now(self) -> None:
+        """The countdown reached zero: compile the float monitor's step (state carried over); where
+        it cannot be compiled the Python step stays."""
+        try:
+            self._float.compile()
+        except NotCompiled:
+            pass
 
     def reset(self) -> None:
         super().reset()
@@ -296,11 +331,14 @@ class PrefixMonitor(_Monitor):
         keep = self._samples.append if self.unbounded else None
         step, predicate_values = fp.step, fp.predicate_values
         check, isfinite, new, names = self._sample, math.isfinite, tuple.__new__, _NAMES
+        countdown = self._countdown
+        fused = fp.fused  # the compiled step computes the predicates: NaN bounds mean an undefined one
         # the final Verdict once the horizon is in, decided_at, the verdict code: Python values in the
         # hot path, copied into the verdict arrays by finish()
         state = self._float_state = [None, None, 0]
 
         def update(sample: Any) -> Verdict:
+            nonlocal step, predicate_values, fused
             try:
                 ok = type(sample) in (tuple, list) and len(sample) == n and isfinite(sum(sample))
             except TypeError:
@@ -311,12 +349,18 @@ class PrefixMonitor(_Monitor):
             done, decided, last = state
             if done is not None:
                 return new(Verdict, (k, done[1], done[2], done[3], done[4], ()))
+            countdown[0] -= 1
+            if not countdown[0]:  # enough samples: the compiled step from here on
+                self._compile_now()
+                step, predicate_values, fused = fp.step, fp.predicate_values, fp.fused
             values = predicate_values(sample)
             if values is None:
                 raise _undefined(k)
             if keep is not None:
                 keep(sample)
             lower, upper = step(k, values)
+            if fused and lower != lower:
+                raise _undefined(k)
             if k >= horizon:  # every sample is in: the offline value (lower == upper)
                 code = 1 if lower > 0 else -1
             else:

@@ -16,7 +16,7 @@ from collections import deque
 from typing import Callable
 
 from ..parse import ast
-from ..compile.expression import expression_code, float_pow
+from ..compile.expression import expression_code, float_div, float_pow
 from .stream import FLOAT_OPS, SHORT_WINDOW, SlidingAggregate
 
 __all__ = ["compile_standard_monitor"]
@@ -30,7 +30,7 @@ class _Codegen:
         self.index = index
         self.scale = scale
         self.lines: list[str] = []
-        self.env: dict[str, object] = {"deque": deque, "inf": math.inf, "_pow": float_pow,
+        self.env: dict[str, object] = {"deque": deque, "inf": math.inf, "_pow": float_pow, "_div": float_div,
                                        **{f"_{k}": f for k, f in FLOAT_OPS.functions.items()}}
         self.scalars: list[str] = []
         self.done: dict[int, tuple[str, int]] = {}

@@ -18,12 +18,13 @@ predicates are the same IEEE operations), which the tests check sample by sample
 
 from __future__ import annotations
 
+import functools
 import math
 import re
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
-from ..compile.expression import expression_code, float_pow
+from ..compile.expression import expression_code, float_div, float_pow
 from ..parse import ast
 from .stream import FLOAT_OPS
 
@@ -101,6 +102,8 @@ class FloatPrefix:
             if e.open and not (-_FAR < e.dlo and e.dhi < _FAR):
                 raise NotFloatPrefix("an unbounded window inside a future operator without an upper bound")
         work, build = self._work(order)
+        #: Estimated element operations per sample (what compiling the step saves time on).
+        self.work = work
         # the torch pass pays a per-operation overhead of about TORCH_OP_WORK float operations a node
         if work > max(MAX_FLOAT_PREFIX_WORK, TORCH_OP_WORK * len(order)) or build > MAX_FLOAT_PREFIX_BUILD:
             raise NotFloatPrefix(f"about {work:,} operations per sample and {build:,} to start")
@@ -110,7 +113,13 @@ class FloatPrefix:
         self._initial(order[::-1])
         self._fresh = {id(e): (list(e.lo), list(e.hi)) for e in order}
         self.predicate_values = _predicate_function(self.predicates, index, scale)
+        self._predicate_source = (index, scale)
         self.step = self._generate(order[::-1])
+        #: The compiled step's packed state and its value at a reset (``compile``), None before.
+        self._state = self._state0 = None
+        #: Whether the compiled step computes the predicates itself (from the sample; a NaN result
+        #: then means an undefined predicate) and ``predicate_values`` only makes the sample a tuple.
+        self.fused = False
         self.reset()
 
     # -- structure (iterative: specs nest far deeper than Python's stack)
@@ -309,8 +318,64 @@ class FloatPrefix:
                     raise NotFloatPrefix("an open operand's initial values vary in time")
                 self._tail[id(e)] = values.pop()
 
+    @property
+    def compiled(self) -> bool:
+        """Whether ``step`` is the compiled one (``compile``)."""
+        return self._state is not None
+
+    def compile(self, jit: bool = True) -> None:
+        """From now on run the step compiled by numba (``prefix_jit.py``) on one packed array that
+        takes over the current state (a trace may switch mid-way). ``step`` and ``predicate_values``
+        are replaced (the latter returns a tuple of floats, what the compiled step takes). Raises
+        NotCompiled where numba is not importable or the step calls back into Python. Predicates of
+        plain arithmetic are computed in the compiled step too (``fused``). ``jit=False`` runs the
+        translated source in Python (to check the translation without numba)."""
+        if self._state is not None:
+            return
+        from . import prefix_jit
+
+        if jit and not prefix_jit.available():
+            raise prefix_jit.NotCompiled("numba is not importable (or STLC_JIT=0)")
+        fresh: dict[int, list] = {}
+        for e in self._entries.values():
+            fresh[id(e.lo)], fresh[id(e.hi)] = self._fresh[id(e)]
+        for lo, hi, fin, empty, first, size in self._aggregates:
+            fresh[id(lo)], fresh[id(hi)], fresh[id(fin)] = [empty] * size, [empty] * size, [first]
+        offsets: dict[int, int] = {}
+        current: list[float] = []
+        start: list[float] = []
+        for name, value in self._env.items():
+            if isinstance(value, list) and id(value) not in offsets and re.fullmatch(r"[A-Z]+\d+", name):
+                if id(value) not in fresh:
+                    raise prefix_jit.NotCompiled(f"{name} has no value at a reset")
+                offsets[id(value)] = len(current)
+                current += value
+                start += fresh[id(value)]
+        predicates = _predicate_lines(self.predicates, *self._predicate_source)
+        fused = prefix_jit.fusable(predicates)
+        source = prefix_jit.translate(self.source, self._env, offsets, predicates if fused else None)
+        import numpy as np
+
+        state, state0 = np.array(current, dtype=np.float64), np.array(start, dtype=np.float64)
+        if np.isnan(state).any() or np.isnan(state0).any():
+            raise prefix_jit.NotCompiled("a bound is NaN (an expression undefined on the declared ranges)")
+        step = prefix_jit.compile_step(source, jit)
+        width = len(self._predicate_source[0]) if fused else len(self.predicates)
+        step(state0.copy(), 0, (0.0,) * width)  # numba compiles (or loads) here
+        if jit:  # one signature: ints and bools in a sample are converted to it, never compiled anew
+            step.disable_compile()
+        self._state, self._state0 = state, state0
+        self.compiled_source = source
+        self.fused = fused
+        self.step = functools.partial(step, state)
+        self.predicate_values = tuple if fused else _predicate_function(self.predicates, *self._predicate_source,
+                                                                          floats=True)
+
     def reset(self) -> None:
         """Back to no sample seen."""
+        if self._state is not None:
+            self._state[:] = self._state0
+            return
         for e in self._entries.values():
             lo, hi = self._fresh[id(e)]
             e.lo[:], e.hi[:] = lo, hi
@@ -323,7 +388,7 @@ class FloatPrefix:
 
     # -- one sample: generated straight-line code, every constant inlined
     def _generate(self, children_first: list[_Entry]) -> Callable[[int, list[float]], tuple[float, float]]:
-        env: dict[str, object] = {"inf": math.inf, "_value": _value}
+        env: dict[str, object] = {"inf": math.inf}
         names: dict[int, int] = {}
         lines: list[str] = []
         #: Each window's running lower/upper min or max, next operand entry to fold, its empty value
@@ -422,10 +487,8 @@ class FloatPrefix:
                 lines.append(f"{pad}OU{j}(k, t)")
             elif e.kind == "until" and _interval(e.node)[1] <= UNROLL_UNTIL:
                 lines.extend(pad + line for line in _until_code(e, at))
-            else:  # since, long until: the definition over the window
-                j = names[id(e)]
-                env[f"E{j}"] = e
-                lines.append(f"{pad}{me[0]}, {me[1]} = _value(E{j}, t)")
+            else:  # since, long until: the definition over the window, as a loop
+                lines.extend(pad + line for line in _window_loop_code(e, at))
         rl, rh = at(self.root, "0")
         lines = grow + lines
         body = "\n".join(_tidy(line) for line in lines)
@@ -435,6 +498,7 @@ class FloatPrefix:
         source = (f"def step(k, values, {', '.join(f'{n}={n}' for n in bound)}):\n" + body
                   + ("\n" if lines else "") + f"    return {rl}, {rh}\n")
         self.source = source
+        self._env = env  # the lists and constants it names, for the compiled step
         exec(compile(source, "<stlc prefix monitor>", "exec"), env)  # noqa: S102 - source generated from the AST
         return env["step"]
 
@@ -610,6 +674,33 @@ def _until_code(e: _Entry, at) -> list[str]:
     return out
 
 
+def _window_loop_code(e: _Entry, at) -> list[str]:
+    """``until[a, b]`` (bounded) or ``since[a, b]`` at ``t`` for both bounds as one loop over the
+    window, the operations of ``_value`` in its order: until, s from t to t + b: the term
+    min(right(s), reach) from t + a on, then left(s) into the reach (before t + b); since, s from t
+    down to the window's first time: the term up to t - a, then left(s) into the reach (after the
+    first time)."""
+    a, b = _interval(e.node)
+    left, right = e.children
+    (ll, lh), (rl, rh) = at(left, "s"), at(right, "s")
+    if e.kind == "until":
+        header = [f"for s in range(t, t + {b + 1}):"]
+        term, more = f"s >= t + {a}", f"s < t + {b}"
+    else:
+        first = "0" if b is None else f"max(0, t - {b})"
+        header = [f"first = {first}", "for s in range(t, first - 1, -1):"]
+        term, more = f"s <= t - {a}", "s > first"
+    me = at(e, "t")
+    return ["bl = -inf; bh = -inf; ql = inf; qh = inf", *header,
+            f"    if {term}:",
+            f"        x = {rl}; x = x if x < ql else ql; bl = x if x > bl else bl",
+            f"        x = {rh}; x = x if x < qh else qh; bh = x if x > bh else bh",
+            f"    if {more}:",
+            f"        y = {ll}; ql = y if y < ql else ql",
+            f"        y = {lh}; qh = y if y < qh else qh",
+            f"{me[0]} = bl; {me[1]} = bh"]
+
+
 def _top(e: _Entry) -> str:
     """The last time of an entry's lists in generated code (an open entry: no end)."""
     return str(_FAR if e.open else e.n1)
@@ -759,12 +850,9 @@ def _value(e: _Entry, t: int) -> tuple[float, float]:
     raise NotFloatPrefix(kind)
 
 
-def _predicate_function(predicates: list[ast.Predicate], index: dict[str, int],
-                        scale: dict[int, float]) -> Callable[[list[float]], list[float]]:
-    """``f(sample) -> [value of each predicate]``, or None where one is NaN (undefined): generated
-    straight-line float code."""
+def _predicate_lines(predicates: list[ast.Predicate], index: dict[str, int], scale: dict[int, float]) -> list[str]:
+    """Statements computing ``p{i}``, each predicate's value, from the sample ``s``."""
     lines: list[str] = []
-    names: list[str] = []
     for i, p in enumerate(predicates):
         setup_l, left = expression_code(p.left, index, False, f"_l{i}_")
         setup_r, right = expression_code(p.right, index, False, f"_r{i}_")
@@ -773,11 +861,21 @@ def _predicate_function(predicates: list[ast.Predicate], index: dict[str, int],
         if id(p) in scale:
             body = f"({body}) / {scale[id(p)]!r}"
         lines.append(f"p{i} = {body}")
-        names.append(f"p{i}")
+    return lines
+
+
+def _predicate_function(predicates: list[ast.Predicate], index: dict[str, int],
+                        scale: dict[int, float], floats: bool = False) -> Callable[[list[float]], list[float]]:
+    """``f(sample) -> [value of each predicate]``, or None where one is NaN (undefined): generated
+    straight-line float code. ``floats``: a tuple instead, what the compiled step takes."""
+    lines = _predicate_lines(predicates, index, scale)
+    names = [f"p{i}" for i in range(len(predicates))]
     defined = " and ".join(f"{n} == {n}" for n in names) or "True"
     source = ("def predicate_values(s):\n" + "".join(f"    {line}\n" for line in lines)
               + f"    if not ({defined}):\n        return None\n"
-              + f"    return [{', '.join(names)}]\n")
-    env = {"inf": math.inf, "_pow": float_pow, **{f"_{k}": f for k, f in FLOAT_OPS.functions.items()}}
+              + (f"    return ({''.join(f'{n}, ' for n in names)})\n" if floats
+                 else f"    return [{', '.join(names)}]\n"))
+    env = {"inf": math.inf, "_pow": float_pow, "_div": float_div,
+           **{f"_{k}": f for k, f in FLOAT_OPS.functions.items()}}
     exec(compile(source, "<stlc prefix predicates>", "exec"), env)  # noqa: S102 - source generated from the AST
     return env["predicate_values"]

@@ -20,7 +20,7 @@ from typing import Any, Callable
 
 import numpy as np
 
-from ..compile.expression import ARRAY_FUNCTIONS, FLOAT_FUNCTIONS, expression_code, float_pow
+from ..compile.expression import ARRAY_FUNCTIONS, FLOAT_FUNCTIONS, expression_code, float_div, float_pow
 from ..compile.semantics import MinMonoid, make_semantics
 from ..parse import ast
 
@@ -505,5 +505,6 @@ class StreamGraph:
         names = {f"_{k}": f for k, f in self.ops.functions.items()}
         names["_full"] = lambda n, v: np.full(n, v, dtype=np.float64)
         names["_pow"] = float_pow if self.batch is None else np.power
+        names["_div"] = float_div  # float code's division by a signal (array code divides with /)
         names["inf"] = math.inf  # what repr() writes for an infinite value, should one arise
         return {"__builtins__": {}, **names}

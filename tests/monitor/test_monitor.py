@@ -395,3 +395,30 @@ def test_intervals_refuse_bad_traces_clearly() -> None:
     unbounded = monitor(loads(HEADER + "spec s = always x > 0").spec(), "standard", "prefix", batch=2)
     with pytest.raises(ValueError, match="unbounded"):
         unbounded.intervals(np.zeros((2, 4, 3)))
+
+
+def test_dividing_by_a_signal_that_is_zero_gives_the_offline_value_in_every_monitor() -> None:
+    """``x / y`` at ``y = 0``: the float code of one stream divides as IEEE (an infinity, or NaN for
+    0 / 0: the undefined-sample error), as the offline torch evaluation; it raised ZeroDivisionError
+    until 2026-12-21."""
+    from stlc.compile import Robustness
+    from stlc.compile.semantics import make_semantics
+
+    doc = loads("signal x, y\nspec low = always[0, 2] x / y >= -1\nspec high = eventually[0, 2] x / y <= -1\n")
+    trace = [[2.0, 1.0], [-1.0, 0.0], [1.0, -0.0], [1.0, 2.0]]
+    for name, expected in (("low", -math.inf), ("high", math.inf)):
+        spec = doc.spec(name)
+        for semantics in ("standard", "agm"):
+            offline = Robustness(spec, make_semantics(semantics))(torch.tensor([trace], dtype=torch.float64)).item()
+            assert offline == expected
+            for mode in ("stream", "prefix"):
+                mon = monitor(spec, semantics, mode)
+                verdicts = [mon.update(sample) for sample in trace]
+                got = dict(p for v in verdicts for p in v.values)[0] if mode == "stream" else verdicts[-1].lower
+                assert got == offline, (name, semantics, mode, got)
+    with pytest.raises(StlTraceError, match="sample 0: the robustness is undefined"):
+        monitor(doc.spec("low"), "standard", "prefix").update([0.0, 0.0])
+    stream = monitor(doc.spec("low"), "standard", "stream")  # when rho(0) is out, after sample 2
+    with pytest.raises(StlTraceError, match="sample 2: the robustness is undefined"):
+        for sample in ([0.0, 0.0], [1.0, 1.0], [1.0, 1.0]):
+            stream.update(sample)
