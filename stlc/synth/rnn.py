@@ -92,7 +92,7 @@ class NumpyStepper:
                                                   else np.zeros((0, 2 * H, 4 * H)), dtype=kind),
                              np.ascontiguousarray(np.stack(self.b)), np.ascontiguousarray(self.head_W.T),
                              self.head_b, self.mean, self.inv_std, self.mid, self.half)
-            self._gates = np.empty(4 * H)
+            self._gates = np.empty((4, max(4 * H, len(self.mean))))  # the step's work rows
         self.reset()
 
     def reset(self) -> None:
@@ -362,8 +362,8 @@ class RnnController:
                 j = k - forecast.k
                 steps = forecast.steps[j - 1]
                 forecast.predict(batch, k)
-                batch.step(k, forecast.controls[:, j], t0, time.perf_counter(), safe=forecast.safe[j],
-                           nominal=forecast.states[:, k + 1])
+                batch.step(k, forecast.control(k), t0, time.perf_counter(), safe=forecast.safe[j],
+                           nominal=forecast.nominal(k))
                 continue
             u_ref = steps.numpy(states[0, k])[None] if floats else steps(batch.states[:, k])
             safe = None
@@ -372,7 +372,7 @@ class RnnController:
             if safe is None or not self.replay:
                 batch.step(k, u_ref, t0, time.perf_counter())
             else:  # the look-ahead stepped the model with this control from this state: its next state
-                batch.step(k, u_ref, t0, time.perf_counter(), safe=safe, nominal=forecast.states[:, k + 1])
+                batch.step(k, u_ref, t0, time.perf_counter(), safe=safe, nominal=forecast.nominal(k))
         return batch.results()
 
     def lookahead(self, batch, k: int, u_first: torch.Tensor, steps: _Steps) -> "_Forecast":
@@ -424,7 +424,7 @@ class RnnController:
         controller computes every step one way."""
         synth, dyn, K = self.synth, self.synth.dynamics, self.synth.K
         steps = steps.copy()
-        states = batch.states.numpy()[0].copy()
+        states = batch.states_view[0].copy()
         controls = np.empty((K - k, dyn.m))
         applied = np.empty((K - k, dyn.m))
         flags: list[tuple[Any, Any]] = []
@@ -435,15 +435,13 @@ class RnnController:
             after = self._rollout(batch.rollout, batch, k, u, steps, states, controls, applied, flags)
         else:
             after = self._rollout_floats(batch, k, u, steps, states, controls, applied, flags)
-        states_t = torch.from_numpy(states)[None]
         value = synth.score_array(states)
+        robustness = None
         if value is None:
-            robustness = synth.score_one(states_t)
+            robustness = synth.score_one(torch.from_numpy(states)[None])
             value = float(robustness[0])
-        else:
-            robustness = torch.tensor([value], dtype=torch.float64)
         safe = [(applied[i: i + 1], c, f) for i, (c, f) in enumerate(flags)]  # what EpisodeBatch._step_one reads
-        return _Forecast(k, states_t, robustness, torch.from_numpy(controls)[None], safe, after, value, states)
+        return _Forecast(k, None, robustness, None, safe, after, value, states, controls)
 
     def _rollout_floats(self, batch, k: int, u: np.ndarray, steps: _Steps, states: np.ndarray, controls: np.ndarray,
                         applied: np.ndarray, flags: list) -> list[_Steps]:
@@ -583,21 +581,49 @@ class _NetworkStates:
         return other
 
 
-@dataclass
 class _Forecast:
     """A look-ahead from step ``k``: the nominal states ``(E, K + 1, n)``, the whole trajectory's
     robustness ``(E,)``, and per step ``j >= k`` the reference controls ``controls[:, j - k]``, the
     filter's ``safe[j - k]`` (applied control, changed, feasible) and, for ``j > k``, the network
-    after reading ``q_j`` (``steps[j - k - 1]``)."""
+    after reading ``q_j`` (``steps[j - k - 1]``). One robot's look-ahead on floats keeps arrays
+    (``array``: states ``(K + 1, n)``, ``control_array``: ``(K - k, m)``) and its robustness as a
+    float (``value``); its tensors are made only where something asks for them (a hand-over)."""
 
-    k: int
-    states: torch.Tensor
-    robustness: torch.Tensor
-    controls: torch.Tensor
-    safe: list
-    steps: list
-    value: float | None = None  #: one robot's robustness as a float (a look-ahead on floats), else None
-    array: np.ndarray | None = None  #: and its states ``(K + 1, n)`` as an array (the memory of ``states``)
+    __slots__ = ("k", "safe", "steps", "value", "array", "control_array", "_states", "_robustness", "_controls")
+
+    def __init__(self, k: int, states: torch.Tensor | None, robustness: torch.Tensor | None,
+                 controls: torch.Tensor | None, safe: list, steps, value: float | None = None,
+                 array: np.ndarray | None = None, control_array: np.ndarray | None = None):
+        self.k, self.safe, self.steps = k, safe, steps
+        self.value, self.array, self.control_array = value, array, control_array
+        self._states, self._robustness, self._controls = states, robustness, controls
+
+    @property
+    def states(self) -> torch.Tensor:
+        if self._states is None:
+            self._states = torch.from_numpy(self.array)[None]
+        return self._states
+
+    @property
+    def robustness(self) -> torch.Tensor:
+        if self._robustness is None:
+            self._robustness = torch.tensor([self.value], dtype=torch.float64)
+        return self._robustness
+
+    @property
+    def controls(self) -> torch.Tensor:
+        if self._controls is None:
+            self._controls = torch.from_numpy(self.control_array)[None]
+        return self._controls
+
+    def nominal(self, k: int) -> "torch.Tensor | np.ndarray":
+        """The predicted state after step ``k`` ``(E, n)`` (one robot on floats: an array row)."""
+        return self.array[k + 1: k + 2] if self.array is not None else self.states[:, k + 1]
+
+    def control(self, k: int) -> "torch.Tensor | np.ndarray":
+        """The reference control of step ``k`` ``(E, m)`` (one robot on floats: an array row)."""
+        j = k - self.k
+        return self.control_array[j: j + 1] if self.control_array is not None else self.controls[:, j]
 
     def holds(self, batch, k: int, margin: float) -> bool:
         """Whether step ``k`` is this look-ahead's own step: every state so far as it predicted, and

@@ -220,7 +220,7 @@ class EpisodeBatch:
         self.cbf_seconds.append((t2 - t1) / E)
 
     def _step_one(self, k: int, u_ref: "torch.Tensor | np.ndarray", t0: float, t1: float, safe: tuple | None,
-                  nominal: torch.Tensor | None) -> None:
+                  nominal: "torch.Tensor | np.ndarray | None") -> None:
         """``step`` for one robot on floats: the filter's one-robot path (``CbfFilter.one``, what
         ``safe_control`` runs for one robot) and the model's float step."""
         synth, dyn = self.synth, self.synth.dynamics
@@ -238,7 +238,7 @@ class EpisodeBatch:
             self._changed[0, k], self._feasible[0, k] = changed, feasible
         t2 = time.perf_counter()
         if nominal is not None:
-            nxt = nominal[0].numpy()
+            nxt = nominal[0] if isinstance(nominal, np.ndarray) else nominal[0].numpy()
         else:
             nxt = dyn.next_floats(q, u)
         reference[0, k], applied[0, k] = u_list, u

@@ -3,6 +3,8 @@ the numpy stepper, the RNN+CBF controller's safety, evaluation, and the CLI pipe
 
 from __future__ import annotations
 
+import math
+
 from pathlib import Path
 
 import numpy as np
@@ -138,12 +140,13 @@ def test_the_guards_reused_lookahead_is_the_one_it_would_compute() -> None:
 
 
 @pytest.mark.skipif(not anchored_jit.jit_enabled(), reason="numba not importable (or STLC_JIT=0)")
-@pytest.mark.parametrize("layers, dtype", [(1, torch.float32), (2, torch.float32), (3, torch.float64)])
-def test_the_compiled_step_is_the_numpy_step(layers: int, dtype: torch.dtype) -> None:
+@pytest.mark.parametrize("layers, dtype, hidden", [(1, torch.float32, 16), (2, torch.float32, 10),
+                                                   (3, torch.float64, 16)])
+def test_the_compiled_step_is_the_numpy_step(layers: int, dtype: torch.dtype, hidden: int) -> None:
     """The compiled LSTM step (rnn_jit) and the numpy one run the same network: the same controls
     and memory to rounding, step after step; the torch network agrees to its own precision."""
     torch.manual_seed(layers)
-    policy = LstmPolicy(3, 2, [-0.6, -1.0], [0.6, 1.0], np.array([1.0, 2.0, 0.0]), np.array([2.0, 1.0, 3.0]), 16,
+    policy = LstmPolicy(3, 2, [-0.6, -1.0], [0.6, 1.0], np.array([1.0, 2.0, 0.0]), np.array([2.0, 1.0, 3.0]), hidden,
                         layers, 0.0)
     policy.lstm.to(dtype)
     policy.head.to(dtype)
@@ -162,6 +165,27 @@ def test_the_compiled_step_is_the_numpy_step(layers: int, dtype: torch.dtype) ->
     before = compiled.memory.copy()
     branch(states[0])
     assert np.array_equal(compiled.memory, before) and not np.array_equal(branch.memory, before)
+
+
+@pytest.mark.skipif(not anchored_jit.jit_enabled(), reason="numba not importable (or STLC_JIT=0)")
+def test_the_compiled_steps_exponential_is_libms_to_rounding() -> None:
+    """``rnn_jit._exp_array`` (Cody-Waite reduction, degree-12 polynomial, 2^k in the exponent's
+    bits): within 2 ulp of ``math.exp`` (1 for 99 % of arguments) over the range the gates reach
+    and at the clamps."""
+    from stlc.synth import rnn_jit
+
+    assert rnn_jit.compiled_step() is not None
+    rng = np.random.default_rng(0)
+    x = np.concatenate([rng.uniform(-40, 40, 20000), rng.uniform(-1e-6, 1e-6, 1000), rng.uniform(-708, 709, 2000),
+                        [0.0, -0.0, 1.0, -1.0, 708.9, -707.9, 0.5 * math.log(2), -0.5 * math.log(2)]])
+    got = x.copy()
+    rnn_jit._exp_array(got, got.shape[0], np.empty_like(got))
+    want = np.exp(x)
+    ulp = np.abs(got - want) / np.spacing(want)
+    assert ulp.max() <= 2 and (ulp <= 1).mean() > 0.99 and (got == want).mean() > 0.8
+    special = np.array([math.nan, math.inf, -math.inf, 1e4, -1e4])
+    rnn_jit._exp_array(special, 5, np.empty(5))
+    assert math.isnan(special[0]) and special[1] > 1e307 and 0 <= special[2] < 1e-307  # clamped, NaN kept
 
 
 @pytest.mark.parametrize("case", ["cs1", "cs2"])
