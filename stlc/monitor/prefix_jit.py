@@ -48,14 +48,14 @@ def available() -> bool:
 def cache_directory() -> Path | None:
     """Where generated monitors are kept for numba's cache, or None where none is writable."""
     base = os.environ.get("STLC_CACHE_DIR")
-    if base:
-        root = Path(base)
-    else:
-        root = Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "stlc"
-    root = root / "prefix-monitors"
     try:
+        if base:
+            root = Path(base)
+        else:
+            root = Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "stlc"
+        root = root / "prefix-monitors"
         root.mkdir(parents=True, exist_ok=True)
-    except OSError:
+    except (OSError, RuntimeError):  # (no home directory, or none writable)
         return None
     return root if os.access(root, os.W_OK) else None
 
@@ -179,5 +179,9 @@ def compile_step(numba_source: str, jit: bool = True) -> Callable:
     spec = importlib.util.spec_from_file_location(name, path)
     module = importlib.util.module_from_spec(spec)
     sys.modules[name] = module  # numba's cache finds the function's module by name
-    spec.loader.exec_module(module)
+    try:
+        spec.loader.exec_module(module)
+    except BaseException:
+        del sys.modules[name]
+        raise
     return module.step
