@@ -21,7 +21,7 @@ import os
 
 import numpy as np
 
-__all__ = ["ENV", "jit_enabled", "evaluate", "gradient", "gates_forward", "gates_backward"]
+__all__ = ["ENV", "numba_allowed", "jit_enabled", "evaluate", "gradient", "gates_forward", "gates_backward"]
 
 #: ``STLC_JIT=0`` (or off, false, no) keeps the numpy levels even where numba is installed.
 ENV = "STLC_JIT"
@@ -30,23 +30,31 @@ _compiled: tuple | None = None
 _tried = False
 
 
+def numba_allowed():
+    """numba, imported, where it is importable and ``STLC_JIT`` is not off; else None (what every
+    compiled path of stlc asks first)."""
+    if os.environ.get(ENV, "1").strip().lower() in ("0", "off", "false", "no"):
+        return None
+    try:
+        import numba
+    except ImportError:  # no numba for this Python: the Python and numpy paths run
+        return None
+    return numba
+
+
 def jit_enabled() -> bool:
     """Whether the compiled sweeps are available: numba importable and ``STLC_JIT`` not off.
     numba is imported (and the sweeps compiled, or loaded from its cache) on the first call."""
     global _compiled, _tried, _gates_forward, _gates_backward, _leaves_forward, _leaves_backward
     if not _tried:
         _tried = True
-        if os.environ.get(ENV, "1").strip().lower() not in ("0", "off", "false", "no"):
-            try:
-                import numba
-            except ImportError:  # no numba for this Python: the numpy levels run
-                numba = None
-            if numba is not None:
-                jit = numba.njit(cache=True, nogil=True, error_model="numpy")  # x / 0: inf or NaN, not an exception
-                # the drivers call these by their global names: compiled first, the drivers then
-                _gates_forward, _gates_backward = jit(_gates_forward), jit(_gates_backward)
-                _leaves_forward, _leaves_backward = jit(_leaves_forward), jit(_leaves_backward)
-                _compiled = (jit(_evaluate), jit(_gradient))
+        numba = numba_allowed()
+        if numba is not None:
+            jit = numba.njit(cache=True, nogil=True, error_model="numpy")  # x / 0: inf or NaN, not an exception
+            # the drivers call these by their global names: compiled first, the drivers then
+            _gates_forward, _gates_backward = jit(_gates_forward), jit(_gates_backward)
+            _leaves_forward, _leaves_backward = jit(_leaves_forward), jit(_leaves_backward)
+            _compiled = (jit(_evaluate), jit(_gradient))
     return _compiled is not None
 
 

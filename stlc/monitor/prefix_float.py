@@ -334,8 +334,6 @@ class FloatPrefix:
             return
         from . import prefix_jit
 
-        if jit and not prefix_jit.available():
-            raise prefix_jit.NotCompiled("numba is not importable (or STLC_JIT=0)")
         fresh: dict[int, list] = {}
         for e in self._entries.values():
             fresh[id(e.lo)], fresh[id(e.hi)] = self._fresh[id(e)]
@@ -359,6 +357,8 @@ class FloatPrefix:
         state, state0 = np.array(current, dtype=np.float64), np.array(start, dtype=np.float64)
         if np.isnan(state).any() or np.isnan(state0).any():
             raise prefix_jit.NotCompiled("a bound is NaN (an expression undefined on the declared ranges)")
+        if jit and not prefix_jit.available():  # (after what the formula itself rules out)
+            raise prefix_jit.NotCompiled("numba is not importable (or STLC_JIT=0)")
         step = prefix_jit.compile_step(source, jit)
         width = len(self._predicate_source[0]) if fused else len(self.predicates)
         step(state0.copy(), 0, (0.0,) * width)  # numba compiles (or loads) here

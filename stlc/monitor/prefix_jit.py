@@ -25,7 +25,7 @@ import tempfile
 from collections.abc import Callable
 from pathlib import Path
 
-from ..compile.anchored_jit import ENV
+from ..compile.anchored_jit import numba_allowed
 
 __all__ = ["available", "NotCompiled", "compile_step", "cache_directory"]
 
@@ -35,14 +35,8 @@ class NotCompiled(Exception):
 
 
 def available() -> bool:
-    """numba importable and ``STLC_JIT`` not off."""
-    if os.environ.get(ENV, "1").strip().lower() in ("0", "off", "false", "no"):
-        return False
-    try:
-        import numba  # noqa: F401
-    except ImportError:
-        return False
-    return True
+    """numba importable and ``STLC_JIT`` not off (without compiling anything)."""
+    return numba_allowed() is not None
 
 
 def cache_directory() -> Path | None:
