@@ -139,7 +139,7 @@ def _prefix(text: str, xs: list[list[float]], backend: str, header: str = "signa
     n = mon.horizon + 1
     # traces of h + 1 samples back to back, each after a reset (timed with it), enough of them for
     # PREFIX_SAMPLES samples a run: a single short trace would time mostly the first call after the
-    # collector (which evicts the caches: some 40-70 us here, whatever the backend)
+    # collector (which evicts the caches, whatever the backend)
     traces = 1 if backend == "torch" else max(1, -(-PREFIX_SAMPLES // n))
     chunks = [[xs[(i * n + j) % len(xs)] for j in range(n)] for i in range(traces)]
 

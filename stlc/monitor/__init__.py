@@ -43,11 +43,11 @@ SATISFIED, VIOLATED, UNDECIDED = "satisfied", "violated", "undecided"
 #: The most memory a prefix monitor's sample buffer may take (it keeps ``horizon + 1`` samples).
 PREFIX_MEMORY_LIMIT = 1 << 30
 #: One stream's float prefix monitor compiles its step (numba) after this many samples over all its
-#: traces: compiling costs 1-4 s (about 1 s where numba's cache has it), the compiled step saves
-#: some 5-10 us a sample (``benchmarks/online.py``).
+#: traces: compiling costs 0.2-2 s (the first also imports numba), the compiled step saves 5-10 us a
+#: sample on the case studies (``benchmarks/online.py``).
 COMPILE_AFTER = 200_000
-#: ... and when its estimated work per sample is at least this: below, numba's call (about 1 us)
-#: costs what the Python step does (``always[0, 10] x > 0``: work 5).
+#: ... and when its estimated work per sample is at least this: below, numba's call costs what the
+#: Python step does (``always[0, 1000] x > 0``, work 5: 3.6 us compiled, 1.8 us in Python).
 COMPILE_WORK = 30
 
 #: ``PrefixMonitor.intervals`` bounds this many trace elements (prefixes x samples x signals) per pass.

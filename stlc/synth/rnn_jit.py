@@ -6,7 +6,7 @@ call overhead on this machine (about 80 us a step for two layers of 64). Here th
 compiled call: the gates accumulated four inputs at a time over the transposed weights (an inner
 loop over the 4H gates that vectorises), then each layer's 5H exponentials (sigmoid and tanh both
 by one ``exp``) in two vectorised passes of plain arithmetic (``_exp_array``: libm's ``exp``, one
-call per element, was a third of the step), the cell and hidden updates and the head. The sums run
+call per element, does not vectorise), the cell and hidden updates and the head. The sums run
 in another order than BLAS's and the exponentials are within 2 ulp of libm's, so the controls
 agree with the numpy step to rounding (``tests/synth/test_rnn.py`` compares them), not bit for bit.
 """
