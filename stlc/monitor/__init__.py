@@ -43,7 +43,7 @@ SATISFIED, VIOLATED, UNDECIDED = "satisfied", "violated", "undecided"
 #: The most memory a prefix monitor's sample buffer may take (it keeps ``horizon + 1`` samples).
 PREFIX_MEMORY_LIMIT = 1 << 30
 #: One stream's float prefix monitor compiles its step (numba) after this many samples over all its
-#: traces: compiling costs 0.2-2 s (the first also imports numba), the compiled step saves 5-10 us a
+#: traces: compiling costs 0.2-2 s (the first also imports numba), the compiled step saved 4.7-9.6 us a
 #: sample on the case studies (``benchmarks/online.py``).
 COMPILE_AFTER = 200_000
 #: ... and when its estimated work per sample is at least this: below, numba's call costs what the
