@@ -8,7 +8,7 @@ import sys
 import click
 
 from ..errors import input_error
-from ..synth.config import DAGGER_ROUNDS, DAGGER_SIZE, VALIDATION_DRAWS
+from ..synth.config import DAGGER_POOL, DAGGER_ROUNDS, DAGGER_SIZE, VALIDATION_DRAWS
 from .render import ProgressView, command, episodes_table, eval_table
 
 
@@ -204,7 +204,9 @@ def dataset_command(spec_file: str, scenario_file: str | None, spec: str | None,
 @click.option("--dagger-rounds", type=click.IntRange(min=0), default=DAGGER_ROUNDS, show_default=True,
               help="Rounds of DAgger: the expert labels the states the RNN visits (0: plain imitation, as the paper).")
 @click.option("--dagger-size", type=click.IntRange(min=1), default=DAGGER_SIZE, show_default=True,
-              help="Trajectories run and labelled per DAgger round.")
+              help="Trajectories the expert labels per DAgger round: those of the pool where the RNN did worst.")
+@click.option("--dagger-pool", type=click.IntRange(min=1), default=DAGGER_POOL, show_default=True,
+              help="New draws the RNN runs from per DAgger round (at least --dagger-size).")
 @click.option("--validation-draws", type=click.IntRange(min=0), default=VALIDATION_DRAWS, show_default=True,
               help="Held-out draws on which each stage's RNN+CBF runs; the stage that succeeds most often is kept "
                    "(0: the last stage).")
@@ -213,14 +215,15 @@ def dataset_command(spec_file: str, scenario_file: str | None, spec: str | None,
 @click.option("--json", "as_json", is_flag=True)
 def train_command(dataset_dir: str, model_file: str | None, epochs: int, hidden: int, layers: int, dropout: float,
                   learning_rate: float, batch: int, validation: float, seed: int, consistent: bool, dagger_rounds: int,
-                  dagger_size: int, validation_draws: int, workers: int, force: bool, as_json: bool) -> None:
+                  dagger_size: int, dagger_pool: int, validation_draws: int, workers: int, force: bool,
+                  as_json: bool) -> None:
     """Train the LSTM policy on a dataset's reference controls (MSE over whole sequences)."""
     from ..synth import TrainConfig, TrainJob, train_model
 
     network = TrainConfig(epochs=epochs, hidden=hidden, layers=layers, dropout=dropout, learning_rate=learning_rate,
                           batch=batch, validation=validation, seed=seed)
     job = TrainJob(dataset_dir, model_file, network, consistent, dagger_rounds, dagger_size, workers, force,
-                   validation_draws)
+                   validation_draws, dagger_pool)
     with ProgressView("epochs") as view:
         report = train_model(job, progress=view)
     click.echo(json.dumps(report.to_json()) if as_json else report.text())

@@ -24,7 +24,7 @@ import numpy as np
 
 from ..errors import StlError, input_error
 from ..files import json_number, output_directory, output_files, write_json
-from .config import DAGGER_EPOCH_DIVISOR, DAGGER_ROUNDS, DAGGER_SIZE, VALIDATION_DRAWS, SynthConfig
+from .config import DAGGER_EPOCH_DIVISOR, DAGGER_POOL, DAGGER_ROUNDS, DAGGER_SIZE, VALIDATION_DRAWS, SynthConfig
 from .rnn import TrainConfig
 
 __all__ = [
@@ -239,8 +239,9 @@ def import_dataset(job: ImportJob) -> DatasetReport:
 
 @dataclass(frozen=True)
 class TrainJob:
-    """Imitation on a dataset's reference controls, then ``dagger_rounds`` rounds of DAgger (the
-    expert labels ``dagger_size`` trajectories the RNN visits, on ``workers`` processes); of these
+    """Imitation on a dataset's reference controls, then ``dagger_rounds`` rounds of DAgger (the RNN
+    runs from ``dagger_pool`` new draws and the expert labels the ``dagger_size`` where it did worst,
+    on ``workers`` processes); of these
     stages, the one whose RNN+CBF succeeds most often on ``validation_draws`` held-out draws is kept.
     ``model`` defaults to ``model.pt`` beside the dataset's directory."""
 
@@ -254,6 +255,7 @@ class TrainJob:
     force: bool = False
     #: held-out draws each stage runs in closed loop; the best stage is kept (0: the last)
     validation_draws: int = VALIDATION_DRAWS
+    dagger_pool: int = DAGGER_POOL
 
     def model_path(self) -> Path:
         return Path(self.model) if self.model else Path(self.dataset).resolve().parent / "model.pt"
@@ -269,7 +271,8 @@ class TrainReport:
 
     def text(self) -> str:
         lines = [f"  {st['stage']}: {st['trajectories']} trajectories, {st['seconds']:.1f} s, validation MSE "
-                 f"{st['validation_loss']:.3g}" + (f", RNN success on new draws {st['rnn_success_on_new_draws']:.1%}"
+                 f"{st['validation_loss']:.3g}" + (f", RNN success on {st.get('new_draws', 'the')} new draws "
+                                                   f"{st['rnn_success_on_new_draws']:.1%}, {st['labelled']} labelled"
                                                    if "rnn_success_on_new_draws" in st else "")
                  + (f", closed-loop validation {st['validation_success']:.1%}" if "validation_success" in st else "")
                  for st in self.fit["stages"]]
@@ -335,7 +338,7 @@ def train_model(job: TrainJob, *, progress: Progress | None = None) -> TrainRepo
             progress("training", where["offset"] + e, total)
 
     policy, fit = fit_policy(data, synth, cfg, consistent=job.consistent, dagger_rounds=job.dagger_rounds,
-                             dagger_size=job.dagger_size, dagger_epochs=per_round,
+                             dagger_size=job.dagger_size, dagger_pool=job.dagger_pool, dagger_epochs=per_round,
                              validation_draws=job.validation_draws if job.dagger_rounds else 0, workers=job.workers,
                              worker_config=config, on_stage=on_stage, on_epoch=on_epoch,
                              checkpoint=lambda pol, stages: save_policy(

@@ -21,7 +21,7 @@ from .scenario import Scenario, load_scenario, loads_scenario
 if TYPE_CHECKING:
     from .runner import Synthesizer
 
-__all__ = ["SynthConfig", "default_scenario", "DAGGER_ROUNDS", "DAGGER_SIZE", "DAGGER_EPOCH_DIVISOR",
+__all__ = ["SynthConfig", "default_scenario", "DAGGER_ROUNDS", "DAGGER_SIZE", "DAGGER_POOL", "DAGGER_EPOCH_DIVISOR",
            "VALIDATION_DRAWS"]
 
 
@@ -30,6 +30,11 @@ __all__ = ["SynthConfig", "default_scenario", "DAGGER_ROUNDS", "DAGGER_SIZE", "D
 #: study 1 (docs/rnn.md): 8 rounds of 300 at 50 epochs reach the RNN success of 5 rounds of 500 at
 #: 100 epochs (or better) in three quarters of the training time.
 DAGGER_ROUNDS, DAGGER_SIZE, DAGGER_EPOCH_DIVISOR = 8, 300, 6
+#: Draws the network runs from in each DAgger round; the expert labels the ``DAGGER_SIZE`` of them
+#: where it did worst (its failures, then its least robust runs). Closed-loop runs are cheap and
+#: the expert's labels are not: the labels go where the network is weak (docs/rnn.md, measured
+#: with ``benchmarks/dagger_stages.py``).
+DAGGER_POOL = 1000
 #: Draws on which every stage's policy is run in closed loop to pick the one to keep (0: keep the
 #: last stage). They are the dataset seed's draws from ``VALIDATION_OFFSET``: no dataset episode,
 #: DAgger round or test uses them.

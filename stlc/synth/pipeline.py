@@ -16,8 +16,8 @@ from typing import Any
 import numpy as np
 import torch
 
-from .config import (DAGGER_EPOCH_DIVISOR, DAGGER_ROUNDS, DAGGER_SIZE, VALIDATION_DRAWS, VALIDATION_OFFSET,
-                     SynthConfig)
+from .config import (DAGGER_EPOCH_DIVISOR, DAGGER_POOL, DAGGER_ROUNDS, DAGGER_SIZE, VALIDATION_DRAWS,
+                     VALIDATION_OFFSET, SynthConfig)
 from .dataset import Dataset
 from .rnn import LstmPolicy, RnnController
 from .runner import REPORTED_SEMANTICS, EpisodeResult, Synthesizer
@@ -215,28 +215,51 @@ def relabel(synth: Synthesizer, states: np.ndarray, indices: list[int], seed: in
     return np.concatenate([p[0] for p in parts]), np.concatenate([p[1] for p in parts])
 
 
+def worst_runs(runs: list[EpisodeResult], semantics: str, count: int) -> np.ndarray:
+    """The positions of the ``count`` runs where a controller did worst: its failures (in their
+    order), then the least robust in ``semantics``."""
+    margin = np.array([run.robustness[semantics] if run.success else -np.inf for run in runs])
+    return np.argsort(margin, kind="stable")[:count]
+
+
+def labelled_steps(planned: np.ndarray, partial: bool) -> np.ndarray:
+    """Which steps of relabelled runs keep the expert's label, from the robustness of its plan at
+    each step ``(E, K)`` (negative where no plan satisfies): the steps before the first that has
+    none (``partial``), or every step of the runs where none is missing."""
+    ok = planned > 0
+    if partial:
+        return np.cumprod(ok, axis=1).astype(bool)
+    return np.repeat(ok.all(1, keepdims=True), ok.shape[1], axis=1)
+
+
 def fit_policy(dataset: Dataset, synth: Synthesizer, config, *, consistent: bool = True,
                dagger_rounds: int = DAGGER_ROUNDS, dagger_size: int = DAGGER_SIZE, dagger_epochs: int | None = None,
-               validation_draws: int = VALIDATION_DRAWS, workers: int = 1, worker_config: SynthConfig | None = None,
+               dagger_pool: int = DAGGER_POOL, partial_labels: bool = True, validation_draws: int = VALIDATION_DRAWS,
+               workers: int = 1, worker_config: SynthConfig | None = None,
                on_stage=None, on_epoch=None, checkpoint=None):
     """Train the LSTM on ``dataset`` (optionally its consistent subset), then ``dagger_rounds`` of DAgger.
 
-    After every stage (the imitation, each round) the policy runs in closed loop (RNN+CBF) on the
-    same ``validation_draws`` held-out draws; the stage with the highest success is returned (the
-    later one on a tie; with ``validation_draws = 0`` the last stage). The imitation loss picks
-    each stage's epoch, but a lower loss is not always a better controller, and the rounds' success
-    goes up and down by a few tenths of a percent. Returns the policy and what was done (sizes,
-    losses, validation success, seconds per stage, the stage kept). ``checkpoint(policy, stages)`` is
-    called after every stage, so an interrupted training keeps its last stage.
+    Each round runs the policy in closed loop (RNN+CBF) from ``dagger_pool`` new draws (at least
+    ``dagger_size``) and has the expert label the ``dagger_size`` runs where it did worst: the
+    failures first, then the least robust. With ``partial_labels`` a run is labelled up to the
+    step before the expert's first plan that no longer satisfies (what to do before it was too
+    late; the network still reads the later states); without it, only runs whose every plan
+    satisfies are kept. After every stage (the imitation, each round) the policy runs in closed
+    loop on the same ``validation_draws`` held-out draws; the stage with the highest success is
+    returned (the later one on a tie; with ``validation_draws = 0`` the last stage). The imitation
+    loss picks each stage's epoch, but a lower loss is not always a better controller, and the
+    rounds' success goes up and down by a few tenths of a percent. Returns the policy and what was
+    done (sizes, losses, validation success, seconds per stage, the stage kept). ``checkpoint(policy,
+    stages)`` is called after every stage, so an interrupted training keeps its last stage.
     """
     import copy
     import time as _time
 
     from .rnn import train_policy
 
-    if validation_draws < 0 or dagger_rounds < 0 or dagger_size < 1:
-        raise ValueError(f"fit_policy needs validation_draws >= 0, dagger_rounds >= 0 and dagger_size >= 1; got "
-                         f"{validation_draws}, {dagger_rounds} and {dagger_size}")
+    if validation_draws < 0 or dagger_rounds < 0 or dagger_size < 1 or dagger_pool < 1:
+        raise ValueError(f"fit_policy needs validation_draws >= 0, dagger_rounds >= 0, dagger_size >= 1 and "
+                         f"dagger_pool >= 1; got {validation_draws}, {dagger_rounds}, {dagger_size} and {dagger_pool}")
     states, reference = dataset.states, dataset.reference
     dagger_epochs = dagger_epochs or max(1, config.epochs // DAGGER_EPOCH_DIVISOR)
     info: dict[str, Any] = {"dataset_size": dataset.size, "dagger_epochs": dagger_epochs,
@@ -273,6 +296,7 @@ def fit_policy(dataset: Dataset, synth: Synthesizer, config, *, consistent: bool
         on_stage("train", 0)
     result = train_policy(states, reference, meta["u_low"], meta["u_high"], config, on_epoch=on_epoch)
     policy = result.policy
+    labelled = np.ones(reference.shape[:2], dtype=bool)
     validate(policy, {"stage": "imitation", "trajectories": int(states.shape[0]), "seconds": result.seconds,
                       "validation_loss": result.validation_loss[result.best_epoch - 1],
                       "best_epoch": result.best_epoch})
@@ -281,22 +305,27 @@ def fit_policy(dataset: Dataset, synth: Synthesizer, config, *, consistent: bool
             on_stage("dagger", r + 1)
         t1 = _time.perf_counter()
         offset = 1_000_000 * (r + 1)  # draws that no dataset episode and no test uses
-        indices = list(range(offset, offset + dagger_size))
-        runs = closed_loop(policy, indices)
+        runs = closed_loop(policy, list(range(offset, offset + max(dagger_pool, dagger_size))))
+        rnn_success = float(np.mean([run.success for run in runs]))
+        runs = [runs[i] for i in sorted(worst_runs(runs, synth.scored_semantics, dagger_size))]
+        indices = [run.index for run in runs]
         X = np.stack([run.states for run in runs])
         applied = np.stack([run.applied for run in runs])
-        rnn_success = float(np.mean([run.success for run in runs]))
         L, P = relabel(synth, X, indices, seed, applied=applied, workers=workers, worker_config=worker_config)
-        good = (P > 0).all(1)
+        steps = labelled_steps(P, partial_labels)
+        good = steps.any(1)
         states, reference = np.concatenate([states, X[good]]), np.concatenate([reference, L[good]])
+        labelled = np.concatenate([labelled, steps[good]])
         label_seconds = _time.perf_counter() - t1
         # continue from the current weights: the aggregate grows each round, and a warm start needs
         # fewer epochs than a fresh fit
         result = train_policy(states, reference, meta["u_low"], meta["u_high"], config, on_epoch=on_epoch,
-                              init=policy, epochs=dagger_epochs)
+                              init=policy, epochs=dagger_epochs, labelled=labelled)
         policy = result.policy
         validate(policy, {"stage": f"dagger {r + 1}", "rnn_success_on_new_draws": rnn_success,
-                          "labelled": int(good.sum()), "trajectories": int(states.shape[0]),
+                          "new_draws": max(dagger_pool, dagger_size),
+                          "labelled": int(good.sum()), "labelled_steps": int(steps[good].sum()),
+                          "trajectories": int(states.shape[0]),
                           "label_seconds": label_seconds, "seconds": result.seconds,
                           "validation_loss": result.validation_loss[result.best_epoch - 1],
                           "best_epoch": result.best_epoch})

@@ -174,13 +174,16 @@ class TrainResult:
 def train_policy(states: np.ndarray, reference: np.ndarray, u_low, u_high, config: TrainConfig,
                  on_epoch: Callable[[int, float, float], None] | None = None,
                  checkpoint: Callable[[LstmPolicy, int, float], None] | None = None,
-                 init: LstmPolicy | None = None, epochs: int | None = None) -> TrainResult:
+                 init: LstmPolicy | None = None, epochs: int | None = None,
+                 labelled: np.ndarray | None = None) -> TrainResult:
     """Fit an ``LstmPolicy`` to ``reference (M, K, m)`` from ``states (M, K+1, n)`` (the last state is unused).
 
     The input at step k is ``q_k`` and the target ``u_k^ref``. A seeded fraction ``validation``
     of the trajectories is held out; the weights of the epoch with the least validation loss are
     kept (and passed to ``checkpoint``). ``init`` continues training a policy (its weights and
-    normalisation) for ``epochs`` (default ``config.epochs``).
+    normalisation) for ``epochs`` (default ``config.epochs``). ``labelled (M, K)`` bools, where
+    given, says which steps have a target: the loss is the mean over those only (the network still
+    reads every step's state).
     """
     torch.manual_seed(config.seed)
     rng = np.random.default_rng(config.seed)
@@ -190,6 +193,16 @@ def train_policy(states: np.ndarray, reference: np.ndarray, u_low, u_high, confi
     val_idx, train_idx = order[:n_val], order[n_val:]
     inputs = torch.as_tensor(states[:, :-1], dtype=torch.float64)
     targets = torch.as_tensor(reference, dtype=torch.float64)
+    if labelled is not None and np.shape(labelled) != reference.shape[:2]:
+        raise ValueError(f"labelled must be {tuple(reference.shape[:2])} (trajectories, steps), got {np.shape(labelled)}")
+    weight = None if labelled is None or bool(np.all(labelled)) else torch.as_tensor(labelled, dtype=torch.float64)
+
+    def error(pred: torch.Tensor, rows: torch.Tensor) -> torch.Tensor:
+        square = (pred - targets[rows]) ** 2
+        if weight is None:
+            return square.mean()
+        w = weight[rows]
+        return (square * w[..., None]).sum() / (w.sum().clamp(min=1.0) * square.shape[-1])
     flat = inputs[train_idx].reshape(-1, inputs.shape[-1])
     mean = flat.mean(0)
     std = flat.std(0).clamp(min=1e-6) if flat.shape[0] > 1 else torch.ones_like(mean)
@@ -212,7 +225,7 @@ def train_policy(states: np.ndarray, reference: np.ndarray, u_low, u_high, confi
         for start in range(0, len(perm), config.batch):
             rows = perm[start : start + config.batch]
             pred, _ = policy(inputs[rows])
-            loss = ((pred - targets[rows]) ** 2).mean()
+            loss = error(pred, rows)
             optimizer.zero_grad()
             loss.backward()
             optimizer.step()
@@ -223,7 +236,7 @@ def train_policy(states: np.ndarray, reference: np.ndarray, u_low, u_high, confi
         with torch.no_grad():
             rows = torch.as_tensor(val_idx if n_val else train_idx)
             pred, _ = policy(inputs[rows])
-            val_loss = float(((pred - targets[rows]) ** 2).mean())
+            val_loss = float(error(pred, rows))
         result.train_loss.append(train_loss)
         result.validation_loss.append(val_loss)
         if val_loss < best_val:

@@ -55,6 +55,29 @@ def test_training_fits_and_the_model_loads_alone(tmp_path: Path) -> None:
     assert (steps >= lo).all() and (steps <= hi).all()
 
 
+
+def test_training_reads_only_the_labelled_steps_targets() -> None:
+    """``labelled`` masks targets out of the loss: what a masked step's target says changes nothing,
+    an all-true mask is the unmasked fit, and a mask that is not ``(M, K)`` is refused."""
+    g = np.random.default_rng(1)
+    states = g.uniform(0, 1, (24, 6, 2))
+    reference = 0.5 * np.tanh(states[:, :-1] @ np.array([[1.0, -1.0], [0.5, 0.5]]))
+    labelled = np.ones((24, 5), dtype=bool)
+    labelled[::3, 2:] = False  # the later steps of every third trajectory have no target
+    corrupted = reference.copy()
+    corrupted[~labelled] = 0.55  # far from the function, inside the box
+    cfg = TrainConfig(epochs=20, hidden=8, layers=1, dropout=0.0, learning_rate=0.02, batch=8, seed=0)
+    masked = train_policy(states, reference, [-0.6, -0.6], [0.6, 0.6], cfg, labelled=labelled)
+    masked_corrupted = train_policy(states, corrupted, [-0.6, -0.6], [0.6, 0.6], cfg, labelled=labelled)
+    assert masked.train_loss == masked_corrupted.train_loss
+    assert masked.validation_loss == masked_corrupted.validation_loss
+    unmasked_corrupted = train_policy(states, corrupted, [-0.6, -0.6], [0.6, 0.6], cfg)
+    assert unmasked_corrupted.train_loss != masked_corrupted.train_loss
+    everything = train_policy(states, reference, [-0.6, -0.6], [0.6, 0.6], cfg, labelled=np.ones((24, 5), dtype=bool))
+    assert everything.train_loss == train_policy(states, reference, [-0.6, -0.6], [0.6, 0.6], cfg).train_loss
+    with pytest.raises(ValueError, match=r"labelled must be \(24, 5\)"):
+        train_policy(states, reference, [-0.6, -0.6], [0.6, 0.6], cfg, labelled=labelled[:, :4])
+
 def test_rnn_controller_is_safe_even_untrained() -> None:
     """Safety comes from the CBF filter, whatever the network outputs (here: random weights)."""
     synth = Synthesizer(stlc.load(CS1), load_scenario(CS1.with_suffix(".toml")))
