@@ -38,11 +38,10 @@ def float_pow(a: float, b: float) -> float:
 
 
 def float_div(a: float, b: float) -> float:
-    """``a / b`` on floats with IEEE results for ``b = 0`` (Python raises)."""
-    try:
+    """``a / b`` on floats with IEEE results for ``b = 0`` (Python raises, numpy's scalars warn)."""
+    if b:  # nonzero or NaN
         return a / b
-    except ZeroDivisionError:
-        return math.nan if a == 0 or a != a else math.copysign(math.inf, a) * math.copysign(1.0, b)
+    return math.nan if a == 0 or a != a else math.copysign(math.inf, a) * math.copysign(1.0, b)
 
 
 #: The built-in functions on floats, as numpy computes them: NaN or an infinity where math would raise,

@@ -314,9 +314,22 @@ class Robustness(torch.nn.Module):
         if self.check_finite and _any_nan(out):
             b, t = (int(v) for v in torch.isnan(out).nonzero()[0][-2:])
             raise trace_error(f"the robustness at time {t}" + (f" of trace {b}" if out.shape[-2] > 1 else "")
-                               + " is undefined (NaN): an expression of the spec is undefined on the trace (sqrt or "
-                               "log of a negative number, a negative base to a fractional power, ...)")
+                               + f" is undefined (NaN): {self._undefined_predicate(x, b)}")
         return out
+
+    def _undefined_predicate(self, x: torch.Tensor, b: int) -> str:
+        """Which predicate is undefined first in trace ``b`` of ``x`` ``(batch, T, n)``, and at which sample."""
+        channels = x[b : b + 1].transpose(1, 2).contiguous()
+        first: tuple[int, ast.Predicate] | None = None
+        with torch.no_grad():
+            for p in self.predicates():
+                nan = torch.isnan(Robustness.predicate_values(self, p, channels)[0]).nonzero()
+                if len(nan) and (first is None or int(nan[0, 0]) < first[0]):
+                    first = (int(nan[0, 0]), p)
+        what = "(sqrt or log of a negative number, 0 / 0, a negative base to a fractional power, ...)"
+        if first is None:
+            return f"an expression of the spec is undefined on the trace {what}"
+        return f"{self._where(first[1])} is undefined at sample {first[0]} {what}"
 
     def evaluate_unchecked(self, x: torch.Tensor) -> torch.Tensor:
         """The robustness signal of ``x`` ``(batch, T, n)``, without the input and NaN checks."""

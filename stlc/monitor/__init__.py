@@ -143,8 +143,17 @@ class _Monitor:
         return code
 
 
-def _undefined(t: int) -> StlTraceError:
-    return trace_error(f"sample {t}: the robustness is undefined (NaN): an expression of the spec is undefined on "
+def _first_undefined(nan: torch.Tensor, streams: int) -> tuple[int, int]:
+    """The earliest sample and its stream in a mask ``(rows, T)`` of undefined predicates whose row
+    ``r`` is stream ``r % streams``."""
+    where = nan.nonzero()
+    r, t = (int(v) for v in where[int(torch.argmin(where[:, 1]))])
+    return t, r % streams
+
+
+def _undefined(t: int, stream: int | None = None) -> StlTraceError:
+    where = f"sample {t}" if stream is None else f"sample {t} of stream {stream}"
+    return trace_error(f"{where}: the robustness is undefined (NaN): an expression of the spec is undefined on "
                         "these values (sqrt or log of a negative number, a negative base to a fractional power, ...)")
 
 
@@ -266,11 +275,14 @@ class PrefixMonitor(_Monitor):
                 if complete:  # every sample is in: the offline value itself, bit for bit
                     value = self._exact(self._buffer).cpu().numpy()
                     lower, upper = value, value.copy()
-                    self._final = (lower, upper)
+                    if self.semantics != "standard":  # the last sample's predicates, checked as every other's
+                        self._interval.bounds(self._buffer, self.t + 1)
                 else:
                     bounds = self._interval.bounds(self._buffer, self.t + 1).cpu().numpy()
                     lower, upper = bounds[0], bounds[1]
-            self._check_defined(lower, upper)
+            self._check_defined(lower, upper, complete)
+            if complete:
+                self._final = (lower, upper)
             self._record(lower, upper, complete)
         else:
             lower, upper = self._final
@@ -307,22 +319,35 @@ class PrefixMonitor(_Monitor):
                 rows = x.repeat(len(ks), 1, 1)  # (len(ks) * B, H + 1, n): prefix k's rows together
                 known = torch.tensor(ks, device=self._device).repeat_interleave(B) + 1
                 bounds = self._interval.bounds(rows, known).cpu().numpy().reshape(2, len(ks), B)
+                if self._interval.undefined is not None:  # rows prefix by prefix: row i * B + b is stream b
+                    raise _undefined(*_first_undefined(self._interval.undefined, B))
                 lower[:, ks], upper[:, ks] = bounds[0].T, bounds[1].T
+            if self.semantics == "standard":
+                if np.isnan(final).any():  # samples 0 .. H - 1 were checked in their prefixes: sample H
+                    raise _undefined(H, int(np.flatnonzero(np.isnan(final))[0]))
+            else:
+                self._interval.bounds(x, H + 1)
+                if self._interval.undefined is not None:
+                    raise _undefined(*_first_undefined(self._interval.undefined, B))
         lower[:, H:] = final[:, None]
         upper[:, H:] = final[:, None]
-        if self.semantics == "standard":
-            nan = np.isnan(lower) | np.isnan(upper)
-            if nan.any():
-                raise _undefined(int(np.argwhere(nan)[:, 1].min()))
         codes = np.where(lower > 0, 1, np.where(upper < 0, -1, 0))
         codes[:, H:] = np.where(lower[:, H:] > 0, 1, -1)
         return lower, upper, codes
 
-    def _check_defined(self, lower: np.ndarray, upper: np.ndarray) -> None:
-        """Under max/min a NaN bound comes only from an undefined predicate: an error naming the
-        sample, as in stream mode and the float monitor (AGM and smooth: as they come)."""
-        if self.semantics == "standard" and (np.isnan(lower).any() or np.isnan(upper).any()):
-            raise _undefined(self.t)
+    def _check_defined(self, lower: np.ndarray, upper: np.ndarray, complete: bool = False) -> None:
+        """An undefined (NaN) predicate at a sample is an error naming the sample (and the stream),
+        as in stream mode and the float monitor: the interval's evaluation marks the samples where a
+        predicate is NaN, since AGM's and smooth's operators may hide a NaN. (Under max/min a NaN
+        bound, or the complete value, comes only from one; earlier samples were checked before.)"""
+        if complete and self.semantics == "standard":
+            if np.isnan(lower).any():
+                raise _undefined(self.t, int(np.flatnonzero(np.isnan(lower))[0]) if self.batch is not None else None)
+            return
+        nan = self._interval.undefined
+        if nan is not None:
+            t, b = _first_undefined(nan, nan.shape[0])
+            raise _undefined(t, b if self.batch is not None else None)
 
     def _float_update(self):
         """``update`` for the float monitor: plain floats from the sample to the verdict."""
@@ -456,7 +481,8 @@ class StreamMonitor(_Monitor):
             self.update = self._fast  # an instance attribute: the generated per-sample hot path
         else:
             self._graph = StreamGraph(self.spec.formula, self._offline.signal_index, self.semantics, batch=self.batch,
-                                      scale=self._offline.predicate_scale, temperature=self._temperature)
+                                      scale=self._offline.predicate_scale, temperature=self._temperature,
+                                      undefined=_undefined)
         self._emitted = 0
         self._first: Any = None
         self._first_verdict = UNDECIDED

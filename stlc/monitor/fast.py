@@ -95,6 +95,7 @@ class _Codegen:
             body = f"({body}) / {self.scale[id(node)]!r}"
         v = self.fresh("v")
         self.emit(f"{v} = {body}")
+        self.emit(f"if {v} != {v}: raise _undefined(k)")  # at the sample itself, not where a value is emitted
         return v, 0
 
     def _gen_bool_const(self, node) -> tuple[str, int]:

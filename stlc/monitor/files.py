@@ -20,7 +20,7 @@ import numpy as np
 from ..bindings import Binding, BindingError, parse_binding
 from ..compile import compile as compile_spec
 from ..compile.explain import Explanation, explain
-from ..errors import StlWarning, input_error, trace_error
+from ..errors import StlTraceError, StlWarning, input_error, trace_error
 from ..files import json_number
 from ..parse.analysis import signals_used
 from ..parse.document import load
@@ -250,7 +250,12 @@ def _check(job: CheckJob, warn: Warn, signals: bool = False) -> tuple[CheckRepor
             raise input_error(f"spec '{chosen.name}' {has} {robustness.horizon}, so its robustness{step} "
                               f"needs at least {needed} samples; the trace has {trace.samples}", where)
         names = tuple(n for n in doc.signals if n in trace.names)
-        value = float(robustness.at(trace.mapping(names), job.at))
+        try:
+            value = float(robustness.at(trace.mapping(names), job.at))
+        except StlTraceError as error:  # an undefined predicate: in this trace
+            if error.file != "<trace>":
+                raise
+            raise trace_error(error.message, where, 0) from None
         why = explain(robustness, trace.mapping(names), job.at) if job.semantics == "standard" else None
         stamp = None
         if why is not None and trace.time is not None and why.step < len(trace.time):
@@ -313,7 +318,12 @@ def monitor_csv(spec, lines: Iterable[str], source: str, *, semantics: str = "st
                                   "turned into steps with", source, line)
             previous = now
         sample = [values[j] if j >= 0 else 0.0 for j in index]  # 0.0: a signal the spec does not read
-        verdict = mon.update(sample)
+        try:
+            verdict = mon.update(sample)
+        except StlTraceError as error:  # about this sample (an undefined predicate): at its row
+            if error.file != "<trace>":
+                raise
+            raise trace_error(error.message, source, line) from None
         yield verdict
     if getattr(mon, "unbounded", False) and verdict is not None and verdict.t >= mon.horizon:
         # The spec reads to the end of the trace: the end of the input decides, as stlc check would.

@@ -26,6 +26,9 @@ class IntervalRobustness(Robustness):
     def __init__(self, *args, **kwargs):
         super().__init__(*args, **kwargs)
         self.known = 0
+        #: after ``bounds``: ``(batch, T)`` where a known sample makes some predicate NaN (undefined),
+        #: or None where none does. Checked at the predicates: AGM's and smooth's operators may hide a NaN.
+        self.undefined: torch.Tensor | None = None
         self._bounds: dict[int, tuple[float, float]] = {}
         for p in self.predicates():
             lo, hi = self.predicate_range(p)
@@ -41,7 +44,7 @@ class IntervalRobustness(Robustness):
         unbounded future operator, ``x`` is the samples so far and ``horizon + 1 + past_lag``
         unknown ones after them: under max/min, more unknown samples within the same bounds change
         nothing."""
-        self.known = known
+        self.known, self.undefined = known, None
         out = self.evaluate_unchecked(x if self.unbounded else x[:, : self.horizon + 1])
         return out[..., 0]
 
@@ -50,6 +53,9 @@ class IntervalRobustness(Robustness):
         lo, hi = self._bounds[id(node)]
         times = torch.arange(x.shape[2], device=x.device)
         known = times < self.known if not isinstance(self.known, torch.Tensor) else times < self.known[:, None]
+        nan = torch.isnan(value) & known  # (batch, T)
+        if bool(nan.any()):
+            self.undefined = nan if self.undefined is None else self.undefined | nan
         lower = torch.where(known, value, torch.full_like(value, lo))
         upper = torch.where(known, value, torch.full_like(value, hi))
         return torch.stack([lower, upper])

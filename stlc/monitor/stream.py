@@ -168,7 +168,15 @@ class _Predicate(_Node):
         self.fn = fn
 
     def step(self):
-        return [self.fn(self.graph.sample)]
+        value = self.fn(self.graph.sample)
+        undefined = self.graph.undefined  # checked at the sample itself: AGM's and smooth's operators may hide a NaN
+        if undefined is not None:
+            if self.graph.batch is None:
+                if value != value:
+                    raise undefined(self.graph.tick, None)
+            elif np.isnan(value).any():
+                raise undefined(self.graph.tick, int(np.flatnonzero(np.isnan(np.broadcast_to(value, (self.graph.batch,))))[0]))
+        return [value]
 
 
 class _Constant(_Node):
@@ -414,7 +422,11 @@ class StreamGraph:
     """The incremental operator graph of one resolved formula."""
 
     def __init__(self, formula: ast.Node, index: dict[str, int], semantics: str, *, batch: int | None = None,
-                 scale: dict[int, float] | None = None, temperature: float = 10.0):
+                 scale: dict[int, float] | None = None, temperature: float = 10.0,
+                 undefined: Callable[[int, int | None], Exception] | None = None):
+        #: ``undefined(sample, stream)``: the error to raise when a predicate is NaN at that sample (of that
+        #: stream of a batch; None: no check)
+        self.undefined = undefined
         self.ops = FLOAT_OPS if batch is None else ARRAY_OPS
         self.batch = batch
         self.sem = make_semantics(semantics, temperature=temperature).monoid(self.ops)

@@ -129,3 +129,22 @@ def test_a_spec_the_stream_monitor_refuses_is_reported_at_the_spec_file(tmp_path
     spec = write(tmp_path, "signal x in [-1, 1]\nspec s = x > 0 since x > 0.5\n", "since.stl")
     r = run("monitor", spec, write(tmp_path, "x\n0.6\n0.1\n"), "--semantics", "agm", "--mode", "stream")
     assert r.exit_code == EXIT_INPUT and r.output.startswith(f"{spec}: error: an unbounded 'since'"), r.output
+
+
+@pytest.mark.parametrize("semantics", ["standard", "agm", "smooth"])
+def test_an_undefined_predicate_names_the_trace_the_predicate_and_the_sample(tmp_path: Path, semantics: str) -> None:
+    """0 / 0 at sample 1: ``check`` names the trace file, the predicate (with its place in the
+    spec) and the sample; ``monitor`` the row's line (prefix and stream mode). They named
+    ``<trace>`` and, in stream mode, sample 2 until 2026-12-21; numpy's division warned too."""
+    spec_path = write(tmp_path, "signal x, y\nspec s = always[0, 2] (x / y >= 0)\n", "u.stl")
+    trace = write(tmp_path, "t,x,y\n0,1,1\n1,0,0\n2,1,1\n3,1,1\n")
+    r = run("check", spec_path, trace, "--semantics", semantics)
+    assert r.exit_code == EXIT_INPUT
+    assert (f"{trace}: error: the robustness at time 0 is undefined (NaN): {spec_path}:2:24: predicate "
+            "'x / y >= 0' is undefined at sample 1") in r.stderr, r.stderr
+    assert "RuntimeWarning" not in r.stderr
+    for mode in ("prefix", "stream"):
+        r = run("monitor", spec_path, trace, "--semantics", semantics, "--mode", mode)
+        assert r.exit_code == EXIT_INPUT
+        assert f"{trace}:3:1: error: sample 1: the robustness is undefined" in r.stderr, (mode, r.stderr)
+        assert "RuntimeWarning" not in r.stderr

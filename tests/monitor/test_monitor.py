@@ -217,7 +217,8 @@ def test_undefined_expressions_in_a_stream(batch, formula, mode) -> None:
     good = [4.0] if batch is None else np.array([[4.0], [9.0]])
     bad = [-1.0] if batch is None else np.array([[4.0], [-9.0]])
     mon.update(good)
-    with pytest.raises(StlTraceError, match="sample 1: the robustness is undefined"):
+    where = "sample 1" if batch is None else "sample 1 of stream 1"
+    with pytest.raises(StlTraceError, match=f"{where}: the robustness is undefined"):
         mon.update(bad)
 
 
@@ -416,9 +417,47 @@ def test_dividing_by_a_signal_that_is_zero_gives_the_offline_value_in_every_moni
                 verdicts = [mon.update(sample) for sample in trace]
                 got = dict(p for v in verdicts for p in v.values)[0] if mode == "stream" else verdicts[-1].lower
                 assert got == offline, (name, semantics, mode, got)
-    with pytest.raises(StlTraceError, match="sample 0: the robustness is undefined"):
-        monitor(doc.spec("low"), "standard", "prefix").update([0.0, 0.0])
-    stream = monitor(doc.spec("low"), "standard", "stream")  # when rho(0) is out, after sample 2
-    with pytest.raises(StlTraceError, match="sample 2: the robustness is undefined"):
-        for sample in ([0.0, 0.0], [1.0, 1.0], [1.0, 1.0]):
-            stream.update(sample)
+    for mode in ("prefix", "stream"):  # at the sample itself (stream mode named sample 2, rho(0)'s, until 2026-12-21)
+        with pytest.raises(StlTraceError, match="sample 0: the robustness is undefined"):
+            monitor(doc.spec("low"), "standard", mode).update([0.0, 0.0])
+
+
+@pytest.mark.parametrize("semantics, mode, formula", [
+    *((semantics, mode, formula) for semantics in ("standard", "agm", "agm-unshifted", "smooth")
+      for mode in ("stream", "prefix")
+      for formula in ("always[0, 3] x / y >= 0", "eventually[1, 3] (x / y >= 0 and y <= 5)")),
+    ("standard", "prefix", "eventually x / y >= 0")])  # unbounded: a prefix monitor under max/min only
+@pytest.mark.parametrize("batch", [None, 3])
+def test_an_undefined_predicate_is_reported_at_its_own_sample_in_every_monitor(semantics, mode, formula, batch) -> None:
+    """0 / 0 at sample j (in stream 1 of a batch): the error names sample j (and the stream) in
+    every mode, semantics and backend, where a value that depends on it is computed. AGM's and
+    smooth's operators can hide a NaN: the prefix monitor on torch and the stream graph returned
+    NaN bounds, or a number, for these until 2026-12-21. A prefix monitor of a bounded spec reads
+    no sample after its horizon (3); stream mode and an unbounded spec read every sample."""
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # AGM's note on the predicates' ranges
+        spec = loads(f"signal x, y\nspec s = {formula}").spec()
+    reads_all = mode == "stream" or "[" not in formula
+    for j in range(6):
+        trace = np.ones((batch or 1, 6, 2))
+        trace[-1 if batch is None else 1, j] = 0.0
+        expected = f"sample {j}: " if batch is None else f"sample {j} of stream 1: "
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            mon = monitor(spec, semantics, mode, batch=batch)
+        try:
+            for k in range(6):
+                mon.update(trace[0, k].tolist() if batch is None else trace[:, k])
+        except StlTraceError as error:
+            assert expected + "the robustness is undefined" in str(error), (j, str(error))
+            assert k == j
+        else:
+            assert not reads_all and j > 3, j
+        if mode == "prefix" and batch is not None and "[" in formula:  # whole traces at once
+            if j > 3:
+                mon.intervals(trace)
+            else:
+                with pytest.raises(StlTraceError, match=expected + "the robustness is undefined"):
+                    mon.intervals(trace)
