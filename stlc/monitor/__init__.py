@@ -143,18 +143,11 @@ class _Monitor:
         return code
 
 
-def _first_undefined(nan: torch.Tensor, streams: int) -> tuple[int, int]:
-    """The earliest sample and its stream in a mask ``(rows, T)`` of undefined predicates whose row
-    ``r`` is stream ``r % streams``."""
-    where = nan.nonzero()
-    r, t = (int(v) for v in where[int(torch.argmin(where[:, 1]))])
-    return t, r % streams
-
-
 def _undefined(t: int, stream: int | None = None) -> StlTraceError:
     where = f"sample {t}" if stream is None else f"sample {t} of stream {stream}"
     return trace_error(f"{where}: the robustness is undefined (NaN): an expression of the spec is undefined on "
-                        "these values (sqrt or log of a negative number, a negative base to a fractional power, ...)")
+                        "these values (sqrt or log of a negative number, 0 / 0, a negative base to a fractional "
+                        "power, ...)")
 
 
 def _finite_sum(values) -> bool:
@@ -319,16 +312,18 @@ class PrefixMonitor(_Monitor):
                 rows = x.repeat(len(ks), 1, 1)  # (len(ks) * B, H + 1, n): prefix k's rows together
                 known = torch.tensor(ks, device=self._device).repeat_interleave(B) + 1
                 bounds = self._interval.bounds(rows, known).cpu().numpy().reshape(2, len(ks), B)
-                if self._interval.undefined is not None:  # rows prefix by prefix: row i * B + b is stream b
-                    raise _undefined(*_first_undefined(self._interval.undefined, B))
+                first = self._interval.first_undefined(B)  # rows prefix by prefix: row i * B + b is stream b
+                if first is not None:
+                    raise _undefined(*first)
                 lower[:, ks], upper[:, ks] = bounds[0].T, bounds[1].T
             if self.semantics == "standard":
                 if np.isnan(final).any():  # samples 0 .. H - 1 were checked in their prefixes: sample H
                     raise _undefined(H, int(np.flatnonzero(np.isnan(final))[0]))
             else:
                 self._interval.bounds(x, H + 1)
-                if self._interval.undefined is not None:
-                    raise _undefined(*_first_undefined(self._interval.undefined, B))
+                first = self._interval.first_undefined(B)
+                if first is not None:
+                    raise _undefined(*first)
         lower[:, H:] = final[:, None]
         upper[:, H:] = final[:, None]
         codes = np.where(lower > 0, 1, np.where(upper < 0, -1, 0))
@@ -344,10 +339,9 @@ class PrefixMonitor(_Monitor):
             if np.isnan(lower).any():
                 raise _undefined(self.t, int(np.flatnonzero(np.isnan(lower))[0]) if self.batch is not None else None)
             return
-        nan = self._interval.undefined
-        if nan is not None:
-            t, b = _first_undefined(nan, nan.shape[0])
-            raise _undefined(t, b if self.batch is not None else None)
+        first = self._interval.first_undefined(self.batch or 1)
+        if first is not None:
+            raise _undefined(first[0], first[1] if self.batch is not None else None)
 
     def _float_update(self):
         """``update`` for the float monitor: plain floats from the sample to the verdict."""

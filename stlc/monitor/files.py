@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import warnings
 from collections.abc import Callable, Iterable, Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -127,6 +128,18 @@ class CheckReport:
         return {**common, "satisfied": self.satisfied, "episodes": [
             {"episode": r.label, "robustness": json_number(r.robustness), "satisfied": r.satisfied,
              "samples": r.samples, **r.json_fields()} for r in self.results]}
+
+
+@contextmanager
+def _located(source: str, line: int = 0) -> Iterator[None]:
+    """A trace error raised without a place (``<trace>``: the evaluation's own) is re-raised at
+    ``source`` (and its ``line``)."""
+    try:
+        yield
+    except StlTraceError as error:
+        if error.file != "<trace>":
+            raise
+        raise trace_error(error.message, source, line) from None
 
 
 def _built(build: Callable[[], Any], spec, warn: Warn) -> Any:
@@ -250,12 +263,8 @@ def _check(job: CheckJob, warn: Warn, signals: bool = False) -> tuple[CheckRepor
             raise input_error(f"spec '{chosen.name}' {has} {robustness.horizon}, so its robustness{step} "
                               f"needs at least {needed} samples; the trace has {trace.samples}", where)
         names = tuple(n for n in doc.signals if n in trace.names)
-        try:
+        with _located(where):  # an undefined predicate: in this trace
             value = float(robustness.at(trace.mapping(names), job.at))
-        except StlTraceError as error:  # an undefined predicate: in this trace
-            if error.file != "<trace>":
-                raise
-            raise trace_error(error.message, where, 0) from None
         why = explain(robustness, trace.mapping(names), job.at) if job.semantics == "standard" else None
         stamp = None
         if why is not None and trace.time is not None and why.step < len(trace.time):
@@ -318,12 +327,8 @@ def monitor_csv(spec, lines: Iterable[str], source: str, *, semantics: str = "st
                                   "turned into steps with", source, line)
             previous = now
         sample = [values[j] if j >= 0 else 0.0 for j in index]  # 0.0: a signal the spec does not read
-        try:
+        with _located(source, line):  # about this sample (an undefined predicate): at its row
             verdict = mon.update(sample)
-        except StlTraceError as error:  # about this sample (an undefined predicate): at its row
-            if error.file != "<trace>":
-                raise
-            raise trace_error(error.message, source, line) from None
         yield verdict
     if getattr(mon, "unbounded", False) and verdict is not None and verdict.t >= mon.horizon:
         # The spec reads to the end of the trace: the end of the input decides, as stlc check would.

@@ -26,9 +26,9 @@ class IntervalRobustness(Robustness):
     def __init__(self, *args, **kwargs):
         super().__init__(*args, **kwargs)
         self.known = 0
-        #: after ``bounds``: ``(batch, T)`` where a known sample makes some predicate NaN (undefined),
-        #: or None where none does. Checked at the predicates: AGM's and smooth's operators may hide a NaN.
-        self.undefined: torch.Tensor | None = None
+        #: after ``bounds``: ``(batch, T)`` where a known sample makes some predicate NaN (undefined);
+        #: checked at the predicates, since AGM's and smooth's operators may hide a NaN (``first_undefined``)
+        self._undefined: torch.Tensor | None = None
         self._bounds: dict[int, tuple[float, float]] = {}
         for p in self.predicates():
             lo, hi = self.predicate_range(p)
@@ -44,7 +44,7 @@ class IntervalRobustness(Robustness):
         unbounded future operator, ``x`` is the samples so far and ``horizon + 1 + past_lag``
         unknown ones after them: under max/min, more unknown samples within the same bounds change
         nothing."""
-        self.known, self.undefined = known, None
+        self.known, self._undefined = known, None
         out = self.evaluate_unchecked(x if self.unbounded else x[:, : self.horizon + 1])
         return out[..., 0]
 
@@ -53,12 +53,21 @@ class IntervalRobustness(Robustness):
         lo, hi = self._bounds[id(node)]
         times = torch.arange(x.shape[2], device=x.device)
         known = times < self.known if not isinstance(self.known, torch.Tensor) else times < self.known[:, None]
-        nan = torch.isnan(value) & known  # (batch, T)
-        if bool(nan.any()):
-            self.undefined = nan if self.undefined is None else self.undefined | nan
+        nan = torch.isnan(value) & known  # (batch, T); read once, by first_undefined
+        self._undefined = nan if self._undefined is None else self._undefined | nan
         lower = torch.where(known, value, torch.full_like(value, lo))
         upper = torch.where(known, value, torch.full_like(value, hi))
         return torch.stack([lower, upper])
+
+    def first_undefined(self, streams: int) -> tuple[int, int] | None:
+        """After ``bounds``: the earliest known sample where a predicate is NaN and its stream (row
+        ``r`` of the input is stream ``r % streams``), or None where every predicate is defined."""
+        nan = self._undefined
+        if nan is None or not bool(nan.any()):
+            return None
+        where = nan.nonzero()
+        r, t = (int(v) for v in where[int(torch.argmin(where[:, 1]))])
+        return t, r % streams
 
     def constant(self, value: float, x: torch.Tensor) -> torch.Tensor:
         return torch.full((2, x.shape[0], x.shape[2]), value, dtype=x.dtype, device=x.device)

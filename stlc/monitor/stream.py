@@ -174,8 +174,10 @@ class _Predicate(_Node):
             if self.graph.batch is None:
                 if value != value:
                     raise undefined(self.graph.tick, None)
-            elif np.isnan(value).any():
-                raise undefined(self.graph.tick, int(np.flatnonzero(np.isnan(np.broadcast_to(value, (self.graph.batch,))))[0]))
+            else:
+                nan = np.isnan(value)
+                if nan.any():  # a predicate without signals is one number for every stream
+                    raise undefined(self.graph.tick, int(np.flatnonzero(np.broadcast_to(nan, (self.graph.batch,)))[0]))
         return [value]
 
 

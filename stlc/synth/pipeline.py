@@ -273,6 +273,7 @@ def fit_policy(dataset: Dataset, synth: Synthesizer, config, *, consistent: bool
     stages = []
     best: tuple[float, int, LstmPolicy] | None = None
     validation = list(range(VALIDATION_OFFSET, VALIDATION_OFFSET + validation_draws))
+    pool = max(dagger_pool, dagger_size)  # each round's new draws
 
     def closed_loop(policy: LstmPolicy, indices: list[int]) -> list[EpisodeResult]:
         controller = RnnController(policy, synth)
@@ -305,7 +306,7 @@ def fit_policy(dataset: Dataset, synth: Synthesizer, config, *, consistent: bool
             on_stage("dagger", r + 1)
         t1 = _time.perf_counter()
         offset = 1_000_000 * (r + 1)  # draws that no dataset episode and no test uses
-        runs = closed_loop(policy, list(range(offset, offset + max(dagger_pool, dagger_size))))
+        runs = closed_loop(policy, list(range(offset, offset + pool)))
         rnn_success = float(np.mean([run.success for run in runs]))
         runs = [runs[i] for i in sorted(worst_runs(runs, synth.scored_semantics, dagger_size))]
         indices = [run.index for run in runs]
@@ -323,7 +324,7 @@ def fit_policy(dataset: Dataset, synth: Synthesizer, config, *, consistent: bool
                               init=policy, epochs=dagger_epochs, labelled=labelled)
         policy = result.policy
         validate(policy, {"stage": f"dagger {r + 1}", "rnn_success_on_new_draws": rnn_success,
-                          "new_draws": max(dagger_pool, dagger_size),
+                          "new_draws": pool,
                           "labelled": int(good.sum()), "labelled_steps": int(steps[good].sum()),
                           "trajectories": int(states.shape[0]),
                           "label_seconds": label_seconds, "seconds": result.seconds,
