@@ -7,6 +7,8 @@ bars and tables live in ``render``. Exit codes (stable, documented in README.md)
      test failed (``synth``, ``eval``)
   2  error in the user's input: syntax, names, types, files, options (every ``StlError``)
   3  internal error of stlc (a bug: please report it)
+  4  checked and inconclusive (``check``, ``monitor``): a window runs past the trace's end and the
+     robustness bounds over every continuation straddle 0 (``--end``)
   130 interrupted (Ctrl-C)
 
 Commands import only what they need, so ``stlc fmt`` and ``stlc parse`` start without torch.
@@ -25,9 +27,9 @@ import click
 from .. import __version__
 from ..errors import StlError
 
-__all__ = ["main", "EXIT_OK", "EXIT_VIOLATED", "EXIT_INPUT", "EXIT_INTERNAL", "EXIT_INTERRUPTED"]
+__all__ = ["main", "EXIT_OK", "EXIT_VIOLATED", "EXIT_INPUT", "EXIT_INTERNAL", "EXIT_INCONCLUSIVE", "EXIT_INTERRUPTED"]
 
-EXIT_OK, EXIT_VIOLATED, EXIT_INPUT, EXIT_INTERNAL, EXIT_INTERRUPTED = 0, 1, 2, 3, 130
+EXIT_OK, EXIT_VIOLATED, EXIT_INPUT, EXIT_INTERNAL, EXIT_INCONCLUSIVE, EXIT_INTERRUPTED = 0, 1, 2, 3, 4, 130
 
 
 class _Group(click.Group):
@@ -67,7 +69,7 @@ def main(threads: int | None) -> None:
     """stlc: Signal Temporal Logic specifications, robustness, monitoring and synthesis.
 
     Exit codes: 0 ok, 1 checked and violated (or not formatted, for fmt --check),
-    2 error in the input, 3 internal error.
+    2 error in the input, 3 internal error, 4 checked and inconclusive (check, monitor).
     """
     from ..threads import ENV, configured_threads
 

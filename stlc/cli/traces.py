@@ -8,13 +8,29 @@ from pathlib import Path
 
 import click
 
-from ..compile.names import SEMANTICS_NAMES
+from ..compile.names import END_POLICIES, SEMANTICS_NAMES
 from ..bindings import TIME_SOURCES
 from .render import command
 
 
+def verdict_exit(verdict: str) -> int:
+    """The exit code of a verdict (stlc.cli's table): 0 satisfied, 1 violated, 4 inconclusive."""
+    from . import EXIT_INCONCLUSIVE, EXIT_OK, EXIT_VIOLATED
+
+    return {"satisfied": EXIT_OK, "violated": EXIT_VIOLATED}.get(verdict, EXIT_INCONCLUSIVE)
+
+
 def _warn(note: str) -> None:
     click.echo(f"warning: {note}", err=True)
+
+
+def _end_option(f):
+    """--end: what a window that runs past the last sample reads (shared by check, monitor and plot)."""
+    return click.option("--end", type=click.Choice(END_POLICIES), default="interval", show_default=True,
+                        help="Where a window runs past the trace's last sample: 'interval' bounds the robustness "
+                             "over every continuation within the declared ranges (inconclusive, exit 4, when the "
+                             "bounds straddle 0); 'truncate' cuts each window there (rtamt's convention); "
+                             "'strict' needs whole windows.")(f)
 
 
 def _semantics_options(f):
@@ -43,10 +59,11 @@ def _semantics_options(f):
               help="MCAP: time stamps from the log time (default), the publish time, or each message's header.")
 @click.option("--rate", type=click.FloatRange(min=0, min_open=True), default=None, metavar="HZ",
               help="Resample the trace onto a uniform grid of HZ samples per second (zero-order hold; CSV: its t column).")
+@_end_option
 @click.option("--json", "as_json", is_flag=True, help="Print one JSON object.")
 def check_command(spec_file: str, trace_file: str, spec: str | None, semantics: str, temperature: float,
                   normalize: bool, at: int, topic: str | None, episode: int | None, bindings: tuple[str, ...],
-                  time_source: str | None, rate: float | None, as_json: bool) -> None:
+                  time_source: str | None, rate: float | None, end: str, as_json: bool) -> None:
     """Evaluate the robustness of a spec on recorded traces.
 
     TRACE is a CSV file (a header of signal names and an optional t/time column, then one row per
@@ -54,14 +71,15 @@ def check_command(spec_file: str, trace_file: str, spec: str | None, semantics: 
     recording with ROS 2, protobuf, ROS 1 or JSON messages. Each signal reads the field its binding
     names, else the one field named like it; signals from topics at different rates are aligned
     by zero-order hold. Exit 0 when satisfied (robustness > 0; for several episodes: all of them),
-    1 when violated, 2 for an input error.
+    1 when violated (any episode), 4 when inconclusive (a window runs past the trace's end and the
+    bounds straddle 0; see --end), 2 for an input error.
     """
     from ..monitor.files import CheckJob, check_file
 
     report = check_file(CheckJob(spec_file, trace_file, spec, semantics, temperature, normalize, at, topic, episode,
-                                 bindings, time_source, rate), warn=_warn)
+                                 bindings, time_source, rate, end), warn=_warn)
     click.echo(json.dumps(report.to_json()) if as_json else report.text())
-    sys.exit(0 if report.satisfied else 1)
+    sys.exit(verdict_exit(report.verdict))
 
 
 @command("monitor")
@@ -73,28 +91,31 @@ def check_command(spec_file: str, trace_file: str, spec: str | None, semantics: 
               help="prefix: an interval for the robustness at step 0 after every sample; stream: the "
                    "robustness at every step, as soon as it is known.")
 @click.option("--dt", type=click.FloatRange(min=0, min_open=True), default=None, metavar="SECONDS",
-              help="The stream's sampling period: turns intervals in seconds (always[0, 2s]) into steps.")
-@click.option("--json", "as_json", is_flag=True, help="Print one JSON object per sample (JSON lines).")
+              help="The stream's sampling period: turns intervals in seconds (always[0, 2s]) into steps "
+                   "(default: the first step of the input's t/time column).")
+@_end_option
+@click.option("--json", "as_json", is_flag=True, help="Print one JSON object per sample (JSON lines), then a final one.")
 def monitor_command(spec_file: str, input_file: str, spec: str | None, semantics: str, temperature: float,
-                    normalize: bool, mode: str, dt: float | None, as_json: bool) -> None:
+                    normalize: bool, mode: str, dt: float | None, end: str, as_json: bool) -> None:
     """Monitor a CSV stream (a file, or '-' for standard input; header first) sample by sample.
 
-    Prints one line per sample as it arrives. Exit 0 when the spec is satisfied at step 0, 1 when
-    violated, 2 for an input error or an input that ends before the verdict is known.
+    Prints one line per sample as it arrives, then one at the end of input: stlc check's answer on
+    the same rows. Exit 0 when the spec is satisfied at step 0, 1 when violated, 4 when the input
+    ends inconclusive (see --end), 2 for an input error.
     """
     from ..monitor.files import monitor_csv, verdict_json, verdict_text
     from ..parse import load
     from ..traces.csvfile import open_lines
 
     chosen = load(Path(spec_file)).spec(spec)
-    verdict = None
+    last = None
     with open_lines(input_file) as lines:
-        for verdict in monitor_csv(chosen, lines, "<stdin>" if input_file == "-" else input_file,
-                                   semantics=semantics, mode=mode, normalize=normalize, temperature=temperature,
-                                   dt=dt, warn=_warn):
-            click.echo(json.dumps(verdict_json(verdict, mode == "stream")) if as_json else verdict_text(verdict))
+        for last in monitor_csv(chosen, lines, "<stdin>" if input_file == "-" else input_file, semantics=semantics,
+                                mode=mode, normalize=normalize, temperature=temperature, dt=dt, end=end, warn=_warn):
+            click.echo(json.dumps(verdict_json(last.verdict, mode == "stream", last.final, last.time)) if as_json
+                       else verdict_text(last.verdict, last.final))
             sys.stdout.flush()
-    sys.exit(0 if verdict.verdict == "satisfied" else 1)
+    sys.exit(verdict_exit(last.verdict.verdict))
 
 
 @command("plot")

@@ -24,7 +24,7 @@ from ..parse.ast import is_formula
 from ..parse.format import format_node
 from .module import Robustness
 
-__all__ = ["Explanation", "explain"]
+__all__ = ["Explanation", "explain", "explain_bound"]
 
 
 @dataclass(frozen=True)
@@ -39,6 +39,10 @@ class Explanation:
     line: int | None = None  # the predicate's line and column in the spec file
     column: int | None = None
     negated: bool = False  # under an odd number of negations: its own robustness is ``-value``
+    #: the step is after the trace's last sample: the predicate's value there is a bound over the ranges
+    unknown: bool = False
+    #: the outermost window on the way down that reads past the last sample: (operator, its step, its last step)
+    past_end: tuple[str, int, int] | None = None
 
     @property
     def counted(self) -> str:
@@ -46,8 +50,13 @@ class Explanation:
         return f"not ({self.predicate})" if self.negated else self.predicate
 
     def to_json(self) -> dict[str, Any]:
-        return {"predicate": self.predicate, "negated": self.negated, "step": self.step, "value": self.value,
-                "signals": dict(self.signals), "inside": list(self.inside), "line": self.line, "column": self.column}
+        out = {"predicate": self.predicate, "negated": self.negated, "step": self.step, "value": self.value,
+               "signals": dict(self.signals), "inside": list(self.inside), "line": self.line, "column": self.column}
+        if self.unknown:
+            out["after_end"] = True
+        if self.past_end is not None:
+            out["past_end"] = {"operator": self.past_end[0], "step": self.past_end[1], "reads_to": self.past_end[2]}
+        return out
 
 
 def _head(node: ast.Node) -> str:
@@ -76,10 +85,46 @@ def explain(robustness: Robustness, trace: Any, t: int = 0) -> Explanation | Non
     if robustness.semantics.name != "standard":
         raise ValueError("explanations follow min and max: they exist for the standard semantics only")
     signals, samples = robustness.node_signals(trace)
-    value = lambda node: signals[id(node)]  # noqa: E731
+    return _walk(robustness, lambda node, negated: signals[id(node)], samples, t, None, False)
+
+
+def explain_bound(robustness: Any, trace: Any, t: int = 0, bound: int = 0) -> Explanation | None:
+    """The witness of the lower (``bound=0``) or upper (1) bound of the robustness at step ``t`` of a
+    whole recorded trace under an end policy (``robustness`` an ``EndRobustness``, standard): the
+    predicate and step whose bound it is, which may be after the trace's last sample, and the
+    outermost window on the way that reads past the end."""
+    if robustness.semantics.name != "standard":
+        raise ValueError("explanations follow min and max: they exist for the standard semantics only")
+    signals, samples = robustness.node_bounds(trace)
+    # under a negation the bound swaps: the lower bound of 'not p' is minus the upper bound of p
+    return _walk(robustness, lambda node, negated: signals[id(node)][bound ^ negated], samples, t, len(samples),
+                 robustness.end == "truncate")
+
+
+def _walk(robustness: Any, values: Any, samples: np.ndarray, t: int, known: int | None,
+          cut: bool) -> Explanation | None:
+    """Follow the value at ``t`` down the formula; ``values(node, negated)`` is a node's signal
+    (under a negation: the bound that counts). ``known``: the number of real samples, where a whole
+    trace's end decides what the windows read (``stlc.compile.ends``); ``cut``: windows cut there."""
     inside: list[str] = []
     node, step, negated = robustness.spec.formula, t, False
+    past_end: tuple[str, int, int] | None = None
+
+    def reaches(lo: int, hi: int | None, length: int) -> int:
+        """The last step of a future window at ``step``."""
+        if known is None:
+            return length - 1 if hi is None else step + hi
+        if hi is None:
+            return known - 1 if step + lo <= known - 1 else length - 1
+        return min(step + hi, known - 1) if cut else step + hi
+
+    def note_end(last: int) -> None:
+        nonlocal past_end
+        if known is not None and past_end is None and last > known - 1:
+            past_end = (_head(node), step, last)
+
     while True:
+        value = lambda n: values(n, negated)  # noqa: E731
         if isinstance(node, ast.Ref):
             if is_formula(node.body):
                 inside.append(format_node(node))  # a named formula: 'C', 'box(7, 9, 7, 9)'
@@ -95,22 +140,25 @@ def explain(robustness: Robustness, trace: Any, t: int = 0) -> Explanation | Non
         elif isinstance(node, (ast.And, ast.Or, ast.Implies)):
             parts = list(node.operands) if isinstance(node, (ast.And, ast.Or)) else [node.left, node.right]
             signs = [1.0] * len(parts) if not isinstance(node, ast.Implies) else [-1.0, 1.0]
-            got = np.array([s * float(value(p)[step]) for p, s in zip(parts, signs)])
+            got = np.array([s * float(values(p, negated != (s < 0))[step]) for p, s in zip(parts, signs)])
             k = _first(got, here)
             node, negated = parts[k], negated != (signs[k] < 0)
         elif isinstance(node, ast.Iff):
-            a, b = float(value(node.left)[step]), float(value(node.right)[step])
-            one, two = max(-a, b), max(-b, a)  # (a -> b) and (b -> a)
+            pos = lambda n: float(values(n, negated)[step])  # noqa: E731
+            neg = lambda n: -float(values(n, not negated)[step])  # noqa: E731
+            one = max(neg(node.left), pos(node.right))  # (a -> b) and (b -> a)
+            two = max(neg(node.right), pos(node.left))
             if one <= two:
-                node, flip = (node.left, True) if -a >= b else (node.right, False)
+                node, flip = (node.left, True) if neg(node.left) >= pos(node.right) else (node.right, False)
             else:
-                node, flip = (node.right, True) if -b >= a else (node.left, False)
+                node, flip = (node.right, True) if neg(node.right) >= pos(node.left) else (node.left, False)
             negated = negated != flip
         elif isinstance(node, (ast.Always, ast.Eventually)):
             inside.append(_head(node))
             child = value(node.operand)
             lo, hi = node.interval.lo, node.interval.hi
-            end = len(child) - 1 if hi is None else step + hi
+            end = reaches(lo, hi, len(child))
+            note_end(end)
             window = child[step + lo: end + 1]
             step = step + lo + _first(window, here)
             node = node.operand
@@ -125,6 +173,9 @@ def explain(robustness: Robustness, trace: Any, t: int = 0) -> Explanation | Non
             node = node.operand
         elif isinstance(node, ast.Next):
             inside.append(_head(node))
+            note_end(step + 1)
+            if cut and known is not None and step + 1 > known - 1:
+                return None  # truncated: 'next' at the last sample is +inf
             node, step = node.operand, step + 1
         elif isinstance(node, ast.Prev):
             inside.append(_head(node))
@@ -136,7 +187,8 @@ def explain(robustness: Robustness, trace: Any, t: int = 0) -> Explanation | Non
             left, right = value(node.left), value(node.right)
             lo, hi = node.interval.lo, node.interval.hi
             if isinstance(node, ast.Until):
-                last = min(len(left), len(right)) - 1 if hi is None else step + hi
+                last = reaches(lo, hi, min(len(left), len(right)))
+                note_end(last)
                 ends = range(step + lo, last + 1)
                 between = lambda tp: left[step:tp]  # noqa: E731
                 offset = lambda tp: step  # noqa: E731
@@ -159,6 +211,7 @@ def explain(robustness: Robustness, trace: Any, t: int = 0) -> Explanation | Non
     index = robustness.signal_index
     read = tuple((n, float(samples[step, index[n]])) for n in names) if step < len(samples) else ()
     span = node.span
-    own = float(value(node)[step])
+    own = float(values(node, negated)[step])
     return Explanation(format_node(node), step, -own if negated else own, read, tuple(inside),
-                       span.line if span else None, span.column if span else None, negated)
+                       span.line if span else None, span.column if span else None, negated,
+                       known is not None and step >= known, past_end)

@@ -441,14 +441,8 @@ class Robustness(torch.nn.Module):
             a, b = _align(f(node.left), f(node.right))
             neg = self.negate
             return sem.conj_many([sem.disj_many([neg(a), b]), sem.disj_many([neg(b), a])])
-        if isinstance(node, (ast.Always, ast.Eventually)):
-            child = f(node.operand)
-            lo, hi = node.interval.lo, node.interval.hi
-            shifted = child[..., lo:]
-            if hi is None:  # to the end of the trace
-                return sem.suffix_conj(shifted) if isinstance(node, ast.Always) else sem.suffix_disj(shifted)
-            w = hi - lo + 1
-            return sem.window_conj(shifted, w) if isinstance(node, ast.Always) else sem.window_disj(shifted, w)
+        if isinstance(node, FUTURE_OPERATORS):
+            return self.future_values(node, [f(o) for o in future_operands(node)])
         if isinstance(node, (ast.Historically, ast.Once)):
             child = f(node.operand)
             conj = isinstance(node, ast.Historically)
@@ -456,17 +450,10 @@ class Robustness(torch.nn.Module):
             if lo is None:  # the window starts before the trace does, at every sample
                 return self.constant(sem.top if conj else sem.bottom, x)[..., : child.shape[-1]]
             return sem.past_window_conj(child, lo, hi) if conj else sem.past_window_disj(child, lo, hi)
-        if isinstance(node, ast.Next):
-            return f(node.operand)[..., 1:]
         if isinstance(node, ast.Prev):
             child = f(node.operand)
             head = torch.full_like(child[..., :1], sem.prev_fill())
             return torch.cat([head, child[..., :-1]], dim=-1)
-        if isinstance(node, ast.Until):
-            left, right = _align(f(node.left), f(node.right))
-            if node.interval.hi is None:
-                return sem.until_unbounded(left, right, node.interval.lo)
-            return sem.until(left, right, node.interval.lo, node.interval.hi)
         if isinstance(node, ast.Since):
             left, right = _align(f(node.left), f(node.right))
             lo, hi = past_window_bounds(node.interval.lo, node.interval.hi, left.shape[-1])
@@ -474,6 +461,24 @@ class Robustness(torch.nn.Module):
                 return self.constant(sem.bottom, x)[..., : left.shape[-1]]
             return sem.since(left, right, lo, hi)
         raise TypeError(f"not a resolved formula node: {type(node).__name__}")
+
+    def future_values(self, node: ast.Node, operands: list[torch.Tensor]) -> torch.Tensor:
+        """A future operator (``FUTURE_OPERATORS``) applied to its operands' values (``future_operands``
+        order): a subclass that changes what a window reads past the trace's end calls it with its own."""
+        sem = self.semantics
+        if isinstance(node, ast.Next):
+            return operands[0][..., 1:]
+        if isinstance(node, ast.Until):
+            left, right = _align(*operands)
+            if node.interval.hi is None:
+                return sem.until_unbounded(left, right, node.interval.lo)
+            return sem.until(left, right, node.interval.lo, node.interval.hi)
+        lo, hi = node.interval.lo, node.interval.hi
+        shifted = operands[0][..., lo:]
+        if hi is None:  # to the end of the trace
+            return sem.suffix_conj(shifted) if isinstance(node, ast.Always) else sem.suffix_disj(shifted)
+        w = hi - lo + 1
+        return sem.window_conj(shifted, w) if isinstance(node, ast.Always) else sem.window_disj(shifted, w)
 
     # -- arithmetic: tensors broadcastable to (batch, T); ``x`` is (batch, n, T)
     def _expr(self, node: ast.Node, x: torch.Tensor) -> torch.Tensor:
@@ -492,6 +497,15 @@ class Robustness(torch.nn.Module):
                 f"dtype={self.dtype}")
 
 
+#: The operators that read later samples.
+FUTURE_OPERATORS = (ast.Always, ast.Eventually, ast.Until, ast.Next)
+
+
+def future_operands(node: ast.Node) -> tuple[ast.Node, ...]:
+    """A future operator's operands: ``(left, right)`` of ``until``, else ``(operand,)``."""
+    return (node.left, node.right) if isinstance(node, ast.Until) else (node.operand,)
+
+
 def _caller_level() -> int:
     """The ``stacklevel`` that makes a warning point at the first frame outside the stlc package."""
     import sys
@@ -506,7 +520,8 @@ def _caller_level() -> int:
 _CPU = torch.device("cpu")
 
 #: What a subclass may override to change the values flowing through the formula (then: no fused kernel).
-_HOOKS = ("predicate_values", "constant", "negate", "_formula", "_formula_uncached", "_expr", "_evaluate_graph")
+_HOOKS = ("predicate_values", "constant", "negate", "_formula", "_formula_uncached", "future_values", "_expr",
+          "_evaluate_graph")
 
 
 def _small_cpu_values(x: torch.Tensor) -> np.ndarray | None:

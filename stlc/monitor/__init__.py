@@ -31,7 +31,9 @@ from ..parse.timing import has_durations, resolve_durations
 from ..parse.check import Spec
 from ..parse.document import Document
 from .fast import compile_standard_monitor
-from .prefix import IntervalRobustness
+from ..compile.ends import INCONCLUSIVE, EndRobustness, verdict_of
+from ..compile.intervals import IntervalRobustness
+from ..compile.names import END_POLICIES
 from .prefix_float import FloatPrefix, NotFloatPrefix
 from .prefix_jit import NotCompiled
 from .stream import StreamGraph
@@ -89,7 +91,7 @@ def _verdicts(lower: np.ndarray, upper: np.ndarray, complete: bool) -> np.ndarra
     return np.where(lower > 0, 1, np.where(upper < 0, -1, 0))
 
 
-_NAMES = {1: SATISFIED, -1: VIOLATED, 0: UNDECIDED}
+_NAMES = {1: SATISFIED, -1: VIOLATED, 0: UNDECIDED, 2: INCONCLUSIVE}
 
 
 class _Monitor:
@@ -171,7 +173,7 @@ class PrefixMonitor(_Monitor):
     def __init__(self, spec: Spec, semantics: str = "standard", *, batch: int | None = None,
                  normalize: bool = False, temperature: float = 10.0, dtype: torch.dtype = torch.float64,
                  device: torch.device | str | None = None, backend: str = "auto",
-                 compile_after: int | None = COMPILE_AFTER):
+                 compile_after: int | None = COMPILE_AFTER, end: str = "interval"):
         if backend not in ("auto", "float", "compiled", "torch"):
             raise ValueError(f"unknown prefix backend '{backend}'; choose 'auto', 'float', 'compiled' or 'torch'")
         sem = make_semantics(semantics, temperature=temperature)
@@ -179,6 +181,13 @@ class PrefixMonitor(_Monitor):
                                             check_finite=False)
         self._exact = Robustness(spec, sem, dtype=dtype, device=device, normalize=normalize, check_finite=False)
         self._dtype, self._device = dtype, self._interval.device
+        if end not in END_POLICIES:
+            raise ValueError(f"unknown end policy {end!r}; choose one of {', '.join(END_POLICIES)}")
+        #: What ``finish()`` answers for windows that run past the last sample (``stlc.compile.ends``):
+        #: the same bounds as ``stlc check`` on the same samples.
+        self.end = end
+        self._ends = None if end == "strict" else EndRobustness(spec, sem, end=end, dtype=dtype, device=device,
+                                                                normalize=normalize, check_finite=False)
         #: A future operator reaches to the end of the trace: the verdict waits for ``finish()`` unless
         #: the samples so far decide it; the buffer keeps every sample.
         self.unbounded = self._interval.unbounded
@@ -347,7 +356,7 @@ class PrefixMonitor(_Monitor):
         """``update`` for the float monitor: plain floats from the sample to the verdict."""
         fp, n = self._float, self._n
         horizon = math.inf if self.unbounded else self.horizon  # unbounded: decided early, or by finish()
-        keep = self._samples.append if self.unbounded else None
+        keep = self._samples.append  # finish() of a trace that ends before the horizon (or never reaches it) reads them
         step, predicate_values = fp.step, fp.predicate_values
         check, isfinite, new, names = self._sample, math.isfinite, tuple.__new__, _NAMES
         countdown = self._countdown
@@ -375,7 +384,7 @@ class PrefixMonitor(_Monitor):
             values = predicate_values(sample)
             if values is None:
                 raise _undefined(k)
-            if keep is not None:
+            if k <= horizon:
                 keep(sample)
             lower, upper = step(k, values)
             if fused and lower != lower:
@@ -414,28 +423,39 @@ class PrefixMonitor(_Monitor):
         return self._result(bounds[0], bounds[1])
 
     def finish(self) -> Verdict | BatchVerdict:
-        """The trace has ended: the offline robustness of the samples given, for a spec whose future
-        operator reaches to the end of the trace (for any other spec: the verdict as it stands)."""
+        """The trace has ended: ``stlc check``'s answer on the samples given, under this monitor's end
+        policy. Where every window fitted (a bounded spec past its horizon) that is the value as it
+        stands; otherwise the bounds over every continuation (``end='interval'``, within every
+        interval given before), rtamt's windows cut at the last sample (``'truncate'``) or, with
+        ``'strict'``, the unbounded operators' values where their operands' windows fit."""
         if self._float is not None:  # the float monitor's verdict so far, into the verdict arrays
             _, decided, code = self._float_state
             self._decided[0], self._code[0] = (-1 if decided is None else decided), code
-        if not self.unbounded:
-            lower, upper = self._final if self._final is not None else (None, None)
-            if lower is None:
-                raise trace_error(f"the trace ended after {self.t + 1} samples; spec '{self.spec.name}' (horizon "
-                                  f"{self.horizon}) needs {self.horizon + 1}")
-            return self._result(lower, upper)
-        if self.t + 1 < self.horizon + 1:
-            raise trace_error(f"the trace ended after {self.t + 1} samples; spec '{self.spec.name}' reads at least "
-                              f"{self.horizon + 1}")
+        if self.t < 0:
+            raise trace_error(f"the trace ended before its first sample; spec '{self.spec.name}' needs one")
+        if not self.unbounded and self._final is not None:
+            return self._result(*self._final)
+        if self._ends is None and self.t + 1 < self.horizon + 1:
+            what = "reads at least" if self.unbounded else "needs"
+            raise trace_error(f"the trace ended after {self.t + 1} samples; spec '{self.spec.name}' {what} "
+                              f"{self.horizon + 1} (end='strict': only whole windows)")
         if self._float is not None:
             trace = torch.tensor([self._samples], dtype=self._dtype, device=self._device)
         else:
             trace = self._buffer[:, : self.t + 1]
         with torch.no_grad():
-            value = self._exact(trace).cpu().numpy()
-        self._record(value, value, True)
-        return self._result(value, value.copy())
+            if self._ends is None:
+                value = self._exact(trace).cpu().numpy()
+                lower, upper = value, value.copy()
+            else:
+                lower, upper = (b.cpu().numpy() for b in self._ends.at(trace, 0))
+        codes = np.array([{"satisfied": 1, "violated": -1}.get(verdict_of(lo, hi), 2)
+                          for lo, hi in zip(lower.tolist(), upper.tolist())])
+        newly = (self._decided < 0) & (codes != 2)
+        self._decided[newly] = self.t
+        self._code = codes
+        self._final = (lower, upper)
+        return self._result(lower, upper)
 
     def _result(self, lower, upper, values=()):
         if self.batch is None:

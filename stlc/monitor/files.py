@@ -9,10 +9,11 @@ report notes (ignored columns, uneven time stamps, AGM ranges) through a ``warn`
 
 from __future__ import annotations
 
+import math
 import warnings
 from collections.abc import Callable, Iterable, Iterator
 from contextlib import contextmanager
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -20,9 +21,11 @@ import numpy as np
 
 from ..bindings import Binding, BindingError, parse_binding
 from ..compile import compile as compile_spec
-from ..compile.explain import Explanation, explain
+from ..compile.ends import END_POLICIES, INCONCLUSIVE, SATISFIED, VIOLATED, verdict_of
+from ..compile.explain import Explanation, explain, explain_bound
 from ..errors import StlTraceError, StlWarning, input_error, trace_error
 from ..files import json_number
+from ..parse import ast
 from ..parse.analysis import signals_used
 from ..parse.document import load
 from ..parse.timing import has_durations, resolve_durations
@@ -50,34 +53,105 @@ class CheckJob:
     bindings: tuple[str, ...] = ()  # ``NAME=TOPIC:FIELD.PATH`` (``--signal``), over the spec file's own
     time: str | None = None  # MCAP: where a sample's time comes from (``topics.TIME_SOURCES``); None: log time
     rate: float | None = None  # MCAP: resample onto a uniform grid of this many samples per second
+    end: str = "interval"  # what a window that runs past the last sample reads (``stlc.compile.ends``)
 
 
 @dataclass(frozen=True)
 class TraceResult:
+    """One trace's answer: the robustness at the job's step, as bounds (equal where they are one
+    number), and where it is decided."""
+
     label: str | None
-    robustness: float
+    lower: float
+    upper: float
     samples: int
-    explanation: Explanation | None = None  # standard semantics: the predicate and step that decide
+    explanation: Explanation | None = None  # standard semantics: the predicate and step of the deciding bound
     time: float | None = None  # the time stamp (s) of the explanation's step, when the trace has them
+    #: whether every window the value reads fits the trace; else the end policy's bounds
+    exact: bool = True
+    best: Explanation | None = None  # inconclusive: the upper bound's witness (``explanation`` is the lower's)
+    best_time: float | None = None
+    end_time: float | None = None  # the last sample's time (s), when the trace has time stamps
+    step_time: Callable[[int], float | None] | None = field(default=None, repr=False, compare=False)
+
+    @property
+    def robustness(self) -> float:
+        """The robustness where it is one number, else NaN (``lower`` and ``upper`` bound it)."""
+        return self.lower if self.lower == self.upper else math.nan
+
+    @property
+    def verdict(self) -> str:
+        return verdict_of(self.lower, self.upper)
 
     @property
     def satisfied(self) -> bool:
-        return self.robustness > 0
+        return self.verdict == SATISFIED
 
-    def where(self) -> str:
-        """The explanation in one line: ``step 5 (t = 2.5 s): y >= 1.5 by -0.12 (y = 1.38), inside ...``."""
-        e = self.explanation
-        if e is None:
-            return ""
-        when = f"step {e.step}" + (f" (t = {self.time:.6g} s)" if self.time is not None else "")
+    def value_text(self, width: int = 0) -> str:
+        """``robustness 0.25`` or ``robustness in [-5, 20]``."""
+        if self.lower == self.upper:
+            return f"{self.lower:.6g}".rjust(width)
+        return f"[{self.lower:.6g}, {self.upper:.6g}]".rjust(width)
+
+    def _when(self, step: int, time: float | None, known: bool = True) -> str:
+        stamp = f"t = {time:.6g} s" if time is not None else None
+        if known:
+            return f"step {step}" + (f" ({stamp})" if stamp else "")
+        return f"step {step} (" + (f"{stamp}, " if stamp else "") + "after the trace's end)"
+
+    def _line(self, e: Explanation, time: float | None) -> str:
         values = ", ".join(f"{n} = {v:.6g}" for n, v in e.signals)
         inside = f", inside {' > '.join(e.inside)}" if e.inside else ""
         at = f" [line {e.line}]" if e.line is not None else ""
-        return f"{when}: {e.counted}{at} by {e.value:.6g}" + (f" ({values})" if values else "") + inside
+        return (f"{self._when(e.step, time, not e.unknown)}: {e.counted}{at} by {e.value:.6g}"
+                + (f" ({values})" if values else "") + inside)
+
+    def where(self) -> str:
+        """The explanation in one line: ``step 5 (t = 2.5 s): y >= 1.5 by -0.12 (y = 1.38), inside ...``."""
+        return "" if self.explanation is None else self._line(self.explanation, self.time)
+
+    def tail(self) -> str:
+        """What reads past the trace's end, in one line (empty where nothing does on the witnesses' way):
+        ``eventually[0 s, 2 s] at step 31 (t = 3.1 s) reads to step 51 (t = 5.1 s); the trace ends at ...``."""
+        found = next((e.past_end for e in (self.explanation, self.best) if e is not None and e.past_end), None)
+        if found is None:
+            return ""
+        head, step, last = found
+        when = self.step_time or (lambda k: None)
+        return (f"{head} at {self._when(step, when(step))} reads to {self._when(last, when(last))}; the trace "
+                f"ends at {self._when(self.samples - 1, when(self.samples - 1))}").replace(" (after the trace's end)", "")
+
+    def lines(self) -> list[str]:
+        """The indented lines under a verdict: where it is decided, and what reads past the end."""
+        out = []
+        if self.verdict == INCONCLUSIVE:
+            if self.explanation is not None:
+                out.append(f"at worst: {self._line(self.explanation, self.time)}")
+            if self.best is not None:
+                out.append(f"at best: {self._line(self.best, self.best_time)}")
+        elif self.explanation is not None:
+            out.append(f"decided at {self.where()}")
+        if self.tail():
+            out.append(self.tail())
+        return out
 
     def json_fields(self) -> dict[str, Any]:
-        return {"explanation": None if self.explanation is None else {
-            **self.explanation.to_json(), "value": json_number(self.explanation.value), "time": self.time}}
+        def described(e: Explanation | None, time: float | None) -> dict[str, Any] | None:
+            return None if e is None else {**e.to_json(), "value": json_number(e.value), "time": time}
+
+        out = {"verdict": self.verdict, "satisfied": self.satisfied, "robustness": json_number(self.robustness)
+               if self.lower == self.upper else None, "lower": json_number(self.lower),
+               "upper": json_number(self.upper), "exact": self.exact, "samples": self.samples,
+               "explanation": described(self.explanation, self.time)}
+        if self.best is not None:
+            out["best"] = described(self.best, self.best_time)
+        return out
+
+
+def _worst(verdicts: Iterable[str]) -> str:
+    """A file's verdict from its traces': violated over inconclusive over satisfied."""
+    seen = set(verdicts)
+    return VIOLATED if VIOLATED in seen else INCONCLUSIVE if INCONCLUSIVE in seen else SATISFIED
 
 
 @dataclass(frozen=True)
@@ -91,43 +165,54 @@ class CheckReport:
     results: tuple[TraceResult, ...]
 
     @property
+    def verdict(self) -> str:
+        """The worst of the traces' verdicts (what the exit code says)."""
+        return _worst(r.verdict for r in self.results)
+
+    @property
     def satisfied(self) -> bool:
-        return all(r.satisfied for r in self.results)
+        return self.verdict == SATISFIED
 
     def _horizon_text(self) -> str:
-        return "to the end of the trace" if self.horizon is None else f"horizon {self.horizon}"
+        reach = "to the end of the trace" if self.horizon is None else f"horizon {self.horizon}"
+        if all(r.exact for r in self.results):
+            return reach
+        policy = {"interval": "windows past the end bounded over the declared ranges",
+                  "truncate": "windows cut at the trace's end"}.get(self.job.end, self.job.end)
+        return f"{reach}, {policy}"
 
     def text(self) -> str:
         """The verdicts for people: one line for one trace, a table of episodes for several."""
         if len(self.results) == 1:
             r = self.results[0]
             label = f" ({r.label})" if r.label else ""
-            line = (f"{self.spec}{label}: {'satisfied' if r.satisfied else 'violated'}, robustness {r.robustness:.6g} "
-                    f"at step {self.job.at} ({self.semantics}, {self._horizon_text()}, {r.samples} samples)")
-            return line + (f"\n  decided at {r.where()}" if r.explanation is not None else "")
+            value = f"robustness {r.value_text()}" if r.lower == r.upper else f"robustness in {r.value_text()}"
+            line = (f"{self.spec}{label}: {r.verdict}, {value} at step {self.job.at} ({self.semantics}, "
+                    f"{self._horizon_text()}, {r.samples} samples)")
+            return "\n  ".join([line, *r.lines()])
         width = max(len(r.label or "-") for r in self.results)
-        lines = [f"{'episode'.ljust(width)}  {'robustness':>12}  verdict" + ("    decided at" if any(
-            r.explanation for r in self.results) else "")]
-        lines += [f"{(r.label or '-').ljust(width)}  {r.robustness:>12.6g}  {'satisfied' if r.satisfied else 'violated'}"
-                  + (f"  {r.where()}" if r.explanation is not None else "") for r in self.results]
-        good = sum(r.satisfied for r in self.results)
-        lines.append(f"{self.spec}: {good} of {len(self.results)} episodes satisfied ({self.semantics}, "
-                     f"{self._horizon_text()})")
+        column = max(12, *(len(r.value_text()) for r in self.results))
+        lines = [f"{'episode'.ljust(width)}  {'robustness':>{column}}  {'verdict':<12}" + (
+            "  decided at" if any(r.explanation for r in self.results) else "")]
+        lines += [(f"{(r.label or '-').ljust(width)}  {r.value_text(column)}  {r.verdict:<12}"
+                   + (f"  {r.where()}" if r.explanation is not None else "")).rstrip() for r in self.results]
+        counts = {v: sum(r.verdict == v for r in self.results) for v in (SATISFIED, VIOLATED, INCONCLUSIVE)}
+        rest = "".join(f", {counts[v]} {v}" for v in (VIOLATED, INCONCLUSIVE) if counts[v])
+        lines.append(f"{self.spec}: {counts[SATISFIED]} of {len(self.results)} episodes satisfied{rest} "
+                     f"({self.semantics}, {self._horizon_text()})")
         return "\n".join(lines)
 
     def to_json(self) -> dict[str, Any]:
         job = self.job
         common = {"spec": self.spec, "file": self.file, "trace": self.trace, "semantics": job.semantics,
-                  "horizon": self.horizon, "at": job.at,
+                  "horizon": self.horizon, "at": job.at, "end": job.end,
                   **({"temperature": job.temperature} if job.semantics == "smooth" else {}),
                   **({"normalized": True} if job.normalize else {})}
         if len(self.results) == 1:
             r = self.results[0]
-            return {**common, "robustness": json_number(r.robustness), "satisfied": r.satisfied,
-                    "samples": r.samples, **({"episode": r.label} if r.label else {}), **r.json_fields()}
-        return {**common, "satisfied": self.satisfied, "episodes": [
-            {"episode": r.label, "robustness": json_number(r.robustness), "satisfied": r.satisfied,
-             "samples": r.samples, **r.json_fields()} for r in self.results]}
+            return {**common, **r.json_fields(), **({"episode": r.label} if r.label else {})}
+        return {**common, "verdict": self.verdict, "satisfied": self.satisfied, "episodes": [
+            {"episode": r.label, **r.json_fields()} for r in self.results]}
 
 
 @contextmanager
@@ -142,7 +227,7 @@ def _located(source: str, line: int = 0) -> Iterator[None]:
         raise trace_error(error.message, source, line) from None
 
 
-def _built(build: Callable[[], Any], spec, warn: Warn) -> Any:
+def _built(build: Callable[[], Any], spec, warn: Warn, option: str | None = None) -> Any:
     """``build()`` (a compiled spec or a monitor) with its warnings passed to ``warn``, each once (a
     monitor compiles the spec more than once); an option or spec the semantics refuses is an input
     error naming the option or the spec file."""
@@ -150,8 +235,9 @@ def _built(build: Callable[[], Any], spec, warn: Warn) -> Any:
         warnings.simplefilter("always", StlWarning)
         try:
             built = build()
-        except ValueError as exc:  # an infinite temperature; an unbounded 'since' in a stream monitor
-            raise input_error(str(exc), "--temperature" if "temperature" in str(exc) else spec.filename) from None
+        except ValueError as exc:  # an infinite temperature; an unbounded 'since' in a stream monitor; an end policy
+            where = "--temperature" if "temperature" in str(exc) else option or spec.filename
+            raise input_error(str(exc), where) from None
     for message in dict.fromkeys(str(w.message) for w in caught):
         warn(message)
     return built
@@ -220,6 +306,8 @@ def _check(job: CheckJob, warn: Warn, signals: bool = False) -> tuple[CheckRepor
         options["episode"] = job.episode
     options.update(_recording_options(job, doc, used))
     traces = read_traces(job.trace_file, **options)
+    if has_durations(chosen.formula):
+        _warn_time_unit(traces, chosen, warn)
     if job.rate is not None and "rate" not in options:  # a CSV trace: onto the grid by zero-order hold
         try:
             traces = [t.resampled(job.rate) for t in traces]
@@ -228,22 +316,30 @@ def _check(job: CheckJob, warn: Warn, signals: bool = False) -> tuple[CheckRepor
     for trace in traces:
         for note in trace.warnings:
             warn(note)
+    if job.end not in END_POLICIES:
+        raise input_error(f"unknown end policy '{job.end}'; choose one of {', '.join(END_POLICIES)}", "--end")
     timed = has_durations(chosen.formula)
-    compiled: dict[float | None, Any] = {}
+    compiled: dict[tuple[float | None, str], Any] = {}
 
-    def robustness_for(trace: Trace, where: str):
-        """The compiled spec; with intervals in seconds, in steps of this trace's sampling period."""
+    def robustness_for(trace: Trace, where: str, end: str):
+        """The compiled spec (``end``: 'strict', the plain robustness; else the end policy's bounds);
+        with intervals in seconds, in steps of this trace's sampling period."""
         dt = None
         if timed:
             try:
                 dt = trace.period()
             except ValueError as exc:
                 raise input_error(f"spec '{chosen.name}' has intervals in seconds, but {exc}", where) from None
-        if dt not in compiled:
+        if (dt, end) not in compiled:
             spec = resolve_durations(chosen, dt) if dt is not None else chosen
-            compiled[dt] = _built(lambda: compile_spec(spec, job.semantics, normalize=job.normalize,
-                                                       temperature=job.temperature), chosen, warn)
-        return compiled[dt]
+            if end == "strict":
+                build = lambda: compile_spec(spec, job.semantics, normalize=job.normalize,  # noqa: E731
+                                             temperature=job.temperature)
+            else:
+                build = lambda: end_robustness(spec, job.semantics, end=end, normalize=job.normalize,  # noqa: E731
+                                               temperature=job.temperature)
+            compiled[(dt, end)] = _built(build, chosen, warn, None if end == "strict" else "--end")
+        return compiled[(dt, end)], dt
 
     results: list[TraceResult] = []
     checked: list[CheckedTrace] = []
@@ -255,55 +351,148 @@ def _check(job: CheckJob, warn: Warn, signals: bool = False) -> tuple[CheckRepor
                               f"the trace has: {', '.join(trace.names) or 'no signal columns'}", where)
         for extra in (n for n in trace.names if n not in doc.signals):
             warn(f"{where}: ignoring column '{extra}', which is not a signal of {doc.filename}")
-        robustness = robustness_for(trace, where)
+        if job.at >= trace.samples:
+            raise input_error(f"--at {job.at} is not a step of the trace, which has {trace.samples} samples "
+                              f"(steps 0 to {trace.samples - 1})", where)
+        robustness, dt = robustness_for(trace, where, "strict")
+        x = _matrix(trace, chosen)
         needed = job.at + robustness.horizon + 1
-        if trace.samples < needed:
+        whole = not robustness.unbounded and trace.samples >= needed  # every window fits: one exact number
+        if job.end == "strict" and trace.samples < needed:
             step = f" at step {job.at}" if job.at else ""
             has = "reads at least" if robustness.unbounded else "has horizon"
             raise input_error(f"spec '{chosen.name}' {has} {robustness.horizon}, so its robustness{step} "
-                              f"needs at least {needed} samples; the trace has {trace.samples}", where)
-        names = tuple(n for n in doc.signals if n in trace.names)
-        with _located(where):  # an undefined predicate: in this trace
-            value = float(robustness.at(trace.mapping(names), job.at))
-        why = explain(robustness, trace.mapping(names), job.at) if job.semantics == "standard" else None
-        stamp = None
-        if why is not None and trace.time is not None and why.step < len(trace.time):
-            stamp = float(trace.time[why.step] - trace.time[0])
-        results.append(TraceResult(trace.label, value, trace.samples, why, stamp))
+                              f"needs at least {needed} samples; the trace has {trace.samples} (--end strict: only "
+                              "whole windows; the default, --end interval, bounds the rest)", where)
+        standard = job.semantics == "standard"
+        best = best_time = None
+        if whole or job.end == "strict":
+            with _located(where):  # an undefined predicate: in this trace
+                lower = upper = float(robustness.at(x, job.at))
+            why = explain(robustness, x, job.at) if standard else None
+        else:
+            robustness, dt = robustness_for(trace, where, job.end)
+            with _located(where):
+                lower, upper = (float(v) for v in robustness.at(x, job.at))
+            why = None
+            if standard:
+                verdict = verdict_of(lower, upper)
+                why = explain_bound(robustness, x, job.at, 1 if verdict == VIOLATED else 0)
+                if verdict == INCONCLUSIVE:
+                    best = explain_bound(robustness, x, job.at, 1)
+        step_time = _stamps(trace, dt)
+        results.append(TraceResult(trace.label, lower, upper, trace.samples, why,
+                                   None if why is None else step_time(why.step), whole or job.end == "strict",
+                                   best, None if best is None else step_time(best.step),
+                                   step_time(trace.samples - 1), step_time))
         if signals:
-            series = robustness.signal(trace.mapping(names)).detach().cpu().numpy().reshape(-1)
-            checked.append(CheckedTrace(trace, series, results[-1], tuple(n for n in names if n in used)))
-    bounded = not any(r.unbounded for r in compiled.values())
-    report = CheckReport(job, chosen.name, doc.filename, traces[0].source, robustness.semantics.describe(),
-                         max(r.horizon for r in compiled.values()) if bounded else None, tuple(results))
+            plain, _ = robustness_for(trace, where, "strict")
+            series = plain.signal(x).detach().cpu().numpy().reshape(-1) if trace.samples > plain.horizon \
+                else np.empty(0)
+            checked.append(CheckedTrace(trace, series, results[-1], tuple(n for n in doc.signals if n in used)))
+    plain = [r for (_, end), r in compiled.items() if end == "strict"]
+    bounded = not any(r.unbounded for r in plain)
+    report = CheckReport(job, chosen.name, doc.filename, traces[0].source, plain[0].semantics.describe(),
+                         max(r.horizon for r in plain) if bounded else None, tuple(results))
     return report, checked
 
 
-def verdict_text(verdict: Verdict) -> str:
-    """``t: [lower, upper] verdict`` and, in stream mode, the robustness values completed."""
+def _warn_time_unit(traces: list[Trace], spec, warn: Warn) -> None:
+    """A trace whose time stamps step by more than the spec's longest interval bound in seconds (every
+    window at most one sample): likely a time column in other units read as seconds."""
+    longest = max((b.seconds for n in ast.walk(spec.formula) if isinstance(n, ast.Interval) and n.in_seconds
+                   for b in (n.start, n.end) if isinstance(b, ast.Duration)), default=0.0)
+    for trace in traces:
+        if trace.time is None or trace.samples < 2 or not longest > 0:
+            continue
+        step = float(np.median(np.diff(trace.time)))
+        if step > longest:
+            warn(f"{trace.source}: its time stamps step by {step:g} s, more than the longest interval bound of spec "
+                 f"'{spec.name}' ({longest:g} s), so every window in seconds holds at most one sample; is the time "
+                 "column in seconds? (a CSV column named t_ms, t_us or t_ns is read in those units)")
+
+
+def end_robustness(spec, semantics: str, *, end: str, normalize: bool = False, temperature: float = 10.0):
+    """The bounds of ``spec``'s robustness on whole recorded traces under an end policy
+    (``stlc.compile.ends.EndRobustness``; ``ValueError`` for a policy the semantics lacks)."""
+    from ..compile import make_semantics
+    from ..compile.ends import EndRobustness
+
+    return EndRobustness(spec, make_semantics(semantics, temperature=temperature), end=end, normalize=normalize,
+                         check_finite=False)
+
+
+def _matrix(trace: Trace, spec) -> np.ndarray:
+    """The trace's samples ``(T, n)`` in the spec's signal order (0 for a signal the trace lacks, which
+    the spec does not read: checked before); a spec without signals checks any trace."""
+    out = np.zeros((trace.samples, len(spec.signals)))
+    for j, s in enumerate(spec.signals):
+        if s.name in trace.names:
+            out[:, j] = trace.column(s.name)
+    return out
+
+
+def _stamps(trace: Trace, dt: float | None) -> Callable[[int], float | None]:
+    """A step's time (s) from the trace's start: its stamp, and after the last sample the last
+    stamp plus whole sampling periods (when there is one)."""
+    if trace.time is None:
+        return lambda step: None
+    start, count = float(trace.time[0]), trace.samples
+    if dt is None:
+        try:
+            dt = trace.period()
+        except ValueError:
+            dt = None
+
+    def at(step: int) -> float | None:
+        if step < count:
+            return float(trace.time[step]) - start
+        return None if dt is None else float(trace.time[-1]) - start + (step - count + 1) * dt
+
+    return at
+
+
+def verdict_text(verdict: Verdict, final: bool = False) -> str:
+    """``t: [lower, upper] verdict`` and, in stream mode, the robustness values completed; the line at
+    the end of input says so."""
     text = f"{verdict.t}: [{verdict.lower:.6g}, {verdict.upper:.6g}] {verdict.verdict}"
     if verdict.values:
         text += "  " + " ".join(f"rho({k})={v:.6g}" for k, v in verdict.values)
-    return text
+    return text + (" (end of input)" if final else "")
 
 
-def verdict_json(verdict: Verdict, stream: bool) -> dict[str, Any]:
-    """One JSON line of ``stlc monitor --json``."""
-    return {"t": verdict.t, "lower": json_number(verdict.lower), "upper": json_number(verdict.upper),
-            "verdict": verdict.verdict, "decided_at": verdict.decided_at,
+def _bound(value: float) -> float | None:
+    """A bound as JSON: a number, or null for an infinite one (a lower null is -inf, an upper null +inf)."""
+    return value if math.isfinite(value) else None
+
+
+def verdict_json(verdict: Verdict, stream: bool, final: bool = False, time: float | None = None) -> dict[str, Any]:
+    """One JSON line of ``stlc monitor --json``: the step and its time (s, from the first sample; null
+    without a time column), the bounds (null where infinite), the verdict; ``final`` on the line at
+    the end of input."""
+    return {"step": verdict.t, "time": time, "lower": _bound(verdict.lower), "upper": _bound(verdict.upper),
+            "verdict": verdict.verdict, "decided_at": verdict.decided_at, "final": final,
             **({"values": [[k, json_number(v)] for k, v in verdict.values]} if stream else {})}
+
+
+@dataclass(frozen=True)
+class MonitorLine:
+    """What ``monitor_csv`` yields: the verdict after a sample, or (``final``) at the end of input."""
+
+    verdict: Verdict
+    time: float | None  # the sample's time (s) from the first one, when the input has a time column
+    final: bool = False
 
 
 def monitor_csv(spec, lines: Iterable[str], source: str, *, semantics: str = "standard", mode: str = "prefix",
                 normalize: bool = False, temperature: float = 10.0, dt: float | None = None,
-                warn: Warn = lambda note: None) -> Iterator[Verdict]:
-    """One ``Verdict`` per CSV row of ``lines`` (header first) for ``spec`` (a checked Spec).
+                end: str = "interval", warn: Warn = lambda note: None) -> Iterator[MonitorLine]:
+    """One ``MonitorLine`` per CSV row of ``lines`` (header first) for ``spec`` (a checked Spec), then
+    the final one at the end of input: ``stlc check``'s answer on the same rows under ``end``.
 
-    Raises ``StlTraceFileError`` at the line of a bad row, and when the stream ends before the
-    verdict is decided.
+    A spec with intervals in seconds takes its sampling period from ``dt`` or, without it, from the
+    input's time column (its first step). Raises ``StlTraceFileError`` at the line of a bad row.
     """
-    mon = _built(lambda: monitor(spec, semantics, mode, normalize=normalize, temperature=temperature, dt=dt), spec,
-                 warn)
     rows = CsvRows(lines, source)
     columns = rows.header()
     used = set(signals_used(spec.formula))
@@ -315,26 +504,65 @@ def monitor_csv(spec, lines: Iterable[str], source: str, *, semantics: str = "st
     for extra in (c for c in columns if c not in signals and c not in TIME_COLUMNS):
         warn(f"{source}: ignoring column '{extra}', which is not a signal")
     index = [columns.index(s) if s in columns else -1 for s in signals]
-    verdict = None
-    clock = next((columns.index(c) for c in columns if c in TIME_COLUMNS), None) if dt is not None else None
-    previous = None
-    for line, values in rows:
-        if clock is not None:  # intervals in seconds were turned into steps of dt: the stream must keep to it
-            now = float(values[clock])
-            if previous is not None and abs(now - previous - dt) > 1e-6 * dt:
+    clock = next((columns.index(c) for c in columns if c in TIME_COLUMNS), None)
+    timed = has_durations(spec.formula)
+    pending = iter(rows)
+    ahead: list[tuple[int, np.ndarray]] = []
+    if timed and dt is None:  # the sampling period from the time column's first step
+        if clock is None:
+            raise trace_error(f"spec '{spec.name}' has intervals in seconds: give the sampling period (--dt SECONDS) "
+                              "or a time column (t or time, in seconds)", source, rows.header_line)
+        ahead = [row for _, row in zip(range(2), pending)]
+        if len(ahead) < 2:
+            raise trace_error(f"spec '{spec.name}' has intervals in seconds, and the input has {len(ahead)} row(s): "
+                              "its sampling period needs two (or --dt SECONDS)", source, rows.header_line)
+        dt = float(ahead[1][1][clock] - ahead[0][1][clock]) * TIME_COLUMNS[columns[clock]]
+        if not dt > 0:
+            raise trace_error(f"column '{columns[clock]}' does not increase here ({dt:g} s): no sampling period",
+                              source, ahead[1][0])
+    mon = _built(lambda: monitor(spec, semantics, mode, normalize=normalize, temperature=temperature, dt=dt,
+                                 **({"end": end} if mode == "prefix" else {})), spec, warn,
+                 "--end" if mode == "prefix" else None)
+    first_rows: list[list[float]] = []  # stream mode: the rows a trace shorter than the horizon ends with
+    verdict, start, previous, now = None, None, None, None
+    for line, values in (*ahead, *pending):
+        if clock is not None:
+            now = float(values[clock]) * TIME_COLUMNS[columns[clock]]
+            start = now if start is None else start
+            # intervals in seconds were turned into steps of dt: the stream must keep to it
+            if timed and previous is not None and not _steady(now - previous, dt, now):
                 raise trace_error(f"column '{columns[clock]}' steps by {now - previous:.9g} s here, not the "
-                                  f"sampling period --dt {dt:g} s that the spec's intervals in seconds were "
-                                  "turned into steps with", source, line)
+                                  f"sampling period {dt:g} s that the spec's intervals in seconds were turned into "
+                                  "steps with (resample the input onto a uniform grid, or check the file with stlc "
+                                  "check --rate HZ)", source, line)
             previous = now
         sample = [values[j] if j >= 0 else 0.0 for j in index]  # 0.0: a signal the spec does not read
+        if mode == "stream" and len(first_rows) <= mon.horizon:
+            first_rows.append(sample)
         with _located(source, line):  # about this sample (an undefined predicate): at its row
             verdict = mon.update(sample)
-        yield verdict
-    if getattr(mon, "unbounded", False) and verdict is not None and verdict.t >= mon.horizon:
-        # The spec reads to the end of the trace: the end of the input decides, as stlc check would.
-        verdict = mon.finish()
-        yield verdict
-    if verdict is None or verdict.verdict == "undecided":
-        seen = 0 if verdict is None else verdict.t + 1
-        raise trace_error(f"the input ended after {seen} samples with the verdict undecided; spec '{spec.name}' "
-                          f"(horizon {mon.horizon}) decides by {mon.horizon + 1} samples", source, 0)
+        yield MonitorLine(verdict, None if now is None else now - start)
+    if verdict is None:
+        raise trace_error(f"the input ended before its first sample; spec '{spec.name}' needs one", source, 0)
+    time = None if now is None else now - start
+    if mode == "prefix":
+        with _located(source, 0):
+            yield MonitorLine(mon.finish(), time, True)
+        return
+    if verdict.decided_at is None:  # rho(0) is not out: the rows bounded as stlc check bounds them
+        if end == "strict":
+            raise trace_error(f"the input ended after {verdict.t + 1} samples with rho(0) not yet known; spec "
+                              f"'{spec.name}' (horizon {mon.horizon}) needs {mon.horizon + 1} (--end strict)", source, 0)
+        ends = _built(lambda: end_robustness(resolve_durations(spec, dt) if timed else spec, semantics, end=end,
+                                             normalize=normalize, temperature=temperature), spec, warn, "--end")
+        import torch
+
+        lower, upper = (float(v) for v in ends.at(torch.tensor(first_rows, dtype=torch.float64), 0))
+        verdict = Verdict(verdict.t, lower, upper, verdict_of(lower, upper), verdict.t)
+    yield MonitorLine(verdict._replace(values=()), time, True)
+
+
+def _steady(step: float, dt: float, now: float) -> bool:
+    """Whether a time column's step is the sampling period: within 1e-6 of it, relatively, or within
+    the rounding of time stamps of this magnitude (wall-clock seconds keep about 7 digits after the point)."""
+    return abs(step - dt) <= 1e-6 * dt + 8 * np.spacing(abs(now))

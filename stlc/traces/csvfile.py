@@ -24,8 +24,10 @@ from .trace import Trace
 
 __all__ = ["TIME_COLUMNS", "CsvRows", "read_csv", "parse_csv", "open_lines"]
 
-#: Column names read as the time stamp rather than as a signal.
-TIME_COLUMNS = ("t", "time")
+#: Column names read as the time stamp rather than as a signal, and the seconds one unit of each is:
+#: ``t``/``time`` are seconds, ``t_ms``/``time_ms`` milliseconds, ``_us`` microseconds, ``_ns`` nanoseconds.
+TIME_COLUMNS: dict[str, float] = {f"{name}{suffix}": unit for name in ("t", "time") for suffix, unit in (
+    ("", 1.0), ("_s", 1.0), ("_ms", 1e-3), ("_us", 1e-6), ("_ns", 1e-9))}
 
 
 def csv_error(message: str, source: str, line: int = 1, column: int = 1, text: str = "") -> StlTraceFileError:
@@ -178,18 +180,20 @@ def parse_csv(text: str, source: str = "<csv>") -> Trace:
     values = np.stack([v for _, v in numbered])
     time_cols = [i for i, h in enumerate(header) if h in TIME_COLUMNS]
     if len(time_cols) > 1:
-        raise csv_error("the header has both 't' and 'time'; keep one time column", source, rows.header_line,
-                        time_cols[1] + 1)
+        raise csv_error(f"the header has two time columns ('{header[time_cols[0]]}' and '{header[time_cols[1]]}'); "
+                        "keep one", source, rows.header_line, time_cols[1] + 1)
     notes: list[str] = []
     time = None
     if time_cols:
         j = time_cols[0]
-        time = values[:, j].copy()
+        unit = TIME_COLUMNS[header[j]]
+        time = values[:, j] * unit if unit != 1.0 else values[:, j].copy()
         steps = np.diff(time)
         if len(steps) and not (steps > 0).all():
             k = int(np.argmax(steps <= 0)) + 1
             line = numbered[k][0]
-            raise csv_error(f"column '{header[j]}' must increase strictly, but {time[k]:g} follows {time[k - 1]:g}",
+            raise csv_error(f"column '{header[j]}' must increase strictly, but {values[k, j]:g} follows "
+                            f"{values[k - 1, j]:g}",
                             source, line, j + 1, text.splitlines()[line - 1])
         if len(steps) > 1 and (steps.max() - steps.min()) > 1e-6 * max(1.0, abs(steps.mean())):
             notes.append(f"{source}: the time column is not uniformly spaced; samples are read as consecutive steps")

@@ -454,9 +454,10 @@ def _episode_traces(rec: Recording, topic: str | None, episode: int | None, want
                 raise _file_error(rec, f"{where}: {', '.join(bad)}; only finite numbers can be checked")
             rows.append(row)
         values = np.asarray(rows, dtype=np.float64)
-        time = np.asarray([it[0] for it in items], dtype=np.float64) / 1e9
+        stamps = np.asarray([it[0] for it in items], dtype=np.int64)
+        time = (stamps - stamps[0]).astype(np.float64) / 1e9  # from the start, exact (``topics._align``)
         label = None if eid is None else f"episode {eid}"
-        traces.append(Trace(source, names, values, time, label, tuple(warnings)))
+        traces.append(Trace(source, names, values, time, label, tuple(warnings), start_ns=int(stamps[0])))
         warnings = []
     if not traces:
         raise _file_error(rec, "no finished episode to read")

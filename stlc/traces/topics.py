@@ -400,4 +400,7 @@ def _align(source: str, series: dict, signals: tuple[str, ...], rate: float | No
     for j, name in enumerate(signals):
         _, _, times, _, vals = series[name]
         values[:, j] = vals[np.searchsorted(times, timeline, side="right") - 1]
-    return Trace(source, tuple(signals), values, timeline.astype(np.float64) / 1e9, None, tuple(warnings))
+    # seconds from the trace's start, from integer nanoseconds: exact steps whatever the epoch (absolute
+    # float seconds near 1.7e9 s keep only ~2.4e-7 s)
+    return Trace(source, tuple(signals), values, (timeline - timeline[0]).astype(np.float64) / 1e9, None,
+                 tuple(warnings), start_ns=int(timeline[0]))

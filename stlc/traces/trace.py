@@ -14,7 +14,9 @@ RESAMPLED_LIMIT = 50_000_000
 
 @dataclass(frozen=True)
 class Trace:
-    """Samples of named signals: ``values[k, j]`` is signal ``names[j]`` at step ``k``."""
+    """Samples of named signals: ``values[k, j]`` is signal ``names[j]`` at step ``k``; ``time[k]`` its
+    time stamp in seconds (an MCAP trace's from its start, made from integer nanoseconds, the start's
+    log time in ``start_ns``; a CSV trace's as its time column says)."""
 
     source: str
     names: tuple[str, ...]
@@ -22,6 +24,7 @@ class Trace:
     time: np.ndarray | None = None
     label: str | None = None
     warnings: tuple[str, ...] = field(default=())
+    start_ns: int | None = None
 
     @property
     def samples(self) -> int:
@@ -39,7 +42,10 @@ class Trace:
         if steps.size == 0:
             raise ValueError("the trace has one sample: no sampling period")
         mean = float(self.time[-1] - self.time[0]) / steps.size
-        off = np.flatnonzero(np.abs(steps - mean) > 1e-6 * abs(mean))
+        # within 1e-6 of the mean, or of what stamps of this magnitude can say (wall-clock seconds in a
+        # CSV column: about 2.4e-7 s near 1.7e9 s)
+        rounding = 8 * float(np.spacing(np.max(np.abs(self.time[[0, -1]]))))
+        off = np.flatnonzero(np.abs(steps - mean) > 1e-6 * abs(mean) + rounding)
         if not mean > 0 or off.size:
             k = int(off[0]) if off.size else 0
             raise ValueError(f"its time stamps are not uniformly spaced (the step after sample {k} is "
@@ -61,7 +67,7 @@ class Trace:
         grid = start + np.arange(count) / rate
         index = np.searchsorted(self.time, grid + 1e-9 * max(1.0, abs(end)), side="right") - 1
         notes = tuple(w for w in self.warnings if "not uniformly spaced" not in w)  # no longer true
-        return Trace(self.source, self.names, self.values[index], grid, self.label, notes)
+        return Trace(self.source, self.names, self.values[index], grid, self.label, notes, self.start_ns)
 
     def mapping(self, names: tuple[str, ...] | None = None) -> dict[str, np.ndarray]:
         """``name -> (samples,)`` for ``names`` (default: all columns)."""

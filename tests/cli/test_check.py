@@ -8,7 +8,7 @@ from pathlib import Path
 import pytest
 from click.testing import CliRunner
 
-from stlc.cli import EXIT_INPUT, EXIT_OK, EXIT_VIOLATED, main
+from stlc.cli import EXIT_INCONCLUSIVE, EXIT_INPUT, EXIT_OK, EXIT_VIOLATED, main
 from tests.support import run
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -50,9 +50,16 @@ def test_violated_exits_1_and_at_moves_the_evaluation(spec: str, tmp_path: Path)
     assert r.exit_code == EXIT_VIOLATED and "s: violated, robustness -1 at step 0" in r.output
     r = run("check", spec, trace, "--at", "2", "--json")
     assert json.loads(r.output)["robustness"] == -1.0
-    r = run("check", spec, trace, "--at", "3")
+    # at step 3 the windows run past the last sample: bounded over x, y in [-5, 5] (always[0, 2] x > 0
+    # reads 1, 1 and an unknown x: [-5, 1]; eventually[0, 2] y > 1 reads 0, 0 and an unknown y: [-1, 4])
+    r = run("check", spec, trace, "--at", "3", "--json")
+    data = json.loads(r.output)
+    assert r.exit_code == EXIT_INCONCLUSIVE and data["verdict"] == "inconclusive"
+    assert (data["lower"], data["upper"], data["robustness"], data["exact"]) == (-5.0, 1.0, None, False)
+    r = run("check", spec, trace, "--at", "3", "--end", "strict")
     assert r.exit_code == EXIT_INPUT
     assert "robustness at step 3 needs at least 6 samples; the trace has 5" in r.output
+    assert run("check", spec, trace, "--at", "5").exit_code == EXIT_INPUT  # not a step of the trace
 
 
 def test_semantics_options_reach_the_cli(spec: str, tmp_path: Path) -> None:
@@ -104,9 +111,25 @@ def test_missing_signals_are_listed(spec: str, tmp_path: Path) -> None:
 
 
 def test_too_few_samples_says_how_many_are_needed(spec: str, tmp_path: Path) -> None:
-    r = run("check", spec, write(tmp_path, "x,y\n1,2\n"))
+    r = run("check", spec, write(tmp_path, "x,y\n1,2\n"), "--end", "strict")
     assert r.exit_code == EXIT_INPUT
     assert "has horizon 2, so its robustness needs at least 3 samples; the trace has 1" in r.output
+
+
+def test_a_trace_shorter_than_the_horizon_is_answered_under_the_end_policy(spec: str, tmp_path: Path) -> None:
+    # x = 1, y = 2 and then unknown samples in [-5, 5]: always[0, 2] x > 0 in [-5, 1], eventually[0, 2] y > 1 in [1, 4]
+    r = run("check", spec, write(tmp_path, "x,y\n1,2\n"))
+    assert r.exit_code == EXIT_INCONCLUSIVE
+    assert "s: inconclusive, robustness in [-5, 1] at step 0" in r.output
+    assert "always[0, 2] at step 0 reads to step 2; the trace ends at step 0" in r.output
+    # a violation the continuation cannot mend is a violation: x = -1 now
+    r = run("check", spec, write(tmp_path, "x,y\n-1,2\n"), "--json")
+    data = json.loads(r.output)
+    assert r.exit_code == EXIT_VIOLATED and (data["verdict"], data["lower"], data["upper"]) == ("violated", -5.0, -1.0)
+    assert data["explanation"]["step"] == 0 and data["explanation"]["predicate"] == "x > 0"
+    # rtamt's convention: the windows cut at the last sample
+    r = run("check", spec, write(tmp_path, "x,y\n1,2\n"), "--end", "truncate", "--json")
+    assert r.exit_code == EXIT_OK and json.loads(r.output)["robustness"] == 1.0
 
 
 def test_unknown_trace_format_and_missing_file(spec: str, tmp_path: Path) -> None:

@@ -1,4 +1,4 @@
-"""Mutation fuzzing of the commands: hostile specs and CSV traces end in exit 0, 1 or 2, never in
+"""Mutation fuzzing of the commands: hostile specs and CSV traces end in exit 0, 1, 2 or 4 (inconclusive), never in
 exit 3 (a bug) or a traceback. MCAP corruption is fuzzed in tests/traces/test_mcap.py; the long
 run, with its figures, is ``benchmarks/fuzz.py``."""
 
@@ -12,7 +12,7 @@ from click.testing import CliRunner
 from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 
-from stlc.cli import EXIT_INPUT, EXIT_OK, EXIT_VIOLATED, main
+from stlc.cli import EXIT_INCONCLUSIVE, EXIT_INPUT, EXIT_OK, EXIT_VIOLATED, main
 from tests.support import CS1, ROOT, SPECS
 from tests.support.mutations import mutate_bytes, mutate_text
 
@@ -23,7 +23,7 @@ SETTINGS = settings(max_examples=120, suppress_health_check=[HealthCheck.functio
 
 def _invoke(*args: str) -> int:
     result = CliRunner().invoke(main, list(args))
-    assert result.exit_code in (EXIT_OK, EXIT_VIOLATED, EXIT_INPUT), (args, result.output)
+    assert result.exit_code in (EXIT_OK, EXIT_VIOLATED, EXIT_INPUT, EXIT_INCONCLUSIVE), (args, result.output)
     assert "Traceback" not in result.output and "internal error" not in result.output, result.output
     return result.exit_code
 

@@ -220,3 +220,82 @@ def rho_bounds(node: ast.Node, predicate: Callable[[ast.Predicate, int], tuple[f
                  for s in range(max(t - hi, 0), t - node.interval.lo + 1)]
         return disj(terms)
     raise TypeError(type(node).__name__)
+
+
+def rho_end(node: ast.Node, predicate: Callable[[ast.Predicate, int], tuple[float, float]], t: int, known: int,
+            end: str = "interval", far: int | None = None) -> tuple[float, float]:
+    """The standard robustness of ``node`` at ``t`` on a trace whose last real sample is ``known - 1``,
+    under an end policy (``stlc.compile.ends``), from the definitions, one time point at a time.
+    ``predicate(p, u)`` bounds the predicate at sample ``u`` (a real sample: its value twice).
+
+    ``interval``: bounded windows read on past the last sample; an unbounded future operator at t
+    reads to the last sample when its window starts by then, else a long continuation, up to sample
+    ``far`` (default ``known + 40``: after the last sample the values repeat, so any longer one gives
+    the same). ``truncate``: every window cut at the last sample, an empty one its operator's
+    identity."""
+    far = known + 40 if far is None else far
+    r = lambda n, u: rho_end(n, predicate, u, known, end, far)  # noqa: E731
+    inf = math.inf
+    last = known - 1
+
+    def conj(pairs):
+        return (min(p[0] for p in pairs), min(p[1] for p in pairs)) if pairs else (inf, inf)
+
+    def disj(pairs):
+        return (max(p[0] for p in pairs), max(p[1] for p in pairs)) if pairs else (-inf, -inf)
+
+    def neg(pair):
+        return -pair[1], -pair[0]
+
+    def reach(lo: int, hi: int | None) -> int:
+        """The last step a future window at t reads."""
+        if end == "truncate":
+            return last if hi is None else min(t + hi, last)
+        if hi is None:
+            return last if t + lo <= last else far
+        return t + hi
+
+    if isinstance(node, ast.Ref):
+        return r(node.body, t)
+    if isinstance(node, ast.BoolConst):
+        v = inf if node.value else -inf
+        return v, v
+    if isinstance(node, ast.Predicate):
+        assert end == "interval" or t < known, "truncate never reads after the last sample"
+        return predicate(node, t)
+    if isinstance(node, ast.Not):
+        return neg(r(node.operand, t))
+    if isinstance(node, ast.And):
+        return conj([r(o, t) for o in node.operands])
+    if isinstance(node, ast.Or):
+        return disj([r(o, t) for o in node.operands])
+    if isinstance(node, ast.Implies):
+        return disj([neg(r(node.left, t)), r(node.right, t)])
+    if isinstance(node, ast.Iff):
+        a, b = r(node.left, t), r(node.right, t)
+        return conj([disj([neg(a), b]), disj([neg(b), a])])
+    if isinstance(node, (ast.Always, ast.Eventually)):
+        lo = node.interval.lo
+        pairs = [r(node.operand, u) for u in range(t + lo, reach(lo, node.interval.hi) + 1)]
+        return conj(pairs) if isinstance(node, ast.Always) else disj(pairs)
+    if isinstance(node, (ast.Historically, ast.Once)):
+        hi = t if node.interval.hi is None else node.interval.hi
+        pairs = [r(node.operand, t - k) for k in range(node.interval.lo, min(hi, t) + 1)]
+        return conj(pairs) if isinstance(node, ast.Historically) else disj(pairs)
+    if isinstance(node, ast.Next):
+        if end == "truncate" and t + 1 > last:
+            return inf, inf
+        return r(node.operand, t + 1)
+    if isinstance(node, ast.Prev):
+        return (inf, inf) if t == 0 else r(node.operand, t - 1)
+    if isinstance(node, ast.Until):
+        lo = node.interval.lo
+        terms = [conj([r(node.right, s)] + [r(node.left, u) for u in range(t, s)])
+                 for s in range(t + lo, reach(lo, node.interval.hi) + 1)]
+        return disj(terms)
+    if isinstance(node, ast.Since):
+        hi = t if node.interval.hi is None else node.interval.hi
+        terms = [conj([r(node.right, s)] + [r(node.left, u) for u in range(s + 1, t + 1)])
+                 for s in range(max(t - hi, 0), t - node.interval.lo + 1)]
+        return disj(terms)
+    raise TypeError(type(node).__name__)

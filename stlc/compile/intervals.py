@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import torch
 
-from ..compile.module import Robustness
+from .module import Robustness
 from ..parse import ast
 
 __all__ = ["IntervalRobustness"]

@@ -1,0 +1,69 @@
+"""The monitor agrees with ``stlc check``: its answer at the end of input is check's answer on the same
+rows under the same end policy, and every interval it gave before contains it (``interval``)."""
+
+from __future__ import annotations
+
+import math
+import os
+import tempfile
+import warnings
+from pathlib import Path
+
+import numpy as np
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from stlc.compile import StlWarning
+from stlc.monitor import monitor
+from stlc.monitor.files import CheckJob, check_file
+from stlc.parse import loads
+from stlc.parse.analysis import unbounded_future
+from tests.support.strategies import HEADER, formulas, unbounded_formulas
+
+#: The property's examples per run: a few hundred in the suite; ``STLC_PROPERTY_EXAMPLES=10000`` for the full run.
+EXAMPLES = int(os.environ.get("STLC_PROPERTY_EXAMPLES", "200"))
+
+
+def _check(text: str, trace: np.ndarray, semantics: str, end: str) -> tuple[float, float, str]:
+    with tempfile.TemporaryDirectory() as d:
+        spec, csv = Path(d) / "s.stl", Path(d) / "t.csv"
+        spec.write_text(text)
+        csv.write_text("x,y,z\n" + "".join(",".join(repr(float(v)) for v in row) + "\n" for row in trace))
+        r = check_file(CheckJob(str(spec), str(csv), semantics=semantics, end=end)).results[0]
+    return r.lower, r.upper, r.verdict
+
+
+def _same(a: float, b: float) -> bool:
+    return a == b or (math.isnan(a) and math.isnan(b))
+
+
+@settings(max_examples=EXAMPLES, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(st.one_of(formulas, unbounded_formulas), st.sampled_from(["standard", "standard", "agm", "smooth"]),
+       st.sampled_from(["interval", "interval", "truncate", "strict"]), st.integers(1, 10), st.integers(0, 2**32 - 1))
+def test_the_monitors_last_answer_is_checks_and_its_intervals_contain_it(formula: str, semantics: str, end: str,
+                                                                        length: int, seed: int) -> None:
+    text = HEADER + f"spec s = {formula}\n"
+    spec = loads(text).spec()
+    if semantics != "standard" and (unbounded_future(spec.formula) or end == "truncate"):
+        return  # a prefix monitor bounds unbounded operators under max/min only; truncate is rtamt's (standard)
+    trace = np.random.default_rng(seed).uniform(-1, 1, size=(length, 3))
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", StlWarning)
+        mon = monitor(spec, semantics, end=end)
+        seen = [mon.update(row.tolist()) for row in trace]
+        try:
+            final = mon.finish()
+        except Exception as error:  # strict on a short trace: check refuses it too
+            assert end == "strict"
+            try:
+                _check(text, trace, semantics, end)
+            except Exception as refused:
+                assert "needs" in str(refused) or "reads at least" in str(refused), refused
+                return
+            raise AssertionError(f"the monitor refused what check answered: {error}")
+        lower, upper, verdict = _check(text, trace, semantics, end)
+    assert _same(final.lower, lower) and _same(final.upper, upper), (formula, semantics, end, final, lower, upper)
+    assert final.verdict == verdict
+    if end == "interval":
+        for v in seen:
+            assert v.lower <= final.lower + 1e-12 and final.upper <= v.upper + 1e-12, (formula, v, final)
