@@ -132,10 +132,11 @@ def monitor_command(spec_file: str, input_file: str, spec: str | None, semantics
 @click.option("--time", "time_source", type=click.Choice(TIME_SOURCES), default=None, help="With --check: as stlc check.")
 @click.option("--rate", type=click.FloatRange(min=0, min_open=True), default=None, metavar="HZ",
               help="With --check: as stlc check.")
+@_end_option
 @click.option("--force", is_flag=True, help="Overwrite an existing figure.")
 def plot_command(recording: str, output: str, episodes: tuple[int, ...], spec_file: str | None, spec: str | None,
                  semantics: str, temperature: float, normalize: bool, topic: str | None, bindings: tuple[str, ...],
-                 time_source: str | None, rate: float | None, force: bool) -> None:
+                 time_source: str | None, rate: float | None, end: str, force: bool) -> None:
     """Draw a recording. An stlc recording: its episodes' paths with regions and obstacles, and
     the monitor interval (or the final robustness) over time. With --check SPEC.stl, any
     recording or CSV trace: the signals the spec reads over time, its robustness signal under
@@ -152,7 +153,7 @@ def plot_command(recording: str, output: str, episodes: tuple[int, ...], spec_fi
     if len(episodes) > 1:
         raise click.UsageError("with --check, give at most one --episode")
     job = CheckJob(spec_file, recording, spec, semantics, temperature, normalize, 0, topic,
-                   episodes[0] if episodes else None, bindings, time_source, rate)
+                   episodes[0] if episodes else None, bindings, time_source, rate, end)
     report, checked = check_signals(job, warn=_warn)
     drawn = plot_checked(report, checked, output, force=force)
     click.echo(f"wrote {output} ({drawn} trace{'s' if drawn != 1 else ''})", err=True)

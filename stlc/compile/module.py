@@ -336,7 +336,9 @@ class Robustness(torch.nn.Module):
         kernel = self.fused_kernel(x)
         if kernel is not None:
             with np.errstate(all="ignore"):  # as torch, 0/0 is NaN (reported by the caller), not a warning
-                return torch.from_numpy(run_segmented(kernel, x.detach().numpy(), self.horizon, self.past_depth))
+                # contiguous: a kernel that ends in a time reversal (since) returns a view with negative strides
+                return torch.from_numpy(np.ascontiguousarray(
+                    run_segmented(kernel, x.detach().numpy(), self.horizon, self.past_depth)))
         if x.device.type != "cpu":
             return self._evaluate_graph(x)
         with limited(threads_for(x.numel(), self.threads)):

@@ -26,7 +26,8 @@ from ..compile import make_semantics
 from ..compile.module import Robustness
 from ..errors import StlTraceError, input_error, trace_error
 from ..nesting import deep
-from ..parse.analysis import past_lag, unbounded_future
+from ..compile.module import future_operands
+from ..parse.analysis import past_lag, unbounded_future, unbounded_nodes
 from ..parse.timing import has_durations, resolve_durations
 from ..parse.check import Spec
 from ..parse.document import Document
@@ -204,7 +205,13 @@ class PrefixMonitor(_Monitor):
                               "keeps only what its windows need", spec.filename)
         #: One stream under max/min: the float monitor (prefix_float.py), None otherwise.
         self._float: FloatPrefix | None = None
-        if batch is None and sem.name == "standard" and dtype == torch.float64 and backend != "torch":
+        #: Whether the interval after each sample also holds the answer if the trace ended there: where
+        #: a past operator inside an unbounded future one reads known samples from steps after the last
+        #: one (``always (prev x > 0)``), continuing the trace can lower the value that ending it gives.
+        self._hull_end = end == "interval" and any(
+            past_lag(o) > 0 for n in unbounded_nodes(spec.formula) for o in future_operands(n))
+        if (batch is None and sem.name == "standard" and dtype == torch.float64 and backend != "torch"
+                and not self._hull_end):
             try:
                 self._float = FloatPrefix(spec.formula, self._interval.horizon, self._interval._bounds,
                                           self._interval.signal_index, self._interval.predicate_scale)
@@ -418,7 +425,10 @@ class PrefixMonitor(_Monitor):
             self._buffer.shape[0], -1)
         with torch.no_grad():
             bounds = self._interval.bounds(self._buffer[:, :need], self.t + 1).cpu().numpy()
-        self._check_defined(bounds[0], bounds[1])
+            self._check_defined(bounds[0], bounds[1])
+            if self._hull_end:  # and the answer if the trace ends here (finish())
+                now = self._ends.at(self._buffer[:, : self.t + 1], 0).cpu().numpy()
+                bounds = np.stack([np.minimum(bounds[0], now[0]), np.maximum(bounds[1], now[1])])
         self._record(bounds[0], bounds[1], False)
         return self._result(bounds[0], bounds[1])
 

@@ -9,6 +9,7 @@ report notes (ignored columns, uneven time stamps, AGM ranges) through a ``warn`
 
 from __future__ import annotations
 
+import itertools
 import math
 import warnings
 from collections.abc import Callable, Iterable, Iterator
@@ -525,7 +526,7 @@ def monitor_csv(spec, lines: Iterable[str], source: str, *, semantics: str = "st
                  "--end" if mode == "prefix" else None)
     first_rows: list[list[float]] = []  # stream mode: the rows a trace shorter than the horizon ends with
     verdict, start, previous, now = None, None, None, None
-    for line, values in (*ahead, *pending):
+    for line, values in itertools.chain(ahead, pending):  # lazily: a live stream is read as it comes
         if clock is not None:
             now = float(values[clock]) * TIME_COLUMNS[columns[clock]]
             start = now if start is None else start

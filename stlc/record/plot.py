@@ -210,8 +210,9 @@ def plot_checked(report: CheckReport, checked: list[CheckedTrace], output: str, 
     axes[-1].set_ylabel(f"robustness\n({report.semantics})")
     axes[-1].set_xlabel("time (s)" if seconds else "step")
     first = checked[0].result
-    verdict = "satisfied" if report.satisfied else "violated"
-    title = f"{report.spec}: {verdict}, robustness {first.robustness:.4g}" if len(checked) == 1 else (
+    value = (f"robustness {first.lower:.4g}" if first.lower == first.upper
+             else f"robustness in [{first.lower:.4g}, {first.upper:.4g}]")
+    title = f"{report.spec}: {first.verdict}, {value}" if len(checked) == 1 else (
         f"{report.spec}: {sum(c.result.satisfied for c in checked)} of {len(checked)} satisfied")
     if len(checked) == 1 and first.explanation is not None:
         title += f"; decided by {first.explanation.counted} (red)"

@@ -14,7 +14,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 import stlc
-from stlc.cli import EXIT_INPUT, EXIT_OK, EXIT_VIOLATED, main
+from stlc.cli import EXIT_INCONCLUSIVE, EXIT_INPUT, EXIT_OK, EXIT_VIOLATED, main
 from stlc.compile import StlTraceError
 from stlc.monitor import monitor
 from stlc.parse import horizon, loads
@@ -171,7 +171,7 @@ def test_cli_prints_a_line_per_sample_and_exits_with_the_verdict(spec_file: str)
     r = CliRunner().invoke(main, ["monitor", spec_file, "-"], input="x\n0.5\n0.2\n1.5\n0\n")
     assert r.exit_code == EXIT_OK
     assert r.output.splitlines() == ["0: [-0.5, 5] undecided", "1: [-0.5, 5] undecided", "2: [0.5, 5] satisfied",
-                                     "3: [0.5, 5] satisfied"]
+                                     "3: [0.5, 5] satisfied", "3: [0.5, 5] satisfied (end of input)"]
     r = CliRunner().invoke(main, ["monitor", spec_file, "-"], input="x\n0\n0\n0\n0\n0\n0\n")
     assert r.exit_code == EXIT_VIOLATED
 
@@ -181,9 +181,11 @@ def test_cli_json_lines_and_stream_mode(spec_file: str) -> None:
                            input="t,x\n0,0.5\n1,0.2\n2,0\n3,0\n4,0\n5,0.3\n6,2\n")
     lines = [json.loads(s) for s in r.stdout.splitlines()]
     assert r.exit_code == EXIT_VIOLATED
-    assert lines[0] == {"t": 0, "lower": "-inf", "upper": "inf", "verdict": "undecided", "decided_at": None,
-                        "values": []}
+    assert lines[0] == {"step": 0, "time": 0.0, "lower": None, "upper": None, "verdict": "undecided",
+                        "decided_at": None, "final": False, "values": []}
     assert lines[5]["values"] == [[0, -0.5]] and lines[6]["values"] == [[1, 1.0]]
+    assert len(lines) == 8 and lines[-1]["final"] and [v["final"] for v in lines[:-1]] == [False] * 7
+    assert (lines[-1]["step"], lines[-1]["time"], lines[-1]["verdict"], lines[-1]["lower"]) == (6, 6.0, "violated", -0.5)
 
 
 def test_cli_malformed_line_keeps_what_was_printed(spec_file: str) -> None:
@@ -193,10 +195,19 @@ def test_cli_malformed_line_keeps_what_was_printed(spec_file: str) -> None:
     assert "<stdin>:3:1: error: column 'x': 'abc' is not a number" in r.stderr
 
 
-def test_cli_input_that_ends_undecided_is_an_input_error(spec_file: str) -> None:
+def test_cli_input_that_ends_undecided_is_answered_as_check_answers(spec_file: str, tmp_path: Path) -> None:
     r = CliRunner().invoke(main, ["monitor", spec_file, "-"], input="x\n0.5\n")
-    assert r.exit_code == EXIT_INPUT
-    assert "ended after 1 samples with the verdict undecided" in r.stderr
+    assert r.exit_code == EXIT_INCONCLUSIVE
+    assert r.stdout.splitlines()[-1] == "0: [-0.5, 5] inconclusive (end of input)"
+    (tmp_path / "in.csv").write_text("x\n0.5\n")
+    check = json.loads(CliRunner().invoke(main, ["check", spec_file, str(tmp_path / "in.csv"), "--json"]).stdout)
+    assert (check["verdict"], check["lower"], check["upper"]) == ("inconclusive", -0.5, 5.0)
+    for mode in ("prefix", "stream"):
+        r = CliRunner().invoke(main, ["monitor", spec_file, "-", "--mode", mode, "--end", "strict"], input="x\n0.5\n")
+        assert r.exit_code == EXIT_INPUT and "needs 6" in r.stderr, (mode, r.stderr)
+    r = CliRunner().invoke(main, ["monitor", spec_file, "-", "--mode", "stream", "--json"], input="x\n0.5\n")
+    last = json.loads(r.stdout.splitlines()[-1])
+    assert r.exit_code == EXIT_INCONCLUSIVE and (last["lower"], last["upper"], last["final"]) == (-0.5, 5.0, True)
 
 
 def test_cli_header_must_carry_the_signals(spec_file: str, tmp_path: Path) -> None:
@@ -299,7 +310,7 @@ def test_cli_monitor_of_an_unbounded_spec_ends_with_the_offline_value(tmp_path: 
     r = CliRunner().invoke(main, ["monitor", str(path), "-"], input="x\n0.5\n0.2\n0.4\n")
     assert r.exit_code == EXIT_OK, r.output
     assert r.output.splitlines() == ["0: [-1, 0.5] undecided", "1: [-1, 0.2] undecided", "2: [-1, 0.2] undecided",
-                                     "2: [0.2, 0.2] satisfied"]
+                                     "2: [0.2, 0.2] satisfied (end of input)"]
     r = CliRunner().invoke(main, ["monitor", str(path), "-", "--mode", "stream"], input="x\n0.5\n")
     assert r.exit_code == EXIT_INPUT and "use prefix mode (--mode prefix)" in r.output
 
@@ -308,15 +319,21 @@ def test_cli_monitor_of_an_unbounded_spec_ends_with_the_offline_value(tmp_path: 
 def test_a_past_lag_under_an_unbounded_always_keeps_the_interval_open(backend: str) -> None:
     """``always (historically[1, 1] x > 0)`` after x = 0.5: the next sample reaches the value only
     one step later, so nothing is decided yet (the continuation 0.5, -1, -1 has robustness -1).
-    The unknown tail is horizon + 1 + the past lag long; it was horizon + 1, and said 'satisfied'."""
+    The unknown tail is horizon + 1 + the past lag long; it was horizon + 1, and said 'satisfied'.
+    The interval also holds the answer if the trace ended at each sample (``always`` reads to the
+    last sample): after 0.5 that is +inf (historically[1, 1] at step 0 reads before the trace), after
+    0.5, -1 it is 0.5 (x(1) is read only from step 2 on); so the violation is certain at step 2."""
     spec = loads("signal x in [-1, 1]\nspec s = always (historically[1, 1] x > 0)\n").spec()
     mon = monitor(spec, "standard", "prefix", backend=backend)
     v = mon.update([0.5])
-    assert (v.lower, v.upper, v.verdict) == (-1.0, 0.5, "undecided")
+    assert (v.lower, v.upper, v.verdict) == (-1.0, math.inf, "undecided")
     offline = stlc.compile(spec, "standard")(torch.tensor([[[0.5], [-1.0], [-1.0]]], dtype=torch.float64))
     assert v.lower <= float(offline) <= v.upper
-    v = mon.update([-1.0])  # x(1) = -1 is the value at t = 2: violated
-    assert (v.upper, v.verdict, v.decided_at) == (-1.0, "violated", 1)
+    v = mon.update([-1.0])
+    assert (v.lower, v.upper, v.verdict) == (-1.0, 0.5, "undecided")
+    v = mon.update([0.2])  # x(1) = -1 is the value at t = 2, now inside the trace: violated
+    assert (v.upper, v.verdict, v.decided_at) == (-1.0, "violated", 2)
+    assert mon.finish().upper == -1.0
 
 
 # past operators without an upper bound but with a lower one: `since[a, inf)`, `once[a, inf)`

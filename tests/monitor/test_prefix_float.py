@@ -149,7 +149,7 @@ def test_reset_and_finish_match_the_torch_monitor() -> None:
     trace = np.random.default_rng(5).uniform(-1, 1, size=(12, 3))
     fast, slow = _run_both(spec, trace)
     fast.reset(), slow.reset()
-    with pytest.raises(StlTraceError, match="the trace ended after 0 samples"):
+    with pytest.raises(StlTraceError, match="the trace ended before its first sample"):
         fast.finish()
     _run_both(spec, trace[::-1].copy())
 
