@@ -98,8 +98,8 @@ def test_check_and_monitor_turn_seconds_into_steps_of_the_trace(tmp_path: Path) 
     r = run("check", spec, uneven, "--spec", "s", "--rate", "10", "--json")  # held: 0.2 s takes the 0.1 s row
     assert r.exit_code == 0 and json.loads(r.stdout)["robustness"] == pytest.approx(0.2), r.output
     assert "not uniformly spaced" not in r.output
-    r = run("monitor", spec, trace, "--spec", "s")
-    assert r.exit_code == 2 and "needs the stream's sampling period" in r.output
+    r = run("monitor", spec, trace, "--spec", "s", "--json")  # the period from the t column's first step
+    assert r.exit_code == 0 and json.loads(r.stdout.splitlines()[-1])["lower"] == pytest.approx(0.2), r.output
     r = run("monitor", spec, trace, "--spec", "s", "--dt", "0.1", "--json")
     assert r.exit_code == 0 and json.loads(r.stdout.splitlines()[-1])["lower"] == pytest.approx(0.2)
     r = run("monitor", spec, uneven, "--spec", "s", "--dt", "0.1")

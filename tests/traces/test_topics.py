@@ -68,13 +68,15 @@ def test_an_ambiguous_field_is_an_error_that_lists_the_candidates(poses, tmp_pat
 def test_time_from_the_log_the_publisher_or_the_header(poses) -> None:
     path, x, _ = poses
     bindings = {"x": parse_binding("x=/robot/pose:pose.position.x")}
-    log = read_topics(path, ("x",), bindings).time
-    publish = read_topics(path, ("x",), bindings, time="publish").time
-    header = read_topics(path, ("x",), bindings, time="header").time
+    # seconds from the trace's start, from integer nanoseconds; the start's stamp in start_ns
+    traces = {source: read_topics(path, ("x",), bindings, **({"time": source} if source != "log" else {}))
+              for source in ("log", "publish", "header")}
+    log, publish, header = (traces[s].time for s in ("log", "publish", "header"))
+    assert [traces[s].start_ns for s in ("log", "publish", "header")] == [0, 1000, 7 * MS]
     k = np.arange(30)
     assert np.array_equal(log, k * 100 * MS / 1e9)
-    assert np.array_equal(publish, (k * 100 * MS + 1000) / 1e9)
-    assert np.array_equal(header, (k * 100 * MS + 7 * MS) / 1e9)
+    assert np.array_equal(publish, k * 100 * MS / 1e9)
+    assert np.array_equal(header, k * 100 * MS / 1e9)
 
 
 def test_protobuf_fields_arrays_and_timestamps(tmp_path: Path) -> None:
@@ -83,7 +85,7 @@ def test_protobuf_fields_arrays_and_timestamps(tmp_path: Path) -> None:
     trace = read_topics(path, ("x", "r"), {"r": parse_binding("r=/odom:ranges[1]")}, time="header")
     assert np.array_equal(trace.values[:, 0], 0.5 * np.arange(8))
     assert np.array_equal(trace.values[:, 1], 2.0 + np.arange(8))
-    assert np.array_equal(trace.time, (np.arange(8) * 50 * MS + 3 * MS) / 1e9)
+    assert np.array_equal(trace.time, np.arange(8) * 50 * MS / 1e9) and trace.start_ns == 3 * MS
     spec = _spec(tmp_path, "signal x, r\nspec p = eventually[0, 7] r - x > 6\n")
     r = run("check", spec, str(path), "--signal", "r=/odom:ranges[1]", "--json")
     assert r.exit_code == EXIT_VIOLATED and json.loads(r.stdout)["robustness"] == pytest.approx(-0.5)
@@ -122,12 +124,12 @@ def test_two_topics_at_different_rates_are_aligned_by_zero_order_hold(tmp_path: 
                         "/b": [(150 * MS, {"y": 10.0}), (350 * MS, {"y": 20.0})]})
     # The trace starts at 150 ms, when y has its first value; then at every stamp of either topic.
     trace = read_topics(path, ("x", "y"))
-    assert np.array_equal(trace.time * 1e3, [150, 200, 300, 350, 400])
+    assert np.array_equal(trace.time * 1e3, [0, 50, 150, 200, 250]) and trace.start_ns == 150 * MS  # from the start
     assert np.array_equal(trace.values, [[2, 10], [3, 10], [4, 10], [4, 20], [5, 20]])
     with pytest.raises(StlError, match=r"--rate 1e\+09 over the 0.25 s the signals span gives 250,000,001 samples"):
         read_topics(path, ("x", "y"), rate=1e9)
     grid = read_topics(path, ("x", "y"), rate=10.0)  # every 100 ms from 150 ms to the last stamp
-    assert np.array_equal(grid.time * 1e3, [150, 250, 350])
+    assert np.array_equal(grid.time * 1e3, [0, 100, 200])  # from the start, 150 ms
     assert np.array_equal(grid.values, [[2, 10], [3, 10], [4, 20]])
     assert any("starts at log time 0.15 s" in w and "'y' from /b" in w for w in trace.warnings)
     spec = _spec(tmp_path, "signal x, y\nspec p = always[0, 4] y - x > 5\n")
