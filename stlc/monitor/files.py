@@ -330,10 +330,16 @@ def _check(job: CheckJob, warn: Warn, signals: bool = False) -> tuple[CheckRepor
             try:
                 dt = trace.period()
             except ValueError as exc:
-                raise input_error(f"spec '{chosen.name}' has intervals in seconds, but {exc}", where) from None
+                if trace.time is None or trace.samples < 2 or job.semantics != "standard":
+                    raise input_error(f"spec '{chosen.name}' has intervals in seconds, but {exc}", where) from None
+                dt = STAMPED  # irregular stamps: the windows read them as they are (``stlc.compile.stamps``)
         if (dt, end) not in compiled:
-            spec = resolve_durations(chosen, dt) if dt is not None else chosen
-            if end == "strict":
+            # on irregular stamps the spec in nanosecond steps serves for its predicates (the windows keep
+            # their bounds in seconds, which StampedRobustness reads)
+            spec = resolve_durations(chosen, 1e-9 if dt is STAMPED else dt) if dt is not None else chosen
+            if dt is STAMPED:
+                build = lambda: _stamped(spec, job, end)  # noqa: E731
+            elif end == "strict":
                 build = lambda: compile_spec(spec, job.semantics, normalize=job.normalize,  # noqa: E731
                                              temperature=job.temperature)
             else:
@@ -357,6 +363,11 @@ def _check(job: CheckJob, warn: Warn, signals: bool = False) -> tuple[CheckRepor
                               f"(steps 0 to {trace.samples - 1})", where)
         robustness, dt = robustness_for(trace, where, "strict")
         x = _matrix(trace, chosen)
+        if dt is STAMPED:
+            results.append(_stamped_result(robustness_for(trace, where, job.end)[0], trace, x, job, chosen, where))
+            if signals:
+                checked.append(CheckedTrace(trace, np.empty(0), results[-1], tuple(n for n in doc.signals if n in used)))
+            continue
         needed = job.at + robustness.horizon + 1
         whole = not robustness.unbounded and trace.samples >= needed  # every window fits: one exact number
         if job.end == "strict" and trace.samples < needed:
@@ -391,10 +402,11 @@ def _check(job: CheckJob, warn: Warn, signals: bool = False) -> tuple[CheckRepor
             series = plain.signal(x).detach().cpu().numpy().reshape(-1) if trace.samples > plain.horizon \
                 else np.empty(0)
             checked.append(CheckedTrace(trace, series, results[-1], tuple(n for n in doc.signals if n in used)))
-    plain = [r for (_, end), r in compiled.items() if end == "strict"]
-    bounded = not any(r.unbounded for r in plain)
-    report = CheckReport(job, chosen.name, doc.filename, traces[0].source, plain[0].semantics.describe(),
-                         max(r.horizon for r in plain) if bounded else None, tuple(results))
+    plain = [r for (dt, end), r in compiled.items() if end == "strict" and dt is not STAMPED]
+    bounded = not any(r.unbounded for (_, end), r in compiled.items() if end == "strict")
+    semantics = next(iter(compiled.values())).semantics.describe()
+    report = CheckReport(job, chosen.name, doc.filename, traces[0].source, semantics,
+                         max((r.horizon for r in plain), default=None) if bounded else None, tuple(results))
     return report, checked
 
 
@@ -411,6 +423,29 @@ def _warn_time_unit(traces: list[Trace], spec, warn: Warn) -> None:
             warn(f"{trace.source}: its time stamps step by {step:g} s, more than the longest interval bound of spec "
                  f"'{spec.name}' ({longest:g} s), so every window in seconds holds at most one sample; is the time "
                  "column in seconds? (a CSV column named t_ms, t_us or t_ns is read in those units)")
+
+
+#: The sampling period of a trace whose stamps are not uniform: none (its windows read the stamps).
+STAMPED = "stamps"
+
+
+def _stamped(spec, job: CheckJob, end: str):
+    """The evaluator of a spec with intervals in seconds on irregular stamps (standard semantics)."""
+    from ..compile.stamps import StampedRobustness
+
+    return StampedRobustness(compile_spec(spec, "standard", normalize=job.normalize), end)
+
+
+def _stamped_result(stamped, trace: Trace, x: np.ndarray, job: CheckJob, spec, where: str) -> TraceResult:
+    """One trace's answer on its own irregular stamps (no explanation yet: the bounds and the verdict)."""
+    stamps = np.round((trace.time - trace.time[0]) * 1e9).astype(np.int64)
+    with _located(where):
+        lower, upper = stamped.at(x, stamps, job.at)
+    whole = stamped.complete(job.at)
+    if job.end == "strict" and not whole:
+        raise input_error(f"spec '{spec.name}' at step {job.at} reads windows that run past the trace's last stamp "
+                          "(--end strict: only whole windows; the default, --end interval, bounds the rest)", where)
+    return TraceResult(trace.label, lower, upper, trace.samples, exact=whole, end_time=float(trace.time[-1] - trace.time[0]))
 
 
 def end_robustness(spec, semantics: str, *, end: str, normalize: bool = False, temperature: float = 10.0):

@@ -196,7 +196,8 @@ def parse_csv(text: str, source: str = "<csv>") -> Trace:
                             f"{values[k - 1, j]:g}",
                             source, line, j + 1, text.splitlines()[line - 1])
         if len(steps) > 1 and (steps.max() - steps.min()) > 1e-6 * max(1.0, abs(steps.mean())):
-            notes.append(f"{source}: the time column is not uniformly spaced; samples are read as consecutive steps")
+            notes.append(f"{source}: the time column is not uniformly spaced: intervals in seconds read the stamps as "
+                         "they are, intervals in steps count samples")
         values = np.delete(values, j, axis=1)
         header = [h for i, h in enumerate(header) if i != j]
     return Trace(source, tuple(header), values, time, None, tuple(notes))

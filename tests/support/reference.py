@@ -299,3 +299,122 @@ def rho_end(node: ast.Node, predicate: Callable[[ast.Predicate, int], tuple[floa
                  for s in range(max(t - hi, 0), t - node.interval.lo + 1)]
         return disj(terms)
     raise TypeError(type(node).__name__)
+
+
+def static_range(node: ast.Node, bounds: Callable[[ast.Predicate], tuple[float, float]]) -> tuple[float, float]:
+    """Bounds of ``node`` at a sample nothing is known of: its predicates' bounds through negations,
+    and every temporal operator's identity too (its window may hold no sample)."""
+    inf = math.inf
+    r = lambda n: static_range(n, bounds)  # noqa: E731
+    if isinstance(node, ast.Ref):
+        return r(node.body)
+    if isinstance(node, ast.Predicate):
+        return bounds(node)
+    if isinstance(node, ast.BoolConst):
+        return (inf, inf) if node.value else (-inf, -inf)
+    if isinstance(node, ast.Not):
+        lo, hi = r(node.operand)
+        return -hi, -lo
+    kids = [c for c in ast.children(node) if ast.is_formula(c)]
+    pairs = [r(c) for c in kids]
+    if isinstance(node, ast.Implies):
+        pairs[0] = (-pairs[0][1], -pairs[0][0])
+    if isinstance(node, ast.Iff):
+        pairs += [(-hi, -lo) for lo, hi in pairs]
+    lo, hi = min(p[0] for p in pairs), max(p[1] for p in pairs)
+    if isinstance(node, (ast.Always, ast.Historically, ast.Prev, ast.Next)):
+        hi = inf  # an empty window (or prev at 0) is +inf
+    if isinstance(node, (ast.Eventually, ast.Once, ast.Until, ast.Since)):
+        lo = -inf
+    return lo, hi
+
+
+def rho_stamps(node: ast.Node, predicate: Callable[[ast.Predicate, int], float],
+               bounds: Callable[[ast.Predicate], tuple[float, float]], t: int, stamps: Sequence[int],
+               end: str = "interval") -> tuple[float, float]:
+    """The standard robustness bounds of ``node`` at sample ``t`` of a trace with time stamps
+    ``stamps`` (integer nanoseconds), from the definitions: a window in seconds at t holds the
+    samples whose stamps lie in [stamps[t] + a, stamps[t] + b] (past: [stamps[t] - b, stamps[t] - a]),
+    a window in steps the samples t + a .. t + b; an empty one is its operator's identity. Under
+    ``interval`` a future window past the last sample may also hold unknown samples: in seconds any
+    number (none included), in steps certainly; each anywhere in the operand's ``static_range``.
+    ``truncate``: nothing past the last sample."""
+    inf = math.inf
+    n = len(stamps)
+    r = lambda m, u: rho_stamps(m, predicate, bounds, u, stamps, end)  # noqa: E731
+
+    def conj(pairs):
+        return (min(p[0] for p in pairs), min(p[1] for p in pairs)) if pairs else (inf, inf)
+
+    def disj(pairs):
+        return (max(p[0] for p in pairs), max(p[1] for p in pairs)) if pairs else (-inf, -inf)
+
+    def neg(pair):
+        return -pair[1], -pair[0]
+
+    def members(iv: ast.Interval, future: bool) -> tuple[list[int], bool, bool]:
+        """The window's real samples, whether it runs past the last one, and whether the samples
+        past it certainly exist (a window in steps)."""
+        if iv.seconds is not None:
+            a = round(iv.seconds[0] * 1e9)
+            b = None if iv.seconds[1] is None else round(iv.seconds[1] * 1e9)
+            if future:
+                js = [j for j in range(t, n) if stamps[j] >= stamps[t] + a and (b is None or stamps[j] <= stamps[t] + b)]
+                return js, b is not None and stamps[t] + b > stamps[-1], False
+            js = [j for j in range(0, t + 1) if stamps[j] <= stamps[t] - a and (b is None or stamps[j] >= stamps[t] - b)]
+            return js, False, False
+        a, b = iv.lo, iv.hi
+        if future:
+            last = n - 1 if b is None else min(t + b, n - 1)
+            return list(range(t + a, last + 1)), b is not None and t + b > n - 1, True
+        first = 0 if b is None else max(t - b, 0)
+        return list(range(first, t - a + 1)), False, False
+
+    if isinstance(node, ast.Ref):
+        return r(node.body, t)
+    if isinstance(node, ast.BoolConst):
+        v = inf if node.value else -inf
+        return v, v
+    if isinstance(node, ast.Predicate):
+        v = predicate(node, t)
+        return v, v
+    if isinstance(node, ast.Not):
+        return neg(r(node.operand, t))
+    if isinstance(node, ast.And):
+        return conj([r(o, t) for o in node.operands])
+    if isinstance(node, ast.Or):
+        return disj([r(o, t) for o in node.operands])
+    if isinstance(node, ast.Implies):
+        return disj([neg(r(node.left, t)), r(node.right, t)])
+    if isinstance(node, ast.Iff):
+        a, b = r(node.left, t), r(node.right, t)
+        return conj([disj([neg(a), b]), disj([neg(b), a])])
+    if isinstance(node, ast.Next):
+        if t + 1 < n:
+            return r(node.operand, t + 1)
+        return (inf, inf) if end == "truncate" else static_range(node.operand, bounds)
+    if isinstance(node, ast.Prev):
+        return (inf, inf) if t == 0 else r(node.operand, t - 1)
+    if isinstance(node, (ast.Always, ast.Eventually, ast.Historically, ast.Once)):
+        future = isinstance(node, (ast.Always, ast.Eventually))
+        js, past_end, certain = members(node.interval, future)
+        pairs = [r(node.operand, j) for j in js]
+        combine = conj if isinstance(node, (ast.Always, ast.Historically)) else disj
+        value = combine(pairs)
+        if past_end and end == "interval":
+            unknown = static_range(node.operand, bounds)
+            with_unknown = combine(pairs + [unknown])
+            value = with_unknown if certain else (min(value[0], with_unknown[0]), max(value[1], with_unknown[1]))
+        return value
+    if isinstance(node, (ast.Until, ast.Since)):
+        future = isinstance(node, ast.Until)
+        js, past_end, certain = members(node.interval, future)
+        terms = []
+        for s in js:
+            between = range(t, s) if future else range(s + 1, t + 1)
+            terms.append(conj([r(node.right, s)] + [r(node.left, u) for u in between]))
+        value = disj(terms)
+        if past_end and end == "interval":
+            value = (value[0], max(value[1], static_range(node.right, bounds)[1]))
+        return value
+    raise TypeError(type(node).__name__)
