@@ -160,6 +160,8 @@ def _walk(robustness: Any, values: Any, samples: np.ndarray, t: int, known: int 
             end = reaches(lo, hi, len(child))
             note_end(end)
             window = child[step + lo: end + 1]
+            if not window.size:  # an empty window (cut at the trace's end): its identity, no witness
+                return None
             step = step + lo + _first(window, here)
             node = node.operand
         elif isinstance(node, (ast.Historically, ast.Once)):

@@ -29,7 +29,7 @@ from ..files import json_number
 from ..parse import ast
 from ..parse.analysis import signals_used
 from ..parse.document import load
-from ..parse.timing import has_durations, resolve_durations
+from ..parse.timing import has_durations, horizon_seconds, resolve_durations
 from ..traces import TIME_COLUMNS, CsvRows, Trace, read_traces
 from . import Verdict, monitor
 
@@ -164,6 +164,8 @@ class CheckReport:
     semantics: str  # described: "agm", "smooth (temperature 10)", ...
     horizon: int | None  # None: a future operator reaches to the end of the trace
     results: tuple[TraceResult, ...]
+    #: the horizon in seconds where some trace's stamps are irregular (its windows read them as they are)
+    stamped_horizon: float | None = None
 
     @property
     def verdict(self) -> str:
@@ -176,6 +178,9 @@ class CheckReport:
 
     def _horizon_text(self) -> str:
         reach = "to the end of the trace" if self.horizon is None else f"horizon {self.horizon}"
+        if self.stamped_horizon is not None:
+            reach = (f"horizon {self.stamped_horizon:g} s" if math.isfinite(self.stamped_horizon) and
+                     self.horizon is not None else "to the end of the trace") + " on the trace's own time stamps"
         if all(r.exact for r in self.results):
             return reach
         policy = {"interval": "windows past the end bounded over the declared ranges",
@@ -405,8 +410,11 @@ def _check(job: CheckJob, warn: Warn, signals: bool = False) -> tuple[CheckRepor
     plain = [r for (dt, end), r in compiled.items() if end == "strict" and dt is not STAMPED]
     bounded = not any(r.unbounded for (_, end), r in compiled.items() if end == "strict")
     semantics = next(iter(compiled.values())).semantics.describe()
+    stamped = any(dt is STAMPED for dt, _ in compiled)
+    seconds = horizon_seconds(chosen.formula) if stamped else None
     report = CheckReport(job, chosen.name, doc.filename, traces[0].source, semantics,
-                         max((r.horizon for r in plain), default=None) if bounded else None, tuple(results))
+                         max((r.horizon for r in plain), default=0) if bounded else None, tuple(results),
+                         (math.inf if seconds is None else seconds) if stamped else None)
     return report, checked
 
 

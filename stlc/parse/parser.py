@@ -24,10 +24,10 @@ __all__ = ["parse_module", "grammar_path", "grammar_text", "RESERVED_WORDS", "OP
 #: Words that can never be names.
 RESERVED_WORDS = frozenset(
     "signal const def spec in from true false and or not implies iff until since "
-    "always eventually next historically once prev".split()
+    "always eventually next historically once prev xor unless s_next s_prev rise fall".split()
 )
 #: Single letters that are operators where an operator can stand, and names elsewhere.
-OPERATOR_LETTERS = ("G", "F", "H", "O", "X", "Y", "U", "S")
+OPERATOR_LETTERS = ("G", "F", "H", "O", "X", "Y", "U", "W", "S")
 
 
 def grammar_path() -> Path:
@@ -132,6 +132,49 @@ class _ToAst(Transformer):
     def iff(self, meta, items):
         return ast.Iff(items[0], items[1], span=self._span(meta))
 
+    # rtamt's vocabulary, written in the operators above (``stlc fmt`` prints the expansion)
+    @v_args(meta=True)
+    def xor(self, meta, items):
+        """``a xor b``: ``not (a <-> b)``, max(min(a, -b), min(-a, b)) (rtamt: |a - b|)."""
+        span = self._span(meta)
+        return ast.Not(ast.Iff(items[0], items[1], span=span), span=span)
+
+    @v_args(meta=True)
+    def unless(self, meta, items):
+        """``p unless[a, b] q`` (weak until): ``always[0, b] p or p until[a, b] q``, as rtamt defines it."""
+        span = self._span(meta)
+        left, interval, right = items if len(items) == 3 else (items[0], None, items[1])
+        if interval is None:
+            holds = ast.Always(None, left, span=span)
+        else:
+            holds = ast.Always(ast.Interval(ast.Number(0.0, "0", span=interval.span), interval.end, span=interval.span),
+                               left, span=span)
+        return ast.Or((holds, ast.Until(interval, left, right, span=span)), span=span)
+
+    @v_args(meta=True)
+    def strong_next(self, meta, items):
+        """``s_next p``: ``not next not p``, -inf where ``next`` has no sample (rtamt's strong next)."""
+        span = self._span(meta)
+        return ast.Not(ast.Next(ast.Not(items[0], span=span), span=span), span=span)
+
+    @v_args(meta=True)
+    def strong_prev(self, meta, items):
+        """``s_prev p``: ``not prev not p``, -inf at the first sample (rtamt's strong previous)."""
+        span = self._span(meta)
+        return ast.Not(ast.Prev(ast.Not(items[0], span=span), span=span), span=span)
+
+    @v_args(meta=True)
+    def rise(self, meta, items):
+        """``rise(p)``: ``p and prev not p``, p now and not before (at the first sample: p), as rtamt."""
+        span = self._span(meta)
+        return ast.And((items[0], ast.Prev(ast.Not(items[0], span=span), span=span)), span=span)
+
+    @v_args(meta=True)
+    def fall(self, meta, items):
+        """``fall(p)``: ``not p and prev p`` (at the first sample: not p), as rtamt."""
+        span = self._span(meta)
+        return ast.And((ast.Not(items[0], span=span), ast.Prev(items[0], span=span)), span=span)
+
     @v_args(meta=True)
     def implies(self, meta, items):
         return ast.Implies(items[0], items[1], span=self._span(meta))
@@ -201,7 +244,14 @@ class _ToAst(Transformer):
 
     @v_args(meta=True)
     def predicate(self, meta, items):
-        return ast.Predicate(items[0], str(items[1]), items[2], span=self._span(meta))
+        op, span = str(items[1]), self._span(meta)
+        if op == "==":  # -|a - b|, as rtamt
+            return ast.And((ast.Predicate(items[0], "<=", items[2], span=span),
+                            ast.Predicate(items[0], ">=", items[2], span=span)), span=span)
+        if op in ("!=", "!=="):  # |a - b|, as rtamt's !==
+            return ast.Or((ast.Predicate(items[0], ">", items[2], span=span),
+                           ast.Predicate(items[0], "<", items[2], span=span)), span=span)
+        return ast.Predicate(items[0], op, items[2], span=span)
 
     # arithmetic
     def _binop(self, op, meta, items):
@@ -259,7 +309,10 @@ class _ToAst(Transformer):
     @v_args(meta=True)
     def call(self, meta, items):
         name, *args = items
-        return ast.Call(str(name), tuple(a for a in args if a is not None), span=self._span(meta))
+        args = tuple(a for a in args if a is not None)
+        if str(name) == "pow" and len(args) == 2:  # rtamt's pow(a, b): a ^ b
+            return ast.BinOp("^", args[0], args[1], span=self._span(meta))
+        return ast.Call(str(name), args, span=self._span(meta))
 
 
 # ----------------------------------------------------------------------------- errors
@@ -269,7 +322,7 @@ _OPERAND_START = {
     "HISTORICALLY", "ONCE", "PREV", "_G_OP", "_F_OP", "_H_OP", "_O_OP", "_X_OP", "_Y_OP",
 }
 _BINARY_OPERATORS = {
-    "PLUS", "STAR", "SLASH", "CIRCUMFLEX", "CMP", "AND", "AMPERSAND", "OR", "VBAR", "IMPLIES",
+    "PLUS", "STAR", "SLASH", "CIRCUMFLEX", "CMP", "EQCMP", "AND", "AMPERSAND", "OR", "VBAR", "IMPLIES",
     "IFF", "UNTIL", "U", "SINCE", "S", "__ANON_0", "__ANON_1",
 }
 _STATEMENT_KEYWORDS = {"SIGNAL", "CONST", "DEF", "SPEC"}

@@ -90,7 +90,11 @@ def test_check_and_monitor_turn_seconds_into_steps_of_the_trace(tmp_path: Path) 
     assert seconds["robustness"] == steps["robustness"] == pytest.approx(0.2) and seconds["horizon"] == 3
     assert seconds["explanation"]["inside"] == ["always[0 s, 0.2 s]", "eventually[0 s, 0.1 s]"]
     uneven = _write(tmp_path, "u.csv", rows.replace("0.2,0.7", "0.25,0.7"))
-    r = run("check", spec, uneven, "--spec", "s")
+    # uneven stamps are read as they are: always[0, 0.2s] holds the rows at 0 and 0.1 s (not 0.25 s)
+    r = run("check", spec, uneven, "--spec", "s", "--json")
+    assert r.exit_code == 0 and json.loads(r.stdout)["robustness"] == pytest.approx(0.2), r.output
+    assert "on the trace's own time stamps" in run("check", spec, uneven, "--spec", "s").output
+    r = run("check", spec, uneven, "--spec", "s", "--semantics", "agm")
     assert r.exit_code == 2 and "time stamps are not uniformly spaced (the step after sample 1 is 0.15 s" in r.output
     bare = _write(tmp_path, "b.csv", "x,y\n1,1\n1,1\n1,1\n1,1\n")
     r = run("check", spec, bare, "--spec", "s")
@@ -128,7 +132,9 @@ def test_a_recording_resampled_onto_a_grid_takes_intervals_in_seconds(tmp_path: 
                                      for k, j in enumerate(jitter)]})
     spec = _write(tmp_path, "s.stl", 'signal x from "/robot/pose:pose.position.x"\nspec s = eventually[0, 0.5s] '
                                      "x > 0.45\n")
-    r = run("check", spec, str(bag))
+    r = run("check", spec, str(bag), "--json")  # on the stamps: [10 ms, 510 ms] holds x = 0.5 at 507 ms
+    assert r.exit_code == 0 and json.loads(r.stdout)["robustness"] == pytest.approx(0.05), r.output
+    r = run("check", spec, str(bag), "--semantics", "agm")
     assert r.exit_code == 2 and "not uniformly spaced" in r.output and "--rate HZ" in r.output
     r = run("check", spec, str(bag), "--rate", "10", "--json")
     assert r.exit_code == 0 and json.loads(r.stdout)["robustness"] == pytest.approx(0.05)  # x = 0.5 at 0.5 s
