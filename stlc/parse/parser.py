@@ -319,11 +319,12 @@ class _ToAst(Transformer):
 
 _OPERAND_START = {
     "NAME", "NUMBER", "DURATION", "LPAR", "TRUE", "FALSE", "NOT", "BANG", "ALWAYS", "EVENTUALLY", "NEXT",
-    "HISTORICALLY", "ONCE", "PREV", "_G_OP", "_F_OP", "_H_OP", "_O_OP", "_X_OP", "_Y_OP",
+    "HISTORICALLY", "ONCE", "PREV", "S_NEXT", "S_PREV", "RISE", "FALL", "_G_OP", "_F_OP", "_H_OP", "_O_OP", "_X_OP",
+    "_Y_OP",
 }
 _BINARY_OPERATORS = {
     "PLUS", "STAR", "SLASH", "CIRCUMFLEX", "CMP", "EQCMP", "AND", "AMPERSAND", "OR", "VBAR", "IMPLIES",
-    "IFF", "UNTIL", "U", "SINCE", "S", "__ANON_0", "__ANON_1",
+    "IFF", "XOR", "UNTIL", "U", "UNLESS", "W", "SINCE", "S", "__ANON_0", "__ANON_1",
 }
 _STATEMENT_KEYWORDS = {"SIGNAL", "CONST", "DEF", "SPEC"}
 _DISPLAY = {"NAME": "a name", "NUMBER": "a number", "CMP": "a comparison", "$END": "the end of the file"}
@@ -426,7 +427,13 @@ def _syntax_error(text: str, filename: str, err: UnexpectedInput) -> StlSyntaxEr
             notes.append(f"'{letter}' is read as a name here; as an operator it needs {hint}")
         if tok.type in ("__ANON_0", "IFF"):
             notes.append("'<->' does not chain: add parentheses, e.g. (a <-> b) <-> c")
-        if tok.type == "CMP" and "AND" in expected:
+        if tok.type == "XOR":
+            notes.append("'xor' does not chain, and stands between formulas: add parentheses, e.g. (a xor b) xor c")
+        if tok.value == "=" and text[tok.start_pos: tok.start_pos + 2] == "=>":
+            notes.append("'=>' is not an operator: implication is '->' (or 'implies')")
+        elif tok.value == "=" and "EQUAL" not in expected:
+            notes.append("equality is '==' (a comparison, as rtamt writes it); '=' only names a statement")
+        if tok.type in ("CMP", "EQCMP") and "AND" in expected:
             notes.append("comparisons do not chain: write 'a <= x and x <= b'")
         end_column = tok.end_column if tok.type != "$END" and tok.end_line == line else None
     elif isinstance(err, UnexpectedCharacters):
