@@ -33,6 +33,13 @@ def _end_option(f):
                              "'strict' needs whole windows.")(f)
 
 
+def _time_unit_option(f):
+    """--time-unit: the unit of a CSV file's t/time column (shared by check, monitor and plot)."""
+    return click.option("--time-unit", type=click.Choice(["s", "ms", "us", "ns"]), default=None,
+                        help="CSV: the unit of the t/time column (default: seconds, or the unit its name says: "
+                             "t_ms, t_us, t_ns).")(f)
+
+
 def _semantics_options(f):
     """--semantics, --temperature, --normalize: shared by check and monitor."""
     f = click.option("--normalize", is_flag=True,
@@ -60,10 +67,11 @@ def _semantics_options(f):
 @click.option("--rate", type=click.FloatRange(min=0, min_open=True), default=None, metavar="HZ",
               help="Resample the trace onto a uniform grid of HZ samples per second (zero-order hold; CSV: its t column).")
 @_end_option
+@_time_unit_option
 @click.option("--json", "as_json", is_flag=True, help="Print one JSON object.")
 def check_command(spec_file: str, trace_file: str, spec: str | None, semantics: str, temperature: float,
                   normalize: bool, at: int, topic: str | None, episode: int | None, bindings: tuple[str, ...],
-                  time_source: str | None, rate: float | None, end: str, as_json: bool) -> None:
+                  time_source: str | None, rate: float | None, end: str, time_unit: str | None, as_json: bool) -> None:
     """Evaluate the robustness of a spec on recorded traces.
 
     TRACE is a CSV file (a header of signal names and an optional t/time column, then one row per
@@ -77,7 +85,7 @@ def check_command(spec_file: str, trace_file: str, spec: str | None, semantics: 
     from ..monitor.files import CheckJob, check_file
 
     report = check_file(CheckJob(spec_file, trace_file, spec, semantics, temperature, normalize, at, topic, episode,
-                                 bindings, time_source, rate, end), warn=_warn)
+                                 bindings, time_source, rate, end, time_unit), warn=_warn)
     click.echo(json.dumps(report.to_json()) if as_json else report.text())
     sys.exit(verdict_exit(report.verdict))
 
@@ -94,9 +102,11 @@ def check_command(spec_file: str, trace_file: str, spec: str | None, semantics: 
               help="The stream's sampling period: turns intervals in seconds (always[0, 2s]) into steps "
                    "(default: the first step of the input's t/time column).")
 @_end_option
+@_time_unit_option
 @click.option("--json", "as_json", is_flag=True, help="Print one JSON object per sample (JSON lines), then a final one.")
 def monitor_command(spec_file: str, input_file: str, spec: str | None, semantics: str, temperature: float,
-                    normalize: bool, mode: str, dt: float | None, end: str, as_json: bool) -> None:
+                    normalize: bool, mode: str, dt: float | None, end: str, time_unit: str | None,
+                    as_json: bool) -> None:
     """Monitor a CSV stream (a file, or '-' for standard input; header first) sample by sample.
 
     Prints one line per sample as it arrives, then one at the end of input: stlc check's answer on
@@ -111,7 +121,8 @@ def monitor_command(spec_file: str, input_file: str, spec: str | None, semantics
     last = None
     with open_lines(input_file) as lines:
         for last in monitor_csv(chosen, lines, "<stdin>" if input_file == "-" else input_file, semantics=semantics,
-                                mode=mode, normalize=normalize, temperature=temperature, dt=dt, end=end, warn=_warn):
+                                mode=mode, normalize=normalize, temperature=temperature, dt=dt, end=end,
+                                time_unit=time_unit, warn=_warn):
             click.echo(json.dumps(verdict_json(last.verdict, mode == "stream", last.final, last.time)) if as_json
                        else verdict_text(last.verdict, last.final))
             sys.stdout.flush()
@@ -133,10 +144,11 @@ def monitor_command(spec_file: str, input_file: str, spec: str | None, semantics
 @click.option("--rate", type=click.FloatRange(min=0, min_open=True), default=None, metavar="HZ",
               help="With --check: as stlc check.")
 @_end_option
+@_time_unit_option
 @click.option("--force", is_flag=True, help="Overwrite an existing figure.")
 def plot_command(recording: str, output: str, episodes: tuple[int, ...], spec_file: str | None, spec: str | None,
                  semantics: str, temperature: float, normalize: bool, topic: str | None, bindings: tuple[str, ...],
-                 time_source: str | None, rate: float | None, end: str, force: bool) -> None:
+                 time_source: str | None, rate: float | None, end: str, time_unit: str | None, force: bool) -> None:
     """Draw a recording. An stlc recording: its episodes' paths with regions and obstacles, and
     the monitor interval (or the final robustness) over time. With --check SPEC.stl, any
     recording or CSV trace: the signals the spec reads over time, its robustness signal under
@@ -153,7 +165,7 @@ def plot_command(recording: str, output: str, episodes: tuple[int, ...], spec_fi
     if len(episodes) > 1:
         raise click.UsageError("with --check, give at most one --episode")
     job = CheckJob(spec_file, recording, spec, semantics, temperature, normalize, 0, topic,
-                   episodes[0] if episodes else None, bindings, time_source, rate, end)
+                   episodes[0] if episodes else None, bindings, time_source, rate, end, time_unit)
     report, checked = check_signals(job, warn=_warn)
     drawn = plot_checked(report, checked, output, force=force)
     click.echo(f"wrote {output} ({drawn} trace{'s' if drawn != 1 else ''})", err=True)

@@ -164,8 +164,11 @@ class StampedRobustness:
     are (module docstring). ``at(x, stamps, t)`` is the pair at step t; ``complete(t)`` after it
     says whether every window the value read fits the trace."""
 
-    def __init__(self, robustness: Any, end: str = "interval"):
-        """``robustness``: the spec's standard ``Robustness`` (its predicates, ranges and scales)."""
+    def __init__(self, robustness: Any, end: str = "interval", open_unbounded: bool = False):
+        """``robustness``: the spec's standard ``Robustness`` (its predicates, ranges and scales).
+        ``open_unbounded``: an unbounded future operator may also read samples still to come (a
+        monitor's bounds before the end of its input: they hold the answer whether the input ends
+        there or goes on)."""
         if robustness.semantics.name != "standard":
             raise ValueError("time stamps that are not uniformly spaced are read as they are under the standard "
                              f"semantics; {robustness.semantics.name} needs a uniform trace (resample it with --rate HZ)")
@@ -175,6 +178,7 @@ class StampedRobustness:
         self.unbounded = robustness.unbounded
         self.horizon = robustness.horizon  # in steps of the nanosecond grid the spec was resolved on
         self.end = end
+        self.open_unbounded = open_unbounded
         self._ranges: dict[int, tuple[float, float]] = {}
 
     def at(self, x: np.ndarray, stamps: np.ndarray, t: int = 0) -> tuple[float, float]:
@@ -221,9 +225,12 @@ class StampedRobustness:
             if isinstance(node, ast.Iff):
                 parts += [(-hi, -lo) for lo, hi in parts]
             lo, hi = min(p[0] for p in parts), max(p[1] for p in parts)
-            if isinstance(node, (ast.Always, ast.Historically, ast.Prev, ast.Next)):
+            # a window that starts after its own sample may hold none (its identity); one from 0 holds it
+            empty = isinstance(node, (ast.Prev, ast.Next)) or (
+                getattr(node, "interval", None) is not None and _starts_later(node.interval))
+            if empty and isinstance(node, (ast.Always, ast.Historically, ast.Prev, ast.Next)):
                 hi = INF
-            if isinstance(node, (ast.Eventually, ast.Once, ast.Until, ast.Since)):
+            if empty and isinstance(node, (ast.Eventually, ast.Once, ast.Until, ast.Since)):
                 lo = -INF
             out = (lo, hi)
         self._ranges[key] = out
@@ -292,14 +299,14 @@ class StampedRobustness:
             b = None if hi_s is None else int(round(hi_s * 1e9))
             first, last = _kernel("future_ranges" if future else "past_ranges")(self._stamps, a, b)
             if future:
-                reach = np.full(n, False) if b is None else self._stamps + b > self._stamps[-1]
+                reach = np.full(n, self.open_unbounded) if b is None else self._stamps + b > self._stamps[-1]
                 return first, last, reach
             return first, last, np.zeros(n, dtype=bool)
         a, b = iv.lo, iv.hi
         if future:
             first = steps + a
             last = np.full(n, n - 1) if b is None else np.minimum(steps + b, n - 1)
-            reach = np.zeros(n, dtype=bool) if b is None else steps + b > n - 1
+            reach = np.full(n, self.open_unbounded) if b is None else steps + b > n - 1
             return first, last, reach
         first = np.zeros(n, np.int64) if b is None else np.maximum(steps - b, 0)
         return first, steps - a, np.zeros(n, dtype=bool)
@@ -317,7 +324,9 @@ class StampedRobustness:
         fine = _kernel("range_min")(ok.astype(np.float64), first, last, 1.0) > 0
         if self.end == "interval" and reach.any():
             c_lo, c_hi = self._range(node.operand)
-            counted = node.interval.seconds is None  # samples past the end certainly exist; in seconds, maybe none
+            # samples past the end certainly exist for a window in steps; in seconds, or for an unbounded one
+            # (the input may end there), maybe none
+            counted = node.interval.seconds is None and node.interval.hi is not None
             if conj:
                 lower = np.where(reach, np.minimum(lower, c_lo), lower)
                 if counted:
@@ -326,8 +335,6 @@ class StampedRobustness:
                 upper = np.where(reach, np.maximum(upper, c_hi), upper)
                 if counted:
                     lower = np.where(reach, np.maximum(lower, c_lo), lower)
-        if node.interval.hi is None and isinstance(node, (ast.Always, ast.Eventually)):
-            reach = np.zeros(self._n, dtype=bool)  # unbounded: read to the last sample, complete
         return lower, upper, fine & ~reach
 
     def _until_since(self, node: ast.Node, left, right) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -339,9 +346,12 @@ class StampedRobustness:
             upper = np.where(reach, np.maximum(upper, self._range(node.right)[1]), upper)
         span_first = np.minimum(first, np.arange(self._n)) if isinstance(node, ast.Until) else first
         fine = (_kernel("range_min")((left[2] & right[2]).astype(np.float64), span_first, last, 1.0) > 0)
-        if node.interval.hi is None and isinstance(node, ast.Until):
-            reach = np.zeros(self._n, dtype=bool)
         return lower, upper, fine & ~reach
+
+
+def _starts_later(interval: ast.Interval) -> bool:
+    """Whether a window starts after the sample it is at (then it may hold no sample)."""
+    return (interval.seconds[0] > 0) if interval.seconds is not None else interval.lo > 0
 
 
 def _conj(parts):

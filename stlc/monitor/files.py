@@ -31,6 +31,7 @@ from ..parse.analysis import signals_used
 from ..parse.document import load
 from ..parse.timing import has_durations, horizon_seconds, resolve_durations
 from ..traces import TIME_COLUMNS, CsvRows, Trace, read_traces
+from ..traces.csvfile import time_unit_of
 from . import Verdict, monitor
 
 __all__ = ["CheckJob", "TraceResult", "CheckReport", "CheckedTrace", "check_file", "check_signals", "monitor_csv", "verdict_text", "verdict_json"]
@@ -55,6 +56,7 @@ class CheckJob:
     time: str | None = None  # MCAP: where a sample's time comes from (``topics.TIME_SOURCES``); None: log time
     rate: float | None = None  # MCAP: resample onto a uniform grid of this many samples per second
     end: str = "interval"  # what a window that runs past the last sample reads (``stlc.compile.ends``)
+    time_unit: str | None = None  # CSV: the unit of a t/time column (``--time-unit``); None: its name's, else s
 
 
 @dataclass(frozen=True)
@@ -268,7 +270,10 @@ def _recording_options(job: CheckJob, doc, used: tuple[str, ...]) -> dict[str, A
         if given:
             raise input_error(f"{' and '.join(given)} apply to MCAP recordings; {job.trace_file} is not one "
                               "(a CSV file's columns are its signals)", given[0])
-        return {}  # --rate resamples a CSV trace after reading (``_check``)
+        return {"time_unit": job.time_unit} if job.time_unit is not None else {}  # --rate: after reading
+    if job.time_unit is not None:
+        raise input_error(f"--time-unit applies to a CSV file's time column; {job.trace_file} is an MCAP recording, "
+                          "whose time stamps are nanoseconds", "--time-unit")
     spec_bindings = {n: doc.signal_info[n].source for n in used if doc.signal_info[n].source is not None}
     bindings = {**spec_bindings, **{n: b for n, b in cli.items() if n in used}}
     out: dict[str, Any] = {}
@@ -301,6 +306,82 @@ def check_signals(job: CheckJob, *, warn: Warn = lambda note: None) -> tuple[Che
     return _check(job, warn, signals=True)
 
 
+class _Evaluation:
+    """One spec's evaluation of traces as ``stlc check`` does it (and ``stlc monitor``'s final answer):
+    the compiled forms by sampling period and end policy, made once each."""
+
+    def __init__(self, chosen, job: CheckJob, warn: Warn):
+        self.chosen, self.job, self.warn = chosen, job, warn
+        self.timed = has_durations(chosen.formula)
+        self.compiled: dict[tuple[Any, str], Any] = {}
+
+    def robustness_for(self, trace: Trace, where: str, end: str):
+        """The compiled spec (``end``: 'strict', the plain robustness; else the end policy's bounds)
+        and the sampling period it is in steps of (``STAMPED`` for irregular stamps)."""
+        chosen, job = self.chosen, self.job
+        dt = None
+        if self.timed:
+            try:
+                dt = trace.period()
+            except ValueError as exc:
+                if trace.time is None or job.semantics != "standard":
+                    raise input_error(f"spec '{chosen.name}' has intervals in seconds, but {exc}", where) from None
+                dt = STAMPED  # irregular stamps: the windows read them as they are (``stlc.compile.stamps``)
+        if (dt, end) not in self.compiled:
+            # on irregular stamps the spec in nanosecond steps serves for its predicates (the windows keep
+            # their bounds in seconds, which StampedRobustness reads)
+            spec = resolve_durations(chosen, 1e-9 if dt is STAMPED else dt) if dt is not None else chosen
+            if dt is STAMPED:
+                build = lambda: _stamped(spec, job, end)  # noqa: E731
+            elif end == "strict":
+                build = lambda: compile_spec(spec, job.semantics, normalize=job.normalize,  # noqa: E731
+                                             temperature=job.temperature)
+            else:
+                build = lambda: end_robustness(spec, job.semantics, end=end, normalize=job.normalize,  # noqa: E731
+                                               temperature=job.temperature)
+            self.compiled[(dt, end)] = _built(build, chosen, self.warn, None if end == "strict" else "--end")
+        return self.compiled[(dt, end)], dt
+
+    def result(self, trace: Trace, where: str) -> TraceResult:
+        """The answer on one trace at the job's step, under its end policy, and where it is decided."""
+        chosen, job = self.chosen, self.job
+        if job.at >= trace.samples:
+            raise input_error(f"--at {job.at} is not a step of the trace, which has {trace.samples} samples "
+                              f"(steps 0 to {trace.samples - 1})", where)
+        robustness, dt = self.robustness_for(trace, where, "strict")
+        x = _matrix(trace, chosen)
+        if dt is STAMPED:
+            return _stamped_result(self.robustness_for(trace, where, job.end)[0], trace, x, job, chosen, where)
+        needed = job.at + robustness.horizon + 1
+        whole = not robustness.unbounded and trace.samples >= needed  # every window fits: one exact number
+        if job.end == "strict" and trace.samples < needed:
+            step = f" at step {job.at}" if job.at else ""
+            has = "reads at least" if robustness.unbounded else "has horizon"
+            raise input_error(f"spec '{chosen.name}' {has} {robustness.horizon}, so its robustness{step} "
+                              f"needs at least {needed} samples; the trace has {trace.samples} (--end strict: only "
+                              "whole windows; the default, --end interval, bounds the rest)", where)
+        standard = job.semantics == "standard"
+        best = None
+        if whole or job.end == "strict":
+            with _located(where):  # an undefined predicate: in this trace
+                lower = upper = float(robustness.at(x, job.at))
+            why = explain(robustness, x, job.at) if standard else None
+        else:
+            robustness, dt = self.robustness_for(trace, where, job.end)
+            with _located(where):
+                lower, upper = (float(v) for v in robustness.at(x, job.at))
+            why = None
+            if standard:
+                verdict = verdict_of(lower, upper)
+                why = explain_bound(robustness, x, job.at, 1 if verdict == VIOLATED else 0)
+                if verdict == INCONCLUSIVE:
+                    best = explain_bound(robustness, x, job.at, 1)
+        step_time = _stamps(trace, dt)
+        return TraceResult(trace.label, lower, upper, trace.samples, why, None if why is None else step_time(why.step),
+                           whole or job.end == "strict", best, None if best is None else step_time(best.step),
+                           step_time(trace.samples - 1), step_time)
+
+
 def _check(job: CheckJob, warn: Warn, signals: bool = False) -> tuple[CheckReport, list[CheckedTrace]]:
     doc = load(Path(job.spec_file))
     chosen = doc.spec(job.spec)
@@ -324,35 +405,7 @@ def _check(job: CheckJob, warn: Warn, signals: bool = False) -> tuple[CheckRepor
             warn(note)
     if job.end not in END_POLICIES:
         raise input_error(f"unknown end policy '{job.end}'; choose one of {', '.join(END_POLICIES)}", "--end")
-    timed = has_durations(chosen.formula)
-    compiled: dict[tuple[float | None, str], Any] = {}
-
-    def robustness_for(trace: Trace, where: str, end: str):
-        """The compiled spec (``end``: 'strict', the plain robustness; else the end policy's bounds);
-        with intervals in seconds, in steps of this trace's sampling period."""
-        dt = None
-        if timed:
-            try:
-                dt = trace.period()
-            except ValueError as exc:
-                if trace.time is None or trace.samples < 2 or job.semantics != "standard":
-                    raise input_error(f"spec '{chosen.name}' has intervals in seconds, but {exc}", where) from None
-                dt = STAMPED  # irregular stamps: the windows read them as they are (``stlc.compile.stamps``)
-        if (dt, end) not in compiled:
-            # on irregular stamps the spec in nanosecond steps serves for its predicates (the windows keep
-            # their bounds in seconds, which StampedRobustness reads)
-            spec = resolve_durations(chosen, 1e-9 if dt is STAMPED else dt) if dt is not None else chosen
-            if dt is STAMPED:
-                build = lambda: _stamped(spec, job, end)  # noqa: E731
-            elif end == "strict":
-                build = lambda: compile_spec(spec, job.semantics, normalize=job.normalize,  # noqa: E731
-                                             temperature=job.temperature)
-            else:
-                build = lambda: end_robustness(spec, job.semantics, end=end, normalize=job.normalize,  # noqa: E731
-                                               temperature=job.temperature)
-            compiled[(dt, end)] = _built(build, chosen, warn, None if end == "strict" else "--end")
-        return compiled[(dt, end)], dt
-
+    evaluation = _Evaluation(chosen, job, warn)
     results: list[TraceResult] = []
     checked: list[CheckedTrace] = []
     for trace in traces:
@@ -363,50 +416,14 @@ def _check(job: CheckJob, warn: Warn, signals: bool = False) -> tuple[CheckRepor
                               f"the trace has: {', '.join(trace.names) or 'no signal columns'}", where)
         for extra in (n for n in trace.names if n not in doc.signals):
             warn(f"{where}: ignoring column '{extra}', which is not a signal of {doc.filename}")
-        if job.at >= trace.samples:
-            raise input_error(f"--at {job.at} is not a step of the trace, which has {trace.samples} samples "
-                              f"(steps 0 to {trace.samples - 1})", where)
-        robustness, dt = robustness_for(trace, where, "strict")
-        x = _matrix(trace, chosen)
-        if dt is STAMPED:
-            results.append(_stamped_result(robustness_for(trace, where, job.end)[0], trace, x, job, chosen, where))
-            if signals:
-                checked.append(CheckedTrace(trace, np.empty(0), results[-1], tuple(n for n in doc.signals if n in used)))
-            continue
-        needed = job.at + robustness.horizon + 1
-        whole = not robustness.unbounded and trace.samples >= needed  # every window fits: one exact number
-        if job.end == "strict" and trace.samples < needed:
-            step = f" at step {job.at}" if job.at else ""
-            has = "reads at least" if robustness.unbounded else "has horizon"
-            raise input_error(f"spec '{chosen.name}' {has} {robustness.horizon}, so its robustness{step} "
-                              f"needs at least {needed} samples; the trace has {trace.samples} (--end strict: only "
-                              "whole windows; the default, --end interval, bounds the rest)", where)
-        standard = job.semantics == "standard"
-        best = best_time = None
-        if whole or job.end == "strict":
-            with _located(where):  # an undefined predicate: in this trace
-                lower = upper = float(robustness.at(x, job.at))
-            why = explain(robustness, x, job.at) if standard else None
-        else:
-            robustness, dt = robustness_for(trace, where, job.end)
-            with _located(where):
-                lower, upper = (float(v) for v in robustness.at(x, job.at))
-            why = None
-            if standard:
-                verdict = verdict_of(lower, upper)
-                why = explain_bound(robustness, x, job.at, 1 if verdict == VIOLATED else 0)
-                if verdict == INCONCLUSIVE:
-                    best = explain_bound(robustness, x, job.at, 1)
-        step_time = _stamps(trace, dt)
-        results.append(TraceResult(trace.label, lower, upper, trace.samples, why,
-                                   None if why is None else step_time(why.step), whole or job.end == "strict",
-                                   best, None if best is None else step_time(best.step),
-                                   step_time(trace.samples - 1), step_time))
+        results.append(evaluation.result(trace, where))
         if signals:
-            plain, _ = robustness_for(trace, where, "strict")
-            series = plain.signal(x).detach().cpu().numpy().reshape(-1) if trace.samples > plain.horizon \
-                else np.empty(0)
+            plain, dt = evaluation.robustness_for(trace, where, "strict")
+            x = _matrix(trace, chosen)
+            series = plain.signal(x).detach().cpu().numpy().reshape(-1) \
+                if dt is not STAMPED and trace.samples > plain.horizon else np.empty(0)
             checked.append(CheckedTrace(trace, series, results[-1], tuple(n for n in doc.signals if n in used)))
+    compiled = evaluation.compiled
     plain = [r for (dt, end), r in compiled.items() if end == "strict" and dt is not STAMPED]
     bounded = not any(r.unbounded for (_, end), r in compiled.items() if end == "strict")
     semantics = next(iter(compiled.values())).semantics.describe()
@@ -530,7 +547,8 @@ class MonitorLine:
 
 def monitor_csv(spec, lines: Iterable[str], source: str, *, semantics: str = "standard", mode: str = "prefix",
                 normalize: bool = False, temperature: float = 10.0, dt: float | None = None,
-                end: str = "interval", warn: Warn = lambda note: None) -> Iterator[MonitorLine]:
+                end: str = "interval", time_unit: str | None = None,
+                warn: Warn = lambda note: None) -> Iterator[MonitorLine]:
     """One ``MonitorLine`` per CSV row of ``lines`` (header first) for ``spec`` (a checked Spec), then
     the final one at the end of input: ``stlc check``'s answer on the same rows under ``end``.
 
@@ -549,7 +567,12 @@ def monitor_csv(spec, lines: Iterable[str], source: str, *, semantics: str = "st
         warn(f"{source}: ignoring column '{extra}', which is not a signal")
     index = [columns.index(s) if s in columns else -1 for s in signals]
     clock = next((columns.index(c) for c in columns if c in TIME_COLUMNS), None)
+    unit = 1.0 if clock is None else time_unit_of(columns[clock], time_unit, source, rows.header_line, clock)
     timed = has_durations(spec.formula)
+    if timed and dt is None and clock is not None and mode == "prefix" and semantics == "standard":
+        # intervals in seconds on the input's own stamps, even or not, and check's answer at the end
+        yield from _monitor_stamped(spec, rows, source, columns, index, clock, unit, end, normalize, warn)
+        return
     pending = iter(rows)
     ahead: list[tuple[int, np.ndarray]] = []
     if timed and dt is None:  # the sampling period from the time column's first step
@@ -560,7 +583,7 @@ def monitor_csv(spec, lines: Iterable[str], source: str, *, semantics: str = "st
         if len(ahead) < 2:
             raise trace_error(f"spec '{spec.name}' has intervals in seconds, and the input has {len(ahead)} row(s): "
                               "its sampling period needs two (or --dt SECONDS)", source, rows.header_line)
-        dt = float(ahead[1][1][clock] - ahead[0][1][clock]) * TIME_COLUMNS[columns[clock]]
+        dt = float(ahead[1][1][clock] - ahead[0][1][clock]) * unit
         if not dt > 0:
             raise trace_error(f"column '{columns[clock]}' does not increase here ({dt:g} s): no sampling period",
                               source, ahead[1][0])
@@ -571,7 +594,7 @@ def monitor_csv(spec, lines: Iterable[str], source: str, *, semantics: str = "st
     verdict, start, previous, now = None, None, None, None
     for line, values in itertools.chain(ahead, pending):  # lazily: a live stream is read as it comes
         if clock is not None:
-            now = float(values[clock]) * TIME_COLUMNS[columns[clock]]
+            now = float(values[clock]) * unit
             start = now if start is None else start
             # intervals in seconds were turned into steps of dt: the stream must keep to it
             if timed and previous is not None and not _steady(now - previous, dt, now):
@@ -604,6 +627,44 @@ def monitor_csv(spec, lines: Iterable[str], source: str, *, semantics: str = "st
         lower, upper = (float(v) for v in ends.at(torch.tensor(first_rows, dtype=torch.float64), 0))
         verdict = Verdict(verdict.t, lower, upper, verdict_of(lower, upper), verdict.t)
     yield MonitorLine(verdict._replace(values=()), time, True)
+
+
+def _monitor_stamped(spec, rows: CsvRows, source: str, columns, index: list[int], clock: int, unit: float, end: str,
+                     normalize: bool, warn: Warn) -> Iterator[MonitorLine]:
+    """``monitor_csv`` of a spec with intervals in seconds on its input's time stamps: the stamped
+    prefix monitor's interval after each row (``stamped.StampedPrefix``), then ``stlc check``'s
+    answer on every row (the same ``_Evaluation``: the step form where the stamps are uniform)."""
+    from .stamped import StampedPrefix
+
+    if end not in END_POLICIES:
+        raise input_error(f"unknown end policy '{end}'; choose one of {', '.join(END_POLICIES)}", "--end")
+    mon = _built(lambda: StampedPrefix(spec, normalize=normalize), spec, warn)
+    kept: list[list[float]] = []
+    times: list[float] = []
+    verdict, start, previous = None, None, None
+    for line, values in rows:
+        now = float(values[clock]) * unit
+        start = now if start is None else start
+        if previous is not None and not now > previous:
+            raise trace_error(f"column '{columns[clock]}' must increase strictly, but {values[clock]:g} follows "
+                              f"{previous / unit:g}", source, line)
+        previous = now
+        sample = [values[j] if j >= 0 else 0.0 for j in index]
+        kept.append(sample)
+        times.append(now)
+        with _located(source, line):
+            verdict = mon.update(sample, round((now - start) * 1e9))
+        yield MonitorLine(verdict, now - start)
+    if verdict is None:
+        raise trace_error(f"the input ended before its first sample; spec '{spec.name}' needs one", source, 0)
+    names = tuple(s.name for s in spec.signals)
+    trace = Trace(source, names, np.asarray(kept, dtype=np.float64).reshape(len(kept), len(names)),
+                  np.asarray(times, dtype=np.float64))
+    job = CheckJob("", source, spec.name, "standard", 10.0, normalize, 0, end=end)
+    with _located(source, 0):
+        answer = _Evaluation(spec, job, warn).result(trace, source)
+    decided = verdict.decided_at if verdict.decided_at is not None or answer.verdict == INCONCLUSIVE else verdict.t
+    yield MonitorLine(Verdict(verdict.t, answer.lower, answer.upper, answer.verdict, decided), times[-1] - start, True)
 
 
 def _steady(step: float, dt: float, now: float) -> bool:

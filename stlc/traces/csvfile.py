@@ -22,7 +22,7 @@ import numpy as np
 from ..errors import Diagnostic, StlTraceFileError
 from .trace import Trace
 
-__all__ = ["TIME_COLUMNS", "CsvRows", "read_csv", "parse_csv", "open_lines"]
+__all__ = ["TIME_COLUMNS", "TIME_UNITS", "CsvRows", "read_csv", "parse_csv", "open_lines", "time_unit_of"]
 
 #: Column names read as the time stamp rather than as a signal, and the seconds one unit of each is:
 #: ``t``/``time`` are seconds, ``t_ms``/``time_ms`` milliseconds, ``_us`` microseconds, ``_ns`` nanoseconds.
@@ -143,7 +143,7 @@ def open_lines(path: str) -> Iterator[Iterator[str]]:
 
 
 def read_csv(path: str | os.PathLike[str], *, topic: str | None = None, episode: int | None = None,
-             signals: tuple[str, ...] | None = None) -> list[Trace]:
+             signals: tuple[str, ...] | None = None, time_unit: str | None = None) -> list[Trace]:
     """One trace from a CSV file (see the module's docstring).
 
     ``topic`` and ``episode`` belong to multi-channel formats (MCAP) and are refused here;
@@ -167,10 +167,29 @@ def read_csv(path: str | os.PathLike[str], *, topic: str | None = None, episode:
     except UnicodeDecodeError as exc:
         line = data.count(b"\n", 0, exc.start) + 1
         raise csv_error(f"the file is not valid UTF-8 (byte 0x{data[exc.start]:02x})", source, line) from None
-    return [parse_csv(text, source)]
+    return [parse_csv(text, source, time_unit)]
 
 
-def parse_csv(text: str, source: str = "<csv>") -> Trace:
+#: Units a time column may be given in (``--time-unit``), in seconds.
+TIME_UNITS: dict[str, float] = {"s": 1.0, "ms": 1e-3, "us": 1e-6, "ns": 1e-9}
+
+
+def time_unit_of(column: str, time_unit: str | None, source: str, line: int, index: int) -> float:
+    """Seconds per unit of the time column ``column``: its name's unit (``t_ms``), else ``time_unit``
+    (``--time-unit``), else seconds; a name and a ``time_unit`` that disagree are an error."""
+    named = TIME_COLUMNS[column]
+    if time_unit is None:
+        return named
+    if time_unit not in TIME_UNITS:
+        raise csv_error(f"--time-unit {time_unit!r} is not a unit of time; choose one of {', '.join(TIME_UNITS)}",
+                        source, line, index + 1)
+    if "_" in column and named != TIME_UNITS[time_unit]:
+        raise csv_error(f"column '{column}' names its unit, and --time-unit {time_unit} says another; drop one",
+                        source, line, index + 1)
+    return TIME_UNITS[time_unit]
+
+
+def parse_csv(text: str, source: str = "<csv>", time_unit: str | None = None) -> Trace:
     """A trace from CSV ``text`` (see ``read_csv``); a ``t``/``time`` column becomes ``Trace.time``."""
     rows = CsvRows(text.splitlines(), source)
     header = list(rows.header())
@@ -186,7 +205,7 @@ def parse_csv(text: str, source: str = "<csv>") -> Trace:
     time = None
     if time_cols:
         j = time_cols[0]
-        unit = TIME_COLUMNS[header[j]]
+        unit = time_unit_of(header[j], time_unit, source, rows.header_line, j)
         time = values[:, j] * unit if unit != 1.0 else values[:, j].copy()
         steps = np.diff(time)
         if len(steps) and not (steps > 0).all():

@@ -10,6 +10,7 @@ import warnings
 from pathlib import Path
 
 import numpy as np
+import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
@@ -66,4 +67,42 @@ def test_the_monitors_last_answer_is_checks_and_its_intervals_contain_it(formula
     assert final.verdict == verdict
     if end == "interval":
         for v in seen:
+            assert v.lower <= final.lower + 1e-12 and final.upper <= v.upper + 1e-12, (formula, v, final)
+
+
+@settings(max_examples=max(50, EXAMPLES // 2), deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(__import__("tests.compile.test_stamps", fromlist=["timed_formulas"]).timed_formulas,
+       st.sampled_from(["interval", "interval", "truncate", "strict"]), st.booleans(), st.integers(1, 9),
+       st.integers(0, 2**32 - 1))
+def test_stlc_monitor_on_a_time_column_ends_with_checks_answer(formula: str, end: str, jitter: bool, length: int,
+                                                              seed: int) -> None:
+    """``stlc monitor`` of a CSV with a t column, even or jittered stamps and intervals in seconds: its
+    line at the end of input is check's answer on the file, and under ``interval`` every interval
+    it printed before contains it."""
+    from stlc.monitor.files import monitor_csv
+
+    text = HEADER + f"spec s = {formula}\n"
+    spec = loads(text).spec()
+    rng = np.random.default_rng(seed)
+    trace = rng.uniform(-1, 1, size=(length, 3))
+    steps = rng.integers(60, 140, size=length) if jitter else np.full(length, 100)
+    stamps = np.concatenate([[0], np.cumsum(steps[1:])]) / 1000  # seconds
+    rows = "t,x,y,z\n" + "".join(f"{t!r},{r[0]!r},{r[1]!r},{r[2]!r}\n" for t, r in zip(stamps.tolist(), trace.tolist()))
+    with tempfile.TemporaryDirectory() as d:
+        (Path(d) / "s.stl").write_text(text)
+        (Path(d) / "t.csv").write_text(rows)
+        try:
+            lines = list(monitor_csv(spec, rows.splitlines(), "t.csv", end=end))
+        except Exception as error:
+            assert end == "strict", error  # only whole windows: check refuses it too
+            with pytest.raises(Exception):
+                check_file(CheckJob(str(Path(d) / "s.stl"), str(Path(d) / "t.csv"), end=end))
+            return
+        r = check_file(CheckJob(str(Path(d) / "s.stl"), str(Path(d) / "t.csv"), end=end)).results[0]
+    final = lines[-1].verdict
+    assert lines[-1].final and (final.lower, final.upper, final.verdict) == (r.lower, r.upper, r.verdict), (
+        formula, end, final, r)
+    if end == "interval":
+        for line in lines[:-1]:
+            v = line.verdict
             assert v.lower <= final.lower + 1e-12 and final.upper <= v.upper + 1e-12, (formula, v, final)

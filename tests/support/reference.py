@@ -322,9 +322,13 @@ def static_range(node: ast.Node, bounds: Callable[[ast.Predicate], tuple[float, 
     if isinstance(node, ast.Iff):
         pairs += [(-hi, -lo) for lo, hi in pairs]
     lo, hi = min(p[0] for p in pairs), max(p[1] for p in pairs)
-    if isinstance(node, (ast.Always, ast.Historically, ast.Prev, ast.Next)):
+    # a window from its own sample on holds that sample; one that starts later may hold none
+    iv = getattr(node, "interval", None)
+    empty = isinstance(node, (ast.Prev, ast.Next)) or (
+        iv is not None and ((iv.seconds[0] > 0) if iv.seconds is not None else iv.lo > 0))
+    if empty and isinstance(node, (ast.Always, ast.Historically, ast.Prev, ast.Next)):
         hi = inf  # an empty window (or prev at 0) is +inf
-    if isinstance(node, (ast.Eventually, ast.Once, ast.Until, ast.Since)):
+    if empty and isinstance(node, (ast.Eventually, ast.Once, ast.Until, ast.Since)):
         lo = -inf
     return lo, hi
 
