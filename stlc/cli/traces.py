@@ -101,11 +101,14 @@ def check_command(spec_file: str, trace_file: str, spec: str | None, semantics: 
 @click.option("--dt", type=click.FloatRange(min=0, min_open=True), default=None, metavar="SECONDS",
               help="The stream's sampling period: turns intervals in seconds (always[0, 2s]) into steps "
                    "(default: the first step of the input's t/time column).")
+@click.option("--rate", type=click.FloatRange(min=0, min_open=True), default=None, metavar="HZ",
+              help="Resample the input onto a uniform grid of HZ samples per second as it comes (zero-order hold on "
+                   "its time column, as stlc check --rate).")
 @_end_option
 @_time_unit_option
 @click.option("--json", "as_json", is_flag=True, help="Print one JSON object per sample (JSON lines), then a final one.")
 def monitor_command(spec_file: str, input_file: str, spec: str | None, semantics: str, temperature: float,
-                    normalize: bool, mode: str, dt: float | None, end: str, time_unit: str | None,
+                    normalize: bool, mode: str, dt: float | None, rate: float | None, end: str, time_unit: str | None,
                     as_json: bool) -> None:
     """Monitor a CSV stream (a file, or '-' for standard input; header first) sample by sample.
 
@@ -122,7 +125,7 @@ def monitor_command(spec_file: str, input_file: str, spec: str | None, semantics
     with open_lines(input_file) as lines:
         for last in monitor_csv(chosen, lines, "<stdin>" if input_file == "-" else input_file, semantics=semantics,
                                 mode=mode, normalize=normalize, temperature=temperature, dt=dt, end=end,
-                                time_unit=time_unit, warn=_warn):
+                                time_unit=time_unit, rate=rate, warn=_warn):
             click.echo(json.dumps(verdict_json(last.verdict, mode == "stream", last.final, last.time)) if as_json
                        else verdict_text(last.verdict, last.final))
             sys.stdout.flush()

@@ -32,6 +32,7 @@ from ..parse.document import load
 from ..parse.timing import has_durations, horizon_seconds, resolve_durations
 from ..traces import TIME_COLUMNS, CsvRows, Trace, read_traces
 from ..traces.csvfile import time_unit_of
+from ..traces.trace import RESAMPLED_LIMIT
 from . import Verdict, monitor
 
 __all__ = ["CheckJob", "TraceResult", "CheckReport", "CheckedTrace", "check_file", "check_signals", "monitor_csv", "verdict_text", "verdict_json"]
@@ -547,16 +548,29 @@ class MonitorLine:
 
 def monitor_csv(spec, lines: Iterable[str], source: str, *, semantics: str = "standard", mode: str = "prefix",
                 normalize: bool = False, temperature: float = 10.0, dt: float | None = None,
-                end: str = "interval", time_unit: str | None = None,
+                end: str = "interval", time_unit: str | None = None, rate: float | None = None,
                 warn: Warn = lambda note: None) -> Iterator[MonitorLine]:
     """One ``MonitorLine`` per CSV row of ``lines`` (header first) for ``spec`` (a checked Spec), then
     the final one at the end of input: ``stlc check``'s answer on the same rows under ``end``.
 
-    A spec with intervals in seconds takes its sampling period from ``dt`` or, without it, from the
-    input's time column (its first step). Raises ``StlTraceFileError`` at the line of a bad row.
+    A spec with intervals in seconds reads the input's time column (the stamped prefix monitor, or
+    for stream mode and other semantics its first step as the period), or takes ``dt``. ``rate``:
+    the rows resampled onto a grid of that many per second by zero-order hold as they come (as
+    ``stlc check --rate``), each grid sample monitored. Raises ``StlTraceFileError`` at the line of
+    a bad row.
     """
     rows = CsvRows(lines, source)
     columns = rows.header()
+    if rate is not None:
+        clock = next((columns.index(c) for c in columns if c in TIME_COLUMNS), None)
+        if clock is None:
+            raise trace_error("--rate resamples by the time column: the header has none (t or time)", source,
+                              rows.header_line)
+        if dt is not None:
+            raise input_error("--rate and --dt both set the sampling period; give one", "--rate")
+        unit = time_unit_of(columns[clock], time_unit, source, rows.header_line, clock)
+        rows = _Resampled(rows, clock, unit, rate, source)
+        dt = 1.0 / rate
     used = set(signals_used(spec.formula))
     signals = tuple(s.name for s in spec.signals)
     missing = [s for s in signals if s in used and s not in columns]
@@ -627,6 +641,44 @@ def monitor_csv(spec, lines: Iterable[str], source: str, *, semantics: str = "st
         lower, upper = (float(v) for v in ends.at(torch.tensor(first_rows, dtype=torch.float64), 0))
         verdict = Verdict(verdict.t, lower, upper, verdict_of(lower, upper), verdict.t)
     yield MonitorLine(verdict._replace(values=()), time, True)
+
+
+class _Resampled:
+    """CSV rows onto a uniform grid ``start + k / rate`` (s) by zero-order hold, as they come: a grid
+    time gets the last row at or before it, so it is out once a later row (or the end) is in. The
+    time column then holds the grid time, in seconds; the rows' line numbers are the source row's."""
+
+    def __init__(self, rows: CsvRows, clock: int, unit: float, rate: float, source: str):
+        if not (math.isfinite(rate) and rate > 0):
+            raise input_error(f"--rate must be a positive, finite number of samples per second, not {rate:g}", "--rate")
+        self.rows, self.clock, self.unit, self.rate, self.source = rows, clock, unit, rate, source
+        self.header_line = rows.header_line
+
+    def __iter__(self) -> Iterator[tuple[int, np.ndarray]]:
+        held, start, k = None, None, 0
+        for line, values in self.rows:
+            now = float(values[self.clock]) * self.unit
+            if start is None:
+                start = now
+            elif not now > held[1]:
+                raise trace_error(f"the time column must increase strictly, but {values[self.clock]:g} follows "
+                                  f"{held[1] / self.unit:g}", self.source, line)
+            while held is not None and k / self.rate < (now - start) - 1e-9 * max(1.0, now - start):
+                yield self._at(held, start, k)
+                k += 1
+                if k > RESAMPLED_LIMIT:
+                    raise input_error(f"--rate {self.rate:g} gives more than the {RESAMPLED_LIMIT:,} samples a "
+                                      "resampled trace may have; choose a lower rate", "--rate")
+            held = (line, now, values)
+        while held is not None and k / self.rate <= (held[1] - start) + 1e-9 * max(1.0, held[1] - start):
+            yield self._at(held, start, k)
+            k += 1
+
+    def _at(self, held, start: float, k: int) -> tuple[int, np.ndarray]:
+        line, _, values = held
+        out = values.copy()
+        out[self.clock] = (k / self.rate) / self.unit  # from the start: monitor_csv reads it in the column's unit
+        return line, out
 
 
 def _monitor_stamped(spec, rows: CsvRows, source: str, columns, index: list[int], clock: int, unit: float, end: str,

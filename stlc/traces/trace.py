@@ -51,7 +51,9 @@ class Trace:
             raise ValueError(f"its time stamps are not uniformly spaced (the step after sample {k} is "
                              f"{float(steps[k]):.9g} s, the mean {mean:.9g} s); intervals in seconds need a "
                              "uniform trace: resample it with --rate HZ")
-        return mean
+        # the mean is known to within the stamps' rounding over the span: the shortest decimal there is the
+        # period (0.1000000059 s from wall-clock stamps is 0.1 s, so 2 s is 20 periods, not 19.99999)
+        return _shortest(mean, 2 * rounding / steps.size)
 
     def resampled(self, rate: float) -> Trace:
         """The trace on ``start, start + 1/rate, ...`` up to its last time stamp, each signal at its
@@ -64,11 +66,21 @@ class Trace:
         if count > RESAMPLED_LIMIT:
             raise ValueError(f"{rate:g} samples a second over {end - start:g} s gives {count:,} samples, more than "
                              f"the {RESAMPLED_LIMIT:,} a resampled trace may have")
-        grid = start + np.arange(count) / rate
-        index = np.searchsorted(self.time, grid + 1e-9 * max(1.0, abs(end)), side="right") - 1
+        grid = np.arange(count) / rate  # from the start: exact multiples of the period, whatever the epoch
+        index = np.searchsorted(self.time - start, grid + 1e-9 * max(1.0, end - start), side="right") - 1
         notes = tuple(w for w in self.warnings if "not uniformly spaced" not in w)  # no longer true
         return Trace(self.source, self.names, self.values[index], grid, self.label, notes, self.start_ns)
 
     def mapping(self, names: tuple[str, ...] | None = None) -> dict[str, np.ndarray]:
         """``name -> (samples,)`` for ``names`` (default: all columns)."""
         return {n: self.column(n) for n in (names or self.names)}
+
+
+def _shortest(value: float, within: float) -> float:
+    """The number with the fewest significant digits within ``within`` of ``value`` (``value`` itself
+    where none is closer than full precision)."""
+    for digits in range(1, 18):
+        candidate = float(f"{value:.{digits}g}")
+        if abs(candidate - value) <= within:
+            return candidate
+    return value
