@@ -365,6 +365,8 @@ class Robustness(torch.nn.Module):
                                      self._torch_predicate)
         except NotFused:
             return None
+        except (SyntaxError, RecursionError, MemoryError):  # code nested deeper than Python compiles: the graph
+            return None
         return kernel
 
     def _torch_predicate(self, node: ast.Predicate, s: np.ndarray) -> np.ndarray:
@@ -380,6 +382,7 @@ class Robustness(torch.nn.Module):
         out = self._formula(self.spec.formula, channels, memo)
         return out.expand(*out.shape[:-2], x.shape[0], x.shape[1] - self.horizon)
 
+    @deep
     def node_signals(self, trace: Any) -> tuple[dict[int, np.ndarray], np.ndarray]:
         """The robustness signal of every sub-formula of one trace, by ``id(node)``, and the trace as
         ``(T, n)`` floats: what ``explain`` walks to find where the robustness is attained."""
