@@ -24,7 +24,7 @@ from ..parse.ast import is_formula
 from ..parse.format import format_node
 from .module import Robustness
 
-__all__ = ["Explanation", "explain", "explain_bound"]
+__all__ = ["Explanation", "explain", "explain_bound", "explain_stamped"]
 
 
 @dataclass(frozen=True)
@@ -101,11 +101,22 @@ def explain_bound(robustness: Any, trace: Any, t: int = 0, bound: int = 0) -> Ex
                  robustness.end == "truncate")
 
 
+def explain_stamped(stamped: Any, samples: np.ndarray, t: int = 0, bound: int = 0) -> Explanation | None:
+    """``explain_bound`` for a trace with irregular stamps, after ``stamped.at`` (a
+    ``StampedRobustness``): windows as the stamps place them. None where the bound is not a real
+    sample's value (a window past the last stamp gives it)."""
+    signals = stamped.node_bounds()
+    return _walk(stamped, lambda node, negated: signals[id(node)][bound ^ negated], samples, t, None, False,
+                 stamped.window)
+
+
 def _walk(robustness: Any, values: Any, samples: np.ndarray, t: int, known: int | None,
-          cut: bool) -> Explanation | None:
+          cut: bool, ranges: Any = None) -> Explanation | None:
     """Follow the value at ``t`` down the formula; ``values(node, negated)`` is a node's signal
     (under a negation: the bound that counts). ``known``: the number of real samples, where a whole
-    trace's end decides what the windows read (``stlc.compile.ends``); ``cut``: windows cut there."""
+    trace's end decides what the windows read (``stlc.compile.ends``); ``cut``: windows cut there.
+    ``ranges(node, step)``: a window's first and last sample where stamps place them (then a bound
+    no real sample of the window attains has no witness: None)."""
     inside: list[str] = []
     node, step, negated = robustness.spec.formula, t, False
     past_end: tuple[str, int, int] | None = None
@@ -117,6 +128,12 @@ def _walk(robustness: Any, values: Any, samples: np.ndarray, t: int, known: int 
         if hi is None:
             return known - 1 if step + lo <= known - 1 else length - 1
         return min(step + hi, known - 1) if cut else step + hi
+
+    def pick(window: np.ndarray, here: float) -> int | None:
+        """The first index of ``window`` that attains ``here`` (by stamps: exactly, else None)."""
+        if ranges is not None and not np.any(window == here):
+            return None
+        return _first(window, here)
 
     def note_end(last: int) -> None:
         nonlocal past_end
@@ -157,21 +174,26 @@ def _walk(robustness: Any, values: Any, samples: np.ndarray, t: int, known: int 
             inside.append(_head(node))
             child = value(node.operand)
             lo, hi = node.interval.lo, node.interval.hi
-            end = reaches(lo, hi, len(child))
+            first, end = ranges(node, step) if ranges is not None else (step + lo, reaches(lo, hi, len(child)))
             note_end(end)
-            window = child[step + lo: end + 1]
-            if not window.size:  # an empty window (cut at the trace's end): its identity, no witness
+            window = child[first: end + 1]
+            k = pick(window, here) if window.size else None
+            if k is None:  # an empty window (cut at the trace's end), or a bound from past it: no witness
                 return None
-            step = step + lo + _first(window, here)
+            step = first + k
             node = node.operand
         elif isinstance(node, (ast.Historically, ast.Once)):
             inside.append(_head(node))
             child = value(node.operand)
             lo, hi = node.interval.lo, node.interval.hi
-            first = 0 if hi is None else max(0, step - hi)
-            if step - lo < first:
+            first, last = ranges(node, step) if ranges is not None else (0 if hi is None else max(0, step - hi),
+                                                                          step - lo)
+            if last < first:
                 return None
-            step = first + _first(child[first: step - lo + 1], here)
+            k = pick(child[first: last + 1], here)
+            if k is None:
+                return None
+            step = first + k
             node = node.operand
         elif isinstance(node, ast.Next):
             inside.append(_head(node))
@@ -189,20 +211,25 @@ def _walk(robustness: Any, values: Any, samples: np.ndarray, t: int, known: int 
             left, right = value(node.left), value(node.right)
             lo, hi = node.interval.lo, node.interval.hi
             if isinstance(node, ast.Until):
-                last = reaches(lo, hi, min(len(left), len(right)))
+                first, last = ranges(node, step) if ranges is not None else (
+                    step + lo, reaches(lo, hi, min(len(left), len(right))))
                 note_end(last)
-                ends = range(step + lo, last + 1)
+                ends = range(first, last + 1)
                 between = lambda tp: left[step:tp]  # noqa: E731
                 offset = lambda tp: step  # noqa: E731
             else:
-                first = 0 if hi is None else max(0, step - hi)
-                ends = range(first, step - lo + 1)
+                first, last = ranges(node, step) if ranges is not None else (0 if hi is None else max(0, step - hi),
+                                                                              step - lo)
+                ends = range(first, last + 1)
                 between = lambda tp: left[tp + 1: step + 1]  # noqa: E731
                 offset = lambda tp: tp + 1  # noqa: E731
             terms = [min([float(right[tp])] + ([float(between(tp).min())] if len(between(tp)) else [])) for tp in ends]
             if not terms:
                 return None
-            tp = list(ends)[_first(np.array(terms), here)]
+            k = pick(np.array(terms), here)
+            if k is None:
+                return None
+            tp = list(ends)[k]
             if float(right[tp]) == here or not len(between(tp)):
                 node, step = node.right, tp
             else:

@@ -176,6 +176,7 @@ class StampedRobustness:
         self.spec = robustness.spec
         self.semantics = robustness.semantics
         self.unbounded = robustness.unbounded
+        self.signal_index = robustness.signal_index
         self.horizon = robustness.horizon  # in steps of the nanosecond grid the spec was resolved on
         self.end = end
         self.open_unbounded = open_unbounded
@@ -188,9 +189,20 @@ class StampedRobustness:
         self._stamps = np.asarray(stamps, dtype=np.int64)
         self._n = x.shape[0]
         memo: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
+        self._windows: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
         lower, upper, complete = self._run(memo)
         self._complete = complete
+        self._memo = memo
         return float(lower[t]), float(upper[t])
+
+    def node_bounds(self) -> dict[int, np.ndarray]:
+        """After ``at``: every sub-formula's ``(2, T)`` bounds by ``id(node)`` (what ``explain`` walks)."""
+        return {k: np.stack([v[0], v[1]]) for k, v in self._memo.items()}
+
+    def window(self, node: ast.Node, step: int) -> tuple[int, int]:
+        """After ``at``: the first and last sample of ``node``'s window at ``step`` (first > last: none)."""
+        first, last, _ = self._index_ranges(node)
+        return int(first[step]), int(last[step])
 
     def complete(self, t: int) -> bool:
         return bool(self._complete[t])
@@ -289,7 +301,12 @@ class StampedRobustness:
 
     def _index_ranges(self, node: ast.Node) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """The sample range each step's window covers, and where a future window runs past the last
-        sample (``open``): by stamps for an interval in seconds, by counting otherwise."""
+        sample (``open``): by stamps for an interval in seconds, by counting otherwise (once per node)."""
+        if id(node) not in self._windows:
+            self._windows[id(node)] = self._ranges_of(node)
+        return self._windows[id(node)]
+
+    def _ranges_of(self, node: ast.Node) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         n, iv = self._n, node.interval
         future = isinstance(node, (ast.Always, ast.Eventually, ast.Until))
         steps = np.arange(n)

@@ -23,7 +23,7 @@ import numpy as np
 from ..bindings import Binding, BindingError, parse_binding
 from ..compile import compile as compile_spec
 from ..compile.ends import END_POLICIES, INCONCLUSIVE, SATISFIED, VIOLATED, verdict_of
-from ..compile.explain import Explanation, explain, explain_bound
+from ..compile.explain import Explanation, explain, explain_bound, explain_stamped
 from ..errors import StlTraceError, StlWarning, input_error, trace_error
 from ..files import json_number
 from ..parse import ast
@@ -471,7 +471,13 @@ def _stamped_result(stamped, trace: Trace, x: np.ndarray, job: CheckJob, spec, w
     if job.end == "strict" and not whole:
         raise input_error(f"spec '{spec.name}' at step {job.at} reads windows that run past the trace's last stamp "
                           "(--end strict: only whole windows; the default, --end interval, bounds the rest)", where)
-    return TraceResult(trace.label, lower, upper, trace.samples, exact=whole, end_time=float(trace.time[-1] - trace.time[0]))
+    verdict = verdict_of(lower, upper)
+    why = explain_stamped(stamped, x, job.at, 1 if verdict == VIOLATED else 0)
+    best = explain_stamped(stamped, x, job.at, 1) if verdict == INCONCLUSIVE else None
+    step_time = _stamps(trace, None)
+    return TraceResult(trace.label, lower, upper, trace.samples, why, None if why is None else step_time(why.step),
+                       whole, best, None if best is None else step_time(best.step), step_time(trace.samples - 1),
+                       step_time)
 
 
 def end_robustness(spec, semantics: str, *, end: str, normalize: bool = False, temperature: float = 10.0):

@@ -28,23 +28,7 @@ def _timed_intervals():
 
 
 def _timed(children):
-    iv = _timed_intervals()
-    return st.one_of(
-        st.builds(lambda a: f"not ({a})", children),
-        st.lists(children, min_size=2, max_size=3).map(lambda xs: " and ".join(f"({x})" for x in xs)),
-        st.lists(children, min_size=2, max_size=3).map(lambda xs: " or ".join(f"({x})" for x in xs)),
-        st.builds(lambda a, b: f"({a}) -> ({b})", children, children),
-        st.builds(lambda a, b: f"({a}) <-> ({b})", children, children),
-        st.builds(lambda i, a: f"always{i} ({a})", iv, children),
-        st.builds(lambda i, a: f"eventually{i} ({a})", iv, children),
-        st.builds(lambda a: f"always ({a})", children),
-        st.builds(lambda i, a, b: f"({a}) until{i} ({b})", iv, children, children),
-        st.builds(lambda i, a: f"historically{i} ({a})", iv, children),
-        st.builds(lambda i, a: f"once{i} ({a})", iv, children),
-        st.builds(lambda i, a, b: f"({a}) since{i} ({b})", iv, children, children),
-        st.builds(lambda a: f"next ({a})", children),
-        st.builds(lambda a: f"prev ({a})", children),
-    )
+    return compound(children, future_unbounded=True, window=_timed_intervals())
 
 
 timed_formulas = st.recursive(predicates, _timed, max_leaves=5)
@@ -147,3 +131,18 @@ def test_a_ros2_bag_with_jittered_stamps_checks_without_rate_as_the_stamps_say(t
     # a window that runs past the last stamp: bounded, not refused
     r = run("check", str(spec), str(tmp_path / "bag.mcap"), "--spec", "s", "--at", str(trace.samples - 3))
     assert r.exit_code in (EXIT_OK, EXIT_VIOLATED, EXIT_INCONCLUSIVE) and "robustness" in r.output, r.output
+
+
+def test_a_verdict_on_irregular_stamps_says_where_it_is_decided(tmp_path) -> None:
+    from tests.support import run
+
+    stamps = [0.0, 0.09, 0.21, 0.3, 0.38, 0.52, 0.6, 0.71, 0.8, 0.93, 1.0, 1.12, 1.2]
+    rows = "".join(f"{t},{5 if 0.5 <= t < 0.9 else 50},{25 if t >= 0.5 else 10}\n" for t in stamps)
+    (tmp_path / "t.csv").write_text("t,d,v\n" + rows)
+    (tmp_path / "s.stl").write_text("signal d in [0, 100]\nsignal v in [0, 40]\n"
+                                    "spec s = always (d < 10 -> eventually[0s, 0.25s] v < 20)\n")
+    got = json.loads(run("check", str(tmp_path / "s.stl"), str(tmp_path / "t.csv"), "--json").stdout)
+    # d = 5 first at 0.52 s (sample 5), where v = 25 for the whole window [0.52, 0.77]: violated by -5
+    assert (got["verdict"], got["upper"]) == ("violated", -5.0)
+    e = got["explanation"]
+    assert (e["step"], e["predicate"], e["negated"], e["time"]) == (5, "d < 10", True, pytest.approx(0.52))

@@ -162,21 +162,27 @@ def rho(node: ast.Node, trace: dict[str, Values], t: int, sem: RefSemantics, sca
     raise TypeError(type(node).__name__)
 
 
+def conj(pairs: list[tuple[float, float]]) -> tuple[float, float]:
+    """Bounds of a max/min conjunction of bounded values (empty: +inf)."""
+    return (min(p[0] for p in pairs), min(p[1] for p in pairs)) if pairs else (math.inf, math.inf)
+
+
+def disj(pairs: list[tuple[float, float]]) -> tuple[float, float]:
+    """Bounds of a max/min disjunction of bounded values (empty: -inf)."""
+    return (max(p[0] for p in pairs), max(p[1] for p in pairs)) if pairs else (-math.inf, -math.inf)
+
+
+def neg(pair: tuple[float, float]) -> tuple[float, float]:
+    """Bounds of a negation: [lo, hi] -> [-hi, -lo]."""
+    return -pair[1], -pair[0]
+
+
 def rho_bounds(node: ast.Node, predicate: Callable[[ast.Predicate, int], tuple[float, float]], t: int,
                length: int) -> tuple[float, float]:
     """Lower and upper bounds of the standard robustness of ``node`` at ``t`` on a trace of
     ``length`` samples whose predicate ``p`` at time ``u`` lies in ``predicate(p, u)``: interval
     arithmetic through max/min, one time point at a time (negation swaps the bounds)."""
     r = lambda n, u: rho_bounds(n, predicate, u, length)  # noqa: E731
-
-    def conj(pairs):
-        return (min(p[0] for p in pairs), min(p[1] for p in pairs)) if pairs else (math.inf, math.inf)
-
-    def disj(pairs):
-        return (max(p[0] for p in pairs), max(p[1] for p in pairs)) if pairs else (-math.inf, -math.inf)
-
-    def neg(pair):
-        return -pair[1], -pair[0]
 
     if isinstance(node, ast.Ref):
         return r(node.body, t)
@@ -237,15 +243,6 @@ def rho_end(node: ast.Node, predicate: Callable[[ast.Predicate, int], tuple[floa
     r = lambda n, u: rho_end(n, predicate, u, known, end, far)  # noqa: E731
     inf = math.inf
     last = known - 1
-
-    def conj(pairs):
-        return (min(p[0] for p in pairs), min(p[1] for p in pairs)) if pairs else (inf, inf)
-
-    def disj(pairs):
-        return (max(p[0] for p in pairs), max(p[1] for p in pairs)) if pairs else (-inf, -inf)
-
-    def neg(pair):
-        return -pair[1], -pair[0]
 
     def reach(lo: int, hi: int | None) -> int:
         """The last step a future window at t reads."""
@@ -346,15 +343,6 @@ def rho_stamps(node: ast.Node, predicate: Callable[[ast.Predicate, int], float],
     inf = math.inf
     n = len(stamps)
     r = lambda m, u: rho_stamps(m, predicate, bounds, u, stamps, end)  # noqa: E731
-
-    def conj(pairs):
-        return (min(p[0] for p in pairs), min(p[1] for p in pairs)) if pairs else (inf, inf)
-
-    def disj(pairs):
-        return (max(p[0] for p in pairs), max(p[1] for p in pairs)) if pairs else (-inf, -inf)
-
-    def neg(pair):
-        return -pair[1], -pair[0]
 
     def members(iv: ast.Interval, future: bool) -> tuple[list[int], bool, bool]:
         """The window's real samples, whether it runs past the last one, and whether the samples

@@ -29,9 +29,11 @@ def unbounded_intervals(max_lo: int = 3):
 
 
 def compound(children, past_unbounded: bool = True, iff: bool = True, consts: bool = True,
-             future_unbounded: bool = False):
-    past_iv = st.one_of(st.just(""), intervals()) if past_unbounded else intervals()
-    future_iv = st.one_of(intervals(), unbounded_intervals()) if future_unbounded else intervals()
+             future_unbounded: bool = False, window=None):
+    """One operator over ``children``; ``window``: the strategy of bounded intervals (default: in steps)."""
+    window = intervals() if window is None else window
+    past_iv = st.one_of(st.just(""), window) if past_unbounded else window
+    future_iv = st.one_of(window, unbounded_intervals()) if future_unbounded else window
     options = [
         st.builds(lambda a: f"not ({a})", children),
         st.lists(children, min_size=2, max_size=3).map(lambda xs: " and ".join(f"({x})" for x in xs)),
