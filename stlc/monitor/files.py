@@ -591,7 +591,8 @@ def monitor_csv(spec, lines: Iterable[str], source: str, *, semantics: str = "st
     timed = has_durations(spec.formula)
     if timed and dt is None and clock is not None and mode == "prefix" and semantics == "standard":
         # intervals in seconds on the input's own stamps, even or not, and check's answer at the end
-        yield from _monitor_stamped(spec, rows, source, columns, index, clock, unit, end, normalize, warn)
+        yield from _monitor_stamped(spec, rows, source, columns, index, clock, unit, end, normalize,
+                                    _RangeWatch(spec, used, source, warn), warn)
         return
     pending = iter(rows)
     ahead: list[tuple[int, np.ndarray]] = []
@@ -611,6 +612,7 @@ def monitor_csv(spec, lines: Iterable[str], source: str, *, semantics: str = "st
                                  **({"end": end} if mode == "prefix" else {})), spec, warn,
                  "--end" if mode == "prefix" else None)
     first_rows: list[list[float]] = []  # stream mode: the rows a trace shorter than the horizon ends with
+    watch = _RangeWatch(spec, used, source, warn)
     verdict, start, previous, now = None, None, None, None
     for line, values in itertools.chain(ahead, pending):  # lazily: a live stream is read as it comes
         if clock is not None:
@@ -624,6 +626,8 @@ def monitor_csv(spec, lines: Iterable[str], source: str, *, semantics: str = "st
                                   "check --rate HZ)", source, line)
             previous = now
         sample = [values[j] if j >= 0 else 0.0 for j in index]  # 0.0: a signal the spec does not read
+        if mode == "prefix":
+            watch(sample, line)
         if mode == "stream" and len(first_rows) <= mon.horizon:
             first_rows.append(sample)
         with _located(source, line):  # about this sample (an undefined predicate): at its row
@@ -647,6 +651,27 @@ def monitor_csv(spec, lines: Iterable[str], source: str, *, semantics: str = "st
         lower, upper = (float(v) for v in ends.at(torch.tensor(first_rows, dtype=torch.float64), 0))
         verdict = Verdict(verdict.t, lower, upper, verdict_of(lower, upper), verdict.t)
     yield MonitorLine(verdict._replace(values=()), time, True)
+
+
+class _RangeWatch:
+    """Warns once per signal when a sample leaves the signal's declared range: the intervals of a
+    prefix monitor bound the continuations within the ranges, and hold the final answer only while
+    the samples keep to them too."""
+
+    def __init__(self, spec, used: set[str], source: str, warn: Warn):
+        self._checks = [(j, s.name, s.lower, s.upper) for j, s in enumerate(spec.signals)
+                        if s.name in used and s.bounded]
+        self._warned: set[str] = set()
+        self.source, self.warn = source, warn
+
+    def __call__(self, sample: list[float], line: int) -> None:
+        for j, name, lo, hi in self._checks:
+            v = sample[j]
+            if name not in self._warned and not (lo <= v <= hi):
+                self._warned.add(name)
+                self.warn(f"{self.source}:{line}: signal '{name}' is {v:g}, outside its declared range [{lo:g}, "
+                          f"{hi:g}]: the intervals bound continuations within the ranges, so the final answer "
+                          "may fall outside those printed before")
 
 
 class _Resampled:
@@ -688,7 +713,7 @@ class _Resampled:
 
 
 def _monitor_stamped(spec, rows: CsvRows, source: str, columns, index: list[int], clock: int, unit: float, end: str,
-                     normalize: bool, warn: Warn) -> Iterator[MonitorLine]:
+                     normalize: bool, watch: _RangeWatch, warn: Warn) -> Iterator[MonitorLine]:
     """``monitor_csv`` of a spec with intervals in seconds on its input's time stamps: the stamped
     prefix monitor's interval after each row (``stamped.StampedPrefix``), then ``stlc check``'s
     answer on every row (the same ``_Evaluation``: the step form where the stamps are uniform)."""
@@ -708,6 +733,7 @@ def _monitor_stamped(spec, rows: CsvRows, source: str, columns, index: list[int]
                               f"{previous / unit:g}", source, line)
         previous = now
         sample = [values[j] if j >= 0 else 0.0 for j in index]
+        watch(sample, line)
         kept.append(sample)
         times.append(now)
         with _located(source, line):

@@ -106,3 +106,14 @@ def test_stlc_monitor_on_a_time_column_ends_with_checks_answer(formula: str, end
         for line in lines[:-1]:
             v = line.verdict
             assert v.lower <= final.lower + 1e-12 and final.upper <= v.upper + 1e-12, (formula, v, final)
+
+
+def test_a_sample_outside_its_declared_range_is_named_once() -> None:
+    from stlc.monitor.files import monitor_csv
+
+    spec = loads("signal d in [0, 100]\nsignal v in [0, 40]\nspec s = always[0, 5] (d < 10 -> v < 20)\n").spec()
+    notes: list[str] = []
+    lines = list(monitor_csv(spec, ["d,v", "50,10", "5,45", "5,46", "-1,10"], "in.csv", warn=notes.append))
+    assert lines[-1].final and len(notes) == 2
+    assert notes[0].startswith("in.csv:3: signal 'v' is 45, outside its declared range [0, 40]")
+    assert notes[1].startswith("in.csv:5: signal 'd' is -1, outside its declared range [0, 100]")
