@@ -622,8 +622,8 @@ def monitor_csv(spec, lines: Iterable[str], source: str, *, semantics: str = "st
             if timed and previous is not None and not _steady(now - previous, dt, now):
                 raise trace_error(f"column '{columns[clock]}' steps by {now - previous:.9g} s here, not the "
                                   f"sampling period {dt:g} s that the spec's intervals in seconds were turned into "
-                                  "steps with (resample the input onto a uniform grid, or check the file with stlc "
-                                  "check --rate HZ)", source, line)
+                                  "steps with (--rate HZ resamples the input as it comes; without --dt, prefix mode "
+                                  "under the standard semantics reads uneven stamps as they are)", source, line)
             previous = now
         sample = [values[j] if j >= 0 else 0.0 for j in index]  # 0.0: a signal the spec does not read
         if mode == "prefix":
