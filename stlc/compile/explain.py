@@ -141,6 +141,8 @@ def _walk(robustness: Any, values: Any, samples: np.ndarray, t: int, known: int 
             past_end = (_head(node), step, last)
 
     while True:
+        if ranges is not None and step >= len(samples):  # by stamps there is no step after the last sample
+            return None
         value = lambda n: values(n, negated)  # noqa: E731
         if isinstance(node, ast.Ref):
             if is_formula(node.body):

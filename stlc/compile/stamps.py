@@ -183,6 +183,12 @@ class StampedRobustness:
         self._ranges: dict[int, tuple[float, float]] = {}
 
     def at(self, x: np.ndarray, stamps: np.ndarray, t: int = 0) -> tuple[float, float]:
+        lower, upper, _ = self.evaluate(x, stamps)
+        return float(lower[t]), float(upper[t])
+
+    def evaluate(self, x: np.ndarray, stamps: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Lower and upper bounds at every sample of ``x`` ``(T, n)`` with ``stamps`` (ns), and where
+        every window they read fits the trace."""
         import torch
 
         self._x = torch.from_numpy(np.ascontiguousarray(x, dtype=np.float64)).T[None].contiguous()
@@ -193,7 +199,7 @@ class StampedRobustness:
         lower, upper, complete = self._run(memo)
         self._complete = complete
         self._memo = memo
-        return float(lower[t]), float(upper[t])
+        return lower, upper, complete
 
     def node_bounds(self) -> dict[int, np.ndarray]:
         """After ``at``: every sub-formula's ``(2, T)`` bounds by ``id(node)`` (what ``explain`` walks)."""
@@ -361,8 +367,14 @@ class StampedRobustness:
         if self.end == "interval" and reach.any():
             # a term whose right side is an unknown sample: at most the right side's bound there
             upper = np.where(reach, np.maximum(upper, self._range(node.right)[1]), upper)
-        span_first = np.minimum(first, np.arange(self._n)) if isinstance(node, ast.Until) else first
-        fine = (_kernel("range_min")((left[2] & right[2]).astype(np.float64), span_first, last, 1.0) > 0)
+        # what the value reads: until, both sides from its own sample to the window's end; since, from the
+        # window's start to its own sample
+        steps = np.arange(self._n)
+        if isinstance(node, ast.Until):
+            span_first, span_last = np.minimum(first, steps), last
+        else:
+            span_first, span_last = np.minimum(first, steps), steps
+        fine = (_kernel("range_min")((left[2] & right[2]).astype(np.float64), span_first, span_last, 1.0) > 0)
         return lower, upper, fine & ~reach
 
 

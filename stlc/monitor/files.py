@@ -538,7 +538,7 @@ def verdict_json(verdict: Verdict, stream: bool, final: bool = False, time: floa
     """One JSON line of ``stlc monitor --json``: the step and its time (s, from the first sample; null
     without a time column), the bounds (null where infinite), the verdict; ``final`` on the line at
     the end of input."""
-    return {"step": verdict.t, "time": time, "lower": _bound(verdict.lower), "upper": _bound(verdict.upper),
+    return {"step": verdict.t, "time": None if time is None else round(time, 9), "lower": _bound(verdict.lower), "upper": _bound(verdict.upper),
             "verdict": verdict.verdict, "decided_at": verdict.decided_at, "final": final,
             **({"values": [[k, json_number(v)] for k, v in verdict.values]} if stream else {})}
 
@@ -589,10 +589,11 @@ def monitor_csv(spec, lines: Iterable[str], source: str, *, semantics: str = "st
     clock = next((columns.index(c) for c in columns if c in TIME_COLUMNS), None)
     unit = 1.0 if clock is None else time_unit_of(columns[clock], time_unit, source, rows.header_line, clock)
     timed = has_durations(spec.formula)
-    if timed and dt is None and clock is not None and mode == "prefix" and semantics == "standard":
+    if timed and dt is None and clock is not None and semantics == "standard":
         # intervals in seconds on the input's own stamps, even or not, and check's answer at the end
         yield from _monitor_stamped(spec, rows, source, columns, index, clock, unit, end, normalize,
-                                    _RangeWatch(spec, used, source, warn), warn)
+                                    _RangeWatch(spec, used, source, warn) if mode == "prefix" else None, warn,
+                                    stream=mode == "stream")
         return
     pending = iter(rows)
     ahead: list[tuple[int, np.ndarray]] = []
@@ -713,15 +714,20 @@ class _Resampled:
 
 
 def _monitor_stamped(spec, rows: CsvRows, source: str, columns, index: list[int], clock: int, unit: float, end: str,
-                     normalize: bool, watch: _RangeWatch, warn: Warn) -> Iterator[MonitorLine]:
+                     normalize: bool, watch: _RangeWatch | None, warn: Warn,
+                     stream: bool = False) -> Iterator[MonitorLine]:
     """``monitor_csv`` of a spec with intervals in seconds on its input's time stamps: the stamped
-    prefix monitor's interval after each row (``stamped.StampedPrefix``), then ``stlc check``'s
-    answer on every row (the same ``_Evaluation``: the step form where the stamps are uniform)."""
-    from .stamped import StampedPrefix
+    prefix monitor's interval after each row (``stamped.StampedPrefix``), or in stream mode each
+    ``rho(i)`` once its windows are in (``stamped.StampedStream``), then ``stlc check``'s answer on
+    every row (the same ``_Evaluation``: the step form where the stamps are uniform)."""
+    from .stamped import StampedPrefix, StampedStream
 
     if end not in END_POLICIES:
         raise input_error(f"unknown end policy '{end}'; choose one of {', '.join(END_POLICIES)}", "--end")
-    mon = _built(lambda: StampedPrefix(spec, normalize=normalize), spec, warn)
+    if stream:
+        mon = _built(lambda: _StreamVerdicts(StampedStream(spec, normalize=normalize)), spec, warn)
+    else:
+        mon = _built(lambda: StampedPrefix(spec, normalize=normalize), spec, warn)
     kept: list[list[float]] = []
     times: list[float] = []
     verdict, start, previous = None, None, None
@@ -733,14 +739,19 @@ def _monitor_stamped(spec, rows: CsvRows, source: str, columns, index: list[int]
                               f"{previous / unit:g}", source, line)
         previous = now
         sample = [values[j] if j >= 0 else 0.0 for j in index]
-        watch(sample, line)
-        kept.append(sample)
-        times.append(now)
+        if watch is not None:
+            watch(sample, line)
+        if not stream or verdict is None or verdict.decided_at is None:  # stream: the rows until rho(0) is out
+            kept.append(sample)
+            times.append(now)
         with _located(source, line):
             verdict = mon.update(sample, round((now - start) * 1e9))
         yield MonitorLine(verdict, now - start)
     if verdict is None:
         raise trace_error(f"the input ended before its first sample; spec '{spec.name}' needs one", source, 0)
+    if stream and verdict.decided_at is not None:  # rho(0) is out: the answer
+        yield MonitorLine(verdict._replace(values=()), now - start, True)
+        return
     names = tuple(s.name for s in spec.signals)
     trace = Trace(source, names, np.asarray(kept, dtype=np.float64).reshape(len(kept), len(names)),
                   np.asarray(times, dtype=np.float64))
@@ -748,7 +759,26 @@ def _monitor_stamped(spec, rows: CsvRows, source: str, columns, index: list[int]
     with _located(source, 0):
         answer = _Evaluation(spec, job, warn).result(trace, source)
     decided = verdict.decided_at if verdict.decided_at is not None or answer.verdict == INCONCLUSIVE else verdict.t
-    yield MonitorLine(Verdict(verdict.t, answer.lower, answer.upper, answer.verdict, decided), times[-1] - start, True)
+    yield MonitorLine(Verdict(verdict.t, answer.lower, answer.upper, answer.verdict, decided), now - start, True)
+
+
+class _StreamVerdicts:
+    """The stamped stream monitor's pairs as ``Verdict`` s: rho(0)'s interval is (-inf, inf) until it
+    is out, then rho(0) itself."""
+
+    def __init__(self, stream):
+        self.stream = stream
+        self.first: float | None = None
+        self.decided: int | None = None
+
+    def update(self, sample: list[float], stamp_ns: int) -> Verdict:
+        pairs = tuple(self.stream.update(sample, stamp_ns))
+        t = self.stream.t
+        if pairs and self.first is None:
+            self.first, self.decided = pairs[0][1], t
+        if self.first is None:
+            return Verdict(t, -math.inf, math.inf, "undecided", None, pairs)
+        return Verdict(t, self.first, self.first, "satisfied" if self.first > 0 else "violated", self.decided, pairs)
 
 
 def _steady(step: float, dt: float, now: float) -> bool:

@@ -22,7 +22,7 @@ from ..compile.stamps import StampedRobustness
 from ..parse.analysis import unbounded_future
 from ..parse.timing import horizon_seconds, resolve_durations
 
-__all__ = ["StampedPrefix"]
+__all__ = ["StampedPrefix", "StampedStream"]
 
 
 class StampedPrefix:
@@ -71,3 +71,90 @@ class StampedPrefix:
     def samples(self) -> tuple[np.ndarray, np.ndarray]:
         """The samples kept and their stamps (ns from the first one): what the end of input checks."""
         return np.asarray(self._rows, dtype=np.float64), np.asarray(self._stamps, dtype=np.int64) - self._stamps[0]
+
+
+class StampedStream:
+    """Stream mode on a stream's own stamps: ``rho(i)`` of every sample i, each emitted once no window
+    it reads can still change (the newest stamp is past them all), in order. The samples kept are
+    those still pending and what their past windows read back (in seconds and in steps); each new
+    sample re-evaluates them once something can be emitted: O(samples within the horizon) per sample.
+    """
+
+    def __init__(self, spec: Any, normalize: bool = False):
+        from ..errors import input_error
+        from ..parse.analysis import past_depth
+        from ..parse.timing import past_seconds
+
+        if unbounded_future(spec.formula):
+            raise input_error(f"spec '{spec.name}' has a future operator without an upper bound: stream mode emits "
+                              "rho(t) once every window it reads is complete; use prefix mode (--mode prefix)",
+                              spec.filename)
+        back_s = past_seconds(spec.formula)
+        resolved = resolve_durations(spec, 1e-9)
+        if math.isinf(past_depth(resolved.formula)) or (back_s is not None and math.isinf(back_s)):
+            raise input_error(f"spec '{spec.name}' has a past operator without a bound: stream mode keeps only "
+                              "what its windows read; use prefix mode (--mode prefix)", spec.filename)
+        self.spec = spec
+        self._eval = StampedRobustness(compile_spec(resolved, "standard", normalize=normalize, check_finite=False),
+                                       "interval")
+        #: how far back the pending samples' windows read: seconds (every past window in seconds at most
+        #: this) and samples (windows in steps: the past depth counted on the nanosecond grid bounds both)
+        self._back_ns = round((back_s or 0.0) * 1e9)
+        #: past windows in seconds whose reach depends on windows in steps: every sample is kept
+        self._keep_all = back_s is None and any(n.interval.seconds is not None for n in _past_windows(resolved.formula))
+        self._back_steps = sum(n.interval.hi or 0 for n in _past_step_windows(resolved.formula)) + \
+            sum(1 for _ in _prevs(resolved.formula))
+        self._rows: list[list[float]] = []
+        self._stamps: list[int] = []
+        self._base = 0  # the global index of the first sample kept
+        self._pending = 0  # the next sample whose rho is to come
+        self.t = -1
+
+    def update(self, sample: list[float], stamp_ns: int) -> list[tuple[int, float]]:
+        """The next sample and its stamp (ns): the ``(step, rho)`` pairs this sample completes."""
+        self.t += 1
+        self._rows.append(sample)
+        self._stamps.append(stamp_ns)
+        rows, stamps = np.asarray(self._rows, dtype=np.float64), np.asarray(self._stamps, dtype=np.int64)
+        lower, _, complete = self._eval.evaluate(rows, stamps - stamps[0])
+        out = []
+        k = self._pending - self._base
+        while k < len(self._rows) and complete[k]:
+            out.append((self._pending, float(lower[k])))
+            self._pending += 1
+            k += 1
+        self._drop()
+        return out
+
+    def _drop(self) -> None:
+        """Forget the samples no pending value reads any more."""
+        if self._pending == self._base or self._keep_all:
+            return
+        first = self._pending - self._base  # the first pending sample, in the kept list
+        if first >= len(self._stamps):
+            first = len(self._stamps) - 1  # every value is out: the last sample is the next one's past
+        by_seconds = first
+        while by_seconds > 0 and self._stamps[by_seconds - 1] >= self._stamps[first] - self._back_ns:
+            by_seconds -= 1
+        keep_from = min(max(0, first - self._back_steps), by_seconds)
+        if keep_from > 0 and self._pending > 0:
+            del self._rows[:keep_from], self._stamps[:keep_from]
+            self._base += keep_from
+
+
+def _past_windows(node):
+    """The past windows of a resolved formula."""
+    from ..parse import ast
+
+    return [n for n in ast.walk(node) if isinstance(n, (ast.Historically, ast.Once, ast.Since))]
+
+
+def _past_step_windows(node):
+    """The past windows in steps (their upper bounds count how far back they read)."""
+    return [n for n in _past_windows(node) if n.interval.seconds is None]
+
+
+def _prevs(node):
+    from ..parse import ast
+
+    return [n for n in ast.walk(node) if isinstance(n, ast.Prev)]

@@ -146,3 +146,32 @@ def test_a_verdict_on_irregular_stamps_says_where_it_is_decided(tmp_path) -> Non
     assert (got["verdict"], got["upper"]) == ("violated", -5.0)
     e = got["explanation"]
     assert (e["step"], e["predicate"], e["negated"], e["time"]) == (5, "d < 10", True, pytest.approx(0.52))
+
+
+bounded_timed = st.recursive(predicates, lambda c: compound(c, past_unbounded=False, window=_timed_intervals()),
+                             max_leaves=5)
+
+
+@settings(max_examples=int(__import__("os").environ.get("STLC_PROPERTY_EXAMPLES", "150")), deadline=None,
+          suppress_health_check=[HealthCheck.too_slow])
+@given(bounded_timed, st.integers(1, 14), st.integers(0, 2**32 - 1))
+def test_stream_mode_on_stamps_emits_each_value_once_its_windows_are_in(formula: str, length: int, seed: int) -> None:
+    """The stamped stream monitor (which forgets what no pending value reads) against the whole trace's
+    evaluation: the same values, in order, each as soon as the whole trace says it is complete."""
+    from stlc.monitor.stamped import StampedStream
+
+    spec = loads(HEADER + f"spec s = {formula}").spec()
+    rng = np.random.default_rng(seed)
+    trace = rng.uniform(-1, 1, size=(length, 3))
+    stamps = np.cumsum(np.concatenate([[0], rng.integers(20, 180, size=length - 1)])) * 1_000_000
+    stream = StampedStream(spec)
+    emitted = []
+    for k in range(length):
+        got = stream.update(trace[k].tolist(), int(stamps[k]))
+        # what is complete given the samples so far, by the whole prefix's evaluation
+        lower, _, complete = _stamped(spec, "interval").evaluate(trace[: k + 1], stamps[: k + 1])
+        ready = int(np.argmin(complete)) if not complete.all() else k + 1
+        emitted += got
+        assert [i for i, _ in emitted] == list(range(ready)), (formula, k)
+    whole = _stamped(spec, "interval").evaluate(trace, stamps)
+    assert [v for _, v in emitted] == [float(whole[0][i]) for i, _ in emitted], formula

@@ -15,6 +15,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from stlc.compile import StlWarning
+from stlc.errors import StlInputError
 from stlc.monitor import monitor
 from stlc.monitor.files import CheckJob, check_file
 from stlc.parse import loads
@@ -73,9 +74,9 @@ def test_the_monitors_last_answer_is_checks_and_its_intervals_contain_it(formula
 @settings(max_examples=max(50, EXAMPLES // 2), deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(__import__("tests.compile.test_stamps", fromlist=["timed_formulas"]).timed_formulas,
        st.sampled_from(["interval", "interval", "truncate", "strict"]), st.booleans(), st.integers(1, 9),
-       st.integers(0, 2**32 - 1))
+       st.integers(0, 2**32 - 1), st.sampled_from(["prefix", "prefix", "stream"]))
 def test_stlc_monitor_on_a_time_column_ends_with_checks_answer(formula: str, end: str, jitter: bool, length: int,
-                                                              seed: int) -> None:
+                                                              seed: int, mode: str) -> None:
     """``stlc monitor`` of a CSV with a t column, even or jittered stamps and intervals in seconds: its
     line at the end of input is check's answer on the file, and under ``interval`` every interval
     it printed before contains it."""
@@ -92,7 +93,14 @@ def test_stlc_monitor_on_a_time_column_ends_with_checks_answer(formula: str, end
         (Path(d) / "s.stl").write_text(text)
         (Path(d) / "t.csv").write_text(rows)
         try:
-            lines = list(monitor_csv(spec, rows.splitlines(), "t.csv", end=end))
+            lines = list(monitor_csv(spec, rows.splitlines(), "t.csv", end=end, mode=mode))
+        except StlInputError as error:
+            if mode == "stream" and "without" in str(error) and "bound" in str(error):
+                return  # stream mode: no unbounded operators
+            assert end == "strict", error  # only whole windows: check refuses it too
+            with pytest.raises(Exception):
+                check_file(CheckJob(str(Path(d) / "s.stl"), str(Path(d) / "t.csv"), end=end))
+            return
         except Exception as error:
             assert end == "strict", error  # only whole windows: check refuses it too
             with pytest.raises(Exception):
@@ -102,6 +110,10 @@ def test_stlc_monitor_on_a_time_column_ends_with_checks_answer(formula: str, end
     final = lines[-1].verdict
     assert lines[-1].final and (final.lower, final.upper, final.verdict) == (r.lower, r.upper, r.verdict), (
         formula, end, final, r)
+    if end == "interval":
+        for line in lines[:-1]:
+            v = line.verdict
+            assert v.lower <= final.lower + 1e-12 and final.upper <= v.upper + 1e-12, (formula, v, final)
     if end == "interval":
         for line in lines[:-1]:
             v = line.verdict
