@@ -270,7 +270,8 @@ class Robustness(torch.nn.Module):
             out = out[:, 0]
         if len(shape) == 2:  # numpy's indexing is cheaper than torch's; a 0-d array, not a numpy scalar
             out = out.reshape(out.shape[1:])
-        return torch.from_numpy(out)
+        # contiguous: a kernel that ends in a time reversal (since) returns a view with negative strides
+        return torch.from_numpy(out if out.flags.c_contiguous else np.ascontiguousarray(out))
 
     def _checked_kernel(self, kernel: Kernel, values: np.ndarray) -> np.ndarray | None:
         """The kernel on ``values`` ``(batch, T, n)`` under numpy's silence, with the input and NaN
