@@ -271,7 +271,7 @@ class Robustness(torch.nn.Module):
         if len(shape) == 2:  # numpy's indexing is cheaper than torch's; a 0-d array, not a numpy scalar
             out = out.reshape(out.shape[1:])
         # contiguous: a kernel that ends in a time reversal (since) returns a view with negative strides
-        return torch.from_numpy(out if out.flags.c_contiguous else np.ascontiguousarray(out))
+        return torch.from_numpy(_positive_strides(out))
 
     def _checked_kernel(self, kernel: Kernel, values: np.ndarray) -> np.ndarray | None:
         """The kernel on ``values`` ``(batch, T, n)`` under numpy's silence, with the input and NaN
@@ -338,7 +338,7 @@ class Robustness(torch.nn.Module):
         if kernel is not None:
             with np.errstate(all="ignore"):  # as torch, 0/0 is NaN (reported by the caller), not a warning
                 # contiguous: a kernel that ends in a time reversal (since) returns a view with negative strides
-                return torch.from_numpy(np.ascontiguousarray(
+                return torch.from_numpy(_positive_strides(
                     run_segmented(kernel, x.detach().numpy(), self.horizon, self.past_depth)))
         if x.device.type != "cpu":
             return self._evaluate_graph(x)
@@ -528,6 +528,12 @@ _CPU = torch.device("cpu")
 #: What a subclass may override to change the values flowing through the formula (then: no fused kernel).
 _HOOKS = ("predicate_values", "constant", "negate", "_formula", "_formula_uncached", "future_values", "_expr",
           "_evaluate_graph")
+
+
+def _positive_strides(values: np.ndarray) -> np.ndarray:
+    """``values`` as torch can take it: a copy where a stride is negative (a time reversal's view; numpy
+    calls a length-1 reversed axis contiguous, torch refuses it)."""
+    return values.copy() if any(s < 0 for s in values.strides) else values
 
 
 def _small_cpu_values(x: torch.Tensor) -> np.ndarray | None:
