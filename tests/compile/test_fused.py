@@ -261,3 +261,15 @@ def test_numpy_checks_no_flag_after_vdot() -> None:
         assert np.vdot(big, big) == np.inf
     f = _compile("always[0, 3] x > 0.5", "standard")
     assert f.fused_kernel(torch.zeros(1, 8, 3, dtype=torch.float64)).quiet
+
+
+def test_a_reversed_result_of_one_sample_reaches_torch() -> None:
+    """``since`` ends the kernel in a time reversal; over one output sample numpy calls the reversed view
+    contiguous, torch refuses its negative stride (found by the monitor's 10^4-example property run)."""
+    import stlc
+    from stlc.parse import loads
+
+    spec = loads("signal x, y, z in [-1, 1]\nspec s = next ((abs(x) < 0.6) since[0, 1] (abs(x) < 0.6))\n").spec()
+    f = stlc.compile(spec)
+    x = torch.tensor([[0.5, 0.0, 0.0], [0.2, 0.0, 0.0]], dtype=torch.float64)
+    assert float(f.at(x.numpy(), 0)) == float(f(x)) == float(f.signal(x)[0]) == pytest.approx(0.4)
