@@ -177,6 +177,24 @@ def neg(pair: tuple[float, float]) -> tuple[float, float]:
     return -pair[1], -pair[0]
 
 
+#: The Boolean connectives: pointwise on bounds (``boolean``).
+BOOLEAN = (ast.Not, ast.And, ast.Or, ast.Implies, ast.Iff)
+
+
+def boolean(node: ast.Node, at: Callable[[ast.Node], tuple[float, float]]) -> tuple[float, float]:
+    """Bounds of a Boolean connective from its operands' bounds at the same time (``at(operand)``)."""
+    if isinstance(node, ast.Not):
+        return neg(at(node.operand))
+    if isinstance(node, ast.And):
+        return conj([at(o) for o in node.operands])
+    if isinstance(node, ast.Or):
+        return disj([at(o) for o in node.operands])
+    if isinstance(node, ast.Implies):
+        return disj([neg(at(node.left)), at(node.right)])
+    a, b = at(node.left), at(node.right)
+    return conj([disj([neg(a), b]), disj([neg(b), a])])
+
+
 def rho_bounds(node: ast.Node, predicate: Callable[[ast.Predicate, int], tuple[float, float]], t: int,
                length: int) -> tuple[float, float]:
     """Lower and upper bounds of the standard robustness of ``node`` at ``t`` on a trace of
@@ -191,17 +209,8 @@ def rho_bounds(node: ast.Node, predicate: Callable[[ast.Predicate, int], tuple[f
         return v, v
     if isinstance(node, ast.Predicate):
         return predicate(node, t)
-    if isinstance(node, ast.Not):
-        return neg(r(node.operand, t))
-    if isinstance(node, ast.And):
-        return conj([r(o, t) for o in node.operands])
-    if isinstance(node, ast.Or):
-        return disj([r(o, t) for o in node.operands])
-    if isinstance(node, ast.Implies):
-        return disj([neg(r(node.left, t)), r(node.right, t)])
-    if isinstance(node, ast.Iff):
-        a, b = r(node.left, t), r(node.right, t)
-        return conj([disj([neg(a), b]), disj([neg(b), a])])
+    if isinstance(node, BOOLEAN):
+        return boolean(node, lambda n: r(n, t))
     if isinstance(node, (ast.Always, ast.Eventually)):
         hi = (length - 1 - _ahead(node.operand) - t) if node.interval.hi is None else node.interval.hi
         pairs = [r(node.operand, t + k) for k in range(node.interval.lo, hi + 1)]
@@ -260,17 +269,8 @@ def rho_end(node: ast.Node, predicate: Callable[[ast.Predicate, int], tuple[floa
     if isinstance(node, ast.Predicate):
         assert end == "interval" or t < known, "truncate never reads after the last sample"
         return predicate(node, t)
-    if isinstance(node, ast.Not):
-        return neg(r(node.operand, t))
-    if isinstance(node, ast.And):
-        return conj([r(o, t) for o in node.operands])
-    if isinstance(node, ast.Or):
-        return disj([r(o, t) for o in node.operands])
-    if isinstance(node, ast.Implies):
-        return disj([neg(r(node.left, t)), r(node.right, t)])
-    if isinstance(node, ast.Iff):
-        a, b = r(node.left, t), r(node.right, t)
-        return conj([disj([neg(a), b]), disj([neg(b), a])])
+    if isinstance(node, BOOLEAN):
+        return boolean(node, lambda n: r(n, t))
     if isinstance(node, (ast.Always, ast.Eventually)):
         lo = node.interval.lo
         pairs = [r(node.operand, u) for u in range(t + lo, reach(lo, node.interval.hi) + 1)]
@@ -370,17 +370,8 @@ def rho_stamps(node: ast.Node, predicate: Callable[[ast.Predicate, int], float],
     if isinstance(node, ast.Predicate):
         v = predicate(node, t)
         return v, v
-    if isinstance(node, ast.Not):
-        return neg(r(node.operand, t))
-    if isinstance(node, ast.And):
-        return conj([r(o, t) for o in node.operands])
-    if isinstance(node, ast.Or):
-        return disj([r(o, t) for o in node.operands])
-    if isinstance(node, ast.Implies):
-        return disj([neg(r(node.left, t)), r(node.right, t)])
-    if isinstance(node, ast.Iff):
-        a, b = r(node.left, t), r(node.right, t)
-        return conj([disj([neg(a), b]), disj([neg(b), a])])
+    if isinstance(node, BOOLEAN):
+        return boolean(node, lambda n: r(n, t))
     if isinstance(node, ast.Next):
         if t + 1 < n:
             return r(node.operand, t + 1)
