@@ -72,7 +72,7 @@ class EndRobustness(IntervalRobustness):
         self.pad = self.horizon + 1 + past_lag(self.spec.formula)
 
     def padded(self, x: torch.Tensor) -> torch.Tensor:
-        """``x`` ``(batch, T, n)`` followed by ``pad`` placeholder samples (never read as values)."""
+        """``x`` ``(batch, T, n)`` followed by ``pad`` samples of zeros, which no window reads as values."""
         tail = torch.zeros(x.shape[0], self.pad, x.shape[2], dtype=x.dtype, device=x.device)
         return torch.cat([x, tail], dim=1)
 
