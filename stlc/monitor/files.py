@@ -75,7 +75,6 @@ class TraceResult:
     exact: bool = True
     best: Explanation | None = None  # inconclusive: the upper bound's witness (``explanation`` is the lower's)
     best_time: float | None = None
-    end_time: float | None = None  # the last sample's time (s), when the trace has time stamps
     step_time: Callable[[int], float | None] | None = field(default=None, repr=False, compare=False)
 
     @property
@@ -380,7 +379,7 @@ class _Evaluation:
         step_time = _stamps(trace, dt)
         return TraceResult(trace.label, lower, upper, trace.samples, why, None if why is None else step_time(why.step),
                            whole or job.end == "strict", best, None if best is None else step_time(best.step),
-                           step_time(trace.samples - 1), step_time)
+                           step_time)
 
 
 def _check(job: CheckJob, warn: Warn, signals: bool = False) -> tuple[CheckReport, list[CheckedTrace]]:
@@ -476,8 +475,7 @@ def _stamped_result(stamped, trace: Trace, x: np.ndarray, job: CheckJob, spec, w
     best = explain_stamped(stamped, x, job.at, 1) if verdict == INCONCLUSIVE else None
     step_time = _stamps(trace, None)
     return TraceResult(trace.label, lower, upper, trace.samples, why, None if why is None else step_time(why.step),
-                       whole, best, None if best is None else step_time(best.step), step_time(trace.samples - 1),
-                       step_time)
+                       whole, best, None if best is None else step_time(best.step), step_time)
 
 
 def end_robustness(spec, semantics: str, *, end: str, normalize: bool = False, temperature: float = 10.0):

@@ -43,7 +43,6 @@ class StampedPrefix:
         self._rows: list[list[float]] = []
         self._stamps: list[int] = []
         self._decided: int | None = None
-        self._code = 0
         self._final: Any = None
         self.t = -1
 
@@ -61,7 +60,6 @@ class StampedPrefix:
         code = (1 if lower > 0 else -1) if complete else (1 if lower > 0 else -1 if upper < 0 else 0)
         if code and self._decided is None:
             self._decided = self.t
-        self._code = code
         names = {1: "satisfied", -1: "violated", 0: "undecided"}
         verdict = self._verdict(self.t, lower, upper, names[code], self._decided, ())
         if complete:
