@@ -27,6 +27,10 @@ def __getattr__(name: str):
     ``stlc.compile`` is the compile stage's package, which is callable: ``stlc.compile(spec, ...)``
     is ``stlc.compile.compile(spec, ...)``.
     """
+    if name in ("check_files", "CheckRow"):  # many recordings, many specs: one row each (no torch)
+        from .monitor import fleet
+
+        return getattr(fleet, name)
     if name in ("compile", "Robustness", "StlTraceError", "StlWarning", "SEMANTICS"):
         import importlib
 
@@ -37,5 +41,5 @@ def __getattr__(name: str):
 __all__ = [
     "Document", "StlCheckError", "StlError", "StlFileError", "StlSyntaxError", "format_module",
     "format_node", "horizon", "load", "loads", "past_depth", "__version__", "compile", "Robustness",
-    "StlTraceError", "StlWarning", "SEMANTICS",
+    "StlTraceError", "StlWarning", "SEMANTICS", "check_files", "CheckRow",
 ]

@@ -32,8 +32,29 @@ __all__ = ["main", "EXIT_OK", "EXIT_VIOLATED", "EXIT_INPUT", "EXIT_INTERNAL", "E
 EXIT_OK, EXIT_VIOLATED, EXIT_INPUT, EXIT_INTERNAL, EXIT_INCONCLUSIVE, EXIT_INTERRUPTED = 0, 1, 2, 3, 4, 130
 
 
+#: Each command's module (``stlc.cli.<module>.COMMANDS``), imported when the command runs: ``stlc check``
+#: does not load the synthesis commands' options (their defaults read the synthesis configuration).
+_COMMAND_MODULES = {"fmt": "spec", "parse": "spec", "info": "spec", "check": "traces", "monitor": "traces",
+                    "plot": "traces", "synth": "synth", "dataset": "synth", "train": "synth", "eval": "synth"}
+
+
 class _Group(click.Group):
-    """A click group that turns every exception into a message and a documented exit code."""
+    """A click group that turns every exception into a message and a documented exit code, and
+    loads each command's module on first use (``_COMMAND_MODULES``)."""
+
+    def list_commands(self, ctx: click.Context) -> list[str]:
+        return list(_COMMAND_MODULES)
+
+    def get_command(self, ctx: click.Context, name: str) -> click.Command | None:
+        if name not in _COMMAND_MODULES:
+            return None
+        if name not in self.commands:
+            import importlib
+
+            module = importlib.import_module(f".{_COMMAND_MODULES[name]}", __name__)
+            for command in module.COMMANDS:
+                self.add_command(command)
+        return self.commands.get(name)
 
     def invoke(self, ctx: click.Context) -> Any:
         try:
@@ -77,9 +98,3 @@ def main(threads: int | None) -> None:
         os.environ[ENV] = str(threads)
     configured_threads()  # a bad STLC_THREADS is an input error (exit 2) before any work
 
-
-from . import spec, synth, traces  # noqa: E402 - the commands register on ``main``
-
-for _module in (spec, traces, synth):
-    for _command in _module.COMMANDS:
-        main.add_command(_command)

@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import glob
 import json
+import os
 import sys
 from pathlib import Path
 
@@ -52,8 +54,9 @@ def _semantics_options(f):
 
 @command("check")
 @click.argument("spec_file", metavar="SPEC.stl")
-@click.argument("trace_file", metavar="TRACE")
-@click.option("--spec", "spec", default=None, metavar="NAME", help="The spec to check (default: the only one).")
+@click.argument("paths", metavar="PATH...", nargs=-1, required=True)
+@click.option("--spec", "specs", multiple=True, metavar="NAME",
+              help="The spec to check (default: the only one); repeatable, or 'all' for every spec of the file.")
 @_semantics_options
 @click.option("--at", "at", type=click.IntRange(min=0), default=0, show_default=True,
               help="The step at which to evaluate the robustness.")
@@ -68,26 +71,47 @@ def _semantics_options(f):
               help="Resample the trace onto a uniform grid of HZ samples per second (zero-order hold; CSV: its t column).")
 @_end_option
 @_time_unit_option
-@click.option("--json", "as_json", is_flag=True, help="Print one JSON object.")
-def check_command(spec_file: str, trace_file: str, spec: str | None, semantics: str, temperature: float,
+@click.option("--json", "as_json", is_flag=True,
+              help="Print one JSON object (several recordings or specs: one JSON line per row).")
+@click.option("--report", default=None, metavar="FILE",
+              help="Several recordings: also write every row to FILE (.csv, or .jsonl for JSON lines).")
+@click.option("--force", is_flag=True, help="Overwrite an existing --report file.")
+@click.option("--workers", type=click.IntRange(min=1), default=1, show_default=True,
+              help="Several recordings: check them in this many processes.")
+@click.option("--ray", "ray_address", default=None, metavar="ADDRESS",
+              help="Several recordings: check them on a Ray cluster ('local' starts one here); needs stlc[ray].")
+def check_command(spec_file: str, paths: tuple[str, ...], specs: tuple[str, ...], semantics: str, temperature: float,
                   normalize: bool, at: int, topic: str | None, episode: int | None, bindings: tuple[str, ...],
-                  time_source: str | None, rate: float | None, end: str, time_unit: str | None, as_json: bool) -> None:
+                  time_source: str | None, rate: float | None, end: str, time_unit: str | None, as_json: bool,
+                  report: str | None, force: bool, workers: int, ray_address: str | None) -> None:
     """Evaluate the robustness of a spec on recorded traces.
 
-    TRACE is a CSV file (a header of signal names and an optional t/time column, then one row per
+    PATH is a CSV file (a header of signal names and an optional t/time column, then one row per
     step) or an MCAP file: an stlc recording (every finished episode, or --episode ID), or any
     recording with ROS 2, protobuf, ROS 1 or JSON messages. Each signal reads the field its binding
     names, else the one field named like it; signals from topics at different rates are aligned
-    by zero-order hold. Exit 0 when satisfied (robustness > 0; for several episodes: all of them),
-    1 when violated (any episode), 4 when inconclusive (a window runs past the trace's end and the
-    bounds straddle 0; see --end), 2 for an input error.
+    by zero-order hold. Several PATHs, directories (searched for .mcap and .csv files) or globs
+    check every recording, one row per recording, episode and spec (--spec all: every spec);
+    a recording that cannot be read is a row with its error. Exit 0 when satisfied (robustness
+    > 0; for several traces: all of them), 1 when violated (any), 4 when inconclusive (a window
+    runs past the trace's end and the bounds straddle 0; see --end), 2 for an input error (or a
+    row that is one).
     """
-    from ..monitor.files import CheckJob, check_file
+    options = dict(semantics=semantics, temperature=temperature, normalize=normalize, at=at, topic=topic,
+                   episode=episode, bindings=bindings, time=time_source, rate=rate, end=end, time_unit=time_unit)
+    single = (len(paths) == 1 and len(specs) <= 1 and specs != ("all",) and not os.path.isdir(paths[0])
+              and report is None and workers == 1 and ray_address is None
+              and (os.path.exists(paths[0]) or not glob.has_magic(paths[0])))
+    if single:
+        from ..monitor.files import CheckJob, check_file
 
-    report = check_file(CheckJob(spec_file, trace_file, spec, semantics, temperature, normalize, at, topic, episode,
-                                 bindings, time_source, rate, end, time_unit), warn=_warn)
-    click.echo(json.dumps(report.to_json()) if as_json else report.text())
-    sys.exit(verdict_exit(report.verdict))
+        result = check_file(CheckJob(spec_file, paths[0], specs[0] if specs else None, **options), warn=_warn)
+        click.echo(json.dumps(result.to_json()) if as_json else result.text())
+        sys.exit(verdict_exit(result.verdict))
+    from .fleet import check_many
+
+    sys.exit(check_many(spec_file, paths, list(specs) or None, options, as_json=as_json, report=report, force=force,
+                        workers=workers, ray=ray_address, warn=_warn))
 
 
 @command("monitor")

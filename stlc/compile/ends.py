@@ -34,23 +34,9 @@ from ..parse import ast
 from ..parse.analysis import past_lag
 from .intervals import IntervalRobustness
 from .module import FUTURE_OPERATORS, future_operands
-from .names import END_POLICIES
+from .names import END_POLICIES, INCONCLUSIVE, SATISFIED, VIOLATED, verdict_of
 
 __all__ = ["END_POLICIES", "EndRobustness", "verdict_of", "SATISFIED", "VIOLATED", "INCONCLUSIVE"]
-
-SATISFIED, VIOLATED, INCONCLUSIVE = "satisfied", "violated", "inconclusive"
-
-
-def verdict_of(lower: float, upper: float) -> str:
-    """``satisfied`` when the robustness is above 0 for every continuation, ``violated`` when it is
-    at or below 0 for every one (a robustness of exactly 0 is a violation, as everywhere in stlc),
-    ``inconclusive`` otherwise."""
-    if lower > 0:
-        return SATISFIED
-    if upper <= 0:
-        return VIOLATED
-    return INCONCLUSIVE
-
 
 class EndRobustness(IntervalRobustness):
     """Bounds of the robustness at a step of whole recorded traces under the ``interval`` or

@@ -14,7 +14,7 @@ the signals it reads with their values there, and the operators and named formul
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -22,7 +22,9 @@ from ..parse import ast
 from ..parse.analysis import signals_used
 from ..parse.ast import is_formula
 from ..parse.format import format_node
-from .module import Robustness
+
+if TYPE_CHECKING:
+    from .module import Robustness
 
 __all__ = ["Explanation", "explain", "explain_bound", "explain_stamped"]
 

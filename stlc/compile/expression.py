@@ -13,18 +13,22 @@ import math
 from collections.abc import Callable, Sequence
 from typing import Any
 
+from typing import TYPE_CHECKING
+
 import numpy as np
-import torch
 
 from ..parse import ast
 from ..parse.analysis import signals_used
 from ..parse.format import format_node
 
+if TYPE_CHECKING:
+    import torch
+
 __all__ = ["Expression", "evaluate_expression", "FLOAT_FUNCTIONS", "ARRAY_FUNCTIONS", "float_pow", "float_div",
            "float_gradient", "expression_code", "expression_source", "affine_form", "NotAffine"]
 
-_UNARY = {"abs": torch.abs, "sqrt": torch.sqrt, "exp": torch.exp, "log": torch.log, "sin": torch.sin,
-          "cos": torch.cos}
+#: The one-argument built-ins' torch functions, by name (torch is imported where an expression is first built).
+_UNARY = ("abs", "sqrt", "exp", "log", "sin", "cos")
 
 
 def float_pow(a: float, b: float) -> float:
@@ -76,6 +80,8 @@ class Expression:
         self._float_gradient: Callable[[Sequence[float]], tuple[float, tuple[float, ...]]] | None = None
 
     def __call__(self, states: torch.Tensor) -> torch.Tensor:
+        import torch
+
         index = self._index
         out = evaluate_expression(self.node, lambda name: states[..., index[name]],
                                   lambda value: torch.tensor(value, dtype=states.dtype, device=states.device))
@@ -92,6 +98,7 @@ def evaluate_expression(node: ast.Node, signal: Callable[[str], torch.Tensor],
                         number: Callable[[float], torch.Tensor]) -> torch.Tensor:
     """A resolved arithmetic expression as torch operations; ``signal(name)`` and ``number(value)``
     give the leaves (the compiler and ``Expression`` lay out their tensors differently)."""
+    import torch
 
     def ev(n: ast.Node) -> torch.Tensor:
         if isinstance(n, (ast.Number, ast.Constant)):
@@ -116,7 +123,7 @@ def evaluate_expression(node: ast.Node, signal: Callable[[str], torch.Tensor],
         if isinstance(n, ast.Builtin):
             args = [ev(a) for a in n.args]
             if n.func in _UNARY:
-                return _UNARY[n.func](args[0])
+                return getattr(torch, n.func)(args[0])
             if n.func == "hypot":
                 return torch.hypot(*torch.broadcast_tensors(args[0], args[1]))
             reduce = torch.minimum if n.func == "min" else torch.maximum

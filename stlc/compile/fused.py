@@ -36,8 +36,8 @@ from ..parse import ast
 from ..nesting import deep
 from .expression import ARRAY_FUNCTIONS, expression_code
 from .semantics import Agm, AgmUnshifted, Semantics, Standard
-from .windows import DIRECT_UNTIL_WINDOW, DOUBLING_WINDOW, SMALL_WINDOW, past_window_bounds
-from .windows import doubling_windows, until_running_min
+from .arrays import DIRECT_UNTIL_WINDOW, SMALL_WINDOW, _blocks, past_standard, past_window_bounds, shift_right, since_standard
+from .arrays import sliding_max, sliding_min, until_standard
 
 __all__ = ["fused_kernel", "run_segmented", "NotFused", "FUSED_MAX_ELEMENTS", "SEGMENT_ELEMENTS", "EXACT_FUNCTIONS"]
 
@@ -70,38 +70,6 @@ class NotFused(Exception):
 # ----------------------------------------------------------------------------- numpy kernels
 
 
-def _blocks(x: np.ndarray, w: int, fill: float) -> np.ndarray:
-    length = x.shape[-1]
-    nb = max(1, math.ceil(length / w))
-    pad = nb * w - length
-    if pad:
-        x = np.concatenate([x, np.full((*x.shape[:-1], pad), fill)], axis=-1)
-    return x.reshape(*x.shape[:-1], nb, w)
-
-
-def _van_herk(x: np.ndarray, w: int, op, fill: float) -> np.ndarray:
-    n_out = x.shape[-1] - w + 1
-    b = _blocks(x, w, fill)
-    flat = (*x.shape[:-1], b.shape[-2] * w)
-    pre = op.accumulate(b, axis=-1).reshape(flat)
-    suf = op.accumulate(b[..., ::-1], axis=-1)[..., ::-1].reshape(flat)
-    return op(suf[..., :n_out], pre[..., w - 1 : w - 1 + n_out])
-
-
-def sliding_min(x: np.ndarray, w: int) -> np.ndarray:
-    """``min(x[..., t : t + w])`` for every full window (the torch kernel's algorithm)."""
-    if w == 1:
-        return x
-    return doubling_windows(x, w, np.minimum) if w <= DOUBLING_WINDOW else _van_herk(x, w, np.minimum, math.inf)
-
-
-def sliding_max(x: np.ndarray, w: int) -> np.ndarray:
-    """``max(x[..., t : t + w])`` for every full window."""
-    if w == 1:
-        return x
-    return doubling_windows(x, w, np.maximum) if w <= DOUBLING_WINDOW else _van_herk(x, w, np.maximum, -math.inf)
-
-
 def sliding_sum(x: np.ndarray, w: int) -> np.ndarray:
     """``sum(x[..., t : t + w])``: direct for short windows, blocked prefix sums otherwise."""
     if w == 1:
@@ -116,53 +84,6 @@ def sliding_sum(x: np.ndarray, w: int) -> np.ndarray:
     head, tail = suf[..., :n_out], pre[..., w - 1 : w - 1 + n_out]
     aligned = (np.arange(n_out) % w) == 0
     return np.where(aligned, head, head + tail)
-
-
-def shift_right(x: np.ndarray, k: int, fill: float) -> np.ndarray:
-    """``x`` delayed by ``k`` samples, the first ``k`` filled with ``fill``; same length."""
-    if k == 0:
-        return x
-    length = x.shape[-1]
-    head = np.full((*x.shape[:-1], min(k, length)), fill)
-    return np.concatenate([head, x[..., : max(length - k, 0)]], axis=-1)
-
-
-def until_standard(left: np.ndarray, right: np.ndarray, a: int, b: int) -> np.ndarray:
-    """Max-min ``until[a, b]`` by a running minimum (windows up to ``DIRECT_UNTIL_WINDOW``)."""
-    n_out = left.shape[-1] - b
-    w = b - a
-    lft, rgt = left[..., a:], right[..., a:]
-    rho = rgt if w == 0 else until_running_min(lft, rgt, w, np.maximum, np.minimum)
-    if a == 0:
-        return rho
-    return np.minimum(sliding_min(left, a)[..., :n_out], rho)
-
-
-def since_standard(left: np.ndarray, right: np.ndarray, lo: int, hi: int) -> np.ndarray:
-    """Max-min ``since[lo, hi]``: ``until`` on reversed time, the samples before 0 never counting."""
-    length = left.shape[-1]
-    if lo > length - 1:
-        return np.full(left.shape, -math.inf)
-    hi = min(hi, length - 1)
-    pad = (*left.shape[:-1], hi)
-    lp = np.concatenate([np.full(pad, math.inf), left], axis=-1)[..., ::-1]
-    rp = np.concatenate([np.full(pad, -math.inf), right], axis=-1)[..., ::-1]
-    return until_standard(lp, rp, lo, hi)[..., ::-1]
-
-
-def past_standard(x: np.ndarray, lo: int, hi: int | None, conj: bool) -> np.ndarray:
-    """``historically``/``once`` over ``[lo, hi]`` (``hi`` None: from the start)."""
-    length = x.shape[-1]
-    lo_, hi_ = past_window_bounds(lo, hi, length)
-    top = math.inf if conj else -math.inf
-    if lo_ is None:
-        return np.full(x.shape, top)
-    op = np.minimum if conj else np.maximum
-    if hi_ is None:
-        return shift_right(op.accumulate(x, axis=-1), lo_, top)
-    padded = np.concatenate([np.full((*x.shape[:-1], hi_), top), x], axis=-1)
-    window = sliding_min if conj else sliding_max
-    return window(padded, hi_ - lo_ + 1)[..., :length]
 
 
 class AgmKernels:

@@ -29,13 +29,7 @@ class IntervalRobustness(Robustness):
         #: after ``bounds``: ``(batch, T)`` where a known sample makes some predicate NaN (undefined);
         #: checked at the predicates, since AGM's and smooth's operators may hide a NaN (``first_undefined``)
         self._undefined: torch.Tensor | None = None
-        self._bounds: dict[int, tuple[float, float]] = {}
-        for p in self.predicates():
-            lo, hi = self.predicate_range(p)
-            scale = self.predicate_scale.get(id(p))
-            if scale is not None:
-                lo, hi = lo / scale, hi / scale
-            self._bounds[id(p)] = (lo, hi)
+        self._bounds: dict[int, tuple[float, float]] = {id(p): self.scaled_range(p) for p in self.predicates()}
 
     def bounds(self, x: torch.Tensor, known: int | torch.Tensor) -> torch.Tensor:
         """``(2, batch)``: lower and upper bounds of the robustness at time 0 of ``x`` ``(batch,

@@ -28,21 +28,19 @@ import torch
 
 from ..parse import ast
 from .. import allocator
-from ..parse.analysis import horizon, past_depth, signals_used, unbounded_future, value_range
 from ..parse.check import Spec
-from ..errors import Diagnostic, StlError, StlTraceError, StlWarning, trace_error
+from ..errors import StlTraceError, StlWarning, trace_error
 from ..nesting import deep
 from ..threads import limited, threads_for
-from ..parse.format import format_node
+from .arrays import SpecPredicates, past_window_bounds
 from .expression import evaluate_expression
 from .semantics import Agm, Semantics
 from .fused import FUSED_MAX_ELEMENTS, SEGMENT_ELEMENTS, Kernel, NotFused, fused_kernel, run_segmented
-from .windows import past_window_bounds
 
 __all__ = ["Robustness", "StlTraceError", "StlWarning"]
 
 
-class Robustness(torch.nn.Module):
+class Robustness(torch.nn.Module, SpecPredicates):
     """The robustness of one spec under one semantics.
 
     ``module(trace)`` is the robustness at time 0, shape ``(batch,)``; ``module.signal(trace)`` the
@@ -60,22 +58,11 @@ class Robustness(torch.nn.Module):
             raise TypeError(f"expected a checked Spec (doc.spec(name)), got {type(spec).__name__}")
         if dtype not in (torch.float64, torch.float32, torch.float16, torch.bfloat16):
             raise TypeError(f"robustness needs a floating-point dtype, got {dtype}")
-        self.spec = spec
+        self._read_spec(spec)
         self.semantics = semantics
         self.dtype = dtype
         self.device = None if device is None else torch.device(device)
         self.check_finite = check_finite
-        self.horizon = horizon(spec.formula)
-        #: Whether a future operator reaches to the end of the trace (``always p``): then the value at
-        #: t reads every later sample, and ``horizon`` is only the least number it needs.
-        self.unbounded = unbounded_future(spec.formula)
-        self.past_depth = past_depth(spec.formula)
-        self.signal_names: tuple[str, ...] = tuple(s.name for s in spec.signals)
-        self.used: tuple[str, ...] = signals_used(spec.formula)
-        self.signal_index = {s.name: s.index for s in spec.signals}
-        self._ranges = {s.name: (s.lower, s.upper) for s in spec.signals if s.bounded}
-        self.warnings: list[str] = []
-        self.predicate_scale: dict[int, float] = {}
         self._numbers: dict[tuple[float, torch.dtype, torch.device], torch.Tensor] = {}
         #: Whether small float64 CPU inputs without autograd may run the fused numpy kernel (``fused``).
         self.fused = fused
@@ -89,43 +76,7 @@ class Robustness(torch.nn.Module):
         elif isinstance(semantics, Agm):
             self._warn_off_unit_range()
 
-    # -- predicates and normalisation
-    def predicates(self) -> list[ast.Predicate]:
-        """The spec's predicates, each once (shared definitions are one node)."""
-        seen: dict[int, ast.Predicate] = {}
-        for n in ast.walk(self.spec.formula):
-            if isinstance(n, ast.Predicate):
-                seen.setdefault(id(n), n)
-        return list(seen.values())
-
-    def _where(self, node: ast.Node) -> str:
-        span = node.span
-        place = f"{span.file}:{span.line}:{span.column}: " if span is not None else ""
-        return f"{place}predicate '{format_node(node)}'"
-
-    def predicate_range(self, p: ast.Predicate) -> tuple[float, float]:
-        """The predicate's value range over the declared signal ranges (before normalisation)."""
-        lo_l, hi_l = value_range(p.left, self._ranges)
-        lo_r, hi_r = value_range(p.right, self._ranges)
-        if p.op in (">=", ">"):
-            return lo_l - hi_r, hi_l - lo_r
-        return lo_r - hi_l, hi_r - lo_l
-
-    def _normalise(self) -> None:
-        for p in self.predicates():
-            lo, hi = self.predicate_range(p)
-            if not (math.isfinite(lo) and math.isfinite(hi)):
-                unbounded = [s for s in signals_used(p) if s not in self._ranges]
-                why = (f"signal '{unbounded[0]}' has no declared range" if unbounded
-                       else "its value is unbounded over the declared ranges")
-                raise StlError(Diagnostic(
-                    "normalise", f"cannot normalise {self._where(p)}: {why}",
-                    p.span.file if p.span else self.spec.filename, p.span.line if p.span else 1,
-                    p.span.column if p.span else 1))
-            scale = max(abs(lo), abs(hi))
-            if scale > 0:
-                self.predicate_scale[id(p)] = scale
-
+    # -- predicates and normalisation (``SpecPredicates``: predicates, predicate_range, _normalise, _where)
     def _warn_off_unit_range(self) -> None:
         for p in self.predicates():
             lo, hi = self.predicate_range(p)

@@ -149,8 +149,16 @@ def _since(left: np.ndarray, right: np.ndarray, first: np.ndarray, last: np.ndar
 _KERNELS: dict[str, Any] = {}
 
 
-def _kernel(name: str):
-    """A kernel above, compiled by numba where it is allowed (``STLC_JIT``), else the Python function."""
+#: Traces of fewer samples run the kernels above as Python: importing numba (about a second) costs
+#: more than their loops do there (``benchmarks/startup.py`` measures a check's start).
+JIT_SAMPLES = 20_000
+
+
+def _kernel(name: str, samples: int):
+    """A kernel above for a trace of ``samples`` samples: compiled by numba where it is allowed
+    (``STLC_JIT``) and the trace is long enough to pay for it, else the Python function."""
+    if samples < JIT_SAMPLES:
+        return globals()[f"_{name}"]
     if name not in _KERNELS:
         fn = globals()[f"_{name}"]
         numba = numba_allowed()
@@ -165,7 +173,8 @@ class StampedRobustness:
     says whether every window the value read fits the trace."""
 
     def __init__(self, robustness: Any, end: str = "interval", open_unbounded: bool = False):
-        """``robustness``: the spec's standard ``Robustness`` (its predicates, ranges and scales).
+        """``robustness``: the spec's standard ``ArrayRobustness`` or ``Robustness`` (its predicates,
+        ranges and scales: ``SpecPredicates``).
         ``open_unbounded``: an unbounded future operator may also read samples still to come (a
         monitor's bounds before the end of its input: they hold the answer whether the input ends
         there or goes on)."""
@@ -189,9 +198,7 @@ class StampedRobustness:
     def evaluate(self, x: np.ndarray, stamps: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Lower and upper bounds at every sample of ``x`` ``(T, n)`` with ``stamps`` (ns), and where
         every window they read fits the trace."""
-        import torch
-
-        self._x = torch.from_numpy(np.ascontiguousarray(x, dtype=np.float64)).T[None].contiguous()
+        self._x = np.ascontiguousarray(np.asarray(x, dtype=np.float64).T)  # (n, T)
         self._stamps = np.asarray(stamps, dtype=np.int64)
         self._n = x.shape[0]
         memo: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
@@ -227,9 +234,7 @@ class StampedRobustness:
         if isinstance(node, ast.Ref):
             out = self._range(node.body)
         elif isinstance(node, ast.Predicate):
-            lo, hi = self.base.predicate_range(node)
-            scale = self.base.predicate_scale.get(key)
-            out = (lo / scale, hi / scale) if scale is not None else (lo, hi)
+            out = self.base.scaled_range(node)
         elif isinstance(node, ast.BoolConst):
             out = (INF, INF) if node.value else (-INF, -INF)
         elif isinstance(node, ast.Not):
@@ -268,8 +273,8 @@ class StampedRobustness:
         if isinstance(node, ast.Ref):
             return f(node.body)
         if isinstance(node, ast.Predicate):
-            v = self.base.predicate_values(node, self._x)[0].detach().numpy().astype(np.float64).reshape(-1)
-            v = np.broadcast_to(v, (n,)).copy()
+            with np.errstate(all="ignore"):  # 0 / 0 is NaN, reported below
+                v = np.array(self.base.predicate_array(node, self._x), dtype=np.float64)
             bad = np.flatnonzero(np.isnan(v))
             if bad.size:
                 raise trace_error(f"{self.base._where(node)} is undefined at sample {int(bad[0])} (sqrt or log of a "
@@ -320,7 +325,7 @@ class StampedRobustness:
             lo_s, hi_s = iv.seconds
             a = int(round(lo_s * 1e9))
             b = None if hi_s is None else int(round(hi_s * 1e9))
-            first, last = _kernel("future_ranges" if future else "past_ranges")(self._stamps, a, b)
+            first, last = _kernel("future_ranges" if future else "past_ranges", n)(self._stamps, a, b)
             if future:
                 reach = np.full(n, self.open_unbounded) if b is None else self._stamps + b > self._stamps[-1]
                 return first, last, reach
@@ -339,12 +344,12 @@ class StampedRobustness:
         first, last, reach = self._index_ranges(node)
         lo, hi, ok = child
         if conj:
-            lower, upper = _kernel("range_min")(lo, first, last, INF), _kernel("range_min")(hi, first, last, INF)
+            lower, upper = _kernel("range_min", self._n)(lo, first, last, INF), _kernel("range_min", self._n)(hi, first, last, INF)
         else:
-            lower = -_kernel("range_min")(-lo, first, last, INF)
-            upper = -_kernel("range_min")(-hi, first, last, INF)
+            lower = -_kernel("range_min", self._n)(-lo, first, last, INF)
+            upper = -_kernel("range_min", self._n)(-hi, first, last, INF)
         # the operand's completeness over the window (strict reads only complete values)
-        fine = _kernel("range_min")(ok.astype(np.float64), first, last, 1.0) > 0
+        fine = _kernel("range_min", self._n)(ok.astype(np.float64), first, last, 1.0) > 0
         if self.end == "interval" and reach.any():
             c_lo, c_hi = self._range(node.operand)
             # samples past the end certainly exist for a window in steps; in seconds, or for an unbounded one
@@ -362,7 +367,7 @@ class StampedRobustness:
 
     def _until_since(self, node: ast.Node, left, right) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         first, last, reach = self._index_ranges(node)
-        kernel = _kernel("until" if isinstance(node, ast.Until) else "since")
+        kernel = _kernel("until" if isinstance(node, ast.Until) else "since", self._n)
         lower, upper = kernel(left[0], right[0], first, last), kernel(left[1], right[1], first, last)
         if self.end == "interval" and reach.any():
             # a term whose right side is an unknown sample: at most the right side's bound there
@@ -374,7 +379,7 @@ class StampedRobustness:
             span_first, span_last = np.minimum(first, steps), last
         else:
             span_first, span_last = np.minimum(first, steps), steps
-        fine = (_kernel("range_min")((left[2] & right[2]).astype(np.float64), span_first, span_last, 1.0) > 0)
+        fine = (_kernel("range_min", self._n)((left[2] & right[2]).astype(np.float64), span_first, span_last, 1.0) > 0)
         return lower, upper, fine & ~reach
 
 

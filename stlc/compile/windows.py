@@ -17,19 +17,13 @@ import math
 import torch
 import torch.nn.functional as F
 
+from .arrays import (DIRECT_UNTIL_WINDOW, DOUBLING_WINDOW, SMALL_WINDOW, doubling_windows, past_window_bounds,
+                     until_running_min)
+
 __all__ = [
     "sliding_max", "sliding_min", "sliding_sum", "sliding_logsumexp", "suffix_clamp_scan",
     "until_max_min", "past_window_bounds", "SMALL_WINDOW", "DOUBLING_WINDOW", "DIRECT_UNTIL_WINDOW",
 ]
-
-#: Windows up to this length use ``unfold`` directly.
-SMALL_WINDOW = 8
-#: Min/max windows up to this length use doubling (ceil(log2 w) elementwise passes, the fastest
-#: here); longer ones the van Herk block scan (a constant number of passes, whatever ``w``).
-DOUBLING_WINDOW = 4096
-#: ``until`` over windows up to this length uses a running minimum (O(T w), few passes).
-DIRECT_UNTIL_WINDOW = 32
-
 
 def _blocks(x: torch.Tensor, w: int, fill: float) -> tuple[torch.Tensor, int]:
     """``x`` padded with ``fill`` to whole blocks of ``w`` and viewed as ``(..., nb, w)``."""
@@ -62,18 +56,6 @@ def _combine(x: torch.Tensor, w: int, fill: float, prefix, suffix, join, aligned
         return join(head, tail)
     aligned = (torch.arange(n_out, device=x.device) % w) == 0
     return torch.where(aligned, head, join(head, tail))
-
-
-def doubling_windows(x: torch.Tensor, w: int, op) -> torch.Tensor:
-    """Sparse-table windows: after the loop ``m[i]`` reduces ``x[i : i + k]``, ``k`` the largest
-    power of two not above ``w``; two overlapping such windows cover ``x[i : i + w]``. Slicing and
-    ``op`` only, so the same code serves numpy arrays (``op`` = ``np.minimum``)."""
-    n_out = x.shape[-1] - w + 1
-    m, k = x, 1
-    while 2 * k <= w:
-        m = op(m[..., :-k], m[..., k:])
-        k *= 2
-    return op(m[..., :n_out], m[..., w - k : w - k + n_out])
 
 
 def _sliding_extreme(x: torch.Tensor, w: int, largest: bool) -> torch.Tensor:
@@ -151,19 +133,6 @@ def suffix_clamp_scan(lo: torch.Tensor, hi: torch.Tensor) -> tuple[torch.Tensor,
     return lo, hi
 
 
-def until_running_min(left, right, w: int, maximum, minimum):
-    """``until_max_min`` for ``w >= 1`` by a running minimum of ``left``: 2w + 1 elementwise passes.
-    ``maximum``/``minimum`` are torch's or numpy's, so tensors and arrays share the code."""
-    n_out = left.shape[-1] - w
-    best = right[..., :n_out]
-    reach = left[..., :n_out]
-    for k in range(1, w + 1):
-        best = maximum(best, minimum(right[..., k : k + n_out], reach))
-        if k < w:
-            reach = minimum(reach, left[..., k : k + n_out])
-    return best
-
-
 def until_max_min(left: torch.Tensor, right: torch.Tensor, w: int) -> torch.Tensor:
     """``max over t' in [t, t+w] of min(right[t'], min(left[t .. t'-1]))`` for t in [0, L - w).
 
@@ -195,12 +164,3 @@ def until_max_min(left: torch.Tensor, right: torch.Tensor, w: int) -> torch.Tens
     later = torch.minimum(suffix_min[..., :n_out], reach[..., w : w + n_out])
     aligned = (torch.arange(n_out, device=left.device) % size) == 0
     return torch.where(aligned, a, torch.maximum(a, later))
-
-
-def past_window_bounds(lo: int, hi: int | None, length: int) -> tuple[int | None, int | None]:
-    """A past window ``[lo, hi]`` cut to a signal of ``length`` samples: at sample t only t
-    samples lie behind, so a longer window is the same window cut (and costs the trace, not the
-    bound). ``(None, None)`` when even ``lo`` reaches before the start at every sample."""
-    if lo > length - 1:
-        return None, None
-    return lo, (None if hi is None else min(hi, length - 1))

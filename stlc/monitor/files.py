@@ -22,7 +22,8 @@ import numpy as np
 
 from ..bindings import Binding, BindingError, parse_binding
 from ..compile import compile as compile_spec
-from ..compile.ends import END_POLICIES, INCONCLUSIVE, SATISFIED, VIOLATED, verdict_of
+from ..compile.arrays import ArrayRobustness
+from ..compile.names import END_POLICIES, INCONCLUSIVE, SATISFIED, VIOLATED, verdict_of
 from ..compile.explain import Explanation, explain, explain_bound, explain_stamped
 from ..errors import StlTraceError, StlWarning, input_error, trace_error
 from ..files import json_number
@@ -33,7 +34,7 @@ from ..parse.timing import has_durations, horizon_seconds, resolve_durations
 from ..traces import TIME_COLUMNS, CsvRows, Trace, read_traces
 from ..traces.csvfile import time_unit_of
 from ..traces.trace import RESAMPLED_LIMIT
-from . import Verdict, monitor
+from .verdicts import Verdict
 
 __all__ = ["CheckJob", "TraceResult", "CheckReport", "CheckedTrace", "check_file", "check_signals", "monitor_csv", "verdict_text", "verdict_json"]
 
@@ -333,6 +334,8 @@ class _Evaluation:
             spec = resolve_durations(chosen, 1e-9 if dt is STAMPED else dt) if dt is not None else chosen
             if dt is STAMPED:
                 build = lambda: _stamped(spec, job, end)  # noqa: E731
+            elif end == "strict" and job.semantics == "standard":  # numpy alone: a check imports no torch
+                build = lambda: ArrayRobustness(spec, normalize=job.normalize)  # noqa: E731
             elif end == "strict":
                 build = lambda: compile_spec(spec, job.semantics, normalize=job.normalize,  # noqa: E731
                                              temperature=job.temperature)
@@ -385,7 +388,13 @@ class _Evaluation:
 def _check(job: CheckJob, warn: Warn, signals: bool = False) -> tuple[CheckReport, list[CheckedTrace]]:
     doc = load(Path(job.spec_file))
     chosen = doc.spec(job.spec)
-    used = signals_used(chosen.formula)
+    traces = read_for(job, doc, signals_used(chosen.formula), warn)
+    return evaluate_traces(job, doc, chosen, traces, _Evaluation(chosen, job, warn), warn, signals)
+
+
+def read_for(job: CheckJob, doc, used: tuple[str, ...], warn: Warn) -> list[Trace]:
+    """The traces of ``job.trace_file`` with the signals ``used`` (resampled with ``--rate``), their
+    reading notes passed to ``warn``."""
     options: dict[str, Any] = {"signals": used}
     if job.topic is not None:
         options["topic"] = job.topic
@@ -393,8 +402,6 @@ def _check(job: CheckJob, warn: Warn, signals: bool = False) -> tuple[CheckRepor
         options["episode"] = job.episode
     options.update(_recording_options(job, doc, used))
     traces = read_traces(job.trace_file, **options)
-    if has_durations(chosen.formula):
-        _warn_time_unit(traces, chosen, warn)
     if job.rate is not None and "rate" not in options:  # a CSV trace: onto the grid by zero-order hold
         try:
             traces = [t.resampled(job.rate) for t in traces]
@@ -403,9 +410,17 @@ def _check(job: CheckJob, warn: Warn, signals: bool = False) -> tuple[CheckRepor
     for trace in traces:
         for note in trace.warnings:
             warn(note)
-    if job.end not in END_POLICIES:
-        raise input_error(f"unknown end policy '{job.end}'; choose one of {', '.join(END_POLICIES)}", "--end")
-    evaluation = _Evaluation(chosen, job, warn)
+    return traces
+
+
+def evaluate_traces(job: CheckJob, doc, chosen, traces: list[Trace], evaluation: _Evaluation, warn: Warn,
+                    signals: bool = False) -> tuple[CheckReport, list[CheckedTrace]]:
+    """One spec on traces already read: the report (and, with ``signals``, each robustness signal).
+    ``evaluation`` may serve many files (its compiled forms are made once)."""
+    used = signals_used(chosen.formula)
+    if has_durations(chosen.formula):
+        _warn_time_unit(traces, chosen, warn)
+    check_end(job.end)
     results: list[TraceResult] = []
     checked: list[CheckedTrace] = []
     for trace in traces:
@@ -420,7 +435,7 @@ def _check(job: CheckJob, warn: Warn, signals: bool = False) -> tuple[CheckRepor
         if signals:
             plain, dt = evaluation.robustness_for(trace, where, "strict")
             x = _matrix(trace, chosen)
-            series = plain.signal(x).detach().cpu().numpy().reshape(-1) \
+            series = np.asarray(plain.signal(x)).reshape(-1) \
                 if dt is not STAMPED and trace.samples > plain.horizon else np.empty(0)
             checked.append(CheckedTrace(trace, series, results[-1], tuple(n for n in doc.signals if n in used)))
     compiled = evaluation.compiled
@@ -433,6 +448,12 @@ def _check(job: CheckJob, warn: Warn, signals: bool = False) -> tuple[CheckRepor
                          max((r.horizon for r in plain), default=0) if bounded else None, tuple(results),
                          (math.inf if seconds is None else seconds) if stamped else None)
     return report, checked
+
+
+def check_end(end: str) -> None:
+    """An end policy stlc knows, else the input error naming ``--end``."""
+    if end not in END_POLICIES:
+        raise input_error(f"unknown end policy '{end}'; choose one of {', '.join(END_POLICIES)}", "--end")
 
 
 def _warn_time_unit(traces: list[Trace], spec, warn: Warn) -> None:
@@ -458,7 +479,7 @@ def _stamped(spec, job: CheckJob, end: str):
     """The evaluator of a spec with intervals in seconds on irregular stamps (standard semantics)."""
     from ..compile.stamps import StampedRobustness
 
-    return StampedRobustness(compile_spec(spec, "standard", normalize=job.normalize), end)
+    return StampedRobustness(ArrayRobustness(spec, normalize=job.normalize), end)
 
 
 def _stamped_result(stamped, trace: Trace, x: np.ndarray, job: CheckJob, spec, where: str) -> TraceResult:
@@ -480,7 +501,10 @@ def _stamped_result(stamped, trace: Trace, x: np.ndarray, job: CheckJob, spec, w
 
 def end_robustness(spec, semantics: str, *, end: str, normalize: bool = False, temperature: float = 10.0):
     """The bounds of ``spec``'s robustness on whole recorded traces under an end policy
-    (``stlc.compile.ends.EndRobustness``; ``ValueError`` for a policy the semantics lacks)."""
+    (``stlc.compile.ends.EndRobustness``, or numpy's ``ArrayRobustness`` under the standard
+    semantics; ``ValueError`` for a policy the semantics lacks)."""
+    if semantics == "standard":
+        return ArrayRobustness(spec, end, normalize=normalize, check_finite=False)
     from ..compile import make_semantics
     from ..compile.ends import EndRobustness
 
@@ -607,6 +631,8 @@ def monitor_csv(spec, lines: Iterable[str], source: str, *, semantics: str = "st
         if not dt > 0:
             raise trace_error(f"column '{columns[clock]}' does not increase here ({dt:g} s): no sampling period",
                               source, ahead[1][0])
+    from .online import monitor
+
     mon = _built(lambda: monitor(spec, semantics, mode, normalize=normalize, temperature=temperature, dt=dt,
                                  **({"end": end} if mode == "prefix" else {})), spec, warn,
                  "--end" if mode == "prefix" else None)
@@ -645,9 +671,7 @@ def monitor_csv(spec, lines: Iterable[str], source: str, *, semantics: str = "st
                               f"'{spec.name}' (horizon {mon.horizon}) needs {mon.horizon + 1} (--end strict)", source, 0)
         ends = _built(lambda: end_robustness(resolve_durations(spec, dt) if timed else spec, semantics, end=end,
                                              normalize=normalize, temperature=temperature), spec, warn, "--end")
-        import torch
-
-        lower, upper = (float(v) for v in ends.at(torch.tensor(first_rows, dtype=torch.float64), 0))
+        lower, upper = (float(v) for v in ends.at(np.asarray(first_rows, dtype=np.float64), 0))
         verdict = Verdict(verdict.t, lower, upper, verdict_of(lower, upper), verdict.t)
     yield MonitorLine(verdict._replace(values=()), time, True)
 
@@ -720,8 +744,7 @@ def _monitor_stamped(spec, rows: CsvRows, source: str, columns, index: list[int]
     every row (the same ``_Evaluation``: the step form where the stamps are uniform)."""
     from .stamped import StampedPrefix, StampedStream
 
-    if end not in END_POLICIES:
-        raise input_error(f"unknown end policy '{end}'; choose one of {', '.join(END_POLICIES)}", "--end")
+    check_end(end)
     if stream:
         mon = _built(lambda: _StreamVerdicts(StampedStream(spec, normalize=normalize)), spec, warn)
     else:

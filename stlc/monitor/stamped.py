@@ -16,11 +16,11 @@ from typing import Any
 
 import numpy as np
 
-from ..compile import compile as compile_spec
-from ..compile.ends import verdict_of
+from ..compile.arrays import ArrayRobustness
 from ..compile.stamps import StampedRobustness
 from ..parse.analysis import unbounded_future
 from ..parse.timing import horizon_seconds, resolve_durations
+from .verdicts import Verdict
 
 __all__ = ["StampedPrefix", "StampedStream"]
 
@@ -29,12 +29,10 @@ class StampedPrefix:
     """``update(sample, stamp_ns) -> Verdict`` for the samples of one stream in signal order."""
 
     def __init__(self, spec: Any, normalize: bool = False):
-        from . import Verdict
-
         self._verdict = Verdict
         self.spec = spec
         resolved = resolve_durations(spec, 1e-9)  # the predicates; the windows keep their bounds in seconds
-        base = compile_spec(resolved, "standard", normalize=normalize, check_finite=False)
+        base = ArrayRobustness(resolved, normalize=normalize, check_finite=False)
         self._open = StampedRobustness(base, "interval", open_unbounded=True)
         self.unbounded = unbounded_future(spec.formula)
         reach = horizon_seconds(spec.formula)
@@ -93,7 +91,7 @@ class StampedStream:
             raise input_error(f"spec '{spec.name}' has a past operator without a bound: stream mode keeps only "
                               "what its windows read; use prefix mode (--mode prefix)", spec.filename)
         self.spec = spec
-        self._eval = StampedRobustness(compile_spec(resolved, "standard", normalize=normalize, check_finite=False),
+        self._eval = StampedRobustness(ArrayRobustness(resolved, normalize=normalize, check_finite=False),
                                        "interval")
         #: how far back the pending samples' windows read: seconds (every past window in seconds at most
         #: this) and samples (windows in steps: the past depth counted on the nanosecond grid bounds both)

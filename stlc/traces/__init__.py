@@ -8,13 +8,14 @@ any file with JSON channels). Other formats are added with ``register_reader``.
 
 from __future__ import annotations
 
+import importlib
 import os
 from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 from ..errors import StlTraceFileError
 from .csvfile import TIME_COLUMNS, CsvRows, csv_error, parse_csv, read_csv
-from .mcap import Recording, read_mcap_traces, read_recording
 from .trace import Trace
 
 __all__ = ["Trace", "StlTraceFileError", "read_traces", "read_csv", "parse_csv", "CsvRows", "register_reader",
@@ -22,8 +23,22 @@ __all__ = ["Trace", "StlTraceFileError", "read_traces", "read_csv", "parse_csv",
 
 Reader = Callable[..., list[Trace]]
 
+def _read_mcap(path: str, **options: Any) -> list[Trace]:
+    from .mcap import read_mcap_traces
+
+    return read_mcap_traces(path, **options)
+
+
 #: File suffix -> reader ``reader(path, *, topic, episode, signals) -> list[Trace]``.
-READERS: dict[str, Reader] = {".csv": read_csv, ".mcap": read_mcap_traces}
+READERS: dict[str, Reader] = {".csv": read_csv, ".mcap": _read_mcap}
+
+
+def __getattr__(name: str) -> Any:
+    """The MCAP reader (``Recording``, ``read_recording``, ``read_mcap_traces``) loads the mcap
+    library on first use: a CSV check does without it."""
+    if name in ("Recording", "read_recording", "read_mcap_traces"):
+        return getattr(importlib.import_module(".mcap", __name__), name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
 def register_reader(suffix: str, reader: Reader) -> None:

@@ -156,6 +156,41 @@ def test_parser_commands_do_not_import_torch() -> None:
     assert proc.returncode == 0, proc.stderr
 
 
+#: What a check under the standard semantics must not load: the torch stack and the JIT compiler.
+HEAVY = ("torch", "numba", "scipy", "cvxpy", "control")
+
+
+@pytest.mark.parametrize("argv, absent", [
+    (["check", CS1, str(ROOT / "examples" / "cs1_reference.csv")], HEAVY + ("mcap", "rich")),
+    (["check", CS1, str(ROOT / "examples" / "cs1_reference.csv"), "--end", "truncate", "--json"], HEAVY),
+    (["check", str(ROOT / "specs" / "robot_bag.stl"), str(ROOT / "examples" / "robot_bag.mcap"), "--spec", "patrol"],
+     HEAVY),
+    (["info", CS1], HEAVY + ("mcap",)),
+    (["fmt", CS1], HEAVY + ("mcap",)),
+])
+def test_checks_and_the_parser_commands_start_without_torch(argv: list[str], absent: tuple[str, ...]) -> None:
+    """``stlc check`` (CSV and MCAP, standard semantics), ``info`` and ``fmt`` import
+    neither torch nor numba: most of a short check's time was torch's import (issue 36)."""
+    code = (
+        "import sys\n"
+        "from stlc.cli import main\n"
+        f"sys.argv = ['stlc', *{argv!r}]\n"
+        "try:\n    main()\nexcept SystemExit as exit:\n    code = exit.code\n"
+        f"loaded = sorted({{m.split('.')[0] for m in sys.modules}} & set({absent!r}))\n"
+        "print('LOADED', loaded, 'EXIT', code, file=sys.stderr)\n"
+    )
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env)
+    assert "LOADED [] EXIT" in proc.stderr and proc.stderr.split("EXIT")[-1].strip() in ("0", "1", "4"), proc.stderr
+
+
+def test_agm_checks_still_load_torch() -> None:
+    """The other semantics evaluate by torch (what the fast start leaves out is only what the
+    standard semantics does not need): their answer is the same as before."""
+    r = run("check", CS1, str(ROOT / "examples" / "cs1_reference.csv"), "--semantics", "agm", "--json")
+    assert r.exit_code in (EXIT_OK, EXIT_VIOLATED) and json.loads(r.stdout)["semantics"] == "agm", r.output
+
+
 def test_binary_files_and_long_lines_show_a_short_window(tmp_path: Path) -> None:
     f = tmp_path / "bin.stl"
     f.write_bytes(b"signal x\n" + b"\x01\x02" * 200 + b"\xff" + b"\x00" * 300 + b"\n")

@@ -378,7 +378,7 @@ def test_intervals_of_whole_traces_are_the_sample_by_sample_ones(formula, semant
     """``PrefixMonitor.intervals`` (every prefix in one pass, in blocks of rows or not) gives the
     intervals and verdicts of ``update`` fed sample by sample, bit for bit under max/min and AGM,
     samples outside the declared ranges and after the horizon included."""
-    import stlc.monitor as monitors
+    import stlc.monitor.online as monitors
 
     spec = loads(HEADER + f"spec s = {formula}").spec()
     h = horizon(spec.formula)
