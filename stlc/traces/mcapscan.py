@@ -146,23 +146,29 @@ def _chunk_records(chunk: Chunk) -> list:
     if chunk.uncompressed_crc != 0 and zlib.crc32(data) != chunk.uncompressed_crc:
         raise _Broken("checksum mismatch")
     records = []
-    pos = 0
-    while pos < len(data):
-        if pos + 9 > len(data):
+    pos, end = 0, len(data)
+    header, message_header, message = _RECORD_HEADER, _MESSAGE_HEADER, _MESSAGE  # once per message of a file
+    while pos < end:
+        if pos + 9 > end:
             raise _Broken("it ends inside a record header")
-        opcode, length = struct.unpack_from("<BQ", data, pos)
-        if pos + 9 + length > len(data):
+        opcode, length = header(data, pos)
+        stop = pos + 9 + length
+        if stop > end:
             raise _Broken(f"a record at offset {pos} inside it runs past its end")
-        if opcode == Opcode.MESSAGE:  # the bulk of a file: parsed in place
+        if opcode == message:  # the bulk of a file: parsed in place
             if length < 22:
                 raise _Broken(f"a message at offset {pos} inside it is shorter than its header")
-            channel_id, sequence, log_time, publish_time = struct.unpack_from("<HIQQ", data, pos + 9)
-            records.append(Message(channel_id=channel_id, sequence=sequence, log_time=log_time,
-                                   publish_time=publish_time, data=data[pos + 31:pos + 9 + length]))
+            channel_id, sequence, log_time, publish_time = message_header(data, pos + 9)
+            records.append(Message(channel_id, log_time, data[pos + 31:stop], publish_time, sequence))
         elif opcode in (Opcode.SCHEMA, Opcode.CHANNEL):
-            records.append(_parse(opcode, data[pos + 9:pos + 9 + length]))
-        pos += 9 + length
+            records.append(_parse(opcode, data[pos + 9:stop]))
+        pos = stop
     return records
+
+
+_RECORD_HEADER = struct.Struct("<BQ").unpack_from
+_MESSAGE_HEADER = struct.Struct("<HIQQ").unpack_from
+_MESSAGE = int(Opcode.MESSAGE)
 
 
 @dataclass
@@ -269,9 +275,12 @@ class McapScan:
                                           index.message_end_time, channels=held))
                 lost += 1
                 continue
-            for record in records:
-                self._count(record)
-                yield record
+            messages = [r for r in records if type(r) is Message]
+            if messages:
+                self.messages += len(messages)
+                last = max(m.log_time for m in messages)
+                self.last_ns = last if self.last_ns is None else max(self.last_ns, last)
+            yield from records
         for index in sorted((r for r in summary if isinstance(r, (AttachmentIndex, MetadataIndex))),
                             key=lambda r: r.offset):
             what = ("attachment" if isinstance(index, AttachmentIndex) else "metadata") + f" '{index.name}'"

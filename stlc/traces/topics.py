@@ -32,6 +32,7 @@ from mcap.records import Channel, Message, Schema
 
 from ..errors import Diagnostic, StlTraceFileError
 from ..bindings import TIME_SOURCES, Binding, FieldPath
+from .cdr import Unreadable, field_reader
 from .decoding import ENCODINGS, decoder_factories, fast_getter, field_value, numeric_leaves
 from .mcapscan import McapScan, NotMcap
 from .trace import RESAMPLED_LIMIT, Trace
@@ -91,6 +92,9 @@ class _Channel:
     times: array = field(default_factory=lambda: array("q"))
     log_times: array = field(default_factory=lambda: array("q"))
     messages: int = 0
+    cdr_schema: Schema | None = None  # a ROS 2 channel's schema: its bound fields may be read from the bytes
+    fast: Any = None  # that reader (``cdr.field_reader``), once checked against the decoder on a message
+    appends: list = field(default_factory=list)  # its columns' ``values.append``, in order
 
 
 def _matches(path: str, name: str) -> bool:
@@ -124,8 +128,10 @@ def read_topics(path: str | os.PathLike[str], signals: tuple[str, ...], bindings
     orphans = 0
     try:
         for record in scan.records():
-            if isinstance(record, Message):
+            if type(record) is Message:
                 ch = channels.get(record.channel_id)
+                if ch is not None and ch.fast is not None and _fast_take(ch, record, time):
+                    continue  # the common case, a ROS 2 message whose bound numbers are read from its bytes
                 if ch is None:
                     if record.channel_id not in records:
                         orphans += 1
@@ -148,7 +154,10 @@ def read_topics(path: str | os.PathLike[str], signals: tuple[str, ...], bindings
         warnings.append(f"{source}: {orphans} messages belong to channels the file never defines; left out")
     for record in records.values():  # channels without messages still name their topic in errors
         channels.setdefault(record.id, _Channel(record.topic, record.message_encoding, ""))
-    columns = _resolve(source, signals, bindings, unbound, topic, channels)
+    try:
+        columns = _resolve(source, signals, bindings, unbound, topic, channels)
+    except StlTraceFileError as exc:  # what the damage took may be what is missing: say so
+        raise _error(_with_damage(exc.diagnostics[0].message, scan), source) from None
     series = {}
     for name, pieces in columns.items():
         arrays = []
@@ -180,7 +189,8 @@ def read_topics(path: str | os.PathLike[str], signals: tuple[str, ...], bindings
             times, values = times[keep], values[keep]
         if times.size == 0:
             raise _error(f"signal '{name}' ({ch.topic}:{col.path.text}) has no sample before the damaged part of "
-                         "the file" if cut is not None else f"topic '{ch.topic}' has no messages", source)
+                         "the file" if cut is not None else _with_damage(f"topic '{ch.topic}' has no messages", scan),
+                         source)
         bad = np.flatnonzero(~np.isfinite(values))
         if bad.size:
             k = int(bad[0])
@@ -192,6 +202,13 @@ def read_topics(path: str | os.PathLike[str], signals: tuple[str, ...], bindings
             times, values = times[order], values[order]
         series[name] = (ch, col, times, logs, values)
     return _align(source, series, signals, rate, time, warnings)
+
+
+def _with_damage(message: str, scan: McapScan) -> str:
+    """``message`` with the file's damage, where it has some (the records it cost may be the ones missing)."""
+    if not scan.damage:
+        return message
+    return f"{message}. The file is damaged: {scan.damage[0].text()}; what it lost may be why"
 
 
 def _open(record: Channel, schemas: dict[int, Schema], factories) -> _Channel:
@@ -209,6 +226,8 @@ def _open(record: Channel, schemas: dict[int, Schema], factories) -> _Channel:
             return ch
         if decode is not None:
             ch.decode = decode
+            if record.message_encoding == "cdr" and schema is not None and schema.encoding == "ros2msg":
+                ch.cdr_schema = schema
             return ch
     ch.problem = (f"stlc cannot decode its encoding '{record.message_encoding}'"
                   + (f" with a '{schema.encoding}' schema" if schema is not None else "")
@@ -230,7 +249,9 @@ class _Undecodable:
 
 def _take(ch: _Channel, record: Message, time: str, bindings: dict[str, Binding], unbound: list[str],
           topic: str | None, source: str) -> None:
-    """Decode one message of a channel that may hold signals and keep the numbers that may be read."""
+    """Decode one message of a channel that may hold signals and keep the numbers that may be read
+    (``read_topics`` reads them straight from the bytes where the channel's CDR reader is checked:
+    ``_fast_take``)."""
     message = _decode(ch, record)
     at = f"log time {_seconds(record.log_time)}"
     if isinstance(message, _Undecodable) or message is None:
@@ -294,6 +315,38 @@ def _take(ch: _Channel, record: Message, time: str, bindings: dict[str, Binding]
             except OverflowError:  # an integer beyond float range: refused as not finite below
                 value = math.inf if value > 0 else -math.inf
         col.values.append(value)
+    if ch.cdr_schema is not None and time != "header":
+        ch.fast = _checked_reader(ch, record)
+        ch.appends = [c.values.append for c in ch.columns]
+        ch.cdr_schema = None  # tried once
+
+
+def _checked_reader(ch: _Channel, record: Message) -> Any:
+    """The channel's CDR field reader where it reads this message's numbers exactly as the decoder
+    did (else None: the decoder reads every message)."""
+    try:
+        read = field_reader(ch.cdr_schema.name, ch.cdr_schema.data.decode("utf-8"), [c.path for c in ch.columns])
+        got = read(record.data)
+    except (Unreadable, UnicodeDecodeError, KeyError, ValueError):
+        return None
+    want = tuple(c.values[-1] if len(c.values) == ch.messages else None for c in ch.columns)
+    same = all(w is not None and (g == w or (g != g and w != w)) for g, w in zip(got, want))
+    return read if same and not any(c.broken for c in ch.columns) else None
+
+
+def _fast_take(ch: _Channel, record: Message, time: str) -> bool:
+    """One message's bound numbers by the channel's CDR reader; False where it cannot follow the
+    bytes (then the decoder reads this message, and says what is wrong with it)."""
+    try:
+        values = ch.fast(record.data)
+    except Unreadable:
+        return False
+    ch.messages += 1
+    ch.times.append(record.log_time if time == "log" else record.publish_time)
+    ch.log_times.append(record.log_time)
+    for append, value in zip(ch.appends, values):
+        append(value)
+    return True
 
 
 def _candidates(channels: dict[int, _Channel], name: str, topic: str | None) -> list[tuple[_Channel, str]]:

@@ -328,3 +328,14 @@ def test_a_topic_recorded_from_two_publishers_is_read_from_both_channels(tmp_pat
     assert trace.values[:, 0].tolist() == [0, 1, 2, 3, 4, 5]
     bound = read_topics(path, ("x",), {"x": parse_binding("x=/pose:x")})
     assert bound.values[:, 0].tolist() == [0, 1, 2, 3, 4, 5]
+
+
+def test_a_bound_topic_lost_to_damage_names_the_damage(tmp_path: Path) -> None:
+    """A bag cut inside its only chunk keeps no message: the error says the file is damaged (it
+    said only "no topic '/pose'; it has: no topics")."""
+    path = tmp_path / "cut.mcap"
+    write_ros2(path, {"/pose": [(k * 10**8, pose(k * 10**8, 0.1 * k, 0.0)) for k in range(50)]})
+    whole = path.read_bytes()
+    path.write_bytes(whole[: len(whole) * 3 // 10])
+    with pytest.raises(StlError, match=r"no topic '/pose'.*The file is damaged: .*truncated"):
+        read_mcap_traces(path, signals=("x",), bindings={"x": parse_binding("x=/pose:pose.position.x")})
