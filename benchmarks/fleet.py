@@ -32,14 +32,9 @@ from pathlib import Path
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+from tests.support.foreign import POSE_STAMPED as POSE  # noqa: E402 - rosbag2's PoseStamped schema text
 SPEC = ROOT / "benchmarks" / "fleet.stl"
-POSE = "\n".join([
-    "std_msgs/Header header", "geometry_msgs/Pose pose", "=" * 80, "MSG: std_msgs/Header",
-    "builtin_interfaces/Time stamp", "string frame_id", "=" * 80, "MSG: builtin_interfaces/Time", "int32 sec",
-    "uint32 nanosec", "=" * 80, "MSG: geometry_msgs/Pose", "Point position", "Quaternion orientation", "=" * 80,
-    "MSG: geometry_msgs/Point", "float64 x", "float64 y", "float64 z", "=" * 80, "MSG: geometry_msgs/Quaternion",
-    "float64 x 0", "float64 y 0", "float64 z 0", "float64 w 1",
-])
 RTAMT_SPECS = {"bounded": "always(x < 9)", "reactive": "always((v > 2.4) implies (eventually[0:100](v < 2)))"}
 
 
@@ -62,7 +57,7 @@ def write_bag(path: Path, seed: int, violate: bool, damaged: bool) -> None:
         items.append((start + int(t * 1e9) + 2 * 10**7, 2, b"\x00\x01\x00\x00" + struct.pack("<d", 1.5 + np.sin(k / 30 + seed))))
     items.sort(key=lambda i: i[0])
     with open(path, "wb") as f:
-        writer = Writer(f)
+        writer = Writer(f, chunk_size=32 * 1024)  # several chunks: a cut bag keeps the ones before the cut
         writer.start(profile="ros2", library="stlc benchmarks/fleet.py")
         pose = writer.register_schema("geometry_msgs/msg/PoseStamped", "ros2msg", POSE.encode())
         speed = writer.register_schema("std_msgs/msg/Float64", "ros2msg", b"float64 data")
@@ -181,7 +176,7 @@ def main() -> None:
         rows.append(("stlc check --ray local", args.files, ray_wall, ray_peak))
         assert [(r["file"], r["verdict"], r["lower"]) for r in ray_rows] == [(r["file"], r["verdict"], r["lower"])
                                                                            for r in one], "--ray changed a row"
-    sample = sorted(p for p in paths)[: args.rtamt]
+    sample = paths[: args.rtamt]  # the first made: their violations and damage in the fleet's proportions
     rt_wall, rt_peak, proc = _timed([sys.executable, __file__, "--rtamt-worker", *sample])
     if proc.returncode:
         raise SystemExit(proc.stderr[-2000:])

@@ -1,4 +1,5 @@
-"""Settings every test shares: deterministic property tests, one torch thread, quiet AGM warnings.
+"""Settings every test shares: deterministic property tests, one torch thread, quiet AGM warnings, a
+cache of checked documents of its own.
 
 Property-based tests (hypothesis) run derandomized, so that a run is reproducible and CI and a
 developer see the same examples; set ``HYPOTHESIS_PROFILE=explore`` for fresh random examples.
@@ -9,8 +10,12 @@ are in ``tests/support``.
 from __future__ import annotations
 
 import os
+import tempfile
 
 from hypothesis import settings
+
+# checked documents cached by the tests (and the commands they start) stay out of the user's cache
+os.environ.setdefault("STLC_CACHE_DIR", tempfile.mkdtemp(prefix="stlc-test-cache-"))
 
 settings.register_profile("stlc", derandomize=True, deadline=None)
 settings.register_profile("explore", deadline=None)

@@ -13,7 +13,6 @@ from ..parse import horizon, load_input, read_source
 from ..parse.analysis import unbounded_future
 from ..parse.timing import has_durations
 from ..parse.format import format_text
-from ..parse.parser import parse_module
 from ..parse.tree import document_summary, json_text, node_to_json, summary_text, tree_lines
 from .render import command
 
@@ -71,6 +70,8 @@ def _steps_horizon(formula) -> int | None:
 def parse_command(file: str, spec: str | None, raw: bool, as_json: bool) -> None:
     """Parse and check FILE ('-' for standard input); print the checked syntax tree of its specs."""
     if raw:
+        from ..parse.parser import parse_module
+
         module = parse_module(read_source(file), "<stdin>" if file == "-" else file)
         if as_json:
             click.echo(json_text(node_to_json(module)))

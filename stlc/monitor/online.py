@@ -1,16 +1,7 @@
-"""The online monitors (``stlc.monitor``'s package docstring says what they give): feed samples one at a time (or B streams at once) and read, after each, how
-the specification stands.
-
-``mode="prefix"``: after sample k, an interval ``[lower, upper]`` that contains the robustness at
-time 0 that the complete trace will have, whatever the samples still to come within the declared
-signal ranges; the verdict is ``satisfied`` once lower > 0, ``violated`` once upper < 0. At the
-horizon lower == upper == the offline robustness.
-
-``mode="stream"``: the robustness signal ``rho(phi, t)`` of a long or endless stream, each value
-emitted as soon as the samples up to ``t + horizon`` have arrived, with amortised per-sample cost
-independent of window lengths and memory bounded by the horizon. Its interval for time 0 is
-``(-inf, inf)`` until ``rho(phi, 0)`` is out, then that value.
-"""
+"""The online monitors: ``PrefixMonitor`` (robust satisfaction intervals after each sample),
+``StreamMonitor`` (the robustness signal of an endless stream) and ``monitor``, which picks one; the
+package docstring (``stlc.monitor``) says what each gives. This module imports torch: the package
+loads it on first use."""
 
 from __future__ import annotations
 

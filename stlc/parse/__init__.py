@@ -10,7 +10,7 @@ from .check import Definition, SignalInfo, Spec, const_value
 from .document import Document, load, load_input, loads, read_source
 from ..errors import Diagnostic, Span, StlCheckError, StlError, StlFileError, StlSyntaxError
 from .format import format_module, format_node
-from .parser import OPERATOR_LETTERS, RESERVED_WORDS, parse_module
+
 
 __all__ = [
     "ast", "horizon", "past_depth", "signals_used", "Definition", "SignalInfo", "Spec", "const_value",
@@ -18,3 +18,13 @@ __all__ = [
     "StlFileError", "StlSyntaxError", "format_module", "format_node", "OPERATOR_LETTERS",
     "RESERVED_WORDS", "parse_module",
 ]
+
+
+def __getattr__(name: str):
+    """The parser (``parse_module`` and its word lists) imports lark: on first use, since a document
+    checked before comes from the cache (``cache``) without it."""
+    if name in ("OPERATOR_LETTERS", "RESERVED_WORDS", "parse_module"):
+        from . import parser
+
+        return getattr(parser, name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

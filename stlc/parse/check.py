@@ -8,7 +8,6 @@ and turns interval bounds into integer ``Number`` nodes.
 
 from __future__ import annotations
 
-import difflib
 import math
 from dataclasses import dataclass, field, replace
 
@@ -355,6 +354,8 @@ class _Names:
 
 
     def _unknown(self, name: str, span: Span | None, scope: _Scope) -> tuple[ast.Node, str]:
+        import difflib  # for a misspelt name only
+
         close = difflib.get_close_matches(name, self._all_names(scope), n=1, cutoff=0.6)
         hint = f"; did you mean '{close[0]}'?" if close else ""
         if name == "inf":

@@ -11,7 +11,6 @@ from . import ast
 from .analysis import horizon, past_depth
 from .check import CheckedModule, Definition, SignalInfo, Spec, check_module
 from ..errors import Diagnostic, StlError, StlFileError
-from .parser import parse_module
 
 __all__ = ["Document", "load", "loads", "read_source", "load_input", "STDIN"]
 
@@ -129,6 +128,14 @@ def loads(text: str, filename: str = "<string>") -> Document:
     """Parse and check specification ``text``; raises ``StlError`` subclasses on bad input. A
     leading byte-order mark is dropped, as from files and standard input."""
     text = text[1:] if text.startswith("\ufeff") else text
+    from .cache import cached
+
+    return cached(filename, text, lambda: _parse_and_check(text, filename))
+
+
+def _parse_and_check(text: str, filename: str) -> Document:
+    from .parser import parse_module  # lark is imported here, on a miss of the cache only
+
     module = parse_module(text, filename)
     if not module.statements:
         raise StlFileError(

@@ -10,7 +10,6 @@ from __future__ import annotations
 
 from ..nesting import deep
 from . import ast
-from .parser import parse_module
 
 __all__ = ["format_node", "format_module", "format_number", "format_text", "LINE_WIDTH"]
 
@@ -226,6 +225,8 @@ def _align_trailing(rows: list[list[str | None]]) -> list[str]:
 def format_text(text: str, filename: str = "<string>") -> str:
     """``text`` in canonical form, guarded: the result must parse back to the same tree with the
     same comments, else ``RuntimeError`` (a bug of the formatter; nothing should be written)."""
+    from .parser import parse_module  # the formatter needs the raw tree (comments): lark, not the cache
+
     module = parse_module(text, filename)
     result = format_module(module)
     again = parse_module(result, filename)

@@ -18,6 +18,7 @@ count and its elements; a fixed array its elements.
 
 from __future__ import annotations
 
+import functools
 import struct
 from collections.abc import Callable, Sequence
 
@@ -113,9 +114,15 @@ Reader = Callable[[bytes], tuple[float, ...]]
 def field_reader(schema_name: str, schema_text: str, paths: Sequence[FieldPath]) -> Reader:
     """``read(data) -> (value, ...)``: the numbers at ``paths`` of one CDR message; ``Unreadable``
     when the schema has what the reader does not follow. The walk is generated as straight-line
-    Python, once per byte order (a few microseconds a message)."""
+    Python, once per byte order (a few microseconds a message), and kept for the next file with
+    the same schema and fields (a fleet of bags)."""
+    return _reader(schema_name, schema_text, tuple(p.text for p in paths))
+
+
+@functools.lru_cache(maxsize=256)
+def _reader(schema_name: str, schema_text: str, path_texts: tuple[str, ...]) -> Reader:
     types = _parse(schema_name, schema_text)
-    wanted = [tuple(p.steps) for p in paths]
+    wanted = [tuple(FieldPath.parse(p).steps) for p in path_texts]
     if schema_name not in types:
         raise Unreadable(f"the schema does not define '{schema_name}'")
     plan = _plan(types, types[schema_name], schema_name, wanted, (), whole=False)

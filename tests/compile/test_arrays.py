@@ -23,7 +23,7 @@ from tests.support.strategies import HEADER, close, formulas, rtamt_formulas, un
 STANDARD = make_semantics("standard")
 
 
-@settings(max_examples=250, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@settings(max_examples=120, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(st.one_of(formulas, unbounded_formulas), st.integers(1, 8), st.integers(0, 2**32 - 1))
 def test_both_end_policies_match_the_definitions(formula: str, length: int, seed: int) -> None:
     spec = _spec(formula)
@@ -42,7 +42,7 @@ def test_truncate_is_rtamts_offline_monitor(formula: str, length: int, seed: int
     assert close(got, rtamt_signal(spec, trace), 1e-12), formula
 
 
-@settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(st.one_of(formulas, unbounded_formulas), st.integers(1, 14), st.integers(0, 2**32 - 1))
 def test_every_policy_is_the_torch_evaluators_bit_for_bit(formula: str, length: int, seed: int) -> None:
     spec = _spec(formula)

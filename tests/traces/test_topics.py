@@ -339,3 +339,24 @@ def test_a_bound_topic_lost_to_damage_names_the_damage(tmp_path: Path) -> None:
     path.write_bytes(whole[: len(whole) * 3 // 10])
     with pytest.raises(StlError, match=r"no topic '/pose'.*The file is damaged: .*truncated"):
         read_mcap_traces(path, signals=("x",), bindings={"x": parse_binding("x=/pose:pose.position.x")})
+
+
+def test_ros2_messages_after_the_first_are_read_from_their_bytes(tmp_path: Path, monkeypatch) -> None:
+    """The CDR reader (``stlc.traces.cdr``) reads the bound fields of every message after a channel's
+    first, which the decoder reads (and checks the reader against); the values are the decoder's."""
+    import stlc.traces.topics as topics
+
+    path = tmp_path / "poses.mcap"
+    rng = np.random.default_rng(3)
+    write_ros2(path, {"/pose": [(k * 10**8, pose(k * 10**8, float(rng.normal()), float(rng.normal())))
+                                for k in range(40)]})
+    bindings = {"x": parse_binding("x=/pose:pose.position.x"), "y": parse_binding("y=/pose:pose.position.y")}
+    fast = read_topics(path, ("x", "y"), bindings)
+    decoded = []
+    real = topics._decode
+    monkeypatch.setattr(topics, "_decode", lambda ch, record: decoded.append(1) or real(ch, record))
+    read_topics(path, ("x", "y"), bindings)
+    assert len(decoded) == 1
+    monkeypatch.setattr(topics, "_checked_reader", lambda ch, record: None)  # every message decoded
+    slow = read_topics(path, ("x", "y"), bindings)
+    assert len(decoded) == 41 and np.array_equal(fast.values, slow.values) and np.array_equal(fast.time, slow.time)
