@@ -331,7 +331,13 @@ class _Standard:
 
 STANDARD = _Standard()
 
-_FUTURE = (ast.Always, ast.Eventually, ast.Until, ast.Next)
+#: The operators that read later samples.
+FUTURE_OPERATORS = (ast.Always, ast.Eventually, ast.Until, ast.Next)
+
+
+def future_operands(node: ast.Node) -> tuple[ast.Node, ...]:
+    """A future operator's operands: ``(left, right)`` of ``until``, else ``(operand,)``."""
+    return (node.left, node.right) if isinstance(node, ast.Until) else (node.operand,)
 
 
 # ----------------------------------------------------------------------------- the evaluator
@@ -489,8 +495,8 @@ class ArrayRobustness(SpecPredicates):
         if isinstance(node, ast.Iff):
             a, b = f(node.left), f(node.right)
             return _combine([_combine([_negate(a), b], np.maximum), _combine([_negate(b), a], np.maximum)], np.minimum)
-        if isinstance(node, _FUTURE):
-            operands = [f(o) for o in ((node.left, node.right) if isinstance(node, ast.Until) else (node.operand,))]
+        if isinstance(node, FUTURE_OPERATORS):
+            operands = [f(o) for o in future_operands(node)]
             return self._future(node, operands)
         if isinstance(node, (ast.Historically, ast.Once)):
             return past_standard(f(node.operand), node.interval.lo, node.interval.hi, isinstance(node, ast.Historically))

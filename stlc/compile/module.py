@@ -32,7 +32,7 @@ from ..parse.check import Spec
 from ..errors import StlTraceError, StlWarning, trace_error
 from ..nesting import deep
 from ..threads import limited, threads_for
-from .arrays import SpecPredicates, past_window_bounds
+from .arrays import FUTURE_OPERATORS, SpecPredicates, future_operands, past_window_bounds
 from .expression import evaluate_expression
 from .semantics import Agm, Semantics
 from .fused import FUSED_MAX_ELEMENTS, SEGMENT_ELEMENTS, Kernel, NotFused, fused_kernel, run_segmented
@@ -452,15 +452,6 @@ class Robustness(torch.nn.Module, SpecPredicates):
     def extra_repr(self) -> str:
         return (f"spec={self.spec.name!r}, semantics={self.semantics.describe()!r}, horizon={self.horizon}, "
                 f"dtype={self.dtype}")
-
-
-#: The operators that read later samples.
-FUTURE_OPERATORS = (ast.Always, ast.Eventually, ast.Until, ast.Next)
-
-
-def future_operands(node: ast.Node) -> tuple[ast.Node, ...]:
-    """A future operator's operands: ``(left, right)`` of ``until``, else ``(operand,)``."""
-    return (node.left, node.right) if isinstance(node, ast.Until) else (node.operand,)
 
 
 def _caller_level() -> int:

@@ -1,35 +1,35 @@
 """The online monitors: ``PrefixMonitor`` (robust satisfaction intervals after each sample),
 ``StreamMonitor`` (the robustness signal of an endless stream) and ``monitor``, which picks one; the
-package docstring (``stlc.monitor``) says what each gives. This module imports torch: the package
-loads it on first use."""
+package docstring (``stlc.monitor``) says what each gives. One stream under the standard semantics
+(the float prefix monitor, the generated stream monitor) runs without torch, which is imported where
+another path (a batch, AGM, smooth) first needs it."""
 
 from __future__ import annotations
 
 import math
+import sys
 from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
-import torch
 
-from ..compile import make_semantics
-from ..compile.module import Robustness
+from ..compile.arrays import ArrayRobustness, future_operands
 from ..errors import StlTraceError, input_error, trace_error
 from ..nesting import deep
-from ..compile.module import future_operands
 from ..parse.analysis import past_lag, unbounded_future, unbounded_nodes
 from ..parse.timing import has_durations, resolve_durations
 from ..parse.check import Spec
 from ..parse.document import Document
 from .fast import compile_standard_monitor
-from ..compile.ends import INCONCLUSIVE, EndRobustness, verdict_of
-from ..compile.intervals import IntervalRobustness
-from ..compile.names import END_POLICIES
+from ..compile.names import END_POLICIES, INCONCLUSIVE, verdict_of
 from .prefix_float import FloatPrefix, NotFloatPrefix
 from .prefix_jit import NotCompiled
 from .stream import StreamGraph
 from .verdicts import SATISFIED, UNDECIDED, VIOLATED, Verdict
+
+if TYPE_CHECKING:
+    import torch
 
 __all__ = ["monitor", "PrefixMonitor", "StreamMonitor", "Verdict", "BatchVerdict"]
 
@@ -76,8 +76,9 @@ class _Monitor:
         self.spec = spec
         self.semantics = semantics
         self.batch = batch
-        sem = make_semantics(semantics, temperature=temperature)
-        self._offline = Robustness(spec, sem, normalize=normalize, check_finite=False)
+        #: The spec's channels, predicates and horizon (numpy's evaluator where torch is not needed).
+        self._offline = (ArrayRobustness(spec, normalize=normalize, check_finite=False) if semantics == "standard"
+                         else _torch_robustness(spec, semantics, temperature, normalize))
         self.horizon = self._offline.horizon
         self.signal_names = self._offline.signal_names
         self._n = len(self.signal_names)
@@ -138,9 +139,24 @@ def _finite_sum(values) -> bool:
 
 
 def _to_numpy(x: Any) -> Any:
-    if isinstance(x, torch.Tensor):
+    torch = sys.modules.get("torch")  # a tensor can only come from a caller that imported torch
+    if torch is not None and isinstance(x, torch.Tensor):
         return x.detach().cpu().numpy()
     return x
+
+
+def _torch_robustness(spec: Spec, semantics: str, temperature: float, normalize: bool, kind: str = "plain",
+                      **options: Any) -> Any:
+    """A torch evaluator of ``spec``: the plain ``Robustness``, the ``IntervalRobustness`` or the
+    ``EndRobustness`` (``kind``), imported here (torch) on first need."""
+    from ..compile.ends import EndRobustness
+    from ..compile.intervals import IntervalRobustness
+    from ..compile.module import Robustness
+    from ..compile.semantics import make_semantics
+
+    cls = {"plain": Robustness, "interval": IntervalRobustness, "end": EndRobustness}[kind]
+    return cls(spec, make_semantics(semantics, temperature=temperature), normalize=normalize, check_finite=False,
+               **options)
 
 
 class PrefixMonitor(_Monitor):
@@ -148,34 +164,34 @@ class PrefixMonitor(_Monitor):
 
     @deep
     def __init__(self, spec: Spec, semantics: str = "standard", *, batch: int | None = None,
-                 normalize: bool = False, temperature: float = 10.0, dtype: torch.dtype = torch.float64,
-                 device: torch.device | str | None = None, backend: str = "auto",
+                 normalize: bool = False, temperature: float = 10.0, dtype: Any = None,
+                 device: Any = None, backend: str = "auto",
                  compile_after: int | None = COMPILE_AFTER, end: str = "interval"):
+        """``dtype`` (a torch dtype, default float64) and ``device`` are the torch pass's; the float
+        monitor (one stream, standard semantics) computes in Python floats."""
         if backend not in ("auto", "float", "compiled", "torch"):
             raise ValueError(f"unknown prefix backend '{backend}'; choose 'auto', 'float', 'compiled' or 'torch'")
-        sem = make_semantics(semantics, temperature=temperature)
-        self._interval = IntervalRobustness(spec, sem, dtype=dtype, device=device, normalize=normalize,
-                                            check_finite=False)
-        self._exact = Robustness(spec, sem, dtype=dtype, device=device, normalize=normalize, check_finite=False)
-        self._dtype, self._device = dtype, self._interval.device
         if end not in END_POLICIES:
             raise ValueError(f"unknown end policy {end!r}; choose one of {', '.join(END_POLICIES)}")
         #: What ``finish()`` answers for windows that run past the last sample (``stlc.compile.ends``):
         #: the same bounds as ``stlc check`` on the same samples.
         self.end = end
-        self._ends = None if end == "strict" else EndRobustness(spec, sem, end=end, dtype=dtype, device=device,
-                                                                normalize=normalize, check_finite=False)
+        self._torch_args = (spec, semantics, temperature, normalize, dtype, device)
+        self._torch_parts: tuple | None = None
+        info = (ArrayRobustness(spec, normalize=normalize, check_finite=False) if semantics == "standard"
+                else self._interval)
+        float64 = dtype is None or str(dtype) == "torch.float64"
         #: A future operator reaches to the end of the trace: the verdict waits for ``finish()`` unless
         #: the samples so far decide it; the buffer keeps every sample.
-        self.unbounded = self._interval.unbounded
-        if self.unbounded and sem.name != "standard":
+        self.unbounded = info.unbounded
+        if self.unbounded and semantics != "standard":
             raise input_error(f"spec '{spec.name}' has a future operator without an upper bound: a prefix monitor "
                               f"can bound its robustness only under 'standard' semantics (min and max do not depend "
-                              f"on how many samples are still to come; {sem.name} does); check the recorded trace "
+                              f"on how many samples are still to come; {semantics} does); check the recorded trace "
                               "offline (stlc check), or give the operator a bound", spec.filename)
-        size = (batch or 1) * (self._interval.horizon + 1) * len(self._interval.signal_names) * dtype.itemsize
+        size = (batch or 1) * (info.horizon + 1) * len(info.signal_names) * (8 if float64 else dtype.itemsize)
         if size > PREFIX_MEMORY_LIMIT:
-            raise input_error(f"spec '{spec.name}' has horizon {self._interval.horizon:,}: a prefix monitor keeps "
+            raise input_error(f"spec '{spec.name}' has horizon {info.horizon:,}: a prefix monitor keeps "
                               f"that many samples ({size / 2**30:,.1f} GiB here, more than the "
                               f"{PREFIX_MEMORY_LIMIT / 2**30:g} GiB it allows); the stream monitor (--mode stream) "
                               "keeps only what its windows need", spec.filename)
@@ -186,11 +202,11 @@ class PrefixMonitor(_Monitor):
         #: one (``always (prev x > 0)``), continuing the trace can lower the value that ending it gives.
         self._hull_end = end == "interval" and any(
             past_lag(o) > 0 for n in unbounded_nodes(spec.formula) for o in future_operands(n))
-        if (batch is None and sem.name == "standard" and dtype == torch.float64 and backend != "torch"
-                and not self._hull_end):
+        if batch is None and semantics == "standard" and float64 and backend != "torch" and not self._hull_end:
             try:
-                self._float = FloatPrefix(spec.formula, self._interval.horizon, self._interval._bounds,
-                                          self._interval.signal_index, self._interval.predicate_scale)
+                self._float = FloatPrefix(spec.formula, info.horizon, {id(p): info.scaled_range(p) for p in
+                                                                        info.predicates()},
+                                          info.signal_index, info.predicate_scale)
             except NotFloatPrefix:
                 self._float = None
         if backend in ("float", "compiled") and self._float is None:
@@ -213,6 +229,42 @@ class PrefixMonitor(_Monitor):
         elif backend == "compiled":
             raise ValueError("backend='compiled' needs compile_after (None turns compiling off)")
         super().__init__(spec, semantics, batch, normalize, temperature)
+
+    def _parts(self) -> tuple:
+        """The torch pass's evaluators (interval, exact, end policy's) and its dtype and device, made on
+        first use: the float monitor never needs them."""
+        if self._torch_parts is None:
+            import torch
+
+            spec, semantics, temperature, normalize, dtype, device = self._torch_args
+            dtype = torch.float64 if dtype is None else dtype
+            options = {"dtype": dtype, "device": device}
+            interval = _torch_robustness(spec, semantics, temperature, normalize, "interval", **options)
+            exact = _torch_robustness(spec, semantics, temperature, normalize, "plain", **options)
+            ends = None if self.end == "strict" else _torch_robustness(spec, semantics, temperature, normalize, "end",
+                                                                      end=self.end, **options)
+            self._torch_parts = (interval, exact, ends, dtype, interval.device)
+        return self._torch_parts
+
+    @property
+    def _interval(self) -> Any:
+        return self._parts()[0]
+
+    @property
+    def _exact(self) -> Any:
+        return self._parts()[1]
+
+    @property
+    def _ends(self) -> Any:
+        return self._parts()[2]
+
+    @property
+    def _dtype(self) -> Any:
+        return self._parts()[3]
+
+    @property
+    def _device(self) -> Any:
+        return self._parts()[4]
 
     @property
     def backend(self) -> str:
@@ -242,12 +294,16 @@ class PrefixMonitor(_Monitor):
         #: for every window to read unknown samples only (more would change nothing under max/min).
         self._tail = self.horizon + 1 + past_lag(self.spec.formula)
         capacity = self.horizon + 1 + (64 + self._tail if self.unbounded else 0)
+        import torch  # the torch pass (not the float monitor's)
+
         self._buffer = torch.zeros(self.batch or 1, capacity, len(self._interval.signal_names),
                                    dtype=self._dtype, device=self._device)
         self._final: tuple[np.ndarray, np.ndarray] | None = None
 
     def update(self, sample: Any) -> Verdict | BatchVerdict:
         """Take the next sample (signal order, or a mapping name -> value); the new interval."""
+        import torch  # the torch pass (not the float monitor's)
+
         values = self._sample(sample)
         self.t += 1
         if self.unbounded:
@@ -293,6 +349,8 @@ class PrefixMonitor(_Monitor):
             b, k, j = (int(i) for i in where[np.argmin(where[:, 1])])  # the earliest sample
             raise trace_error(f"sample {k} of stream {b}: signal '{self._offline.used[j]}' is {values[b, k, used[j]]}")
         B, T, H = values.shape[0], values.shape[1], self.horizon
+        import torch  # the torch pass (not the float monitor's)
+
         x = torch.as_tensor(values[:, : H + 1], dtype=self._dtype, device=self._device)
         lower, upper = np.empty((B, T)), np.empty((B, T))
         with torch.no_grad():
@@ -391,6 +449,8 @@ class PrefixMonitor(_Monitor):
     def _update_unbounded(self, values: np.ndarray) -> Verdict | BatchVerdict:
         """Every sample is kept; the interval is that of the samples so far followed by ``horizon + 1``
         unknown ones (each predicate at its bounds). O(t) per sample: the whole prefix is evaluated."""
+        import torch  # the torch pass (not the float monitor's)
+
         need = self.t + 1 + self._tail
         if need > self._buffer.shape[1]:
             grown = torch.zeros(self._buffer.shape[0], 2 * need, self._buffer.shape[2], dtype=self._dtype,
@@ -421,20 +481,28 @@ class PrefixMonitor(_Monitor):
             raise trace_error(f"the trace ended before its first sample; spec '{self.spec.name}' needs one")
         if not self.unbounded and self._final is not None:
             return self._result(*self._final)
-        if self._ends is None and self.t + 1 < self.horizon + 1:
+        if self.end == "strict" and self.t + 1 < self.horizon + 1:
             what = "reads at least" if self.unbounded else "needs"
             raise trace_error(f"the trace ended after {self.t + 1} samples; spec '{self.spec.name}' {what} "
                               f"{self.horizon + 1} (end='strict': only whole windows)")
-        if self._float is not None:
-            trace = torch.tensor([self._samples], dtype=self._dtype, device=self._device)
-        else:
-            trace = self._buffer[:, : self.t + 1]
-        with torch.no_grad():
-            if self._ends is None:
-                value = self._exact(trace).cpu().numpy()
-                lower, upper = value, value.copy()
+        if self._float is not None:  # stlc check's numpy evaluator on the samples kept
+            trace = np.asarray([self._samples], dtype=np.float64)
+            if self.end == "strict":
+                lower = np.atleast_1d(ArrayRobustness(self.spec, normalize=self._torch_args[3]).at(trace, 0))
+                upper = lower.copy()
             else:
-                lower, upper = (b.cpu().numpy() for b in self._ends.at(trace, 0))
+                ends = ArrayRobustness(self.spec, self.end, normalize=self._torch_args[3], check_finite=False)
+                lower, upper = (np.asarray(b) for b in ends.at(trace, 0))
+        else:
+            import torch
+
+            trace = self._buffer[:, : self.t + 1]
+            with torch.no_grad():
+                if self._ends is None:
+                    value = self._exact(trace).cpu().numpy()
+                    lower, upper = value, value.copy()
+                else:
+                    lower, upper = (b.cpu().numpy() for b in self._ends.at(trace, 0))
         codes = np.array([{"satisfied": 1, "violated": -1}.get(verdict_of(lo, hi), 2)
                           for lo, hi in zip(lower.tolist(), upper.tolist())])
         newly = (self._decided < 0) & (codes != 2)
@@ -448,6 +516,8 @@ class PrefixMonitor(_Monitor):
             decided = int(self._decided[0])
             return Verdict(self.t, float(lower[0]), float(upper[0]), _NAMES[int(self._code[0])],
                            None if decided < 0 else decided, values)
+        import torch  # the torch pass (not the float monitor's)
+
         return BatchVerdict(self.t, torch.from_numpy(np.array(lower)), torch.from_numpy(np.array(upper)),
                             tuple(_NAMES[int(c)] for c in self._code), torch.from_numpy(self._decided.copy()),
                             values)
@@ -534,6 +604,8 @@ class StreamMonitor(_Monitor):
         if out and self._first is None:
             self._first = np.asarray(out[0], dtype=np.float64).copy()
             self._record(self._first, self._first, True)
+        import torch  # the torch pass (not the float monitor's)
+
         pairs = tuple((start + i, torch.from_numpy(np.asarray(v, dtype=np.float64))) for i, v in enumerate(out))
         if self._first is None:
             inf = np.full(self.batch, math.inf)

@@ -21,7 +21,7 @@ from typing import Any, Callable
 import numpy as np
 
 from ..compile.expression import ARRAY_FUNCTIONS, FLOAT_FUNCTIONS, expression_code, float_div, float_pow
-from ..compile.semantics import MinMonoid, make_semantics
+from ..compile.monoids import MinMonoid
 from ..parse import ast
 
 __all__ = ["StreamGraph", "FLOAT_OPS", "ARRAY_OPS", "SlidingAggregate", "SHORT_WINDOW"]
@@ -431,6 +431,8 @@ class StreamGraph:
         self.undefined = undefined
         self.ops = FLOAT_OPS if batch is None else ARRAY_OPS
         self.batch = batch
+        from ..compile.semantics import make_semantics  # torch: the stream faces of AGM and smooth
+
         self.sem = make_semantics(semantics, temperature=temperature).monoid(self.ops)
         self.index = index
         self.scale = scale or {}

@@ -165,11 +165,13 @@ HEAVY = ("torch", "numba", "scipy", "cvxpy", "control")
     (["check", CS1, str(ROOT / "examples" / "cs1_reference.csv"), "--end", "truncate", "--json"], HEAVY),
     (["check", str(ROOT / "specs" / "robot_bag.stl"), str(ROOT / "examples" / "robot_bag.mcap"), "--spec", "patrol"],
      HEAVY),
+    (["monitor", CS1, str(ROOT / "examples" / "cs1_reference.csv")], HEAVY + ("mcap",)),
+    (["monitor", CS1, str(ROOT / "examples" / "cs1_reference.csv"), "--mode", "stream"], HEAVY + ("mcap",)),
     (["info", CS1], HEAVY + ("mcap",)),
     (["fmt", CS1], HEAVY + ("mcap",)),
 ])
 def test_checks_and_the_parser_commands_start_without_torch(argv: list[str], absent: tuple[str, ...]) -> None:
-    """``stlc check`` (CSV and MCAP, standard semantics), ``info`` and ``fmt`` import
+    """``stlc check`` (CSV and MCAP, standard semantics), ``monitor`` (one stream, standard), ``info`` and ``fmt`` import
     neither torch nor numba: most of a short check's time was torch's import (issue 36)."""
     code = (
         "import sys\n"
