@@ -14,6 +14,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 import stlc
+from stlc.compile.arrays import ArrayRobustness
 from stlc.errors import StlSynthError
 from stlc.parse.analysis import horizon
 from stlc.synth.config import SynthConfig
@@ -334,15 +335,21 @@ def test_predicates_on_inputs_are_exact_and_certified_against_brute_force(formul
     by_hand = rho(spec.formula, _zoh_trace(result.states, result.controls), 0, STANDARD)
     assert result.robustness == pytest.approx(by_hand, abs=1e-9)  # compiled semantics, controls included
     assert result.objective == pytest.approx(by_hand, abs=1e-7)  # the encoding reads the same samples
-    # brute force over a grid of plans, each scored by the independent evaluator
+    # brute force over a grid of plans (25^K of them), scored in one batch by numpy's evaluator, itself
+    # held to the independent evaluator on a random sample of the plans here (and tested against it
+    # everywhere in tests/compile/test_arrays.py); one plan at a time by ``rho`` took a minute
     K = horizon(spec.formula)
     axis = np.linspace(-0.5, 0.5, 5)
     per_step = np.array(list(itertools.product(axis, axis)))
-    best = -math.inf
-    for plan in itertools.product(range(len(per_step)), repeat=K):
-        u = per_step[list(plan)]
-        q = np.vstack([x0, x0 + np.cumsum(u, axis=0)])
-        best = max(best, rho(spec.formula, _zoh_trace(q, u), 0, STANDARD))
+    plans = np.array(list(itertools.product(range(len(per_step)), repeat=K)))
+    u = per_step[plans]  # (plans, K, 2)
+    q = x0 + np.concatenate([np.zeros((len(plans), 1, 2)), np.cumsum(u, axis=1)], axis=1)  # (plans, K + 1, 2)
+    held = np.concatenate([u, u[:, -1:]], axis=1)  # the last sample holds the last control
+    scores = ArrayRobustness(spec).at(np.concatenate([q, held], axis=2), 0)
+    for i in np.random.default_rng(0).choice(len(plans), 300, replace=False):
+        assert scores[i] == pytest.approx(rho(spec.formula, _zoh_trace(q[i], u[i]), 0, STANDARD), abs=1e-12)
+    best = float(scores.max())
+    assert best > -math.inf
     assert result.bound >= best - 1e-7 and result.robustness >= best - 1e-7
 
 
