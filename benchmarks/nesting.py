@@ -2,6 +2,8 @@
 nested operators, as separate processes (wall time and the exit code).
 
     python benchmarks/nesting.py [N ...]        # default: 10000 100000 150000 400000
+    python benchmarks/nesting.py --contract [N] # the contract's table (tests/test_nesting_contract.py)
+                                                # at N operands and levels (default 10000)
 """
 
 from __future__ import annotations
@@ -17,7 +19,19 @@ FORMS = {"not": lambda n: "not " * n + "x > 0", "parentheses": lambda n: "(" * n
          "always": lambda n: "always[0, 1] " * n + "x > 0"}
 
 
+def contract(n: int) -> None:
+    """The nesting contract's table at the documented size: every command, semantics and evaluator."""
+    import os
+
+    t0 = time.perf_counter()
+    proc = subprocess.run([sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider",
+                           "tests/test_nesting_contract.py"], cwd=ROOT, env={**os.environ, "STLC_CONTRACT_N": str(n)})
+    print(f"contract at N = {n:,}: exit {proc.returncode} in {time.perf_counter() - t0:.0f} s")
+
+
 def main() -> None:
+    if sys.argv[1:2] == ["--contract"]:
+        return contract(int(sys.argv[2]) if len(sys.argv) > 2 else 10_000)
     sizes = [int(a) for a in sys.argv[1:]] or [10_000, 100_000, 150_000, 400_000]
     work = Path(tempfile.mkdtemp(prefix="stlc-nesting-"))
     print("| form | levels | command | exit | seconds |\n|---|---:|---|---:|---:|")

@@ -16,7 +16,7 @@ __all__ = [
     "Span", "Diagnostic", "StlError", "StlSyntaxError", "StlCheckError", "StlFileError", "StlInputError",
     "StlTraceError", "StlTraceFileError", "StlRecordError", "StlSynthError", "StlScenarioError",
     "StlDynamicsError", "StlDatasetError", "StlModelError", "StlWarning", "input_error", "trace_error",
-    "source_line_at", "diagnostic_at",
+    "source_line_at", "diagnostic_at", "env_flag",
 ]
 
 
@@ -206,3 +206,20 @@ def diagnostic_at(code: str, message: str, span: Span, text: str, notes: tuple[s
         end_column=end_column,
         notes=notes,
     )
+
+
+_OFF, _ON = ("0", "off", "false", "no"), ("1", "on", "true", "yes")
+
+
+def env_flag(name: str, default: bool = True) -> bool:
+    """The on/off switch in environment variable ``name`` (unset or empty: ``default``); anything
+    but 1/on/true/yes or 0/off/false/no is an input error naming the variable (exit 2)."""
+    import os
+
+    text = os.environ.get(name, "").strip().lower()
+    if not text:
+        return default
+    if text in _OFF or text in _ON:
+        return text in _ON
+    raise input_error(f"{name}={os.environ[name]!r}: expected 1, on, true or yes (on), or 0, off, false or no (off)",
+                      name)

@@ -22,7 +22,7 @@ from typing import Any, TypeVar
 
 from .errors import input_error
 
-__all__ = ["deep", "MAX_NESTING"]
+__all__ = ["deep", "MAX_NESTING", "GENERATED", "run_generated", "generated_used"]
 
 F = TypeVar("F", bound=Callable[..., Any])
 
@@ -101,3 +101,44 @@ def deep(fn: F) -> F:
     return wrapper  # type: ignore[return-value]
 
 
+# ----------------------------------------------------------------------------- generated code
+
+#: Every kind of Python source that stlc generates and runs, by the file name its code objects
+#: carry. Generated code is where nesting breaks silently (Python's parser refuses 200 nested
+#: parentheses, numba compiles a statement per operation), so each kind must be registered here
+#: to run at all (``run_generated``), and tests/test_nesting_contract.py runs its table of
+#: hostile shapes until every registered kind has been generated: a new kernel that is not
+#: registered cannot run, and one that is registered is held to the documented limits.
+GENERATED: dict[str, str] = {
+    "<stlc fused kernel>": "compile/fused.py: the numpy kernel of the offline robustness (CPU float64 traces)",
+    "<stlc expression gradient>": "compile/expression.py: an expression's value and gradient (CBF barriers)",
+    "<stlc stream monitor>": "monitor/fast.py: the float stream monitor of the standard semantics",
+    "<stlc stream predicate>": "monitor/stream.py: the predicates of the batched and AGM stream monitors",
+    "<stlc prefix monitor>": "monitor/prefix_float.py: the float prefix monitor's step",
+    "<stlc prefix predicates>": "monitor/prefix_float.py: the float prefix monitor's predicates",
+    "<stlc prefix monitor, translated>": "monitor/prefix_jit.py: the compiled step's source run by Python (STLC_JIT=0)",
+    "<stlc prefix monitor, numba>": "monitor/prefix_jit.py: the prefix monitor's step compiled by numba",
+    "<stlc cdr reader>": "traces/cdr.py: a ROS 2 message's field reader (from its schema)",
+    "<stlc linear step>": "synth/dynamics.py: a linear model's step (from its matrices)",
+}
+_used: set[str] = set()
+
+
+def generated_used(label: str) -> None:
+    """Note that generated code of kind ``label`` runs (an error where the kind is not registered)."""
+    if label not in GENERATED:
+        raise RuntimeError(f"generated code {label!r} is not registered in stlc/nesting.py's GENERATED "
+                           "(and so not held to the nesting contract)")
+    _used.add(label)
+
+
+def run_generated(source: str, label: str, namespace: dict[str, Any]) -> dict[str, Any]:
+    """Compile and run generated ``source`` of the registered kind ``label`` in ``namespace``."""
+    generated_used(label)
+    exec(compile(source, label, "exec"), namespace)  # noqa: S102 - stlc's own generated code
+    return namespace
+
+
+def kinds_generated() -> frozenset[str]:
+    """The registered kinds generated so far in this process (what the contract test covers)."""
+    return frozenset(_used)

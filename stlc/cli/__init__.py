@@ -20,6 +20,7 @@ import json
 import os
 import sys
 import traceback
+import warnings
 from typing import Any
 
 import click
@@ -81,6 +82,24 @@ class _Group(click.Group):
             sys.exit(EXIT_INTERNAL)
 
 
+#: Warnings that reach the command line's catch-all (the commands gather most of their own) are
+#: shown as ``warning:`` lines, each text once and at most this many, never with Python's source lines.
+MAX_WARNINGS = 20
+_shown: dict[str, None] = {}
+
+
+def _show_warning(message: Warning | str, category: type[Warning], filename: str, lineno: int,
+                  file: Any = None, line: str | None = None) -> None:
+    text = str(message)
+    if text in _shown:
+        return
+    _shown[text] = None
+    if len(_shown) <= MAX_WARNINGS:
+        click.echo(f"warning: {text}", err=True)
+    elif len(_shown) == MAX_WARNINGS + 1:
+        click.echo(f"warning: more warnings than {MAX_WARNINGS}; the rest are left out", err=True)
+
+
 @click.group(cls=_Group, context_settings={"help_option_names": ["-h", "--help"]})
 @click.version_option(__version__, prog_name="stlc")
 @click.option("--threads", type=click.IntRange(min=1), default=None,
@@ -97,4 +116,10 @@ def main(threads: int | None) -> None:
     if threads is not None:
         os.environ[ENV] = str(threads)
     configured_threads()  # a bad STLC_THREADS is an input error (exit 2) before any work
+    warnings.showwarning = _show_warning
+    _shown.clear()
+    from ..errors import env_flag
+
+    for switch in ("STLC_JIT", "STLC_CACHE"):  # the same for the on/off switches
+        env_flag(switch)
 

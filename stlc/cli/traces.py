@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import glob
 import json
+import math
 import os
 import sys
 from pathlib import Path
@@ -26,6 +27,31 @@ def _warn(note: str) -> None:
     click.echo(f"warning: {note}", err=True)
 
 
+class _FinitePositive(click.ParamType):
+    """A finite number above 0 (click's FloatRange lets inf and nan through: nan compares false)."""
+
+    name = "float"
+
+    def __init__(self, unit: str):
+        self.unit = unit
+
+    def convert(self, value, param, ctx):  # type: ignore[no-untyped-def]
+        if isinstance(value, float):
+            number = value
+        else:
+            try:
+                number = float(value)
+            except (TypeError, ValueError):
+                self.fail(f"expected a number of {self.unit} above 0, got {value!r}", param, ctx)
+        if not (math.isfinite(number) and number > 0):
+            self.fail(f"expected a finite number of {self.unit} above 0, got {value!r}", param, ctx)
+        return number
+
+
+RATE = _FinitePositive("samples per second")
+SECONDS = _FinitePositive("seconds")
+
+
 def _end_option(f):
     """--end: what a window that runs past the last sample reads (shared by check, monitor and plot)."""
     return click.option("--end", type=click.Choice(END_POLICIES), default="interval", show_default=True,
@@ -46,7 +72,7 @@ def _semantics_options(f):
     """--semantics, --temperature, --normalize: shared by check and monitor."""
     f = click.option("--normalize", is_flag=True,
                      help="Scale every predicate into [-1, 1] by the declared signal ranges.")(f)
-    f = click.option("--temperature", type=click.FloatRange(min=0, min_open=True), default=10.0, show_default=True,
+    f = click.option("--temperature", type=_FinitePositive("units"), default=10.0, show_default=True,
                      help="Sharpness of the smooth semantics (larger: closer to standard).")(f)
     return click.option("--semantics", type=click.Choice(SEMANTICS_NAMES), default="standard", show_default=True,
                         help="Quantitative semantics of the robustness.")(f)
@@ -67,7 +93,7 @@ def _semantics_options(f):
                    "Overrides the spec file's 'signal NAME from \"TOPIC:FIELD\"'.")
 @click.option("--time", "time_source", type=click.Choice(TIME_SOURCES), default=None,
               help="MCAP: time stamps from the log time (default), the publish time, or each message's header.")
-@click.option("--rate", type=click.FloatRange(min=0, min_open=True), default=None, metavar="HZ",
+@click.option("--rate", type=RATE, default=None, metavar="HZ",
               help="Resample the trace onto a uniform grid of HZ samples per second (zero-order hold; CSV: its t column).")
 @_end_option
 @_time_unit_option
@@ -122,10 +148,10 @@ def check_command(spec_file: str, paths: tuple[str, ...], specs: tuple[str, ...]
 @click.option("--mode", type=click.Choice(["prefix", "stream"]), default="prefix", show_default=True,
               help="prefix: an interval for the robustness at step 0 after every sample; stream: the "
                    "robustness at every step, as soon as it is known.")
-@click.option("--dt", type=click.FloatRange(min=0, min_open=True), default=None, metavar="SECONDS",
+@click.option("--dt", type=SECONDS, default=None, metavar="SECONDS",
               help="The stream's sampling period: turns intervals in seconds (always[0, 2s]) into steps "
                    "(default: the first step of the input's t/time column).")
-@click.option("--rate", type=click.FloatRange(min=0, min_open=True), default=None, metavar="HZ",
+@click.option("--rate", type=RATE, default=None, metavar="HZ",
               help="Resample the input onto a uniform grid of HZ samples per second as it comes (zero-order hold on "
                    "its time column, as stlc check --rate).")
 @_end_option
@@ -168,7 +194,7 @@ def monitor_command(spec_file: str, input_file: str, spec: str | None, semantics
 @click.option("--topic", default=None, metavar="TOPIC", help="With --check, MCAP: the topic of unbound signals.")
 @click.option("--signal", "bindings", multiple=True, metavar="NAME=TOPIC:FIELD", help="With --check: as stlc check.")
 @click.option("--time", "time_source", type=click.Choice(TIME_SOURCES), default=None, help="With --check: as stlc check.")
-@click.option("--rate", type=click.FloatRange(min=0, min_open=True), default=None, metavar="HZ",
+@click.option("--rate", type=RATE, default=None, metavar="HZ",
               help="With --check: as stlc check.")
 @_end_option
 @_time_unit_option

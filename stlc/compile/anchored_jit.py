@@ -21,6 +21,8 @@ import os
 
 import numpy as np
 
+from ..errors import env_flag
+
 __all__ = ["ENV", "numba_allowed", "jit_enabled", "evaluate", "gradient", "gates_forward", "gates_backward"]
 
 #: ``STLC_JIT=0`` (or off, false, no) keeps the numpy levels even where numba is installed.
@@ -33,7 +35,7 @@ _tried = False
 def numba_allowed():
     """numba, imported, where it is importable and ``STLC_JIT`` is not off; else None (what every
     compiled path of stlc asks first)."""
-    if os.environ.get(ENV, "1").strip().lower() in ("0", "off", "false", "no"):
+    if not env_flag(ENV):
         return None
     try:
         import numba

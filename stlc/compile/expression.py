@@ -20,6 +20,7 @@ import numpy as np
 from ..parse import ast
 from ..parse.analysis import signals_used
 from ..parse.format import format_node
+from ..nesting import deep, run_generated
 
 if TYPE_CHECKING:
     import torch
@@ -144,21 +145,21 @@ class NotAffine(ValueError):
         self.node, self.why = node, why
 
 
-def affine_form(node: ast.Node) -> tuple[dict[str, float], float]:
+def _affine_form(node: ast.Node) -> tuple[dict[str, float], float]:
     """A resolved arithmetic expression as ``(coefficients by signal, constant)``; ``NotAffine``
     names the first part that is not affine (the MILP encodes such forms, the planner's anchored
-    kernel differentiates them)."""
+    kernel differentiates them). Recursive: a deep expression runs on a big stack (``deep``)."""
     if isinstance(node, (ast.Number, ast.Constant)):
         return {}, float(node.value)
     if isinstance(node, ast.Signal):
         return {node.name: 1.0}, 0.0
     if isinstance(node, ast.Ref):
-        return affine_form(node.body)
+        return _affine_form(node.body)
     if isinstance(node, ast.Neg):
-        coef, const = affine_form(node.operand)
+        coef, const = _affine_form(node.operand)
         return {k: -v for k, v in coef.items()}, -const
     if isinstance(node, ast.BinOp):
-        (ca, ka), (cb, kb) = affine_form(node.left), affine_form(node.right)
+        (ca, ka), (cb, kb) = _affine_form(node.left), _affine_form(node.right)
         if node.op in ("+", "-"):
             s = 1.0 if node.op == "+" else -1.0
             out = dict(ca)
@@ -180,6 +181,9 @@ def affine_form(node: ast.Node) -> tuple[dict[str, float], float]:
     if isinstance(node, ast.Builtin):
         raise NotAffine(node, f"{node.func}(...) is not")
     raise NotAffine(node, f"{type(node).__name__} is not an arithmetic expression")
+
+
+affine_form = deep(_affine_form)
 
 
 def float_gradient(node: ast.Node, signal_names: Sequence[str]
@@ -267,7 +271,7 @@ def float_gradient(node: ast.Node, signal_names: Sequence[str]
     body = "\n".join(f"    {line}" for line in lines)
     source = (f"def _gradient(s):\n{body}\n    return {value}, ({''.join(f'{g or 0.0}, ' for g in grads)})\n")
     env: dict[str, object] = {"_pow": float_pow, "_div": float_div, **{f"_{k}": v for k, v in FLOAT_FUNCTIONS.items()}}
-    exec(compile(source, "<stlc expression gradient>", "exec"), env)  # noqa: S102 - our own generated code
+    run_generated(source, "<stlc expression gradient>", env)
     return env["_gradient"]  # type: ignore[return-value]
 
 
@@ -299,13 +303,28 @@ def _operation(node: ast.Node, parts: list[str], index: dict[str, int], batched:
             return f"_div({left}, {right})"  # IEEE x / 0 (inf or NaN) where Python would raise
         return f"({left} {node.op} {right})"
     if isinstance(node, ast.Builtin):
-        if node.func in ("min", "max") and len(parts) > 2:  # pairwise: numpy's minimum takes two
-            out = parts[0]
-            for a in parts[1:]:
-                out = f"_{node.func}({out}, {a})"
-            return out
+        if node.func in ("min", "max") and len(parts) > 2:
+            if not batched:  # Python's min and max take any number: one flat call, the same left fold
+                return f"_{node.func}({', '.join(parts)})"
+            return _balanced(f"_{node.func}", parts)  # numpy's take two: a tree log2(n) deep, not n
         return f"_{node.func}({', '.join(parts)})"
     raise TypeError(f"not a resolved expression node: {type(node).__name__}")
+
+
+def _balanced(function: str, parts: list[str]) -> str:
+    """``function`` applied pairwise to ``parts`` as a balanced tree: nests ceil(log2(n)) calls deep
+    (numpy's minimum and maximum are exact and associative, so the grouping changes no value)."""
+    while len(parts) > 1:
+        parts = [f"{function}({a}, {b})" for a, b in zip(parts[::2], parts[1::2])] + parts[len(parts) & ~1:]
+    return parts[0]
+
+
+def _source_depth(node: ast.Node) -> int:
+    """How deep ``expression_source`` nests the calls and parentheses of ``node``."""
+    def step(n: ast.Node, depths: list[int]) -> int:
+        width = len(n.args) if isinstance(n, ast.Builtin) else 1
+        return max(1, (width - 1).bit_length()) + max(depths, default=0)
+    return ast.fold(node, step)
 
 
 def _nonzero_constant(node: ast.Node) -> bool:
@@ -319,7 +338,7 @@ def expression_code(node: ast.Node, index: dict[str, int], batched: bool, stem: 
     """``(statements, expression)``: Python source computing ``node`` from the sample ``s``. Shallow
     expressions are one expression and no statement; deep ones (any depth) assign each operation to
     a temporary ``{stem}N`` in order, so that no line nests."""
-    if ast.fold(node, lambda n, depths: 1 + max(depths, default=0)) <= NESTED_EXPRESSION_DEPTH:
+    if _source_depth(node) <= NESTED_EXPRESSION_DEPTH:
         return [], expression_source(node, index, batched)
     lines: list[str] = []
 

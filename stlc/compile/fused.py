@@ -38,6 +38,7 @@ from .expression import ARRAY_FUNCTIONS, expression_code
 from .semantics import Agm, AgmUnshifted, Semantics, Standard
 from .arrays import DIRECT_UNTIL_WINDOW, SMALL_WINDOW, _blocks, past_standard, past_window_bounds, shift_right, since_standard
 from .arrays import sliding_max, sliding_min, until_standard
+from ..nesting import run_generated
 
 __all__ = ["fused_kernel", "run_segmented", "NotFused", "FUSED_MAX_ELEMENTS", "SEGMENT_ELEMENTS", "EXACT_FUNCTIONS"]
 
@@ -515,7 +516,7 @@ def fused_kernel(formula: ast.Node, semantics: Semantics, index: Mapping[str, in
             check = f"    if check and not {total}:\n        return None\n"
     source = (f"def _kernel(s, check=False):\n    B, n = s.shape[0], s.shape[2]\n{body}\n{check}"
               f"    return _output({root}, B, n - {h})\n")
-    exec(compile(source, "<stlc fused kernel>", "exec"), gen.env)  # noqa: S102 - our own generated code
+    run_generated(source, "<stlc fused kernel>", gen.env)
     kernel = gen.env["_kernel"]
     kernel.checks_finite = gen.proves_finite
     kernel.quiet = gen.quiet and gen.proves_finite

@@ -78,14 +78,23 @@ class Robustness(torch.nn.Module, SpecPredicates):
 
     # -- predicates and normalisation (``SpecPredicates``: predicates, predicate_range, _normalise, _where)
     def _warn_off_unit_range(self) -> None:
+        """One warning for each of the first ``SHOWN_RANGE_WARNINGS`` predicates off [-1, 1], then one
+        that counts the rest (a spec of 10^4 predicates gets a few lines, not 10^4)."""
+        off = []
         for p in self.predicates():
             lo, hi = self.predicate_range(p)
             if lo < -1 or hi > 1:
-                bounds = f"[{lo:g}, {hi:g}]"
-                msg = (f"{self._where(p)} ranges over {bounds} on the declared signal ranges; AGM expects "
+                off.append((p, lo, hi))
+        for p, lo, hi in off[:SHOWN_RANGE_WARNINGS]:
+            self._warn(f"{self._where(p)} ranges over [{lo:g}, {hi:g}] on the declared signal ranges; AGM expects "
                        "predicates in [-1, 1]: scale it in the spec or compile with normalize=True")
-                self.warnings.append(msg)
-                warnings.warn(msg, StlWarning, stacklevel=_caller_level())
+        if len(off) > SHOWN_RANGE_WARNINGS:
+            self._warn(f"{len(off) - SHOWN_RANGE_WARNINGS:,} more predicates range beyond [-1, 1] on the declared "
+                       "signal ranges")
+
+    def _warn(self, msg: str) -> None:
+        self.warnings.append(msg)
+        warnings.warn(msg, StlWarning, stacklevel=_caller_level())
 
     # -- inputs
     def _as_tensor(self, trace: Any, samples: int | None = None) -> tuple[torch.Tensor, bool]:
@@ -466,6 +475,9 @@ def _caller_level() -> int:
 
 
 _CPU = torch.device("cpu")
+
+#: Predicates off AGM's [-1, 1] named one warning each; the rest are counted in one more.
+SHOWN_RANGE_WARNINGS = 5
 
 #: What a subclass may override to change the values flowing through the formula (then: no fused kernel).
 _HOOKS = ("predicate_values", "constant", "negate", "_formula", "_formula_uncached", "future_values", "_expr",

@@ -18,6 +18,7 @@ from typing import Callable
 from ..parse import ast
 from ..compile.expression import expression_code, float_div, float_pow
 from .stream import FLOAT_OPS, SHORT_WINDOW, SlidingAggregate
+from ..nesting import run_generated
 
 __all__ = ["compile_standard_monitor"]
 
@@ -359,5 +360,5 @@ def compile_standard_monitor(formula: ast.Node, index: dict[str, int], scale: di
         "    return update\n"
     )
     namespace = dict(env)
-    exec(compile(source, "<stlc stream monitor>", "exec"), namespace)  # noqa: S102 - source generated from the AST
+    run_generated(source, "<stlc stream monitor>", namespace)
     return namespace["factory"](), delay, source

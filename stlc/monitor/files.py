@@ -265,6 +265,10 @@ def _recording_options(job: CheckJob, doc, used: tuple[str, ...]) -> dict[str, A
         if binding.signal not in doc.signals:
             raise input_error(f"'{text}' binds '{binding.signal}', which is not a signal of {doc.filename} (its "
                               f"signals: {', '.join(doc.signals) or 'none'})", "--signal")
+        if binding.signal in cli:
+            raise input_error(f"signal '{binding.signal}' is bound twice: --signal {binding.signal}="
+                              f"{cli[binding.signal].text()} and --signal {text}; give one binding a signal",
+                              "--signal")
         cli[binding.signal] = binding
     if Path(job.trace_file).suffix.lower() != ".mcap":
         given = [o for o, v in (("--signal", job.bindings), ("--time", job.time)) if v]

@@ -27,6 +27,7 @@ from dataclasses import dataclass, field
 from ..compile.expression import expression_code, float_div, float_pow
 from ..parse import ast
 from .stream import FLOAT_OPS
+from ..nesting import run_generated
 
 __all__ = ["FloatPrefix", "NotFloatPrefix", "MAX_FLOAT_PREFIX_WORK", "MAX_FLOAT_PREFIX_BUILD"]
 
@@ -499,7 +500,7 @@ class FloatPrefix:
                   + ("\n" if lines else "") + f"    return {rl}, {rh}\n")
         self.source = source
         self._env = env  # the lists and constants it names, for the compiled step
-        exec(compile(source, "<stlc prefix monitor>", "exec"), env)  # noqa: S102 - source generated from the AST
+        run_generated(source, "<stlc prefix monitor>", env)
         return env["step"]
 
     @staticmethod
@@ -877,5 +878,5 @@ def _predicate_function(predicates: list[ast.Predicate], index: dict[str, int],
                  else f"    return [{', '.join(names)}]\n"))
     env = {"inf": math.inf, "_pow": float_pow, "_div": float_div,
            **{f"_{k}": f for k, f in FLOAT_OPS.functions.items()}}
-    exec(compile(source, "<stlc prefix predicates>", "exec"), env)  # noqa: S102 - source generated from the AST
+    run_generated(source, "<stlc prefix predicates>", env)
     return env["predicate_values"]

@@ -26,6 +26,7 @@ from collections.abc import Callable
 from pathlib import Path
 
 from ..compile.anchored_jit import numba_allowed
+from ..nesting import generated_used, run_generated
 
 __all__ = ["available", "NotCompiled", "compile_step", "cache_directory"]
 
@@ -149,7 +150,7 @@ def compile_step(numba_source: str, jit: bool = True) -> Callable:
 
         env = {"math": math, "np": np, "inf": math.inf, "nan": math.nan}
         source = re.sub(r"^(import .*|@numba\.njit.*)$", "", numba_source, flags=re.M)
-        exec(compile(source, "<stlc prefix monitor, translated>", "exec"), env)  # noqa: S102 - generated
+        run_generated(source, "<stlc prefix monitor, translated>", env)
         from ..compile.expression import float_div
 
         env["_div"] = float_div  # Python's / raises at zero; numba's (error_model numpy) is IEEE, as this
@@ -162,8 +163,9 @@ def compile_step(numba_source: str, jit: bool = True) -> Callable:
     directory = cache_directory()
     if directory is None:
         env: dict[str, object] = {}
-        exec(compile(numba_source.replace("cache=True, ", ""), f"<{name}>", "exec"), env)  # noqa: S102 - generated
+        run_generated(numba_source.replace("cache=True, ", ""), "<stlc prefix monitor, numba>", env)
         return env["step"]
+    generated_used("<stlc prefix monitor, numba>")  # imported from the cache directory below
     path = directory / f"{name}.py"
     if not path.exists():  # written once (atomically): its stamp keys numba's cache
         fd, tmp = tempfile.mkstemp(dir=directory, suffix=".tmp")

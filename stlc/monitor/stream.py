@@ -23,6 +23,7 @@ import numpy as np
 from ..compile.expression import ARRAY_FUNCTIONS, FLOAT_FUNCTIONS, expression_code, float_div, float_pow
 from ..compile.monoids import MinMonoid
 from ..parse import ast
+from ..nesting import run_generated
 
 __all__ = ["StreamGraph", "FLOAT_OPS", "ARRAY_OPS", "SlidingAggregate", "SHORT_WINDOW"]
 
@@ -484,7 +485,7 @@ class StreamGraph:
             # One generated function per predicate: the arithmetic of a sample in a single call.
             namespace = self._namespace()
             source = "\n    ".join(["def _predicate(s):", *setup_left, *setup_right, f"return {body}"])
-            exec(compile(source, "<stlc stream predicate>", "exec"), namespace)  # noqa: S102
+            run_generated(source, "<stlc stream predicate>", namespace)
             return _Predicate(self, namespace["_predicate"])
         if isinstance(node, ast.BoolConst):
             return _Constant(self, sem.top if node.value else sem.bottom)

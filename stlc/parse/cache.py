@@ -19,6 +19,8 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+from ..errors import env_flag
+
 __all__ = ["cached", "cache_dir", "ENV", "DIR_ENV"]
 
 ENV = "STLC_CACHE"
@@ -35,7 +37,7 @@ _SOURCES = [*sorted((_PACKAGE / "parse").glob("*.py")), *sorted((_PACKAGE / "par
 
 def cache_dir() -> Path | None:
     """The cache directory, or None where the cache is off."""
-    if os.environ.get(ENV, "1").strip().lower() in ("0", "off", "false", "no"):
+    if not env_flag(ENV):
         return None
     if os.environ.get(DIR_ENV):
         return Path(os.environ[DIR_ENV])

@@ -42,11 +42,11 @@ def _steps(interval: ast.Interval, dt: float, filename: str) -> ast.Interval:
                 f"steps than stlc counts exactly (2^53); is the sampling period right?", filename,
                 span.line if span else 1, span.column if span else 1))
     lo_s = interval.start.seconds if isinstance(interval.start, ast.Duration) else 0.0
-    lo = math.ceil(lo_s / dt - TOLERANCE * max(1.0, lo_s / dt))
+    lo = math.ceil(lo_s / dt * (1 - TOLERANCE))  # relative: 1us at a period of 10^4 s is not step 0
     end = None
     if interval.end is not None:
         hi_s = interval.end.seconds
-        hi = math.floor(hi_s / dt + TOLERANCE * max(1.0, hi_s / dt))
+        hi = math.floor(hi_s / dt * (1 + TOLERANCE))
         if hi < lo:
             raise StlInputError(Diagnostic(
                 "interval", f"the interval [{interval.start.text or lo_s}, {interval.end.text}] holds no sample at a "

@@ -92,7 +92,7 @@ class EpisodesReport:
             "batch": job.batch, "horizon": self.horizon,
             "success_rate": s.success_rate, "satisfied_rate": s.satisfied_rate, "safe_rate": s.safe_rate,
             "safety_violations": s.safety_violations, "steps_without_safe_control": s.unsafe_steps,
-            "rescue_solves": s.rescues,
+            "rescue_solves": s.rescues, "time_limited_solves": s.time_limited_solves,
             "mean_robustness_successful": {k: json_number(v) for k, v in s.mean_robustness_successful.items()},
             "median_reference_solve_seconds": s.median_reference_solve_seconds,
             "median_cbf_solve_seconds": s.median_cbf_solve_seconds,

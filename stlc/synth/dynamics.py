@@ -20,6 +20,7 @@ import numpy as np
 import torch
 
 from ..errors import Diagnostic, StlDynamicsError
+from ..nesting import run_generated
 
 __all__ = ["Dynamics", "DYNAMICS", "register_dynamics", "make_dynamics", "unicycle", "single_integrator",
            "double_integrator", "double_integrator_euler", "linear_system", "StlDynamicsError"]
@@ -279,7 +280,7 @@ def _linear_float_functions(A: np.ndarray, B: np.ndarray) -> tuple[FloatStepFn, 
 
     rows = ", ".join(f"{terms(ar, 'q')} + {terms(br, 'u')}" for ar, br in zip(A, B))
     namespace: dict[str, Any] = {}
-    exec(compile(f"def after(q, u):\n    return [{rows}]\n", "<stlc linear step>", "exec"), namespace)  # noqa: S102
+    run_generated(f"def after(q, u):\n    return [{rows}]\n", "<stlc linear step>", namespace)
     after = namespace["after"]
     jac = [[float(b) for b in br] for br in B]
 

@@ -23,6 +23,7 @@ compares success and robustness side by side).
 from __future__ import annotations
 
 import math
+import time
 from collections.abc import Callable
 
 import numpy as np
@@ -535,11 +536,13 @@ class MpcObjective(DirectObjective):
 
 def maximize_numpy(objective: DirectObjective, guesses: np.ndarray, iterations: int, low: np.ndarray,
                    high: np.ndarray, lr: float, betas: tuple[float, float], edge: float, patience: int,
-                   tolerance: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+                   tolerance: float, deadline: float = math.inf
+                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, bool]:
     """``PlanOptimizer.maximize`` on numpy: Adam on ``u = mid + half tanh z`` from ``guesses (E, S,
     H, m)``; returns each episode's best plan ``(E, H, m)``, its value, feasibility and robustness.
     The same updates, the same best iterates (a feasible start beats an infeasible one, then the
-    larger value) and the same early stop as the torch loop; the step and the bookkeeping compiled."""
+    larger value) and the same early stop as the torch loop; the step and the bookkeeping compiled.
+    The last item says whether ``deadline`` (``time.perf_counter``) stopped it."""
     adam_step, keep_best = loop_kernels()
     E, S, H, m = guesses.shape
     N = E * S
@@ -555,6 +558,7 @@ def maximize_numpy(objective: DirectObjective, guesses: np.ndarray, iterations: 
     best_ok = np.zeros(N, dtype=bool)
     running = np.ones(E, dtype=bool)
     history: list[np.ndarray] = []
+    cut = False
     for it in range(iterations + 1):
         if it < iterations:
             value, rob, ok, du = objective.value_and_gradient(u)
@@ -571,9 +575,12 @@ def maximize_numpy(objective: DirectObjective, guesses: np.ndarray, iterations: 
             running = running & ~settled
         if it == iterations or not running.any():
             break
+        if time.perf_counter() > deadline:
+            cut = True
+            break
         t = it + 1
         adam_step(z, tz, du, first, second, mid, half, running, S, b1, b2, 1 - b1**t, 1 - b2**t, lr, u)
     pick = best_score.reshape(E, S).argmax(axis=1)
     rows = np.arange(E) * S + pick
     value, rob, ok = objective.value(best_u)  # the chosen plans' parts, evaluated once more
-    return best_u[rows], value[rows], ok[rows], rob[rows]
+    return best_u[rows], value[rows], ok[rows], rob[rows], cut

@@ -43,7 +43,8 @@ class GradientPlanner:
         self.dtype, self.device = dtype, device
         self.K = problem.K
         self.reads_controls = problem.signals.reads_controls  # the spec has predicates on inputs
-        self.optimizer = PlanOptimizer(dynamics, lr=self.settings.learning_rate, patience=self.settings.patience)
+        self.optimizer = PlanOptimizer(dynamics, lr=self.settings.learning_rate, patience=self.settings.patience,
+                                       time_limit=self.settings.time_limit)
         self.tours = tours_of(goals_of(spec, states=dynamics.state_names))
         self.steering = TourSteering(spec, dynamics, self.tours, problem.index)
 

@@ -26,6 +26,7 @@ import torch
 from ..compile import compile as compile_spec
 from ..parse import ast
 from ..parse.analysis import horizon, signals_used
+from ..nesting import deep
 from ..parse.check import Spec
 from ..parse.format import format_node
 from ..compile.expression import Expression, NotAffine, affine_form
@@ -171,6 +172,10 @@ class StateRobustness:
         if self._affine is not None:
             A, c = self._affine
             return (q @ A.to(q).T + c.to(q)).amin(-1)
+        return self._evaluate(q)
+
+    @deep  # recursive over the formula: a deeply nested one gets a big stack
+    def _evaluate(self, q: torch.Tensor) -> torch.Tensor:
         return self._eval(self.node, q)
 
     def _eval(self, node: ast.Node, q: torch.Tensor) -> torch.Tensor:

@@ -47,6 +47,7 @@ import torch
 from ..compile import compile as compile_spec
 from ..compile.expression import NotAffine, affine_form as expression_affine_form
 from ..errors import Diagnostic, StlSynthError
+from ..nesting import deep
 from ..parse import ast
 from ..parse.check import Spec
 from .dynamics import Dynamics
@@ -504,6 +505,7 @@ def solve_milp(spec: Spec, dynamics: Dynamics, history: np.ndarray, *, settings:
                   history_controls, lambda u: dynamics_rollout(A, B, history, u))
 
 
+@deep  # the encoding recurses over the formula: deep specs get a big stack (each try starts afresh)
 def _solve(spec: Spec, dynamics: Dynamics, robustness, history: np.ndarray, K: int, system, u_low: np.ndarray,
            u_high: np.ndarray, bounds: dict[str, tuple[float, float]], settings: MilpSettings,
            history_controls: np.ndarray | None, rollout) -> MilpResult:

@@ -12,6 +12,8 @@ monotone) and the best start of every episode is returned.
 
 from __future__ import annotations
 
+import math
+import time
 from collections.abc import Callable
 from dataclasses import dataclass, replace
 
@@ -109,8 +111,10 @@ class PlanOptimizer:
     """Batched Adam on ``u = mid + half * tanh(z)`` for problems ``(E, S, H, m)``."""
 
     def __init__(self, dynamics: Dynamics, lr: float = 0.15, betas: tuple[float, float] = (0.9, 0.99),
-                 edge: float = 0.97, patience: int = 0, tolerance: float = 1e-5):
+                 edge: float = 0.97, patience: int = 0, tolerance: float = 1e-5, time_limit: float = 0.0):
         self.dynamics = dynamics
+        self.time_limit = time_limit  # seconds an ascent may run (0: none)
+        self.cut = 0  # ascents the time limit stopped
         self.lr = lr
         self.patience = patience
         self.tolerance = tolerance
@@ -127,13 +131,15 @@ class PlanOptimizer:
         iterations; an episode's result never depends on the others in the batch.
         """
         E, S, H, m = guesses.shape
+        deadline = time.perf_counter() + self.time_limit if self.time_limit > 0 else math.inf
         build = getattr(evaluate, "numpy_objective", None)
         objective = build() if build is not None and guesses.dtype == torch.float64 \
             and guesses.device.type == "cpu" else None
         if objective is not None:  # the same loop on numpy arrays (fastplan)
-            plans, value, ok, rob = maximize_numpy(
+            plans, value, ok, rob, cut = maximize_numpy(
                 objective, guesses.numpy(), iterations, np.array(self.dynamics.u_low), np.array(self.dynamics.u_high),
-                self.lr, self.betas, self.edge, self.patience, self.tolerance)
+                self.lr, self.betas, self.edge, self.patience, self.tolerance, deadline)
+            self.cut += int(cut)
             return Solution(torch.from_numpy(plans), torch.from_numpy(value), torch.from_numpy(ok), torch.from_numpy(rob))
         lo, hi = self.dynamics.bounds(guesses)
         mid, half = (hi + lo) / 2, (hi - lo) / 2
@@ -172,6 +178,9 @@ class PlanOptimizer:
                     settled = (top - history[-1 - self.patience] < self.tolerance) & best_ok[rows] & (best_rob[rows] > 0)
                     running = running & ~settled
                 if it == iterations or not bool(running.any()):
+                    break
+                if time.perf_counter() > deadline:
+                    self.cut += 1
                     break
                 z = z.detach()
                 grad = -grad * running.repeat_interleave(S).to(grad.dtype)[:, None, None]  # frozen: no step

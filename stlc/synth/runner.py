@@ -101,6 +101,7 @@ class RunSummary:
     total_seconds: float
     rescues: int
     batch: int
+    time_limited_solves: int = 0  # gradient ascents that [solver] time_limit stopped early
 
     def as_dict(self) -> dict[str, Any]:
         out = dict(self.__dict__)
@@ -534,7 +535,10 @@ class Synthesizer:
                 for r in chunk:
                     self.record(recorder, r)
             results.extend(chunk)
-        return results, summarize(results, time.perf_counter() - t0, batch)
+        summary = summarize(results, time.perf_counter() - t0, batch)
+        optimizer = getattr(self.planner, "optimizer", None)
+        summary.time_limited_solves = int(getattr(optimizer, "cut", 0))
+        return results, summary
 
     def record(self, recorder, r: EpisodeResult) -> None:
         """Write one episode to an open ``stlc.record.Recorder``."""

@@ -49,6 +49,9 @@ class SolverSettings:
     #: every predicate affine (method direct), "on" (an error where it cannot), "off"
     milp_guess: str = "auto"
     milp_guess_seconds: float = 30.0  # the time limit of an exact seed, the budget of a linearised one (seconds)
+    #: seconds each gradient ascent (a first solve, a rescue) may run before it stops with its best
+    #: plan so far (0: no limit); the summary counts the ascents it cut
+    time_limit: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -185,14 +188,35 @@ def _number(low: float | None = None, high: float | None = None, *, strictly: bo
     return read
 
 
-def _integer(low: int) -> FieldRead:
+def _integer(low: int, high: int) -> FieldRead:
+    """An integer in ``[low, high]``: every integer of a scenario sizes an allocation or a loop, so
+    each has a limit, checked with the rest of the scenario before any work."""
     def read(r: _Reader, table: str, key: str, v: Any) -> int:
         n = r.typed(table, key, v, int)
         if n < low:
             raise r.fail(table, key, f"expected a positive number, got {v!r}" if low > 0
                          else f"expected an integer >= {low}, got {n}")
+        if n > high:
+            raise r.fail(table, key, f"{n:,} is more than the limit of {high:,}")
         return n
     return read
+
+
+#: The limits of the scenario's integers (see docs/synthesis.md): far above any useful setting,
+#: low enough that the arrays they size fit in memory.
+INTEGER_LIMITS = {"starts": 4096, "rescue_starts": 4096, "iterations_first": 100_000, "iterations": 100_000,
+                  "rescue_iterations": 100_000, "patience": 100_000, "h_p": 10_000}
+#: The largest magnitude of a model's numbers (control bounds, A and B, initial states, disturbances)
+#: and of its sampling period: past them the solvers' arithmetic overflows (1e300 squared is inf).
+MAGNITUDE_LIMIT = 1e9
+DT_LIMIT = 1e6
+
+
+def _magnitude(r: _Reader, table: str, key: str, values: list[float]) -> None:
+    big = next((x for x in values if abs(x) > MAGNITUDE_LIMIT), None)
+    if big is not None:
+        raise r.fail(table, key, f"{big:g} is beyond the limit of +-{MAGNITUDE_LIMIT:g} on a model's numbers "
+                     "(choose other units)")
 
 
 def _choice(names: Callable[[], tuple[str, ...]], quoted: bool = False) -> FieldRead:
@@ -263,6 +287,25 @@ def _safe_set(r: _Reader, table: str, key: str, v: Any) -> dict[str, Any]:
 def _bounds(r: _Reader, table: str, key: str, v: Any) -> list:
     if not (isinstance(v, list) and v and all(_is_number(x) and math.isfinite(x) for x in v)):
         raise r.fail(table, key, f"expected finite numbers, one per control, got {v!r}")
+    _magnitude(r, table, key, v)
+    return v
+
+
+def _matrix(r: _Reader, table: str, key: str, v: Any) -> list:
+    """A matrix (rows of numbers; B may be one row per state as a flat array) of finite numbers."""
+    rows = v if isinstance(v, list) and v and all(isinstance(row, list) for row in v) else [v]
+    if not (isinstance(v, list) and v and all(isinstance(row, list) and row and len(row) == len(rows[0])
+                                                and all(_is_number(x) and math.isfinite(x) for x in row)
+                                                for row in rows)):
+        raise r.fail(table, key, f"expected a matrix of finite numbers (an array of equal-length rows), got {v!r}")
+    _magnitude(r, table, key, [x for row in rows for x in row])
+    return v
+
+
+def _names(r: _Reader, table: str, key: str, v: Any) -> list:
+    if not (isinstance(v, list) and v and all(isinstance(x, str) and x.isidentifier() for x in v)
+            and len(set(v)) == len(v)):
+        raise r.fail(table, key, f"expected distinct names (strings such as \"x\"), got {v!r}")
     return v
 
 
@@ -323,7 +366,7 @@ _FIELDS: dict[str, dict[str, tuple[str, FieldRead]]] = {
          "semantics": ("semantics", _choice(_semantics_names)), "lambda": ("lam", _number(0))},
     "cbf": {"alpha": ("alpha", _number(0, 1)), "weights": ("weights", _weights),
             "barriers": ("barriers", _barrier_names), "margin": ("cbf_margin", _number(0))},
-    "mpc": {"h_p": ("h_p", _integer(0))},
+    "mpc": {"h_p": ("h_p", _integer(0, INTEGER_LIMITS["h_p"]))},
     "cost": {"Q": ("cost_q", _cost_matrix), "R": ("cost_r", _cost_matrix)},
     "milp": {"solver": ("solver", _solver_name), "time_limit": ("time_limit", _number(0, strictly=True)),
              "gap": ("gap", _number(0, 1)), "encoding": ("encoding", _choice(lambda: ("fewer", "bigm"), True))},
@@ -331,8 +374,8 @@ _FIELDS: dict[str, dict[str, tuple[str, FieldRead]]] = {
 }
 #: Options of ``[dynamics]`` passed to the model (``make_dynamics``), with their checks.
 _DYNAMICS_OPTIONS: dict[str, FieldRead] = {
-    "low": _bounds, "high": _bounds, "A": _any(list), "B": _any(list), "continuous": _any(bool),
-    "dt": _number(0, strictly=True), "states": _any(list), "controls": _any(list), "bound": _number(),
+    "low": _bounds, "high": _bounds, "A": _matrix, "B": _matrix, "continuous": _any(bool),
+    "dt": _number(0, DT_LIMIT, strictly=True), "states": _names, "controls": _names, "bound": _number(-MAGNITUDE_LIMIT, MAGNITUDE_LIMIT),
 }
 _SCENE_KEYS: dict[str, FieldRead] = {"workspace": _workspace, "regions": _regions, "safe_set": _safe_set}
 _PAIR_TABLES = {"initial": "initial", "disturbance": "disturbance"}  # table -> field: state name -> [lo, hi]
@@ -341,9 +384,9 @@ _PAIR_TABLES = {"initial": "initial", "disturbance": "disturbance"}  # table -> 
 def _solver_reader(f: dataclasses.Field) -> FieldRead:
     if f.type in ("str", str):
         return _choice(lambda: ("auto", "on", "off"), True)
-    zero_ok = f.name in ("margin", "patience")
+    zero_ok = f.name in ("margin", "patience", "time_limit")
     if f.type in ("int", int):
-        return _integer(0 if zero_ok else 1)
+        return _integer(0 if zero_ok else 1, INTEGER_LIMITS[f.name])
     return _number(0, strictly=not zero_ok) if not zero_ok else _number(0)
 
 
@@ -384,6 +427,8 @@ def _table(r: _Reader, table: str, body: dict[str, Any], values: dict[str, Any])
                      f"{', '.join('[' + k + ']' for k in _TABLES)} or [[obstacles]]")
     if table in _PAIR_TABLES:
         values[_PAIR_TABLES[table]] = {k: r.pair(table, k, v) for k, v in body.items()}
+        for k, pair in values[_PAIR_TABLES[table]].items():
+            _magnitude(r, table, k, list(pair))
         return
     if table == "bounds":
         values["bounds"] = {k: _limits(r, table, k, v) for k, v in body.items()}

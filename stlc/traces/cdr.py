@@ -23,6 +23,7 @@ import struct
 from collections.abc import Callable, Sequence
 
 from ..bindings import FieldPath
+from ..nesting import run_generated
 
 __all__ = ["field_reader", "Unreadable"]
 
@@ -208,7 +209,7 @@ def _compile(plan: list[tuple], wanted: list[tuple], end: str) -> Callable[[byte
         missing = next(w for w, i in order.items() if i not in assigned)
         raise Unreadable(f"the schema has no number at {'.'.join(map(str, missing))}")
     source = "".join(functions) + "def read(d):\n    o = 4\n" + "\n".join(lines) + "\n   " + done + "\n"
-    exec(compile(source, "<stlc cdr reader>", "exec"), env)  # noqa: S102 - our own generated code
+    run_generated(source, "<stlc cdr reader>", env)
     return env["read"]
 
 

@@ -21,7 +21,7 @@ from mcap.records import Schema
 
 from ..bindings import FieldPath
 
-__all__ = ["JsonDecoderFactory", "decoder_factories", "numeric_leaves",
+__all__ = ["JsonDecoderFactory", "UndecodableMessage", "load_json", "decoder_factories", "numeric_leaves",
            "field_value", "fast_getter", "ENCODINGS"]
 
 #: Message encodings stlc decodes (the mcap library's names), for messages that name the others.
@@ -36,11 +36,26 @@ class JsonDecoderFactory(DecoderFactory):
             return None
 
         def decode(data: bytes) -> Any:
-            try:
-                return json.loads(data)
-            except ValueError:
-                return None
+            value, why = load_json(data)
+            if why is not None:
+                raise UndecodableMessage(why)
+            return value
         return decode
+
+
+class UndecodableMessage(ValueError):
+    """A message whose bytes do not decode; the text says why, in the user's terms."""
+
+
+def load_json(data: bytes) -> tuple[Any, str | None]:
+    """``(value, None)`` for a JSON message, else ``(None, why)``: the one rule of every reader of
+    JSON messages (the topic reader, stlc recordings, the plot), whatever is wrong with the text."""
+    try:
+        return json.loads(data), None
+    except RecursionError:
+        return None, "it nests deeper than the JSON decoder follows"
+    except ValueError as exc:  # not UTF-8, or not JSON
+        return None, f"not valid JSON ({exc})"
 
 
 def decoder_factories() -> list[DecoderFactory]:

@@ -26,7 +26,8 @@ import numpy as np
 from mcap.records import Attachment, Channel, Message, Metadata, Schema
 
 from ..errors import Diagnostic, StlTraceFileError
-from .mcapscan import Damage, McapScan, NotMcap
+from .decoding import load_json
+from .mcapscan import Damage, McapScan, NotMcap, TimeBeyondRange
 from ..bindings import Binding
 from .topics import read_topics
 from .trace import Trace
@@ -50,17 +51,19 @@ class Recording:
     complete: bool = False
     damage: list[Damage] = field(default_factory=list)  # parts that failed their checks (their messages lost)
     channel_ids: dict[str, set[int]] = field(default_factory=dict)  # topic -> its channel ids
+    mixed: set[str] = field(default_factory=set)  # topics with a channel that is not JSON
+    undecodable: dict[str, str] = field(default_factory=dict)  # topic -> its first message that does not decode
     _decoded: dict[str, list[tuple[int, dict[str, Any]]]] = field(default_factory=dict, repr=False)
 
     def decoded(self, topic: str) -> list[tuple[int, dict[str, Any]]]:
         """The messages of ``topic`` as ``(log time ns, message)``, in log-time order."""
         if topic not in self._decoded:
             out = []
-            for ns, data in self.raw.get(topic, []):
-                try:
-                    msg = json.loads(data)
-                except ValueError:
-                    self.warnings.append(f"{self.path}: a message on {topic} is not valid JSON; skipped")
+            for number, (ns, data) in enumerate(self.raw.get(topic, []), 1):
+                msg, why = load_json(data)
+                if why is not None:  # the same rule as the topic reader's: an error where it is read
+                    self.undecodable.setdefault(topic, f"message {number} of topic '{topic}' (log time "
+                                                       f"{ns / 1e9:.9g} s) cannot be decoded: {why}")
                     continue
                 if isinstance(msg, dict):
                     out.append((ns, msg))
@@ -69,8 +72,11 @@ class Recording:
 
     @property
     def messages(self) -> dict[str, list[tuple[int, dict[str, Any]]]]:
-        """Every topic's decoded messages."""
-        return {t: self.decoded(t) for t in self.raw}
+        """Every topic's decoded messages (a message that does not decode: left out, with a warning)."""
+        out = {t: self.decoded(t) for t in self.raw}
+        self.warnings.extend(f"{self.path}: {why}; left out" for why in self.undecodable.values()
+                             if f"{self.path}: {why}; left out" not in self.warnings)
+        return out
 
     @property
     def spec_text(self) -> str | None:
@@ -112,7 +118,7 @@ def _group_key(value: Any) -> int | str | None:
 
 def mcap_error(message: str, path: str) -> StlTraceFileError:
     """An MCAP file that cannot be read as asked."""
-    return StlTraceFileError(Diagnostic("mcap", message, path, 1, 1))
+    return StlTraceFileError(Diagnostic("mcap", message, path, 0, 0))  # a binary file: no line, no column
 
 
 def _file_error(rec: Recording, message: str) -> StlTraceFileError:
@@ -155,6 +161,7 @@ def read_recording(path: str | os.PathLike[str]) -> Recording:
                     continue
                 if channel.message_encoding != "json":
                     skipped.add(f"{channel.topic} ({channel.message_encoding})")
+                    rec.mixed.add(channel.topic)
                     continue
                 rec.raw.setdefault(channel.topic, []).append((record.log_time, bytes(record.data)))
             elif isinstance(record, Attachment):
@@ -163,6 +170,8 @@ def read_recording(path: str | os.PathLike[str]) -> Recording:
                 rec.metadata[record.name] = dict(record.metadata)
     except NotMcap as exc:
         raise mcap_error(f"not a readable MCAP file: {exc}", source) from None
+    except TimeBeyondRange as exc:
+        raise mcap_error(str(exc), source) from None
     except OSError as exc:
         raise mcap_error(f"cannot read the file: {exc.strerror or exc}", source) from None
     count = sum(len(m) for m in rec.raw.values())
@@ -307,11 +316,11 @@ def _stlc_summary(path: str) -> bool:
 def _one_json_topic(rec: Recording, topic: str | None, wanted: list[str]) -> bool:
     """Whether one JSON topic (``topic``, when given) carries every wanted signal in its first message."""
     for t, messages in rec.raw.items():
-        if topic is not None and t != topic:
+        if (topic is not None and t != topic) or t in rec.mixed:  # a topic of several encodings: read them all
             continue
         try:
             fields = sorted(flatten(json.loads(messages[0][1])))
-        except (ValueError, AttributeError):
+        except (ValueError, AttributeError, RecursionError):
             continue
         if len(_resolve_fields(fields, wanted)) == len(wanted):
             return True
@@ -361,7 +370,7 @@ def _episode_traces(rec: Recording, topic: str | None, episode: int | None, want
     def first_fields(t: str) -> list[str]:
         try:
             return sorted(flatten(json.loads(rec.raw[t][0][1])))
-        except (ValueError, AttributeError):
+        except (ValueError, AttributeError, RecursionError):
             return []
 
     if topic is None:
@@ -375,6 +384,8 @@ def _episode_traces(rec: Recording, topic: str | None, episode: int | None, want
     elif topic not in rec.raw:
         raise _file_error(rec, f"no JSON messages on topic '{topic}'; the file has: {', '.join(sorted(rec.raw))}")
     messages = rec.decoded(topic)
+    if topic in rec.undecodable:
+        raise _file_error(rec, rec.undecodable[topic])
     flat = [(ns, flatten(m), _group_key(m.get("episode")), m.get("step") if _integer(m.get("step")) else None)
             for ns, m in messages]
     fields = sorted({f for _, fl, _, _ in flat for f in fl})

@@ -121,9 +121,20 @@ def _name(opcode: int) -> str:
 
 
 def _attachment_crc_ok(body: bytes) -> bool:
-    """An attachment's CRC covers every byte of its body before the CRC; 0 means none was written."""
-    (crc,) = struct.unpack_from("<I", body, len(body) - 4)
-    return crc == 0 or zlib.crc32(body[:-4]) == crc
+    """An attachment's CRC follows its data and covers every byte before it; 0 means none was
+    written. It is found by walking the fields (log and create time, name, media type, data):
+    MCAP lets a record carry bytes after its fields, so the CRC need not be the body's last 4."""
+    try:
+        pos = 16
+        for _ in range(2):  # name, media type: u32 length and bytes
+            (n,) = struct.unpack_from("<I", body, pos)
+            pos += 4 + n
+        (n,) = struct.unpack_from("<Q", body, pos)
+        pos += 8 + n
+        (crc,) = struct.unpack_from("<I", body, pos)
+    except struct.error:  # a field runs past the record
+        return False
+    return crc == 0 or zlib.crc32(body[:pos]) == crc
 
 
 def _chunk_records(chunk: Chunk) -> list:
@@ -211,7 +222,17 @@ class McapScan:
     def _count(self, record) -> None:
         if isinstance(record, Message):
             self.messages += 1
+            if record.log_time > LAST_NS or record.publish_time > LAST_NS:
+                self._too_late([record])
             self.last_ns = record.log_time if self.last_ns is None else max(self.last_ns, record.log_time)
+
+    def _too_late(self, messages: list[Message]) -> None:
+        """Refuse a message stamped past what a signed 64-bit nanosecond count holds (MCAP's are
+        unsigned; every time line of stlc, numpy's and ROS's among them, is signed)."""
+        m = next(m for m in messages if m.log_time > LAST_NS or m.publish_time > LAST_NS)
+        which, ns = ("log", m.log_time) if m.log_time > LAST_NS else ("publish", m.publish_time)
+        raise TimeBeyondRange(f"a message on channel {m.channel_id} (sequence {m.sequence}) has {which} "
+                              f"time {ns} ns, past {LAST_NS} ns (the year 2262), the latest time stamp stlc reads")
 
     # -- reading by the index
 
@@ -279,6 +300,8 @@ class McapScan:
             if messages:
                 self.messages += len(messages)
                 last = max(m.log_time for m in messages)
+                if last > LAST_NS or max(m.publish_time for m in messages) > LAST_NS:
+                    self._too_late(messages)
                 self.last_ns = last if self.last_ns is None else max(self.last_ns, last)
             yield from records
         for index in sorted((r for r in summary if isinstance(r, (AttachmentIndex, MetadataIndex))),
@@ -402,6 +425,14 @@ def _try_parse(opcode: int, body: bytes):
         return _parse(opcode, body)
     except _Broken:
         return None
+
+
+#: The latest time stamp in ns that stlc reads: a signed 64-bit count (2262-04-11).
+LAST_NS = 2**63 - 1
+
+
+class TimeBeyondRange(ValueError):
+    """A message stamped past ``LAST_NS``: the message says which one."""
 
 
 class NotMcap(Exception):

@@ -30,18 +30,29 @@ from typing import Any
 import numpy as np
 from mcap.records import Channel, Message, Schema
 
-from ..errors import Diagnostic, StlTraceFileError
+from ..errors import Diagnostic, StlTraceFileError, input_error
 from ..bindings import TIME_SOURCES, Binding, FieldPath
 from .cdr import Unreadable, field_reader
-from .decoding import ENCODINGS, decoder_factories, fast_getter, field_value, numeric_leaves
-from .mcapscan import McapScan, NotMcap
+from .decoding import ENCODINGS, UndecodableMessage, decoder_factories, fast_getter, field_value, numeric_leaves
+from .mcapscan import McapScan, NotMcap, TimeBeyondRange
 from .trace import RESAMPLED_LIMIT, Trace
 
 __all__ = ["read_topics", "header_time", "TIME_SOURCES"]
 
 
 def _error(message: str, path: str) -> StlTraceFileError:
-    return StlTraceFileError(Diagnostic("mcap", message, path, 1, 1))
+    return StlTraceFileError(Diagnostic("mcap", message, path, 0, 0))  # a binary file: no line, no column
+
+
+def _bound_error(binding: Binding, message: str, path: str) -> StlTraceFileError:
+    """An error about a binding, located where it was given: the spec file's ``from`` (its line and
+    column) or the ``--signal`` option; the message names the recording ``path``."""
+    where, line, column = binding.origin, 0, 0
+    head, _, tail = binding.origin.rpartition(":")
+    file, _, row = head.rpartition(":")
+    if file and row.isdigit() and tail.isdigit():
+        where, line, column = file, int(row), int(tail)
+    return StlTraceFileError(Diagnostic("mcap", message, where, line, column))
 
 
 def _seconds(ns: int) -> str:
@@ -116,7 +127,7 @@ def read_topics(path: str | os.PathLike[str], signals: tuple[str, ...], bindings
     if time not in TIME_SOURCES:
         raise ValueError(f"time must be one of {', '.join(TIME_SOURCES)}, not {time!r}")
     if rate is not None and not (math.isfinite(rate) and rate > 0):
-        raise ValueError(f"rate must be a positive number of samples per second, not {rate!r}")
+        raise input_error(f"--rate: expected a finite number of samples per second above 0, got {rate!r}", "--rate")
     if not os.path.isfile(source):
         raise _error("no such file" if not os.path.exists(source) else "not a file", source)
     unbound = [s for s in signals if s not in bindings]
@@ -147,6 +158,8 @@ def read_topics(path: str | os.PathLike[str], signals: tuple[str, ...], bindings
                 schemas[record.id] = record
     except NotMcap as exc:
         raise _error(f"not a readable MCAP file: {exc}", source) from None
+    except TimeBeyondRange as exc:
+        raise _error(str(exc), source) from None
     except OSError as exc:
         raise _error(f"cannot read the file: {exc.strerror or exc}", source) from None
     warnings = [f"{source}: {note}" for note in scan.notes]
@@ -157,7 +170,8 @@ def read_topics(path: str | os.PathLike[str], signals: tuple[str, ...], bindings
     try:
         columns = _resolve(source, signals, bindings, unbound, topic, channels)
     except StlTraceFileError as exc:  # what the damage took may be what is missing: say so
-        raise _error(_with_damage(exc.diagnostics[0].message, scan), source) from None
+        d = exc.diagnostics[0]  # at the binding it is about (the spec file, --signal), else the file
+        raise StlTraceFileError(Diagnostic("mcap", _with_damage(d.message, scan), d.file, d.line, d.column)) from None
     series = {}
     for name, pieces in columns.items():
         arrays = []
@@ -238,7 +252,9 @@ def _open(record: Channel, schemas: dict[int, Schema], factories) -> _Channel:
 def _decode(ch: _Channel, record: Message) -> Any:
     try:
         return ch.decode(bytes(record.data))
-    except Exception as exc:  # the decoders raise many kinds on bad bytes
+    except UndecodableMessage as exc:
+        return _Undecodable(str(exc))
+    except Exception as exc:  # the decoders raise many kinds on bad bytes (RecursionError: deep JSON)
         return _Undecodable(f"{type(exc).__name__}: {exc}")
 
 
@@ -390,19 +406,19 @@ def _resolve(source: str, signals: tuple[str, ...], bindings: dict[str, Binding]
     for name in signals:
         b = bindings.get(name)
         if b is not None:
-            where = f"signal '{name}' is bound to {b.text()} ({b.origin})"
+            where = f"signal '{name}' is bound to {b.text()}" + (" (--signal)" if b.origin == "--signal" else "")
             if b.topic not in topics:
-                raise _error(f"{where}, but the file has no topic '{b.topic}'; it has: {inventory()}", source)
+                raise _bound_error(b, f"{where}, but {source} has no topic '{b.topic}'; it has: {inventory()}", source)
             chs = topics[b.topic]
             readable = [c for c in chs if c.fields is not None]
             if not readable:
                 why = chs[0].problem or "it has no messages"
-                raise _error(f"{where}, but topic '{b.topic}' cannot be read: {why}", source)
+                raise _bound_error(b, f"{where}, but in {source} topic '{b.topic}' cannot be read: {why}", source)
             if b.path is not None:
                 pieces = parts(b.topic, b.path.text)
                 if not any(col.values for _, col in pieces):
                     ch, col = pieces[0]
-                    raise _error(f"{where}, but its messages have no number at {b.path.text} "
+                    raise _bound_error(b, f"{where}, but in {source} its messages have no number at {b.path.text} "
                                  f"({(col.broken or 'no value').split(': ', 1)[-1]}); topic '{b.topic}' has: "
                                  f"{_listing(ch)}", source)
                 out[name] = pieces
@@ -418,13 +434,20 @@ def _resolve(source: str, signals: tuple[str, ...], bindings: dict[str, Binding]
             continue
         hint = (f"bind it with --signal {name}=TOPIC:FIELD.PATH, or in the spec file: "
                 f"signal {name} from \"TOPIC:FIELD.PATH\"")
+        fail = _error if b is None else (lambda message, src, b=b: _bound_error(b, message, src))
         if found:
-            raise _error(f"{where} matches {len(found)} fields: {', '.join(found)}; {hint}", source)
+            of = f" of {source}" if b is not None else ""  # an error at the binding names the recording
+            raise fail(f"{where} matches {len(found)} fields{of}: {', '.join(found)}; {hint}", source)
         scope = b.topic if b is not None else topic
-        raise _error(f"{where}: no numeric field named '{name}' on "
+        raise fail(f"{where}: no numeric field named '{name}' on "
                      f"{f'topic {scope!r}' if scope else 'any topic'}; {hint}. The file has: {inventory()}",
                      source)
     return out
+
+
+def _count(periods: float) -> str:
+    """A sample count for a message: the number, or what it exceeds where a float holds no such count."""
+    return f"{math.floor(periods + 1e-9) + 1:,}" if periods < 1e18 else f"{periods:.3g}"
 
 
 def _align(source: str, series: dict, signals: tuple[str, ...], rate: float | None, time: str,
@@ -440,11 +463,12 @@ def _align(source: str, series: dict, signals: tuple[str, ...], rate: float | No
                         "not checked")
     if rate is not None:
         step = 1e9 / rate
-        count = int(math.floor((end - start) / step + 1e-9)) + 1
-        if count > RESAMPLED_LIMIT:
-            raise _error(f"--rate {rate:g} over the {(end - start) / 1e9:g} s the signals span gives {count:,} "
+        periods = (end - start) / step
+        if not periods < RESAMPLED_LIMIT:
+            raise _error(f"--rate {rate:g} over the {(end - start) / 1e9:g} s the signals span gives {_count(periods)} "
                          f"samples, more than the {RESAMPLED_LIMIT:,} a resampled trace may have; choose a lower rate",
                          source)
+        count = int(math.floor(periods + 1e-9)) + 1
         timeline = start + np.round(np.arange(count) * step).astype(np.int64)
     else:
         stamps = np.concatenate([s[2] for s in series.values()])

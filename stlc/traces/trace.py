@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -61,11 +62,14 @@ class Trace:
         if self.time is None:
             raise ValueError("the trace has no time stamps to resample (a CSV file needs a t or time column in "
                              "seconds)")
+        if not (math.isfinite(rate) and rate > 0):
+            raise ValueError(f"expected a finite number of samples per second above 0, got {rate!r}")
         start, end = float(self.time[0]), float(self.time[-1])
-        count = int(np.floor((end - start) * rate + 1e-9)) + 1
-        if count > RESAMPLED_LIMIT:
-            raise ValueError(f"{rate:g} samples a second over {end - start:g} s gives {count:,} samples, more than "
-                             f"the {RESAMPLED_LIMIT:,} a resampled trace may have")
+        periods = (end - start) * rate  # a float first: 1e300 s at 1e9 Hz is beyond any integer count
+        if not periods < RESAMPLED_LIMIT:
+            raise ValueError(f"{rate:g} samples a second over {end - start:g} s gives {f'{math.floor(periods + 1e-9) + 1:,}' if periods < 1e18 else f'{periods:.3g}'} samples, "
+                             f"more than the {RESAMPLED_LIMIT:,} a resampled trace may have; choose a lower rate")
+        count = int(np.floor(periods + 1e-9)) + 1
         grid = np.arange(count) / rate  # from the start: exact multiples of the period, whatever the epoch
         index = np.searchsorted(self.time - start, grid + 1e-9 * max(1.0, end - start), side="right") - 1
         notes = tuple(w for w in self.warnings if "not uniformly spaced" not in w)  # no longer true

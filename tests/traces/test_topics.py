@@ -141,7 +141,7 @@ def test_two_topics_at_different_rates_are_aligned_by_zero_order_hold(tmp_path: 
     (("--signal", "x"), "'x' is not a binding; expected NAME=TOPIC:FIELD.PATH"),
     (("--signal", "x=/robot/pose:pose..x"), "'pose..x' is not a field path"),
     (("--signal", "q=/robot/pose:pose.position.x"), "binds 'q', which is not a signal of"),
-    (("--signal", "x=/nowhere:x"), "the file has no topic '/nowhere'; it has: /robot/pose "
+    (("--signal", "x=/nowhere:x"), "has no topic '/nowhere'; it has: /robot/pose "
                                    "(geometry_msgs/msg/PoseStamped): header.stamp.sec"),
     (("--signal", "x=/robot/pose:pose.position.w"), "its messages have no number at pose.position.w (no such "
                                                     "field); topic '/robot/pose' has: header.stamp.sec"),
