@@ -153,6 +153,8 @@ def field_value(message: Any, path: FieldPath) -> float:
         value = _lookup(value, step)
     number = _number(value)
     if number is None:
+        if isinstance(value, (bool, np.bool_)):
+            raise KeyError(f"a boolean ({str(bool(value)).lower()}), not a number: stlc's signals are numbers")
         raise KeyError("not a number" if not _is_array(value) else f"an array of {len(value)}; index it")
     return number
 

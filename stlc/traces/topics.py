@@ -21,6 +21,8 @@ from the log time, the publish time, or the message's own ``header.stamp`` (ROS)
 
 from __future__ import annotations
 
+import contextlib
+import io
 import math
 import os
 from array import array
@@ -61,9 +63,12 @@ def _seconds(ns: int) -> str:
 
 def header_time(message: Any) -> int | None:
     """The message's own time stamp in ns: ROS 2 ``header.stamp.sec/nanosec``, ROS 1
-    ``header.stamp.secs/nsecs``, protobuf ``timestamp.seconds/nanos``; None when it has none."""
+    ``header.stamp.secs/nsecs``, protobuf ``timestamp.seconds/nanos``, Foxglove JSON
+    ``timestamp.sec/nsec``, a top-level ``stamp.sec/nanosec`` (rcl's messages without a header);
+    None when it has none."""
     for outer, inner, whole, part in (("header", "stamp", "sec", "nanosec"), ("header", "stamp", "secs", "nsecs"),
-                                      (None, "timestamp", "seconds", "nanos")):
+                                      (None, "timestamp", "seconds", "nanos"), (None, "timestamp", "sec", "nsec"),
+                                      (None, "stamp", "sec", "nanosec")):
         try:
             value = message
             for step in (outer, inner):
@@ -162,7 +167,7 @@ def read_topics(path: str | os.PathLike[str], signals: tuple[str, ...], bindings
         raise _error(str(exc), source) from None
     except OSError as exc:
         raise _error(f"cannot read the file: {exc.strerror or exc}", source) from None
-    warnings = [f"{source}: {note}" for note in scan.notes]
+    warnings = list(scan.notes)  # each names the file already
     if orphans:
         warnings.append(f"{source}: {orphans} messages belong to channels the file never defines; left out")
     for record in records.values():  # channels without messages still name their topic in errors
@@ -233,10 +238,13 @@ def _open(record: Channel, schemas: dict[int, Schema], factories) -> _Channel:
         ch.problem = f"its schema (id {record.schema_id}) is not in the file"
         return ch
     for factory in factories:
+        said = io.StringIO()
         try:
-            decode = factory.decoder_for(record.message_encoding, schema)
+            with contextlib.redirect_stderr(said):  # the ROS 2 schema parser prints "Error with: ..." lines
+                decode = factory.decoder_for(record.message_encoding, schema)
         except Exception as exc:  # a schema the library cannot parse: only this channel is unreadable
-            ch.problem = f"its schema '{ch.schema}' cannot be read ({exc})"
+            detail = " ".join(said.getvalue().split())
+            ch.problem = f"its schema '{ch.schema}' cannot be read ({exc}{'; ' + detail if detail else ''})"
             return ch
         if decode is not None:
             ch.decode = decode
