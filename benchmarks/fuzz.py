@@ -8,11 +8,14 @@ Kinds of case (the same mutations as the tests', from ``tests/support/mutations.
 - ``scenario``: ``specs/cs1.toml`` or ``cs2.toml`` mutated, read and built into a synthesizer that
   draws an episode (every check that comes before work and output);
 - ``csv``: ``examples/cs1_reference.csv`` mutated, through ``check`` or ``monitor`` (standard or agm);
+- ``bindings``: a spec with ``from`` bindings and windows in seconds, mutated, with mutated
+  ``--signal``, ``--time`` and ``--rate`` options, through ``check`` on a ROS 2 bag (sub-second
+  stamps); the bag itself sometimes mutated too;
 - ``mcap``: a recording of five episodes (zstd or uncompressed chunks, with or without its index)
   with bytes flipped, overwritten, inserted, deleted or cut, through ``check`` and ``plot``; the
   traces read are compared with the ones written, so that a silent change is found.
 
-Outcomes: exit 0, 1 or 2 are answers; exit 3, a traceback, a time-out, the memory limit and a
+Outcomes: exit 0, 1, 2 or 4 are answers; exit 3, a traceback, a time-out, the memory limit and a
 silent change (an MCAP episode read with other samples than were written, or missing with no
 warning) are failures, listed with the seed that reproduces them. Figures go to stdout and to
 ``benchmarks/results/fuzz.md``.
@@ -35,6 +38,12 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 FAILURES = ("exit 3", "traceback", "timeout", "memory", "silent change")
+#: The base of the ``bindings`` cases and the --signal texts they mutate.
+BINDINGS_SPEC = ('signal x in [-1, 1] from "/odom:pose.position.x"\nsignal y in [-1, 1] from "/odom:pose.position.y"\n'
+                 'signal v in [-1, 1] from "/cmd:pose.position.x"\n'
+                 'spec s = eventually[0, 0.3s] x > 0 and always[100ms, 2s] (y < 1 or v > -0.5)\n')
+BINDINGS = ["x=/odom:pose.position.x", "y=/odom:pose.orientation.w", "v=/cmd:header.stamp.sec",
+            "x=/odom:pose.position.x[3]", "y=/cmd", "v=/odom:pose.position.z"]
 
 
 def _invoke(args: list[str]) -> tuple[str, str]:
@@ -60,7 +69,14 @@ def _worker(conn, work: str) -> None:
     base = Path(work)
     specs = sorted(p.read_text() for p in SPECS.glob("*.stl"))
     csv = (ROOT / "examples" / "cs1_reference.csv").read_bytes()
-    recordings = {}
+    from tests.support.foreign import pose, write_ros2
+
+    bag = base / "bag.mcap"
+    if not bag.exists():
+        write_ros2(bag, {"/odom": [(k * 10**8 + 7 * (k % 3) * 10**6, pose(k * 10**8, 0.01 * k, 0.3, k * 10**8 + 5))
+                                   for k in range(40)],
+                         "/cmd": [(k * 2 * 10**8, pose(k * 2 * 10**8, -0.2, 0.1)) for k in range(20)]}, chunk_size=4000)
+    recordings = {"bag": bag.read_bytes()}
     for compression in ("zstd", "none"):
         path = base / f"run-{compression}.mcap"
         if not path.exists():
@@ -114,6 +130,19 @@ def _case(kind: str, seed: int, base: Path, specs: list[str], csv: bytes, record
         trace.write_bytes(mutate_bytes(csv, rng, rounds))
         return _invoke([rng.choice(["check", "monitor"]), str(CS1), str(trace), "--semantics",
                         rng.choice(["standard", "agm"])])
+    if kind == "bindings":
+        spec = base / "case.stl"
+        spec.write_text(mutate_text(BINDINGS_SPEC, rng, rng.randint(0, 2)), encoding="utf-8")  # most still parse
+        bag = base / "case.mcap"
+        bag.write_bytes(recordings["bag"] if rng.random() < 0.7 else mutate_bytes(recordings["bag"], rng, rounds))
+        options = []
+        for _ in range(rng.randint(0, 3)):
+            options += ["--signal", mutate_text(rng.choice(BINDINGS), rng, rng.randint(0, 2))]
+        if rng.random() < 0.4:
+            options += ["--time", rng.choice(["log", "publish", "header"])]
+        if rng.random() < 0.3:
+            options += ["--rate", rng.choice(["10", "1e9", "0.001", "3.3", "1e-300", "25"])]
+        return _invoke(["check", str(spec), str(bag), *options])
     data, cut, whole = recordings[rng.choice(["zstd", "none"])]
     path = base / "case.mcap"
     path.write_bytes(mutate_bytes(rng.choice([data, cut]), rng, rounds))
@@ -128,7 +157,7 @@ def _case(kind: str, seed: int, base: Path, specs: list[str], csv: bytes, record
         if changed or (set(read) != set(whole) and not notes):
             return "silent change", f"episodes {changed or sorted(set(whole) - set(read))}"
     outcome = _invoke(["check", str(CS1), str(path)])
-    if outcome[0] in ("exit 0", "exit 1", "exit 2"):
+    if outcome[0] in ("exit 0", "exit 1", "exit 2", "exit 4"):
         figure = base / "case.png"
         figure.unlink(missing_ok=True)
         plotted = _invoke(["plot", str(path), "-o", str(figure)])
@@ -151,7 +180,7 @@ def main() -> None:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--timeout", type=float, default=30.0, help="seconds a case may take")
     parser.add_argument("--memory", type=float, default=4.0, help="GiB a worker may hold")
-    parser.add_argument("--kinds", default="spec,scenario,csv,mcap")
+    parser.add_argument("--kinds", default="spec,scenario,csv,bindings,mcap")
     args = parser.parse_args()
     work = tempfile.mkdtemp(prefix="stlc-fuzz-")
     ctx = mp.get_context("spawn")
@@ -202,10 +231,10 @@ def main() -> None:
     lines = [f"# Fuzzing: `python benchmarks/fuzz.py --cases {args.cases} --seed {args.seed}`", "",
              f"{time.strftime('%Y-%m-%d')}, {os.cpu_count()} cores, {time.perf_counter() - started:.0f} s in all; "
              f"limits {args.timeout:g} s and {args.memory:g} GiB a case.", "",
-             "| kind | cases | exit 0 | exit 1 | exit 2 | failures |", "|---|---:|---:|---:|---:|---:|"]
+             "| kind | cases | exit 0 | exit 1 | exit 2 | exit 4 | failures |", "|---|---:|---:|---:|---:|---:|---:|"]
     for kind, c in counts.items():
         failed = sum(c[f] for f in FAILURES)
-        lines.append(f"| {kind} | {c.total()} | {c['exit 0']} | {c['exit 1']} | {c['exit 2']} | {failed} |")
+        lines.append(f"| {kind} | {c.total()} | {c['exit 0']} | {c['exit 1']} | {c['exit 2']} | {c['exit 4']} | {failed} |")
     lines += ["", f"Failures ({len(failures)}):" if failures else "No failures."]
     lines += [f"- {kind} seed {seed}: {outcome}: {detail}" for kind, seed, outcome, detail in failures[:100]]
     text = "\n".join(lines) + "\n"

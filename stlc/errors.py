@@ -10,6 +10,7 @@ them to exit code 2. ``StlWarning`` is the one warning category.
 
 from __future__ import annotations
 
+import os
 from dataclasses import dataclass, field
 
 __all__ = [
@@ -214,8 +215,6 @@ _OFF, _ON = ("0", "off", "false", "no"), ("1", "on", "true", "yes")
 def env_flag(name: str, default: bool = True) -> bool:
     """The on/off switch in environment variable ``name`` (unset or empty: ``default``); anything
     but 1/on/true/yes or 0/off/false/no is an input error naming the variable (exit 2)."""
-    import os
-
     text = os.environ.get(name, "").strip().lower()
     if not text:
         return default

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import os
 import re
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -139,24 +140,11 @@ def test_every_evaluator_of_the_library_answers_every_shape(shape: str) -> None:
         spec = resolve_durations(spec, 0.1)
     for name, call in _api_paths(spec, shape):
         try:
-            with _quiet():
+            with warnings.catch_warnings():  # AGM's range warnings are not what this test is about
+                warnings.simplefilter("ignore")
                 call()
         except (stlc.StlError, NotCompiled):
             pass  # a clear refusal (a trace shorter than the horizon; a step numba cannot take) is within it
-
-
-class _quiet:
-    """Warnings (AGM ranges) are not what this test is about."""
-
-    def __enter__(self):
-        import warnings
-
-        self._catch = warnings.catch_warnings()
-        self._catch.__enter__()
-        warnings.simplefilter("ignore")
-
-    def __exit__(self, *exc):
-        return self._catch.__exit__(*exc)
 
 
 SYNTH_SHAPES = ("deep not", "flat and", "min of 10^4", "deep arithmetic")

@@ -109,7 +109,8 @@ class RunSummary:
         return out
 
 
-def summarize(results: list[EpisodeResult], total_seconds: float, batch: int) -> RunSummary:
+def summarize(results: list[EpisodeResult], total_seconds: float, batch: int, time_limited_solves: int = 0
+              ) -> RunSummary:
     n = len(results)
     ok = [r for r in results if r.success]
     mean_rob = {s: (float(np.mean([r.robustness[s] for r in ok])) if ok else math.nan) for s in REPORTED_SEMANTICS}
@@ -125,7 +126,8 @@ def summarize(results: list[EpisodeResult], total_seconds: float, batch: int) ->
         median_reference_solve_seconds=float(np.median(ref)) if ref else math.nan,
         median_cbf_solve_seconds=float(np.median(cbf)) if cbf else math.nan,
         median_episode_seconds=float(np.median([r.episode_seconds for r in results])) if n else math.nan,
-        total_seconds=total_seconds, rescues=sum(r.rescues for r in results), batch=batch)
+        total_seconds=total_seconds, rescues=sum(r.rescues for r in results), batch=batch,
+        time_limited_solves=time_limited_solves)
 
 
 class EpisodeBatch:
@@ -528,6 +530,7 @@ class Synthesizer:
         if batch < 1:
             raise synth_error(f"the batch size must be at least 1, got {batch}")
         t0 = time.perf_counter()
+        cut_before = self._ascents_cut()
         results: list[EpisodeResult] = []
         for start in range(0, episodes, batch):
             chunk = self.run_batch(list(range(start, min(start + batch, episodes))), seed, on_step)
@@ -535,10 +538,11 @@ class Synthesizer:
                 for r in chunk:
                     self.record(recorder, r)
             results.extend(chunk)
-        summary = summarize(results, time.perf_counter() - t0, batch)
-        optimizer = getattr(self.planner, "optimizer", None)
-        summary.time_limited_solves = int(getattr(optimizer, "cut", 0))
-        return results, summary
+        return results, summarize(results, time.perf_counter() - t0, batch, self._ascents_cut() - cut_before)
+
+    def _ascents_cut(self) -> int:
+        """The gradient ascents ``[solver] time_limit`` has stopped so far (a planner without any: 0)."""
+        return int(getattr(getattr(self.planner, "optimizer", None), "cut", 0))
 
     def record(self, recorder, r: EpisodeResult) -> None:
         """Write one episode to an open ``stlc.record.Recorder``."""

@@ -313,16 +313,22 @@ def _stlc_summary(path: str) -> bool:
     return summary is not None and any(m.name == "stlc" for m in summary.metadata_indexes)
 
 
+def _first_fields(rec: Recording, topic: str) -> list[str] | None:
+    """The numeric fields of the topic's first message (None where it does not decode to an object)."""
+    message, _ = load_json(rec.raw[topic][0][1])
+    try:
+        return sorted(flatten(message)) if isinstance(message, dict) else None
+    except RecursionError:  # decoded at the edge of the stack: too deep to walk
+        return None
+
+
 def _one_json_topic(rec: Recording, topic: str | None, wanted: list[str]) -> bool:
     """Whether one JSON topic (``topic``, when given) carries every wanted signal in its first message."""
     for t, messages in rec.raw.items():
         if (topic is not None and t != topic) or t in rec.mixed:  # a topic of several encodings: read them all
             continue
-        try:
-            fields = sorted(flatten(json.loads(messages[0][1])))
-        except (ValueError, AttributeError, RecursionError):
-            continue
-        if len(_resolve_fields(fields, wanted)) == len(wanted):
+        fields = _first_fields(rec, t)
+        if fields is not None and len(_resolve_fields(fields, wanted)) == len(wanted):
             return True
     return False
 
@@ -368,10 +374,7 @@ def _episode_traces(rec: Recording, topic: str | None, episode: int | None, want
     source = rec.path
 
     def first_fields(t: str) -> list[str]:
-        try:
-            return sorted(flatten(json.loads(rec.raw[t][0][1])))
-        except (ValueError, AttributeError, RecursionError):
-            return []
+        return _first_fields(rec, t) or []
 
     if topic is None:
         if STATE_TOPIC in rec.raw:

@@ -37,7 +37,7 @@ from ..bindings import TIME_SOURCES, Binding, FieldPath
 from .cdr import Unreadable, field_reader
 from .decoding import ENCODINGS, UndecodableMessage, decoder_factories, fast_getter, field_value, numeric_leaves
 from .mcapscan import McapScan, NotMcap, TimeBeyondRange
-from .trace import RESAMPLED_LIMIT, Trace
+from .trace import Trace, grid_count
 
 __all__ = ["read_topics", "header_time", "TIME_SOURCES"]
 
@@ -453,11 +453,6 @@ def _resolve(source: str, signals: tuple[str, ...], bindings: dict[str, Binding]
     return out
 
 
-def _count(periods: float) -> str:
-    """A sample count for a message: the number, or what it exceeds where a float holds no such count."""
-    return f"{math.floor(periods + 1e-9) + 1:,}" if periods < 1e18 else f"{periods:.3g}"
-
-
 def _align(source: str, series: dict, signals: tuple[str, ...], rate: float | None, time: str,
            warnings: list[str]) -> Trace:
     """The signals on one time line by zero-order hold (the module docstring gives the rule)."""
@@ -471,12 +466,10 @@ def _align(source: str, series: dict, signals: tuple[str, ...], rate: float | No
                         "not checked")
     if rate is not None:
         step = 1e9 / rate
-        periods = (end - start) / step
-        if not periods < RESAMPLED_LIMIT:
-            raise _error(f"--rate {rate:g} over the {(end - start) / 1e9:g} s the signals span gives {_count(periods)} "
-                         f"samples, more than the {RESAMPLED_LIMIT:,} a resampled trace may have; choose a lower rate",
-                         source)
-        count = int(math.floor(periods + 1e-9)) + 1
+        try:
+            count = grid_count((end - start) / step)
+        except ValueError as exc:
+            raise _error(f"--rate {rate:g} over the {(end - start) / 1e9:g} s the signals span gives {exc}", source) from None
         timeline = start + np.round(np.arange(count) * step).astype(np.int64)
     else:
         stamps = np.concatenate([s[2] for s in series.values()])

@@ -7,7 +7,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-__all__ = ["Trace", "RESAMPLED_LIMIT"]
+__all__ = ["Trace", "RESAMPLED_LIMIT", "grid_count"]
 
 #: The most samples resampling may make (``--rate``): a typo such as 1e9 is an error, not gigabytes.
 RESAMPLED_LIMIT = 50_000_000
@@ -65,11 +65,10 @@ class Trace:
         if not (math.isfinite(rate) and rate > 0):
             raise ValueError(f"expected a finite number of samples per second above 0, got {rate!r}")
         start, end = float(self.time[0]), float(self.time[-1])
-        periods = (end - start) * rate  # a float first: 1e300 s at 1e9 Hz is beyond any integer count
-        if not periods < RESAMPLED_LIMIT:
-            raise ValueError(f"{rate:g} samples a second over {end - start:g} s gives {f'{math.floor(periods + 1e-9) + 1:,}' if periods < 1e18 else f'{periods:.3g}'} samples, "
-                             f"more than the {RESAMPLED_LIMIT:,} a resampled trace may have; choose a lower rate")
-        count = int(np.floor(periods + 1e-9)) + 1
+        try:
+            count = grid_count((end - start) * rate)
+        except ValueError as exc:
+            raise ValueError(f"{rate:g} samples a second over {end - start:g} s gives {exc}") from None
         grid = np.arange(count) / rate  # from the start: exact multiples of the period, whatever the epoch
         index = np.searchsorted(self.time - start, grid + 1e-9 * max(1.0, end - start), side="right") - 1
         notes = tuple(w for w in self.warnings if "not uniformly spaced" not in w)  # no longer true
@@ -78,6 +77,16 @@ class Trace:
     def mapping(self, names: tuple[str, ...] | None = None) -> dict[str, np.ndarray]:
         """``name -> (samples,)`` for ``names`` (default: all columns)."""
         return {n: self.column(n) for n in (names or self.names)}
+
+
+def grid_count(periods: float) -> int:
+    """The samples of a uniform grid ``periods`` sampling periods long (a float: 1e300 s at 1e9 Hz
+    is beyond any integer), or ``ValueError`` where they are more than ``RESAMPLED_LIMIT``."""
+    if not periods < RESAMPLED_LIMIT:
+        count = f"{math.floor(periods + 1e-9) + 1:,}" if periods < 1e18 else f"{periods:.3g}"
+        raise ValueError(f"{count} samples, more than the {RESAMPLED_LIMIT:,} a resampled trace may have; "
+                         "choose a lower rate")
+    return math.floor(periods + 1e-9) + 1
 
 
 def _shortest(value: float, within: float) -> float:

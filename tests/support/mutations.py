@@ -18,6 +18,9 @@ SPEC_PIECES = [
     "x", "y", "theta", "W", "A", "def", "spec", "signal", "const", "=", "==", ">=", "<=", "<", ">",
     "+", "-", "*", "/", "^", "abs", "min", "max", ".", ";", "#", "\n", "\r", "\r\n", "\x0b", "\x0c",
     "\x00", "\x1c", "\x85", "\u2028", "\ufeff", " ", "\t", "é", "🙂",
+    # units and bindings
+    "s", "ms", "us", "ns", "0.3s", "1us", "[1us, 5us]", "[0, 2s]", "[0.5s, 1e300s]", "from", '"/odom:pose.position.x"',
+    '"/odom:ranges[3]"', '"/:"', '":x"', '"/odom:a..b"', '"/odom:x[99999999999999999999]"', "in [-1, 1]",
 ]
 
 
