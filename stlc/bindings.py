@@ -57,13 +57,15 @@ class Binding:
     signal: str
     topic: str
     path: FieldPath | None
-    origin: str  # where it was given, for errors: "--signal" or "spec.stl:3:1"
+    origin: str  # where it was given, for errors: "--signal", or the spec file (its ``from`` at line, column)
+    line: int = 0
+    column: int = 0
 
     def text(self) -> str:
         return f"{self.topic}:{self.path.text}" if self.path else self.topic
 
 
-def parse_source(signal: str, text: str, origin: str) -> Binding:
+def parse_source(signal: str, text: str, origin: str, line: int = 0, column: int = 0) -> Binding:
     """``TOPIC:FIELD.PATH`` (or ``TOPIC``: the field named like the signal) as ``signal``'s binding."""
     topic, colon, path = text.strip().partition(":")
     if not topic:
@@ -74,7 +76,7 @@ def parse_source(signal: str, text: str, origin: str) -> Binding:
         parsed = FieldPath.parse(path) if path else None
     except FieldPathError as exc:
         raise BindingError(str(exc)) from None
-    return Binding(signal, topic, parsed, origin)
+    return Binding(signal, topic, parsed, origin, line, column)
 
 
 def parse_binding(text: str, origin: str = "--signal") -> Binding:

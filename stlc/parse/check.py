@@ -231,9 +231,8 @@ class _Declarations:
         if stmt.source is None:
             return None
         span = stmt.source_span or stmt.span
-        origin = f"{span.file}:{span.line}:{span.column}"
         try:
-            binding = parse_source(name, stmt.source, origin)
+            binding = parse_source(name, stmt.source, span.file, span.line, span.column)
         except BindingError as exc:
             if name == stmt.names[0]:
                 self.error("binding", str(exc), span)

@@ -46,15 +46,10 @@ def _error(message: str, path: str) -> StlTraceFileError:
     return StlTraceFileError(Diagnostic("mcap", message, path, 0, 0))  # a binary file: no line, no column
 
 
-def _bound_error(binding: Binding, message: str, path: str) -> StlTraceFileError:
+def _bound_error(binding: Binding, message: str) -> StlTraceFileError:
     """An error about a binding, located where it was given: the spec file's ``from`` (its line and
-    column) or the ``--signal`` option; the message names the recording ``path``."""
-    where, line, column = binding.origin, 0, 0
-    head, _, tail = binding.origin.rpartition(":")
-    file, _, row = head.rpartition(":")
-    if file and row.isdigit() and tail.isdigit():
-        where, line, column = file, int(row), int(tail)
-    return StlTraceFileError(Diagnostic("mcap", message, where, line, column))
+    column) or the ``--signal`` option; the message names the recording."""
+    return StlTraceFileError(Diagnostic("mcap", message, binding.origin, binding.line, binding.column))
 
 
 def _seconds(ns: int) -> str:
@@ -416,19 +411,19 @@ def _resolve(source: str, signals: tuple[str, ...], bindings: dict[str, Binding]
         if b is not None:
             where = f"signal '{name}' is bound to {b.text()}" + (" (--signal)" if b.origin == "--signal" else "")
             if b.topic not in topics:
-                raise _bound_error(b, f"{where}, but {source} has no topic '{b.topic}'; it has: {inventory()}", source)
+                raise _bound_error(b, f"{where}, but {source} has no topic '{b.topic}'; it has: {inventory()}")
             chs = topics[b.topic]
             readable = [c for c in chs if c.fields is not None]
             if not readable:
                 why = chs[0].problem or "it has no messages"
-                raise _bound_error(b, f"{where}, but in {source} topic '{b.topic}' cannot be read: {why}", source)
+                raise _bound_error(b, f"{where}, but in {source} topic '{b.topic}' cannot be read: {why}")
             if b.path is not None:
                 pieces = parts(b.topic, b.path.text)
                 if not any(col.values for _, col in pieces):
                     ch, col = pieces[0]
                     raise _bound_error(b, f"{where}, but in {source} its messages have no number at {b.path.text} "
                                  f"({(col.broken or 'no value').split(': ', 1)[-1]}); topic '{b.topic}' has: "
-                                 f"{_listing(ch)}", source)
+                                 f"{_listing(ch)}")
                 out[name] = pieces
                 continue
             found = list(dict.fromkeys(p for c in readable for p in (c.fields or {}) if _matches(p, name)))
@@ -442,14 +437,15 @@ def _resolve(source: str, signals: tuple[str, ...], bindings: dict[str, Binding]
             continue
         hint = (f"bind it with --signal {name}=TOPIC:FIELD.PATH, or in the spec file: "
                 f"signal {name} from \"TOPIC:FIELD.PATH\"")
-        fail = _error if b is None else (lambda message, src, b=b: _bound_error(b, message, src))
+        def fail(message: str) -> StlTraceFileError:  # at the binding where there is one, else at the file
+            return _error(message, source) if b is None else _bound_error(b, message)
+
         if found:
             of = f" of {source}" if b is not None else ""  # an error at the binding names the recording
-            raise fail(f"{where} matches {len(found)} fields{of}: {', '.join(found)}; {hint}", source)
+            raise fail(f"{where} matches {len(found)} fields{of}: {', '.join(found)}; {hint}")
         scope = b.topic if b is not None else topic
         raise fail(f"{where}: no numeric field named '{name}' on "
-                     f"{f'topic {scope!r}' if scope else 'any topic'}; {hint}. The file has: {inventory()}",
-                     source)
+                   f"{f'topic {scope!r}' if scope else 'any topic'}; {hint}. The file has: {inventory()}")
     return out
 
 
