@@ -30,6 +30,9 @@ F = TypeVar("F", bound=Callable[..., Any])
 MAX_NESTING = 100_000
 _STACK_BYTES = 2 << 30  # virtual memory: only the pages a deep pass touches are used
 _RECURSION_LIMIT = 1_000_000  # frames; the stack holds them with room for C frames (json, hashing)
+#: The stacks tried in turn: a process under an address-space limit may not map 2 GiB for one
+#: (the recursion limit shrinks with the stack, so that the depth it allows still fits).
+_STACK_CHOICES = (_STACK_BYTES, _STACK_BYTES // 4, _STACK_BYTES // 16, _STACK_BYTES // 64)
 _LOCK = threading.Lock()
 _DEEP = threading.local()
 
@@ -54,19 +57,32 @@ def _run_on_big_stack(fn: Callable[..., Any], args: tuple, kwargs: dict) -> Any:
 
     with _LOCK:  # the stack size and the recursion limit are process-wide settings
         old_size, old_limit = threading.stack_size(), sys.getrecursionlimit()
-        threading.stack_size(_STACK_BYTES)
-        sys.setrecursionlimit(_RECURSION_LIMIT)
         try:
-            worker = threading.Thread(target=target, name="stlc-deep")
-            worker.start()
-            worker.join()
+            for size in _STACK_CHOICES:  # a smaller stack where the address space is limited (ulimit -v)
+                threading.stack_size(size)
+                sys.setrecursionlimit(int(_RECURSION_LIMIT * size / _STACK_BYTES))
+                worker = threading.Thread(target=target, name="stlc-deep")
+                try:
+                    worker.start()
+                except RuntimeError:  # "can't start new thread": no room for a stack this big
+                    continue
+                worker.join()
+                break
+            else:
+                raise _NoBigStack()
         finally:
             threading.stack_size(old_size)
             # the caller may itself be deep (near the old limit): never set a limit below its depth
             sys.setrecursionlimit(max(old_limit, _depth() + 50))
     if "error" in outcome:
+        if isinstance(outcome["error"], RecursionError) and size < _STACK_BYTES:
+            raise _NoBigStack() from None  # deeper than the smaller stack this process could have
         raise outcome["error"]
     return outcome["value"]
+
+
+class _NoBigStack(RecursionError):
+    """The pass needs a bigger stack than this process can map (an address-space limit)."""
 
 
 def _source(fn: Callable[..., Any], args: tuple, kwargs: dict) -> str:
@@ -91,6 +107,10 @@ def deep(fn: F) -> F:
             pass
         try:
             return _run_on_big_stack(fn, args, kwargs)
+        except _NoBigStack:
+            raise input_error("the specification nests deeper than this process's stack holds, and no bigger stack "
+                              "could be mapped (is the address space limited, as by ulimit -v?); split it with "
+                              "definitions, or allow more memory", _source(fn, args, kwargs)) from None
         except RecursionError:
             if os.environ.get("STLC_DEBUG"):
                 traceback.print_exc(limit=12)

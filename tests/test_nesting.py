@@ -72,3 +72,32 @@ def test_beyond_what_the_stack_holds_is_a_clear_error_naming_the_file(monkeypatc
         stlc.loads(HEADER + "spec s = " + "not " * N + "x > 0\n", "deep.stl")
     assert info.value.file == "deep.stl" and "nests deeper than stlc handles" in info.value.message
     assert stlc.loads(HEADER + "spec s = not x > 0\n").spec()  # and the limit is back to normal after
+
+
+def test_a_smaller_stack_where_the_address_space_is_limited_and_a_clear_error_without_any(monkeypatch) -> None:
+    """Under an address-space limit (ulimit -v) the 2 GiB stack cannot be mapped: a smaller one
+    is tried (with a recursion limit it holds); where no thread starts, the error says why."""
+    import sys
+    import threading
+
+    import stlc.nesting
+
+    text = HEADER + "spec s = " + "not " * 3_000 + "x > 0\n"
+    sizes = []
+    start = threading.Thread.start
+
+    def refuse_big(self):
+        if self.name != "stlc-deep":
+            return start(self)
+        sizes.append(sys.getrecursionlimit())  # set with each stack size (threading.stack_size() would reset it)
+        if sizes[-1] > stlc.nesting._RECURSION_LIMIT // 4:
+            raise RuntimeError("can't start new thread")
+        return start(self)
+
+    monkeypatch.setattr(threading.Thread, "start", refuse_big)
+    assert stlc.loads(text, "deep.stl").spec()  # on the quarter-size stack
+    assert sizes[:2] == [stlc.nesting._RECURSION_LIMIT, stlc.nesting._RECURSION_LIMIT // 4]
+    monkeypatch.setattr(threading.Thread, "start", lambda self: (_ for _ in ()).throw(RuntimeError("no thread")))
+    with pytest.raises(stlc.StlError) as info:
+        stlc.loads(text + "spec t = not x > 0\n", "deep.stl")
+    assert "no bigger stack could be mapped" in info.value.message and info.value.file == "deep.stl"

@@ -214,3 +214,24 @@ def test_a_ros2_bag_check_still_reads_bound_fields(tmp_path) -> None:
     spec = tmp_path / "r.stl"
     spec.write_text('signal x in [0, 1] from "/pose:pose.position.x"\nspec s = eventually[0, 5] x > 0.45\n')
     assert run("check", str(spec), str(path)).exit_code == EXIT_OK
+
+
+def test_a_deep_spec_under_a_3_gib_address_space_limit_is_checked(tmp_path) -> None:
+    """The big stack is 2 GiB of address space: under ``ulimit -v`` 3 GiB (torch mapped too) a
+    smaller one is used instead of failing with "can't start new thread"."""
+    import resource
+    import subprocess
+    import sys
+
+    spec = tmp_path / "deep.stl"
+    spec.write_text("signal x in [-1, 1]\nspec s = " + "not " * 5_000 + "x > 0\n")
+    trace = tmp_path / "t.csv"
+    trace.write_text("x\n0.5\n")
+    limit = 3 * 2**30
+
+    def limited() -> None:
+        resource.setrlimit(resource.RLIMIT_AS, (limit, limit))
+
+    r = subprocess.run([sys.executable, "-m", "stlc", "check", str(spec), str(trace), "--semantics", "agm"],
+                       capture_output=True, text=True, preexec_fn=limited, env={**__import__("os").environ, "STLC_CACHE": "0"})
+    assert r.returncode == 0 and "internal error" not in r.stderr, r.stderr[-500:]
