@@ -464,8 +464,8 @@ class MpcObjective(DirectObjective):
     @staticmethod
     def build(problem, history: torch.Tensor, k: int, starts: int, past_controls: torch.Tensor | None
               ) -> "MpcObjective | None":
-        if not _covered(problem, problem.psi, history):
-            return None
+        if not _covered(problem, problem.psi, history) or problem.h == 0:
+            return None  # h_psi = 0: the windows' first sample is k + 1, past the trace this builds (torch's path)
         first, objective, constrained = problem.windows(k)
         length = (k - first) + problem.steps(k) + 1
         kernel = _kernel(problem.anchored, length, tuple(range(length - problem.h)), history.shape[0] * starts)

@@ -220,6 +220,9 @@ class MilpProgram:
                 problem.solve(solver=settings.solver, **options)
         except cp.error.SolverError as exc:
             raise synth_error(f"the MILP solver {settings.solver} failed: {exc}") from None
+        except ValueError as exc:  # cvxpy: "Cannot unpack invalid solution" (a status it cannot read, as on overflow)
+            raise synth_error(f"the MILP solver {settings.solver} returned no usable solution ({str(exc)[:80]}); "
+                              "are the model's numbers within a few orders of magnitude?") from None
         info = problem.solver_stats.extra_stats if problem.solver_stats is not None else None
         return problem, (None if w.value is None else np.asarray(w.value, dtype=float)), info
 

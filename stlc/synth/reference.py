@@ -455,6 +455,9 @@ class MpcProblem:
         self.h = horizon(node.operand)
         self.h_p = h_p
         self.H = h_p + self.h
+        if self.H == 0:  # the objective would read only the current state, which no control changes
+            raise synth_error(f"MPC plans h_p + h_psi steps at a time, and both are 0 here (psi of '{spec.name}' "
+                              "looks no step ahead): no plan could change its objective; set [mpc] h_p >= 1")
         self.K = self.k1 + self.h
         self.lam = lam
         self.quadratic = quadratic

@@ -11,6 +11,7 @@ differs only in how it makes the reference control.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import math
 import time
@@ -25,7 +26,7 @@ import torch
 from ..compile import compile as compile_spec
 from ..compile.anchored import MAX_ANCHORED_WORK, MAX_COMPILED_WORK, AnchoredKernel, NotAnchored
 from ..compile.expression import Expression
-from ..errors import StlDynamicsError, StlWarning
+from ..errors import StlDynamicsError, StlSynthError, StlWarning
 from ..nesting import deep
 from ..parse.document import Document
 from ..parse.timing import resolve_durations
@@ -107,6 +108,18 @@ class RunSummary:
         out = dict(self.__dict__)
         out["mean_robustness_successful"] = dict(self.mean_robustness_successful)
         return out
+
+
+@contextlib.contextmanager
+def _at_scenario(scenario: Scenario):
+    """Errors of the planners and solvers, which know no file ("<scenario>"), at the scenario file."""
+    try:
+        yield
+    except StlSynthError as exc:
+        if not scenario.path or any(d.file != "<scenario>" for d in exc.diagnostics):
+            raise
+        raise StlSynthError([dataclasses.replace(d, file=scenario.path, line=0, column=0)
+                             for d in exc.diagnostics]) from None
 
 
 def summarize(results: list[EpisodeResult], total_seconds: float, batch: int, time_limited_solves: int = 0
@@ -297,8 +310,9 @@ class Synthesizer:
         self.dynamics = self._bounded_controls(self.dynamics)
         self.spec = resolve_durations(self.spec, self.dynamics.dt)  # intervals in seconds: steps of dt
         line, column = scenario.where("", "method") if method is None else (0, 0)
-        self.planner = get_method(self.method, scenario.path if method is None else "--method", line,
-                                  column).planner(self.spec, self.dynamics, scenario, dtype=dtype, device=self.device)
+        with _at_scenario(scenario):
+            self.planner = get_method(self.method, scenario.path if method is None else "--method", line,
+                                      column).planner(self.spec, self.dynamics, scenario, dtype=dtype, device=self.device)
         self.K = self.planner.K
         self._check_scenario()
         self.barrier_exprs = [Expression(self.document.expression(b), self.dynamics.state_names, b)
@@ -474,6 +488,19 @@ class Synthesizer:
                              device=self.device).reshape(len(draws), n_obs)
         return BarrierSet(centers, radii, expressions=self.barrier_exprs, margin=self.scenario.cbf_margin)
 
+    def _finite(self, batch: EpisodeBatch, k: int, indices: list[int]) -> None:
+        """An error naming the scenario where a state left the floats at step ``k`` (a model whose
+        numbers drive its states past 1e308), before a monitor or a recording meets it."""
+        states = batch.states[:, k]
+        bad = ~torch.isfinite(states).all(dim=-1)
+        if bool(bad.any()):
+            e = int(bad.nonzero()[0, 0])
+            i = int((~torch.isfinite(states[e])).nonzero()[0, 0])
+            raise synth_error(f"episode {indices[e]}: state '{self.dynamics.state_names[i]}' is {float(states[e, i])} "
+                              f"at step {k}: the model's numbers ([dynamics] A, B, dt, low and high) or the "
+                              "[disturbance] drive the states past the range of floats; choose other units or a "
+                              "stable model", self.scenario.path or "<scenario>", 0, 0)
+
     # -- episodes
     def run_batch(self, indices: list[int], seed: int,
                   on_step: Callable[[int], None] | None = None) -> list[EpisodeResult]:
@@ -487,6 +514,7 @@ class Synthesizer:
             batch.planned[:, k] = plan.robustness.cpu()
             batch.rescues += plan.rescued.long().cpu()
             batch.step(k, plan.controls[:, 0], t0, t1)
+            self._finite(batch, k + 1, indices)
             warm = self.planner.shift(plan.controls, k + 1) if k + 1 < self.K else None
             if on_step is not None:
                 on_step(len(indices))
@@ -533,7 +561,8 @@ class Synthesizer:
         cut_before = self._ascents_cut()
         results: list[EpisodeResult] = []
         for start in range(0, episodes, batch):
-            chunk = self.run_batch(list(range(start, min(start + batch, episodes))), seed, on_step)
+            with _at_scenario(self.scenario):
+                chunk = self.run_batch(list(range(start, min(start + batch, episodes))), seed, on_step)
             if recorder is not None:
                 for r in chunk:
                     self.record(recorder, r)

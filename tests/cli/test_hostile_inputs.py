@@ -235,3 +235,29 @@ def test_a_deep_spec_under_a_3_gib_address_space_limit_is_checked(tmp_path) -> N
     r = subprocess.run([sys.executable, "-m", "stlc", "check", str(spec), str(trace), "--semantics", "agm"],
                        capture_output=True, text=True, preexec_fn=limited, env={**__import__("os").environ, "STLC_CACHE": "0"})
     assert r.returncode == 0 and "internal error" not in r.stderr, r.stderr[-500:]
+
+
+def test_states_that_leave_the_floats_name_the_scenario_and_mpc_without_a_step_is_refused(tmp_path) -> None:
+    spec = tmp_path / "lin.stl"
+    spec.write_text("signal x, y in [-3, 3]\nspec s = always[0, 40] x < 10\n")
+    scenario = tmp_path / "lin.toml"
+    scenario.write_text('[dynamics]\nname = "linear"\nA = [[1e9, 0], [0, 1e9]]\nB = [[1, 0], [0, 1]]\nlow = [-1, -1]\n'
+                        'high = [1, 1]\nstates = ["x", "y"]\n[initial]\nx = [0.1, 0.2]\n[solver]\nmilp_guess = "off"\n')
+    r = run("synth", str(spec), "--method", "direct", "--episodes", "1", "--scenario", str(scenario),
+            "--out", str(tmp_path / "o"))
+    assert r.exit_code == EXIT_INPUT and f"{scenario}: error: episode 0: state 'x' is inf at step 35" in r.output, r.output
+    r = run("synth", str(spec), "--method", "mpc", "--episodes", "1", "--scenario", str(scenario),
+            "--out", str(tmp_path / "o"))
+    assert r.exit_code == EXIT_INPUT and f"{scenario}: error: MPC plans h_p + h_psi steps" in r.output, r.output
+
+
+def test_an_mpc_of_psi_without_temporal_operators_plans_on_the_numpy_loop_as_on_torchs(tmp_path) -> None:
+    """h_psi = 0 and h_p = 1: the numpy loop's windows would start past its trace; torch's path plans."""
+    spec = tmp_path / "lin.stl"
+    spec.write_text("signal x, y in [-3, 3]\nspec s = always[0, 8] x < 2.5\n")
+    scenario = tmp_path / "lin.toml"
+    scenario.write_text('[dynamics]\nname = "linear"\nA = [[1, 0], [0, 1]]\nB = [[1, 0], [0, 1]]\nlow = [-1, -1]\n'
+                        'high = [1, 1]\nstates = ["x", "y"]\n[initial]\nx = [2, 2.4]\n[mpc]\nh_p = 1\n')
+    r = run("synth", str(spec), "--method", "mpc", "--episodes", "4", "--scenario", str(scenario),
+            "--out", str(tmp_path / "o"), "--json")
+    assert r.exit_code == EXIT_OK and json.loads(r.output.strip().splitlines()[-1])["success_rate"] == 1.0, r.output
