@@ -4,7 +4,8 @@ and the one rule for floats in JSON output.
 Every file stlc writes for its user (reports, dataset shards and metadata, models, a
 reformatted spec) goes through ``atomic_path``: the content is written to a temporary file
 beside the target and moved over it in one ``os.replace``, so that an interrupted run leaves
-either the old file or the new one, never a torn one. An existing file keeps its permissions.
+either the old file or the new one, never a torn one. An existing file keeps its permissions; a
+new one gets the mode ``open`` would give it (0666 less the umask).
 """
 
 from __future__ import annotations
@@ -37,8 +38,8 @@ def atomic_path(path: str | os.PathLike[str], suffix: str = "") -> Iterator[Path
     tmp = Path(name)
     try:
         yield tmp
-        if target.exists():
-            os.chmod(tmp, target.stat().st_mode & 0o7777)
+        # an existing file keeps its mode; a new one gets what open() would give it (mkstemp's is 0600)
+        os.chmod(tmp, target.stat().st_mode & 0o7777 if target.exists() else 0o666 & ~_umask())
         os.replace(tmp, target)
     except OSError as exc:
         tmp.unlink(missing_ok=True)
@@ -46,6 +47,13 @@ def atomic_path(path: str | os.PathLike[str], suffix: str = "") -> Iterator[Path
     except BaseException:
         tmp.unlink(missing_ok=True)
         raise
+
+
+def _umask() -> int:
+    """The process's umask (read by setting it and setting it back: there is no getter)."""
+    mask = os.umask(0o022)
+    os.umask(mask)
+    return mask
 
 
 def write_atomic(path: str | os.PathLike[str], data: str | bytes) -> None:

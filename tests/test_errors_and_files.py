@@ -36,6 +36,22 @@ def test_atomic_writes_replace_keep_the_mode_and_leave_nothing_on_failure(tmp_pa
     assert target.read_bytes() == b"new\r\n" and sorted(p.name for p in tmp_path.iterdir()) == ["spec.stl"]
 
 
+def test_a_new_file_gets_the_mode_open_would_give_it(tmp_path: Path) -> None:
+    """Not mkstemp's 0600: summary.json beside episodes.mcap reads like it (issue 37)."""
+    old = os.umask(0o027)
+    try:
+        write_atomic(tmp_path / "a.json", "{}")
+        os.umask(0o022)
+        write_atomic(tmp_path / "b.json", "{}")
+    finally:
+        os.umask(old)
+    assert (tmp_path / "a.json").stat().st_mode & 0o777 == 0o640
+    assert (tmp_path / "b.json").stat().st_mode & 0o777 == 0o644
+    plain = tmp_path / "plain"
+    plain.write_text("x")
+    assert (tmp_path / "b.json").stat().st_mode & 0o777 == plain.stat().st_mode & 0o777
+
+
 def test_file_names_that_are_not_utf8_are_printed_escaped() -> None:
     name = b"\xfe.csv".decode("utf-8", "surrogateescape")
     assert Diagnostic("x", "bad", name, 1, 1).format().startswith("\\xfe.csv:1:1: error: bad")

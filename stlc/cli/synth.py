@@ -8,7 +8,7 @@ import sys
 import click
 
 from ..errors import input_error
-from ..synth.config import DAGGER_POOL, DAGGER_ROUNDS, DAGGER_SIZE, VALIDATION_DRAWS
+from ..synth.config import BUILT_IN_DYNAMICS, DAGGER_POOL, DAGGER_ROUNDS, DAGGER_SIZE, VALIDATION_DRAWS
 from .render import ProgressView, command, episodes_table, eval_table
 
 
@@ -34,8 +34,8 @@ def _problem_options(f):
         click.option("--spec", "spec", default=None, metavar="NAME",
                      help="The spec to synthesize for (default: the scenario's, or the only one)."),
         click.option("--dynamics", default=None, metavar="NAME",
-                     help="unicycle, single-integrator, double-integrator, linear (matrices in the scenario), or a "
-                          "registered model. Default: the scenario's [dynamics] name."),
+                     help=f"{', '.join(BUILT_IN_DYNAMICS)} (matrices in the scenario), or a registered model. "
+                          "Default: the scenario's [dynamics] name."),
     ]):
         f = option(f)
     return f
@@ -69,11 +69,15 @@ def _show_evaluation(report, out: str, as_json: bool, footer: str) -> None:
 @command("synth")
 @click.argument("spec_file", metavar="SPEC.stl")
 @_problem_options
-@click.option("--method", type=click.Choice(["rnn", *_methods()]), default="rnn", show_default=True,
+@click.option("--method", type=click.Choice(["rnn", *_methods()]), default=None,
               help="rnn: the whole pipeline (dataset, training, evaluation); direct: Pb. 2.A episodes; mpc: Pb. 2.B; "
-                   "milp: exact plans of the standard robustness (linear models, affine predicates).")
+                   "milp: exact plans of the standard robustness (linear models, affine predicates). Default: the "
+                   "scenario's method, else rnn.")
 @click.option("--reference", type=click.Choice(_methods()), default=None,
-              help="rnn: the solver that makes the dataset (default: the scenario's method).")
+              help="rnn: the solver that makes the dataset (default: the scenario's reference, else direct).")
+@click.option("--time-limit", "time_limit", type=click.FloatRange(min=0, min_open=True), default=None,
+              metavar="SECONDS", help="Each gradient solve and margin stage stops here with its best plan so far "
+                                      "(the scenario's [solver] time_limit; the summary counts the cuts).")
 @click.option("--trajectories", type=click.IntRange(min=2), default=500, show_default=True,
               help="rnn: satisfying trajectories in the dataset.")
 @click.option("--epochs", type=click.IntRange(min=1), default=300, show_default=True, help="rnn: training epochs.")
@@ -93,10 +97,10 @@ def _show_evaluation(report, out: str, as_json: bool, footer: str) -> None:
 @click.option("--force", is_flag=True, help="Overwrite an existing episodes.mcap / summary.json in DIR.")
 @click.option("--device", default=None, metavar="DEV", help="torch device, e.g. cuda (default: cpu).")
 @click.option("--json", "as_json", is_flag=True, help="Print one JSON object on stdout.")
-def synth_command(spec_file: str, dynamics: str | None, method: str, reference: str | None, trajectories: int,
-                  epochs: int, dagger_rounds: int, tests: int, workers: int | None, scenario_file: str | None,
-                  spec: str | None, episodes: int, seed: int, batch: int, out_dir: str | None, force: bool,
-                  device: str | None, as_json: bool) -> None:
+def synth_command(spec_file: str, dynamics: str | None, method: str | None, reference: str | None,
+                  time_limit: float | None, trajectories: int, epochs: int, dagger_rounds: int, tests: int,
+                  workers: int | None, scenario_file: str | None, spec: str | None, episodes: int, seed: int,
+                  batch: int, out_dir: str | None, force: bool, device: str | None, as_json: bool) -> None:
     """Synthesize a controller: the RNN+CBF pipeline (default), or episodes of one method.
 
     --method rnn: make a dataset of satisfying trajectories with the direct solution, train the
@@ -108,15 +112,25 @@ def synth_command(spec_file: str, dynamics: str | None, method: str, reference: 
     DIR/summary.json (milp: with each episode's certificate, the solver's bound and gap). Exit 0 when every episode is safe and satisfying, 1 when some is not.
     Exit 2 for an input error.
     """
+    import dataclasses
+
     from ..record import Recorder
     from ..synth import EpisodesJob, PipelineJob, run_episodes, run_pipeline
 
+    config = _config(spec_file, scenario_file, spec, dynamics, None, device)
+    if time_limit is not None:
+        config = config.with_time_limit(time_limit)
+    if method is None:  # the scenario's choice: its method, or the pipeline (its method given by the file)
+        method = config.scenario().method or "rnn"
+        run_method = None if method != "rnn" else reference
+    else:
+        run_method = reference if method == "rnn" else method
+    config = dataclasses.replace(config, method=run_method)
     if method == "rnn":
         from ..threads import thread_budget
 
         workers = workers or min(2, thread_budget())
-        job = PipelineJob(_config(spec_file, scenario_file, spec, dynamics, reference, device), out_dir, trajectories,
-                          epochs, dagger_rounds, tests, workers, seed, force)
+        job = PipelineJob(config, out_dir, trajectories, epochs, dagger_rounds, tests, workers, seed, force)
         with ProgressView("") as view:
             report = run_pipeline(job, recorder=Recorder, progress=view, log=view.say)
         ds, tr = report.dataset, report.training
@@ -125,8 +139,7 @@ def synth_command(spec_file: str, dynamics: str | None, method: str, reference: 
                          f"{tr.fit['train_seconds']:.1f} s\n* direct-solution timings are per episode, amortised "
                          f"over batches; RNN timings are latencies. Wrote {job.out_dir()}")
         return
-    job = EpisodesJob(_config(spec_file, scenario_file, spec, dynamics, method, device), episodes, seed, batch,
-                      out_dir, force)
+    job = EpisodesJob(config, episodes, seed, batch, out_dir, force)
     with ProgressView("steps") as view:
         try:
             report = run_episodes(job, recorder=Recorder, progress=view)

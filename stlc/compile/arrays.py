@@ -294,7 +294,7 @@ class SpecPredicates:
                 why = (f"signal '{unbounded[0]}' has no declared range" if unbounded
                        else "its value is unbounded over the declared ranges")
                 raise StlError(Diagnostic(
-                    "normalise", f"cannot normalise {self._where(p)}: {why}",
+                    "normalise", f"cannot normalise predicate '{format_node(p)}': {why}",
                     p.span.file if p.span else self.spec.filename, p.span.line if p.span else 1,
                     p.span.column if p.span else 1))
             scale = max(abs(lo), abs(hi))

@@ -87,7 +87,8 @@ class Robustness(torch.nn.Module, SpecPredicates):
                 off.append((p, lo, hi))
         for p, lo, hi in off[:SHOWN_RANGE_WARNINGS]:
             self._warn(f"{self._where(p)} ranges over [{lo:g}, {hi:g}] on the declared signal ranges; AGM expects "
-                       "predicates in [-1, 1]: scale it in the spec or compile with normalize=True")
+                       "predicates in [-1, 1]: scale it in the spec, or normalise (normalize=True in Python, "
+                       "normalize = true in a synthesis scenario)")
         if len(off) > SHOWN_RANGE_WARNINGS:
             self._warn(f"{len(off) - SHOWN_RANGE_WARNINGS:,} more predicates range beyond [-1, 1] on the declared "
                        "signal ranges")

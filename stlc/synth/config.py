@@ -9,6 +9,7 @@ and models store in their metadata, and what every function of the synthesis API
 from __future__ import annotations
 
 import dataclasses
+import json
 import os
 from dataclasses import dataclass
 from pathlib import Path
@@ -16,12 +17,13 @@ from typing import TYPE_CHECKING, Any
 
 from ..errors import input_error
 from ..parse.document import Document, load, loads
+from .methods import check_methods
 from .scenario import Scenario, load_scenario, loads_scenario
 
 if TYPE_CHECKING:
     from .runner import Synthesizer
 
-__all__ = ["SynthConfig", "default_scenario", "DAGGER_ROUNDS", "DAGGER_SIZE", "DAGGER_POOL", "DAGGER_EPOCH_DIVISOR",
+__all__ = ["SynthConfig", "default_scenario", "BUILT_IN_DYNAMICS", "DAGGER_ROUNDS", "DAGGER_SIZE", "DAGGER_POOL", "DAGGER_EPOCH_DIVISOR",
            "VALIDATION_DRAWS"]
 
 
@@ -39,6 +41,10 @@ DAGGER_POOL = 1000
 #: last stage). They are the dataset seed's draws from ``VALIDATION_OFFSET``: no dataset episode,
 #: DAgger round or test uses them.
 VALIDATION_DRAWS, VALIDATION_OFFSET = 1000, 900_000_000
+
+#: The models every install has (``dynamics.DYNAMICS`` and ``linear``), named here without torch
+#: for the command line's help (tests check the two lists agree).
+BUILT_IN_DYNAMICS = ("unicycle", "single-integrator", "double-integrator", "double-integrator-euler", "linear")
 
 _KEYS = ("spec_text", "spec_file", "spec_name", "scenario_text", "scenario_path", "dynamics", "method")
 
@@ -72,7 +78,7 @@ class SynthConfig:
         scenario_path = os.fspath(scenario_file) if scenario_file is not None else default_scenario(spec_file)
         scenario_text = None
         if scenario_path is not None:
-            scenario = load_scenario(scenario_path)
+            scenario = check_methods(load_scenario(scenario_path))
             scenario_text = scenario.text
             spec = spec or scenario.spec
         return cls(doc.text, doc.filename, doc.spec(spec).name, scenario_text, scenario_path, dynamics, method,
@@ -86,13 +92,35 @@ class SynthConfig:
     def to_json(self) -> dict[str, Any]:
         return {k: getattr(self, k) for k in _KEYS}
 
+    def with_time_limit(self, seconds: float) -> "SynthConfig":
+        """This config with ``[solver] time_limit = seconds`` (``--time-limit``): the scenario text
+        gains the key (or has it replaced), so that workers, datasets and models carry it too."""
+        import tomllib
+
+        text = self.scenario_text or f"name = {json.dumps(Path(self.spec_file).stem)}\n"
+        data = tomllib.loads(text)
+        lines = text.splitlines()
+        key = f"time_limit = {float(seconds)!r}  # --time-limit"
+        if "solver" not in data:
+            lines += ["", "[solver]", key]
+        else:
+            start = next(i for i, line in enumerate(lines) if line.strip().startswith("[solver]"))
+            end = next((i for i in range(start + 1, len(lines)) if lines[i].strip().startswith("[")), len(lines))
+            body = [i for i in range(start + 1, end) if lines[i].split("=")[0].strip() == "time_limit"]
+            if body:
+                lines[body[0]] = key
+            else:
+                lines.insert(start + 1, key)
+        return dataclasses.replace(self, scenario_text="\n".join(lines) + "\n",
+                                   scenario_path=self.scenario_path or "<--time-limit>")
+
     def document(self) -> Document:
         return loads(self.spec_text, self.spec_file)
 
     def scenario(self) -> Scenario:
         """The scenario, set to this config's spec (an empty one when there is no scenario file)."""
         if self.scenario_text is not None:
-            base = loads_scenario(self.scenario_text, self.scenario_path or "<scenario>")
+            base = check_methods(loads_scenario(self.scenario_text, self.scenario_path or "<scenario>"))
         else:
             base = Scenario(path="<no scenario>", name=Path(self.spec_file).stem)
         return dataclasses.replace(base, spec=self.spec_name)

@@ -21,7 +21,8 @@ from ..parse.check import Spec
 from .dynamics import Dynamics
 from .guesses import TourSteering, goals_of, tours_of
 from .methods import Plan
-from .milp import bounds_array, check_milp, solve_linearised, solve_milp
+from ..compile import compile as compile_spec
+from .milp import bounds_array, check_milp, refine_margin, solve_linearised, solve_milp
 from .reference import DirectProblem, MpcProblem, PlanOptimizer, QuadraticCost, Solution, synth_error
 from .scenario import MilpSettings, Scenario
 
@@ -47,6 +48,13 @@ class GradientPlanner:
                                        time_limit=self.settings.time_limit)
         self.tours = tours_of(goals_of(spec, states=dynamics.state_names))
         self.steering = TourSteering(spec, dynamics, self.tours, problem.index)
+        #: the margin stage ([solver] refine): "lp" where it applies (method direct, affine predicates)
+        self.refine = _refine_mode(spec, dynamics, scenario) if isinstance(problem, DirectProblem) else None
+        self._standard = compile_spec(spec, "standard", check_finite=False) if self.refine else None
+        self._expected: torch.Tensor | None = None  # (E, n): where the last plans lead next, for on-plan steps
+        self._expected_k = -1
+        self.refined = 0  # plans the margin stage improved
+        self.refine_cut = 0  # margin stages the time limit stopped
 
     @property
     def milp_guess(self) -> bool:
@@ -143,7 +151,10 @@ class GradientPlanner:
         st = self.settings
         steps = self.problem.steps(k)
         first = k == 0 or warm is None
-        exact = self.exact_guess(history, k, steps, pc) if self.milp_guess and first else None
+        # the exact seed first only where the margin stage is off (as before it); with it, the
+        # cheap solve goes first and the MILP only where its rescue fails (the fast path)
+        exact = (self.exact_guess(history, k, steps, pc) if self.milp_guess and first and not self.refine
+                 else None)
         guesses = self.guesses(history, k, steps, warm, draws, st.starts, exact)
         iters = st.iterations_first if first else st.iterations
         sol = self.optimizer.maximize(self.problem.evaluator(history, k, guesses.shape[1], pc), guesses, iters)
@@ -161,7 +172,7 @@ class GradientPlanner:
             sub = history[rows]
             sub_pc = None if pc is None else pc[rows]
             again_exact = (exact[rows] if exact is not None else
-                           self.exact_guess(sub, k, steps, sub_pc) if self.milp_guess else None)
+                           self.exact_guess(sub, k, steps, sub_pc) if self.milp_guess and not self.refine else None)
             again = self.guesses(sub, k, steps, sol.controls[rows], sub_draws, st.rescue_starts, again_exact)
             extra = self.optimizer.maximize(self.problem.evaluator(sub, k, again.shape[1], sub_pc), again,
                                             st.rescue_iterations)
@@ -172,9 +183,65 @@ class GradientPlanner:
                 extra = self._better(extra, torch.arange(len(rows)), self._as_solution(sub, k, warm[rows], sub_pc))
             sol = self._better(sol, rows, extra)
             rescued[rows] = True
+            if self.milp_seed == "exact" and self.refine and first:  # the fast path's last resort
+                sol = self._exact_rescue(sol, history, k, steps, pc)
             if self.milp_seed == "linearised" and first:  # once an episode, as the exact seed
                 sol = self._linearised_rescue(sol, history, k, pc)
+        if self.refine:
+            sol = self._refine(sol, history, k, pc)
         return sol, rescued
+
+    def _exact_rescue(self, sol: Solution, history: torch.Tensor, k: int, steps: int,
+                      pc: torch.Tensor | None) -> Solution:
+        """For a linear model, episodes whose first solve the rescue left unsatisfied: the exact MILP
+        plan, as it is (it maximises the standard robustness: the margin stage has nothing to add
+        where it is optimal) and as the start of an ascent."""
+        bad = ~self.problem.satisfied(sol)
+        if not bool(bad.any()):
+            return sol
+        rows = bad.nonzero().squeeze(-1)
+        sub, sub_pc = history[rows], None if pc is None else pc[rows]
+        seed = self.exact_guess(sub, k, steps, sub_pc)
+        starts = torch.stack([seed, sol.controls[rows]], dim=1)
+        extra = self.optimizer.maximize(self.problem.evaluator(sub, k, 2, sub_pc), starts,
+                                        self.settings.rescue_iterations)
+        extra = self._better(extra, torch.arange(len(rows)), self._as_solution(sub, k, seed, sub_pc))
+        return self._better(sol, rows, extra)
+
+    def _refine(self, sol: Solution, history: torch.Tensor, k: int, pc: torch.Tensor | None,
+                rows: torch.Tensor | None = None) -> Solution:
+        """The margin stage: each satisfying plan (of ``rows``, default all) with its worst-case
+        margin raised by linear programs around it (``milp.refine_margin``); a refined plan replaces
+        the plan only where it still meets the problem (its constraints and ``[solver] margin``)."""
+        ok = self.problem.satisfied(sol)
+        if rows is not None:
+            mask = torch.zeros_like(ok)
+            mask[rows] = True
+            ok = ok & mask
+        if not bool(ok.any()):
+            return sol
+        hist = history.detach().cpu().numpy().astype(float)
+        plans = sol.controls.detach().cpu().numpy().astype(float)
+        past = None if pc is None else pc[:, :k].detach().cpu().numpy().astype(float)
+        limit = self.settings.time_limit if self.settings.time_limit > 0 else math.inf
+        refined = sol.controls.clone()
+        changed = torch.zeros_like(ok)
+        for e in ok.nonzero().squeeze(-1).tolist():
+            got = refine_margin(self.spec, self.dynamics, hist[e, : k + 1], plans[e], bounds=self.scenario.bounds,
+                                horizon_steps=self.K, history_controls=None if past is None else past[e],
+                                budget_seconds=limit, robustness=self._standard)
+            self.refine_cut += int(got.cut)
+            if got.improved:
+                refined[e] = torch.as_tensor(got.controls[k:], dtype=refined.dtype, device=refined.device)
+                changed[e] = True
+        if not bool(changed.any()):
+            return sol
+        new = self._as_solution(history, k, refined, pc)
+        take = changed & self.problem.satisfied(new)
+        self.refined += int(take.sum())
+        pick = lambda old, fresh: torch.where(take.reshape(-1, *([1] * (old.dim() - 1))), fresh, old)  # noqa: E731
+        return Solution(pick(sol.controls, new.controls), pick(sol.value, new.value), pick(sol.feasible, new.feasible),
+                        pick(sol.robustness, new.robustness))
 
     def _linearised_rescue(self, sol: Solution, history: torch.Tensor, k: int,
                            pc: torch.Tensor | None) -> Solution:
@@ -196,8 +263,38 @@ class GradientPlanner:
 
     def plan(self, history: torch.Tensor, k: int, warm: torch.Tensor | None, draws: list,
              past_controls: torch.Tensor | None = None) -> Plan:
-        sol, rescued = self.solve(history, k, warm, draws, past_controls)
+        on_plan = self._on_plan(history, k, warm)
+        if on_plan is None:
+            sol, rescued = self.solve(history, k, warm, draws, past_controls)
+        else:  # with the margin stage: an episode still on its satisfying plan keeps it (no solve)
+            sol = self._as_solution(history, k, warm, past_controls)
+            keep = on_plan & self.problem.satisfied(sol)
+            rescued = torch.zeros_like(keep)
+            if not bool(keep.all()):
+                rows = (~keep).nonzero().squeeze(-1)
+                sub_pc = None if past_controls is None else past_controls[rows]
+                fresh, fresh_rescued = self.solve(history[rows], k, warm[rows], [draws[i] for i in rows.tolist()],
+                                                  sub_pc)
+                sol = _replace_rows(sol, rows, fresh)
+                rescued[rows] = fresh_rescued
+        if self.refine:
+            self._remember(history, k, sol.controls)
         return Plan(sol.controls, sol.robustness, self.problem.satisfied(sol), rescued)
+
+    def _remember(self, history: torch.Tensor, k: int, controls: torch.Tensor) -> None:
+        """Where the plans made at step ``k`` lead at ``k + 1`` (the on-plan test of the next step)."""
+        with torch.no_grad():
+            self._expected = self.dynamics.step(history[:, k], controls[:, 0]).detach().clone()
+        self._expected_k = k + 1
+
+    def _on_plan(self, history: torch.Tensor, k: int, warm: torch.Tensor | None) -> torch.Tensor | None:
+        """``(E,)`` which episodes are where their last plans led (the margin stage keeps those
+        plans), or None where this step is not a continuation of the remembered plans."""
+        if (not self.refine or warm is None or k == 0 or self._expected is None or self._expected_k != k
+                or self._expected.shape != history[:, k].shape):
+            return None
+        now = history[:, k]
+        return torch.isclose(now, self._expected.to(now), rtol=1e-9, atol=1e-9).all(dim=-1)
 
     def shift(self, controls: torch.Tensor, k_next: int) -> torch.Tensor:
         """The previous plan moved one step on, fitted to the next problem's length."""
@@ -207,6 +304,39 @@ class GradientPlanner:
             return rest[:, :steps]
         pad = controls[:, -1:].expand(-1, steps - rest.shape[1], -1)
         return torch.cat([rest, pad], dim=1)
+
+
+def _replace_rows(sol: Solution, rows: torch.Tensor, new: Solution) -> Solution:
+    """``sol`` with its rows ``rows`` replaced by ``new``'s."""
+    def put(old: torch.Tensor, fresh: torch.Tensor) -> torch.Tensor:
+        out = old.clone()
+        out[rows] = fresh
+        return out
+
+    return Solution(put(sol.controls, new.controls), put(sol.value, new.value), put(sol.feasible, new.feasible),
+                    put(sol.robustness, new.robustness))
+
+
+def _refine_mode(spec: Spec, dynamics: Dynamics, scenario: Scenario) -> str | None:
+    """The margin stage of method direct ([solver] refine): "lp" where every predicate is affine
+    (linear programs around the plan, the model linearised where it is not linear), None where
+    it is "off" or the predicates are not affine ("on" makes that an error at the key). "auto"
+    leaves it out under a [disturbance]: there the AGM plans' depth and dwell did better than the
+    largest worst-case margin (case study 2 by direct: 100 % against 98.5 % of 200 episodes;
+    docs/synthesis.md)."""
+    choice = scenario.solver.refine
+    if choice == "off" or (choice == "auto" and scenario.disturbance):
+        return None
+    try:
+        check_milp(spec, dynamics, linear_model=False)
+    except StlSynthError as exc:
+        if choice == "on":
+            line, column = scenario.where("solver", "refine")
+            raise StlSynthError([dataclasses.replace(d, message=f"[solver] refine = \"on\": {d.message}",
+                                                     file=scenario.path, line=line, column=column)
+                                 for d in exc.diagnostics]) from None
+        return None
+    return "lp"
 
 
 def _milp_seed(spec: Spec, dynamics: Dynamics, scenario: Scenario) -> str | None:
@@ -254,7 +384,8 @@ def direct_planner(spec: Spec, dynamics: Dynamics, scenario: Scenario, *, dtype:
     """Pb. 2.A: the rest of the horizon, re-planned at every step."""
     problem = DirectProblem(spec, dynamics, semantics=scenario.semantics, lam=scenario.lam,
                             margin=scenario.solver.margin, quadratic=quadratic_cost(scenario, dynamics),
-                            state_bounds=bounds_array(dynamics.state_names, scenario.bounds))
+                            state_bounds=bounds_array(dynamics.state_names, scenario.bounds),
+                            normalize=scenario.normalize)
     return GradientPlanner(problem, spec, dynamics, scenario, dtype=dtype, device=device)
 
 
@@ -262,5 +393,6 @@ def mpc_planner(spec: Spec, dynamics: Dynamics, scenario: Scenario, *, dtype: to
                 device: torch.device) -> GradientPlanner:
     """Pb. 2.B: a window of ``h_p + horizon(psi)`` steps for ``always[0, k1] psi``."""
     problem = MpcProblem(spec, dynamics, semantics=scenario.semantics, lam=scenario.lam, h_p=scenario.h_p,
-                         margin=scenario.solver.margin, quadratic=quadratic_cost(scenario, dynamics))
+                         margin=scenario.solver.margin, quadratic=quadratic_cost(scenario, dynamics),
+                         normalize=scenario.normalize)
     return GradientPlanner(problem, spec, dynamics, scenario, dtype=dtype, device=device)

@@ -26,7 +26,7 @@ if TYPE_CHECKING:
     from .dynamics import Dynamics
     from .scenario import Scenario
 
-__all__ = ["Plan", "Planner", "Method", "METHODS", "register_method", "get_method", "method_names"]
+__all__ = ["Plan", "Planner", "Method", "METHODS", "register_method", "get_method", "method_names", "check_methods"]
 
 
 @dataclass(frozen=True)
@@ -101,6 +101,22 @@ def register_method(method: Method) -> None:
 
 def method_names() -> tuple[str, ...]:
     return tuple(METHODS)
+
+
+def check_methods(scenario: "Scenario") -> "Scenario":
+    """``scenario`` where its ``method`` (or ``"rnn"``) and ``reference`` are registered names; an
+    error at the key otherwise (what the scenario reader does for every other key: the names are
+    checked here because the registry can grow after the file is read)."""
+    from ..errors import Diagnostic, StlScenarioError
+
+    for key, value, allowed in (("method", scenario.method, ("rnn", *METHODS)),
+                                ("reference", scenario.reference, tuple(METHODS))):
+        if value is not None and value not in allowed:
+            line, column = scenario.where("", key)
+            expected = " or ".join(f"'{n}'" for n in allowed)
+            raise StlScenarioError(Diagnostic("scenario", f"'{key}': expected {expected}, got '{value}'",
+                                              scenario.path, line, column))
+    return scenario
 
 
 def get_method(name: str, source: str = "<scenario>", line: int = 1, column: int = 1) -> Method:

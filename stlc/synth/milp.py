@@ -56,7 +56,8 @@ from .reference import SignalMap, require_bounded, synth_error
 from .scenario import MilpSettings, Scenario
 
 __all__ = ["MilpResult", "MilpPlanner", "milp_planner", "solve_milp", "check_milp", "affine_form", "reachable_boxes",
-           "dynamics_rollout", "bounds_array", "linearisation", "solve_linearised", "ENCODINGS"]
+           "dynamics_rollout", "bounds_array", "linearisation", "solve_linearised", "refine_margin", "Refinement",
+           "ENCODINGS"]
 
 ENCODINGS = ("fewer", "bigm")
 #: How each solver takes a time limit (seconds) and a relative gap; others run without them.
@@ -135,6 +136,11 @@ class _Value:
     expr: float | _Affine
     lo: float
     hi: float
+    at: float = math.nan  #: its value at the plan being refined (``_Samples.plan_*``), nan without one
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.expr, _Affine):
+            self.at = float(self.expr)
 
     @property
     def constant(self) -> bool:
@@ -227,6 +233,26 @@ class MilpProgram:
         return problem, (None if w.value is None else np.asarray(w.value, dtype=float)), info
 
 
+def _solve_lp(program: "MilpProgram", objective: _Affine) -> np.ndarray | None:
+    """Maximise ``objective`` over a program without binaries (HiGHS through scipy: no modelling
+    layer to compile, milliseconds for a plan's program); the optimal ``w``, or None."""
+    from scipy.optimize import linprog
+
+    n_w = len(program.lower)
+    c = np.zeros(n_w)
+    for i, v in objective.coefs.items():
+        c[i] -= v
+    parts = {}
+    for name, rows in (("ub", program.rows), ("eq", program.equalities)):
+        if rows:
+            Gw, _, h = MilpProgram._matrices(rows, n_w, 0)
+            parts[f"A_{name}"], parts[f"b_{name}"] = Gw, h
+    bounds = np.column_stack([program.lower, program.upper])
+    bounds = [(None if not math.isfinite(lo) else lo, None if not math.isfinite(hi) else hi) for lo, hi in bounds]
+    result = linprog(c, bounds=bounds, method="highs", **parts)
+    return np.asarray(result.x, dtype=float) if result.status == 0 and result.x is not None else None
+
+
 @dataclass(frozen=True)
 class _Samples:
     """What a predicate reads at step ``t``: states that are numbers up to step ``k`` (the history)
@@ -241,6 +267,10 @@ class _Samples:
     u_low: np.ndarray  # (m,)
     u_high: np.ndarray
     K: int
+    #: a plan's trajectory ``(K + 1, n)`` and controls ``(K, m)``: every value then carries its value
+    #: there, and each disjunction is replaced by its operand that is largest there (``refine_margin``)
+    plan_states: np.ndarray | None = None
+    plan_controls: np.ndarray | None = None
 
 
 class _Encoder:
@@ -300,7 +330,10 @@ class _Encoder:
             coefs.update({S.control_var(tc, int(j)): float(b[j]) for j in np.flatnonzero(b)})
         if not coefs:
             return _Value(const, const, const)
-        return _Value(_Affine(coefs, const), lo, hi)
+        at = math.nan
+        if S.plan_states is not None:
+            at = float(c + a @ S.plan_states[t] + (b @ S.plan_controls[tc] if b.any() else 0.0))
+        return _Value(_Affine(coefs, const), lo, hi, at)
 
     # -- min and max
     def combine(self, kind: str, values: list[_Value]) -> _Value:
@@ -315,11 +348,19 @@ class _Encoder:
         if not keep:
             c = pick(finite) if finite else identity
             return _Value(c, c, c)
-        if finite:
+        refining = self.samples.plan_states is not None
+        if finite and not (refining and kind == "min"):
+            # (refining a plan, a conjunction's numbers, fixed by the history, are left out: they
+            # would cap the objective, and every plan reaching the cap would be an optimum, however
+            # thin its margin on what the plan decides)
             c = pick(finite)
             keep.append(_Value(c, c, c))
         if len(keep) == 1:
             return keep[0]
+        if kind == "max" and refining:
+            # refining a plan: the disjunction as its operand that is largest at the plan (its
+            # lower bound, exact there; the program is then a linear one)
+            return max(keep, key=lambda v: v.at)
         lo, hi = pick(v.lo for v in keep), pick(v.hi for v in keep)
         prog = self.program
         r = prog.continuous(1, lo, hi)
@@ -357,7 +398,7 @@ class _Encoder:
                 for v in keep:  # r >= v
                     coefs, const = parts(v, 1.0)
                     prog.leq(plus(coefs, r, -1.0), {}, -const)
-        return _Value(_Affine({r: 1.0}, 0.0), lo, hi)
+        return _Value(_Affine({r: 1.0}, 0.0), lo, hi, pick(v.at for v in keep))
 
     # -- formulas
     def value(self, node: ast.Node, t: int, neg: bool = False) -> _Value:
@@ -508,14 +549,28 @@ def solve_milp(spec: Spec, dynamics: Dynamics, history: np.ndarray, *, settings:
                   history_controls, lambda u: dynamics_rollout(A, B, history, u))
 
 
-@deep  # the encoding recurses over the formula: deep specs get a big stack (each try starts afresh)
-def _solve(spec: Spec, dynamics: Dynamics, robustness, history: np.ndarray, K: int, system, u_low: np.ndarray,
-           u_high: np.ndarray, bounds: dict[str, tuple[float, float]], settings: MilpSettings,
-           history_controls: np.ndarray | None, rollout) -> MilpResult:
-    """The MILP over the affine model ``system = (A, B, c)`` (each the same at every planned step
-    or given per step; ``c`` None for none) and the control box ``u_low, u_high`` (``(m,)`` or per
-    step). ``rollout(u)`` is the true trajectory that the plan's controls lead to: the result's
-    states and robustness are of that trajectory."""
+@dataclass(frozen=True)
+class _Built:
+    """A program and where its plan lies: states ``x0 ..`` and controls ``u0 ..`` (row-major)."""
+
+    program: "MilpProgram"
+    root: _Value
+    x0: int
+    u0: int
+    steps: int
+    lo_t: np.ndarray
+    hi_t: np.ndarray
+    signals: SignalMap
+    hist_u: np.ndarray
+
+
+def _build(spec: Spec, dynamics: Dynamics, robustness, history: np.ndarray, K: int, system, u_low: np.ndarray,
+           u_high: np.ndarray, bounds: dict[str, tuple[float, float]], encoding: str,
+           history_controls: np.ndarray | None, plan: tuple[np.ndarray, np.ndarray] | None = None) -> _Built:
+    """The program of the standard robustness over the affine model ``system = (A, B, c)`` (each the
+    same at every planned step or given per step; ``c`` None for none) and the control box
+    ``u_low, u_high`` (``(m,)`` or per step); with ``plan = (states (K + 1, n), controls (K, m))``
+    its linear program around that plan (each disjunction fixed to its operand largest there)."""
     A, B, c = system
     n, m = dynamics.n, dynamics.m
     k = history.shape[0] - 1
@@ -528,7 +583,6 @@ def _solve(spec: Spec, dynamics: Dynamics, robustness, history: np.ndarray, K: i
     signal_state = {s.name: i for s, i in zip(spec.signals, signals.state.tolist()) if i >= 0}
     signal_control = {s.name: i for s, i in zip(spec.signals, signals.control.tolist()) if i >= 0}
     hist_u = _history_controls(signals, k, m, history_controls)
-
     program = MilpProgram()
     x0 = program.continuous(steps * n)  # states k+1 .. K, row-major
     u0 = program.continuous(steps * m)  # controls k .. K-1
@@ -556,9 +610,23 @@ def _solve(spec: Spec, dynamics: Dynamics, robustness, history: np.ndarray, K: i
     boxes = reachable_boxes(A_t, B_t, history, K, lo_t, hi_t, state_bounds, c_t)
     u_box_lo, u_box_hi = lo_t.min(axis=0), hi_t.max(axis=0)  # what a control predicate can read, any step
     samples = _Samples(history, hist_u, lambda t, j: x0 + (t - k - 1) * n + j, lambda t, j: u0 + (t - k) * m + j,
-                       boxes, u_box_lo, u_box_hi, K)
-    encoder = _Encoder(spec, signal_state, signal_control, program, samples, settings.encoding)
+                       boxes, u_box_lo, u_box_hi, K, *(plan if plan is not None else (None, None)))
+    encoder = _Encoder(spec, signal_state, signal_control, program, samples, encoding)
     root = encoder.value(spec.formula, 0)
+    return _Built(program, root, x0, u0, steps, lo_t, hi_t, signals, hist_u)
+
+
+@deep  # the encoding recurses over the formula: deep specs get a big stack (each try starts afresh)
+def _solve(spec: Spec, dynamics: Dynamics, robustness, history: np.ndarray, K: int, system, u_low: np.ndarray,
+           u_high: np.ndarray, bounds: dict[str, tuple[float, float]], settings: MilpSettings,
+           history_controls: np.ndarray | None, rollout) -> MilpResult:
+    """The MILP over the affine model ``system`` and the control box (see ``_build``).
+    ``rollout(u)`` is the true trajectory that the plan's controls lead to: the result's
+    states and robustness are of that trajectory."""
+    built = _build(spec, dynamics, robustness, history, K, system, u_low, u_high, bounds, settings.encoding,
+                   history_controls)
+    program, root, u0, steps, m = built.program, built.root, built.u0, built.steps, dynamics.m
+    lo_t, hi_t, signals, hist_u = built.lo_t, built.hi_t, built.signals, built.hist_u
     t0 = time.perf_counter()
     problem, w, info = program.solve(None if root.constant else root.expr, settings)
     seconds = time.perf_counter() - t0
@@ -675,6 +743,109 @@ def solve_linearised(spec: Spec, dynamics: Dynamics, history: np.ndarray, nomina
         return MilpResult(traj, np.vstack([hist_u, plan]), best_rob, -math.inf, math.inf, math.inf, "error",
                           settings.solver, time.perf_counter() - start, 0, 0, 0, None)
     return dataclasses.replace(best, seconds=time.perf_counter() - start)
+
+
+@dataclass(frozen=True)
+class Refinement:
+    """A plan after ``refine_margin``: its controls ``(K, m)`` (the history's first), states
+    ``(K + 1, n)``, standard robustness before and after, whether it improved, the linear programs
+    solved, seconds, and whether the time budget stopped it."""
+
+    controls: np.ndarray
+    states: np.ndarray
+    before: float
+    robustness: float
+    improved: bool
+    rounds: int
+    seconds: float
+    cut: bool
+
+
+@deep  # the encoding recurses over the formula
+def refine_margin(spec: Spec, dynamics: Dynamics, history: np.ndarray, nominal: np.ndarray, *,
+                  bounds: dict[str, tuple[float, float]] | None = None, horizon_steps: int | None = None,
+                  history_controls: np.ndarray | None = None, rounds: int = 8, trust: float = 0.1,
+                  budget_seconds: float = math.inf, robustness=None) -> Refinement:
+    """The plan ``nominal (K - k, m)`` with a larger worst-case margin (standard robustness) on
+    what it decides, by linear programs around it (predicates affine).
+
+    Each round fixes every disjunction (an ``or``, an ``eventually``'s choice of time, a side of an
+    avoided box) to its operand that is largest along the current plan and maximises the standard
+    robustness of that fixed choice, leaving out of each conjunction the values the history fixes
+    (they would cap it: at step k of an episode, a past visit's margin bounds the whole formula's
+    robustness, and every plan up to that cap would be an optimum). That is a linear program: for a
+    linear model it is exact, its optimum at least the current plan's value; for a nonlinear model
+    the model is linearised along the plan (``linearisation``) and the controls kept within a
+    trust region (``trust`` of the control box, doubled where the true gain is at least half the
+    predicted one, halved where there is none). A round is kept where that objective, read again
+    at the new plan, grows and the true robustness does not fall. Stops after ``rounds`` rounds, a
+    gain below 1e-6, or ``budget_seconds``. Never worse than ``nominal`` in the true robustness."""
+    require_bounded(spec)
+    robustness = robustness if robustness is not None else compile_spec(spec, "standard", check_finite=False)
+    K, history = _horizon_and_history(robustness, dynamics, history, horizon_steps)
+    k = history.shape[0] - 1
+    bounds = dict(bounds or {})
+    u_low, u_high = _control_box(dynamics, bounds)
+    signals = SignalMap(spec, dynamics, robustness.used)
+    hist_u = _history_controls(signals, k, dynamics.m, history_controls)
+    plan = np.clip(np.asarray(nominal, dtype=float).reshape(K - k, dynamics.m), u_low, u_high)
+    linear = dynamics.matrices is not None
+    if linear:
+        A, B = (np.asarray(M, dtype=float) for M in dynamics.matrices)
+        rollout = lambda u: dynamics_rollout(A, B, history, u)  # noqa: E731
+    else:
+        def rollout(u: np.ndarray) -> np.ndarray:
+            with torch.no_grad():
+                tail = dynamics.rollout(torch.as_tensor(history[k], dtype=torch.float64)[None],
+                                        torch.as_tensor(u, dtype=torch.float64)[None])[0].numpy()
+            return np.vstack([history[:k], tail])
+
+    def program(u: np.ndarray, traj: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> _Built:
+        system = (A, B, None) if linear else linearisation(dynamics, history[k], u)[1:]
+        return _build(spec, dynamics, robustness, history, K, system, lo, hi, bounds, "fewer", hist_u,
+                      plan=(traj, np.vstack([hist_u, u])))
+
+    start = time.perf_counter()
+    traj = rollout(plan)
+    before = best = _standard(robustness, signals, traj, np.vstack([hist_u, plan]))
+    radius = (u_high - u_low) * (1.0 if linear else trust)
+    built = program(plan, traj, u_low, u_high)
+    score = built.root.at
+    done, cut, improved = 0, False, False
+    for _ in range(rounds):
+        if built.root.constant or not math.isfinite(score):
+            break  # nothing the plan decides (or an unbounded value): nothing to refine
+        if time.perf_counter() - start > budget_seconds:
+            cut = True
+            break
+        lo, hi = np.maximum(plan - radius, u_low), np.minimum(plan + radius, u_high)
+        if not linear:
+            built = program(plan, traj, lo, hi)
+        w = _solve_lp(built.program, built.root.expr)
+        done += 1
+        if w is None:
+            break
+        predicted = float(built.root.expr.const + sum(c * w[i] for i, c in built.root.expr.coefs.items())) - score
+        new_u = np.clip(w[built.u0: built.u0 + built.steps * dynamics.m].reshape(built.steps, dynamics.m),
+                        u_low, u_high)
+        new_traj = rollout(new_u)
+        got = _standard(robustness, signals, new_traj, np.vstack([hist_u, new_u]))
+        new_built = program(new_u, new_traj, u_low, u_high)
+        gain = new_built.root.at - score
+        if gain > 1e-9 and got >= best - 1e-12:
+            plan, traj, best, built, score, improved = new_u, new_traj, got, new_built, new_built.root.at, True
+        else:
+            gain = 0.0
+        if linear:
+            if gain < 1e-6:
+                break
+        elif gain > 0 and gain >= 0.5 * predicted:
+            radius = np.minimum(2 * radius, 0.5 * (u_high - u_low))
+        elif gain <= 0:
+            radius = radius / 2
+            if float(np.max(radius / (u_high - u_low))) < 1e-4:
+                break
+    return Refinement(np.vstack([hist_u, plan]), traj, before, best, improved, done, time.perf_counter() - start, cut)
 
 
 @contextlib.contextmanager

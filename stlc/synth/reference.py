@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import math
 import time
+import warnings
 from collections.abc import Callable
 from dataclasses import dataclass, replace
 
@@ -28,7 +29,7 @@ from ..compile.semantics import make_semantics
 from ..parse import ast
 from ..parse.analysis import horizon, unbounded_nodes
 from ..parse.check import Spec
-from ..errors import Diagnostic, StlSynthError
+from ..errors import Diagnostic, StlSynthError, StlWarning
 from .dynamics import Dynamics
 from .fastplan import DirectObjective, MpcObjective, maximize_numpy
 
@@ -225,8 +226,8 @@ class TightenedRobustness(Robustness):
     from ``future_from`` on are tightened: the history is what it is.
     """
 
-    def __init__(self, spec: Spec, semantics: str, margin: float):
-        super().__init__(spec, make_semantics(semantics), check_finite=False)
+    def __init__(self, spec: Spec, semantics: str, margin: float, normalize: bool = False):
+        super().__init__(spec, make_semantics(semantics), check_finite=False, normalize=normalize)
         self.margin = float(margin)
         self.future_from = 0
         self._polarity = _polarities(spec.formula)
@@ -316,11 +317,11 @@ def require_bounded(spec: Spec) -> None:
                           "always[0, 20]", spec.filename, *(span.line, span.column) if span is not None else (1, 1))
 
 
-def _robustness(spec: Spec, semantics: str, margin: float) -> Robustness:
+def _robustness(spec: Spec, semantics: str, margin: float, normalize: bool = False) -> Robustness:
     require_bounded(spec)
     if margin:
-        return TightenedRobustness(spec, semantics, margin)
-    return compile_spec(spec, semantics, check_finite=False)
+        return TightenedRobustness(spec, semantics, margin, normalize)
+    return compile_spec(spec, semantics, check_finite=False, normalize=normalize)
 
 
 def _cost(u: torch.Tensor) -> torch.Tensor:
@@ -354,10 +355,10 @@ class DirectProblem:
 
     def __init__(self, spec: Spec, dynamics: Dynamics, *, semantics: str = "agm", lam: float = 0.0,
                  horizon_steps: int | None = None, margin: float = 0.0, quadratic: "QuadraticCost | None" = None,
-                 state_bounds: "np.ndarray | None" = None, penalty: float = 10.0):
+                 state_bounds: "np.ndarray | None" = None, penalty: float = 10.0, normalize: bool = False):
         self.spec = spec
         self.dynamics = dynamics
-        self.robustness = _robustness(spec, semantics, margin)
+        self.robustness = _robustness(spec, semantics, margin, normalize)
         self.K = horizon_steps if horizon_steps is not None else self.robustness.horizon
         if self.K < self.robustness.horizon or self.K < 1:
             raise synth_error(f"the planning horizon K = {self.K} must be at least the spec's horizon "
@@ -420,6 +421,41 @@ class DirectProblem:
         return solution.feasible & (solution.robustness > 0)
 
 
+def narrowest_read(psi: ast.Node) -> float:
+    """The fewest consecutive samples of a window of ``psi`` that some predicate of it is read at,
+    less one: 0 for ``not Obs`` (its first sample only), 3 for ``eventually[0, 3] A``; ``inf``
+    without predicates. Windows starting at ``k .. k + h_p`` read that predicate at ``h_p`` more
+    samples: the default ``h_p`` closes the gap to the window's ``h_psi``."""
+    def step(node: ast.Node, values: list[float]) -> float:
+        if isinstance(node, ast.Predicate):
+            return 0.0
+        if isinstance(node, (ast.Always, ast.Eventually, ast.Historically, ast.Once)):
+            iv = node.interval
+            width = math.inf if iv is None or iv.hi is None else iv.hi - iv.lo
+            return min(values[1:], default=math.inf) + width
+        if isinstance(node, (ast.Until, ast.Since)):
+            iv = node.interval
+            hi = math.inf if iv is None or iv.hi is None else iv.hi
+            lo = 0 if iv is None else iv.lo
+            return min(values[1] + hi, values[2] + (hi - lo))
+        if isinstance(node, (ast.Ref, ast.Not, ast.And, ast.Or, ast.Implies, ast.Iff, ast.Next, ast.Prev)):
+            return min(values, default=math.inf)
+        return math.inf  # expressions, intervals, constants: no predicate of their own
+
+    return ast.fold(psi, step)
+
+
+def auto_h_p(psi: ast.Node, k1: int, h_psi: int) -> int:
+    """The default MPC prediction horizon for ``always[0, k1] psi``: enough windows that every
+    predicate of psi is read at each of the plan's first ``h_psi + 1`` samples (``h_psi`` less the
+    narrowest read span, at most ``k1``): 0 for case study 2's ``F[0,3] A and F[0,3] B``, ``h_psi``
+    where psi asks something of its first sample only (an avoided region); at least 1 where psi
+    looks no step ahead and ``k1 > 0``, so that the plan has a step."""
+    gap = h_psi - narrowest_read(psi)
+    need = int(max(gap, 0)) if math.isfinite(gap) else 0
+    return min(max(need, 1 if h_psi == 0 else 0), k1)
+
+
 class MpcProblem:
     """Pb. 2.B for ``phi = always[0, k1] psi``: plan ``H = h_p + h_psi`` steps at a time.
 
@@ -434,27 +470,33 @@ class MpcProblem:
     """
 
     def __init__(self, spec: Spec, dynamics: Dynamics, *, semantics: str = "agm", lam: float = 0.0,
-                 h_p: int = 0, penalty: float = 10.0, margin: float = 0.0, constraint_margin: float = 1e-3,
-                 quadratic: "QuadraticCost | None" = None):
+                 h_p: int | None = 0, penalty: float = 10.0, margin: float = 0.0, constraint_margin: float = 1e-3,
+                 quadratic: "QuadraticCost | None" = None, normalize: bool = False):
         node = spec.formula
         while isinstance(node, ast.Ref):
             node = node.body
-        if not isinstance(node, ast.Always) or node.interval.lo != 0:
+        if isinstance(node, ast.Always) and node.interval.lo == 0 and node.interval.hi is not None:
+            self.k1, psi = node.interval.hi, node.operand
+        else:  # one window: the whole spec, planned over its horizon and re-planned at every step
+            self.k1, psi = 0, spec.formula
             where = spec.span
-            raise StlSynthError(Diagnostic(
-                "synth", f"MPC needs a spec of the form 'always[0, k1] psi'; '{spec.name}' is not (use --method direct)",
-                where.file if where else spec.filename, where.line if where else 1, where.column if where else 1))
-        if h_p < 0:
+            place = f"{where.file or spec.filename}:{where.line}:{where.column}" if where else spec.filename
+            warnings.warn(f"{place}: spec '{spec.name}' is not of the form 'always[0, k1] psi': MPC plans it as "
+                          "'always[0, 0] phi', one window over its whole horizon (as method direct does)",
+                          StlWarning, stacklevel=2)
+        if h_p is not None and h_p < 0:
             raise synth_error(f"the MPC prediction horizon h_p must be >= 0, got {h_p}")
         self.spec = spec
         self.dynamics = dynamics
-        self.k1 = node.interval.hi
-        self.psi_spec = replace(spec, name=f"{spec.name}.psi", formula=node.operand)
-        self.psi = _robustness(self.psi_spec, semantics, margin)
+        self.psi_spec = replace(spec, name=f"{spec.name}.psi", formula=psi)
+        self.psi = _robustness(self.psi_spec, semantics, margin, normalize)
         self.semantics = make_semantics(semantics)
-        self.h = horizon(node.operand)
-        self.h_p = h_p
-        self.H = h_p + self.h
+        self.h = horizon(psi)
+        #: h_p None: the windows of the next h_psi steps (at most k1) are planned too, so that
+        #: whatever psi asks of its first sample (an avoided region, a bound) is seen along the whole
+        #: planned path, not only at the current step (docs/synthesis.md)
+        self.h_p = h_p if h_p is not None else auto_h_p(psi, self.k1, self.h)
+        self.H = self.h_p + self.h
         if self.H == 0:  # the objective would read only the current state, which no control changes
             raise synth_error(f"MPC plans h_p + h_psi steps at a time, and both are 0 here (psi of '{spec.name}' "
                               "looks no step ahead): no plan could change its objective; set [mpc] h_p >= 1")

@@ -32,7 +32,7 @@ from ..parse.document import Document
 from ..parse.timing import resolve_durations
 from .cbf import BarrierSet, CbfFilter
 from .dynamics import Dynamics, make_dynamics
-from .methods import Plan, get_method
+from .methods import Plan, check_methods, get_method
 from .reference import require_bounded, synth_error
 from .scenario import Scenario
 
@@ -102,7 +102,7 @@ class RunSummary:
     total_seconds: float
     rescues: int
     batch: int
-    time_limited_solves: int = 0  # gradient ascents that [solver] time_limit stopped early
+    time_limited_solves: int = 0  # gradient ascents and margin stages that [solver] time_limit stopped early
 
     def as_dict(self) -> dict[str, Any]:
         out = dict(self.__dict__)
@@ -300,16 +300,18 @@ class Synthesizer:
                  method: str | None = None, device: torch.device | str | None = None,
                  dtype: torch.dtype = torch.float64):
         self.document = document
-        self.scenario = scenario
+        self.scenario = scenario = check_methods(scenario)
         self.spec = document.spec(scenario.spec)
         require_bounded(self.spec)
         self.device = torch.device(device) if device is not None else torch.device("cpu")
         self.dtype = dtype
-        self.method = method or scenario.method
+        self.method = method or scenario.planner_method
         self.dynamics = dynamics if isinstance(dynamics, Dynamics) else self._make_dynamics(dynamics)
+        self.scenario = scenario = self._with_declared_ranges(scenario, self.dynamics)
         self.dynamics = self._bounded_controls(self.dynamics)
         self.spec = resolve_durations(self.spec, self.dynamics.dt)  # intervals in seconds: steps of dt
-        line, column = scenario.where("", "method") if method is None else (0, 0)
+        line, column = ((scenario.where("", "reference") if scenario.planner_method != scenario.method
+                         else scenario.where("", "method")) if method is None else (0, 0))
         with _at_scenario(scenario):
             self.planner = get_method(self.method, scenario.path if method is None else "--method", line,
                                       column).planner(self.spec, self.dynamics, scenario, dtype=dtype, device=self.device)
@@ -328,11 +330,12 @@ class Synthesizer:
     def _reported(self, semantics: str):
         """A semantics the episodes are scored in; its warnings (AGM's predicate ranges) only when it
         is the scenario's own: the others are reported for comparison, not asked for."""
+        normalize = self.scenario.normalize and semantics != "standard"  # the margin stays in the spec's units
         if semantics == self.scenario.semantics:
-            return compile_spec(self.spec, semantics, check_finite=False)
+            return compile_spec(self.spec, semantics, check_finite=False, normalize=normalize)
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", StlWarning)
-            return compile_spec(self.spec, semantics, check_finite=False)
+            return compile_spec(self.spec, semantics, check_finite=False, normalize=normalize)
 
     def _make_dynamics(self, name: str | None) -> Dynamics:
         """The named model with the scenario's options; errors point at the scenario's [dynamics]."""
@@ -347,6 +350,31 @@ class Synthesizer:
             line, column = sc.where("dynamics", "name") if sc.dynamics is not None else (0, 0)
             raise StlDynamicsError([dataclasses.replace(d, file=sc.path, line=line, column=column)
                                     for d in exc.diagnostics]) from None
+
+    def _with_declared_ranges(self, sc: Scenario, dyn: Dynamics) -> Scenario:
+        """The scenario with the spec's declared signal ranges (``signal x in [0, 10]``) as bounds
+        while planning, where ``[bounds]`` does not set them: a control's narrows the control box
+        (every method), a state's bounds the planned states (methods milp and direct, which take
+        state bounds; MPC and the others leave it to the spec)."""
+        declared = {}
+        for info in self.spec.signals:
+            if not info.bounded or info.name in sc.bounds:
+                continue
+            lo, hi = float(info.lower), float(info.upper)
+            if info.name in dyn.control_names:
+                i = dyn.control_names.index(info.name)
+                if not max(lo, dyn.u_low[i]) < min(hi, dyn.u_high[i]):
+                    span = info.span
+                    raise synth_error(f"signal '{info.name}' is declared in [{lo:g}, {hi:g}], which leaves no control "
+                                      f"in the {dyn.name} model's box [{dyn.u_low[i]:g}, {dyn.u_high[i]:g}]",
+                                      span.file if span else self.spec.filename, span.line if span else 1,
+                                      span.column if span else 1)
+                declared[info.name] = (lo, hi)
+            elif info.name in dyn.state_names and self.method in ("milp", "direct") and lo < hi:
+                declared[info.name] = (lo, hi)
+        if not declared:
+            return sc
+        return dataclasses.replace(sc, bounds={**declared, **sc.bounds})
 
     def _bounded_controls(self, dyn: Dynamics) -> Dynamics:
         """The model with the scenario's ``[bounds]`` on controls narrowing its control box; state
@@ -570,8 +598,10 @@ class Synthesizer:
         return results, summarize(results, time.perf_counter() - t0, batch, self._ascents_cut() - cut_before)
 
     def _ascents_cut(self) -> int:
-        """The gradient ascents ``[solver] time_limit`` has stopped so far (a planner without any: 0)."""
-        return int(getattr(getattr(self.planner, "optimizer", None), "cut", 0))
+        """The gradient ascents and margin stages ``[solver] time_limit`` has stopped so far (a planner
+        without any: 0)."""
+        return (int(getattr(getattr(self.planner, "optimizer", None), "cut", 0))
+                + int(getattr(self.planner, "refine_cut", 0)))
 
     def record(self, recorder, r: EpisodeResult) -> None:
         """Write one episode to an open ``stlc.record.Recorder``."""

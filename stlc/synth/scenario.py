@@ -52,6 +52,11 @@ class SolverSettings:
     #: seconds each gradient ascent (a first solve, a rescue) may run before it stops with its best
     #: plan so far (0: no limit); the summary counts the ascents it cut
     time_limit: float = 0.0
+    #: the margin stage of method direct: raise each satisfying plan's worst-case margin (standard
+    #: robustness) by linear programs around it, keep a plan while the episode follows it, and
+    #: run the MILP seed only where the cheap solve fails: "auto" where the predicates are affine,
+    #: "on" (an error where they are not), "off" (every step re-planned, the seed first: the paper's)
+    refine: str = "auto"
 
 
 @dataclass(frozen=True)
@@ -70,8 +75,14 @@ class Scenario:
     path: str
     name: str
     spec: str | None = None
-    method: str = "direct"
+    #: what ``stlc synth`` runs without --method: "rnn" (the pipeline, its dataset made by
+    #: ``reference``) or a method's episodes; None (the key not given) is the pipeline
+    method: str | None = None
+    reference: str | None = None  #: the method that makes plans where ``method`` is "rnn" or not given
     semantics: str = "agm"
+    #: the planning objective's predicates divided by their largest magnitude over the declared
+    #: signal ranges (AGM expects predicates in [-1, 1]); the standard robustness stays in the spec's units
+    normalize: bool = False
     dynamics: str | None = None
     dynamics_options: dict[str, Any] = field(default_factory=dict)
     lam: float = 0.0
@@ -82,7 +93,7 @@ class Scenario:
     weights: tuple[float, ...] | None = None
     cbf_margin: float = 0.0
     disturbance: dict[str, tuple[float, float]] = field(default_factory=dict)
-    h_p: int = 0
+    h_p: int | None = None  #: [mpc] h_p; None: from the spec (``reference.auto_h_p``)
     solver: SolverSettings = SolverSettings()
     milp: MilpSettings = MilpSettings()
     #: state or control name -> (low, high): hard bounds while planning (method milp) and on the control box
@@ -93,6 +104,14 @@ class Scenario:
     scene: dict[str, Any] = field(default_factory=dict)
     text: str = ""
 
+    @property
+    def planner_method(self) -> str:
+        """The method that plans episodes and datasets: ``method``, or ``reference`` (default
+        direct) where ``method`` is the pipeline or not given."""
+        if self.method is None or self.method == "rnn":
+            return self.reference or "direct"
+        return self.method
+
     def where(self, table: str, key: str) -> tuple[int, int]:
         """The line and column where ``key`` is set in ``[table]`` (1, 1 when unknown)."""
         return _line_of(self.text, table, key) if self.text else (1, 1)
@@ -100,9 +119,9 @@ class Scenario:
     def as_json(self) -> dict[str, Any]:
         """The scene and settings as the JSON the recorder attaches (docs/mcap.md)."""
         out = {"name": self.name, **self.scene}
-        out["settings"] = {"method": self.method, "semantics": self.semantics, "dynamics": self.dynamics,
+        out["settings"] = {"method": self.planner_method, "semantics": self.semantics, "dynamics": self.dynamics,
                            "lambda": self.lam, "alpha": self.alpha, "barriers": list(self.barriers),
-                           "h_p": self.h_p, "cbf_margin": self.cbf_margin}
+                           "h_p": "auto" if self.h_p is None else self.h_p, "cbf_margin": self.cbf_margin}
         return out
 
 
@@ -346,12 +365,6 @@ def _cost_matrix(r: _Reader, table: str, key: str, v: Any) -> tuple:
     raise r.fail(table, key, f"expected n numbers >= 0 (a diagonal) or an n x n matrix, got {v!r}")
 
 
-def _method_names() -> tuple[str, ...]:
-    from .methods import method_names
-
-    return method_names()
-
-
 def _semantics_names() -> tuple[str, ...]:
     from ..compile.semantics import SEMANTICS_NAMES
 
@@ -362,8 +375,12 @@ def _semantics_names() -> tuple[str, ...]:
 #: from ``SolverSettings``' fields; ``initial``, ``disturbance``, ``obstacles`` and the options of
 #: ``dynamics`` have keys of the user's choosing and are read below.
 _FIELDS: dict[str, dict[str, tuple[str, FieldRead]]] = {
-    "": {"name": ("name", _text), "spec": ("spec", _text), "method": ("method", _choice(_method_names, True)),
-         "semantics": ("semantics", _choice(_semantics_names)), "lambda": ("lam", _number(0))},
+    # method names are checked against the registry where one is made (``methods.check_methods``):
+    # the scenario does not import the methods, which import it
+    "": {"name": ("name", _text), "spec": ("spec", _text), "method": ("method", _text),
+         "reference": ("reference", _text),
+         "semantics": ("semantics", _choice(_semantics_names)), "lambda": ("lam", _number(0)),
+         "normalize": ("normalize", _any(bool))},
     "cbf": {"alpha": ("alpha", _number(0, 1)), "weights": ("weights", _weights),
             "barriers": ("barriers", _barrier_names), "margin": ("cbf_margin", _number(0))},
     "mpc": {"h_p": ("h_p", _integer(0, INTEGER_LIMITS["h_p"]))},

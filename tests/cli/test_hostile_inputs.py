@@ -246,9 +246,15 @@ def test_states_that_leave_the_floats_name_the_scenario_and_mpc_without_a_step_i
     r = run("synth", str(spec), "--method", "direct", "--episodes", "1", "--scenario", str(scenario),
             "--out", str(tmp_path / "o"))
     assert r.exit_code == EXIT_INPUT and f"{scenario}: error: episode 0: state 'x' is inf at step 35" in r.output, r.output
+    # MPC at its default h_p plans one step ahead here (psi looks no step ahead) and meets the same states
     r = run("synth", str(spec), "--method", "mpc", "--episodes", "1", "--scenario", str(scenario),
-            "--out", str(tmp_path / "o"))
-    assert r.exit_code == EXIT_INPUT and f"{scenario}: error: MPC plans h_p + h_psi steps" in r.output, r.output
+            "--out", str(tmp_path / "o2"))
+    assert r.exit_code == EXIT_INPUT and f"{scenario}: error: episode 0: state 'x' is inf" in r.output, r.output
+    zero = tmp_path / "zero.toml"
+    zero.write_text(scenario.read_text() + "[mpc]\nh_p = 0\n")
+    r = run("synth", str(spec), "--method", "mpc", "--episodes", "1", "--scenario", str(zero),
+            "--out", str(tmp_path / "o3"))
+    assert r.exit_code == EXIT_INPUT and f"{zero}: error: MPC plans h_p + h_psi steps" in r.output, r.output
 
 
 def test_an_mpc_of_psi_without_temporal_operators_plans_on_the_numpy_loop_as_on_torchs(tmp_path) -> None:

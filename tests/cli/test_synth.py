@@ -3,11 +3,13 @@
 from __future__ import annotations
 
 import json
+import warnings
 from pathlib import Path
 
 import pytest
 
 from stlc.cli import EXIT_INPUT, EXIT_OK, EXIT_VIOLATED
+from stlc.errors import StlWarning
 from stlc.record import read_recording
 from tests.support import ROOT, run
 
@@ -46,8 +48,12 @@ def test_synth_input_errors_exit_2(tmp_path: Path) -> None:
     assert not (tmp_path / "a").exists()  # nothing is written for a bad input
     r = run("synth", CS1, "--method", "direct", "--dynamics", "bicycle", "--out", str(tmp_path / "a2"))
     assert r.exit_code == EXIT_INPUT and "unknown dynamics 'bicycle'" in r.output
-    r = run("synth", CS1, "--method", "mpc", "--out", str(tmp_path / "b"))
-    assert r.exit_code == EXIT_INPUT and "MPC needs a spec of the form" in r.output
+    # a spec that is not 'always[0, k1] psi' is planned as one window, with a warning line (not refused)
+    with warnings.catch_warnings():  # the suite ignores StlWarning; the command shows it
+        warnings.simplefilter("default", StlWarning)
+        r = run("synth", CS1, "--method", "mpc", "--episodes", "1", "--out", str(tmp_path / "b"))
+    assert r.exit_code in (EXIT_OK, 1) and "warning: " in r.output and "'always[0, 0] phi'" in r.output, r.output
+    assert r.output.count("is not of the form") == 1
     bad = tmp_path / "bad.toml"
     bad.write_text("[cbf]\nbarriers = ['nope']\n")
     r = run("synth", CS2, "--method", "mpc", "--scenario", str(bad), "--dynamics", "single-integrator",
@@ -128,3 +134,29 @@ def test_synth_milp_reports_certificates_and_refuses_a_nonlinear_model(tmp_path:
     refused = run("synth", CS1, "--method", "milp", "--out", str(tmp_path / "u"))
     assert refused.exit_code == EXIT_INPUT and "needs linear dynamics" in refused.output
     assert "cs1.toml" in refused.output and "Traceback" not in refused.output
+
+
+def test_synth_runs_the_scenarios_method_and_shows_each_warning_once(tmp_path: Path) -> None:
+    """Issue 37: without --method the scenario's method runs (the pipeline only where it says "rnn"
+    or nothing); warnings are one 'warning:' line each, with advice a scenario can follow; the
+    summary is written with the recording's mode."""
+    import os
+    import subprocess
+    import sys
+
+    spec = ROOT / "specs" / "problems" / "di_reach.stl"
+    scenario = tmp_path / "milp.toml"
+    scenario.write_text('method = "milp"\n' + spec.with_suffix(".toml").read_text())
+    out = tmp_path / "o"
+    r = subprocess.run([sys.executable, "-m", "stlc", "synth", str(spec), "--scenario", str(scenario), "--episodes",
+                        "1", "--out", str(out), "--json"], capture_output=True, text=True,
+                       env={**os.environ, "STLC_CACHE": "0"})
+    assert r.returncode == EXIT_OK, r.stderr[-800:]
+    assert json.loads(r.stdout)["method"] == "milp"
+    lines = r.stderr.splitlines()
+    warned = [line for line in lines if line.startswith("warning: ")]
+    assert warned and len(warned) == len(set(warned)) and "StlWarning" not in r.stderr
+    assert all(line.startswith("warning: ") for line in lines if "ranges over" in line)
+    assert any("normalize = true in a synthesis scenario" in line for line in warned)
+    mode = lambda p: p.stat().st_mode & 0o777  # noqa: E731
+    assert mode(out / "summary.json") == mode(out / "episodes.mcap")

@@ -455,3 +455,74 @@ def test_mpc_keeps_a_predicate_on_inputs_inside_its_window(tmp_path: Path) -> No
         assert np.abs(r.applied[:6, 0]).max() <= 0.15 + 1e-9  # u_0 .. u_5: the windows' inputs (u_6 is read by none)
         want = rho(synth.spec.formula, _zoh_trace(r.states, r.applied), 0, STANDARD)
         assert r.robustness["standard"] == pytest.approx(want, abs=1e-9)
+
+
+# ----------------------------------------------------------------------------- the margin stage
+
+
+def _brute_force(spec, states: np.ndarray) -> float:
+    """The standard robustness of ``states (T, n)`` from the definitions (the spec's signals first)."""
+    names = [s.name for s in spec.signals]
+    return rho(spec.formula, {n: states[:, i].tolist() for i, n in enumerate(names)}, 0, STANDARD)
+
+
+@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(st.sampled_from([
+    "eventually[0, 3] (x >= 0.8 and y <= -0.2) and always[0, 3] (x <= 1 or y >= 0.4)",
+    "(x <= 0.3) until[1, 3] (y >= 0.5) or always[1, 2] (x + y >= 0.6)",
+    "always[0, 3] (x >= -0.5) and eventually[1, 3] historically[0, 1] (y - x >= 0.1)",
+    "eventually[0, 4] (x >= 0.6 and x <= 0.9 and y >= 0.5) and always[0, 4] (x <= 0.2 or x >= 0.5 or y <= -0.1 "
+    "or y >= 0.3)",
+]), st.integers(0, 2**32 - 1))
+def test_refinement_never_loses_margin_and_stays_below_the_optimum(formula: str, seed: int) -> None:
+    """From any plan: the refined plan's robustness (recomputed by the definitions) is at least
+    the plan's, at most the MILP's certified optimum, and its controls are in the box."""
+    from stlc.synth.milp import refine_margin
+
+    spec = stlc.loads(f"signal x, y\nspec s = {formula}\n").spec("s")
+    dyn = single_integrator(bound=0.5)
+    x0 = np.array([0.1, -0.1])
+    K = horizon(spec.formula)
+    plan = np.random.default_rng(seed).uniform(-0.5, 0.5, size=(K, 2))
+    got = refine_margin(spec, dyn, x0[None], plan)
+    states = dynamics_of(dyn, x0, got.controls)
+    assert np.allclose(states, got.states, atol=1e-12)
+    assert got.robustness == pytest.approx(_brute_force(spec, states), abs=1e-9)
+    assert got.before == pytest.approx(_brute_force(spec, dynamics_of(dyn, x0, plan)), abs=1e-9)
+    assert got.robustness >= got.before - 1e-12
+    assert (np.abs(got.controls) <= 0.5 + 1e-9).all()
+    optimum = solve_milp(spec, dyn, x0[None], settings=MilpSettings(gap=0.0))
+    assert got.robustness <= optimum.bound + 1e-7
+
+
+def dynamics_of(dyn, x0: np.ndarray, controls: np.ndarray) -> np.ndarray:
+    with torch.no_grad():
+        return dyn.rollout(torch.as_tensor(x0)[None], torch.as_tensor(controls)[None])[0].numpy()
+
+
+def test_refinement_raises_a_thin_margin_of_a_linear_and_of_a_nonlinear_model() -> None:
+    """A plan that passes a hair from an obstacle gets the margin the fixed choices allow: for the
+    double integrator the linear programs are exact; for the unicycle its linearisations, in a
+    trust region, are checked on the true model."""
+    from stlc.synth.milp import refine_margin
+
+    spec = stlc.loads("signal x, y, vx, vy\nspec s = eventually[0, 10] (x >= 4 and x <= 5 and y >= 4 and "
+                      "y <= 5) and always[0, 10] (x <= 1.5 or x >= 3 or y <= 1.5 or y >= 3)\n").spec("s")
+    dyn = double_integrator_euler(bound=0.5)
+    bounds = {"vx": (-1, 1), "vy": (-1, 1)}
+    K = horizon(spec.formula)
+    thin = solve_milp(spec, dyn, np.zeros((1, 4)), bounds=bounds)  # the optimum, then spoilt towards a corner
+    assert thin.robustness > 0.1
+    got = refine_margin(spec, dyn, np.zeros((1, 4)), thin.controls * 0.93, bounds=bounds)
+    assert got.before < thin.robustness and got.robustness >= got.before
+    assert got.robustness == pytest.approx(thin.robustness, abs=1e-6)  # the optimum's choices: found again
+    assert np.abs(got.states[:, 2:]).max() <= 1 + 1e-9  # the state bounds hold
+    uni = stlc.loads("signal x, y, theta\nspec s = eventually[0, 8] (x >= 2 and x <= 3 and y >= 1 and y <= 2) "
+                     "and always[0, 8] (y <= 0.8 or x >= 1.2)\n").spec("s")
+    seed = solve_linearised(uni, unicycle(), np.zeros((1, 3)), np.tile([1.0, 0.2], (8, 1)))
+    assert seed.robustness > 0
+    better = refine_margin(uni, unicycle(), np.zeros((1, 3)), seed.controls)
+    assert better.robustness > seed.robustness + 0.05 and better.rounds >= 2
+    assert np.allclose(dynamics_of(unicycle(), np.zeros(3), better.controls), better.states, atol=1e-12)
+    assert better.robustness == pytest.approx(_brute_force(uni, better.states), abs=1e-9)
+    assert K == 10

@@ -10,6 +10,7 @@ import pytest
 import torch
 
 import stlc
+from stlc.errors import StlWarning
 from stlc.synth.dynamics import single_integrator, unicycle
 from stlc.synth.reference import (
     DirectProblem,
@@ -58,8 +59,31 @@ def test_mpc_windows_follow_the_footnote() -> None:
     assert mpc.windows(5) == (3, [5], [3, 4])  # the previous h_psi - 1 windows
     assert mpc.windows(8) == (6, [], [6, 7])  # no new window after k1: only the constraints
     assert [mpc.steps(k) for k in (0, 7, 8, 9)] == [3, 3, 2, 1]  # shortened at the end
-    with pytest.raises(StlSynthError, match="always\\[0, k1\\] psi"):
-        MpcProblem(CS1.spec("phi1"), unicycle())
+    # the default h_p: psi = F[0,3] A and F[0,3] B reads both goals at every sample of its window
+    assert MpcProblem(CS2.spec("phi2"), single_integrator(), h_p=None).h_p == 0
+
+
+@pytest.mark.parametrize("psi, k1, expected", [
+    ("eventually[0, 10] Goal and not Obs", 10, 10),  # not Obs: the first sample only
+    ("eventually[0, 10] Goal and not Obs", 4, 4),  # no window starts after k1
+    ("eventually[0, 3] Goal and always[0, 3] not Obs", 7, 0),  # every sample read
+    ("eventually[2, 5] Goal", 9, 2),  # samples 2 .. 5 of 0 .. 5
+    ("Goal until[0, 4] not Obs", 9, 0),
+    ("x >= 0", 5, 1),  # h_psi = 0: one step planned (with k1 = 0 nothing could be: an error)
+])
+def test_mpc_default_h_p_covers_every_predicate(psi: str, k1: int, expected: int) -> None:
+    doc = stlc.loads("signal x, y\ndef Goal = x >= 8 and y >= 8\ndef Obs = x >= 3 and x <= 6\n"
+                     f"spec s = always[0, {k1}] ({psi})\n")
+    problem = MpcProblem(doc.spec("s"), single_integrator(), h_p=None)
+    assert problem.h_p == expected and problem.H == expected + problem.h
+
+
+def test_mpc_plans_another_spec_as_one_window() -> None:
+    """A spec that is not 'always[0, k1] psi' is planned as 'always[0, 0] phi', with a warning."""
+    with pytest.warns(StlWarning, match="always\\[0, 0\\] phi"):
+        mpc = MpcProblem(CS1.spec("phi1"), unicycle(), h_p=None)
+    assert (mpc.k1, mpc.h_p, mpc.K) == (0, 0, mpc.h) and mpc.h == 20
+    assert mpc.windows(0) == (0, [0], []) and mpc.windows(5) == (0, [], [0])  # window 0, kept positive
 
 
 def test_mpc_plan_keeps_earlier_windows_positive() -> None:
