@@ -25,7 +25,7 @@ import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from stlc.synth.cbf import CbfFilter, circle_barriers  # noqa: E402
+from stlc.synth.safety.cbf import CbfFilter, circle_barriers  # noqa: E402
 from stlc.synth.dynamics import unicycle  # noqa: E402
 
 f64 = torch.float64
@@ -118,7 +118,7 @@ def compiled_rows(label: str, calls, dyn, alpha, weights) -> str:
 def closed_loop_calls(model: str):
     """The acting filter calls of 30 case study 1 tests under the model's RNN+CBF, one robot each."""
     from stlc.synth.config import SynthConfig
-    from stlc.synth.rnn import RnnController, load_policy
+    from stlc.synth.learning.rnn import RnnController, load_policy
 
     policy, info = load_policy(model)
     synth = SynthConfig.from_json(info, method=None).build()
@@ -188,7 +188,7 @@ def main() -> None:
         print(compare("case study 1 closed loops (30 tests)", loop, CbfFilter(filt.dynamics, alpha=filt.alpha,
                                                                             weights=filt.weights),
                       CbfFilter(filt.dynamics, alpha=filt.alpha, weights=filt.weights, fast=False)))
-    print("\n## The fast path compiled (numba, stlc/synth/cbf_jit.py) and on Python floats, the same acting calls\n")
+    print("\n## The fast path compiled (numba, stlc/synth/safety/cbf_jit.py) and on Python floats, the same acting calls\n")
     print("| calls | n | compiled median (us) | Python floats median (us) | ratio | answers equal | compiled ran |")
     print("|---|---:|---:|---:|---:|---:|---|")
     print(compiled_rows("random instances", calls, dyn, 0.7, (1.0, 0.03)))

@@ -31,9 +31,9 @@ import torch  # noqa: E402
 
 from stlc.synth import DatasetJob, SynthConfig, make_dataset  # noqa: E402
 from stlc.synth.config import DAGGER_EPOCH_DIVISOR, DAGGER_POOL  # noqa: E402
-from stlc.synth.dataset import load_dataset  # noqa: E402
-from stlc.synth.pipeline import fit_policy  # noqa: E402
-from stlc.synth.rnn import RnnController, TrainConfig  # noqa: E402
+from stlc.synth.learning.dataset import load_dataset  # noqa: E402
+from stlc.synth.learning.pipeline import fit_policy  # noqa: E402
+from stlc.synth.learning.rnn import RnnController, TrainConfig  # noqa: E402
 
 SPEC = ROOT / "specs" / "cs1.stl"
 FIXED = ("mean", "std", "u_mid", "u_half")  # normalisation buffers: every round keeps the imitation's

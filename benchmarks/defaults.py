@@ -63,7 +63,7 @@ def synthesizer(spec_file: Path, method: str, solver: dict | None = None, scenar
                 spec: str | None = None):
     """The problem's synthesizer under ``method`` at the defaults: the scenario's own objective and
     method keys dropped (so that direct runs its default AGM objective), ``solver`` changes applied."""
-    from stlc.synth.runner import Synthesizer
+    from stlc.synth.episodes.runner import Synthesizer
 
     cfg = SynthConfig.from_files(spec_file, spec=spec)
     base = cfg.scenario()
@@ -113,7 +113,7 @@ def mpc(args) -> list[dict]:
         if changes is None:  # the case study exactly as its scenario gives it
             synth = SynthConfig.from_files(spec_file, method="mpc").build()
         else:
-            from stlc.synth.runner import Synthesizer
+            from stlc.synth.episodes.runner import Synthesizer
 
             cfg = SynthConfig.from_files(spec_file, spec=spec)
             synth = Synthesizer(cfg.document(), dataclasses.replace(cfg.scenario(), **changes), method="mpc")

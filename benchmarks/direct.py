@@ -9,7 +9,7 @@ For each case study (specs/cs1.* and specs/cs2.*, the geometry of shared/casestu
   with ``--graph``, again with the planner's objective on the torch graph instead of the anchored
   kernel (``stlc/compile/anchored.py``), side by side; with ``--numpy-levels``, with the kernel's
   numpy levels instead of its compiled sweeps (``stlc/compile/anchored_jit.py``); with
-  ``--torch-loop``, with the optimizer's torch loop instead of its numpy loop (``stlc/synth/fastplan.py``);
+  ``--torch-loop``, with the optimizer's torch loop instead of its numpy loop (``stlc/synth/planners/fastplan.py``);
 - naive: the first ``--naive`` episodes with the paper-style solver that the notes describe
   (scipy SLSQP with finite-difference gradients, a fixed initial guess of constant speed 0.5 and
   no turn (case study 1) or zero control (case study 2), up to 5 restarts uniform in the control
@@ -35,8 +35,8 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 import stlc  # noqa: E402
-from stlc.synth.reference import MpcProblem  # noqa: E402
-from stlc.synth.runner import EpisodeResult, Synthesizer, summarize  # noqa: E402
+from stlc.synth.planners.reference import MpcProblem  # noqa: E402
+from stlc.synth.episodes.runner import EpisodeResult, Synthesizer, summarize  # noqa: E402
 from stlc.synth.scenario import load_scenario  # noqa: E402
 
 PAPER = {
@@ -162,7 +162,7 @@ def main() -> None:
     parser.add_argument("--graph", action="store_true",
                         help="also run the single episodes with the objective on the torch graph (no anchored kernel)")
     parser.add_argument("--torch-loop", action="store_true",
-                        help="also run the single episodes with the optimizer's torch loop (not stlc/synth/fastplan.py)")
+                        help="also run the single episodes with the optimizer's torch loop (not stlc/synth/planners/fastplan.py)")
     parser.add_argument("--numpy-levels", action="store_true",
                         help="also run the single episodes with the anchored kernel's numpy levels (not compiled)")
     parser.add_argument("--output", default=str(ROOT / "benchmarks" / "results" / "direct.md"))

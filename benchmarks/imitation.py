@@ -32,7 +32,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from stlc.synth import DatasetJob, EvalJob, SynthConfig, TrainJob, evaluate_model, make_dataset, train_model  # noqa: E402
-from stlc.synth.rnn import TrainConfig  # noqa: E402
+from stlc.synth.learning.rnn import TrainConfig  # noqa: E402
 from stlc.synth.scenario import load_scenario  # noqa: E402
 
 SPEC, SCENARIO = ROOT / "specs" / "cs1.stl", ROOT / "specs" / "cs1.toml"

@@ -26,7 +26,7 @@ sys.path.insert(0, str(ROOT))
 import torch  # noqa: E402
 
 from stlc.synth.config import SynthConfig  # noqa: E402
-from stlc.synth.rnn import RnnController, load_policy  # noqa: E402
+from stlc.synth.learning.rnn import RnnController, load_policy  # noqa: E402
 
 
 def main() -> None:

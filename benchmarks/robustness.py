@@ -423,7 +423,7 @@ def planner_tables(args) -> list[str]:
     from stlc.compile.anchored import AnchoredKernel, anchored_robustness
     from stlc.compile.anchored_jit import jit_enabled
     from stlc.synth.dynamics import unicycle
-    from stlc.synth.reference import DirectProblem
+    from stlc.synth.planners.reference import DirectProblem
 
     torch.set_num_threads(1)
     doc = stlc.load(ROOT / "specs" / "cs1.stl")

@@ -46,7 +46,7 @@ sys.path.insert(0, str(ROOT))
 
 from stlc.errors import StlError, StlWarning  # noqa: E402
 from stlc.synth.config import SynthConfig  # noqa: E402
-from stlc.synth.milp import solve_milp  # noqa: E402
+from stlc.synth.planners.milp import solve_milp  # noqa: E402
 
 SPECS = ROOT / "specs" / "stlpy"
 LINEAR = ("reach_avoid", "either_or", "narrow_passage", "random_multitarget", "door_puzzle", "stepping_stones")
@@ -58,7 +58,7 @@ def _config(name: str, method: str | None = None, semantics: str | None = None, 
             drop_state_bounds: bool = False, time_limit: float | None = None, milp_guess: str | None = None):
     """The benchmark's synthesizer: its scenario, optionally with x0 fixed at the centre of its
     range, another method or semantics, no state bounds, or another MILP time limit."""
-    from stlc.synth.runner import Synthesizer
+    from stlc.synth.episodes.runner import Synthesizer
 
     cfg = SynthConfig.from_files(SPECS / f"{name}.stl")
     base = cfg.scenario()

@@ -66,3 +66,46 @@ def test_the_ranks_cover_every_stage() -> None:
     stages = {p.name if p.is_dir() else p.stem for p in PACKAGE.iterdir()
               if (p.is_dir() and (p / "__init__.py").exists()) or (p.suffix == ".py" and p.stem != "__init__")}
     assert stages == set(RANK)
+
+
+#: Inside ``stlc.synth``: the scenario and models, the registry of methods, the planners and the
+#: safety filter, the episode runner, the config that builds one, the worker processes that run
+#: configs, learning, and the API on top. A module imports only lower ranks and its own package.
+SYNTH_RANK = {"scenario": 0, "dynamics": 0, "methods": 1, "planners": 2, "safety": 2, "episodes.runner": 3,
+              "config": 4, "episodes.workers": 5, "episodes": 5, "learning": 6, "api": 7, "__init__": 8}
+
+
+def _synth_part(module: str) -> str:
+    """``stlc.synth.planners.milp`` -> ``planners``; ``stlc.synth.episodes.runner`` -> itself."""
+    rest = module.split(".")[2:]
+    if not rest:
+        return "__init__"
+    if rest[0] == "episodes" and len(rest) > 1 and ".".join(rest[:2]) in SYNTH_RANK:
+        return ".".join(rest[:2])
+    return rest[0]
+
+
+SYNTH_SOURCES = sorted((PACKAGE / "synth").rglob("*.py"))
+
+
+@pytest.mark.parametrize("path", SYNTH_SOURCES, ids=[str(p.relative_to(PACKAGE)) for p in SYNTH_SOURCES])
+def test_synthesis_modules_import_down_only(path: Path) -> None:
+    me = ".".join(path.relative_to(ROOT).with_suffix("").parts)
+    if path.name == "__init__.py" and path.parent.name != "synth":
+        return  # a subpackage's docstring
+    own = _synth_part(me)
+    for module, names, line in _imports(path):
+        if not module.startswith("stlc.synth"):
+            continue
+        targets = [f"{module}.{n}" for n in names] if module.count(".") < 3 and names and all(
+            (PACKAGE / Path(*module.split(".")[1:]) / f"{n}.py").exists() for n in names) else [module]
+        for target in targets:
+            part = _synth_part(target)
+            if part == own or (part.split(".")[0] == own.split(".")[0] and own != "__init__"):
+                continue  # its own package
+            assert SYNTH_RANK[part] < SYNTH_RANK[own], f"{path.relative_to(ROOT)}:{line}: {own} imports {target}"
+
+
+def test_the_synthesis_ranks_cover_every_module() -> None:
+    parts = {_synth_part(".".join(p.relative_to(ROOT).with_suffix("").parts)) for p in SYNTH_SOURCES}
+    assert parts <= set(SYNTH_RANK) and {"planners", "safety", "episodes.runner", "learning"} <= parts

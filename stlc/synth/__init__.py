@@ -6,6 +6,11 @@ The public API (``api``): ``SynthConfig`` says what to synthesize for; ``run_epi
 take one frozen job and return a report with ``to_json()``. Methods (``direct``, ``mpc``, ...) are
 registered in ``methods.METHODS``. Names are imported on first use, so the registry and the
 config load without torch.
+
+Layout: at the top the API (``api``, ``config``), the scenario files (``scenario``), the models
+(``dynamics``) and the registry of methods (``methods``); below it ``planners`` (the reference
+problems, the gradient, MILP and margin stages), ``safety`` (the CBF filter), ``episodes`` (the
+runner and worker processes) and ``learning`` (datasets, the LSTM, DAgger, the pipeline).
 """
 
 import importlib
@@ -19,8 +24,8 @@ _EXPORTS = {
     "SynthConfig": ".config", "default_scenario": ".config",
     **{n: ".methods" for n in ("METHODS", "Method", "Plan", "Planner", "get_method", "method_names",
                                "register_method")},
-    "TrainConfig": ".rnn",
-    **{n: ".runner" for n in ("REPORTED_SEMANTICS", "EpisodeResult", "RunSummary", "Synthesizer")},
+    "TrainConfig": ".learning.rnn",
+    **{n: ".episodes.runner" for n in ("REPORTED_SEMANTICS", "EpisodeResult", "RunSummary", "Synthesizer")},
 }
 __all__ = list(_EXPORTS)
 

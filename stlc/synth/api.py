@@ -25,7 +25,7 @@ import numpy as np
 from ..errors import StlError, input_error
 from ..files import json_number, output_directory, output_files, write_json
 from .config import DAGGER_EPOCH_DIVISOR, DAGGER_POOL, DAGGER_ROUNDS, DAGGER_SIZE, VALIDATION_DRAWS, SynthConfig
-from .rnn import TrainConfig
+from .learning.rnn import TrainConfig
 
 __all__ = [
     "Progress", "EpisodesJob", "EpisodesReport", "run_episodes", "DatasetJob", "ImportJob", "DatasetReport",
@@ -188,7 +188,7 @@ class DatasetReport:
 
 def make_dataset(job: DatasetJob, *, progress: Progress | None = None) -> DatasetReport:
     """Generate (or resume) the job's dataset."""
-    from .dataset import generate_dataset
+    from .learning.dataset import generate_dataset
 
     _one_thread()
     job.synth.build()  # input errors before any worker starts
@@ -205,8 +205,8 @@ def make_dataset(job: DatasetJob, *, progress: Progress | None = None) -> Datase
 
 def import_dataset(job: ImportJob) -> DatasetReport:
     """Store the job's arrays as a dataset (with their robustness under our semantics)."""
-    from .dataset import import_arrays
-    from .pipeline import authors_arrays
+    from .learning.dataset import import_arrays
+    from .learning.pipeline import authors_arrays
 
     synth = job.synth.build()
     arrays = []
@@ -302,9 +302,9 @@ def _dataset_config(meta: dict[str, Any]) -> SynthConfig:
 
 def train_model(job: TrainJob, *, progress: Progress | None = None) -> TrainReport:
     """Train the LSTM policy; the model (and a checkpoint after every stage) is written atomically."""
-    from .dataset import TRAINING_META, load_dataset, require_meta
-    from .pipeline import fit_policy
-    from .rnn import save_policy
+    from .learning.dataset import TRAINING_META, load_dataset, require_meta
+    from .learning.pipeline import fit_policy
+    from .learning.rnn import save_policy
 
     _one_thread()
     model_path = job.model_path()
@@ -395,9 +395,9 @@ class EvalReport:
 def evaluate_model(job: EvalJob, *, recorder: RecorderFactory | None = None,
                    progress: Progress | None = None) -> EvalReport:
     """Test a trained model; record its test episodes (with ``recorder``) and write the report."""
-    from .dataset import load_dataset
-    from .pipeline import evaluate
-    from .rnn import load_policy, require_info
+    from .learning.dataset import load_dataset
+    from .learning.pipeline import evaluate
+    from .learning.rnn import load_policy, require_info
 
     _one_thread()
     policy, info = load_policy(job.model)

@@ -21,7 +21,7 @@ from .methods import check_methods
 from .scenario import Scenario, load_scenario, loads_scenario
 
 if TYPE_CHECKING:
-    from .runner import Synthesizer
+    from .episodes.runner import Synthesizer
 
 __all__ = ["SynthConfig", "default_scenario", "BUILT_IN_DYNAMICS", "DAGGER_ROUNDS", "DAGGER_SIZE", "DAGGER_POOL", "DAGGER_EPOCH_DIVISOR",
            "VALIDATION_DRAWS"]
@@ -127,7 +127,7 @@ class SynthConfig:
 
     def build(self) -> "Synthesizer":
         """The synthesizer this config describes (input errors are ``StlError``s)."""
-        from .runner import Synthesizer
+        from .episodes.runner import Synthesizer
 
         return Synthesizer(self.document(), self.scenario(), dynamics=self.dynamics, method=self.method,
                            device=_device(self.device))

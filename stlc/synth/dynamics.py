@@ -356,6 +356,19 @@ def linear_system(system, *, dt: float | None = None, low: Sequence[float], high
                    f"linear system with {system.nstates} states and {system.ninputs} inputs")
 
 
+def sinc_and_slope(half: float) -> tuple[float, float]:
+    """``sin(h)/h`` and its derivative at ``h`` (``_unicycle_float_step``'s): the derivative's
+    quotient cancels for small ``h``, where its series is used (exact to rounding below 0.01).
+    Plain float code, which the compiled loops of the planner and the filter compile."""
+    if half == 0.0:
+        return 1.0, 0.0
+    s = math.sin(half) / half
+    h2 = half * half
+    if abs(half) > 1e-2:
+        return s, (half * math.cos(half) - math.sin(half)) / h2
+    return s, half * (h2 * (1.0 / 30.0 - h2 / 840.0) - 1.0 / 3.0)
+
+
 # ----------------------------------------------------------------------------- registry
 
 

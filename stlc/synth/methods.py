@@ -8,8 +8,8 @@ new method (an exact MILP, a sampling planner) is one module with a factory and 
 ``METHODS``, and every command, scenario key and API that takes a method name takes it at once.
 
 Built in: ``direct`` (Pb. 2.A over the rest of the horizon) and ``mpc`` (Pb. 2.B over a window),
-both solved by batched gradient ascent (``stlc.synth.gradient``), and ``milp``, the exact
-mixed-integer program of the standard robustness for linear models (``stlc.synth.milp``).
+both solved by batched gradient ascent (``stlc.synth.planners.gradient``), and ``milp``, the exact
+mixed-integer program of the standard robustness for linear models (``stlc.synth.planners.milp``).
 """
 
 from __future__ import annotations
@@ -86,11 +86,11 @@ class Method:
 #: Every method by name: the one list that commands, scenarios and the API read.
 METHODS: dict[str, Method] = {
     "direct": Method("direct", "Pb. 2.A: the whole remaining horizon, re-planned at every step",
-                     "stlc.synth.gradient:direct_planner"),
+                     "stlc.synth.planners.gradient:direct_planner"),
     "mpc": Method("mpc", "Pb. 2.B: an MPC window for specs 'always[0, k1] psi'",
-                  "stlc.synth.gradient:mpc_planner"),
+                  "stlc.synth.planners.gradient:mpc_planner"),
     "milp": Method("milp", "exact: the standard robustness as a MILP (linear dynamics and predicates; HiGHS)",
-                   "stlc.synth.milp:milp_planner"),
+                   "stlc.synth.planners.milp:milp_planner"),
 }
 
 
@@ -121,8 +121,9 @@ def check_methods(scenario: "Scenario") -> "Scenario":
 
 def get_method(name: str, source: str = "<scenario>", line: int = 1, column: int = 1) -> Method:
     """The method called ``name``; an error at ``source`` naming the known ones otherwise."""
-    from .reference import synth_error
+    from ..errors import Diagnostic, StlSynthError
 
     if name not in METHODS:
-        raise synth_error(f"unknown method '{name}'; expected one of {', '.join(METHODS)}", source, line, column)
+        raise StlSynthError(Diagnostic("synth", f"unknown method '{name}'; expected one of {', '.join(METHODS)}",
+                                       source, line, column))
     return METHODS[name]

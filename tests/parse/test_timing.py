@@ -142,7 +142,7 @@ def test_a_recording_resampled_onto_a_grid_takes_intervals_in_seconds(tmp_path: 
 
 def test_synthesis_turns_seconds_into_steps_of_its_dynamics() -> None:
     from tests.support import CS1
-    from stlc.synth.runner import Synthesizer
+    from stlc.synth.episodes.runner import Synthesizer
     from stlc.synth.scenario import load_scenario
 
     root = Path(__file__).resolve().parents[2]

@@ -61,7 +61,7 @@ class _StraightPlanner:
     """A planner of its own: full speed towards the goal region's centre, no optimisation."""
 
     def __init__(self, spec, dynamics, scenario, *, dtype, device):
-        from stlc.synth.reference import DirectProblem
+        from stlc.synth.planners.reference import DirectProblem
 
         self.problem = DirectProblem(spec, dynamics, semantics="standard")
         self.K, self.dynamics = self.problem.K, dynamics

@@ -13,7 +13,7 @@ import torch
 
 import stlc
 from stlc.compile import anchored_jit
-from stlc.synth.rnn import (
+from stlc.synth.learning.rnn import (
     LstmPolicy,
     RnnController,
     TrainConfig,
@@ -22,10 +22,10 @@ from stlc.synth.rnn import (
     train_policy,
 )
 from stlc.synth.config import SynthConfig
-from stlc.synth.runner import Synthesizer
+from stlc.synth.episodes.runner import Synthesizer
 from stlc.synth.scenario import load_scenario
 
-ROOT = Path(__file__).resolve().parents[2]
+ROOT = Path(__file__).resolve().parents[3]
 CS1, CS2 = ROOT / "specs" / "cs1.stl", ROOT / "specs" / "cs2.stl"
 
 
@@ -195,7 +195,7 @@ def test_the_compiled_steps_exponential_is_libms_to_rounding() -> None:
     """``rnn_jit._exp_array`` (Cody-Waite reduction, degree-12 polynomial, 2^k in the exponent's
     bits): within 2 ulp of ``math.exp`` (1 for 99 % of arguments) over the range the gates reach
     and at the clamps."""
-    from stlc.synth import rnn_jit
+    from stlc.synth.learning import rnn_jit
 
     assert rnn_jit.compiled_step() is not None
     rng = np.random.default_rng(0)
@@ -224,8 +224,8 @@ def test_the_float_lookahead_is_the_tensor_lookahead(case: str) -> None:
     saturated = LstmPolicy(n, m, synth.dynamics.u_low, synth.dynamics.u_high, np.full(n, 2.0), np.ones(n), 8, 1, 0.0)
     with torch.no_grad():
         saturated.head.bias.fill_(2.0)  # near the box's corner: the filter acts on some steps
-    from stlc.synth.rnn import _Steps
-    from stlc.synth.runner import EpisodeBatch
+    from stlc.synth.learning.rnn import _Steps
+    from stlc.synth.episodes.runner import EpisodeBatch
 
     compiled = acted = 0
     for index, policy in [(i, policy) for i in range(3)] + [(i, saturated) for i in range(3)]:
@@ -264,7 +264,7 @@ def test_the_barrier_program_is_the_float_code(text: str) -> None:
     """The compiled look-ahead's register program computes an expression barrier with the float
     code's operations: the same values, bit for bit (NaN and infinities included)."""
     from stlc.compile.expression import Expression
-    from stlc.synth import lookahead_jit
+    from stlc.synth.learning import lookahead_jit
 
     doc = stlc.loads(f"signal x, y\ndef b = {text}\nspec s = b >= 0\n", "b.stl")
     e = Expression(doc.expression("b"), ("x", "y"), "b")

@@ -9,11 +9,11 @@ import numpy as np
 import pytest
 
 import stlc
-from stlc.synth.pipeline import authors_arrays, consistent_subset, mode_labels
-from stlc.synth.runner import Synthesizer
+from stlc.synth.learning.pipeline import authors_arrays, consistent_subset, mode_labels
+from stlc.synth.episodes.runner import Synthesizer
 from stlc.synth.scenario import load_scenario
 
-ROOT = Path(__file__).resolve().parents[2]
+ROOT = Path(__file__).resolve().parents[3]
 CS1 = ROOT / "specs" / "cs1.stl"
 
 
@@ -49,9 +49,9 @@ def test_training_keeps_the_stage_whose_rnn_succeeds_most_often_on_held_out_draw
     import torch
 
     from stlc.synth import DatasetJob, SynthConfig, make_dataset
-    from stlc.synth.dataset import load_dataset
-    from stlc.synth.pipeline import fit_policy
-    from stlc.synth.rnn import TrainConfig
+    from stlc.synth.learning.dataset import load_dataset
+    from stlc.synth.learning.pipeline import fit_policy
+    from stlc.synth.learning.rnn import TrainConfig
 
     cs2 = ROOT / "specs" / "cs2.stl"
     config = SynthConfig.from_files(cs2)
@@ -83,7 +83,7 @@ def test_training_keeps_the_stage_whose_rnn_succeeds_most_often_on_held_out_draw
 def test_worst_runs_and_labelled_steps() -> None:
     from types import SimpleNamespace
 
-    from stlc.synth.pipeline import labelled_steps, worst_runs
+    from stlc.synth.learning.pipeline import labelled_steps, worst_runs
 
     runs = [SimpleNamespace(success=s, robustness={"standard": r})
             for s, r in [(True, 0.3), (False, 0.2), (True, 0.1), (False, -0.5), (True, 0.05), (True, 0.2)]]
@@ -101,9 +101,9 @@ def test_dagger_labels_where_the_network_did_worst_up_to_the_experts_first_faili
     import copy
 
     from stlc.synth import DatasetJob, SynthConfig, make_dataset
-    from stlc.synth import pipeline, rnn
-    from stlc.synth.dataset import load_dataset
-    from stlc.synth.rnn import RnnController, TrainConfig
+    from stlc.synth.learning import pipeline, rnn
+    from stlc.synth.learning.dataset import load_dataset
+    from stlc.synth.learning.rnn import RnnController, TrainConfig
 
     config = SynthConfig.from_files(ROOT / "specs" / "cs2.stl")
     make_dataset(DatasetJob(config, str(tmp_path / "d"), 12, workers=1))

@@ -29,9 +29,10 @@ from collections.abc import Callable
 import numpy as np
 import torch
 
-from ..compile import anchored_jit
-from ..compile.anchored import MAX_ANCHORED_WORK, MAX_COMPILED_WORK, AnchoredKernel
-from .dynamics import Dynamics
+from ...compile import anchored_jit
+from ...compile.anchored import MAX_ANCHORED_WORK, MAX_COMPILED_WORK, AnchoredKernel
+from ..dynamics import sinc_and_slope as _sinc_and_slope
+from ..dynamics import Dynamics
 
 __all__ = ["DirectObjective", "MpcObjective", "NumpyRollout", "maximize_numpy", "steer_kernel", "unicycle_kernels"]
 
@@ -192,19 +193,6 @@ def _keep_best(score, rob, ok, u, running, starts, patience, best_score, best_ro
             for t in range(H):
                 for j in range(m):
                     best_u[i, t, j] = u[i, t, j]
-
-
-def _sinc_and_slope(half):
-    """``sin(h)/h`` and its derivative at ``h`` (``dynamics._unicycle_float_step``'s): the
-    derivative's quotient cancels for small ``h``, where its series is used (exact to rounding
-    below 0.01)."""
-    if half == 0.0:
-        return 1.0, 0.0
-    s = math.sin(half) / half
-    h2 = half * half
-    if abs(half) > 1e-2:
-        return s, (half * math.cos(half) - math.sin(half)) / h2
-    return s, half * (h2 * (1.0 / 30.0 - h2 / 840.0) - 1.0 / 3.0)
 
 
 def _unicycle_rollout(q0, u, h, states):

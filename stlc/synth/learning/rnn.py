@@ -24,8 +24,8 @@ import numpy as np
 import torch
 from torch import nn
 
-from ..errors import Diagnostic, StlModelError
-from ..files import atomic_path
+from ...errors import Diagnostic, StlModelError
+from ...files import atomic_path
 
 __all__ = ["LstmPolicy", "TrainConfig", "train_policy", "save_policy", "load_policy", "RnnController",
            "StlModelError"]
@@ -354,7 +354,7 @@ class RnnController:
         look-ahead and any re-plan too; a replayed step's filter ran in the look-ahead, and its
         time is counted there).
         """
-        from .runner import EpisodeBatch
+        from ..episodes.runner import EpisodeBatch
 
         batch = EpisodeBatch(self.synth, indices, seed)
         K = self.synth.K
@@ -486,7 +486,7 @@ class RnnController:
         """The compiled look-ahead (``lookahead_jit``) and its arguments for this batch's barriers,
         or None where it does not cover the network, the model or the barriers."""
         synth, dyn = self.synth, self.synth.dynamics
-        from .cbf_jit import model_arguments
+        from ..safety.cbf_jit import model_arguments
 
         model = model_arguments(dyn)
         if stepper._compiled is None or model is None:

@@ -30,11 +30,11 @@ from typing import Any
 
 import numpy as np
 
-from ..errors import Diagnostic, StlDatasetError
-from ..files import atomic_path, output_directory, write_json
-from . import workers as workers_
-from .config import SynthConfig
-from .runner import REPORTED_SEMANTICS
+from ...errors import Diagnostic, StlDatasetError
+from ...files import atomic_path, output_directory, write_json
+from ..episodes import workers as workers_
+from ..config import SynthConfig
+from ..episodes.runner import REPORTED_SEMANTICS
 
 __all__ = ["Dataset", "generate_dataset", "load_dataset", "import_arrays", "StlDatasetError", "FORMAT"]
 

@@ -15,9 +15,9 @@ from hypothesis import strategies as st
 
 import stlc
 from stlc.compile import anchored_jit
-from stlc.synth.cbf import CbfFilter, circle_barriers, solve_box_qp, solve_qp_2d
+from stlc.synth.safety.cbf import CbfFilter, circle_barriers, solve_box_qp, solve_qp_2d
 from stlc.synth.dynamics import double_integrator, single_integrator, unicycle
-from stlc.synth.runner import Synthesizer
+from stlc.synth.episodes.runner import Synthesizer
 from stlc.synth.scenario import load_scenario
 
 f64 = torch.float64
@@ -214,7 +214,7 @@ def test_convex_disc_barrier_matches_cvxpy_on_the_true_problem() -> None:
 def test_float_barriers_are_the_torch_barriers_with_autograd_gradients() -> None:
     """The synthesizer's barriers (case study 1's random circles; case study 2's expression barrier
     with a CBF margin) on floats: the same values as the torch call, gradients as autograd's."""
-    specs = Path(__file__).resolve().parents[2] / "specs"
+    specs = Path(__file__).resolve().parents[3] / "specs"
     for name, margin in (("cs1", 0.0), ("cs2", 0.05)):
         scenario = load_scenario(specs / f"{name}.toml")
         if margin:
@@ -244,7 +244,7 @@ def test_float_barriers_are_the_torch_barriers_with_autograd_gradients() -> None
 def test_the_float_safety_test_is_every_value_at_least_its_need() -> None:
     """``FloatBarriers.safe`` (early exit, the last violated barrier first) says what comparing every
     value with its need says, for circles and expression barriers, whichever failed before."""
-    specs = Path(__file__).resolve().parents[2] / "specs"
+    specs = Path(__file__).resolve().parents[3] / "specs"
     rng = np.random.default_rng(4)
     for name in ("cs1", "cs2"):
         synth = Synthesizer(stlc.load(specs / f"{name}.stl"), load_scenario(specs / f"{name}.toml"))
@@ -263,7 +263,7 @@ def test_the_float_safety_test_is_every_value_at_least_its_need() -> None:
                                         (double_integrator, 0.5), (single_integrator, 0.8)],
                          ids=["unicycle-0.7", "unicycle-0.3", "unicycle-dt", "double-integrator", "single-integrator"])
 def test_the_compiled_fast_path_gives_the_python_fast_paths_answers(make, alpha) -> None:
-    """The fast path compiled (stlc/synth/cbf_jit.py) against the same path on Python floats: every
+    """The fast path compiled (stlc/synth/safety/cbf_jit.py) against the same path on Python floats: every
     field of every answer equal, exactly (controls, flags, barrier and constraint values, iteration
     counts), on random states beside four random circles, references inside and beyond the box,
     about half of them acting; where the fast path finds nothing both end in the same fallback."""

@@ -19,12 +19,12 @@ from stlc.errors import StlSynthError
 from stlc.parse.analysis import horizon
 from stlc.synth.config import SynthConfig
 from stlc.synth.dynamics import double_integrator_euler, make_dynamics, single_integrator, unicycle
-from stlc.synth.milp import MilpProgram, _Encoder, _Samples, linearisation, solve_linearised, solve_milp
+from stlc.synth.planners.milp import MilpProgram, _Encoder, _Samples, linearisation, solve_linearised, solve_milp
 from stlc.synth.scenario import MilpSettings, StlScenarioError, loads_scenario
 from tests.support.reference import STANDARD, rho
 from tests.support.strategies import HEADER, compound
 
-ROOT = Path(__file__).resolve().parents[2]
+ROOT = Path(__file__).resolve().parents[3]
 
 linear_predicates = st.one_of(
     st.builds(lambda s, op, c: f"{s} {op} {c}", st.sampled_from("xyz"), st.sampled_from([">", ">=", "<", "<="]),
@@ -477,7 +477,7 @@ def _brute_force(spec, states: np.ndarray) -> float:
 def test_refinement_never_loses_margin_and_stays_below_the_optimum(formula: str, seed: int) -> None:
     """From any plan: the refined plan's robustness (recomputed by the definitions) is at least
     the plan's, at most the MILP's certified optimum, and its controls are in the box."""
-    from stlc.synth.milp import refine_margin
+    from stlc.synth.planners.milp import refine_margin
 
     spec = stlc.loads(f"signal x, y\nspec s = {formula}\n").spec("s")
     dyn = single_integrator(bound=0.5)
@@ -504,7 +504,7 @@ def test_refinement_raises_a_thin_margin_of_a_linear_and_of_a_nonlinear_model() 
     """A plan that passes a hair from an obstacle gets the margin the fixed choices allow: for the
     double integrator the linear programs are exact; for the unicycle its linearisations, in a
     trust region, are checked on the true model."""
-    from stlc.synth.milp import refine_margin
+    from stlc.synth.planners.milp import refine_margin
 
     spec = stlc.loads("signal x, y, vx, vy\nspec s = eventually[0, 10] (x >= 4 and x <= 5 and y >= 4 and "
                       "y <= 5) and always[0, 10] (x <= 1.5 or x >= 3 or y <= 1.5 or y >= 3)\n").spec("s")

@@ -12,7 +12,7 @@ import torch
 import stlc
 from stlc.errors import StlWarning
 from stlc.synth.dynamics import single_integrator, unicycle
-from stlc.synth.reference import (
+from stlc.synth.planners.reference import (
     DirectProblem,
     MpcProblem,
     PlanOptimizer,
@@ -20,10 +20,10 @@ from stlc.synth.reference import (
     StlSynthError,
     TightenedRobustness,
 )
-from stlc.synth.runner import Synthesizer
+from stlc.synth.episodes.runner import Synthesizer
 from stlc.synth.scenario import load_scenario
 
-ROOT = Path(__file__).resolve().parents[2]
+ROOT = Path(__file__).resolve().parents[3]
 CS1, CS2 = stlc.load(ROOT / "specs" / "cs1.stl"), stlc.load(ROOT / "specs" / "cs2.stl")
 f64 = torch.float64
 

@@ -22,9 +22,10 @@ from collections.abc import Callable, Sequence
 
 import numpy as np
 
-from ..compile import anchored_jit
-from ..parse import ast
-from . import cbf_jit, rnn_jit
+from ...compile import anchored_jit
+from ...parse import ast
+from ..safety import cbf_jit
+from . import rnn_jit
 
 __all__ = ["compiled_rollout", "BarrierProgram", "NotCompiled"]
 

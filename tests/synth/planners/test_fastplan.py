@@ -1,4 +1,4 @@
-"""The planner's numpy loop (stlc/synth/fastplan.py) against the torch loop it stands in for: the
+"""The planner's numpy loop (stlc/synth/planners/fastplan.py) against the torch loop it stands in for: the
 rollouts and their gradients against torch's and autograd's, whole solves against the torch
 optimizer from the same guesses, and the numpy steering against the torch steering."""
 
@@ -12,16 +12,16 @@ import torch
 
 import stlc
 from stlc.compile import anchored_jit
-from stlc.synth import guesses as guesses_module
+from stlc.synth.planners import guesses as guesses_module
 from stlc.synth.dynamics import double_integrator, single_integrator, unicycle
-from stlc.synth.fastplan import DirectObjective, NumpyRollout
-from stlc.synth.reference import DirectProblem, PlanOptimizer
-from stlc.synth.runner import Synthesizer
+from stlc.synth.planners.fastplan import DirectObjective, NumpyRollout
+from stlc.synth.planners.reference import DirectProblem, PlanOptimizer
+from stlc.synth.episodes.runner import Synthesizer
 from stlc.synth.scenario import load_scenario
 
 pytestmark = pytest.mark.skipif(not anchored_jit.jit_enabled(), reason="numba not importable (or STLC_JIT=0)")
 
-ROOT = Path(__file__).resolve().parents[2]
+ROOT = Path(__file__).resolve().parents[3]
 CS1 = stlc.load(ROOT / "specs" / "cs1.stl")
 f64 = torch.float64
 
@@ -203,7 +203,7 @@ def test_stlc_jit_off_keeps_every_loop_on_torch_and_floats() -> None:
 
     code = ("import sys, torch, stlc\n"
             "from pathlib import Path\n"
-            "from stlc.synth.runner import Synthesizer\n"
+            "from stlc.synth.episodes.runner import Synthesizer\n"
             "from stlc.synth.scenario import load_scenario\n"
             f"root = Path({str(ROOT)!r})\n"
             "s = Synthesizer(stlc.load(root / 'specs/cs1.stl'), load_scenario(root / 'specs/cs1.toml'))\n"

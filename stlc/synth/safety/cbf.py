@@ -39,9 +39,9 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from ..compile.expression import Expression
+from ...compile.expression import Expression
 from .cbf_jit import compiled_one, model_arguments
-from .dynamics import Dynamics
+from ..dynamics import Dynamics
 
 __all__ = ["CbfFilter", "CbfResult", "OneResult", "BarrierSet", "FloatBarriers", "solve_box_qp", "solve_qp_2d",
            "circle_barriers", "BarrierFn"]

@@ -9,12 +9,12 @@ import pytest
 import torch
 
 import stlc
-from stlc.synth import guesses
-from stlc.synth.guesses import StateRobustness, TourSteering, _distinct_rows, goals_of, tours_of
-from stlc.synth.runner import Synthesizer
+from stlc.synth.planners import guesses
+from stlc.synth.planners.guesses import StateRobustness, TourSteering, _distinct_rows, goals_of, tours_of
+from stlc.synth.episodes.runner import Synthesizer
 from stlc.synth.scenario import load_scenario
 
-ROOT = Path(__file__).resolve().parents[2]
+ROOT = Path(__file__).resolve().parents[3]
 CS1 = stlc.load(ROOT / "specs" / "cs1.stl")
 CS2 = stlc.load(ROOT / "specs" / "cs2.stl")
 f64 = torch.float64

@@ -44,16 +44,16 @@ from typing import Any
 import numpy as np
 import torch
 
-from ..compile import compile as compile_spec
-from ..compile.expression import NotAffine, affine_form as expression_affine_form
-from ..errors import Diagnostic, StlSynthError
-from ..nesting import deep
-from ..parse import ast
-from ..parse.check import Spec
-from .dynamics import Dynamics
-from .methods import Plan
+from ...compile import compile as compile_spec
+from ...compile.expression import NotAffine, affine_form as expression_affine_form
+from ...errors import Diagnostic, StlSynthError
+from ...nesting import deep
+from ...parse import ast
+from ...parse.check import Spec
+from ..dynamics import Dynamics
+from ..methods import Plan
 from .reference import SignalMap, require_bounded, synth_error
-from .scenario import MilpSettings, Scenario
+from ..scenario import MilpSettings, Scenario
 
 __all__ = ["MilpResult", "MilpPlanner", "milp_planner", "solve_milp", "check_milp", "affine_form", "reachable_boxes",
            "dynamics_rollout", "bounds_array", "linearisation", "solve_linearised", "refine_margin", "Refinement",

@@ -20,8 +20,8 @@ from collections.abc import Callable
 
 import numpy as np
 
-from ..compile import anchored_jit
-from .fastplan import _sinc_and_slope
+from ...compile import anchored_jit
+from ..dynamics import sinc_and_slope as _sinc_and_slope
 
 __all__ = ["compiled_one", "model_arguments"]
 

@@ -16,12 +16,12 @@ from typing import Any
 import numpy as np
 import torch
 
-from .config import (DAGGER_EPOCH_DIVISOR, DAGGER_POOL, DAGGER_ROUNDS, DAGGER_SIZE, VALIDATION_DRAWS,
+from ..config import (DAGGER_EPOCH_DIVISOR, DAGGER_POOL, DAGGER_ROUNDS, DAGGER_SIZE, VALIDATION_DRAWS,
                      VALIDATION_OFFSET, SynthConfig)
 from .dataset import Dataset
 from .rnn import LstmPolicy, RnnController
-from .runner import REPORTED_SEMANTICS, EpisodeResult, Synthesizer
-from .workers import process_pool, relabel_chunk
+from ..episodes.runner import REPORTED_SEMANTICS, EpisodeResult, Synthesizer
+from ..episodes.workers import process_pool, relabel_chunk
 
 __all__ = ["evaluate", "authors_arrays", "mode_labels", "consistent_subset", "relabel", "fit_policy"]
 
@@ -157,7 +157,7 @@ def mode_labels(states: np.ndarray, synth: Synthesizer) -> np.ndarray:
     For phi1 this is A (0) or B (1). The first alternative whose robustness is positive within the
     goal's window counts; -1 where none is.
     """
-    from .guesses import StateRobustness, goals_of
+    from ..planners.guesses import StateRobustness, goals_of
 
     goals = [g for g in goals_of(synth.spec, states=synth.dynamics.state_names) if len(g.alternatives) > 1]
     names = tuple(s.name for s in synth.spec.signals)

@@ -11,9 +11,9 @@ import pytest
 
 from stlc.errors import StlDatasetError
 from stlc.synth import SynthConfig
-from stlc.synth.dataset import generate_dataset, import_arrays, load_dataset
+from stlc.synth.learning.dataset import generate_dataset, import_arrays, load_dataset
 
-ROOT = Path(__file__).resolve().parents[2]
+ROOT = Path(__file__).resolve().parents[3]
 CS2 = ROOT / "specs" / "cs2.stl"
 
 

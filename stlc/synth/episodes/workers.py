@@ -14,7 +14,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from .config import SynthConfig
+from ..config import SynthConfig
 
 if TYPE_CHECKING:
     from .runner import Synthesizer

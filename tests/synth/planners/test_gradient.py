@@ -14,10 +14,10 @@ import stlc
 from stlc.errors import StlSynthError, StlWarning
 from stlc.synth.config import BUILT_IN_DYNAMICS, SynthConfig
 from stlc.synth.dynamics import DYNAMICS
-from stlc.synth.gradient import GradientPlanner
-from stlc.synth.runner import Synthesizer
+from stlc.synth.planners.gradient import GradientPlanner
+from stlc.synth.episodes.runner import Synthesizer
 
-ROOT = Path(__file__).resolve().parents[2]
+ROOT = Path(__file__).resolve().parents[3]
 DI = ROOT / "specs" / "problems" / "di_reach.stl"
 
 

@@ -16,15 +16,15 @@ import math
 import numpy as np
 import torch
 
-from ..errors import StlSynthError
-from ..parse.check import Spec
-from .dynamics import Dynamics
+from ...errors import StlSynthError
+from ...parse.check import Spec
+from ..dynamics import Dynamics
 from .guesses import TourSteering, goals_of, tours_of
-from .methods import Plan
-from ..compile import compile as compile_spec
+from ..methods import Plan
+from ...compile import compile as compile_spec
 from .milp import bounds_array, check_milp, refine_margin, solve_linearised, solve_milp
 from .reference import DirectProblem, MpcProblem, PlanOptimizer, QuadraticCost, Solution, synth_error
-from .scenario import MilpSettings, Scenario
+from ..scenario import MilpSettings, Scenario
 
 __all__ = ["GradientPlanner", "direct_planner", "mpc_planner"]
 

@@ -18,7 +18,7 @@ from collections.abc import Callable
 
 import numpy as np
 
-from ..compile import anchored_jit
+from ...compile import anchored_jit
 
 __all__ = ["compiled_step"]
 

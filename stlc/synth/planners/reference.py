@@ -21,16 +21,16 @@ from dataclasses import dataclass, replace
 import numpy as np
 import torch
 
-from ..compile import compile as compile_spec
-from ..compile.anchored import MAX_ANCHORED_WORK, MAX_COMPILED_WORK, AnchoredKernel, NotAnchored, anchored_robustness
-from ..compile.anchored_jit import jit_enabled
-from ..compile.module import Robustness
-from ..compile.semantics import make_semantics
-from ..parse import ast
-from ..parse.analysis import horizon, unbounded_nodes
-from ..parse.check import Spec
-from ..errors import Diagnostic, StlSynthError, StlWarning
-from .dynamics import Dynamics
+from ...compile import compile as compile_spec
+from ...compile.anchored import MAX_ANCHORED_WORK, MAX_COMPILED_WORK, AnchoredKernel, NotAnchored, anchored_robustness
+from ...compile.anchored_jit import jit_enabled
+from ...compile.module import Robustness
+from ...compile.semantics import make_semantics
+from ...parse import ast
+from ...parse.analysis import horizon, unbounded_nodes
+from ...parse.check import Spec
+from ...errors import Diagnostic, StlSynthError, StlWarning
+from ..dynamics import Dynamics
 from .fastplan import DirectObjective, MpcObjective, maximize_numpy
 
 __all__ = ["PlanOptimizer", "Solution", "DirectProblem", "MpcProblem", "QuadraticCost", "SignalMap", "StlSynthError"]

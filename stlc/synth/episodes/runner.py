@@ -23,18 +23,18 @@ from typing import Any
 import numpy as np
 import torch
 
-from ..compile import compile as compile_spec
-from ..compile.anchored import MAX_ANCHORED_WORK, MAX_COMPILED_WORK, AnchoredKernel, NotAnchored
-from ..compile.expression import Expression
-from ..errors import StlDynamicsError, StlSynthError, StlWarning
-from ..nesting import deep
-from ..parse.document import Document
-from ..parse.timing import resolve_durations
-from .cbf import BarrierSet, CbfFilter
-from .dynamics import Dynamics, make_dynamics
-from .methods import Plan, check_methods, get_method
-from .reference import require_bounded, synth_error
-from .scenario import Scenario
+from ...compile import compile as compile_spec
+from ...compile.anchored import MAX_ANCHORED_WORK, MAX_COMPILED_WORK, AnchoredKernel, NotAnchored
+from ...compile.expression import Expression
+from ...errors import StlDynamicsError, StlSynthError, StlWarning
+from ...nesting import deep
+from ...parse.document import Document
+from ...parse.timing import resolve_durations
+from ..safety.cbf import BarrierSet, CbfFilter
+from ..dynamics import Dynamics, make_dynamics
+from ..methods import Plan, check_methods, get_method
+from ..planners.reference import require_bounded, synth_error
+from ..scenario import Scenario
 
 __all__ = ["Synthesizer", "EpisodeBatch", "EpisodeDraw", "EpisodeResult", "RunSummary", "summarize",
            "REPORTED_SEMANTICS"]
@@ -149,7 +149,7 @@ class EpisodeBatch:
     the RNN controller, which differ only in how they make the reference control)."""
 
     def __init__(self, synth: "Synthesizer", indices: list[int], seed: int):
-        from ..monitor import PrefixMonitor
+        from ...monitor import PrefixMonitor
 
         self.synth, self.indices, self.seed = synth, indices, seed
         dyn, K, E = synth.dynamics, synth.K, len(indices)

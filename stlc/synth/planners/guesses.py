@@ -23,14 +23,14 @@ from dataclasses import dataclass, replace
 import numpy as np
 import torch
 
-from ..compile import compile as compile_spec
-from ..parse import ast
-from ..parse.analysis import horizon, signals_used
-from ..nesting import deep
-from ..parse.check import Spec
-from ..parse.format import format_node
-from ..compile.expression import Expression, NotAffine, affine_form
-from .dynamics import Dynamics
+from ...compile import compile as compile_spec
+from ...parse import ast
+from ...parse.analysis import horizon, signals_used
+from ...nesting import deep
+from ...parse.check import Spec
+from ...parse.format import format_node
+from ...compile.expression import Expression, NotAffine, affine_form
+from ..dynamics import Dynamics
 from .fastplan import NumpyRollout, steer_kernel
 
 __all__ = ["Target", "Goal", "goals_of", "Tour", "tours_of", "TourSteering", "StateRobustness"]
