@@ -17,10 +17,13 @@ median standard robustness is at least half the MILP's median on the same episod
 gives each configuration's success, median robustness, the ratio to the MILP and seconds per
 episode (wall time of the whole batch over its episodes), and the defaults' time over the
 cheapest configuration that succeeds. Then MPC at its defaults: ``patrol_mpc`` (the default
-``h_p`` from the spec) against ``h_p = 0``, and case study 2 as its scenario gives it.
+``h_p`` from the spec) against ``h_p = 0``, and case study 2 as its scenario gives it and with the
+default ``h_p``. With ``--case-studies N``: the two case studies by direct with the margin stage
+off (as their scenarios set it) and on.
 
     python benchmarks/defaults.py                       # everything (about 40 minutes here)
     python benchmarks/defaults.py --only reach_avoid di_reach --episodes 3
+    python benchmarks/defaults.py --only --no-mpc --case-studies 200   # the case studies alone
 
 Results: ``benchmarks/results/defaults.md`` (and ``defaults.json``).
 """
@@ -89,6 +92,8 @@ def problem(name: str, spec_file: Path, args) -> dict:
     if name in LINEAR:
         out["milp"] = run(synthesizer(spec_file, "milp"), args.episodes)
     optimum = out.get("milp", {}).get("median_standard_robustness")
+    if args.warm_up:  # one untimed episode first: the spec's kernels, made on first use, cost no column
+        run(synthesizer(spec_file, "direct"), 1)
     for label, solver in CONFIGS.items():
         got = run(synthesizer(spec_file, "direct", solver), args.episodes)
         ratio = got["median_standard_robustness"] / optimum if optimum and optimum > 0 else None
@@ -123,11 +128,35 @@ def mpc(args) -> list[dict]:
     return rows
 
 
+def case_studies(args) -> list[dict]:
+    """Case studies 1 and 2 by direct, their scenarios as they are (the stage off, as they set it)
+    against the stage on: what ``refine = "auto"`` would change in the paper's pipeline."""
+    from stlc.synth.episodes.runner import Synthesizer
+
+    rows = []
+    for case in ("cs1", "cs2"):
+        cfg = SynthConfig.from_files(ROOT / "specs" / f"{case}.stl")
+        base = cfg.scenario()
+        for refine in ("off", "on"):
+            sc = dataclasses.replace(base, solver=dataclasses.replace(base.solver, refine=refine))
+            synth = Synthesizer(cfg.document(), sc, method="direct")
+            t0 = time.perf_counter()
+            results, summary = synth.run(args.case_studies, seed=0, batch=32)
+            ok = [r for r in results if r.success]
+            rows.append({"case": case, "refine": refine, "episodes": args.case_studies,
+                         "success_rate": summary.success_rate,
+                         **{f"mean_{k}": float(np.mean([r.robustness[k] for r in ok])) if ok else None
+                            for k in ("standard", "agm", "agm-unshifted")},
+                         "seconds_per_episode": (time.perf_counter() - t0) / args.case_studies})
+            print(f"  {json.dumps(rows[-1])}", flush=True)
+    return rows
+
+
 def _f(v, fmt=".3f") -> str:
     return "-" if v is None or (isinstance(v, float) and math.isnan(v)) else format(v, fmt)
 
 
-def table(rows: list[dict], mpc_rows: list[dict], args) -> str:
+def table(rows: list[dict], mpc_rows: list[dict], args, case_rows: list[dict] = ()) -> str:
     lines = ["# Synthesis at its defaults: margin, time, MPC", "",
              f"`python benchmarks/defaults.py {' '.join(sys.argv[1:])}` on this machine (2-core CPU), "
              f"{args.episodes} episodes per problem from its scenario's random starts (the same episodes in every "
@@ -154,6 +183,14 @@ def table(rows: list[dict], mpc_rows: list[dict], args) -> str:
     for r in mpc_rows:
         lines.append(f"| {r['run']} | {r['h_p']} | {r['episodes']} | {r['success_rate']:.1%} | "
                      f"{_f(r['median_standard_robustness'])} | {_f(r['seconds_per_episode'], '.3f')} | {r['rescues']} |")
+    if case_rows:
+        lines += ["", "## The case studies by direct, the margin stage off (their scenarios) and on", "",
+                  "| case | refine | episodes | success | mean standard | mean agm | mean agm-unshifted | s/ep |",
+                  "|---|---|---|---|---|---|---|---|"]
+        for r in case_rows:
+            lines.append(f"| {r['case']} | {r['refine']} | {r['episodes']} | {r['success_rate']:.1%} | "
+                         f"{_f(r['mean_standard'], '.4f')} | {_f(r['mean_agm'], '.4f')} | "
+                         f"{_f(r['mean_agm-unshifted'], '.4f')} | {_f(r['seconds_per_episode'], '.3f')} |")
     return "\n".join(lines) + "\n"
 
 
@@ -163,21 +200,27 @@ def main() -> None:
     parser.add_argument("--episodes", type=int, default=10)
     parser.add_argument("--cs2-episodes", type=int, default=1000)
     parser.add_argument("--no-mpc", dest="mpc", action="store_false")
+    parser.add_argument("--warm-up", action="store_true",
+                        help="run one untimed episode of direct before a problem's columns")
+    parser.add_argument("--case-studies", type=int, default=0, metavar="N",
+                        help="also run the case studies by direct with the stage off and on, N episodes each")
     parser.add_argument("--out", default=str(ROOT / "benchmarks" / "results" / "defaults.md"))
     args = parser.parse_args()
     torch.set_num_threads(1)
     warnings.simplefilter("ignore", StlWarning)
     rows = []
     for name, spec_file in {**LINEAR, **NONLINEAR}.items():
-        if args.only and name not in args.only:
+        if args.only is not None and name not in args.only:  # --only with no names: no problems
             continue
         t0 = time.perf_counter()
         rows.append(problem(name, spec_file, args))
         print(f"{name}: {time.perf_counter() - t0:.0f} s", flush=True)
     mpc_rows = mpc(args) if args.mpc else []
-    text = table(rows, mpc_rows, args)
+    case_rows = case_studies(args) if args.case_studies else []
+    text = table(rows, mpc_rows, args, case_rows)
     Path(args.out).write_text(text, encoding="utf-8")
-    Path(args.out).with_suffix(".json").write_text(json.dumps({"problems": rows, "mpc": mpc_rows}, indent=1),
+    Path(args.out).with_suffix(".json").write_text(json.dumps({"problems": rows, "mpc": mpc_rows,
+                                                                "case_studies": case_rows}, indent=1),
                                                    encoding="utf-8")
     print(text)
 

@@ -92,7 +92,7 @@ def episodes_table(report: Any):
         ("median CBF solve", f"{s.median_cbf_solve_seconds * 1e3:.3f} ms"),
         ("median episode", f"{s.median_episode_seconds:.3f} s"),
         ("total", f"{s.total_seconds:.1f} s"),
-        *([("ascents cut short by solver.time_limit", str(s.time_limited_solves))] if s.time_limited_solves else []),
+        *([("solves cut short by solver.time_limit", str(s.time_limited_solves))] if s.time_limited_solves else []),
         *_certificate_rows(report.results),
     ]
     return _rows_table(f"{report.spec}: {report.method} solution, {job.episodes} episodes "

@@ -76,8 +76,9 @@ def _show_evaluation(report, out: str, as_json: bool, footer: str) -> None:
 @click.option("--reference", type=click.Choice(_methods()), default=None,
               help="rnn: the solver that makes the dataset (default: the scenario's reference, else direct).")
 @click.option("--time-limit", "time_limit", type=click.FloatRange(min=0, min_open=True), default=None,
-              metavar="SECONDS", help="Each gradient solve and margin stage stops here with its best plan so far "
-                                      "(the scenario's [solver] time_limit; the summary counts the cuts).")
+              metavar="SECONDS", help="Each gradient solve, margin stage and MILP seed stops here with its best "
+                                      "plan so far (the scenario's [solver] time_limit; the summary counts the "
+                                      "cuts).")
 @click.option("--trajectories", type=click.IntRange(min=2), default=500, show_default=True,
               help="rnn: satisfying trajectories in the dataset.")
 @click.option("--epochs", type=click.IntRange(min=1), default=300, show_default=True, help="rnn: training epochs.")

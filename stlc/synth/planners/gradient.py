@@ -48,13 +48,18 @@ class GradientPlanner:
                                        time_limit=self.settings.time_limit)
         self.tours = tours_of(goals_of(spec, states=dynamics.state_names))
         self.steering = TourSteering(spec, dynamics, self.tours, problem.index)
-        #: the margin stage ([solver] refine): "lp" where it applies (method direct, affine predicates)
+        #: the margin stage ([solver] refine) of method direct: "lp" (affine predicates), "ascent", or None
         self.refine = _refine_mode(spec, dynamics, scenario) if isinstance(problem, DirectProblem) else None
         self._standard = compile_spec(spec, "standard", check_finite=False) if self.refine else None
+        #: the margin stage's problem where it ascends: the standard robustness alone, the same bounds
+        self._margin_problem = (DirectProblem(spec, dynamics, semantics="standard", horizon_steps=problem.K,
+                                              state_bounds=None if problem.state_bounds is None
+                                              else problem.state_bounds.numpy())
+                                if self.refine == "ascent" else None)
         self._expected: torch.Tensor | None = None  # (E, n): where the last plans lead next, for on-plan steps
         self._expected_k = -1
         self.refined = 0  # plans the margin stage improved
-        self.refine_cut = 0  # margin stages the time limit stopped
+        self.refine_cut = 0  # margin stages and MILP seeds that [solver] time_limit stopped
 
     @property
     def milp_guess(self) -> bool:
@@ -87,11 +92,21 @@ class GradientPlanner:
         return torch.cat(parts, dim=1)
 
     def _seed_inputs(self, history: torch.Tensor, k: int, past_controls: torch.Tensor | None):
-        """What a MILP seed reads: its solver settings, the histories and the past controls, in numpy."""
-        settings = MilpSettings(solver=self.scenario.milp.solver, time_limit=self.settings.milp_guess_seconds, gap=1e-3)
+        """What a MILP seed reads: its solver settings (its time limit ``milp_guess_seconds``, or
+        ``time_limit`` where that is set and smaller), the histories and the past controls, in numpy."""
+        settings = MilpSettings(solver=self.scenario.milp.solver, time_limit=self._seed_seconds(), gap=1e-3)
         hist = history.detach().cpu().numpy().astype(float)
         past = None if past_controls is None else past_controls[:, :k].detach().cpu().numpy().astype(float)
         return settings, hist, past
+
+    def _seed_seconds(self) -> float:
+        limit = self.settings.time_limit
+        return min(self.settings.milp_guess_seconds, limit) if limit > 0 else self.settings.milp_guess_seconds
+
+    def _seed_cut(self, status: str) -> None:
+        """Count a seed that ``time_limit`` (not its own ``milp_guess_seconds``) stopped."""
+        if status == "time_limit" and 0 < self.settings.time_limit < self.settings.milp_guess_seconds:
+            self.refine_cut += 1
 
     def exact_guess(self, history: torch.Tensor, k: int, steps: int, past_controls: torch.Tensor | None = None
                     ) -> torch.Tensor:
@@ -102,6 +117,7 @@ class GradientPlanner:
         for e in range(hist.shape[0]):
             result = solve_milp(self.spec, self.dynamics, hist[e, : k + 1], settings=settings, horizon_steps=self.K,
                                 bounds=self.scenario.bounds, history_controls=None if past is None else past[e])
+            self._seed_cut(result.status)
             if result.status in ("optimal", "time_limit") and math.isfinite(result.objective):
                 out[e] = torch.as_tensor(result.controls[k: k + steps], dtype=self.dtype)
         return out.to(self.device)
@@ -117,7 +133,7 @@ class GradientPlanner:
             result = solve_linearised(self.spec, self.dynamics, hist[e, : k + 1], nominal_np[e], settings=settings,
                                       bounds=self.scenario.bounds, horizon_steps=self.K,
                                       history_controls=None if past is None else past[e],
-                                      budget_seconds=self.settings.milp_guess_seconds)
+                                      budget_seconds=self._seed_seconds())
             out[e] = torch.as_tensor(result.controls[k:], dtype=self.dtype)
         return out.to(self.device)
 
@@ -220,6 +236,44 @@ class GradientPlanner:
             ok = ok & mask
         if not bool(ok.any()):
             return sol
+        if self.refine == "ascent":
+            refined, changed = self._ascend_margin(sol, history, k, pc, ok)
+        else:
+            refined, changed = self._lp_margin(sol, history, k, pc, ok)
+        if not bool(changed.any()):
+            return sol
+        new = self._as_solution(history, k, refined, pc)
+        take = changed & self.problem.satisfied(new)
+        self.refined += int(take.sum())
+        pick = lambda old, fresh: torch.where(take.reshape(-1, *([1] * (old.dim() - 1))), fresh, old)  # noqa: E731
+        return Solution(pick(sol.controls, new.controls), pick(sol.value, new.value), pick(sol.feasible, new.feasible),
+                        pick(sol.robustness, new.robustness))
+
+    def _ascend_margin(self, sol: Solution, history: torch.Tensor, k: int, pc: torch.Tensor | None,
+                       ok: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """The margin stage where predicates are not affine: ``rescue_iterations`` of the ascent on
+        the standard robustness from each plan (one start; its best iterate), kept where it raises
+        that robustness and keeps the state bounds."""
+        rows = ok.nonzero().squeeze(-1)
+        sub, sub_pc = history[rows], None if pc is None else pc[rows]
+        problem = self._margin_problem
+        with torch.no_grad():
+            _, before, _ = problem.evaluator(sub, k, 1, sub_pc)(sol.controls[rows])
+        cut = self.optimizer.cut
+        got = self.optimizer.maximize(problem.evaluator(sub, k, 1, sub_pc), sol.controls[rows][:, None],
+                                      self.settings.rescue_iterations)
+        self.refine_cut += self.optimizer.cut - cut
+        self.optimizer.cut = cut  # counted once, as the margin stage's
+        better = got.feasible & (got.robustness > before + 1e-9)
+        refined = sol.controls.clone()
+        changed = torch.zeros_like(ok)
+        refined[rows[better]] = got.controls[better]
+        changed[rows[better]] = True
+        return refined, changed
+
+    def _lp_margin(self, sol: Solution, history: torch.Tensor, k: int, pc: torch.Tensor | None,
+                   ok: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """The margin stage where predicates are affine: ``milp.refine_margin`` per episode."""
         hist = history.detach().cpu().numpy().astype(float)
         plans = sol.controls.detach().cpu().numpy().astype(float)
         past = None if pc is None else pc[:, :k].detach().cpu().numpy().astype(float)
@@ -234,14 +288,7 @@ class GradientPlanner:
             if got.improved:
                 refined[e] = torch.as_tensor(got.controls[k:], dtype=refined.dtype, device=refined.device)
                 changed[e] = True
-        if not bool(changed.any()):
-            return sol
-        new = self._as_solution(history, k, refined, pc)
-        take = changed & self.problem.satisfied(new)
-        self.refined += int(take.sum())
-        pick = lambda old, fresh: torch.where(take.reshape(-1, *([1] * (old.dim() - 1))), fresh, old)  # noqa: E731
-        return Solution(pick(sol.controls, new.controls), pick(sol.value, new.value), pick(sol.feasible, new.feasible),
-                        pick(sol.robustness, new.robustness))
+        return refined, changed
 
     def _linearised_rescue(self, sol: Solution, history: torch.Tensor, k: int,
                            pc: torch.Tensor | None) -> Solution:
@@ -319,23 +366,18 @@ def _replace_rows(sol: Solution, rows: torch.Tensor, new: Solution) -> Solution:
 
 def _refine_mode(spec: Spec, dynamics: Dynamics, scenario: Scenario) -> str | None:
     """The margin stage of method direct ([solver] refine): "lp" where every predicate is affine
-    (linear programs around the plan, the model linearised where it is not linear), None where
-    it is "off" or the predicates are not affine ("on" makes that an error at the key). "auto"
-    leaves it out under a [disturbance]: there the AGM plans' depth and dwell did better than the
-    largest worst-case margin (case study 2 by direct: 100 % against 98.5 % of 200 episodes;
-    docs/synthesis.md)."""
+    (linear programs around the plan, the model linearised where it is not linear), "ascent"
+    elsewhere (gradient ascent on the standard robustness from the plan), None where it is "off".
+    "auto" leaves it out under a [disturbance]: there the AGM plans' depth and dwell did better
+    than the largest worst-case margin (case study 2 by direct: 100 % against 98.5 % of 200
+    episodes; docs/synthesis.md); "on" runs it there too."""
     choice = scenario.solver.refine
     if choice == "off" or (choice == "auto" and scenario.disturbance):
         return None
     try:
         check_milp(spec, dynamics, linear_model=False)
-    except StlSynthError as exc:
-        if choice == "on":
-            line, column = scenario.where("solver", "refine")
-            raise StlSynthError([dataclasses.replace(d, message=f"[solver] refine = \"on\": {d.message}",
-                                                     file=scenario.path, line=line, column=column)
-                                 for d in exc.diagnostics]) from None
-        return None
+    except StlSynthError:
+        return "ascent"
     return "lp"
 
 

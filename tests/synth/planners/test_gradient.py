@@ -151,3 +151,29 @@ def test_the_time_limit_reaches_the_scenario_of_every_config(tmp_path: Path) -> 
 def test_the_built_in_dynamics_named_without_torch_are_the_registry() -> None:
     assert set(BUILT_IN_DYNAMICS) == {*DYNAMICS, "linear"}
     assert stlc  # the package imports
+
+
+def test_the_margin_stage_ascends_where_predicates_are_not_affine(tmp_path: Path) -> None:
+    """A disc goal (not affine): the stage is gradient ascent on the standard robustness, and the
+    margin grows over the AGM plan's without losing the visit."""
+    spec = ("signal x, y in [0, 4]\nspec s = eventually[0, 8] ((x - 3)^2 + (y - 3)^2 <= 0.64) and "
+            "always[0, 8] ((x - 1.6)^2 + (y - 1.4)^2 >= 0.25)\n")
+    scenario = '[dynamics]\nname = "single-integrator"\n[initial]\nx = [0.4, 0.6]\ny = [0.4, 0.6]\n'
+    path = _write(tmp_path, spec, scenario)
+    on = SynthConfig.from_files(path, method="direct").build()
+    off = SynthConfig.from_files(_write(tmp_path, spec, scenario + '[solver]\nrefine = "off"\n'), method="direct").build()
+    assert on.planner.refine == "ascent" and off.planner.refine is None
+    got, summary = on.run(3, seed=0)
+    before, _ = off.run(3, seed=0)
+    assert summary.success_rate == 1.0 and on.planner.refined >= 3
+    for a, b in zip(got, before):
+        assert a.robustness["standard"] > b.robustness["standard"] + 0.02
+
+
+def test_the_time_limit_cuts_the_ascents_and_the_seeds_and_says_so() -> None:
+    """A budget far below what the problem needs: every stage stops with what it has, each cut is
+    counted, and the run still ends (the plans may then fail: the user's budget)."""
+    synth = _synth(DI, "direct", time_limit=0.002)
+    assert synth.planner._seed_seconds() == 0.002
+    _, summary = synth.run(1, seed=0)
+    assert summary.time_limited_solves >= 2
