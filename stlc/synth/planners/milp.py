@@ -683,6 +683,51 @@ def linearisation(dynamics: Dynamics, q0: np.ndarray, controls: np.ndarray) -> t
     return states.numpy(), A, B, c
 
 
+@dataclass(frozen=True)
+class _AroundPlan:
+    """What a solve around a given plan reads: the horizon, the history and the controls applied
+    so far, the control box, the signals, the plan clipped to the box, and the true rollout."""
+
+    robustness: Any
+    K: int
+    history: np.ndarray
+    hist_u: np.ndarray
+    bounds: dict[str, tuple[float, float]]
+    u_low: np.ndarray
+    u_high: np.ndarray
+    signals: SignalMap
+    plan: np.ndarray
+    rollout: Any  # controls (K - k, m) -> the history followed by the states they lead to
+
+    @property
+    def k(self) -> int:
+        return self.history.shape[0] - 1
+
+
+def _around_plan(spec: Spec, dynamics: Dynamics, history: np.ndarray, nominal: np.ndarray, robustness,
+                 bounds: dict[str, tuple[float, float]] | None, horizon_steps: int | None,
+                 history_controls: np.ndarray | None) -> _AroundPlan:
+    require_bounded(spec)
+    robustness = robustness if robustness is not None else compile_spec(spec, "standard", check_finite=False)
+    K, history = _horizon_and_history(robustness, dynamics, history, horizon_steps)
+    k = history.shape[0] - 1
+    bounds = dict(bounds or {})
+    u_low, u_high = _control_box(dynamics, bounds)
+    signals = SignalMap(spec, dynamics, robustness.used)
+    hist_u = _history_controls(signals, k, dynamics.m, history_controls)
+    plan = np.clip(np.asarray(nominal, dtype=float).reshape(K - k, dynamics.m), u_low, u_high)
+    if dynamics.matrices is not None:
+        A, B = (np.asarray(M, dtype=float) for M in dynamics.matrices)
+        rollout = lambda u: dynamics_rollout(A, B, history, u)  # noqa: E731
+    else:
+        def rollout(u: np.ndarray) -> np.ndarray:
+            with torch.no_grad():
+                tail = dynamics.rollout(torch.as_tensor(history[k], dtype=torch.float64)[None],
+                                        torch.as_tensor(u, dtype=torch.float64)[None])[0].numpy()
+            return np.vstack([history[:k], tail])
+    return _AroundPlan(robustness, K, history, hist_u, bounds, u_low, u_high, signals, plan, rollout)
+
+
 def solve_linearised(spec: Spec, dynamics: Dynamics, history: np.ndarray, nominal: np.ndarray, *,
                      settings: MilpSettings = MilpSettings(), bounds: dict[str, tuple[float, float]] | None = None,
                      horizon_steps: int | None = None, history_controls: np.ndarray | None = None,
@@ -699,23 +744,10 @@ def solve_linearised(spec: Spec, dynamics: Dynamics, history: np.ndarray, nomina
     the best plan found (its ``robustness`` is the true model's; ``bound`` and ``gap`` are of the
     last linearised problem, not a certificate for the nonlinear one); where no round improved on
     ``nominal``, that plan with status ``error``."""
-    require_bounded(spec)
     _check_affine(spec)
-    robustness = compile_spec(spec, "standard", check_finite=False)
-    K, history = _horizon_and_history(robustness, dynamics, history, horizon_steps)
-    k = history.shape[0] - 1
-    bounds = dict(bounds or {})
-    u_low, u_high = _control_box(dynamics, bounds)
-    signals = SignalMap(spec, dynamics, robustness.used)
-    hist_u = _history_controls(signals, k, dynamics.m, history_controls)
-    plan = np.clip(np.asarray(nominal, dtype=float).reshape(K - k, dynamics.m), u_low, u_high)
-
-    def true_rollout(u: np.ndarray) -> np.ndarray:
-        with torch.no_grad():
-            tail = dynamics.rollout(torch.as_tensor(history[k], dtype=torch.float64)[None],
-                                    torch.as_tensor(u, dtype=torch.float64)[None])[0].numpy()
-        return np.vstack([history[:k], tail])
-
+    a = _around_plan(spec, dynamics, history, nominal, None, bounds, horizon_steps, history_controls)
+    robustness, K, history, k, hist_u, bounds = a.robustness, a.K, a.history, a.k, a.hist_u, a.bounds
+    u_low, u_high, signals, plan, true_rollout = a.u_low, a.u_high, a.signals, a.plan, a.rollout
     traj = true_rollout(plan)
     best_rob = _standard(robustness, signals, traj, np.vstack([hist_u, plan]))
     best: MilpResult | None = None
@@ -780,25 +812,12 @@ def refine_margin(spec: Spec, dynamics: Dynamics, history: np.ndarray, nominal: 
     predicted one, halved where there is none). A round is kept where that objective, read again
     at the new plan, grows and the true robustness does not fall. Stops after ``rounds`` rounds, a
     gain below 1e-6, or ``budget_seconds``. Never worse than ``nominal`` in the true robustness."""
-    require_bounded(spec)
-    robustness = robustness if robustness is not None else compile_spec(spec, "standard", check_finite=False)
-    K, history = _horizon_and_history(robustness, dynamics, history, horizon_steps)
-    k = history.shape[0] - 1
-    bounds = dict(bounds or {})
-    u_low, u_high = _control_box(dynamics, bounds)
-    signals = SignalMap(spec, dynamics, robustness.used)
-    hist_u = _history_controls(signals, k, dynamics.m, history_controls)
-    plan = np.clip(np.asarray(nominal, dtype=float).reshape(K - k, dynamics.m), u_low, u_high)
+    a = _around_plan(spec, dynamics, history, nominal, robustness, bounds, horizon_steps, history_controls)
+    robustness, K, history, k, hist_u, bounds = a.robustness, a.K, a.history, a.k, a.hist_u, a.bounds
+    u_low, u_high, signals, plan, rollout = a.u_low, a.u_high, a.signals, a.plan, a.rollout
     linear = dynamics.matrices is not None
     if linear:
         A, B = (np.asarray(M, dtype=float) for M in dynamics.matrices)
-        rollout = lambda u: dynamics_rollout(A, B, history, u)  # noqa: E731
-    else:
-        def rollout(u: np.ndarray) -> np.ndarray:
-            with torch.no_grad():
-                tail = dynamics.rollout(torch.as_tensor(history[k], dtype=torch.float64)[None],
-                                        torch.as_tensor(u, dtype=torch.float64)[None])[0].numpy()
-            return np.vstack([history[:k], tail])
 
     def program(u: np.ndarray, traj: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> _Built:
         system = (A, B, None) if linear else linearisation(dynamics, history[k], u)[1:]
