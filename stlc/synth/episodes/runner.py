@@ -372,9 +372,10 @@ class Synthesizer:
                 declared[info.name] = (lo, hi)
             elif info.name in dyn.state_names and self.method in ("milp", "direct") and lo < hi:
                 declared[info.name] = (lo, hi)
-        if not declared:
-            return sc
-        return dataclasses.replace(sc, bounds={**declared, **sc.bounds})
+        merged = {**declared, **sc.bounds}
+        # [-inf, inf] in [bounds] sets no bound: how a scenario declines a declared range
+        merged = {name: (lo, hi) for name, (lo, hi) in merged.items() if (lo, hi) != (-math.inf, math.inf)}
+        return sc if merged == sc.bounds else dataclasses.replace(sc, bounds=merged)
 
     def _bounded_controls(self, dyn: Dynamics) -> Dynamics:
         """The model with the scenario's ``[bounds]`` on controls narrowing its control box; state

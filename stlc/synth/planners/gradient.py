@@ -368,9 +368,9 @@ def _refine_mode(spec: Spec, dynamics: Dynamics, scenario: Scenario) -> str | No
     """The margin stage of method direct ([solver] refine): "lp" where every predicate is affine
     (linear programs around the plan, the model linearised where it is not linear), "ascent"
     elsewhere (gradient ascent on the standard robustness from the plan), None where it is "off".
-    "auto" leaves it out under a [disturbance]: there the AGM plans' depth and dwell did better
-    than the largest worst-case margin (case study 2 by direct: 100 % against 98.5 % of 200
-    episodes; docs/synthesis.md); "on" runs it there too."""
+    "auto" leaves it out under a [disturbance]: every step is re-planned there, and the stage had
+    nothing to add (case study 2 by direct, 200 episodes: 100 % either way, mean standard margin
+    0.0518 off, 0.0501 on; docs/synthesis.md); "on" runs it there too."""
     choice = scenario.solver.refine
     if choice == "off" or (choice == "auto" and scenario.disturbance):
         return None

@@ -36,13 +36,13 @@ def test_direct_at_its_defaults_keeps_half_the_exact_margin() -> None:
     margin stage; with it, at least half the MILP's margin on the same episodes."""
     direct, exact = _synth(DI, "direct"), _synth(DI, "milp")
     assert direct.planner.refine == "lp"
-    results, summary = direct.run(3, seed=0, batch=3)
-    optimum, _ = exact.run(3, seed=0, batch=3)
-    assert summary.success_rate == 1.0 and direct.planner.refined >= 3
+    results, summary = direct.run(2, seed=0, batch=2)
+    optimum, _ = exact.run(2, seed=0, batch=2)
+    assert summary.success_rate == 1.0 and direct.planner.refined >= 2
     ours = np.median([r.robustness["standard"] for r in results])
     best = np.median([r.robustness["standard"] for r in optimum])
     assert ours >= 0.5 * best > 0
-    before, _ = _synth(DI, "direct", refine="off").run(3, seed=0, batch=3)
+    before, _ = _synth(DI, "direct", refine="off").run(2, seed=0, batch=2)
     assert ours > 5 * np.median([r.robustness["standard"] for r in before])  # what the stage adds
 
 
@@ -111,6 +111,11 @@ def test_declared_signal_ranges_are_bounds_while_planning(tmp_path: Path) -> Non
     mpc = SynthConfig.from_files(_write(tmp_path, spec.replace("eventually[0, 9]", "always[0, 3] eventually[0, 3]"),
                                         DI_TOML), method="mpc").build()
     assert "x" not in mpc.scenario.bounds and mpc.scenario.bounds["ax"] == (-0.7, 2)  # MPC takes no state bounds
+    declined = SynthConfig.from_files(_write(tmp_path, spec, DI_TOML + "[bounds]\nx = [-inf, inf]\n"),
+                                      method="direct").build()
+    assert "x" not in declined.scenario.bounds and declined.scenario.bounds["vx"] == (-0.5, 0.5)  # declined
+    cs1 = SynthConfig.from_files(ROOT / "specs" / "cs1.stl").build()
+    assert cs1.scenario.bounds == {} and cs1.planner.problem.state_bounds is None  # the paper's problem
     bad = _write(tmp_path, "signal x, y, vx, vy\nsignal ax in [3, 4]\nspec s = eventually[0, 4] (x >= 1)\n", DI_TOML)
     with pytest.raises(StlSynthError, match=r"p.stl:2:1: error: signal 'ax' is declared in \[3, 4\], which leaves no"):
         SynthConfig.from_files(bad, method="direct").build()

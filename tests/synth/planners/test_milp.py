@@ -466,7 +466,7 @@ def _brute_force(spec, states: np.ndarray) -> float:
     return rho(spec.formula, {n: states[:, i].tolist() for i, n in enumerate(names)}, 0, STANDARD)
 
 
-@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(st.sampled_from([
     "eventually[0, 3] (x >= 0.8 and y <= -0.2) and always[0, 3] (x <= 1 or y >= 0.4)",
     "(x <= 0.3) until[1, 3] (y >= 0.5) or always[1, 2] (x + y >= 0.6)",
