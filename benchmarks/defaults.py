@@ -62,16 +62,15 @@ CONFIGS = {
 }
 
 
-def synthesizer(spec_file: Path, method: str, solver: dict | None = None, scenario_changes: dict | None = None,
-                spec: str | None = None):
+def synthesizer(spec_file: Path, method: str, solver: dict | None = None):
     """The problem's synthesizer under ``method`` at the defaults: the scenario's own objective and
     method keys dropped (so that direct runs its default AGM objective), ``solver`` changes applied."""
     from stlc.synth.episodes.runner import Synthesizer
 
-    cfg = SynthConfig.from_files(spec_file, spec=spec)
+    cfg = SynthConfig.from_files(spec_file)
     base = cfg.scenario()
     defaults = type(base)(path=base.path, name=base.name)
-    changes = {"semantics": defaults.semantics, "method": None, "reference": None, **(scenario_changes or {})}
+    changes = {"semantics": defaults.semantics, "method": None, "reference": None}
     if solver:
         changes["solver"] = dataclasses.replace(base.solver, **solver)
     return Synthesizer(cfg.document(), dataclasses.replace(base, **changes), method=method)

@@ -31,8 +31,7 @@ import torch
 
 from ...compile import anchored_jit
 from ...compile.anchored import MAX_ANCHORED_WORK, MAX_COMPILED_WORK, AnchoredKernel
-from ..dynamics import sinc_and_slope as _sinc_and_slope
-from ..dynamics import Dynamics
+from ..dynamics import Dynamics, sinc_and_slope as _sinc_and_slope
 
 __all__ = ["DirectObjective", "MpcObjective", "NumpyRollout", "maximize_numpy", "steer_kernel", "unicycle_kernels"]
 

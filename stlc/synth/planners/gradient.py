@@ -200,40 +200,41 @@ class GradientPlanner:
             sol = self._better(sol, rows, extra)
             rescued[rows] = True
             if self.milp_seed == "exact" and self.refine and first:  # the fast path's last resort
-                sol = self._exact_rescue(sol, history, k, steps, pc)
+                sol = self._seeded_rescue(sol, history, k, pc, lambda sub, sub_pc, plans: self.exact_guess(
+                    sub, k, steps, sub_pc))
             if self.milp_seed == "linearised" and first:  # once an episode, as the exact seed
-                sol = self._linearised_rescue(sol, history, k, pc)
+                sol = self._seeded_rescue(sol, history, k, pc, lambda sub, sub_pc, plans: self.linearised_guess(
+                    sub, k, plans, sub_pc))
         if self.refine:
             sol = self._refine(sol, history, k, pc)
         return sol, rescued
 
-    def _exact_rescue(self, sol: Solution, history: torch.Tensor, k: int, steps: int,
-                      pc: torch.Tensor | None) -> Solution:
-        """For a linear model, episodes whose first solve the rescue left unsatisfied: the exact MILP
-        plan, as it is (it maximises the standard robustness: the margin stage has nothing to add
-        where it is optimal) and as the start of an ascent."""
+    def _seeded_rescue(self, sol: Solution, history: torch.Tensor, k: int, pc: torch.Tensor | None,
+                       seed_of) -> Solution:
+        """Episodes whose first solve the rescue left unsatisfied: a MILP seed, ``seed_of(histories,
+        past controls, their best plans)`` (the exact MILP's plan for a linear model, MILPs of the
+        model linearised along the best plan for another), as it is and as the start of an ascent
+        beside the best plan. The last resort, so that the solves that already succeed cost nothing
+        more; only in first solves, so that an unsatisfiable history, as DAgger's and the guard's may
+        be, does not pay it at every step."""
         bad = ~self.problem.satisfied(sol)
         if not bool(bad.any()):
             return sol
         rows = bad.nonzero().squeeze(-1)
         sub, sub_pc = history[rows], None if pc is None else pc[rows]
-        seed = self.exact_guess(sub, k, steps, sub_pc)
+        seed = seed_of(sub, sub_pc, sol.controls[rows])
         starts = torch.stack([seed, sol.controls[rows]], dim=1)
         extra = self.optimizer.maximize(self.problem.evaluator(sub, k, 2, sub_pc), starts,
                                         self.settings.rescue_iterations)
         extra = self._better(extra, torch.arange(len(rows)), self._as_solution(sub, k, seed, sub_pc))
         return self._better(sol, rows, extra)
 
-    def _refine(self, sol: Solution, history: torch.Tensor, k: int, pc: torch.Tensor | None,
-                rows: torch.Tensor | None = None) -> Solution:
-        """The margin stage: each satisfying plan (of ``rows``, default all) with its worst-case
-        margin raised by linear programs around it (``milp.refine_margin``); a refined plan replaces
-        the plan only where it still meets the problem (its constraints and ``[solver] margin``)."""
+    def _refine(self, sol: Solution, history: torch.Tensor, k: int, pc: torch.Tensor | None) -> Solution:
+        """The margin stage: each satisfying plan with its worst-case margin raised (linear programs
+        around it, ``milp.refine_margin``, or an ascent on the standard robustness); a refined plan
+        replaces the plan only where it still meets the problem (its constraints and ``[solver]
+        margin``)."""
         ok = self.problem.satisfied(sol)
-        if rows is not None:
-            mask = torch.zeros_like(ok)
-            mask[rows] = True
-            ok = ok & mask
         if not bool(ok.any()):
             return sol
         if self.refine == "ascent":
@@ -289,24 +290,6 @@ class GradientPlanner:
                 refined[e] = torch.as_tensor(got.controls[k:], dtype=refined.dtype, device=refined.device)
                 changed[e] = True
         return refined, changed
-
-    def _linearised_rescue(self, sol: Solution, history: torch.Tensor, k: int,
-                           pc: torch.Tensor | None) -> Solution:
-        """For a nonlinear model, episodes whose first solve the rescue left unsatisfied: MILPs of
-        the model linearised along their best plan, then the ascent from that plan (the last resort,
-        so that the solves that already succeed cost nothing more; only in first solves, so that an
-        unsatisfiable history, as DAgger's and the guard's may be, does not pay it at every step)."""
-        bad = ~self.problem.satisfied(sol)
-        if not bool(bad.any()):
-            return sol
-        rows = bad.nonzero().squeeze(-1)
-        sub, sub_pc = history[rows], None if pc is None else pc[rows]
-        seed = self.linearised_guess(sub, k, sol.controls[rows], sub_pc)
-        starts = torch.stack([seed, sol.controls[rows]], dim=1)
-        extra = self.optimizer.maximize(self.problem.evaluator(sub, k, 2, sub_pc), starts,
-                                        self.settings.rescue_iterations)
-        extra = self._better(extra, torch.arange(len(rows)), self._as_solution(sub, k, seed, sub_pc))
-        return self._better(sol, rows, extra)
 
     def plan(self, history: torch.Tensor, k: int, warm: torch.Tensor | None, draws: list,
              past_controls: torch.Tensor | None = None) -> Plan:

@@ -432,12 +432,12 @@ def narrowest_read(psi: ast.Node) -> float:
         if isinstance(node, (ast.Always, ast.Eventually, ast.Historically, ast.Once)):
             iv = node.interval
             width = math.inf if iv is None or iv.hi is None else iv.hi - iv.lo
-            return min(values[1:], default=math.inf) + width
+            return values[-1] + width  # the operand (the interval, when present, comes first)
         if isinstance(node, (ast.Until, ast.Since)):
             iv = node.interval
             hi = math.inf if iv is None or iv.hi is None else iv.hi
             lo = 0 if iv is None else iv.lo
-            return min(values[1] + hi, values[2] + (hi - lo))
+            return min(values[-2] + hi, values[-1] + (hi - lo))  # left, right (after the interval)
         if isinstance(node, (ast.Ref, ast.Not, ast.And, ast.Or, ast.Implies, ast.Iff, ast.Next, ast.Prev)):
             return min(values, default=math.inf)
         return math.inf  # expressions, intervals, constants: no predicate of their own

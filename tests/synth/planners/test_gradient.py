@@ -155,7 +155,6 @@ def test_the_time_limit_reaches_the_scenario_of_every_config(tmp_path: Path) -> 
 
 def test_the_built_in_dynamics_named_without_torch_are_the_registry() -> None:
     assert set(BUILT_IN_DYNAMICS) == {*DYNAMICS, "linear"}
-    assert stlc  # the package imports
 
 
 def test_the_margin_stage_ascends_where_predicates_are_not_affine(tmp_path: Path) -> None:

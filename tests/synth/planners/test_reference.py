@@ -70,6 +70,8 @@ def test_mpc_windows_follow_the_footnote() -> None:
     ("eventually[2, 5] Goal", 9, 2),  # samples 2 .. 5 of 0 .. 5
     ("Goal until[0, 4] not Obs", 9, 0),
     ("x >= 0", 5, 1),  # h_psi = 0: one step planned (with k1 = 0 nothing could be: an error)
+    ("((x >= 1) since (y >= 1)) and eventually[0, 3] Goal", 6, 0),  # unbounded past: no interval node
+    ("once (x >= 1) and not Obs and eventually[0, 3] Goal", 6, 3),
 ])
 def test_mpc_default_h_p_covers_every_predicate(psi: str, k1: int, expected: int) -> None:
     doc = stlc.loads("signal x, y\ndef Goal = x >= 8 and y >= 8\ndef Obs = x >= 3 and x <= 6\n"
