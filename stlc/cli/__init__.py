@@ -36,7 +36,8 @@ EXIT_OK, EXIT_VIOLATED, EXIT_INPUT, EXIT_INTERNAL, EXIT_INCONCLUSIVE, EXIT_INTER
 #: Each command's module (``stlc.cli.<module>.COMMANDS``), imported when the command runs: ``stlc check``
 #: does not load the synthesis commands' options (their defaults read the synthesis configuration).
 _COMMAND_MODULES = {"fmt": "spec", "parse": "spec", "info": "spec", "check": "traces", "monitor": "traces",
-                    "plot": "traces", "synth": "synth", "dataset": "synth", "train": "synth", "eval": "synth"}
+                    "plot": "traces", "synth": "synth", "dataset": "synth", "train": "synth", "eval": "synth",
+                    "falsify": "falsify"}
 
 
 class _Group(click.Group):

@@ -18,8 +18,8 @@ from typing import Any
 
 _EXPORTS = {
     **{n: ".api" for n in ("DatasetJob", "DatasetReport", "EpisodesJob", "EpisodesReport", "EvalJob", "EvalReport",
-                           "ImportJob", "PipelineJob", "PipelineReport", "Progress", "TrainJob", "TrainReport",
-                           "evaluate_model", "import_dataset", "make_dataset", "run_episodes", "run_pipeline",
+                           "FalsifyJob", "FalsifyReport", "ImportJob", "PipelineJob", "PipelineReport", "Progress", "TrainJob", "TrainReport",
+                           "evaluate_model", "falsify", "import_dataset", "make_dataset", "run_episodes", "run_pipeline",
                            "train_model")},
     "SynthConfig": ".config", "default_scenario": ".config",
     **{n: ".methods" for n in ("METHODS", "Method", "Plan", "Planner", "get_method", "method_names",

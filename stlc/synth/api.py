@@ -30,7 +30,7 @@ from .learning.rnn import TrainConfig
 __all__ = [
     "Progress", "EpisodesJob", "EpisodesReport", "run_episodes", "DatasetJob", "ImportJob", "DatasetReport",
     "make_dataset", "import_dataset", "TrainJob", "TrainReport", "train_model", "EvalJob", "EvalReport",
-    "evaluate_model", "PipelineJob", "PipelineReport", "run_pipeline",
+    "evaluate_model", "PipelineJob", "PipelineReport", "run_pipeline", "FalsifyJob", "FalsifyReport", "falsify",
 ]
 
 #: ``progress(what, done, total)``: a stage's name and how far it is.
@@ -500,4 +500,178 @@ def run_pipeline(job: PipelineJob, *, recorder: RecorderFactory | None = None, p
                         progress=progress)
     report = PipelineReport(ds, tr, ev)
     write_json(out / "report.json", report.to_json())
+    return report
+
+
+# ----------------------------------------------------------------------------- falsification
+
+
+@dataclass(frozen=True)
+class FalsifyJob:
+    """Search the scenario's uncertainty for where ``controller`` breaks the spec.
+
+    ``controller``: a method's name (``direct``, ``mpc``, ...), a trained model (``model.pt``;
+    ``guard``: the monitor-guarded controller), or a Python policy ``module:function`` (or
+    ``path/to/file.py:function``; ``falsification.loops.Policy``). ``synth`` says the spec and the
+    scenario (the closed loop's draws, CBF and dynamics); None with a model: the model's own.
+    ``optimizer``: ``boundary`` (bisection towards decision boundaries), ``gradient`` (through the
+    differentiable RNN+CBF loop), ``cma`` or ``uniform``; ``budget`` simulations, at most
+    ``seconds``; ``batch`` points per step (None: the optimizer's default); ``knots``: the
+    disturbance's values per disturbed state (None: one per step). ``out`` (default
+    ``runs/<spec>-falsify``) gets ``falsified.mcap`` (the ``keep`` least robust runs) and
+    ``falsify.json``."""
+
+    controller: str
+    synth: SynthConfig | None = None
+    guard: bool = False
+    optimizer: str = "boundary"
+    budget: int = 1000
+    seconds: float | None = None
+    seed: int = 0
+    batch: int | None = None
+    keep: int = 5
+    semantics: str = "standard"
+    knots: int | None = None
+    stop_at_violation: bool = False
+    out: str | None = None
+    force: bool = False
+
+    def out_dir(self, spec_file: str) -> Path:
+        return Path(self.out) if self.out else Path("runs") / f"{Path(spec_file).stem}-falsify"
+
+
+#: Points per step where ``FalsifyJob.batch`` is None: the bisection counts every point it asks
+#: (two pairs at a time found case study 1's first violation in the fewest simulations, measured
+#: with benchmarks/falsify.py); the others fill one batch of closed loops.
+DEFAULT_BATCH = {"boundary": 4, "gradient": 64, "cma": 64, "uniform": 64}
+
+
+@dataclass(frozen=True)
+class FalsifyReport:
+    """What the falsifier found (``falsification``: a ``search.Falsification``), where it is decided,
+    and the files written."""
+
+    falsification: Any
+    controller: str
+    spec: str
+    scenario: str | None
+    explanation: dict[str, Any] | None
+    recording: str | None
+    report: str
+
+    @property
+    def falsified(self) -> bool:
+        return self.falsification.falsified
+
+    def to_json(self) -> dict[str, Any]:
+        return {"spec": self.spec, "scenario": self.scenario, **self.falsification.to_json(),
+                "controller": self.controller, "explanation": self.explanation, "recording": self.recording,
+                "report": self.report}
+
+
+def closed_loop(job: FalsifyJob):
+    """The config, the synthesizer and the closed loop a job attacks (input errors name the controller)."""
+    from .falsification.loops import CallableLoop, PlannerLoop, RnnLoop, load_callable
+    from .learning.rnn import load_policy, require_info
+    from .methods import METHODS
+
+    c = job.controller
+    if c.endswith(".pt"):
+        if not Path(c).is_file():
+            raise input_error("no such model file", c)
+        policy, info = load_policy(c)
+        require_info(info, c)
+        config = job.synth or SynthConfig.from_json(info, method=None)
+        synth = config.build()
+        if tuple(info["state_names"]) != synth.dynamics.state_names:
+            raise input_error(f"the model's states {info['state_names']} are not the dynamics' "
+                              f"{list(synth.dynamics.state_names)}", c)
+        return config, synth, RnnLoop(synth, policy, guard=job.guard)
+    if job.guard:
+        raise input_error("--guard applies to a trained model (MODEL.pt)", c)
+    if job.synth is None:
+        raise input_error("needs a spec and a scenario (only a model carries its own)", c)
+    if c in METHODS:
+        config = dataclasses.replace(job.synth, method=c)
+        synth = config.build()
+        return config, synth, PlannerLoop(synth)
+    if ":" in c:
+        synth = job.synth.build()
+        return job.synth, synth, CallableLoop(synth, load_callable(c), c)
+    raise input_error(f"expected a method ({', '.join(METHODS)}), a model (MODEL.pt) or a Python policy "
+                      "(module:function)", c)
+
+
+def explain_run(synth, result) -> dict[str, Any] | None:
+    """Where a run's verdict is decided: the barrier and step where it left the safe set, or the
+    predicate and step whose value its standard robustness is (``compile.explain``)."""
+    import torch
+
+    from ..compile.explain import explain
+
+    if not result.safe:
+        step, which = np.unravel_index(int(np.argmin(result.barriers)), result.barriers.shape)
+        return {"kind": "unsafe", "barrier": result.barrier_names[which], "step": int(step),
+                "value": float(result.barriers[step, which]), "state": result.states[step].tolist(),
+                "line": f"step {int(step)}: {result.barrier_names[which]} = {float(result.barriers[step, which]):.6g} "
+                        "(left the safe set)"}
+    states = torch.as_tensor(result.states[None])
+    trace = (synth.to_spec(states, torch.as_tensor(result.applied[None])) if synth.reads_controls
+             else synth.to_spec(states))
+    e = explain(synth.final["standard"], trace, 0)
+    if e is None:
+        return None
+    values = ", ".join(f"{n} = {v:.6g}" for n, v in e.signals)
+    inside = f", inside {' > '.join(e.inside)}" if e.inside else ""
+    at = f" [line {e.line}]" if e.line is not None else ""
+    return {"kind": "robustness", **e.to_json(),
+            "line": f"step {e.step}: {e.counted}{at} by {e.value:.6g}" + (f" ({values})" if values else "") + inside}
+
+
+def falsify(job: FalsifyJob, *, recorder: RecorderFactory | None = None,
+            progress: Progress | None = None) -> FalsifyReport:
+    """Run the falsifier; record its least robust runs (with ``recorder``) and write ``falsify.json``."""
+    from .episodes.runner import REPORTED_SEMANTICS
+    from .falsification.optimizers import OPTIMIZERS
+    from .falsification.search import run_falsifier
+    from .falsification.space import SearchSpace
+
+    _one_thread()
+    if job.optimizer not in OPTIMIZERS:
+        raise input_error(f"unknown optimizer; expected one of {', '.join(OPTIMIZERS)}", job.optimizer)
+    if job.semantics not in REPORTED_SEMANTICS:
+        raise input_error(f"expected one of {', '.join(REPORTED_SEMANTICS)}", job.semantics)
+    for name, value, low in (("budget", job.budget, 1), ("keep", job.keep, 1), ("batch", job.batch or 1, 1)):
+        if value < low:
+            raise input_error(f"must be at least {low}, got {value}", f"--{name}")
+    config, synth, loop = closed_loop(job)
+    if job.optimizer == "gradient" and not loop.differentiable:
+        raise input_error(f"the gradient optimizer follows derivatives through the closed loop; {loop.name} has "
+                          "none here (a plain RNN+CBF model has): use boundary, cma or uniform", "--optimizer")
+    try:
+        space = SearchSpace(synth, job.knots)
+    except ValueError as exc:
+        raise input_error(str(exc), "--knots") from None
+    out = job.out_dir(config.spec_file)
+    mcap_path, report_path = output_files(out, ["falsified.mcap", "falsify.json"], job.force)
+
+    def on_batch(done: int, best: float, first: int | None) -> None:
+        if progress is not None:
+            progress(f"{job.optimizer}: min robustness {best:+.4g}" + (f", violated at {first}" if first else ""),
+                     done, job.budget)
+
+    result = run_falsifier(loop, space, job.optimizer, budget=job.budget, seconds=job.seconds, seed=job.seed,
+                           batch=job.batch or DEFAULT_BATCH[job.optimizer], keep=job.keep, semantics=job.semantics,
+                           stop_at_violation=job.stop_at_violation, on_batch=on_batch)
+    if recorder is not None:
+        with recorder(mcap_path, state=synth.dynamics.state_names, control=synth.dynamics.control_names,
+                      spec_text=config.spec_text, spec_name=synth.spec.name, scenario=synth.scenario.as_json(),
+                      force=job.force) as rec:
+            for found in result.worst:
+                synth.record(rec, found.result)
+    report = FalsifyReport(result, loop.name if not job.controller.endswith(".pt") else
+                           f"{job.controller} ({loop.name})", synth.spec.name, synth.scenario.path or None,
+                           explain_run(synth, result.best.result), str(mcap_path) if recorder is not None else None,
+                           str(report_path))
+    write_json(report_path, report.to_json())
     return report

@@ -148,13 +148,17 @@ class EpisodeBatch:
     monitor intervals and timings, and the results at the end (shared by the direct solution and
     the RNN controller, which differ only in how they make the reference control)."""
 
-    def __init__(self, synth: "Synthesizer", indices: list[int], seed: int):
+    def __init__(self, synth: "Synthesizer", indices: list[int], seed: int,
+                 draws: "list[EpisodeDraw] | None" = None):
         from ...monitor import PrefixMonitor
 
         self.synth, self.indices, self.seed = synth, indices, seed
         dyn, K, E = synth.dynamics, synth.K, len(indices)
         dtype, device = synth.dtype, synth.device
-        self.draws = [synth.draw(i, seed) for i in indices]
+        #: the episodes' draws: the scenario's random ones for ``(seed, index)``, or given (a falsifier's)
+        self.draws = list(draws) if draws is not None else [synth.draw(i, seed) for i in indices]
+        if len(self.draws) != E:
+            raise ValueError(f"{len(self.draws)} draws for {E} episodes")
         self.states = torch.zeros(E, K + 1, dyn.n, dtype=dtype, device=device)
         self.states[:, 0] = torch.tensor(np.array([d.q0 for d in self.draws]), dtype=dtype, device=device)
         self.w = torch.tensor(np.array([d.w for d in self.draws]), dtype=dtype, device=device)
@@ -531,10 +535,11 @@ class Synthesizer:
                               "stable model", self.scenario.path or "<scenario>", 0, 0)
 
     # -- episodes
-    def run_batch(self, indices: list[int], seed: int,
-                  on_step: Callable[[int], None] | None = None) -> list[EpisodeResult]:
-        """Run the episodes ``indices`` in lockstep."""
-        batch = EpisodeBatch(self, indices, seed)
+    def run_batch(self, indices: list[int], seed: int, on_step: Callable[[int], None] | None = None,
+                  draws: list[EpisodeDraw] | None = None) -> list[EpisodeResult]:
+        """Run the episodes ``indices`` in lockstep (from ``draws`` where given, else the scenario's
+        random draws for ``(seed, index)``)."""
+        batch = EpisodeBatch(self, indices, seed, draws)
         warm = None
         for k in range(self.K):
             t0 = time.perf_counter()
@@ -556,15 +561,17 @@ class Synthesizer:
         return results
 
     def relabel(self, states: np.ndarray, indices: list[int], seed: int,
-                applied: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+                applied: np.ndarray | None = None, draws: list[EpisodeDraw] | None = None
+                ) -> tuple[np.ndarray, np.ndarray]:
         """The expert's reference controls along given trajectories ``(E, K + 1, n)`` (DAgger), whose
         applied controls ``(E, K, m)`` a spec on inputs reads as the history.
 
         At every step k the reference problem is solved with the given ``q_0 .. q_k`` as history,
         exactly as in an episode (warm start, aimed guesses, rescue). Returns the controls
-        ``(E, K, m)`` and the robustness of each step's best plan ``(E, K)``.
+        ``(E, K, m)`` and the robustness of each step's best plan ``(E, K)``. ``draws``: the
+        episodes' draws where they are not the scenario's for ``(seed, index)`` (a falsifier's).
         """
-        draws = [self.draw(i, seed) for i in indices]
+        draws = list(draws) if draws is not None else [self.draw(i, seed) for i in indices]
         hist = torch.as_tensor(states, dtype=self.dtype, device=self.device)
         past = None if applied is None else torch.as_tensor(applied, dtype=self.dtype, device=self.device)
         E, K = hist.shape[0], self.K

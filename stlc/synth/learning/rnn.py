@@ -347,8 +347,9 @@ class RnnController:
     #: tensor per step); False runs it on tensors as a batch (for comparisons).
     floats = True
 
-    def run_batch(self, indices: list[int], seed: int):
-        """Episodes ``indices`` (draws of ``synth`` for ``seed``) under the RNN+CBF controller.
+    def run_batch(self, indices: list[int], seed: int, draws: list | None = None):
+        """Episodes ``indices`` (draws of ``synth`` for ``seed``, or ``draws`` where given) under the
+        RNN+CBF controller.
 
         ``reference_seconds`` of the results are the network's time per step (with the guard: the
         look-ahead and any re-plan too; a replayed step's filter ran in the look-ahead, and its
@@ -356,7 +357,7 @@ class RnnController:
         """
         from ..episodes.runner import EpisodeBatch
 
-        batch = EpisodeBatch(self.synth, indices, seed)
+        batch = EpisodeBatch(self.synth, indices, seed, draws)
         K = self.synth.K
         if self.guard:
             batch.handovers = torch.zeros(len(indices), K, dtype=torch.bool)
