@@ -72,7 +72,8 @@ def test_the_ranks_cover_every_stage() -> None:
 #: safety filter, the episode runner, the config that builds one, the worker processes that run
 #: configs, learning, and the API on top. A module imports only lower ranks and its own package.
 SYNTH_RANK = {"scenario": 0, "dynamics": 0, "methods": 1, "planners": 2, "safety": 2, "episodes.runner": 3,
-              "config": 4, "episodes.workers": 5, "episodes": 5, "learning": 6, "api": 7, "__init__": 8}
+              "config": 4, "episodes.workers": 5, "episodes": 5, "learning": 6, "falsification": 7, "api": 8,
+              "__init__": 9}
 
 
 def _synth_part(module: str) -> str:

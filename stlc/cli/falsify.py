@@ -10,8 +10,8 @@ import click
 from ..errors import input_error
 from .render import ProgressView, command
 
-_OPTIMIZERS = ("boundary", "gradient", "cma", "uniform")  # falsification.optimizers.OPTIMIZERS (tested)
-_SEMANTICS = ("standard", "agm", "agm-unshifted")  # episodes.runner.REPORTED_SEMANTICS (tested)
+OPTIMIZER_NAMES = ("boundary", "gradient", "cma", "uniform")  # falsification.optimizers.OPTIMIZERS (tested)
+SEMANTICS_NAMES = ("standard", "agm", "agm-unshifted")  # episodes.runner.REPORTEDSEMANTICS_NAMES (tested)
 
 
 def _table(figures: dict):
@@ -48,7 +48,7 @@ def _value(v) -> str:
 @click.option("--spec", "spec", default=None, metavar="NAME", help="The spec to falsify (default: the scenario's).")
 @click.option("--dynamics", default=None, metavar="NAME", help="Default: the scenario's [dynamics] name.")
 @click.option("--guard", is_flag=True, help="With MODEL.pt: the monitor-guarded RNN+CBF (docs/rnn.md).")
-@click.option("--optimizer", type=click.Choice(_OPTIMIZERS), default="boundary", show_default=True,
+@click.option("--optimizer", type=click.Choice(OPTIMIZER_NAMES), default="boundary", show_default=True,
               help="boundary: bisection towards the controller's decision boundaries; gradient: projected Adam "
                    "through the differentiable RNN+CBF loop; cma: CMA-ES; uniform: random draws.")
 @click.option("--budget", type=click.IntRange(min=1), default=1000, show_default=True, help="Simulations in all.")
@@ -58,7 +58,7 @@ def _value(v) -> str:
               help="Closed loops per step, simulated as one batch (default: boundary 4, the others 64).")
 @click.option("--knots", type=click.IntRange(min=1), default=None,
               help="Disturbance values per disturbed state, held over equal runs of steps (default: one per step).")
-@click.option("--semantics", type=click.Choice(_SEMANTICS), default="standard", show_default=True,
+@click.option("--semantics", type=click.Choice(SEMANTICS_NAMES), default="standard", show_default=True,
               help="The robustness minimised (a violation is what stlc synth counts: unsafe, or not satisfied).")
 @click.option("--keep", type=click.IntRange(min=1), default=5, show_default=True,
               help="The least robust runs written to falsified.mcap.")

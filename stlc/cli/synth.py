@@ -9,6 +9,7 @@ import click
 
 from ..errors import input_error
 from ..synth.config import BUILT_IN_DYNAMICS, DAGGER_POOL, DAGGER_ROUNDS, DAGGER_SIZE, VALIDATION_DRAWS
+from .falsify import OPTIMIZER_NAMES
 from .render import ProgressView, command, episodes_table, eval_table
 
 
@@ -224,20 +225,30 @@ def dataset_command(spec_file: str, scenario_file: str | None, spec: str | None,
 @click.option("--validation-draws", type=click.IntRange(min=0), default=VALIDATION_DRAWS, show_default=True,
               help="Held-out draws on which each stage's RNN+CBF runs; the stage that succeeds most often is kept "
                    "(0: the last stage).")
+@click.option("--falsify", "falsify_rounds", type=click.IntRange(min=0), default=0, show_default=True,
+              help="Rounds of counterexample-guided training after DAgger: falsify the RNN+CBF (stlc falsify), "
+                   "have the expert label the runs found, train on (docs/falsify.md).")
+@click.option("--falsify-budget", type=click.IntRange(min=1), default=1000, show_default=True,
+              help="Simulations of each round's falsification.")
+@click.option("--falsify-size", type=click.IntRange(min=1), default=100, show_default=True,
+              help="The least robust runs found (violations first) the expert labels per round.")
+@click.option("--falsify-optimizer", type=click.Choice(OPTIMIZER_NAMES),
+              default="boundary", show_default=True)
 @click.option("--workers", type=click.IntRange(min=1), default=1, show_default=True, help="Processes for labelling.")
 @click.option("--force", is_flag=True)
 @click.option("--json", "as_json", is_flag=True)
 def train_command(dataset_dir: str, model_file: str | None, epochs: int, hidden: int, layers: int, dropout: float,
                   learning_rate: float, batch: int, validation: float, seed: int, consistent: bool, dagger_rounds: int,
-                  dagger_size: int, dagger_pool: int, validation_draws: int, workers: int, force: bool,
-                  as_json: bool) -> None:
+                  dagger_size: int, dagger_pool: int, validation_draws: int, falsify_rounds: int, falsify_budget: int,
+                  falsify_size: int, falsify_optimizer: str, workers: int, force: bool, as_json: bool) -> None:
     """Train the LSTM policy on a dataset's reference controls (MSE over whole sequences)."""
     from ..synth import TrainConfig, TrainJob, train_model
 
     network = TrainConfig(epochs=epochs, hidden=hidden, layers=layers, dropout=dropout, learning_rate=learning_rate,
                           batch=batch, validation=validation, seed=seed)
     job = TrainJob(dataset_dir, model_file, network, consistent, dagger_rounds, dagger_size, workers, force,
-                   validation_draws, dagger_pool)
+                   validation_draws, dagger_pool, falsify_rounds=falsify_rounds, falsify_budget=falsify_budget,
+                   falsify_size=falsify_size, falsify_optimizer=falsify_optimizer)
     with ProgressView("epochs") as view:
         report = train_model(job, progress=view)
     click.echo(json.dumps(report.to_json()) if as_json else report.text())

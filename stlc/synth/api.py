@@ -256,6 +256,13 @@ class TrainJob:
     #: held-out draws each stage runs in closed loop; the best stage is kept (0: the last)
     validation_draws: int = VALIDATION_DRAWS
     dagger_pool: int = DAGGER_POOL
+    #: counterexample-guided rounds after DAgger: falsify the policy (``falsify_optimizer``,
+    #: ``falsify_budget`` simulations), have the expert label the ``falsify_size`` least robust
+    #: runs found, train on
+    falsify_rounds: int = 0
+    falsify_budget: int = 1000
+    falsify_size: int = 100
+    falsify_optimizer: str = "boundary"
 
     def model_path(self) -> Path:
         return Path(self.model) if self.model else Path(self.dataset).resolve().parent / "model.pt"
@@ -274,8 +281,12 @@ class TrainReport:
                  f"{st['validation_loss']:.3g}" + (f", RNN success on {st.get('new_draws', 'the')} new draws "
                                                    f"{st['rnn_success_on_new_draws']:.1%}, {st['labelled']} labelled"
                                                    if "rnn_success_on_new_draws" in st else "")
+                 + (f", falsifier before it: {_searched(st['falsifier'])}, {st['labelled']} labelled"
+                    if "falsifier" in st else "")
                  + (f", closed-loop validation {st['validation_success']:.1%}" if "validation_success" in st else "")
                  for st in self.fit["stages"]]
+        if "falsifier_after" in self.fit:
+            lines.append(f"  falsifier on the kept policy: {_searched(self.fit['falsifier_after'])}")
         return "\n".join([*lines, f"kept {self.fit['kept_stage']}; wrote {self.model}: "
                                   f"{self.fit['train_seconds']:.1f} s in all"])
 
@@ -291,6 +302,16 @@ class TrainReport:
                 "final_size": fit["final_size"], "dagger_rounds": self.dagger_rounds, "stages": fit["stages"],
                 "kept_stage": fit["kept_stage"],
                 "validation_loss": self.kept["validation_loss"]}
+
+
+def _searched(search: dict[str, Any]) -> str:
+    """A counterexample round's falsification in a few words."""
+    return (f"min robustness {search['min_robustness']:+.4g} in {search['simulations']} simulations, "
+            f"{search['violations']} violations")
+
+
+#: The falsifier's seeds in counterexample-guided training: round r searches with this + r.
+FALSIFY_SEED = 7_000
 
 
 def _dataset_config(meta: dict[str, Any]) -> SynthConfig:
@@ -324,12 +345,12 @@ def train_model(job: TrainJob, *, progress: Progress | None = None) -> TrainRepo
     info.pop("method")
     output_directory(model_path.parent)  # before the training, not at its first checkpoint
     per_round = max(1, cfg.epochs // DAGGER_EPOCH_DIVISOR)  # DAgger rounds continue from the current weights
-    total = cfg.epochs + job.dagger_rounds * per_round
+    total = cfg.epochs + (job.dagger_rounds + job.falsify_rounds) * per_round
     where = {"offset": 0, "label": "imitation"}
 
     def on_stage(kind: str, r: int) -> None:
         where["offset"] = 0 if r == 0 else cfg.epochs + (r - 1) * per_round
-        where["label"] = "DAgger: labelling" if kind == "dagger" else "imitation"
+        where["label"] = {"dagger": "DAgger: labelling", "falsify": "falsifying, labelling"}.get(kind, "imitation")
         if progress is not None:
             progress(where["label"], where["offset"], total)
 
@@ -339,13 +360,35 @@ def train_model(job: TrainJob, *, progress: Progress | None = None) -> TrainRepo
 
     policy, fit = fit_policy(data, synth, cfg, consistent=job.consistent, dagger_rounds=job.dagger_rounds,
                              dagger_size=job.dagger_size, dagger_pool=job.dagger_pool, dagger_epochs=per_round,
-                             validation_draws=job.validation_draws if job.dagger_rounds else 0, workers=job.workers,
-                             worker_config=config, on_stage=on_stage, on_epoch=on_epoch,
+                             validation_draws=job.validation_draws if job.dagger_rounds or job.falsify_rounds else 0,
+                             workers=job.workers, worker_config=config, on_stage=on_stage, on_epoch=on_epoch,
+                             counterexamples=_counterexamples(job, synth), counterexample_rounds=job.falsify_rounds,
                              checkpoint=lambda pol, stages: save_policy(
                                  pol, model_path.with_suffix(".checkpoint.pt"), {**info, "stages": list(stages)}))
     info.update({"fit": fit, "train_seconds": fit["train_seconds"]})
     save_policy(policy, model_path, info)
     return TrainReport(str(model_path), fit, cfg, data.size, job.dagger_rounds)
+
+
+def _counterexamples(job: TrainJob, synth):
+    """``fit_policy``'s counterexamples: falsify a policy under the RNN+CBF filter; its
+    ``falsify_size`` least robust runs (violations first), their draws, and the search's figures."""
+    from .falsification.loops import RnnLoop
+    from .falsification.search import run_falsifier
+    from .falsification.space import SearchSpace
+
+    space = SearchSpace(synth)
+
+    def search(policy, r: int):
+        found = run_falsifier(RnnLoop(synth, policy), space, job.falsify_optimizer, budget=job.falsify_budget,
+                              seed=FALSIFY_SEED + r, batch=DEFAULT_BATCH[job.falsify_optimizer], keep=job.falsify_size)
+        runs = [f.result for f in found.worst]
+        draws = space.draws(np.stack([f.point for f in found.worst]), FALSIFY_SEED + r, 0)
+        figures = {k: found.to_json()[k] for k in ("optimizer", "simulations", "seconds", "violations",
+                                                   "first_violation", "min_robustness")}
+        return runs, draws, figures
+
+    return search
 
 
 # ----------------------------------------------------------------------------- evaluation
@@ -647,7 +690,7 @@ def falsify(job: FalsifyJob, *, recorder: RecorderFactory | None = None,
     config, synth, loop = closed_loop(job)
     if job.optimizer == "gradient" and not loop.differentiable:
         raise input_error(f"the gradient optimizer follows derivatives through the closed loop; {loop.name} has "
-                          "none here (a plain RNN+CBF model has): use boundary, cma or uniform", "--optimizer")
+                          "no derivatives here (a plain RNN+CBF model has): use boundary, cma or uniform", "--optimizer")
     try:
         space = SearchSpace(synth, job.knots)
     except ValueError as exc:
@@ -670,7 +713,7 @@ def falsify(job: FalsifyJob, *, recorder: RecorderFactory | None = None,
             for found in result.worst:
                 synth.record(rec, found.result)
     report = FalsifyReport(result, loop.name if not job.controller.endswith(".pt") else
-                           f"{job.controller} ({loop.name})", synth.spec.name, synth.scenario.path or None,
+                           f"{Path(job.controller).name} ({loop.name})", synth.spec.name, synth.scenario.path or None,
                            explain_run(synth, result.best.result), str(mcap_path) if recorder is not None else None,
                            str(report_path))
     write_json(report_path, report.to_json())

@@ -8,10 +8,9 @@ its episodes run elsewhere (the same filter, model and scoring), from draws the 
 
 ``RnnLoop`` without the guard is also differentiable (``gradient``): the episode is replayed on
 tensors from the point's initial state, obstacles and disturbance through the network, the model
-and the spec, and each step the filter changed is replaced by its active-set linearisation at
-the control it applied (the QP ``min |u - u_ref|_W`` subject to the barriers' constraints
-linearised there and the box, whose solution is the applied control and whose derivatives are
-those of the active constraints, by the implicit function theorem). States are pinned to the
+and the spec, and each step the filter changed is differentiated at the control it applied by the implicit
+function theorem on its problem's KKT conditions there (the active barriers' constraints, the
+free controls' stationarity; the active-set linearisation of the CBF). States are pinned to the
 executed ones (``x + (replay - replay.detach())``), so the values are exactly the simulation's
 and only the derivatives come from the replay.
 """
@@ -31,7 +30,7 @@ import torch
 
 from ...errors import input_error
 from ..episodes.runner import EpisodeBatch, EpisodeDraw, EpisodeResult
-from ..safety.cbf import BarrierSet, solve_box_qp
+from ..safety.cbf import BarrierSet
 
 if TYPE_CHECKING:
     from ..episodes.runner import Synthesizer
@@ -123,7 +122,7 @@ class RnnLoop(ClosedLoop):
                 u = torch.minimum(torch.maximum(u_ref.to(f64), lo), hi)
                 rows = changed[:, k].nonzero().squeeze(-1)
                 if rows.numel() and barrier is not None:
-                    u_lin = self._linearised(q[rows], u_ref[rows].to(f64), applied[rows, k], barrier, rows, lo, hi)
+                    u_lin = self._implicit(q[rows], u_ref[rows].to(f64), applied[rows, k], barrier, rows, lo, hi)
                     filtered = torch.zeros_like(u).index_put((rows,), applied[rows, k] + (u_lin - u_lin.detach()))
                     u = torch.where(changed[:, k, None], filtered, u)
                 controls.append(u)
@@ -140,26 +139,65 @@ class RnnLoop(ClosedLoop):
             (grad,) = torch.autograd.grad(value.sum(), z, allow_unused=True)
         return np.zeros_like(Z, dtype=float) if grad is None else np.nan_to_num(grad.numpy(), nan=0.0)
 
-    def _linearised(self, q: torch.Tensor, u_ref: torch.Tensor, u_star: torch.Tensor, barrier: BarrierSet,
-                    rows: torch.Tensor, lo: torch.Tensor, hi: torch.Tensor) -> torch.Tensor:
-        """The filter's QP with its constraints linearised at the applied controls ``u_star (R, m)``:
-        its solution is ``u_star`` (the filter's SQP ended there) and it is differentiable in the
-        states, the reference controls and the obstacles."""
+    def _implicit(self, q: torch.Tensor, u_ref: torch.Tensor, u_star: torch.Tensor, barrier: BarrierSet,
+                  rows: torch.Tensor, lo: torch.Tensor, hi: torch.Tensor) -> torch.Tensor:
+        """The filter's controls ``u_star (R, m)`` as functions of the states, the reference controls
+        and the obstacles, by the implicit function theorem on the KKT conditions of its problem
+        at ``u_star``: with the active barriers ``A`` and the free controls ``F`` (not at the box),
+        ``W (u - u_ref) = J_A^T lam`` and ``c_A(u) = 0``. One Newton step on those conditions from
+        the solution, the residual differentiable and the matrix (the Lagrangian's Hessian, the
+        constraints' Jacobian) not, has the value ``u_star`` and the solution's derivatives."""
         dyn, cbf = self.synth.dynamics, self.synth.cbf
         R, m = u_star.shape
-        b_now = barrier(q[:, None], rows)[:, 0]  # (R, L)
-        L = b_now.shape[-1]
-        alphas = torch.as_tensor(cbf.alphas(L), dtype=q.dtype)
+        weights = torch.as_tensor(cbf.weights, dtype=q.dtype)
+        b_now = barrier(q[:, None], rows)[:, 0]  # (R, L): in the states and the obstacles
+        alphas = torch.as_tensor(cbf.alphas(b_now.shape[-1]), dtype=q.dtype)
         need = (1.0 - alphas) * b_now
-        ua = u_star[:, None].expand(-1, L, -1).clone().requires_grad_(True)  # copy i differentiates c_i
-        c_all = barrier(dyn.step(q.detach()[:, None].expand(-1, L, -1), ua), rows)
-        (jac,) = torch.autograd.grad(torch.diagonal(c_all, dim1=1, dim2=2).sum(), ua)  # (R, L, m)
-        c_star = barrier(dyn.step(q, u_star)[:, None], rows)[:, 0] - need  # (R, L): in q and the obstacles
-        eye = torch.eye(m, dtype=q.dtype)
-        G = torch.cat([-jac, eye.expand(R, -1, -1), -eye.expand(R, -1, -1)], dim=1)
-        h = torch.cat([c_star - (jac @ u_star[:, :, None]).squeeze(-1), hi.expand(R, -1), -lo.expand(R, -1)], dim=1)
-        u, _ = solve_box_qp(u_ref, torch.as_tensor(cbf.weights, dtype=q.dtype), G, h)
-        return u
+
+        def c(u: torch.Tensor, at: torch.Tensor) -> torch.Tensor:
+            """The constraints of rows ``at`` (positions in ``rows``) at their controls ``u``."""
+            return barrier(dyn.step(q[at], u)[:, None], rows[at])[:, 0] - need[at]
+
+        with torch.no_grad():
+            c0 = c(u_star, torch.arange(R))
+        active = c0.abs() <= 1e-6 * (1.0 + need.detach().abs())  # (R, L)
+        free = (u_star > lo + 1e-9) & (u_star < hi - 1e-9)  # (R, m)
+        out = u_star.clone()
+        # rows with the same active barriers and free controls: one batched Newton step
+        patterns: dict[tuple, list[int]] = {}
+        for i, key in enumerate(zip(map(tuple, active.tolist()), map(tuple, free.tolist()))):
+            patterns.setdefault(key, []).append(i)
+        for (act, fr), members in patterns.items():
+            A, F = [i for i, v in enumerate(act) if v], [j for j, v in enumerate(fr) if v]
+            if not A or not F:  # a lattice point, or the box decides: held
+                continue
+            at = torch.tensor(members)
+            u0, ur = u_star[at], u_ref[at]
+            u = u0.detach().clone().requires_grad_(True)
+            cA = c(u, at)[:, A]  # (G, a)
+            J = torch.stack([torch.autograd.grad(cA[:, a].sum(), u, create_graph=True)[0] for a in range(len(A))],
+                            dim=1)  # (G, a, m): differentiable in theta (and in u: the Hessian)
+            Jd = J.detach()[:, :, F]  # (G, a, f)
+            WF = weights[F]
+            lam = torch.linalg.lstsq(Jd.transpose(1, 2), (WF * (u0 - ur.detach())[:, F])[..., None]).solution[..., 0]
+            hess = torch.zeros(len(members), len(F), len(F), dtype=q.dtype)
+            for a in range(len(A)):
+                for jj, j in enumerate(F):
+                    (h,) = torch.autograd.grad(J[:, a, j].sum(), u, retain_graph=True, allow_unused=True)
+                    if h is not None:
+                        hess[:, jj] -= lam[:, a, None] * h.detach()[:, F]
+            nF, nA = len(F), len(A)
+            M = torch.zeros(len(members), nF + nA, nF + nA, dtype=q.dtype)
+            M[:, :nF, :nF] = torch.diag(WF) + hess
+            M[:, :nF, nF:] = -Jd.transpose(1, 2)
+            M[:, nF:, :nF] = Jd
+            residual = torch.cat([WF * (u0 - ur)[:, F] - (J[:, :, F].transpose(1, 2) @ lam[..., None])[..., 0],
+                                  c(u0, at)[:, A]], dim=1)
+            step = (torch.linalg.pinv(M) @ residual[..., None])[..., 0]
+            moved = u0.clone()
+            moved[:, F] = u0[:, F] - step[:, :nF]
+            out = out.index_put((at,), moved)
+        return out
 
 
 def _pinned(replayed: torch.Tensor, executed: torch.Tensor) -> torch.Tensor:

@@ -108,7 +108,8 @@ def run_falsifier(loop: ClosedLoop, space: SearchSpace, optimizer: str = "gradie
                   semantics: str = "standard", stop_at_violation: bool = False,
                   on_batch: Callable[[int, float, int | None], None] | None = None) -> Falsification:
     """Minimise the robustness of ``loop`` over ``space`` with ``optimizer`` (``uniform``, ``cma``,
-    ``gradient``) within ``budget`` simulations and ``seconds``; ``batch`` points per step.
+    ``gradient``, ``boundary``) within ``budget`` simulations and ``seconds`` (checked between
+    steps; the first always runs); ``batch`` points per step.
     ``on_batch(simulations, best, first_violation)`` after every step."""
     if budget < 1:
         raise ValueError(f"the budget must be at least one simulation, got {budget}")
@@ -128,7 +129,7 @@ def run_falsifier(loop: ClosedLoop, space: SearchSpace, optimizer: str = "gradie
     best = math.inf
     every: list[np.ndarray] = []
     while done < budget:
-        if seconds is not None and time.perf_counter() - t0 >= seconds:
+        if seconds is not None and done and time.perf_counter() - t0 >= seconds:  # (one batch at least)
             stopped = "seconds"
             break
         Z = opt.ask(min(batch, budget - done))

@@ -236,7 +236,7 @@ def fit_policy(dataset: Dataset, synth: Synthesizer, config, *, consistent: bool
                dagger_rounds: int = DAGGER_ROUNDS, dagger_size: int = DAGGER_SIZE, dagger_epochs: int | None = None,
                dagger_pool: int = DAGGER_POOL, partial_labels: bool = True, validation_draws: int = VALIDATION_DRAWS,
                workers: int = 1, worker_config: SynthConfig | None = None,
-               on_stage=None, on_epoch=None, checkpoint=None):
+               on_stage=None, on_epoch=None, checkpoint=None, counterexamples=None, counterexample_rounds: int = 0):
     """Train the LSTM on ``dataset`` (optionally its consistent subset), then ``dagger_rounds`` of DAgger.
 
     Each round runs the policy in closed loop (RNN+CBF) from ``dagger_pool`` new draws (at least
@@ -251,6 +251,13 @@ def fit_policy(dataset: Dataset, synth: Synthesizer, config, *, consistent: bool
     rounds' success goes up and down by a few tenths of a percent. Returns the policy and what was
     done (sizes, losses, validation success, seconds per stage, the stage kept). ``checkpoint(policy,
     stages)`` is called after every stage, so an interrupted training keeps its last stage.
+
+    ``counterexample_rounds`` rounds of counterexample-guided training follow (``stlc train
+    --falsify``): ``counterexamples(policy, r)`` falsifies the current policy and returns the
+    episodes it found, least robust first (``EpisodeResult``s with their ``EpisodeDraw``s) and a
+    summary of the search; the expert labels the states the policy visited there, as in a DAgger
+    round, and the policy trains on. A last call (``r = counterexample_rounds``) falsifies the
+    final policy, for the report only.
     """
     import copy
     import time as _time
@@ -330,9 +337,38 @@ def fit_policy(dataset: Dataset, synth: Synthesizer, config, *, consistent: bool
                           "label_seconds": label_seconds, "seconds": result.seconds,
                           "validation_loss": result.validation_loss[result.best_epoch - 1],
                           "best_epoch": result.best_epoch})
+    for r in range(counterexample_rounds):
+        if on_stage is not None:
+            on_stage("falsify", dagger_rounds + r + 1)
+        t1 = _time.perf_counter()
+        runs, draws, search = counterexamples(policy, r)
+        X = np.stack([run.states for run in runs])
+        applied = np.stack([run.applied for run in runs])
+        L, P = [], []
+        for i in range(0, len(runs), 50):  # the falsifier's draws are not the scenario's: labelled here
+            got = synth.relabel(X[i : i + 50], [run.index for run in runs[i : i + 50]], seed, applied[i : i + 50],
+                                draws=draws[i : i + 50])
+            L.append(got[0])
+            P.append(got[1])
+        L, P = np.concatenate(L), np.concatenate(P)
+        steps = labelled_steps(P, partial_labels)
+        good = steps.any(1)
+        states, reference = np.concatenate([states, X[good]]), np.concatenate([reference, L[good]])
+        labelled = np.concatenate([labelled, steps[good]])
+        label_seconds = _time.perf_counter() - t1
+        result = train_policy(states, reference, meta["u_low"], meta["u_high"], config, on_epoch=on_epoch,
+                              init=policy, epochs=dagger_epochs, labelled=labelled)
+        policy = result.policy
+        validate(policy, {"stage": f"falsify {r + 1}", "falsifier": search, "labelled": int(good.sum()),
+                          "labelled_steps": int(steps[good].sum()), "trajectories": int(states.shape[0]),
+                          "label_seconds": label_seconds, "seconds": result.seconds,
+                          "validation_loss": result.validation_loss[result.best_epoch - 1],
+                          "best_epoch": result.best_epoch})
     kept = len(stages) - 1
     if best is not None:
         _, kept, policy = best
+    if counterexample_rounds:
+        info["falsifier_after"] = counterexamples(policy, counterexample_rounds)[2]
     info.update({"stages": stages, "train_seconds": _time.perf_counter() - t0, "final_size": int(states.shape[0]),
                  "dagger_rounds": dagger_rounds, "consistent": consistent, "kept_stage": stages[kept]["stage"]})
     return policy, info
