@@ -55,7 +55,8 @@ def _value(v) -> str:
 @click.option("--seconds", type=click.FloatRange(min=0, min_open=True), default=None, help="Stop after this long.")
 @click.option("--seed", type=int, default=0, show_default=True)
 @click.option("--batch", type=click.IntRange(min=1), default=None,
-              help="Closed loops per step, simulated as one batch (default: boundary 4, the others 64).")
+              help="Closed loops per step, simulated as one batch (default 64; the boundary search starts at 4 "
+                   "and grows to it, CMA-ES asks its population).")
 @click.option("--knots", type=click.IntRange(min=1), default=None,
               help="Disturbance values per disturbed state, held over equal runs of steps (default: one per step).")
 @click.option("--semantics", type=click.Choice(SEMANTICS_NAMES), default="standard", show_default=True,

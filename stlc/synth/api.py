@@ -381,7 +381,7 @@ def _counterexamples(job: TrainJob, synth):
 
     def search(policy, r: int):
         found = run_falsifier(RnnLoop(synth, policy), space, job.falsify_optimizer, budget=job.falsify_budget,
-                              seed=FALSIFY_SEED + r, batch=DEFAULT_BATCH[job.falsify_optimizer], keep=job.falsify_size)
+                              seed=FALSIFY_SEED + r, batch=DEFAULT_BATCH, keep=job.falsify_size)
         runs = [f.result for f in found.worst]
         draws = space.draws(np.stack([f.point for f in found.worst]), FALSIFY_SEED + r, 0)
         figures = {k: found.to_json()[k] for k in ("optimizer", "simulations", "seconds", "violations",
@@ -583,10 +583,9 @@ class FalsifyJob:
         return Path(self.out) if self.out else Path("runs") / f"{Path(spec_file).stem}-falsify"
 
 
-#: Points per step where ``FalsifyJob.batch`` is None: the bisection counts every point it asks
-#: (two pairs at a time found case study 1's first violation in the fewest simulations, measured
-#: with benchmarks/falsify.py); the others fill one batch of closed loops.
-DEFAULT_BATCH = {"boundary": 4, "gradient": 64, "cma": 64, "uniform": 64}
+#: Closed loops per step where ``FalsifyJob.batch`` is None (the boundary search starts with four
+#: and grows to this; CMA-ES asks its population, at most this).
+DEFAULT_BATCH = 64
 
 
 @dataclass(frozen=True)
@@ -704,7 +703,7 @@ def falsify(job: FalsifyJob, *, recorder: RecorderFactory | None = None,
                      done, job.budget)
 
     result = run_falsifier(loop, space, job.optimizer, budget=job.budget, seconds=job.seconds, seed=job.seed,
-                           batch=job.batch or DEFAULT_BATCH[job.optimizer], keep=job.keep, semantics=job.semantics,
+                           batch=job.batch or DEFAULT_BATCH, keep=job.keep, semantics=job.semantics,
                            stop_at_violation=job.stop_at_violation, on_batch=on_batch)
     if recorder is not None:
         with recorder(mcap_path, state=synth.dynamics.state_names, control=synth.dynamics.control_names,

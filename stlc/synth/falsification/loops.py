@@ -154,13 +154,15 @@ class RnnLoop(ClosedLoop):
         alphas = torch.as_tensor(cbf.alphas(b_now.shape[-1]), dtype=q.dtype)
         need = (1.0 - alphas) * b_now
 
-        def c(u: torch.Tensor, at: torch.Tensor) -> torch.Tensor:
-            """The constraints of rows ``at`` (positions in ``rows``) at their controls ``u``."""
-            return barrier(dyn.step(q[at], u)[:, None], rows[at])[:, 0] - need[at]
-
-        with torch.no_grad():
-            c0 = c(u_star, torch.arange(R))
-        active = c0.abs() <= 1e-6 * (1.0 + need.detach().abs())  # (R, L)
+        L = need.shape[-1]
+        # every constraint at once, L copies of each control (copy i differentiates c_i): c, its
+        # Jacobian in u (differentiable in the states and obstacles) and its Hessian in u
+        ua = u_star.detach()[:, None].expand(-1, L, -1).clone().requires_grad_(True)  # (R, L, m)
+        c_all = barrier(dyn.step(q[:, None].expand(-1, L, -1), ua), rows) - need[:, None]  # (R, L, L)
+        c_now = torch.diagonal(c_all, dim1=1, dim2=2)  # (R, L): c_i at u_star, in theta
+        (J,) = torch.autograd.grad(c_now.sum(), ua, create_graph=True)  # (R, L, m)
+        H = torch.stack([_grad_or_zero(J[..., j].sum(), ua) for j in range(m)], dim=2)  # (R, L, m, m)
+        active = c_now.detach().abs() <= 1e-6 * (1.0 + need.detach().abs())  # (R, L)
         free = (u_star > lo + 1e-9) & (u_star < hi - 1e-9)  # (R, m)
         out = u_star.clone()
         # rows with the same active barriers and free controls: one batched Newton step
@@ -173,31 +175,29 @@ class RnnLoop(ClosedLoop):
                 continue
             at = torch.tensor(members)
             u0, ur = u_star[at], u_ref[at]
-            u = u0.detach().clone().requires_grad_(True)
-            cA = c(u, at)[:, A]  # (G, a)
-            J = torch.stack([torch.autograd.grad(cA[:, a].sum(), u, create_graph=True)[0] for a in range(len(A))],
-                            dim=1)  # (G, a, m): differentiable in theta (and in u: the Hessian)
-            Jd = J.detach()[:, :, F]  # (G, a, f)
+            Ja = J[at][:, A][:, :, F]  # (G, a, f): differentiable in theta
+            Jd = Ja.detach()
             WF = weights[F]
             lam = torch.linalg.lstsq(Jd.transpose(1, 2), (WF * (u0 - ur.detach())[:, F])[..., None]).solution[..., 0]
-            hess = torch.zeros(len(members), len(F), len(F), dtype=q.dtype)
-            for a in range(len(A)):
-                for jj, j in enumerate(F):
-                    (h,) = torch.autograd.grad(J[:, a, j].sum(), u, retain_graph=True, allow_unused=True)
-                    if h is not None:
-                        hess[:, jj] -= lam[:, a, None] * h.detach()[:, F]
+            hess = -(lam[:, :, None, None] * H[at][:, A][:, :, F][:, :, :, F]).sum(1)  # (G, f, f)
             nF, nA = len(F), len(A)
             M = torch.zeros(len(members), nF + nA, nF + nA, dtype=q.dtype)
             M[:, :nF, :nF] = torch.diag(WF) + hess
             M[:, :nF, nF:] = -Jd.transpose(1, 2)
             M[:, nF:, :nF] = Jd
-            residual = torch.cat([WF * (u0 - ur)[:, F] - (J[:, :, F].transpose(1, 2) @ lam[..., None])[..., 0],
-                                  c(u0, at)[:, A]], dim=1)
+            residual = torch.cat([WF * (u0 - ur)[:, F] - (Ja.transpose(1, 2) @ lam[..., None])[..., 0],
+                                  c_now[at][:, A]], dim=1)
             step = (torch.linalg.pinv(M) @ residual[..., None])[..., 0]
             moved = u0.clone()
             moved[:, F] = u0[:, F] - step[:, :nF]
             out = out.index_put((at,), moved)
         return out
+
+
+def _grad_or_zero(output: torch.Tensor, leaf: torch.Tensor) -> torch.Tensor:
+    """d output / d leaf, detached (zero where output does not depend on it: a linear constraint)."""
+    (g,) = torch.autograd.grad(output, leaf, retain_graph=True, allow_unused=True)
+    return torch.zeros_like(leaf) if g is None else g.detach()
 
 
 def _pinned(replayed: torch.Tensor, executed: torch.Tensor) -> torch.Tensor:

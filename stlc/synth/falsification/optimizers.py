@@ -152,16 +152,19 @@ class BoundarySearch:
     uniform sampler hits a boundary only by chance. Pairs of uniform points are simulated; a pair
     whose episodes differ (the largest distance between their states at one step, in units of the
     states' spread) is bisected: the midpoint is simulated and the half whose ends still differ
-    more is kept, until the pair is shorter than ``resolution``; then a new pair. ``population``
-    pairs are bisected at once (one batch). Each step halves every pair, so a boundary is reached
-    in about log2(1 / resolution) simulations per pair, whatever the dimension.
+    more is kept, until the pair is shorter than ``resolution``; then a new pair. Each step halves
+    every pair, so a boundary is reached in about log2(1 / resolution) simulations per pair,
+    whatever the dimension. Two pairs are bisected at first (a step's simulations all count, so
+    few pairs reach the first boundary in the fewest); each pair that ends adds one more, up to
+    ``population / 2`` at once (one batch of closed loops).
     """
 
     name, uses_gradient = "boundary", False
 
     def __init__(self, d: int, seed: int, population: int = 64, resolution: float = 1e-3):
         self.d, self.resolution = d, resolution
-        self.pairs = max(1, population // 2)
+        self.most = max(1, population // 2)
+        self.pairs = min(2, self.most)  # pairs in flight: grows by one as each pair ends
         self.rng = np.random.default_rng([seed, 4])
         self.scale: np.ndarray | None = None
         self.open: list[list] = []  # [a, traj_a, b, traj_b]: being bisected
@@ -172,10 +175,12 @@ class BoundarySearch:
 
     def ask(self, n: int) -> np.ndarray:
         points, self._asked = [], []
+        n = min(n, 2 * self.pairs)
         for i, pair in enumerate(self.open[:n]):
             points.append((pair[0] + pair[2]) / 2)
             self._asked.append(("mid", i))
-        while len(points) < n:
+        seeds = 2 * max(0, self.pairs - len(self.open))  # fresh pairs where fewer are open than wanted
+        while len(points) < max(len(points) + seeds, 1) and len(points) < n:
             points.append(self.rng.uniform(size=self.d))
             self._asked.append(("seed", -1))
         return np.stack(points)
@@ -194,6 +199,8 @@ class BoundarySearch:
             half = [a, ta, z, traj] if left >= right else [z, traj, b, tb]
             if max(left, right) > 0 and np.max(np.abs(half[0] - half[2])) > self.resolution:
                 keep.append(half)
+            else:
+                self.pairs = min(self.pairs + 1, self.most)
         asked_mids = sum(kind == "mid" for kind, _ in self._asked)
         keep.extend(self.open[asked_mids:])
         seeds = [(z, t) for (kind, _), z, t in zip(self._asked, points, trajectories) if kind == "seed"]
