@@ -121,8 +121,15 @@ def main() -> None:
     ap.add_argument("--only", nargs="*", default=None, help="loops to run: cs1-rnn cs2-rnn cs1-direct")
     ap.add_argument("--no-peers", action="store_true", help="leave PSY-TaLiRo out")
     ap.add_argument("--out", default=str(ROOT / "benchmarks" / "results" / "falsify"))
+    ap.add_argument("--merge", nargs="+", default=None, metavar="PART.json",
+                    help="write OUT.md/.json from the tables of runs made side by side (--only ... --out PART)")
     args = ap.parse_args()
     torch.set_num_threads(1)
+    if args.merge:
+        table = {k: v for part in args.merge for k, v in json.loads(Path(part).read_text()).items()}
+        Path(args.out + ".json").write_text(json.dumps(table, indent=1))
+        Path(args.out + ".md").write_text(markdown(table, args))
+        return
 
     loops = {"cs1-rnn": lambda: rnn_loop(args.cs1_model), "cs2-rnn": lambda: rnn_loop(args.cs2_model),
              "cs1-direct": lambda: direct_loop("specs/cs1.stl")}

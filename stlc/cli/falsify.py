@@ -66,11 +66,12 @@ def _value(v) -> str:
 @click.option("--stop-at-violation", is_flag=True, help="Stop at the first violation.")
 @click.option("--out", "out_dir", default=None, metavar="DIR", help="Default: runs/<spec>-falsify.")
 @click.option("--force", is_flag=True, help="Overwrite falsified.mcap / falsify.json in DIR.")
+@click.option("--device", default=None, metavar="DEV", help="torch device of the closed loops, e.g. cuda (default: cpu).")
 @click.option("--json", "as_json", is_flag=True, help="Print one JSON object on stdout.")
 def falsify_command(spec_file: str | None, controller: str, scenario_file: str | None, spec: str | None,
                     dynamics: str | None, guard: bool, optimizer: str, budget: int, seconds: float | None, seed: int,
                     batch: int | None, knots: int | None, semantics: str, keep: int, stop_at_violation: bool,
-                    out_dir: str | None, force: bool, as_json: bool) -> None:
+                    out_dir: str | None, force: bool, device: str | None, as_json: bool) -> None:
     """Search for the initial states, obstacles and disturbances where a controller breaks the spec.
 
     Simulates the closed loop (controller, CBF filter, dynamics) at points the optimizer chooses
@@ -89,7 +90,7 @@ def falsify_command(spec_file: str | None, controller: str, scenario_file: str |
     elif scenario_file or spec or dynamics:
         raise input_error("--scenario, --spec and --dynamics need SPEC.stl", "stlc falsify")
     job = FalsifyJob(controller, config, guard, optimizer, budget, seconds, seed, batch, keep, semantics, knots,
-                     stop_at_violation, out_dir, force)
+                     stop_at_violation, out_dir, force, device)
     with ProgressView("simulations") as view:
         report = falsify(job, recorder=Recorder, progress=view)
     figures = report.to_json()

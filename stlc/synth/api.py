@@ -301,7 +301,8 @@ class TrainReport:
                 "dataset_size": self.dataset_size, "consistent_size": fit["consistent_size"],
                 "final_size": fit["final_size"], "dagger_rounds": self.dagger_rounds, "stages": fit["stages"],
                 "kept_stage": fit["kept_stage"],
-                "validation_loss": self.kept["validation_loss"]}
+                "validation_loss": self.kept["validation_loss"],
+                **({"falsifier_after": fit["falsifier_after"]} if "falsifier_after" in fit else {})}
 
 
 def _searched(search: dict[str, Any]) -> str:
@@ -578,6 +579,7 @@ class FalsifyJob:
     stop_at_violation: bool = False
     out: str | None = None
     force: bool = False
+    device: str | None = None  #: torch device of the closed loops (default: the config's, else cpu)
 
     def out_dir(self, spec_file: str) -> Path:
         return Path(self.out) if self.out else Path("runs") / f"{Path(spec_file).stem}-falsify"
@@ -624,6 +626,7 @@ def closed_loop(job: FalsifyJob):
         policy, info = load_policy(c)
         require_info(info, c)
         config = job.synth or SynthConfig.from_json(info, method=None)
+        config = dataclasses.replace(config, device=job.device or config.device)
         synth = config.build()
         if tuple(info["state_names"]) != synth.dynamics.state_names:
             raise input_error(f"the model's states {info['state_names']} are not the dynamics' "
@@ -634,12 +637,13 @@ def closed_loop(job: FalsifyJob):
     if job.synth is None:
         raise input_error("needs a spec and a scenario (only a model carries its own)", c)
     if c in METHODS:
-        config = dataclasses.replace(job.synth, method=c)
+        config = dataclasses.replace(job.synth, method=c, device=job.device or job.synth.device)
         synth = config.build()
         return config, synth, PlannerLoop(synth)
     if ":" in c:
-        synth = job.synth.build()
-        return job.synth, synth, CallableLoop(synth, load_callable(c), c)
+        config = dataclasses.replace(job.synth, device=job.device or job.synth.device)
+        synth = config.build()
+        return config, synth, CallableLoop(synth, load_callable(c), c)
     raise input_error(f"expected a method ({', '.join(METHODS)}), a model (MODEL.pt) or a Python policy "
                       "(module:function)", c)
 

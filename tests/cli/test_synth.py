@@ -101,6 +101,17 @@ def test_cli_pipeline_end_to_end_small(tmp_path: Path) -> None:
     assert figures["tests"] == 3 and "direct_success_rate" not in figures and "guarded_success_rate" not in figures
     assert not (tmp_path / "ev" / "guarded_episodes.mcap").exists()
     assert evaluated.exit_code == (EXIT_OK if figures["rnn_success_rate"] == 1.0 else EXIT_VIOLATED)
+    # counterexample-guided training: one round of falsifying (8 simulations), labelling the 4 least
+    # robust runs found, training on; then the kept policy falsified again
+    trained = run("train", str(out / "dataset"), "--out", str(tmp_path / "cegis.pt"), "--epochs", "2",
+                  "--dagger-rounds", "0", "--falsify", "1", "--falsify-budget", "8", "--falsify-size", "4",
+                  "--validation-draws", "4", "--json")
+    assert trained.exit_code == EXIT_OK, trained.output
+    fit = json.loads(trained.stdout)
+    assert [st["stage"] for st in fit["stages"]] == ["imitation", "falsify 1"]
+    searched = fit["stages"][1]["falsifier"]
+    assert searched["simulations"] == 8 and searched["optimizer"] == "boundary"
+    assert 0 <= fit["stages"][1]["labelled"] <= 4 and fit["falsifier_after"]["simulations"] == 8
 
 
 def test_a_spec_on_inputs_is_synthesized_and_checked_on_its_own_recording(tmp_path: Path) -> None:

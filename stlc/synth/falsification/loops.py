@@ -92,7 +92,7 @@ class RnnLoop(ClosedLoop):
         from ..learning.rnn import RnnController
 
         super().__init__(synth)
-        self.policy = policy.eval()
+        self.policy = policy.to(synth.device).eval()
         self.controller = RnnController(self.policy, synth, guard=guard, margin=margin)
         self.name = "guarded RNN+CBF" if guard else "RNN+CBF"
         self.differentiable = not guard
@@ -105,11 +105,11 @@ class RnnLoop(ClosedLoop):
         if not self.differentiable:
             raise NotImplementedError(f"{self.name} is not differentiable")
         synth, dyn, K = self.synth, self.synth.dynamics, self.synth.K
-        f64 = torch.float64
-        z = torch.tensor(np.asarray(Z, dtype=float), dtype=f64, requires_grad=True)
-        true_states = torch.as_tensor(np.stack([r.states for r in results]), dtype=f64)
-        applied = torch.as_tensor(np.stack([r.applied for r in results]), dtype=f64)
-        changed = torch.as_tensor(np.stack([r.cbf_changed for r in results]), dtype=torch.bool)
+        f64, dev = torch.float64, synth.device
+        z = torch.tensor(np.asarray(Z, dtype=float), dtype=f64, device=dev, requires_grad=True)
+        true_states = torch.as_tensor(np.stack([r.states for r in results]), dtype=f64, device=dev)
+        applied = torch.as_tensor(np.stack([r.applied for r in results]), dtype=f64, device=dev)
+        changed = torch.as_tensor(np.stack([r.cbf_changed for r in results]), dtype=torch.bool, device=dev)
         with torch.enable_grad():
             q0, centers, radii, w = space.tensors(z)
             barrier = (BarrierSet(centers, radii, expressions=synth.barrier_exprs, margin=synth.scenario.cbf_margin)
@@ -133,11 +133,11 @@ class RnnLoop(ClosedLoop):
             value = synth.final[semantics](synth.to_spec(X, U) if synth.reads_controls else synth.to_spec(X))
             if barrier is not None:
                 least = barrier(X, None).amin(dim=(1, 2)) if barrier(X[:1, :1], None).shape[-1] else None
-                unsafe = torch.as_tensor([not r.safe for r in results])
+                unsafe = torch.as_tensor([not r.safe for r in results], device=dev)
                 if least is not None and bool(unsafe.any()):
                     value = torch.where(unsafe, torch.minimum(value, least), value)
             (grad,) = torch.autograd.grad(value.sum(), z, allow_unused=True)
-        return np.zeros_like(Z, dtype=float) if grad is None else np.nan_to_num(grad.numpy(), nan=0.0)
+        return np.zeros_like(Z, dtype=float) if grad is None else np.nan_to_num(grad.cpu().numpy(), nan=0.0)
 
     def _implicit(self, q: torch.Tensor, u_ref: torch.Tensor, u_star: torch.Tensor, barrier: BarrierSet,
                   rows: torch.Tensor, lo: torch.Tensor, hi: torch.Tensor) -> torch.Tensor:
@@ -149,9 +149,10 @@ class RnnLoop(ClosedLoop):
         constraints' Jacobian) not, has the value ``u_star`` and the solution's derivatives."""
         dyn, cbf = self.synth.dynamics, self.synth.cbf
         R, m = u_star.shape
-        weights = torch.as_tensor(cbf.weights, dtype=q.dtype)
+        like = dict(dtype=q.dtype, device=q.device)
+        weights = torch.as_tensor(cbf.weights, **like)
         b_now = barrier(q[:, None], rows)[:, 0]  # (R, L): in the states and the obstacles
-        alphas = torch.as_tensor(cbf.alphas(b_now.shape[-1]), dtype=q.dtype)
+        alphas = torch.as_tensor(cbf.alphas(b_now.shape[-1]), **like)
         need = (1.0 - alphas) * b_now
 
         L = need.shape[-1]
@@ -173,7 +174,7 @@ class RnnLoop(ClosedLoop):
             A, F = [i for i, v in enumerate(act) if v], [j for j, v in enumerate(fr) if v]
             if not A or not F:  # a lattice point, or the box decides: held
                 continue
-            at = torch.tensor(members)
+            at = torch.tensor(members, device=q.device)
             u0, ur = u_star[at], u_ref[at]
             Ja = J[at][:, A][:, :, F]  # (G, a, f): differentiable in theta
             Jd = Ja.detach()
@@ -181,7 +182,7 @@ class RnnLoop(ClosedLoop):
             lam = torch.linalg.lstsq(Jd.transpose(1, 2), (WF * (u0 - ur.detach())[:, F])[..., None]).solution[..., 0]
             hess = -(lam[:, :, None, None] * H[at][:, A][:, :, F][:, :, :, F]).sum(1)  # (G, f, f)
             nF, nA = len(F), len(A)
-            M = torch.zeros(len(members), nF + nA, nF + nA, dtype=q.dtype)
+            M = torch.zeros(len(members), nF + nA, nF + nA, **like)
             M[:, :nF, :nF] = torch.diag(WF) + hess
             M[:, :nF, nF:] = -Jd.transpose(1, 2)
             M[:, nF:, :nF] = Jd

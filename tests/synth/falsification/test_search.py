@@ -42,3 +42,21 @@ def test_the_gradient_optimizer_needs_a_differentiable_loop(loop) -> None:
     closed, space = loop
     with pytest.raises(ValueError, match="differentiable"):
         run_falsifier(closed, space, "gradient", budget=8)
+
+
+def test_a_run_that_left_the_safe_set_is_explained_by_its_barrier(reach_synth) -> None:
+    """The report's explanation: the barrier and step where an episode left the safe set, else the
+    predicate and step that decide its standard robustness."""
+    import dataclasses
+
+    from stlc.synth.api import explain_run
+
+    (r,) = reach_synth.run_batch([0], 0)
+    decided = explain_run(reach_synth, r)
+    assert decided["kind"] == "robustness" and decided["predicate"] == "x >= 1"
+    barriers = np.full((r.states.shape[0], 1), 0.5)
+    barriers[3, 0] = -0.25
+    unsafe = dataclasses.replace(r, barriers=barriers, barrier_names=("fence",), safe=False)
+    assert explain_run(reach_synth, unsafe) == {
+        "kind": "unsafe", "barrier": "fence", "step": 3, "value": -0.25, "state": r.states[3].tolist(),
+        "line": "step 3: fence = -0.25 (left the safe set)"}
