@@ -56,7 +56,7 @@ class CmaEs:
     def __init__(self, d: int, seed: int, population: int = 64, sigma: float = 0.3):
         self.d, self.sigma, self.seed = d, sigma, seed
         self.rng = np.random.default_rng([seed, 2])
-        self.population = max(4, min(population, 4 + int(3 * math.log(max(d, 1)))) if population else 0)
+        self.population = max(4, min(population, 4 + int(3 * math.log(max(d, 1)))))  # CMA-ES's own default, capped
         self.restarts = 0
         self._start()
         self._pending: list[np.ndarray] = []
@@ -66,7 +66,7 @@ class CmaEs:
         import cma
 
         options = {"bounds": [0.0, 1.0], "popsize": self.population * 2 ** self.restarts, "seed": int(
-            self.rng.integers(1, 2**31 - 1)), "verbose": -9, "CMA_stds": None}
+            self.rng.integers(1, 2**31 - 1)), "verbose": -9}
         mean = self.rng.uniform(size=self.d)
         self.es = cma.CMAEvolutionStrategy(mean.tolist(), self.sigma, options) if self.d > 1 else None
         self.mean1 = mean  # one dimension: cma needs two; the search is then a shrinking uniform window

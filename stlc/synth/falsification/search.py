@@ -18,6 +18,7 @@ from typing import Any
 
 import numpy as np
 
+from ...files import json_number
 from ..episodes.runner import EpisodeResult
 from .loops import ClosedLoop, objective
 from .optimizers import make_optimizer
@@ -98,9 +99,7 @@ class Falsification:
 
 
 def _number(v: float | None) -> float | str | None:
-    if v is None:
-        return None
-    return float(v) if math.isfinite(v) else ("inf" if v > 0 else "-inf" if v < 0 else "nan")
+    return None if v is None else json_number(float(v))
 
 
 def run_falsifier(loop: ClosedLoop, space: SearchSpace, optimizer: str = "gradient", *, budget: int = 1000,

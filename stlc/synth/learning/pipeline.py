@@ -200,14 +200,16 @@ def consistent_subset(states: np.ndarray, labels: np.ndarray, neighbours: int = 
 
 
 def relabel(synth: Synthesizer, states: np.ndarray, indices: list[int], seed: int, *, applied: np.ndarray | None = None,
-            batch: int = 50, workers: int = 1, worker_config: SynthConfig | None = None) -> tuple[np.ndarray, np.ndarray]:
+            batch: int = 50, workers: int = 1, worker_config: SynthConfig | None = None,
+            draws: list | None = None) -> tuple[np.ndarray, np.ndarray]:
     """``synth.relabel`` over many trajectories (with the controls ``applied`` along them, which a
     spec on inputs reads), in batches, on ``workers`` processes if asked (``worker_config`` rebuilds
-    ``synth`` in each)."""
-    chunks = [(states[i : i + batch], indices[i : i + batch], None if applied is None else applied[i : i + batch])
-              for i in range(0, len(indices), batch)]
-    if workers <= 1 or worker_config is None or len(chunks) == 1:
-        parts = [synth.relabel(X, idx, seed, U) for X, idx, U in chunks]
+    ``synth`` in each). ``draws``: the episodes' draws where they are not the scenario's for
+    ``(seed, index)`` (a falsifier's); those are labelled in this process."""
+    chunks = [(states[i : i + batch], indices[i : i + batch], None if applied is None else applied[i : i + batch],
+               None if draws is None else draws[i : i + batch]) for i in range(0, len(indices), batch)]
+    if workers <= 1 or worker_config is None or len(chunks) == 1 or draws is not None:
+        parts = [synth.relabel(X, idx, seed, U, draws=D) for X, idx, U, D in chunks]
     else:
         with process_pool(worker_config, workers) as pool:
             parts = list(pool.map(relabel_chunk, [c[0] for c in chunks], [c[1] for c in chunks],
@@ -308,6 +310,28 @@ def fit_policy(dataset: Dataset, synth: Synthesizer, config, *, consistent: bool
     validate(policy, {"stage": "imitation", "trajectories": int(states.shape[0]), "seconds": result.seconds,
                       "validation_loss": result.validation_loss[result.best_epoch - 1],
                       "best_epoch": result.best_epoch})
+    def learn_from(runs: list[EpisodeResult], draws, t1: float, stage: dict[str, Any]) -> None:
+        """A round's labels: the expert along the policy's ``runs`` (at ``draws`` where they are not
+        the scenario's), added to the aggregate; then training on from the current weights (the
+        aggregate grows each round, and a warm start needs fewer epochs than a fresh fit)."""
+        nonlocal states, reference, labelled, policy
+        X = np.stack([run.states for run in runs])
+        applied = np.stack([run.applied for run in runs])
+        L, P = relabel(synth, X, [run.index for run in runs], seed, applied=applied, workers=workers,
+                       worker_config=worker_config, draws=draws)
+        steps = labelled_steps(P, partial_labels)
+        good = steps.any(1)
+        states, reference = np.concatenate([states, X[good]]), np.concatenate([reference, L[good]])
+        labelled = np.concatenate([labelled, steps[good]])
+        label_seconds = _time.perf_counter() - t1
+        result = train_policy(states, reference, meta["u_low"], meta["u_high"], config, on_epoch=on_epoch,
+                              init=policy, epochs=dagger_epochs, labelled=labelled)
+        policy = result.policy
+        validate(policy, {**stage, "labelled": int(good.sum()), "labelled_steps": int(steps[good].sum()),
+                          "trajectories": int(states.shape[0]), "label_seconds": label_seconds,
+                          "seconds": result.seconds, "validation_loss": result.validation_loss[result.best_epoch - 1],
+                          "best_epoch": result.best_epoch})
+
     for r in range(dagger_rounds):
         if on_stage is not None:
             on_stage("dagger", r + 1)
@@ -316,54 +340,14 @@ def fit_policy(dataset: Dataset, synth: Synthesizer, config, *, consistent: bool
         runs = closed_loop(policy, list(range(offset, offset + pool)))
         rnn_success = float(np.mean([run.success for run in runs]))
         runs = [runs[i] for i in sorted(worst_runs(runs, synth.scored_semantics, dagger_size))]
-        indices = [run.index for run in runs]
-        X = np.stack([run.states for run in runs])
-        applied = np.stack([run.applied for run in runs])
-        L, P = relabel(synth, X, indices, seed, applied=applied, workers=workers, worker_config=worker_config)
-        steps = labelled_steps(P, partial_labels)
-        good = steps.any(1)
-        states, reference = np.concatenate([states, X[good]]), np.concatenate([reference, L[good]])
-        labelled = np.concatenate([labelled, steps[good]])
-        label_seconds = _time.perf_counter() - t1
-        # continue from the current weights: the aggregate grows each round, and a warm start needs
-        # fewer epochs than a fresh fit
-        result = train_policy(states, reference, meta["u_low"], meta["u_high"], config, on_epoch=on_epoch,
-                              init=policy, epochs=dagger_epochs, labelled=labelled)
-        policy = result.policy
-        validate(policy, {"stage": f"dagger {r + 1}", "rnn_success_on_new_draws": rnn_success,
-                          "new_draws": pool,
-                          "labelled": int(good.sum()), "labelled_steps": int(steps[good].sum()),
-                          "trajectories": int(states.shape[0]),
-                          "label_seconds": label_seconds, "seconds": result.seconds,
-                          "validation_loss": result.validation_loss[result.best_epoch - 1],
-                          "best_epoch": result.best_epoch})
+        learn_from(runs, None, t1, {"stage": f"dagger {r + 1}", "rnn_success_on_new_draws": rnn_success,
+                                    "new_draws": pool})
     for r in range(counterexample_rounds):
         if on_stage is not None:
             on_stage("falsify", dagger_rounds + r + 1)
         t1 = _time.perf_counter()
         runs, draws, search = counterexamples(policy, r)
-        X = np.stack([run.states for run in runs])
-        applied = np.stack([run.applied for run in runs])
-        L, P = [], []
-        for i in range(0, len(runs), 50):  # the falsifier's draws are not the scenario's: labelled here
-            got = synth.relabel(X[i : i + 50], [run.index for run in runs[i : i + 50]], seed, applied[i : i + 50],
-                                draws=draws[i : i + 50])
-            L.append(got[0])
-            P.append(got[1])
-        L, P = np.concatenate(L), np.concatenate(P)
-        steps = labelled_steps(P, partial_labels)
-        good = steps.any(1)
-        states, reference = np.concatenate([states, X[good]]), np.concatenate([reference, L[good]])
-        labelled = np.concatenate([labelled, steps[good]])
-        label_seconds = _time.perf_counter() - t1
-        result = train_policy(states, reference, meta["u_low"], meta["u_high"], config, on_epoch=on_epoch,
-                              init=policy, epochs=dagger_epochs, labelled=labelled)
-        policy = result.policy
-        validate(policy, {"stage": f"falsify {r + 1}", "falsifier": search, "labelled": int(good.sum()),
-                          "labelled_steps": int(steps[good].sum()), "trajectories": int(states.shape[0]),
-                          "label_seconds": label_seconds, "seconds": result.seconds,
-                          "validation_loss": result.validation_loss[result.best_epoch - 1],
-                          "best_epoch": result.best_epoch})
+        learn_from(runs, draws, t1, {"stage": f"falsify {r + 1}", "falsifier": search})
     kept = len(stages) - 1
     if best is not None:
         _, kept, policy = best
