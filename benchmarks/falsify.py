@@ -120,13 +120,22 @@ def main() -> None:
     ap.add_argument("--direct-budget", type=int, default=100, help="simulations per run on the direct solution")
     ap.add_argument("--only", nargs="*", default=None, help="loops to run: cs1-rnn cs2-rnn cs1-direct")
     ap.add_argument("--no-peers", action="store_true", help="leave PSY-TaLiRo out")
+    ap.add_argument("--peers-only", action="store_true", help="PSY-TaLiRo alone (stlc's rows from another run)")
+    ap.add_argument("--peer-budget", type=int, default=None,
+                    help="simulations per PSY-TaLiRo run (default: the loop's budget); it simulates one point at "
+                         "a time, about 5 ms each on this machine")
     ap.add_argument("--out", default=str(ROOT / "benchmarks" / "results" / "falsify"))
     ap.add_argument("--merge", nargs="+", default=None, metavar="PART.json",
                     help="write OUT.md/.json from the tables of runs made side by side (--only ... --out PART)")
     args = ap.parse_args()
     torch.set_num_threads(1)
     if args.merge:
-        table = {k: v for part in args.merge for k, v in json.loads(Path(part).read_text()).items()}
+        table: dict[str, dict] = {}
+        for part in args.merge:  # the rows of one loop may come from several runs
+            for k, v in json.loads(Path(part).read_text()).items():
+                entry = table.setdefault(k, {"dimensions": v["dimensions"], "rows": {}})
+                entry["rows"].update(v["rows"])
+                entry.update({key: val for key, val in v.items() if key not in ("dimensions", "rows")})
         Path(args.out + ".json").write_text(json.dumps(table, indent=1))
         Path(args.out + ".md").write_text(markdown(table, args))
         return
@@ -142,21 +151,22 @@ def main() -> None:
         if loop.differentiable:
             candidates.insert(1, ("stlc gradient", "gradient"))
         rows: dict[str, dict] = {}
-        for label, opt in candidates:
+        for label, opt in ([] if args.peers_only else candidates):
             b = min(budget, args.gradient_budget) if opt == "gradient" else budget
             rows[label] = summarise([ours(loop, space, opt, b, s) for s in range(args.seeds)], b)
             print(name, label, rows[label], flush=True)
         if not args.no_peers:
+            pb = min(budget, args.peer_budget or budget)
             for label, opt in (("PSY-TaLiRo uniform", "uniform"), ("PSY-TaLiRo dual annealing", "annealing")):
-                rows[label] = summarise([psy_taliro(loop, space, opt, budget, s) for s in range(args.seeds)], budget)
+                rows[label] = summarise([psy_taliro(loop, space, opt, pb, s) for s in range(args.seeds)], pb)
                 print(name, label, rows[label], flush=True)
         entry = {"dimensions": [d.name for d in space.dimensions], "rows": rows}
         if loop.differentiable:
             entry["gradient_step_64_seconds"] = gradient_step_seconds(loop, space)
             print(name, "gradient step (64)", entry["gradient_step_64_seconds"], flush=True)
         table[name] = entry
-    Path(args.out + ".json").write_text(json.dumps(table, indent=1))
-    Path(args.out + ".md").write_text(markdown(table, args))
+        Path(args.out + ".json").write_text(json.dumps(table, indent=1))  # after each loop: a long run keeps its parts
+        Path(args.out + ".md").write_text(markdown(table, args))
 
 
 def markdown(table: dict, args) -> str:
@@ -167,7 +177,10 @@ def markdown(table: dict, args) -> str:
              f"`benchmarks/.peers/bin/python benchmarks/falsify.py` ({args.seeds} seeds; this 2-core machine, one "
              "process, one torch thread). Rate: seeds with a violation within the budget; first violation: median "
              "simulations to it over seeds (- : not found by half of them); min robustness: median over seeds of "
-             "the least standard robustness within the budget.", ""]
+             "the least standard robustness within the budget. A row's budget is its runs' length: PSY-TaLiRo "
+             "simulates one point at a time through its cost function (about 5 ms each here, the closed loop "
+             "included), so its runs may be shorter (`--peer-budget`); compare rows at the budgets both reach. The "
+             "parts of one table may come from runs made side by side (`--merge`).", ""]
     for name, entry in table.items():
         lines += [f"## {name}", "", f"searched: {', '.join(entry['dimensions'])}", ""]
         if "gradient_step_64_seconds" in entry:
@@ -180,7 +193,7 @@ def markdown(table: dict, args) -> str:
         for label, r in entry["rows"].items():
             lines.append("| " + " | ".join([label, str(r["budget"]), cell(r["median_first_violation"], "{:.0f}"),
                                              *[cell(r.get(f"rate_{c}"), "{:.0%}") for c in checks],
-                                             *[cell(r.get(f"min_robustness_{c}"), "{:+.4f}") for c in checks],
+                                             *[cell(r.get(f"min_robustness_{c}"), "{:+.3g}") for c in checks],
                                              f"{r['seconds_per_run']:.1f}"]) + " |")
         lines.append("")
     return "\n".join(lines)

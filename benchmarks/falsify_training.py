@@ -66,6 +66,10 @@ def main() -> None:
     torch.set_num_threads(1)
     rows = [measure(m, args) for m in args.models]
     Path(args.out + ".json").write_text(json.dumps(rows, indent=1))
+    Path(args.out + ".md").write_text(markdown(rows, args))
+
+
+def markdown(rows: list[dict], args) -> str:
     lines = ["# Counterexample-guided training, measured", "",
              f"`python benchmarks/falsify_training.py {' '.join(args.models)}` (this 2-core machine): plain RNN+CBF "
              f"success on {args.tests} fresh draws (seed {args.seed}); the {args.optimizer} falsifier with "
@@ -76,10 +80,10 @@ def main() -> None:
         cells = []
         for key in ("plain", "guarded"):
             f = r[f"falsifier_{key}"]
-            cells.append(f"{f['violations']} / {f['first_violation'] or '-'} / {f['min_robustness']:+.4f}")
+            cells.append(f"{f['violations']} / {f['first_violation'] or '-'} / {f['min_robustness']:+.3g}")
         lines.append(f"| {r['model']} | {r['kept_stage']} | {r['rnn_success']:.2%} | {r['rnn_failures']} | "
                      f"{cells[0]} | {cells[1]} |")
-    Path(args.out + ".md").write_text("\n".join(lines) + "\n")
+    return "\n".join(lines) + "\n"
 
 
 if __name__ == "__main__":

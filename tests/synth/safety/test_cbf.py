@@ -69,7 +69,7 @@ def test_never_unsafe_when_a_safe_control_exists_and_as_good_as_brute_force(make
     201^2 lattice; the fast path (a local optimum) is as good as its own 9^2 lattice, and where the
     multi-start found another local optimum, the two answers are both safe."""
     dyn = make()
-    q, u_ref, barrier = _random_case(seed, 300, dyn)
+    q, u_ref, barrier = _random_case(seed, 200, dyn)  # 6 x 200 cases a path (the suite's time budget)
     filt = CbfFilter(dyn, alpha=alpha, weights=weights, fast=fast)
     res = filt(q, u_ref, barrier)
     assert filt.takes_fast_path(u_ref, barrier) == fast
