@@ -77,7 +77,8 @@ def falsify_command(spec_file: str | None, controller: str, scenario_file: str |
     Simulates the closed loop (controller, CBF filter, dynamics) at points the optimizer chooses
     within the scenario's ranges, minimising the robustness, and writes the least robust runs to
     DIR/falsified.mcap (stlc plot and stlc check read it) and the report to DIR/falsify.json.
-    Exit 0 when no violation was found within the budget, 1 when one was, 2 for an input error.
+    Exit 0 when no violation was found within the budget, 1 when one was, 2 for an input error,
+    130 when interrupted (the runs found so far are written first).
     """
     from ..record import Recorder
     from ..synth import FalsifyJob, SynthConfig, falsify
@@ -107,6 +108,12 @@ def falsify_command(spec_file: str | None, controller: str, scenario_file: str |
         if report.explanation is not None:
             click.echo(f"  decided at {report.explanation['line']}")
         click.echo(f"wrote {report.recording} and {report.report}")
+    if report.falsification.stopped == "interrupted":
+        from . import EXIT_INTERRUPTED
+
+        click.echo(f"interrupted after {report.falsification.simulations} simulations: what was found so far is in "
+                   f"{report.report}", err=True)
+        sys.exit(EXIT_INTERRUPTED)
     sys.exit(1 if report.falsified else 0)
 
 

@@ -66,7 +66,7 @@ class Falsification:
     violations: int  # violating simulations in all
     worst: list[Found]  # the least robust points found, least first
     history: list[tuple[int, float]]  # (simulations so far, best value so far) after every batch
-    stopped: str  # "budget", "seconds" or "violation"
+    stopped: str  # "budget", "seconds", "violation" or "interrupted"
     dimensions: list[str]
     steps: int = 0  # batches
     values: np.ndarray = field(default_factory=lambda: np.zeros(0), repr=False)  # every simulation's, in order
@@ -131,13 +131,19 @@ def run_falsifier(loop: ClosedLoop, space: SearchSpace, optimizer: str = "gradie
         if seconds is not None and done and time.perf_counter() - t0 >= seconds:  # (one batch at least)
             stopped = "seconds"
             break
-        Z = opt.ask(min(batch, budget - done))
-        Z = Z[:, : space.d] if space.d else np.zeros((len(Z), 0))
-        draws = space.draws(Z, seed, done)
-        results = loop.simulate(draws, done, seed)
-        values = np.array([objective(r, semantics) for r in results])
+        try:
+            Z = opt.ask(min(batch, budget - done))
+            Z = Z[:, : space.d] if space.d else np.zeros((len(Z), 0))
+            draws = space.draws(Z, seed, done)
+            results = loop.simulate(draws, done, seed)
+            values = np.array([objective(r, semantics) for r in results])
+            gradients = loop.gradient(space, Z, results, semantics) if opt.uses_gradient else None
+        except KeyboardInterrupt:
+            if not done:
+                raise
+            stopped = "interrupted"  # what was found so far is the answer (Ctrl-C keeps it)
+            break
         every.append(values)
-        gradients = loop.gradient(space, Z, results, semantics) if opt.uses_gradient else None
         opt.tell(Z if space.d else np.zeros((len(Z), 1)), values, gradients, np.stack([r.states for r in results]))
         bad = [i for i, r in enumerate(results) if not r.success]
         if bad and first is None:

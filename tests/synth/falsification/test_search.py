@@ -60,3 +60,21 @@ def test_a_run_that_left_the_safe_set_is_explained_by_its_barrier(reach_synth) -
     assert explain_run(reach_synth, unsafe) == {
         "kind": "unsafe", "barrier": "fence", "step": 3, "value": -0.25, "state": r.states[3].tolist(),
         "line": "step 3: fence = -0.25 (left the safe set)"}
+
+
+def test_an_interrupted_search_keeps_what_it_found(reach, reach_synth) -> None:
+    closed = CallableLoop(reach_synth, load_callable(f"{reach[2]}:policy"), "policy")
+    calls = {"n": 0}
+
+    def interrupting(history, k):  # Ctrl-C during the third batch
+        calls["n"] += k == 0
+        if calls["n"] == 3:
+            raise KeyboardInterrupt
+        return closed.policy(history, k)
+
+    loop = CallableLoop(reach_synth, interrupting, "interrupting")
+    f = run_falsifier(loop, SearchSpace(reach_synth, knots=1), "uniform", budget=100, seed=0, batch=4)
+    assert f.stopped == "interrupted" and f.simulations == 8 and len(f.values) == 8
+    calls["n"] = 2  # interrupted before any batch finished: nothing to keep, the interrupt goes on
+    with pytest.raises(KeyboardInterrupt):
+        run_falsifier(loop, SearchSpace(reach_synth, knots=1), "uniform", budget=100, seed=0, batch=4)
