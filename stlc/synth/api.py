@@ -385,8 +385,9 @@ def _counterexamples(job: TrainJob, synth):
                               seed=FALSIFY_SEED + r, batch=DEFAULT_BATCH, keep=job.falsify_size)
         runs = [f.result for f in found.worst]
         draws = space.draws(np.stack([f.point for f in found.worst]), FALSIFY_SEED + r, 0)
-        figures = {k: found.to_json()[k] for k in ("optimizer", "simulations", "seconds", "violations",
-                                                   "first_violation", "min_robustness")}
+        whole = found.to_json()
+        figures = {k: whole[k] for k in ("optimizer", "simulations", "seconds", "violations", "first_violation",
+                                         "min_robustness")}
         return runs, draws, figures
 
     return search

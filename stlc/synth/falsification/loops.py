@@ -21,6 +21,7 @@ import importlib
 import importlib.util
 import sys
 import time
+from abc import ABC, abstractmethod
 from collections.abc import Callable
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -54,7 +55,7 @@ def objective(result: EpisodeResult, semantics: str) -> float:
     return value
 
 
-class ClosedLoop:
+class ClosedLoop(ABC):
     """A controller in closed loop under a synthesizer's scenario."""
 
     name = "closed loop"
@@ -64,14 +65,16 @@ class ClosedLoop:
     def __init__(self, synth: "Synthesizer"):
         self.synth = synth
 
+    @abstractmethod
     def simulate(self, draws: list[EpisodeDraw], first: int, seed: int) -> list[EpisodeResult]:
         """Episodes from ``draws``, numbered ``first, first + 1, ...``."""
-        raise NotImplementedError
 
     def gradient(self, space: "SearchSpace", Z: np.ndarray, results: list[EpisodeResult],
                  semantics: str) -> np.ndarray:
-        """The derivative of ``objective`` at points ``Z (B, d)`` whose episodes are ``results``."""
-        raise NotImplementedError(f"{self.name} is not differentiable")
+        """The derivative of ``objective`` at points ``Z (B, d)`` whose episodes are ``results``
+        (a loop with ``differentiable`` overrides this; the others have no derivatives)."""
+        raise ValueError(f"{self.name} has no derivatives here: use an optimizer that needs none "
+                         "(boundary, cma, uniform)")
 
 
 class PlannerLoop(ClosedLoop):
@@ -102,8 +105,8 @@ class RnnLoop(ClosedLoop):
 
     def gradient(self, space: "SearchSpace", Z: np.ndarray, results: list[EpisodeResult],
                  semantics: str) -> np.ndarray:
-        if not self.differentiable:
-            raise NotImplementedError(f"{self.name} is not differentiable")
+        if not self.differentiable:  # the guarded controller: its hand-overs have no derivatives
+            return super().gradient(space, Z, results, semantics)
         synth, dyn, K = self.synth, self.synth.dynamics, self.synth.K
         f64, dev = torch.float64, synth.device
         z = torch.tensor(np.asarray(Z, dtype=float), dtype=f64, device=dev, requires_grad=True)
@@ -131,11 +134,9 @@ class RnnLoop(ClosedLoop):
             X = torch.stack(states, dim=1)
             U = torch.stack(controls, dim=1)
             value = synth.final[semantics](synth.to_spec(X, U) if synth.reads_controls else synth.to_spec(X))
-            if barrier is not None:
-                least = barrier(X, None).amin(dim=(1, 2)) if barrier(X[:1, :1], None).shape[-1] else None
-                unsafe = torch.as_tensor([not r.safe for r in results], device=dev)
-                if least is not None and bool(unsafe.any()):
-                    value = torch.where(unsafe, torch.minimum(value, least), value)
+            unsafe = torch.as_tensor([not r.safe for r in results], device=dev)
+            if barrier is not None and bool(unsafe.any()):  # (an unsafe run has a barrier: objective's rule)
+                value = torch.where(unsafe, torch.minimum(value, barrier(X, None).amin(dim=(1, 2))), value)
             (grad,) = torch.autograd.grad(value.sum(), z, allow_unused=True)
         return np.zeros_like(Z, dtype=float) if grad is None else np.nan_to_num(grad.cpu().numpy(), nan=0.0)
 
@@ -148,7 +149,7 @@ class RnnLoop(ClosedLoop):
         the solution, the residual differentiable and the matrix (the Lagrangian's Hessian, the
         constraints' Jacobian) not, has the value ``u_star`` and the solution's derivatives."""
         dyn, cbf = self.synth.dynamics, self.synth.cbf
-        R, m = u_star.shape
+        m = u_star.shape[1]
         like = dict(dtype=q.dtype, device=q.device)
         weights = torch.as_tensor(cbf.weights, **like)
         b_now = barrier(q[:, None], rows)[:, 0]  # (R, L): in the states and the obstacles
@@ -222,6 +223,9 @@ class CallableLoop(ClosedLoop):
             history = batch.states[:, : k + 1].cpu().numpy().copy()
             try:
                 raw = self.policy(history, k)
+            except Exception as exc:  # noqa: BLE001 (the user's code: its error, named, is not stlc's bug)
+                raise input_error(f"the policy raised {type(exc).__name__} at step {k}: {exc}", self.name) from None
+            try:
                 u = np.asarray(raw, dtype=float)
             except (TypeError, ValueError) as exc:
                 raise input_error(f"the policy's answer at step {k} is not an array of numbers ({exc})",
@@ -261,6 +265,8 @@ def load_callable(reference: str) -> Policy:
     except SyntaxError as exc:
         raise input_error(f"the module does not parse: {exc.msg} at line {exc.lineno}", exc.filename or reference
                           ) from None
+    except Exception as exc:  # noqa: BLE001 (the module's own code failed while it was imported)
+        raise input_error(f"importing the module raised {type(exc).__name__}: {exc}", reference) from None
     fn = getattr(module, attr, None)
     if not callable(fn):
         raise input_error(f"the module has no function '{attr}'", reference)

@@ -112,7 +112,6 @@ class GradientDescent:
         self.t = np.zeros(population)
         self.best = np.full(population, math.inf)
         self.stall = np.zeros(population, dtype=int)
-        self.restarts = 0
 
     def ask(self, n: int) -> np.ndarray:
         return self.Z[:n].copy()
@@ -135,7 +134,6 @@ class GradientDescent:
         flat = ~np.any(g != 0, axis=1)
         restart = np.flatnonzero((self.stall[:n] >= self.patience) | flat)
         if restart.size:
-            self.restarts += int(restart.size)
             self.Z[restart] = self.rng.uniform(size=(restart.size, self.d))
             self.m[restart] = self.v[restart] = 0.0
             self.t[restart] = 0
@@ -180,7 +178,8 @@ class BoundarySearch:
             points.append((pair[0] + pair[2]) / 2)
             self._asked.append(("mid", i))
         seeds = 2 * max(0, self.pairs - len(self.open))  # fresh pairs where fewer are open than wanted
-        while len(points) < max(len(points) + seeds, 1) and len(points) < n:
+        wanted = min(n, max(len(points) + seeds, 1))
+        while len(points) < wanted:
             points.append(self.rng.uniform(size=self.d))
             self._asked.append(("seed", -1))
         return np.stack(points)

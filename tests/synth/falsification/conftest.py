@@ -38,6 +38,9 @@ def wrong_shape(history, k):
 
 def not_finite(history, k):
     return np.full((len(history), 2), np.nan)
+
+def raising(history, k):
+    return 1 / 0
 """
 
 

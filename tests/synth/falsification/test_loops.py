@@ -66,8 +66,9 @@ def test_the_replays_derivatives_are_the_simulations(cs1) -> None:
 def test_the_guarded_controller_and_the_methods_have_no_gradient(cs1) -> None:
     assert not RnnLoop(cs1, small_policy(cs1), guard=True).differentiable
     assert not PlannerLoop(cs1).differentiable
-    with pytest.raises(NotImplementedError):
-        PlannerLoop(cs1).gradient(SearchSpace(cs1), np.zeros((1, 7)), [], "standard")
+    for loop in (PlannerLoop(cs1), RnnLoop(cs1, small_policy(cs1), guard=True)):
+        with pytest.raises(ValueError, match="has no derivatives here"):
+            loop.gradient(SearchSpace(cs1), np.zeros((1, 7)), [], "standard")
 
 
 def test_a_python_policy_runs_under_the_filter_and_bad_answers_are_named(reach, reach_synth) -> None:
@@ -78,7 +79,8 @@ def test_a_python_policy_runs_under_the_filter_and_bad_answers_are_named(reach, 
     fast, slow = loop.simulate(space.draws(Z, 0, 0), 0, 0)
     np.testing.assert_allclose(np.diff(fast.states[:, 0]), 0.3)  # the middle of [-0.01, 0.01]: no disturbance
     assert fast.success and not slow.success
-    for name, message in (("wrong_shape", "shape"), ("not_finite", "not finite")):
+    for name, message in (("wrong_shape", "shape"), ("not_finite", "not finite"),
+                          ("raising", "the policy raised ZeroDivisionError at step 0")):
         with pytest.raises(StlError, match=message):
             CallableLoop(reach_synth, load_callable(f"{path}:{name}"), name).simulate(space.draws(Z, 0, 0), 0, 0)
 
@@ -86,7 +88,10 @@ def test_a_python_policy_runs_under_the_filter_and_bad_answers_are_named(reach, 
 @pytest.mark.parametrize("reference, message", [("no_colon", "expected MODULE:FUNCTION"),
                                                 ("no_such_module_xyz:f", "cannot import"),
                                                 ("missing.py:f", "no such file"),
-                                                ("{policy}:absent", "no function 'absent'")])
-def test_policy_references_that_do_not_resolve_are_input_errors(reach, reference, message) -> None:
+                                                ("{policy}:absent", "no function 'absent'"),
+                                                ("{broken}:f", "importing the module raised RuntimeError")])
+def test_policy_references_that_do_not_resolve_are_input_errors(reach, tmp_path, reference, message) -> None:
+    broken = tmp_path / "broken_module.py"
+    broken.write_text("raise RuntimeError('no config')\n")
     with pytest.raises(StlError, match=message):
-        load_callable(reference.format(policy=reach[2]))
+        load_callable(reference.format(policy=reach[2], broken=broken))
